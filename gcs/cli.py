@@ -1,0 +1,69 @@
+"""``gcs``: the Formation ground-control station.
+
+Commands:
+  demo            fly the paper's four-vehicle formation (closed loop, gusty wind) and
+                  print its tracking and formation summary; writes JSON and a plot
+  vehicle-types   list and validate the vehicle types in configs/vehicles
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from gcs.vehicle.params import VehicleConfigError, load_vehicle_type, load_vehicle_types
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def demo(args: argparse.Namespace) -> int:
+    """Until the ground station flies over MAVLink, the demo is the closed-loop formation flight."""
+    from sim_bridge.cli import add_fly_arguments, run_fly
+
+    fly = argparse.ArgumentParser()
+    add_fly_arguments(fly)
+    out = args.out
+    run_fly(fly.parse_args([
+        "--leader", "figure8", "--speed", "10", "--duration", "30",
+        "--wind", str(CONFIGS / "wind" / "gusty.yaml"),
+        "--json", str(out / "demo.json"), "--plot", str(out / "demo.png"),
+    ]))
+    return 0
+
+
+def vehicle_types(args: argparse.Namespace) -> int:
+    try:
+        types = ([load_vehicle_type(p) for p in args.files] if args.files
+                 else list(load_vehicle_types(args.dir).values()))
+    except VehicleConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{'name':<10} {'mass (kg)':>9} {'hover w (rad/s)':>15} {'hover throttle':>14} {'max T/W':>7}  description")
+    for t in types:
+        print(f"{t.name:<10} {t.airframe.mass:>9.3f} {t.hover_speed:>15.1f} {t.hover_throttle:>14.3f} "
+              f"{t.max_thrust_to_weight:>7.2f}  {t.description}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="gcs", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("demo", help="fly the paper formation closed-loop and print its summary",
+                       description="Fly the paper's A-B-A-B formation on a 10 m/s figure-eight for 30 s "
+                       "in gusty wind (configs/wind/gusty.yaml) and print tracking and formation statistics.")
+    p.add_argument("--out", type=Path, default=Path("out"), help="folder for demo.json and demo.png (default: out)")
+    p.set_defaults(func=demo)
+    p = sub.add_parser("vehicle-types", help="list and validate vehicle-type files",
+                       description="Validate vehicle-type YAML files and show hover rotor speed, hover "
+                       "throttle and thrust-to-weight of each.")
+    p.add_argument("files", nargs="*", type=Path, help="files to check (default: every file in --dir)")
+    p.add_argument("--dir", type=Path, default=CONFIGS / "vehicles", help="folder of types (default: %(default)s)")
+    p.set_defaults(func=vehicle_types)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
