@@ -9,8 +9,9 @@ One control step per vehicle, at the physics rate:
    for more than the braking acceleration: large steps settle without overshoot. v_cmd is
    clipped to the per-axis velocity limit and the commanded acceleration
    a = dv_cmd/dt - k s - eta tanh(s / phi) - d_hat to the per-axis acceleration limit.
-3. Thrust U1 and desired roll/pitch from the standard ZYX rotation at the measured yaw,
-   tilt limited; a critically damped command filter gives the desired attitude's rates.
+3. Desired roll/pitch from the standard ZYX rotation at the measured yaw, tilt limited;
+   a critically damped command filter gives the desired attitude's rates. Thrust U1 gives the
+   desired vertical acceleration at the current tilt.
 4. Attitude loop: s = e' + lambda e per angle, with the model's drag, Coriolis and
    gyroscopic terms cancelled and the observer's estimate subtracted.
 5. Rotor allocation by the inverse rotor map, giving up yaw authority first when a rotor
@@ -207,10 +208,14 @@ def control_vehicle(prm, centres, i, m, ref_p, ref_v, ref_a, ref_yaw,
     if horizontal > limit:
         ux *= limit / horizontal
         uy *= limit / horizontal
-    u1 = np.sqrt(ux * ux + uy * uy + uz * uz)
+    norm = np.sqrt(ux * ux + uy * uy + uz * uz)
     cy, sy = np.cos(m[8]), np.sin(m[8])
-    roll_target = np.arcsin(min(max((ux * sy - uy * cy) / u1, -1.0), 1.0))
+    roll_target = np.arcsin(min(max((ux * sy - uy * cy) / norm, -1.0), 1.0))
     pitch_target = np.arctan2(ux * cy + uy * sy, uz)
+    # thrust that gives exactly the desired vertical acceleration at the current tilt
+    # (u_z = cos(roll) cos(pitch) U1): while the attitude lags its target, neither the
+    # vertical nor the horizontal acceleration overshoots the command
+    u1 = uz / max(np.cos(m[6]) * np.cos(m[7]), np.cos(prm[i, P.MAX_TILT]))
     omega_f = prm[i, P.CMD_OMEGA]
     r_d, r_dd, r_ddd = _filter_command(cf, 0, roll_target, omega_f, dt)
     p_d, p_dd, p_ddd = _filter_command(cf, 1, pitch_target, omega_f, dt)

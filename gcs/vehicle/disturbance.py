@@ -162,3 +162,31 @@ def measure(key, step, state, noise_std, out):
         out[j] = state[j]
         if noise_std[j] > 0.0:
             out[j] += noise_std[j] * normal(key, step, _SENSOR_CHANNEL + j)
+
+
+@njit(cache=True)
+def _wind_series(steps, dt, keys, gust, mean, gust_std, decay, bound, sin_freq, sin_amp):
+    out = np.empty((steps, keys.shape[0], N_CHANNELS))
+    for i in range(keys.shape[0]):
+        for t in range(steps):
+            wind_at(keys[i], t, dt, mean, gust_std, decay, bound, sin_freq, sin_amp, gust[i], out[t, i])
+    return out
+
+
+def wind_series(disturbances: Disturbances, streams, steps: int, dt: float) -> np.ndarray:
+    """(steps, N, 6) wind that vehicles with these streams meet from step 0: for plots and checks."""
+    mean, gust_std, bound, freq, amp = disturbances.wind_arrays()
+    keys, gust = start_streams(disturbances.seed, np.asarray(streams, dtype=np.int64), gust_std)
+    decay = np.exp(-dt / disturbances.wind.gust_time_constant)
+    return _wind_series(steps, dt, keys, gust, mean, gust_std, decay, bound, freq, amp)
+
+
+@njit(cache=True)
+def start_streams(seed, streams, gust_std):
+    """Per-vehicle random keys and initial gust states."""
+    keys = np.empty(streams.shape[0], dtype=np.uint64)
+    gust = np.empty((streams.shape[0], N_CHANNELS))
+    for i in range(streams.shape[0]):
+        keys[i] = stream_key(seed, streams[i])
+        initial_gust(keys[i], gust_std, gust[i])
+    return keys, gust

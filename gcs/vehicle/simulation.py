@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit, prange
 
 from gcs.vehicle.controller import ControllerState, control_vehicle
-from gcs.vehicle.disturbance import Disturbances, initial_gust, measure, stream_key, wind_at
+from gcs.vehicle.disturbance import Disturbances, measure, start_streams, wind_at
 from gcs.vehicle.dynamics import DT, STATE_SIZE, rk4_step
 from gcs.vehicle.params import P, VehicleType, pack_parameters, pack_rbf_centres
 
@@ -44,16 +44,6 @@ def _run_chunk(steps, step0, dt, state, params, centres,
             rec_throttle[t, i] = sigma
             w = applied[i]
             rk4_step(params, i, s, w[0], w[1], w[2], w[3], wind[:3], wind[3:], dt)
-
-
-@njit(cache=True)
-def _start_gusts(seed, streams, gust_std):
-    keys = np.empty(streams.shape[0], dtype=np.uint64)
-    gust = np.empty((streams.shape[0], 6))
-    for i in range(streams.shape[0]):
-        keys[i] = stream_key(seed, streams[i])
-        initial_gust(keys[i], gust_std, gust[i])
-    return keys, gust
 
 
 @dataclass
@@ -99,7 +89,7 @@ class Fleet:
         streams = np.arange(len(types)) if streams is None else np.asarray(streams)
         if streams.shape != (len(types),):
             raise ValueError(f"streams must name one stream per vehicle ({len(types)})")
-        self._keys, self._gust = _start_gusts(self.disturbances.seed, streams.astype(np.int64), gust_std)
+        self._keys, self._gust = start_streams(self.disturbances.seed, streams.astype(np.int64), gust_std)
         self.step_count = 0
 
     @property

@@ -1,0 +1,27 @@
+import numpy as np
+import pytest
+
+from gcs.formation import load_formation
+from gcs.vehicle.params import load_vehicle_types
+from sim_bridge.cli import DEFAULT_SCENARIO
+
+
+@pytest.fixture(scope="session")
+def types():
+    return load_vehicle_types()
+
+
+@pytest.fixture(scope="session")
+def mixed(types):
+    """Both paper types, alternating, as the paper's formation has them."""
+    return [types["quad_a"], types["quad_b"], types["quad_a"], types["quad_b"]]
+
+
+@pytest.fixture(scope="session")
+def paper_formation():
+    return load_formation(DEFAULT_SCENARIO)
+
+
+def hold(points: np.ndarray, steps: int) -> np.ndarray:
+    """(steps, N, 3) references that stay at ``points`` (N, 3)."""
+    return np.repeat(np.asarray(points, dtype=np.float64)[None], steps, axis=0)
