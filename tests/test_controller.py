@@ -115,7 +115,8 @@ def _gusty_figure_eight_errors(mixed, observers):
 def test_rbf_observer_halves_tracking_error_in_wind(mixed):
     """Same seeded wind (mean push, sinusoidal gust, turbulence; forces and torques).
 
-    Measured RMS ratio (off / on) 4-12 across the four vehicles; the issue asks for 2.
+    Measured RMS error 11-14 mm with the observers, 173-250 mm without (ratio 15-18); the
+    issue asks for 2.
     """
     on = _gusty_figure_eight_errors(mixed, observers=True)
     off = _gusty_figure_eight_errors(mixed, observers=False)

@@ -180,12 +180,15 @@ def _allocate(prm, i, u1, u2, u3, u4, sigma):
 
 @njit(cache=True, inline="always")
 def control_vehicle(prm, centres, i, m, ref_p, ref_v, ref_a, ref_yaw,
-                    obs_rate, obs_w, cf, applied, dt, sigma):
-    """One control step of vehicle ``i`` on measured state ``m``; writes throttle ``sigma``."""
+                    obs_rate, obs_w, cf, applied, dt, sigma, scratch):
+    """One control step of vehicle ``i`` on measured state ``m``; writes throttle ``sigma``.
+
+    ``scratch`` is a (12,) work array, passed in so that a step allocates nothing.
+    """
     # 1. disturbance estimates (acceleration units) from the rate observers
-    d_hat = np.zeros(6)
-    innovation = np.empty(6)
+    d_hat, innovation = scratch[:6], scratch[6:]
     for c in range(6):
+        d_hat[c] = 0.0
         rate = m[3 + c] if c < 3 else m[6 + c]
         innovation[c] = rate - obs_rate[c]
         loop = 0 if c < 3 else 1
@@ -248,7 +251,9 @@ def control(measured, ref_pos, ref_vel, ref_acc, ref_yaw, params, centres,
     """One control step for a batch; returns (N, 4) throttle and updates the memory arrays."""
     n = measured.shape[0]
     sigma = np.empty((n, 4))
+    scratch = np.empty((n, 12))
     for i in prange(n):
         control_vehicle(params, centres, i, measured[i], ref_pos[i], ref_vel[i], ref_acc[i], ref_yaw[i],
-                        obs_rate[i], obs_weights[i], command_filter[i], applied_speed[i], dt, sigma[i])
+                        obs_rate[i], obs_weights[i], command_filter[i], applied_speed[i], dt, sigma[i],
+                        scratch[i])
     return sigma

@@ -1,9 +1,9 @@
 """Closed-loop simulation of a batch of vehicles: sensing, control, wind, physics at 1 kHz.
 
 :class:`Fleet` owns the batch's state, controller memory and gust state and advances
-them in chunks of steps; references for a chunk are given per step and per vehicle. Each
-vehicle's chunk runs in compiled code with no Python per step, vehicles in parallel
-(they are independent within a chunk), so results do not depend on the batch they are
+them in chunks of steps; references for a chunk are given per step and per vehicle. A chunk
+runs in compiled code with no Python per step, blocks of vehicles in parallel (vehicles
+are independent within a chunk), so results do not depend on the batch they are
 in, on the number of threads, or on how a run is cut into chunks.
 """
 
@@ -20,6 +20,8 @@ from gcs.vehicle.disturbance import Disturbances, measure, start_streams, wind_a
 from gcs.vehicle.dynamics import DT, STATE_SIZE, rk4_step
 from gcs.vehicle.params import P, VehicleType, pack_parameters, pack_rbf_centres
 
+BLOCK = 16  # vehicles a thread steps together: their per-step references and records are adjacent
+
 
 @njit(cache=True, parallel=True)
 def _run_chunk(steps, step0, dt, state, params, centres,
@@ -27,23 +29,25 @@ def _run_chunk(steps, step0, dt, state, params, centres,
                ref_pos, ref_vel, ref_acc, ref_yaw,
                wind_mean, gust_std, decay, bound, sin_freq, sin_amp, noise_std,
                rec_state, rec_throttle):
-    for i in prange(state.shape[0]):
+    n = state.shape[0]
+    for block in prange((n + BLOCK - 1) // BLOCK):
+        first, last = block * BLOCK, min((block + 1) * BLOCK, n)
         seen = np.empty(STATE_SIZE)
         wind = np.empty(6)
-        sigma = np.empty(4)
-        s = state[i]
+        scratch = np.empty(12)
         for t in range(steps):
             step = step0 + t
-            measure(keys[i], step, s, noise_std, seen)
-            control_vehicle(params, centres, i, seen, ref_pos[t, i], ref_vel[t, i], ref_acc[t, i],
-                            ref_yaw[t, i], obs_rate[i], obs_weights[i], command_filter[i],
-                            applied[i], dt, sigma)
-            wind_at(keys[i], step, dt, wind_mean, gust_std, decay, bound, sin_freq, sin_amp,
-                    gust[i], wind)
-            rec_state[t, i] = s
-            rec_throttle[t, i] = sigma
-            w = applied[i]
-            rk4_step(params, i, s, w[0], w[1], w[2], w[3], wind[:3], wind[3:], dt)
+            for i in range(first, last):
+                s = state[i]
+                measure(keys[i], step, s, noise_std, seen)
+                control_vehicle(params, centres, i, seen, ref_pos[t, i], ref_vel[t, i], ref_acc[t, i],
+                                ref_yaw[t, i], obs_rate[i], obs_weights[i], command_filter[i],
+                                applied[i], dt, rec_throttle[t, i], scratch)
+                wind_at(keys[i], step, dt, wind_mean, gust_std, decay, bound, sin_freq, sin_amp,
+                        gust[i], wind)
+                rec_state[t, i] = s
+                w = applied[i]
+                rk4_step(params, i, s, w[0], w[1], w[2], w[3], wind[:3], wind[3:], dt)
 
 
 @dataclass

@@ -1,0 +1,54 @@
+"""The console scripts as a user runs them."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BIN = Path(sys.executable).parent
+
+
+def _run(*args):
+    exe = shutil.which(args[0], path=str(BIN))
+    assert exe, f"{args[0]} is not installed next to {sys.executable}"
+    return subprocess.run([exe, *args[1:]], capture_output=True, text=True, timeout=300)
+
+
+def test_sim_bridge_fly_writes_summary_json_and_plot(tmp_path):
+    out = _run("sim-bridge", "fly", "--leader", "waypoints", "--waypoints", "20,0,5 20,20,5", "--speed", "6",
+               "--wind", "configs/wind/gusty.yaml",
+               "--json", str(tmp_path / "f.json"), "--plot", str(tmp_path / "f.png"))
+    assert out.returncode == 0, out.stderr
+    assert "formation: max pair error" in out.stdout
+    doc = json.loads((tmp_path / "f.json").read_text())
+    vehicles = doc["summary"]["vehicles"]
+    assert [v["sysid"] for v in vehicles] == [1, 2, 3, 4]
+    assert max(v["rms_tracking_error_m"] for v in vehicles) < 0.1
+    assert len(doc["series"]["time"]) == len(doc["series"]["state"]) > 100
+    assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_gcs_demo_flies_and_reports(tmp_path):
+    out = _run("gcs", "demo", "--out", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((tmp_path / "demo.json").read_text())["summary"]
+    assert summary["formation"]["all_pairs_within_tolerance"] > 0.95
+    assert (tmp_path / "demo.png").exists()
+
+
+@pytest.mark.parametrize("command", [["gcs", "--help"], ["gcs", "demo", "--help"], ["gcs", "vehicle-types", "--help"],
+                                     ["sim-bridge", "--help"], ["sim-bridge", "fly", "--help"]])
+def test_every_command_explains_itself(command):
+    out = _run(*command)
+    assert out.returncode == 0 and "usage:" in out.stdout
+
+
+def test_bad_scenario_is_a_clear_error(tmp_path):
+    bad = tmp_path / "s.yaml"
+    bad.write_text("formation:\n  vehicles:\n    - {sysid: 1, type: nope, offset: [0, 0, 0]}\n")
+    out = _run("sim-bridge", "fly", "--vehicles", str(bad))
+    assert out.returncode != 0
+    assert "unknown vehicle type 'nope'" in out.stderr
