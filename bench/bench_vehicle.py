@@ -18,14 +18,14 @@ import numba
 import numpy as np
 
 from gcs.formation import load_formation
+from gcs.paths import GUSTY_WIND, PAPER_SCENARIO
 from gcs.trajectories import FigureEight, curve_size_for
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.params import load_vehicle_types
 from gcs.vehicle.simulation import Fleet
-from sim_bridge.cli import DEFAULT_SCENARIO
 from sim_bridge.flight import fly_formation
 
-WINDY = Disturbances.load(Path(__file__).resolve().parents[1] / "configs" / "wind" / "gusty.yaml")
+WINDY = Disturbances.load(GUSTY_WIND)
 NOISY = WINDY.model_copy(update={"sensor_noise": WINDY.sensor_noise.model_copy(
     update={"position": 0.01, "velocity": 0.02, "attitude": 0.002, "rate": 0.01})})
 
@@ -52,7 +52,7 @@ def vehicle_steps_per_second(batch: int, disturbances: Disturbances | None, step
 
 
 def formation_real_time_factor(repeats: int, duration: float = 30.0) -> float:
-    formation = load_formation(DEFAULT_SCENARIO)
+    formation = load_formation(PAPER_SCENARIO)
     types = formation.vehicle_types()
     leader = FigureEight(start=np.zeros(3), speed=10.0, size=curve_size_for(10.0))
     wall = best_of(lambda: fly_formation(formation, types, leader, duration, WINDY), repeats)

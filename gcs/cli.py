@@ -12,9 +12,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from gcs.paths import GUSTY_WIND, VEHICLES_DIR
 from gcs.vehicle.params import VehicleConfigError, load_vehicle_type, load_vehicle_types
-
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def demo(args: argparse.Namespace) -> int:
@@ -26,7 +25,7 @@ def demo(args: argparse.Namespace) -> int:
     out = args.out
     run_fly(fly.parse_args([
         "--leader", "figure8", "--speed", "10", "--duration", "30",
-        "--wind", str(CONFIGS / "wind" / "gusty.yaml"),
+        "--wind", str(GUSTY_WIND),
         "--json", str(out / "demo.json"), "--plot", str(out / "demo.png"),
     ]))
     return 0
@@ -59,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
                        description="Validate vehicle-type YAML files and show hover rotor speed, hover "
                        "throttle and thrust-to-weight of each.")
     p.add_argument("files", nargs="*", type=Path, help="files to check (default: every file in --dir)")
-    p.add_argument("--dir", type=Path, default=CONFIGS / "vehicles", help="folder of types (default: %(default)s)")
+    p.add_argument("--dir", type=Path, default=VEHICLES_DIR, help="folder of types (default: %(default)s)")
     p.set_defaults(func=vehicle_types)
     args = parser.parse_args(argv)
     return args.func(args)

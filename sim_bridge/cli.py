@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from gcs.formation import FormationError, load_formation
+from gcs.paths import PAPER_SCENARIO
 from gcs.trajectories import Circle, FigureEight, Trajectory, Waypoints, curve_size_for, line
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.params import VehicleConfigError, load_vehicle_types
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "paper.yaml"
 SETTLE_TIME = 3.0  # s flown after a rest-to-rest leader stops, so the summary sees the vehicles settle
 
 
@@ -47,7 +47,7 @@ def build_leader(args: argparse.Namespace, start: np.ndarray) -> Trajectory:
 
 
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--vehicles", type=Path, default=DEFAULT_SCENARIO,
+    p.add_argument("--vehicles", type=Path, default=PAPER_SCENARIO,
                    help="scenario file whose 'formation' section lists the vehicles (default: %(default)s)")
     p.add_argument("--leader", choices=["line", "circle", "figure8", "waypoints"], default="figure8",
                    help="virtual-leader trajectory (default: %(default)s)")

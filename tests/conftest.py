@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from gcs.formation import load_formation
+from gcs.paths import PAPER_SCENARIO
 from gcs.vehicle.params import load_vehicle_types
-from sim_bridge.cli import DEFAULT_SCENARIO
 
 
 @pytest.fixture(scope="session")
@@ -19,7 +19,7 @@ def mixed(types):
 
 @pytest.fixture(scope="session")
 def paper_formation():
-    return load_formation(DEFAULT_SCENARIO)
+    return load_formation(PAPER_SCENARIO)
 
 
 def hold(points: np.ndarray, steps: int) -> np.ndarray:

@@ -18,6 +18,8 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from gcs.paths import VEHICLES_DIR
+
 GRAVITY = 9.8  # m/s^2, the paper's value (SPEC.md section 2)
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -166,14 +168,9 @@ def load_vehicle_type(path: str | Path) -> VehicleType:
         raise VehicleConfigError(f"{path}: {problems}") from exc
 
 
-def vehicle_types_dir() -> Path:
-    """The ``configs/vehicles`` folder of this checkout (or of an installed copy)."""
-    return Path(__file__).resolve().parents[2] / "configs" / "vehicles"
-
-
 def load_vehicle_types(directory: str | Path | None = None) -> dict[str, VehicleType]:
     """Every ``*.yaml`` type in a folder, keyed by its ``name`` (which must be unique)."""
-    directory = Path(directory) if directory is not None else vehicle_types_dir()
+    directory = Path(directory) if directory is not None else VEHICLES_DIR
     types: dict[str, VehicleType] = {}
     for path in sorted(directory.glob("*.yaml")):
         vtype = load_vehicle_type(path)
