@@ -11,9 +11,9 @@ from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from gcs.configfile import load_model
 from gcs.vehicle.params import VehicleType, load_vehicle_types
 
 Vec3 = Annotated[list[Annotated[float, Field(allow_inf_nan=False, ge=-1e4, le=1e4)]],
@@ -68,15 +68,4 @@ class Formation(BaseModel):
 
 def load_formation(path: str | Path) -> Formation:
     """The ``formation`` section of a scenario file."""
-    path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise FormationError(f"{path}: {exc}") from exc
-    if not isinstance(doc, dict) or "formation" not in doc:
-        raise FormationError(f"{path}: no 'formation' section")
-    try:
-        return Formation.model_validate(doc["formation"])
-    except ValidationError as exc:
-        problems = "; ".join("formation." + ".".join(map(str, e["loc"])) + f": {e['msg']}" for e in exc.errors())
-        raise FormationError(f"{path}: {problems}") from exc
+    return load_model(path, Formation, FormationError, section="formation")

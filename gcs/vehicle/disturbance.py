@@ -20,9 +20,10 @@ from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-import yaml
 from numba import njit
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from gcs.configfile import load_model
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -82,14 +83,7 @@ class Disturbances(BaseModel):
     @classmethod
     def load(cls, path: str | Path) -> Disturbances:
         """Read a disturbance file; errors name the file and the field."""
-        path = Path(path)
-        try:
-            return cls.model_validate(yaml.safe_load(path.read_text()) or {})
-        except ValidationError as exc:
-            problems = "; ".join(".".join(map(str, e["loc"])) + f": {e['msg']}" for e in exc.errors())
-            raise ValueError(f"{path}: {problems}") from exc
-        except (OSError, yaml.YAMLError) as exc:
-            raise ValueError(f"{path}: {exc}") from exc
+        return load_model(path, cls)
 
     def wind_arrays(self) -> tuple[np.ndarray, ...]:
         """(mean, gust_std, bound, sin_freq (K,), sin_amp (K, 6)) for the kernels."""

@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from gcs.configfile import load_model
 from gcs.paths import VEHICLES_DIR
 
 GRAVITY = 9.8  # m/s^2, the paper's value (SPEC.md section 2)
@@ -146,26 +146,9 @@ class VehicleType(_Strict):
         return self
 
 
-def _field_path(loc: tuple) -> str:
-    return ".".join(str(part) for part in loc) or "(document)"
-
-
 def load_vehicle_type(path: str | Path) -> VehicleType:
     """Load and validate one vehicle-type file; errors name the file and the field."""
-    path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise VehicleConfigError(f"{path}: cannot read: {exc.strerror}") from exc
-    except yaml.YAMLError as exc:
-        raise VehicleConfigError(f"{path}: not valid YAML: {exc}") from exc
-    if not isinstance(raw, dict):
-        raise VehicleConfigError(f"{path}: expected a mapping of fields, got {type(raw).__name__}")
-    try:
-        return VehicleType.model_validate(raw)
-    except ValidationError as exc:
-        problems = "; ".join(f"{_field_path(e['loc'])}: {e['msg']}" for e in exc.errors())
-        raise VehicleConfigError(f"{path}: {problems}") from exc
+    return load_model(path, VehicleType, VehicleConfigError)
 
 
 def load_vehicle_types(directory: str | Path | None = None) -> dict[str, VehicleType]:
