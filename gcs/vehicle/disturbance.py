@@ -134,16 +134,18 @@ def initial_gust(key, gust_std, gust):
 
 
 @njit(cache=True, inline="always")
-def wind_at(key, step, dt, mean, gust_std, decay, bound, sin_freq, sin_amp, gust, out):
-    """Wind of one vehicle at ``step``; advances its gust state ``gust`` (6,) in place."""
+def wind_at(key, step, dt, mean, gust_std, decay, bound, sin_freq, sin_amp, phase, gust, out):
+    """Wind of one vehicle at ``step``; advances its gust state ``gust`` (6,) in place.
+
+    ``phase`` (K, 6) holds the vehicle's sinusoid phases, drawn once by :func:`start_streams`.
+    """
     t = step * dt
     drive = np.sqrt(1.0 - decay * decay)
     for c in range(N_CHANNELS):
         v = mean[c] + gust[c]
         for k in range(sin_freq.shape[0]):
             if sin_amp[k, c] > 0.0:
-                phase = 2.0 * np.pi * uniform(key, _SETUP_STEP, 16 + k * N_CHANNELS + c)
-                v += sin_amp[k, c] * np.sin(2.0 * np.pi * sin_freq[k] * t + phase)
+                v += sin_amp[k, c] * np.sin(2.0 * np.pi * sin_freq[k] * t + phase[k, c])
         out[c] = min(max(v, -bound[c]), bound[c])
         if gust_std[c] > 0.0:
             gust[c] = decay * gust[c] + drive * gust_std[c] * normal(key, step, c)
@@ -159,28 +161,33 @@ def measure(key, step, state, noise_std, out):
 
 
 @njit(cache=True)
-def _wind_series(steps, dt, keys, gust, mean, gust_std, decay, bound, sin_freq, sin_amp):
+def _wind_series(steps, dt, keys, gust, phase, mean, gust_std, decay, bound, sin_freq, sin_amp):
     out = np.empty((steps, keys.shape[0], N_CHANNELS))
     for i in range(keys.shape[0]):
         for t in range(steps):
-            wind_at(keys[i], t, dt, mean, gust_std, decay, bound, sin_freq, sin_amp, gust[i], out[t, i])
+            wind_at(keys[i], t, dt, mean, gust_std, decay, bound, sin_freq, sin_amp, phase[i], gust[i], out[t, i])
     return out
 
 
 def wind_series(disturbances: Disturbances, streams, steps: int, dt: float) -> np.ndarray:
     """(steps, N, 6) wind that vehicles with these streams meet from step 0: for plots and checks."""
     mean, gust_std, bound, freq, amp = disturbances.wind_arrays()
-    keys, gust = start_streams(disturbances.seed, np.asarray(streams, dtype=np.int64), gust_std)
+    keys, gust, phase = start_streams(disturbances.seed, np.asarray(streams, dtype=np.int64), gust_std, len(freq))
     decay = np.exp(-dt / disturbances.wind.gust_time_constant)
-    return _wind_series(steps, dt, keys, gust, mean, gust_std, decay, bound, freq, amp)
+    return _wind_series(steps, dt, keys, gust, phase, mean, gust_std, decay, bound, freq, amp)
 
 
 @njit(cache=True)
-def start_streams(seed, streams, gust_std):
-    """Per-vehicle random keys and initial gust states."""
-    keys = np.empty(streams.shape[0], dtype=np.uint64)
-    gust = np.empty((streams.shape[0], N_CHANNELS))
-    for i in range(streams.shape[0]):
+def start_streams(seed, streams, gust_std, n_sinusoids):
+    """Per-vehicle random keys, initial gust states and sinusoid phases."""
+    n = streams.shape[0]
+    keys = np.empty(n, dtype=np.uint64)
+    gust = np.empty((n, N_CHANNELS))
+    phase = np.empty((n, n_sinusoids, N_CHANNELS))
+    for i in range(n):
         keys[i] = stream_key(seed, streams[i])
         initial_gust(keys[i], gust_std, gust[i])
-    return keys, gust
+        for k in range(n_sinusoids):
+            for c in range(N_CHANNELS):
+                phase[i, k, c] = 2.0 * np.pi * uniform(keys[i], _SETUP_STEP, 16 + k * N_CHANNELS + c)
+    return keys, gust, phase

@@ -25,7 +25,7 @@ BLOCK = 16  # vehicles a thread steps together: their per-step references and re
 
 @njit(cache=True, parallel=True)
 def _run_chunk(steps, step0, dt, state, params, centres,
-               obs_rate, obs_weights, command_filter, applied, gust, keys,
+               obs_rate, obs_weights, command_filter, applied, gust, phase, keys,
                ref_pos, ref_vel, ref_acc, ref_yaw,
                wind_mean, gust_std, decay, bound, sin_freq, sin_amp, noise_std,
                rec_state, rec_throttle):
@@ -44,7 +44,7 @@ def _run_chunk(steps, step0, dt, state, params, centres,
                                 ref_yaw[t, i], obs_rate[i], obs_weights[i], command_filter[i],
                                 applied[i], dt, rec_throttle[t, i], scratch)
                 wind_at(keys[i], step, dt, wind_mean, gust_std, decay, bound, sin_freq, sin_amp,
-                        gust[i], wind)
+                        phase[i], gust[i], wind)
                 rec_state[t, i] = s
                 w = applied[i]
                 rk4_step(params, i, s, w[0], w[1], w[2], w[3], wind[:3], wind[3:], dt)
@@ -93,7 +93,8 @@ class Fleet:
         streams = np.arange(len(types)) if streams is None else np.asarray(streams)
         if streams.shape != (len(types),):
             raise ValueError(f"streams must name one stream per vehicle ({len(types)})")
-        self._keys, self._gust = start_streams(self.disturbances.seed, streams.astype(np.int64), gust_std)
+        self._keys, self._gust, self._phase = start_streams(
+            self.disturbances.seed, streams.astype(np.int64), gust_std, len(freq))
         self.step_count = 0
 
     @property
@@ -128,7 +129,7 @@ class Fleet:
         c = self.controller
         _run_chunk(steps, self.step_count, self.dt, self.state, self.params, self.centres,
                    c.observer_rate, c.observer_weights, c.command_filter, c.applied_speed,
-                   self._gust, self._keys, ref_pos, ref_vel, ref_acc, ref_yaw,
+                   self._gust, self._phase, self._keys, ref_pos, ref_vel, ref_acc, ref_yaw,
                    *self._wind, self._noise, chunk.state, chunk.throttle)
         self.step_count += steps
         return chunk
