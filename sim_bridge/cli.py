@@ -36,7 +36,7 @@ def parse_points(text: str) -> np.ndarray:
 def build_leader(args: argparse.Namespace, start: np.ndarray) -> Trajectory:
     """The leader trajectory the options describe, starting at ``start``."""
     if args.leader == "line":
-        return line(start, [*start, args.length, 0.0, 0.0], speed=args.speed)
+        return line(start, start + np.array([args.length, 0.0, 0.0]), speed=args.speed)
     if args.leader == "waypoints":
         if args.waypoints is None:
             raise SystemExit("sim-bridge fly: --leader waypoints needs --waypoints 'x,y,z x,y,z ...'")

@@ -31,6 +31,13 @@ def test_sim_bridge_fly_writes_summary_json_and_plot(tmp_path):
     assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.parametrize("leader", ["line", "circle", "figure8"])
+def test_sim_bridge_fly_every_leader(leader):
+    out = _run("sim-bridge", "fly", "--leader", leader, "--speed", "5", "--length", "30", "--duration", "8")
+    assert out.returncode == 0, out.stderr
+    assert "formation: max pair error" in out.stdout
+
+
 def test_gcs_demo_flies_and_reports(tmp_path):
     out = _run("gcs", "demo", "--out", str(tmp_path))
     assert out.returncode == 0, out.stderr
