@@ -42,8 +42,8 @@ class FormationFlight:
 
     def summary(self) -> dict:
         err = tracking_error(self.position, self.target)
-        dt = float(self.time[1] - self.time[0]) if len(self.time) > 1 else 0.0
-        acc = np.diff(self.state[:, :, 3:6], axis=0) / dt if dt else np.zeros((1, *self.state.shape[1:2], 3))
+        dt = float(self.time[1] - self.time[0])
+        acc = np.diff(self.state[:, :, 3:6], axis=0) / dt
         vehicles = [
             {
                 "sysid": sid,
@@ -95,8 +95,8 @@ def fly_formation(
     start, _, _ = leader.sample(np.zeros(1))
     fleet = Fleet(types, Fleet.hovering_at(start[0] + offsets), disturbances, observers=observers)
     steps = round(duration / fleet.dt)
-    if steps < 1:
-        raise ValueError(f"duration {duration} s is shorter than one step")
+    if steps < 2:
+        raise ValueError(f"duration {duration} s is shorter than two steps")
     time = np.arange(steps) * fleet.dt
     pos, vel, acc = leader.sample(time)
     target = pos[:, None, :] + offsets[None]

@@ -36,7 +36,7 @@ from gcs.vehicle.dynamics import (
     speeds_squared_for,
     throttle_of_speed,
 )
-from gcs.vehicle.params import GRAVITY, P
+from gcs.vehicle.params import GRAVITY, Obs, P
 
 _ZERO3 = (0.0, 0.0, 0.0)
 
@@ -68,11 +68,6 @@ class ControllerState:
             command_filter=command_filter,
             applied_speed=np.repeat(hover_rotor_speed(params)[:, None], 4, axis=1),
         )
-
-    def copy(self) -> ControllerState:
-        return ControllerState(*(a.copy() for a in
-                                 (self.observer_rate, self.observer_weights,
-                                  self.command_filter, self.applied_speed)))
 
 
 @njit(cache=True, inline="always")
@@ -191,12 +186,10 @@ def control_vehicle(prm, centres, i, m, ref_p, ref_v, ref_a, ref_yaw,
         d_hat[c] = 0.0
         rate = m[3 + c] if c < 3 else m[6 + c]
         innovation[c] = rate - obs_rate[c]
-        loop = 0 if c < 3 else 1
-        on = prm[i, P.POBS_ON] if loop == 0 else prm[i, P.AOBS_ON]
-        if on > 0.0:
-            base = P.POBS_L if loop == 0 else P.AOBS_L
-            d_hat[c] = _observe(centres, i, loop, prm[i, base + 3], prm[i, base + 1],
-                                prm[i, base + 2], rate, innovation[c], obs_w[c], dt)
+        block = P.POBS_ON if c < 3 else P.AOBS_ON
+        if prm[i, block + Obs.ON] > 0.0:
+            d_hat[c] = _observe(centres, i, c // 3, prm[i, block + Obs.WIDTH], prm[i, block + Obs.ADAPTATION],
+                                prm[i, block + Obs.LEAKAGE], rate, innovation[c], obs_w[c], dt)
 
     # 2. position loop -> desired acceleration incl. gravity and drag compensation
     mass = prm[i, P.MASS]
@@ -207,7 +200,7 @@ def control_vehicle(prm, centres, i, m, ref_p, ref_v, ref_a, ref_yaw,
 
     # 3. thrust and desired attitude at the measured yaw, tilt limited
     horizontal = np.hypot(ux, uy)
-    limit = uz * np.tan(prm[i, P.MAX_TILT])
+    limit = uz * prm[i, P.TAN_MAX_TILT]
     if horizontal > limit:
         ux *= limit / horizontal
         uy *= limit / horizontal
@@ -218,7 +211,7 @@ def control_vehicle(prm, centres, i, m, ref_p, ref_v, ref_a, ref_yaw,
     # thrust that gives exactly the desired vertical acceleration at the current tilt
     # (u_z = cos(roll) cos(pitch) U1): while the attitude lags its target, neither the
     # vertical nor the horizontal acceleration overshoots the command
-    u1 = uz / max(np.cos(m[6]) * np.cos(m[7]), np.cos(prm[i, P.MAX_TILT]))
+    u1 = uz / max(np.cos(m[6]) * np.cos(m[7]), prm[i, P.COS_MAX_TILT])
     omega_f = prm[i, P.CMD_OMEGA]
     r_d, r_dd, r_ddd = _filter_command(cf, 0, roll_target, omega_f, dt)
     p_d, p_dd, p_ddd = _filter_command(cf, 1, pitch_target, omega_f, dt)
@@ -241,7 +234,7 @@ def control_vehicle(prm, centres, i, m, ref_p, ref_v, ref_a, ref_yaw,
     model = accelerations(prm, i, m[3], m[4], m[5], m[6], m[7], m[8], m[9], m[10], m[11],
                           a1, a2, a3, a4, omega, _ZERO3, _ZERO3)
     for c in range(6):
-        gain = prm[i, P.POBS_L] if c < 3 else prm[i, P.AOBS_L]
+        gain = prm[i, (P.POBS_ON if c < 3 else P.AOBS_ON) + Obs.GAIN]
         obs_rate[c] += dt * (model[c] + d_hat[c] + gain * innovation[c])
 
 

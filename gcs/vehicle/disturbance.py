@@ -85,12 +85,18 @@ class Disturbances(BaseModel):
         """Read a disturbance file; errors name the file and the field."""
         return load_model(path, cls)
 
-    def wind_arrays(self) -> tuple[np.ndarray, ...]:
-        """(mean, gust_std, bound, sin_freq (K,), sin_amp (K, 6)) for the kernels."""
+    def wind_arrays(self, dt: float) -> tuple:
+        """(mean, gust_std, gust decay per step, bound, sin_freq (K,), sin_amp (K, 6)): wind_at's arguments."""
         w = self.wind
         freq = np.array([s.frequency for s in w.sinusoids], dtype=np.float64)
         amp = np.array([s.amplitude for s in w.sinusoids], dtype=np.float64).reshape(len(freq), N_CHANNELS)
-        return np.array(w.mean), np.array(w.gust_std), np.array(w.bound), freq, amp
+        decay = float(np.exp(-dt / w.gust_time_constant))
+        return np.array(w.mean), np.array(w.gust_std), decay, np.array(w.bound), freq, amp
+
+    def start(self, streams, dt: float) -> tuple:
+        """(keys, gust state, sinusoid phases) for vehicles with these random streams."""
+        _, gust_std, _, _, freq, _ = self.wind_arrays(dt)
+        return start_streams(self.seed, np.asarray(streams, dtype=np.int64), gust_std, len(freq))
 
     def noise_array(self) -> np.ndarray:
         """Standard deviation per state column (12,)."""
@@ -171,10 +177,8 @@ def _wind_series(steps, dt, keys, gust, phase, mean, gust_std, decay, bound, sin
 
 def wind_series(disturbances: Disturbances, streams, steps: int, dt: float) -> np.ndarray:
     """(steps, N, 6) wind that vehicles with these streams meet from step 0: for plots and checks."""
-    mean, gust_std, bound, freq, amp = disturbances.wind_arrays()
-    keys, gust, phase = start_streams(disturbances.seed, np.asarray(streams, dtype=np.int64), gust_std, len(freq))
-    decay = np.exp(-dt / disturbances.wind.gust_time_constant)
-    return _wind_series(steps, dt, keys, gust, phase, mean, gust_std, decay, bound, freq, amp)
+    keys, gust, phase = disturbances.start(streams, dt)
+    return _wind_series(steps, dt, keys, gust, phase, *disturbances.wind_arrays(dt))
 
 
 @njit(cache=True)

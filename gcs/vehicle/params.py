@@ -191,7 +191,8 @@ class P(enum.IntEnum):
     V_MAX = enum.auto()
     A_MAX = enum.auto()
     A_BRAKE = enum.auto()
-    MAX_TILT = enum.auto()
+    TAN_MAX_TILT = enum.auto()
+    COS_MAX_TILT = enum.auto()
     ATT_LAMBDA = enum.auto()
     ATT_K = enum.auto()
     ATT_ETA = enum.auto()
@@ -212,6 +213,20 @@ class P(enum.IntEnum):
 N_PARAMS = len(P)
 
 
+class Obs(enum.IntEnum):
+    """Offsets inside an observer's block of P: the position loop's starts at P.POBS_ON,
+    the attitude loop's at P.AOBS_ON."""
+
+    ON = 0
+    GAIN = 1
+    ADAPTATION = 2
+    LEAKAGE = 3
+    WIDTH = 4
+
+
+assert P.POBS_WIDTH - P.POBS_ON == P.AOBS_WIDTH - P.AOBS_ON == Obs.WIDTH
+
+
 def _row(v: VehicleType) -> list[float]:
     a, mo, po, at = v.airframe, v.motor, v.position, v.attitude
     pob, aob = v.position_observer, v.attitude_observer
@@ -224,7 +239,8 @@ def _row(v: VehicleType) -> list[float]:
         P.W_BASE: mo.base_speed, P.C_R: mo.speed_range,
         P.POS_LAMBDA: po.surface_slope, P.POS_K: po.reaching_gain, P.POS_ETA: po.switching_gain,
         P.POS_PHI: po.boundary_layer, P.V_MAX: po.max_velocity, P.A_MAX: po.max_acceleration,
-        P.A_BRAKE: po.braking_acceleration, P.MAX_TILT: math.radians(po.max_tilt_deg),
+        P.A_BRAKE: po.braking_acceleration, P.TAN_MAX_TILT: math.tan(math.radians(po.max_tilt_deg)),
+        P.COS_MAX_TILT: math.cos(math.radians(po.max_tilt_deg)),
         P.ATT_LAMBDA: at.surface_slope, P.ATT_K: at.reaching_gain, P.ATT_ETA: at.switching_gain,
         P.ATT_PHI: at.boundary_layer, P.CMD_OMEGA: at.command_filter_bandwidth,
         P.POBS_ON: float(pob.enabled), P.POBS_L: pob.observer_gain, P.POBS_GAMMA: pob.adaptation_gain,

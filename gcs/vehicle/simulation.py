@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit, prange
 
 from gcs.vehicle.controller import ControllerState, control_vehicle
-from gcs.vehicle.disturbance import Disturbances, measure, start_streams, wind_at
+from gcs.vehicle.disturbance import Disturbances, measure, wind_at
 from gcs.vehicle.dynamics import DT, STATE_SIZE, rk4_step
 from gcs.vehicle.params import P, VehicleType, pack_parameters, pack_rbf_centres
 
@@ -87,23 +87,17 @@ class Fleet:
         self.state = initial_state
         self.controller = ControllerState.at_rest(self.state, self.params, self.centres)
         self.disturbances = disturbances or Disturbances()
-        mean, gust_std, bound, freq, amp = self.disturbances.wind_arrays()
-        self._wind = (mean, gust_std, np.exp(-dt / self.disturbances.wind.gust_time_constant), bound, freq, amp)
+        self._wind = self.disturbances.wind_arrays(dt)
         self._noise = self.disturbances.noise_array()
         streams = np.arange(len(types)) if streams is None else np.asarray(streams)
         if streams.shape != (len(types),):
             raise ValueError(f"streams must name one stream per vehicle ({len(types)})")
-        self._keys, self._gust, self._phase = start_streams(
-            self.disturbances.seed, streams.astype(np.int64), gust_std, len(freq))
+        self._keys, self._gust, self._phase = self.disturbances.start(streams, dt)
         self.step_count = 0
 
     @property
     def size(self) -> int:
         return len(self.types)
-
-    @property
-    def time(self) -> float:
-        return self.step_count * self.dt
 
     @staticmethod
     def hovering_at(positions: np.ndarray, yaw: np.ndarray | float = 0.0) -> np.ndarray:
