@@ -41,19 +41,18 @@ class Waypoints(Trajectory):
         if self.speed <= 0 or self.acceleration <= 0:
             raise ValueError("waypoint speed and acceleration must be positive")
         object.__setattr__(self, "points", pts)
-        lengths = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        legs = np.diff(pts, axis=0)
+        lengths = np.linalg.norm(legs, axis=1)
         if (lengths == 0).any():
             raise ValueError(f"consecutive waypoints coincide at index {int(np.argmin(lengths))}")
         peak = np.minimum(self.speed, np.sqrt(lengths * self.acceleration))
         ramp = peak / self.acceleration
         cruise = (lengths - peak * ramp) / peak
-        object.__setattr__(self, "_lengths", lengths)
-        object.__setattr__(self, "_peak", peak)
-        object.__setattr__(self, "_ramp", ramp)
-        object.__setattr__(self, "_cruise", cruise)
-        durations = 2 * ramp + cruise
-        object.__setattr__(self, "_starts", np.concatenate([[0.0], np.cumsum(durations)]))
-        object.__setattr__(self, "duration", float(self._starts[-1]))
+        starts = np.concatenate([[0.0], np.cumsum(2 * ramp + cruise)])
+        derived = {"_lengths": lengths, "_units": legs / lengths[:, None], "_peak": peak, "_ramp": ramp,
+                   "_cruise": cruise, "_starts": starts, "duration": float(starts[-1])}
+        for name, value in derived.items():
+            object.__setattr__(self, name, value)
 
     def sample(self, t):
         t = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration)
@@ -70,7 +69,7 @@ class Waypoints(Trajectory):
         dds = np.where(accel_phase, a, np.where(decel_phase, -a, 0.0))
         at_end = t >= self.duration
         ds, dds = np.where(at_end, 0.0, ds), np.where(at_end, 0.0, dds)
-        unit = np.diff(self.points, axis=0)[seg] / self._lengths[seg, None]
+        unit = self._units[seg]
         pos = self.points[seg] + np.minimum(s, self._lengths[seg])[:, None] * unit
         return pos, ds[:, None] * unit, dds[:, None] * unit
 
