@@ -252,8 +252,12 @@ def _row(v: VehicleType) -> list[float]:
 
 
 def pack_parameters(types: Sequence[VehicleType]) -> np.ndarray:
-    """The ``(N, N_PARAMS)`` parameter matrix for a batch of vehicles."""
-    return np.array([_row(v) for v in types], dtype=np.float64).reshape(len(types), N_PARAMS)
+    """The ``(N, N_PARAMS)`` parameter matrix for a batch of vehicles (each distinct type packed once)."""
+    rows: dict[int, list[float]] = {}
+    for v in types:
+        if id(v) not in rows:
+            rows[id(v)] = _row(v)
+    return np.array([rows[id(v)] for v in types], dtype=np.float64).reshape(len(types), N_PARAMS)
 
 
 def pack_rbf_centres(types: Sequence[VehicleType]) -> np.ndarray:

@@ -17,7 +17,7 @@ from numba import njit, prange
 
 from gcs.vehicle.controller import ControllerState, control_vehicle
 from gcs.vehicle.disturbance import Disturbances, measure, wind_at
-from gcs.vehicle.dynamics import DT, STATE_SIZE, rk4_step
+from gcs.vehicle.dynamics import DT, STATE_SIZE, rk4_step, speed_of_throttle
 from gcs.vehicle.params import P, VehicleType, pack_parameters, pack_rbf_centres
 
 BLOCK = 16  # vehicles a thread steps together: their per-step references and records are adjacent
@@ -27,7 +27,7 @@ BLOCK = 16  # vehicles a thread steps together: their per-step references and re
 def _run_chunk(steps, step0, dt, state, params, centres,
                obs_rate, obs_weights, command_filter, applied, gust, phase, keys,
                ref_pos, ref_vel, ref_acc, ref_yaw,
-               wind_mean, gust_std, decay, bound, sin_freq, sin_amp, noise_std,
+               wind_mean, gust_std, decay, bound, sin_freq, sin_amp, noise_std, throttle_offset,
                rec_state, rec_throttle):
     n = state.shape[0]
     for block in prange((n + BLOCK - 1) // BLOCK):
@@ -43,6 +43,11 @@ def _run_chunk(steps, step0, dt, state, params, centres,
                 control_vehicle(params, centres, i, seen, ref_pos[t, i], ref_vel[t, i], ref_acc[t, i],
                                 ref_yaw[t, i], obs_rate[i], obs_weights[i], command_filter[i],
                                 applied[i], dt, rec_throttle[t, i], scratch)
+                if throttle_offset.shape[0]:  # excitation added after the controller (data generation)
+                    for j in range(4):
+                        sigma = min(max(rec_throttle[t, i, j] + throttle_offset[t, i, j], 0.0), 1.0)
+                        rec_throttle[t, i, j] = sigma
+                        applied[i, j] = speed_of_throttle(params, i, sigma)
                 wind_at(keys[i], step, dt, wind_mean, gust_std, decay, bound, sin_freq, sin_amp,
                         phase[i], gust[i], wind)
                 rec_state[t, i] = s
@@ -108,8 +113,12 @@ class Fleet:
         state[:, 8] = yaw
         return state
 
-    def run(self, ref_pos, ref_vel=None, ref_acc=None, ref_yaw=None) -> Chunk:
-        """Fly ``T`` steps towards per-step references (T, N, 3); yaw (T, N) defaults to 0."""
+    def run(self, ref_pos, ref_vel=None, ref_acc=None, ref_yaw=None, throttle_offset=None) -> Chunk:
+        """Fly ``T`` steps towards per-step references (T, N, 3); yaw (T, N) defaults to 0.
+
+        ``throttle_offset`` (T, N, 4) is added to the controller's throttle before the motors
+        (clipped to [0, 1]; recorded as applied): excitation for system identification.
+        """
         ref_pos = np.ascontiguousarray(ref_pos, dtype=np.float64)
         steps = ref_pos.shape[0]
         if ref_pos.shape[1:] != (self.size, 3):
@@ -119,11 +128,15 @@ class Fleet:
         ref_acc = zeros if ref_acc is None else np.ascontiguousarray(ref_acc, dtype=np.float64)
         ref_yaw = (np.zeros((steps, self.size)) if ref_yaw is None
                    else np.ascontiguousarray(np.broadcast_to(ref_yaw, (steps, self.size)), dtype=np.float64))
+        throttle_offset = (np.zeros((0, self.size, 4)) if throttle_offset is None
+                           else np.ascontiguousarray(throttle_offset, dtype=np.float64))
+        if throttle_offset.shape[0] and throttle_offset.shape != (steps, self.size, 4):
+            raise ValueError(f"throttle_offset must be ({steps}, {self.size}, 4), got {throttle_offset.shape}")
         chunk = Chunk(np.empty((steps, self.size, STATE_SIZE)), np.empty((steps, self.size, 4)))
         c = self.controller
         _run_chunk(steps, self.step_count, self.dt, self.state, self.params, self.centres,
                    c.observer_rate, c.observer_weights, c.command_filter, c.applied_speed,
                    self._gust, self._phase, self._keys, ref_pos, ref_vel, ref_acc, ref_yaw,
-                   *self._wind, self._noise, chunk.state, chunk.throttle)
+                   *self._wind, self._noise, throttle_offset, chunk.state, chunk.throttle)
         self.step_count += steps
         return chunk
