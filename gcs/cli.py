@@ -4,6 +4,9 @@ Commands:
   demo            fly the paper's four-vehicle formation (closed loop, gusty wind) and
                   print its tracking and formation summary; writes JSON and a plot
   vehicle-types   list and validate the vehicle types in configs/vehicles
+  datagen         fly simulated training/test data for one vehicle type
+  train           train a trajectory-predictor network
+  evaluate-predictors  the paper's Tables 3-5 for every predictor
 """
 
 from __future__ import annotations
@@ -60,8 +63,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("files", nargs="*", type=Path, help="files to check (default: every file in --dir)")
     p.add_argument("--dir", type=Path, default=VEHICLES_DIR, help="folder of types (default: %(default)s)")
     p.set_defaults(func=vehicle_types)
+    from gcs.prediction.cli import add_commands, run
+
+    add_commands(sub)
     args = parser.parse_args(argv)
-    return args.func(args)
+    return run(args.func, args)
 
 
 if __name__ == "__main__":

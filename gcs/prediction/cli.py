@@ -1,0 +1,159 @@
+"""The ``gcs`` subcommands of trajectory prediction: datagen, train, evaluate-predictors."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from gcs.paths import GUSTY_WIND, MODELS_DIR, VEHICLES_DIR
+from gcs.prediction.datagen import DITHER, WIND_LEVELS, FlightData, FlightDataError, generate
+from gcs.prediction.modelfile import ModelFileError
+from gcs.prediction.predictors import PREDICTORS, load_predictor
+from gcs.prediction.training import TrainingSettings, train
+from gcs.vehicle.disturbance import Disturbances
+from gcs.vehicle.params import VehicleConfigError, load_vehicle_types
+
+TEST_SEED = 1_000_003  # evaluation flights use seeds no training command defaults to
+TEST_WIND_LEVELS = (*WIND_LEVELS, 1.0)
+
+
+def _types(directory: Path, names: list[str]):
+    known = load_vehicle_types(directory)
+    missing = [n for n in names if n not in known]
+    if missing:
+        raise VehicleConfigError(f"unknown vehicle type(s) {', '.join(missing)} in {directory} "
+                                 f"(have {', '.join(known)})")
+    return [known[n] for n in names]
+
+
+def datagen(args) -> int:
+    vehicle_type, = _types(args.vehicles_dir, [args.vehicle_type])
+    data = generate(vehicle_type, args.trajectories, args.duration, args.seed, Disturbances.load(args.wind),
+                    tuple(args.wind_levels), args.dither)
+    path = data.save(args.out)
+    print(f"wrote {path}: {data.trajectories} trajectories x {data.steps} steps of {vehicle_type.name} "
+          f"({data.trajectories * data.steps / 1e6:.2f} M points)")
+    return 0
+
+
+def train_command(args) -> int:
+    data = FlightData.load(args.data)
+    vehicle_type, = _types(args.vehicles_dir, [data.vehicle_type])
+    settings = TrainingSettings(step=args.step, window=args.window, epochs=args.epochs, batch=args.batch,
+                                lr=args.lr, samples_per_epoch=args.samples_per_epoch,
+                                sequences_per_epoch=args.sequences_per_epoch, patience=args.patience,
+                                seed=args.seed, residual=not args.no_residual)
+    model = train(args.model, data, vehicle_type, settings)
+    model.training["data"]["file"] = str(args.data)
+    out = args.out or MODELS_DIR / f"{vehicle_type.name}_{args.model}.pt"
+    model.save(out)
+    t = model.training
+    print(f"wrote {out}: {args.model} for {vehicle_type.name}, {t['parameters']} parameters, "
+          f"{t['epochs_run']} epochs in {t['seconds']:.0f} s, best validation loss {t['best_validation_loss']:.3e}")
+    return 0
+
+
+def evaluate_command(args) -> int:
+    from gcs.prediction.evaluation import evaluate, plot_comparison
+
+    types = _types(args.vehicles_dir, args.vehicle_types)
+    results = {}
+    for k, vehicle_type in enumerate(types):
+        data = (FlightData.load(args.data[k]) if args.data else
+                generate(vehicle_type, args.trajectories, args.duration, TEST_SEED + k, Disturbances.load(args.wind),
+                         tuple(args.wind_levels), dither=0.0))
+        predictors = {name: load_predictor(name, [vehicle_type], args.models_dir) for name in args.predictors}
+        results[vehicle_type.name] = evaluate(predictors, vehicle_type, data, seed=args.seed,
+                                              rollout_count=args.rollouts)
+    print_tables(results)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=1))
+        print(f"wrote {args.json}")
+    if args.plot:
+        args.plot.parent.mkdir(parents=True, exist_ok=True)
+        plot_comparison(results, args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def print_tables(results: dict) -> None:
+    from gcs.prediction.evaluation import HORIZONS
+
+    for vtype, rows in results.items():
+        levels = list(next(iter(rows.values()))["closed_loop"]["mae_by_wind_level_m"])
+        print(f"\n{vtype}: Table 3 (normalised one-step MSE), Table 4 (normalised k-step MAE), "
+              f"Table 5 (10 s closed-loop MAE, m) overall and per wind level")
+        print(f"{'predictor':<16} {'T3 MSE':>9} " + " ".join(f"{f'T4 {k}':>9}" for k in HORIZONS)
+              + f" {'T5 MAE':>7} " + " ".join(f"{f'w={lv}':>7}" for lv in levels) + f" {'max':>6}")
+        for name, r in rows.items():
+            steps = r.get("steps")
+            t34 = (f"{steps[1]['mse_normalised']:>9.2e} " + " ".join(f"{steps[k]['mae_normalised']:>9.2e}"
+                                                                      for k in HORIZONS)) if steps else \
+                f"{'-':>9} " + " ".join(f"{'-':>9}" for _ in HORIZONS)
+            cl = r["closed_loop"]
+            print(f"{name:<16} {t34} {cl['mae_m']:>7.3f} "
+                  + " ".join(f"{cl['mae_by_wind_level_m'][lv]:>7.3f}" for lv in levels) + f" {cl['max_error_m']:>6.2f}")
+
+
+def add_commands(sub) -> None:
+    p = sub.add_parser("datagen", help="fly simulated training/test data for one vehicle type",
+                       description="Closed-loop flights of one vehicle type along planner-like references, "
+                       "in seeded wind, recorded at 1 kHz into an .npz file.")
+    p.add_argument("--vehicle-type", required=True, help="type name, a file in --vehicles-dir")
+    p.add_argument("--trajectories", type=int, default=50, help="flights (default: %(default)s, the paper's)")
+    p.add_argument("--duration", type=float, default=40.0, help="s per flight (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--wind", type=Path, default=GUSTY_WIND, help="disturbance file (default: %(default)s)")
+    p.add_argument("--wind-levels", type=float, nargs="+", default=list(WIND_LEVELS),
+                   help="multiples of that wind, shared evenly among the flights (default: 0 1/3 2/3 1)")
+    p.add_argument("--dither", type=float, default=DITHER, help="throttle excitation std (default: %(default)s)")
+    p.add_argument("--out", type=Path, required=True, help="output .npz (keep it under data/, git-ignored)")
+    p.set_defaults(func=datagen)
+
+    defaults = TrainingSettings()
+    p = sub.add_parser("train", help="train one predictor network on flight data",
+                       description="Train a predictor on `gcs datagen` data. Defaults fit a 2-core CPU; "
+                       "the paper's settings are --epochs 200 --batch 64 --lr 1e-3 --samples-per-epoch 1800000.")
+    p.add_argument("--model", required=True, choices=[n for n in PREDICTORS if n not in ("physics", "mass_point")])
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--out", type=Path, help="model file (default: models/<type>_<model>.pt)")
+    for name, kind in (("step", float), ("window", int), ("epochs", int), ("batch", int), ("lr", float),
+                       ("samples-per-epoch", int), ("sequences-per-epoch", int), ("patience", int), ("seed", int)):
+        p.add_argument(f"--{name}", type=kind, default=getattr(defaults, name.replace("-", "_")),
+                       help="(default: %(default)s)")
+    p.add_argument("--no-residual", action="store_true",
+                   help="predict the whole state change, as the paper does, not the nominal model's residual")
+    p.set_defaults(func=train_command)
+
+    p = sub.add_parser("evaluate-predictors", help="the paper's Tables 3-5 on held-out flights",
+                       description="Compare predictors on held-out flights (generated with unseen seeds unless "
+                       "--data is given): one-step MSE, multi-step error and 10 s closed-loop MAE.")
+    p.add_argument("--vehicle-types", nargs="+", default=["quad_a", "quad_b"])
+    p.add_argument("--predictors", nargs="+", default=list(PREDICTORS), choices=PREDICTORS)
+    p.add_argument("--data", type=Path, nargs="+", help="test data, one file per vehicle type, in the same order")
+    p.add_argument("--trajectories", type=int, default=16, help="generated test flights per type")
+    p.add_argument("--duration", type=float, default=40.0)
+    p.add_argument("--wind", type=Path, default=GUSTY_WIND)
+    p.add_argument("--wind-levels", type=float, nargs="+", default=list(TEST_WIND_LEVELS),
+                   help="wind multiples of the generated test flights (default: the training levels and full gusty)")
+    p.add_argument("--rollouts", type=int, default=64, help="10 s rollouts per type for Table 5")
+    p.add_argument("--seed", type=int, default=0, help="seed of the start points")
+    p.add_argument("--models-dir", type=Path, default=MODELS_DIR)
+    p.add_argument("--json", type=Path)
+    p.add_argument("--plot", type=Path)
+    p.set_defaults(func=evaluate_command)
+    for p in (sub.choices["datagen"], sub.choices["train"], sub.choices["evaluate-predictors"]):
+        p.add_argument("--vehicles-dir", type=Path, default=VEHICLES_DIR)
+
+
+def run(func, args) -> int:
+    try:
+        return func(args)
+    except (VehicleConfigError, FlightDataError, ModelFileError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+

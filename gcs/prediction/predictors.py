@@ -1,0 +1,293 @@
+"""Batched closed-loop rollout: controller -> throttle -> model -> next state, for a whole batch.
+
+Every predictor answers the same question for B vehicles of any mix of types: from each
+vehicle's recent states and the target points it will be given every millisecond of the
+horizon, where will it be every ``step`` seconds? The planner calls this for every
+candidate parameter set of every cycle, so each predictor runs its whole batch at once.
+
+- ``NetworkPredictor``: the learned per-type model. The SMC controller (observers off:
+  the ground station cannot know a vehicle's observer memory) computes the throttle from
+  the predicted state once per prediction step, the type's network predicts the state one
+  step later from its history and that throttle.
+- ``PhysicsPredictor``: the vehicle model itself at 1 kHz, without wind.
+- ``MassPointPredictor``: the paper's method 3, a point mass with |a| <= 5, |v| <= 10 per
+  axis driven by the position loop of the controller.
+
+States are simulator states (..., 12) = [p, v, roll, pitch, yaw, Euler rates], world ENU.
+``history`` is (B, ``history_length``, 12), oldest first, spaced ``step``; its last row is
+the current state. References are (B, S, 3) per 1 ms step starting now (yaw (B, S)); the
+result is (B, S // (step / 1 ms), 12), the states at step, 2 step, ...
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from numba import njit, prange
+
+from gcs.paths import MODELS_DIR
+from gcs.prediction.features import from_layout, inputs_and_targets, nominal_change, to_layout, wrap
+from gcs.prediction.modelfile import PredictorModel, load_model
+from gcs.vehicle.controller import ControllerState, _position_axis, control
+from gcs.vehicle.dynamics import DT
+from gcs.vehicle.params import P, VehicleType, pack_parameters, pack_rbf_centres
+from gcs.vehicle.simulation import Fleet
+
+DEFAULT_STEP = 0.01  # s: the shipped networks' prediction step
+ENGINES = ("torchscript", "eager")
+
+
+class References:
+    """Validated per-millisecond references of a rollout."""
+
+    def __init__(self, batch: int, ref_pos, ref_vel=None, ref_yaw=None):
+        self.pos = np.ascontiguousarray(ref_pos, dtype=np.float64)
+        if self.pos.ndim != 3 or self.pos.shape[0] != batch or self.pos.shape[2] != 3:
+            raise ValueError(f"ref_pos must be (B={batch}, S, 3), got {self.pos.shape}")
+        steps = self.pos.shape[1]
+        self.vel = (np.zeros_like(self.pos) if ref_vel is None
+                    else np.ascontiguousarray(np.broadcast_to(ref_vel, self.pos.shape), dtype=np.float64))
+        self.yaw = (np.zeros((batch, steps)) if ref_yaw is None
+                    else np.ascontiguousarray(np.broadcast_to(ref_yaw, (batch, steps)), dtype=np.float64))
+
+    @property
+    def steps(self) -> int:
+        return self.pos.shape[1]
+
+
+class Predictor:
+    """Common checks; subclasses implement ``_rollout``."""
+
+    name: str
+    step: float
+    history_length: int
+
+    @property
+    def stride(self) -> int:
+        return round(self.step / DT)
+
+    def rollout(self, history, types: Sequence[VehicleType], ref_pos, ref_vel=None, ref_yaw=None) -> np.ndarray:
+        history = np.asarray(history, dtype=np.float64)
+        b = len(types)
+        if history.ndim != 3 or history.shape[0] != b or history.shape[2] != 12 \
+                or history.shape[1] < self.history_length:
+            raise ValueError(f"history must be (B={b}, >= {self.history_length}, 12), got {history.shape}")
+        refs = References(b, ref_pos, ref_vel, ref_yaw)
+        if refs.steps % self.stride:
+            raise ValueError(f"the horizon ({refs.steps} ms) must be a multiple of the step ({self.stride} ms)")
+        return self._rollout(history[:, -self.history_length:], list(types), refs)
+
+    def _rollout(self, history, types, refs) -> np.ndarray:
+        raise NotImplementedError
+
+
+class _ModelPredictor(Predictor):
+    """A predictor that needs only the current state and returns states every ``step`` s."""
+
+    history_length = 1
+
+    def __init__(self, step: float = DEFAULT_STEP):
+        self.step = step
+
+
+class PhysicsPredictor(_ModelPredictor):
+    """The simulator's own model, controller and observers, in calm air."""
+
+    name = "physics"
+
+    def _rollout(self, history, types, refs):
+        fleet = Fleet(types, history[:, -1])
+        chunk = fleet.run(refs.pos.swapaxes(0, 1), refs.vel.swapaxes(0, 1), None, refs.yaw.T)
+        states = np.concatenate([chunk.state[1:], fleet.state[None]])  # after steps 1..S
+        return states[self.stride - 1::self.stride].swapaxes(0, 1).copy()
+
+
+@njit(cache=True, parallel=True)
+def _mass_points(params, pos, vel, ref_pos, ref_vel, dt, stride, out):
+    n, steps = ref_pos.shape[0], ref_pos.shape[1]
+    for i in prange(n):
+        p, v = pos[i].copy(), vel[i].copy()
+        for t in range(steps):
+            for ax in range(3):
+                a = _position_axis(params, i, p[ax], v[ax], ref_pos[i, t, ax], ref_vel[i, t, ax], 0.0, 0.0)
+                v[ax] = min(max(v[ax] + dt * a, -params[i, P.V_MAX]), params[i, P.V_MAX])
+                p[ax] += dt * v[ax]
+            if (t + 1) % stride == 0:
+                k = (t + 1) // stride - 1
+                out[i, k, :3] = p
+                out[i, k, 3:6] = v
+
+
+class MassPointPredictor(_ModelPredictor):
+    """Paper method 3: each vehicle a point mass under the position loop's limits."""
+
+    name = "mass_point"
+
+    def _rollout(self, history, types, refs):
+        params = pack_parameters(types)
+        out = np.zeros((len(types), refs.steps // self.stride, 12))
+        now = history[:, -1]
+        _mass_points(params, np.ascontiguousarray(now[:, :3]), np.ascontiguousarray(now[:, 3:6]),
+                     refs.pos, refs.vel, DT, self.stride, out)
+        out[:, :, 8] = now[:, None, 8]  # heading held
+        return out
+
+
+class NetworkPredictor(Predictor):
+    """The learned per-type models closed through the SMC controller."""
+
+    def __init__(self, models: dict[str, PredictorModel], engine: str = "torchscript"):
+        if engine not in ENGINES:
+            raise ValueError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+        if not models:
+            raise ValueError("a network predictor needs at least one model")
+        first = next(iter(models.values()))
+        for m in models.values():
+            if (m.architecture, m.step, m.window) != (first.architecture, first.step, first.window):
+                raise ValueError("all models of a predictor must share architecture, step and window")
+        self.models = models
+        self.name = first.architecture
+        self.step = first.step
+        self.window = first.window
+        self.history_length = first.window + 1
+        self.engine = engine
+        self._steppers: dict[str, torch.nn.Module] = {}
+
+    def stepper(self, name: str, memory, x: torch.Tensor, sigma: torch.Tensor):
+        """The callable (memory, x, sigma) -> (change, memory) of type ``name``'s network.
+
+        With the ``torchscript`` engine the network's step is traced once (on the first
+        inputs it sees; the graph does not depend on the batch size) and frozen, which
+        removes most of the per-operator overhead of eager mode at planner batch sizes.
+        """
+        if name not in self._steppers:
+            step = _Step(self.models[name].network).eval()
+            if self.engine == "torchscript":
+                with torch.no_grad(), warnings.catch_warnings():
+                    # torch 2.13 marks tracing deprecated; it still is the fastest engine here (bench/)
+                    warnings.simplefilter("ignore", DeprecationWarning)
+                    step = torch.jit.freeze(torch.jit.trace(step, (memory, x, sigma), check_trace=False))
+            self._steppers[name] = step
+        return self._steppers[name]
+
+    def _model_for(self, vehicle_type: VehicleType) -> PredictorModel:
+        try:
+            return self.models[vehicle_type.name]
+        except KeyError:
+            raise ValueError(f"no {self.name} model for vehicle type {vehicle_type.name!r} "
+                             f"(have {', '.join(self.models)})") from None
+
+    def start(self, history, types: Sequence[VehicleType]) -> _NetworkRollout:
+        """A rollout in progress from ``history`` (B, W + 1, 12); advance it with throttles."""
+        return _NetworkRollout(self, np.asarray(history, dtype=np.float64)[:, -self.history_length:], list(types))
+
+    @torch.no_grad()
+    def _rollout(self, history, types, refs):
+        run = self.start(history, types)
+        params = pack_parameters(types)
+        params[:, P.POBS_ON] = params[:, P.AOBS_ON] = 0.0
+        centres = pack_rbf_centres(types)
+        memory = ControllerState.at_rest(run.state, params, centres)
+        memory.command_filter[:, :, 1] = run.state[:, 9:12]  # the attitude follows its filtered command
+        zeros = np.zeros((len(types), 3))
+        out = np.empty((len(types), refs.steps // self.stride, 12))
+        for k in range(out.shape[1]):
+            t = k * self.stride
+            sigma = control(run.state, refs.pos[:, t], refs.vel[:, t], zeros, refs.yaw[:, t], params, centres,
+                            memory.observer_rate, memory.observer_weights, memory.command_filter,
+                            memory.applied_speed, self.step)
+            out[:, k] = run.advance(sigma)
+        return out
+
+
+class _NetworkRollout:
+    """The networks' memories and the current state of a batch, advanced one step per throttle."""
+
+    def __init__(self, predictor: NetworkPredictor, history: np.ndarray, types: list[VehicleType]):
+        self.predictor = predictor
+        groups: dict[str, list[int]] = {}
+        for k, t in enumerate(types):
+            groups.setdefault(t.name, []).append(k)
+        self.groups = {name: np.array(idx) for name, idx in groups.items()}
+        self.models = {name: predictor._model_for(types[idx[0]]) for name, idx in self.groups.items()}
+        layout = to_layout(history)
+        inputs, _ = inputs_and_targets(layout)  # (B, W, 12) features of samples 1..W
+        with torch.no_grad():
+            self.memory = {name: self._warm_up(self.models[name], inputs[idx, :-1])
+                           for name, idx in self.groups.items()}
+        self.current = layout[:, -1].copy()
+        self.features = inputs[:, -1]
+        self.state = history[:, -1].copy()
+        self.params = pack_parameters(types)
+        self.step = predictor.step
+
+    @staticmethod
+    def _warm_up(model: PredictorModel, history: np.ndarray):
+        """The network's memory after each row's history; rows with the same history (the candidates
+        of one vehicle in a planning cycle) are digested once and the memory shared."""
+        first: dict[bytes, int] = {}
+        inverse = np.array([first.setdefault(row.tobytes(), len(first)) for row in history])
+        unique = history[np.unique(inverse, return_index=True)[1]]
+        memory = model.network.start(_normalised(model.inputs, unique))
+        return model.network.select(memory, torch.as_tensor(inverse))
+
+    @torch.no_grad()
+    def advance(self, sigma: np.ndarray) -> np.ndarray:
+        """Apply throttles (B, 4) for one step; returns the predicted states (B, 12)."""
+        change = np.empty_like(self.current)
+        nominal = None
+        for name, idx in self.groups.items():
+            m = self.models[name]
+            x, s = _normalised(m.inputs, self.features[idx]), _normalised(m.throttle, sigma[idx])
+            y, self.memory[name] = self.predictor.stepper(name, self.memory[name], x, s)(self.memory[name], x, s)
+            change[idx] = m.targets.invert(y.double().numpy())
+            if m.residual:
+                if nominal is None:
+                    nominal = nominal_change(self.state, sigma, self.params, self.step)
+                change[idx] += nominal[idx]
+        self.current = self.current + change
+        self.current[:, 3:6] = wrap(self.current[:, 3:6])
+        self.features = self.current.copy()
+        self.features[:, :3] = change[:, :3]
+        self.state = from_layout(self.current)
+        return self.state
+
+
+class _Step(torch.nn.Module):
+    """A network's ``step`` as a module's forward, so that it can be traced."""
+
+    def __init__(self, network: torch.nn.Module):
+        super().__init__()
+        self.network = network
+
+    def forward(self, memory, x, sigma):
+        return self.network.step(memory, x, sigma)
+
+
+def _normalised(scaler, x) -> torch.Tensor:
+    return torch.as_tensor(scaler.apply(x), dtype=torch.float32)
+
+
+NETWORKS = ("cnn_lstm", "cnn_lstm_stream", "lstm", "cnn", "fc")
+PREDICTORS = ("physics", "mass_point", *NETWORKS)
+
+
+def model_path(models_dir: Path, vehicle_type: str, architecture: str) -> Path:
+    return Path(models_dir) / f"{vehicle_type}_{architecture}.pt"
+
+
+def load_predictor(name: str, types: Sequence[VehicleType], models_dir: Path = MODELS_DIR,
+                   step: float = DEFAULT_STEP, engine: str = "torchscript") -> Predictor:
+    """A predictor by name for these vehicle types (networks from ``models_dir``/<type>_<name>.pt)."""
+    if name == "physics":
+        return PhysicsPredictor(step)
+    if name == "mass_point":
+        return MassPointPredictor(step)
+    if name not in NETWORKS:
+        raise ValueError(f"unknown predictor {name!r}; choose one of {', '.join(PREDICTORS)}")
+    unique = {t.name: t for t in types}
+    return NetworkPredictor({n: load_model(model_path(models_dir, n, name), t) for n, t in unique.items()}, engine)
