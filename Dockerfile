@@ -11,8 +11,11 @@ COPY pyproject.toml README.md ./
 COPY gcs ./gcs
 COPY sim_bridge ./sim_bridge
 COPY configs ./configs
-# editable, so that the packages find configs/ beside them
-RUN pip install -e . \
+COPY models ./models
+# the CPU build of torch first: from PyPI, torch resolves to a multi-GB CUDA build;
+# then the project, editable, so that the packages find configs/ and models/ beside them
+RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
+    && pip install -e . \
     && useradd --create-home --uid 1000 gcs \
     && mkdir -p "$NUMBA_CACHE_DIR" \
     && chown gcs "$NUMBA_CACHE_DIR"

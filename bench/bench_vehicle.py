@@ -11,11 +11,11 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import time
 from pathlib import Path
 
 import numba
 import numpy as np
+from timing import best_of
 
 from gcs.formation import load_formation
 from gcs.paths import GUSTY_WIND, PAPER_SCENARIO
@@ -28,15 +28,6 @@ from sim_bridge.flight import fly_formation
 WINDY = Disturbances.load(GUSTY_WIND)
 NOISY = WINDY.model_copy(update={"sensor_noise": WINDY.sensor_noise.model_copy(
     update={"position": 0.01, "velocity": 0.02, "attitude": 0.002, "rate": 0.01})})
-
-
-def best_of(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def vehicle_steps_per_second(batch: int, disturbances: Disturbances | None, steps: int, repeats: int) -> float:
