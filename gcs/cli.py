@@ -7,6 +7,7 @@ Commands:
   datagen         fly simulated training/test data for one vehicle type
   train           train a trajectory-predictor network
   evaluate-predictors  the paper's Tables 3-5 for every predictor
+  plan            fly a scenario offline with the receding-horizon planner (Table 6)
 """
 
 from __future__ import annotations
@@ -63,9 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("files", nargs="*", type=Path, help="files to check (default: every file in --dir)")
     p.add_argument("--dir", type=Path, default=VEHICLES_DIR, help="folder of types (default: %(default)s)")
     p.set_defaults(func=vehicle_types)
+    from gcs.planning.cli import add_commands as add_planning
     from gcs.prediction.cli import add_commands, run
 
     add_commands(sub)
+    add_planning(sub)
     args = parser.parse_args(argv)
     return run(args.func, args)
 

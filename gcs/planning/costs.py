@@ -1,0 +1,35 @@
+"""The four planning costs (SPEC.md section 6) over a batch of predicted formation flights.
+
+P (C, H, N, 3) are the positions predicted for C candidates at H samples of the horizon,
+P° (C, H, N, 3) the target points the vehicles were given at those samples. Sums over
+samples are scaled by ``ms_per_sample`` so that they stay the paper's per-millisecond sums
+whatever the predictor's step.
+
+    J1 = sum_i sum_j | rho(P_ij, P_i,j+1) - d_j |      formation keeping (cyclic pairs)
+    J2 = sum_i sum_j rho(P_ij, P°_ij)                  tracking
+    J3 = sum_i sum_j risk(P_ij)                        obstacle risk: sum over obstacle cells within d_0 of (d_0 - d)
+    J4 = sum_j rho(P_Hj, P_T,j)                         progress: last predicted position to the final target
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gcs.planning.gridmap import GridMap
+
+
+def nominal_distances(offsets: np.ndarray) -> np.ndarray:
+    """d_j: nominal distance between vehicle j and j + 1 (cyclic) (N,)."""
+    return np.linalg.norm(offsets - np.roll(offsets, -1, axis=0), axis=-1)
+
+
+def costs(predicted: np.ndarray, targets: np.ndarray, final_targets: np.ndarray, offsets: np.ndarray,
+          gridmap: GridMap, ms_per_sample: float) -> np.ndarray:
+    """[J1, J2, J3, J4] per candidate, (C, 4)."""
+    d = nominal_distances(offsets)
+    pair = np.linalg.norm(predicted - np.roll(predicted, -1, axis=2), axis=-1)  # (C, H, N)
+    j1 = np.abs(pair - d).sum(axis=(1, 2)) if len(offsets) > 1 else np.zeros(len(predicted))
+    j2 = np.linalg.norm(predicted - targets, axis=-1).sum(axis=(1, 2))
+    j3 = gridmap.risk_at(predicted).sum(axis=(1, 2))
+    j4 = np.linalg.norm(predicted[:, -1] - final_targets, axis=-1).sum(axis=1)
+    return np.stack([j1 * ms_per_sample, j2 * ms_per_sample, j3 * ms_per_sample, j4], axis=1)

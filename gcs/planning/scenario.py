@@ -1,0 +1,244 @@
+"""The mission/scenario document: map, obstacles, geodetic origin, formation, target, planner settings.
+
+One schema for the offline planner and the REST mission upload. Parsing is two passes:
+pydantic checks types, ranges and finiteness field by field; then :func:`semantic_errors`
+checks what needs several fields at once (starts and target inside the map and clear of
+every obstacle, known vehicle types, memory limits). Every problem comes back as
+(field path, message), so the API can answer 422 with the path.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from gcs.formation import Formation
+from gcs.vehicle.params import VehicleType, load_vehicle_types
+
+Finite = Annotated[float, Field(allow_inf_nan=False, ge=-1e5, le=1e5)]
+Positive = Annotated[float, Field(allow_inf_nan=False, gt=0, le=1e5)]
+Vec2 = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+MAX_CELLS = 20_000_000  # grid cells: each field is 4 bytes a cell, and a map has three of them
+MAX_OBSTACLES = 2_000
+
+
+class ScenarioError(ValueError):
+    """An invalid scenario: ``errors`` lists (field path, message) pairs."""
+
+    def __init__(self, errors: list[tuple[str, str]], source: str = ""):
+        self.errors = errors
+        head = f"{source}: " if source else ""
+        super().__init__(head + "; ".join(f"{loc or '(document)'}: {msg}" for loc, msg in errors))
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class GeodeticOrigin(_Strict):
+    """Where the world frame's origin (the virtual leader's start) is on the Earth (WGS-84)."""
+
+    latitude: Annotated[float, Field(ge=-90, le=90, allow_inf_nan=False)] = 47.397742  # PX4 SITL's default home
+    longitude: Annotated[float, Field(ge=-180, le=180, allow_inf_nan=False)] = 8.545594
+    altitude: Annotated[float, Field(ge=-500, le=9000, allow_inf_nan=False)] = 488.0  # m AMSL
+
+
+class MapBounds(_Strict):
+    """The planning volume (world ENU, m) and the grid resolution of its obstacle fields."""
+
+    min: Vec3
+    max: Vec3
+    resolution: Annotated[float, Field(gt=0.05, le=50, allow_inf_nan=False)] = 1.0
+
+    @model_validator(mode="after")
+    def _ordered(self) -> MapBounds:
+        for k, (lo, hi) in enumerate(zip(self.min, self.max, strict=True)):
+            if hi <= lo:
+                raise ValueError(f"max[{k}] = {hi} must exceed min[{k}] = {lo}")
+        return self
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(int(np.ceil((hi - lo) / self.resolution)) + 1 for lo, hi in zip(self.min, self.max, strict=True))
+
+    def contains(self, p) -> bool:
+        return all(lo <= x <= hi for lo, x, hi in zip(self.min, p, self.max, strict=True))
+
+
+class Cylinder(_Strict):
+    """A vertical cylinder standing from ``bottom`` to ``top`` (m)."""
+
+    kind: Literal["cylinder"] = "cylinder"
+    center: Vec2
+    radius: Positive
+    bottom: Finite = 0.0
+    top: Finite
+
+    @model_validator(mode="after")
+    def _tall(self) -> Cylinder:
+        if self.top <= self.bottom:
+            raise ValueError(f"top = {self.top} must exceed bottom = {self.bottom}")
+        return self
+
+    def distance(self, p) -> np.ndarray:
+        """Distance from points ``p`` (..., 3) to the solid (0 inside)."""
+        p = np.asarray(p, dtype=np.float64)
+        radial = np.maximum(0.0, np.hypot(p[..., 0] - self.center[0], p[..., 1] - self.center[1]) - self.radius)
+        vertical = np.maximum(0.0, np.maximum(self.bottom - p[..., 2], p[..., 2] - self.top))
+        return np.hypot(radial, vertical)
+
+
+class Box(_Strict):
+    """An axis-aligned box from corner ``min`` to corner ``max`` (m)."""
+
+    kind: Literal["box"] = "box"
+    min: Vec3
+    max: Vec3
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Box:
+        for k, (lo, hi) in enumerate(zip(self.min, self.max, strict=True)):
+            if hi <= lo:
+                raise ValueError(f"max[{k}] = {hi} must exceed min[{k}] = {lo}")
+        return self
+
+    def distance(self, p) -> np.ndarray:
+        """Distance from points ``p`` (..., 3) to the solid (0 inside)."""
+        p = np.asarray(p, dtype=np.float64)
+        gap = np.maximum(0.0, np.maximum(np.asarray(self.min) - p, p - np.asarray(self.max)))
+        return np.linalg.norm(gap, axis=-1)
+
+
+Obstacle = Annotated[Cylinder | Box, Field(discriminator="kind")]
+
+
+class ApfSettings(_Strict):
+    """Improved APF constants (SPEC.md section 4); the step size and k_rep are MOPSO's to choose."""
+
+    k_att: Positive = 1.0
+    influence_distance: Positive = 6.0  # rho_0, m: obstacles farther than this do not repel
+    exponent: Annotated[int, Field(ge=1, le=5)] = 2  # n
+    escape_angle: Annotated[float, Field(gt=0, lt=np.pi, allow_inf_nan=False)] = 0.35  # eps_1, rad
+    escape_balance: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.5  # eps_2, share of |F_att|
+    escape_gain: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 0.5  # mu
+
+
+class MopsoSettings(_Strict):
+    particles: Annotated[int, Field(ge=2, le=500)] = 12
+    iterations: Annotated[int, Field(ge=1, le=200)] = 4
+    archive: Annotated[int, Field(ge=2, le=500)] = 30
+    inertia: Annotated[float, Field(ge=0, le=1.5)] = 0.5
+    cognitive: Annotated[float, Field(ge=0, le=4)] = 1.5
+    social: Annotated[float, Field(ge=0, le=4)] = 1.5
+    seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
+
+
+class Range(_Strict):
+    low: Positive
+    high: Positive
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Range:
+        if self.high < self.low:
+            raise ValueError(f"high = {self.high} is below low = {self.low}")
+        return self
+
+
+class PlannerSettings(_Strict):
+    method: Literal["proposed", "apf-fixed", "mass-point"] = "proposed"
+    predictor: str = "cnn_lstm_stream"
+    step_range: Range = Range(low=0.001, high=0.01)  # Delta_r, m per 1 ms (SPEC.md section 7)
+    rp_range: Range = Range(low=10.0, high=100.0)  # k_rep
+    fixed_step: Positive = 0.01  # apf-fixed: paper methods 1 (0.01) and 2 (0.005)
+    fixed_rp: Positive = 20.0
+    apf: ApfSettings = ApfSettings()
+    mopso: MopsoSettings = MopsoSettings()
+    # the leader's speed changes by at most this per second (m/s^2), below the vehicles' 5 m/s^2, so that the
+    # formation can follow every plan: each cycle's Delta_r range is the previous choice +- this x 0.1 s
+    max_acceleration: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 4.0
+    time_limit: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 120.0  # s of flight
+    arrival_tolerance: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 1.0  # m, leader to target
+
+
+class Scenario(_Strict):
+    name: Annotated[str, Field(min_length=1, max_length=100)]
+    description: Annotated[str, Field(max_length=2000)] = ""
+    origin: GeodeticOrigin = GeodeticOrigin()
+    map: MapBounds
+    obstacles: Annotated[list[Obstacle], Field(max_length=MAX_OBSTACLES)] = []
+    safety_distance: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 2.0  # d_0, m
+    formation: Formation
+    target: Vec3
+    planner: PlannerSettings = PlannerSettings()
+
+    def starts(self) -> np.ndarray:
+        """Nominal start of every vehicle: leader start plus its offset (N, 3)."""
+        return np.asarray(self.formation.leader_start) + self.formation.offsets
+
+    def clearance(self, points) -> np.ndarray:
+        """Distance from points (..., 3) to the nearest obstacle surface, exact (0 inside; inf without obstacles)."""
+        points = np.asarray(points, dtype=np.float64)
+        out = np.full(points.shape[:-1], np.inf)
+        for ob in self.obstacles:
+            out = np.minimum(out, ob.distance(points))
+        return out
+
+
+def semantic_errors(s: Scenario, known_types: dict[str, VehicleType]) -> list[tuple[str, str]]:
+    """Problems that need several fields: memory limits, map containment, clearances, vehicle types."""
+    errors = []
+    cells = int(np.prod(s.map.shape))
+    if cells > MAX_CELLS:
+        errors.append(("map.resolution", f"{s.map.shape} = {cells:,} grid cells exceeds the {MAX_CELLS:,} limit; "
+                       "use a coarser resolution or a smaller map"))
+    points = [("target", s.target), ("formation.leader_start", s.formation.leader_start)]
+    points += [(f"formation.vehicles.{k}.offset", p) for k, p in enumerate(s.starts().tolist())]
+    for loc, p in points:
+        if not s.map.contains(p):
+            errors.append((loc, f"{_fmt(p)} lies outside the map {_fmt(s.map.min)}..{_fmt(s.map.max)}"))
+        for k, ob in enumerate(s.obstacles):
+            gap = float(ob.distance(p))
+            if gap < s.safety_distance:
+                where = "inside" if gap == 0 else f"{gap:.2f} m from"
+                errors.append((loc, f"{_fmt(p)} is {where} obstacles.{k}, within the safety distance "
+                               f"{s.safety_distance} m"))
+    for k, v in enumerate(s.formation.vehicles):
+        if v.type not in known_types:
+            errors.append((f"formation.vehicles.{k}.type",
+                           f"unknown vehicle type {v.type!r} (known: {', '.join(sorted(known_types))})"))
+    return errors
+
+
+def _fmt(p) -> str:
+    return "(" + ", ".join(f"{x:g}" for x in p) + ")"
+
+
+def parse_scenario(doc, known_types: dict[str, VehicleType] | None = None, source: str = "") -> Scenario:
+    """Validate a scenario document (a mapping, as from YAML or JSON); raises ScenarioError."""
+    if not isinstance(doc, dict):
+        raise ScenarioError([("", f"expected a mapping of fields, got {type(doc).__name__}")], source)
+    try:
+        scenario = Scenario.model_validate(doc)
+    except ValidationError as exc:
+        raise ScenarioError([(".".join(map(str, e["loc"])), e["msg"]) for e in exc.errors()], source) from exc
+    errors = semantic_errors(scenario, load_vehicle_types() if known_types is None else known_types)
+    if errors:
+        raise ScenarioError(errors, source)
+    return scenario
+
+
+def load_scenario(path: str | Path, known_types: dict[str, VehicleType] | None = None) -> Scenario:
+    """Read a scenario from a YAML or JSON file (JSON is YAML)."""
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ScenarioError([("", f"cannot read: {exc.strerror}")], str(path)) from exc
+    except yaml.YAMLError as exc:
+        raise ScenarioError([("", f"not valid YAML or JSON: {exc}")], str(path)) from exc
+    return parse_scenario(doc, known_types, str(path))

@@ -1,0 +1,59 @@
+"""The receding-horizon planner flying a small scenario against the simulator, and `gcs plan`."""
+
+import json
+
+import numpy as np
+import yaml
+
+from gcs.cli import main
+from gcs.planning.gridmap import build_map
+from gcs.planning.planner import Problem, plan_cycle
+from gcs.planning.runner import fly_mission
+from gcs.planning.scenario import parse_scenario
+from gcs.prediction.predictors import load_predictor
+from tests.test_planning_pieces import _small
+
+
+def test_planning_cycles_are_deterministic_for_a_seed(types):
+    s = parse_scenario(_small())
+    vehicle_types = s.formation.vehicle_types(types)
+    problem = Problem(s, build_map(s), vehicle_types, load_predictor(s.planner.predictor, vehicle_types))
+    history = np.zeros((2, problem.predictor.history_length, 12))
+    history[:, :, :3] = s.starts()[:, None]
+    a = plan_cycle(problem, s.formation.leader_start, history, np.random.default_rng(3))
+    b = plan_cycle(problem, s.formation.leader_start, history, np.random.default_rng(3))
+    assert np.array_equal(a.targets, b.targets) and (a.step, a.rp) == (b.step, b.rp)
+    assert a.targets.shape == (100, 2, 3)
+    # from rest the leader may only speed up at the planner's acceleration limit
+    assert a.step <= s.planner.step_range.low + s.planner.max_acceleration * 0.1 * 1e-3 + 1e-12
+
+
+def test_proposed_method_flies_around_the_cylinder_to_the_target():
+    s = parse_scenario(_small())
+    mission = fly_mission(s, progress=False)
+    m = mission.metrics
+    assert m["reached_target"] and not m["collision"]
+    assert m["min_obstacle_clearance_m"] > 0.5  # m: the vehicles pass the cylinder, not graze it
+    assert m["formation_stability"] > 0.9
+    assert m["total_distance_m"] >= 50.0  # at least the straight line
+
+
+def test_gcs_plan_prints_table6_and_writes_json(tmp_path, capsys):
+    path = tmp_path / "small.yaml"
+    path.write_text(yaml.safe_dump(_small()))
+    out = tmp_path / "plan.json"
+    assert main(["plan", str(path), "--method", "apf-fixed", "--step", "0.005", "--rp", "20",
+                 "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "formation stability" in printed and "planning cycle (ms)" in printed
+    result = json.loads(out.read_text())
+    assert result["method"] == "apf-fixed" and result["reached_target"]
+    # apf-fixed at 0.005 m per ms flies 5 m/s once up to speed
+    assert 3.0 < result["mean_speed_mps"] < 5.5
+
+
+def test_gcs_plan_reports_an_invalid_scenario(tmp_path, capsys):
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(_small(target=[30, 20, 5])))
+    assert main(["plan", str(path)]) == 2
+    assert "target" in capsys.readouterr().err

@@ -1,0 +1,163 @@
+"""Planner pieces: scenario validation, the map's fields, APF forces, the costs, MOPSO."""
+
+import copy
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from gcs.paths import PAPER_SCENARIO
+from gcs.planning.apf import leader_paths
+from gcs.planning.costs import costs, nominal_distances
+from gcs.planning.gridmap import build_map
+from gcs.planning.mopso import Archive, crowding_distance, dominates, final_pick, mopso, non_dominated
+from gcs.planning.scenario import ApfSettings, MopsoSettings, ScenarioError, load_scenario, parse_scenario
+
+PAPER = yaml.safe_load(PAPER_SCENARIO.read_text())
+
+
+def _small(**changes):
+    """A 60 x 40 x 20 m map with one cylinder at (30, 20) and a two-vehicle formation."""
+    doc = {
+        "name": "small", "map": {"min": [0, 0, 0], "max": [60, 40, 20], "resolution": 1.0},
+        "obstacles": [{"kind": "cylinder", "center": [30, 20], "radius": 3, "top": 20}],
+        "formation": {"leader_start": [5, 20, 5], "vehicles": [
+            {"sysid": 1, "type": "quad_a", "offset": [0, 1, 0]}, {"sysid": 2, "type": "quad_b", "offset": [0, -1, 0]}]},
+        "target": [55, 20, 5],
+    }
+    doc.update(changes)
+    return doc
+
+
+def test_paper_scenario_blocks_the_straight_line_several_times():
+    s = load_scenario(PAPER_SCENARIO)
+    line = np.linspace(0, 1, 2000)[:, None] * np.asarray(s.target)
+    blocked = s.clearance(line) == 0
+    assert np.count_nonzero(np.diff(blocked.astype(int)) == 1) >= 3
+
+
+@pytest.mark.parametrize(("change", "path", "words"), [
+    ({"target": [30, 20, 5]}, "target", "inside obstacles.0"),
+    ({"target": [34.5, 20, 5]}, "target", "1.50 m from obstacles.0"),
+    ({"target": [75, 20, 5]}, "target", "outside the map"),
+    ({"formation": {"vehicles": []}}, "formation.vehicles", "at least 1"),
+    ({"formation": {"leader_start": [5, 20, 5], "vehicles": [
+        {"sysid": 1, "type": "quad_x", "offset": [0, 0, 0]}]}}, "formation.vehicles.0.type", "unknown vehicle type"),
+    ({"formation": {"vehicles": [{"sysid": 1, "type": "quad_a", "offset": [0, 0, 0]},
+                                 {"sysid": 1, "type": "quad_a", "offset": [3, 0, 0]}]}}, "formation", "already used"),
+    ({"target": [55, float("nan"), 5]}, "target.1", "finite"),
+    ({"map": {"min": [0, 0, 0], "max": [5000, 5000, 500], "resolution": 0.5}}, "map.resolution", "grid cells"),
+    ({"map": {"min": [0, 0, 0], "max": [-1, 40, 20]}}, "map", "must exceed"),
+    ({"obstacles": [{"kind": "cone", "center": [1, 1]}]}, "obstacles.0", "does not match"),
+])
+def test_invalid_scenarios_name_the_field(change, path, words):
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(_small(**change))
+    assert any(loc.startswith(path) and words in msg for loc, msg in err.value.errors), err.value.errors
+
+
+def test_map_fields_are_exact_where_hand_computable():
+    s = parse_scenario(_small())
+    m = build_map(s)
+    assert m.occupied[30, 20, 5] and not m.occupied[34, 20, 5]
+    # nearest obstacle cell to (40, 20, 5): the cylinder's edge cell at x = 33 (radius 3)
+    assert m.clearance(np.array([[40.0, 20.0, 5.0]]))[0] == pytest.approx(7.0)
+    # J3 risk: zero beyond d_0 = 2 m of every occupied cell, positive within it
+    assert m.risk_at(np.array([[36.0, 20.0, 5.0]]))[0] == 0.0
+    assert m.risk_at(np.array([[34.0, 20.0, 5.0]]))[0] > 0.5
+
+
+def test_apf_attraction_only_far_from_obstacles_moves_delta_r_per_ms():
+    s = parse_scenario(_small(obstacles=[]))
+    m = build_map(s)
+    path, escaped, _ = leader_paths(m, [5, 20, 5], s.target, [0.01, 0.005], [20, 20], ApfSettings(), 100)
+    assert np.allclose(path[:, -1], [[6.0, 20, 5], [5.5, 20, 5]])  # straight at 10 and 5 m/s
+    assert escaped.tolist() == [0, 0]
+
+
+def test_apf_repulsion_matches_the_formula():
+    s = parse_scenario(_small())
+    m = build_map(s)
+    settings = ApfSettings(influence_distance=6.0, exponent=2)
+    q = np.array([27.0, 15.0, 5.0])  # below the cylinder's lower edge: nearest cell (27 + ..)?
+    path, _, _ = leader_paths(m, q, s.target, [1e-6], [50.0], settings, 1, escape=False)
+    direction = (path[0, 0] - q) / 1e-6
+    # hand computation with the nearest obstacle cell the map reports
+    flat = m.nearest[27, 15, 5]
+    ob = m.cell_centres(np.array([flat]))[0]
+    rho_ob, to_t = np.linalg.norm(q - ob), np.asarray(s.target) - q
+    rho_t = np.linalg.norm(to_t)
+    inv = 1 / rho_ob - 1 / 6.0
+    force = (rho_t * to_t / rho_t + 50 * inv * rho_t ** 2 / rho_ob ** 2 * (q - ob) / rho_ob
+             + 50 * inv ** 2 * rho_t * to_t / rho_t)
+    assert np.allclose(direction, force / np.linalg.norm(force), atol=1e-6)
+
+
+def test_improved_apf_escapes_a_wall_that_traps_plain_apf():
+    wall = [{"kind": "box", "min": [28, 10, 0], "max": [31, 30, 20]}]  # 20 m wide, full height, facing the target
+    s = parse_scenario(_small(obstacles=wall))
+    m = build_map(s)
+
+    def fly(escape):
+        q, escaping = np.asarray(s.formation.leader_start, dtype=float), False
+        for _ in range(300):  # 30 s at 10 m/s: several times the 50 m straight line
+            path, _, end = leader_paths(m, q, s.target, [0.01], [20.0], s.planner.apf, 100, escape, escaping)
+            q, escaping = path[0, -1], end[0]
+        return np.linalg.norm(q - s.target), s.clearance(path[0]).min()
+
+    stalled, _ = fly(False)
+    escaped, clearance = fly(True)
+    assert stalled > 20.0  # plain APF sits in front of the wall
+    assert escaped < 1.0 and clearance > 0.0
+
+
+def test_costs_on_a_hand_computed_flight():
+    offsets = np.array([[0.0, 0, 0], [3.0, 0, 0], [0.0, 4, 0]])
+    assert nominal_distances(offsets).tolist() == [3.0, 5.0, 4.0]
+    s = parse_scenario(_small(obstacles=[]))
+    m = build_map(s)
+    targets = np.zeros((1, 2, 3, 3)) + offsets  # 2 samples
+    predicted = targets.copy()
+    predicted[0, :, 1, 0] += 1.0  # vehicle 1 flies 1 m off in x: pair distances 4 and sqrt(32)
+    final = offsets + 10.0
+    j = costs(predicted, targets, final, offsets, m, ms_per_sample=10)[0]
+    pair_error = abs(4 - 3) + abs(np.sqrt(32) - 5) + 0
+    assert j[0] == pytest.approx(2 * pair_error * 10)
+    assert j[1] == pytest.approx(2 * 1.0 * 10)
+    assert j[2] == 0.0
+    assert j[3] == pytest.approx(np.linalg.norm(predicted[0, -1] - final, axis=1).sum())
+
+
+def test_dominance_archive_and_crowding_on_a_known_front():
+    f = np.array([[1, 5], [2, 3], [3, 2], [5, 1], [4, 4], [2, 3]], dtype=float)
+    assert dominates(f[1], f[4]) and not dominates(f[1], f[2]) and not dominates(f[1], f[5])
+    assert non_dominated(f).tolist() == [True, True, True, True, False, True]
+    cd = crowding_distance(f[:4])
+    assert math.isinf(cd[0]) and math.isinf(cd[3])
+    assert cd[1] == pytest.approx((3 - 1) / 4 + (5 - 2) / 4)
+
+
+def test_mopso_finds_the_schaffer_front_and_is_deterministic():
+    """Schaffer N.1: f = (x^2, (x - 2)^2), Pareto set x in [0, 2]."""
+    def schaffer(x):
+        return np.stack([x[:, 0] ** 2, (x[:, 0] - 2) ** 2], axis=1)
+
+    settings = MopsoSettings(particles=30, iterations=40, archive=30, seed=1)
+    a = mopso(schaffer, [-5.0], [5.0], settings, np.random.default_rng(1))
+    b = mopso(schaffer, [-5.0], [5.0], settings, np.random.default_rng(1))
+    assert np.array_equal(a.x, b.x)
+    assert a.x.min() > -0.05 and a.x.max() < 2.05  # on the Pareto set
+    assert a.x.max() - a.x.min() > 1.5 and len(a.x) >= 15  # and spread along it
+
+
+def test_final_pick_follows_eq_28():
+    archive = Archive(np.zeros((3, 2)), np.array([[0, 9, 0, 0], [0, 0, 0, 9], [5, 5, 5, 5]], dtype=float))
+    assert final_pick(archive, speed=3.0, deviation=2.0) == 0  # slow: J1 + J3 + J4, ignores tracking
+    assert final_pick(archive, speed=8.0, deviation=2.0) == 1  # fast and off track: J1 + J2 + J3
+
+
+def test_scenario_documents_round_trip_through_json():
+    doc = copy.deepcopy(PAPER)
+    s = parse_scenario(yaml.safe_load(__import__("json").dumps(doc)))
+    assert s.name == "paper" and len(s.obstacles) == 9
