@@ -61,7 +61,8 @@ def test_unknown_architecture_is_named():
 @pytest.mark.parametrize("architecture", ["fc", "cnn_lstm_stream"])
 def test_tiny_model_overfits_tiny_data(architecture, calm_data, types):
     """The loss on the training examples falls by at least 100x within seconds."""
-    settings = TrainingSettings(epochs=60, samples_per_epoch=2000, batch=64, patience=60, seed=0, lr=3e-3)
+    settings = TrainingSettings(epochs=60, samples_per_epoch=2000, sequences_per_epoch=200, batch=64, patience=60,
+                                seed=0, lr=3e-3)
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     model = train(architecture, calm_data, types["quad_a"], settings, progress=False, log=lambda s: None)

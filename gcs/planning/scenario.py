@@ -48,19 +48,25 @@ class GeodeticOrigin(_Strict):
     altitude: Annotated[float, Field(ge=-500, le=9000, allow_inf_nan=False)] = 488.0  # m AMSL
 
 
-class MapBounds(_Strict):
-    """The planning volume (world ENU, m) and the grid resolution of its obstacle fields."""
+class _Corners(_Strict):
+    """An axis-aligned volume between corners ``min`` and ``max`` (world ENU, m)."""
 
     min: Vec3
     max: Vec3
-    resolution: Annotated[float, Field(gt=0.05, le=50, allow_inf_nan=False)] = 1.0
 
     @model_validator(mode="after")
-    def _ordered(self) -> MapBounds:
+    def _ordered(self):
         for k, (lo, hi) in enumerate(zip(self.min, self.max, strict=True)):
             if hi <= lo:
                 raise ValueError(f"max[{k}] = {hi} must exceed min[{k}] = {lo}")
         return self
+
+
+class MapBounds(_Corners):
+    """The planning volume (world ENU, m) and the grid resolution of its obstacle fields."""
+
+    resolution: Annotated[float, Field(gt=0.05, le=50, allow_inf_nan=False)] = 1.0
+
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -93,19 +99,11 @@ class Cylinder(_Strict):
         return np.hypot(radial, vertical)
 
 
-class Box(_Strict):
+class Box(_Corners):
     """An axis-aligned box from corner ``min`` to corner ``max`` (m)."""
 
     kind: Literal["box"] = "box"
-    min: Vec3
-    max: Vec3
 
-    @model_validator(mode="after")
-    def _ordered(self) -> Box:
-        for k, (lo, hi) in enumerate(zip(self.min, self.max, strict=True)):
-            if hi <= lo:
-                raise ValueError(f"max[{k}] = {hi} must exceed min[{k}] = {lo}")
-        return self
 
     def distance(self, p) -> np.ndarray:
         """Distance from points ``p`` (..., 3) to the solid (0 inside)."""

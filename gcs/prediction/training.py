@@ -164,12 +164,13 @@ def train(architecture: str, data: FlightData, vehicle_type: VehicleType, settin
         states, throttle = gather(d, *draw(d, rng, count, stride, length), stride, length)
         return Examples(model, vehicle_type, states, throttle, sequence)
 
-    validation = examples(val_data, VALIDATION_EXAMPLES // (5 if sequence else 1))
+    per_epoch = settings.sequences_per_epoch if sequence else settings.samples_per_epoch
+    validation = examples(val_data, min(per_epoch, VALIDATION_EXAMPLES // (5 if sequence else 1)))
     optimiser = torch.optim.Adam(network.parameters(), lr=settings.lr)
     history, best, best_state, stale = [], np.inf, None, 0
     started = time.perf_counter()
     for epoch in range(1, settings.epochs + 1):
-        batch = examples(train_data, settings.sequences_per_epoch if sequence else settings.samples_per_epoch)
+        batch = examples(train_data, per_epoch)
         order = torch.randperm(len(batch))
         network.train()
         total = 0.0
