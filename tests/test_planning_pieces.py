@@ -126,7 +126,7 @@ def test_costs_on_a_hand_computed_flight():
     assert j[0] == pytest.approx(2 * pair_error * 10)
     assert j[1] == pytest.approx(2 * 1.0 * 10)
     assert j[2] == 0.0
-    assert j[3] == pytest.approx(np.linalg.norm(predicted[0, -1] - final, axis=1).sum())
+    assert j[3] == pytest.approx(np.linalg.norm(targets[0, -1] - final, axis=1).sum())
 
 
 def test_dominance_archive_and_crowding_on_a_known_front():

@@ -10,6 +10,10 @@ and, at a local minimum (repulsion nearly opposite the attraction and about as s
 the escape force F_d = F_perp + mu F_att with F_perp perpendicular to the repulsion, of
 its magnitude, horizontal and to the left of it, so every candidate escapes the same way.
 
+Braking: the point never closes on an obstacle faster than the formation could stop before
+it (the planner passes its acceleration limit and the formation's radius plus safety
+distance); motion along an obstacle is not slowed.
+
 Step normalisation: each step moves the point Delta_r metres along the total force (the
 force is a direction), never past the target; so Delta_r = 0.01 m per ms flies 10 m/s and
 0.005 flies 5 m/s, the paper's speeds (SPEC.md section 4).
@@ -22,6 +26,8 @@ from numba import njit, prange
 
 from gcs.planning.gridmap import GridMap, nearest_obstacle
 from gcs.planning.scenario import ApfSettings
+
+MIN_STEP = 1e-4  # m per ms (0.1 m/s): the slowest a braking leader creeps, so that it can still turn away
 
 
 @njit(cache=True, inline="always")
@@ -74,8 +80,8 @@ def apf_force(qx, qy, qz, tx, ty, tz, k_rep, k_att, rho0, n, eps1, eps2, mu, esc
 
 
 @njit(cache=True, parallel=True)
-def _paths(start, target, steps, rps, horizon, k_att, rho0, n, eps1, eps2, mu, escape, start_escaping, nearest,
-           origin, res, out, escaped, end_escaping):
+def _paths(start, target, steps, rps, horizon, k_att, rho0, n, eps1, eps2, mu, escape, start_escaping,
+           stop_margin, brake, nearest, origin, res, out, escaped, end_escaping):
     for c in prange(steps.shape[0]):
         qx, qy, qz = start[0], start[1], start[2]
         count = 0
@@ -89,20 +95,34 @@ def _paths(start, target, steps, rps, horizon, k_att, rho0, n, eps1, eps2, mu, e
             remaining = np.sqrt(dx * dx + dy * dy + dz * dz)
             if f > 1e-12:
                 step = min(steps[c], remaining)
-                qx += step * fx / f
-                qy += step * fy / f
-                qz += step * fz / f
+                ux, uy, uz = fx / f, fy / f, fz / f
+                if brake > 0.0:
+                    # approach any obstacle no faster than the formation can stop before it
+                    ox, oy, oz, found = nearest_obstacle(nearest, origin, res, qx, qy, qz)
+                    if found:
+                        bx, by, bz = ox - qx, oy - qy, oz - qz
+                        d = max(np.sqrt(bx * bx + by * by + bz * bz), 1e-9)
+                        closing = (ux * bx + uy * by + uz * bz) / d
+                        if closing > 0.0:
+                            allowed = np.sqrt(2.0 * brake * max(d - stop_margin, 0.0)) * 1e-3  # m per ms
+                            step = min(step, max(allowed, MIN_STEP) / closing)
+                qx += step * ux
+                qy += step * uy
+                qz += step * uz
             out[c, t, 0], out[c, t, 1], out[c, t, 2] = qx, qy, qz
         escaped[c] = count
         end_escaping[c] = esc
 
 
 def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSettings, horizon: int = 100,
-                 escape: bool = True, escaping: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 escape: bool = True, escaping: bool = False, stop_margin: float = 0.0,
+                 brake: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Leader points (C, horizon, 3), one per 1 ms step, for C (Delta_r, k_rep) pairs; escape-step counts (C,);
     and whether each path ends escaping (C,), to pass as ``escaping`` to the path that continues it.
 
-    ``escape=False`` is plain APF (no local-minimum force), for comparison.
+    ``escape=False`` is plain APF (no local-minimum force), for comparison. With ``brake``
+    (m/s^2) > 0 the point closes on any obstacle no faster than sqrt(2 brake (d - stop_margin)):
+    the formation, ``stop_margin`` wide plus its safety distance, can always stop before it.
     """
     steps = np.ascontiguousarray(steps, dtype=np.float64).reshape(-1)
     rps = np.ascontiguousarray(np.broadcast_to(rps, steps.shape), dtype=np.float64)
@@ -111,6 +131,7 @@ def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSetti
     end = np.zeros(steps.shape[0], dtype=np.bool_)
     _paths(np.asarray(start, dtype=np.float64), np.asarray(target, dtype=np.float64), steps, rps, horizon,
            settings.k_att, settings.influence_distance, float(settings.exponent), settings.escape_angle,
-           settings.escape_balance, settings.escape_gain, escape, bool(escaping), gridmap.nearest, gridmap.origin,
+           settings.escape_balance, settings.escape_gain, escape, bool(escaping), float(stop_margin), float(brake),
+           gridmap.nearest, gridmap.origin,
            gridmap.resolution, out, escaped, end)
     return out, escaped, end

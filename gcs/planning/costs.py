@@ -8,7 +8,13 @@ whatever the predictor's step.
     J1 = sum_i sum_j | rho(P_ij, P_i,j+1) - d_j |      formation keeping (cyclic pairs)
     J2 = sum_i sum_j rho(P_ij, P°_ij)                  tracking
     J3 = sum_i sum_j risk(P_ij)                        obstacle risk: sum over obstacle cells within d_0 of (d_0 - d)
-    J4 = sum_j rho(P_Hj, P_T,j)                         progress: last predicted position to the final target
+    J4 = sum_j rho(P°_Hj, P_T,j)                        progress: last target point to the final target
+
+J4 departs from the paper, which measures it from the last *predicted* position: over a
+100 ms horizon the vehicles' inertia lets the slowest and the fastest candidate end within
+centimetres of each other, so that J4 cannot reward progress and the formation crawls
+(measured: 2.1 m/s on the paper scenario). The target points the candidate would fly
+show its progress directly.
 """
 
 from __future__ import annotations
@@ -31,5 +37,5 @@ def costs(predicted: np.ndarray, targets: np.ndarray, final_targets: np.ndarray,
     j1 = np.abs(pair - d).sum(axis=(1, 2)) if len(offsets) > 1 else np.zeros(len(predicted))
     j2 = np.linalg.norm(predicted - targets, axis=-1).sum(axis=(1, 2))
     j3 = gridmap.risk_at(predicted).sum(axis=(1, 2))
-    j4 = np.linalg.norm(predicted[:, -1] - final_targets, axis=-1).sum(axis=1)
+    j4 = np.linalg.norm(targets[:, -1] - final_targets, axis=-1).sum(axis=1)
     return np.stack([j1 * ms_per_sample, j2 * ms_per_sample, j3 * ms_per_sample, j4], axis=1)

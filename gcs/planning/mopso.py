@@ -105,14 +105,11 @@ def mopso(evaluate: Callable[[np.ndarray], np.ndarray], low, high, settings: Mop
 
 
 def final_pick(archive: Archive, speed: float, deviation: float) -> int:
-    """Index of the archive member to fly (paper eq. 28).
+    """Index of the archive member to fly (paper eq. 28), on the raw sums as the paper adds them.
 
     J = J1 + J3 + J4 when the formation is slow (v < 5 m/s) or tracks well (deviation < 1 m),
-    otherwise J1 + J2 + J3. Each objective is first scaled by its range over the archive:
-    the four are in different units and would otherwise not add.
+    otherwise J1 + J2 + J3. (Scaling each objective by its range over the archive instead
+    made tiny differences in J1 outweigh progress, and the formation crawled.)
     """
-    f = archive.f
-    lo, hi = f.min(axis=0), f.max(axis=0)
-    scaled = (f - lo) / np.where(hi > lo, hi - lo, 1.0)
     weights = np.array([1, 0, 1, 1] if speed < 5.0 or deviation < 1.0 else [1, 1, 1, 0], dtype=np.float64)
-    return int(np.argmin(scaled @ weights))
+    return int(np.argmin(archive.f @ weights))

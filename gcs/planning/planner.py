@@ -46,8 +46,11 @@ class Problem:
 
     def paths(self, leader_start, params: np.ndarray, escaping: bool) -> tuple[np.ndarray, np.ndarray]:
         """APF leader paths (C, HORIZON, 3) for (Delta_r, k_rep) pairs (C, 2), and whether each ends escaping."""
+        s = self.scenario
+        margin = float(np.linalg.norm(self.offsets, axis=1).max()) + s.safety_distance
         path, _, end = leader_paths(self.gridmap, leader_start, self.target, params[:, 0], params[:, 1],
-                                    self.scenario.planner.apf, HORIZON, escaping=escaping)
+                                    s.planner.apf, HORIZON, escaping=escaping, stop_margin=margin,
+                                    brake=s.planner.max_acceleration)
         return path, end
 
 
@@ -58,6 +61,7 @@ class Memory:
     archive: Archive | None = None
     step: float = 0.0  # 0 at rest
     escaping: bool = False
+    velocity: np.ndarray | None = None  # (3,) the leader's feed-forward velocity at the end of the cycle
 
 
 @dataclass
@@ -67,6 +71,7 @@ class Cycle:
     leader: np.ndarray  # (HORIZON, 3) virtual-leader points, one per ms
     targets: np.ndarray  # (HORIZON, N, 3) each vehicle's target points
     velocity: np.ndarray  # (HORIZON, N, 3) their feed-forward velocities
+    acceleration: np.ndarray  # (HORIZON, N, 3) and accelerations
     step: float  # chosen Delta_r
     rp: float  # chosen k_rep
     costs: np.ndarray  # (4,) J1..J4 of the chosen candidate, as predicted
@@ -74,31 +79,47 @@ class Cycle:
     diagnostics: dict = field(default_factory=dict)
 
 
-def formation_targets(leader: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Target points (..., H, N, 3) and feed-forward velocities from leader paths (..., H, 3).
+def _trailing_mean(x: np.ndarray, window: int) -> np.ndarray:
+    """Mean over the last ``window`` samples along axis -2; the first samples average what there is."""
+    c = np.cumsum(x, axis=-2)
+    out = c.copy()
+    out[..., window:, :] -= c[..., :-window, :]
+    count = np.minimum(np.arange(1, x.shape[-2] + 1), window)[:, None]
+    return out / count
+
+
+def formation_targets(leader: np.ndarray, offsets: np.ndarray, previous_velocity=None):
+    """Target points (..., H, N, 3) and feed-forward velocities and accelerations from leader paths (..., H, 3).
 
     The velocity is the leader's mean over the last ``VELOCITY_WINDOW`` ms, not its 1 ms
     difference: where the APF point chatters at an obstacle, a 1 ms difference would feed
-    the controllers +-10 m/s every step.
+    the controllers +-10 m/s every step. The acceleration is that velocity's change over
+    the same window, from ``previous_velocity`` (3,) (the last cycle's final one) on.
     """
     targets = leader[..., :, None, :] + offsets
     moved = np.diff(leader, axis=-2, prepend=leader[..., :1, :])
     moved[..., 0, :] = moved[..., 1, :]
-    kernel = np.ones(VELOCITY_WINDOW) / (VELOCITY_WINDOW * DT)
-    velocity = np.apply_along_axis(lambda m: np.convolve(m, kernel)[:m.shape[0]], -2, moved)
-    velocity[..., :VELOCITY_WINDOW, :] = velocity[..., VELOCITY_WINDOW - 1:VELOCITY_WINDOW, :]
-    return targets, np.broadcast_to(velocity[..., :, None, :], targets.shape).copy()
+    velocity = _trailing_mean(moved, VELOCITY_WINDOW) / DT
+    start = velocity[..., :1, :] if previous_velocity is None else np.broadcast_to(
+        previous_velocity, velocity[..., :1, :].shape)
+    change = np.diff(velocity, axis=-2, prepend=start)
+    acceleration = _trailing_mean(change, VELOCITY_WINDOW) / DT
+    shape = targets.shape
+    return (targets, np.broadcast_to(velocity[..., :, None, :], shape).copy(),
+            np.broadcast_to(acceleration[..., :, None, :], shape).copy())
 
 
-def evaluate(problem: Problem, leader_start, history: np.ndarray, params: np.ndarray, escaping: bool) -> np.ndarray:
+def evaluate(problem: Problem, leader_start, history: np.ndarray, params: np.ndarray, memory: Memory) -> np.ndarray:
     """Costs (C, 4) of C candidate (Delta_r, k_rep) pairs from the vehicles' histories (N, L, 12)."""
     c, n = len(params), len(problem.types)
-    leader, _ = problem.paths(leader_start, params, escaping)
-    targets, velocity = formation_targets(leader, problem.offsets)  # (C, H, N, 3)
-    batch_targets = targets.transpose(0, 2, 1, 3).reshape(c * n, HORIZON, 3)
-    batch_velocity = velocity.transpose(0, 2, 1, 3).reshape(c * n, HORIZON, 3)
-    predicted = problem.predictor.rollout(np.tile(history, (c, 1, 1)), problem.types * c, batch_targets,
-                                          batch_velocity)
+    leader, _ = problem.paths(leader_start, params, memory.escaping)
+    targets, velocity, acceleration = formation_targets(leader, problem.offsets, memory.velocity)  # (C, H, N, 3)
+
+    def per_vehicle(a):
+        return a.transpose(0, 2, 1, 3).reshape(c * n, HORIZON, 3)
+
+    predicted = problem.predictor.rollout(np.tile(history, (c, 1, 1)), problem.types * c, per_vehicle(targets),
+                                          per_vehicle(velocity), ref_acc=per_vehicle(acceleration))
     samples = predicted.shape[1]
     positions = predicted[..., :3].reshape(c, n, samples, 3).transpose(0, 2, 1, 3)
     stride = HORIZON // samples
@@ -130,7 +151,7 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
     def objectives(params):
         nonlocal evaluations
         evaluations += len(params)
-        return evaluate(problem, leader_start, history, params, memory.escaping)
+        return evaluate(problem, leader_start, history, params, memory)
 
     archive = None
     low, high = step_range(problem, memory.step)
@@ -146,8 +167,8 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
         k = final_pick(archive, speed, deviation)
         chosen, chosen_costs = archive.x[k], archive.f[k]
     leader, escaping = problem.paths(leader_start, chosen[None], memory.escaping)
-    targets, velocity = formation_targets(leader[0], problem.offsets)
-    return Cycle(leader[0], targets, velocity, float(chosen[0]), float(chosen[1]), np.asarray(chosen_costs),
-                 Memory(archive, float(chosen[0]), bool(escaping[0])),
+    targets, velocity, acceleration = formation_targets(leader[0], problem.offsets, memory.velocity)
+    return Cycle(leader[0], targets, velocity, acceleration, float(chosen[0]), float(chosen[1]),
+                 np.asarray(chosen_costs), Memory(archive, float(chosen[0]), bool(escaping[0]), velocity[-1, 0]),
                  {"evaluations": evaluations, "seconds": time.perf_counter() - started,
                   "archive_size": 0 if archive is None else len(archive.x)})

@@ -61,7 +61,7 @@ def fly_mission(scenario: Scenario, disturbances: Disturbances | None = None, pr
             plan = plan_cycle(problem, leader, history, rng, memory)
             cycle_seconds.append(time.perf_counter() - started)
             memory = plan.memory
-            chunk = fleet.run(plan.targets, plan.velocity)
+            chunk = fleet.run(plan.targets, plan.velocity, plan.acceleration)
             states.append(chunk.state)
             targets.append(plan.targets)
             leaders.append(plan.leader)

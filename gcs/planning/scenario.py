@@ -119,7 +119,9 @@ class ApfSettings(_Strict):
     """Improved APF constants (SPEC.md section 4); the step size and k_rep are MOPSO's to choose."""
 
     k_att: Positive = 1.0
-    influence_distance: Positive = 6.0  # rho_0, m: obstacles farther than this do not repel
+    # rho_0, m: obstacles farther than this do not repel; it must cover the formation's radius plus the
+    # vehicles' lag in turns, or the vehicles graze what the leader passes
+    influence_distance: Positive = 8.0
     exponent: Annotated[int, Field(ge=1, le=5)] = 2  # n
     escape_angle: Annotated[float, Field(gt=0, lt=np.pi, allow_inf_nan=False)] = 0.35  # eps_1, rad
     escape_balance: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.5  # eps_2, share of |F_att|

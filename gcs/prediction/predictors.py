@@ -15,8 +15,9 @@ candidate parameter set of every cycle, so each predictor runs its whole batch a
 
 States are simulator states (..., 12) = [p, v, roll, pitch, yaw, Euler rates], world ENU.
 ``history`` is (B, ``history_length``, 12), oldest first, spaced ``step``; its last row is
-the current state. References are (B, S, 3) per 1 ms step starting now (yaw (B, S)); the
-result is (B, S // (step / 1 ms), 12), the states at step, 2 step, ...
+the current state. References (position, and optional velocity and acceleration
+feed-forward) are (B, S, 3) per 1 ms step starting now (yaw (B, S)); the result is
+(B, S // (step / 1 ms), 12), the states at step, 2 step, ...
 """
 
 from __future__ import annotations
@@ -44,13 +45,17 @@ ENGINES = ("torchscript", "eager")
 class References:
     """Validated per-millisecond references of a rollout."""
 
-    def __init__(self, batch: int, ref_pos, ref_vel=None, ref_yaw=None):
+    def __init__(self, batch: int, ref_pos, ref_vel=None, ref_yaw=None, ref_acc=None):
         self.pos = np.ascontiguousarray(ref_pos, dtype=np.float64)
         if self.pos.ndim != 3 or self.pos.shape[0] != batch or self.pos.shape[2] != 3:
             raise ValueError(f"ref_pos must be (B={batch}, S, 3), got {self.pos.shape}")
         steps = self.pos.shape[1]
-        self.vel = (np.zeros_like(self.pos) if ref_vel is None
-                    else np.ascontiguousarray(np.broadcast_to(ref_vel, self.pos.shape), dtype=np.float64))
+
+        def like_pos(a):
+            return (np.zeros_like(self.pos) if a is None
+                    else np.ascontiguousarray(np.broadcast_to(a, self.pos.shape), dtype=np.float64))
+
+        self.vel, self.acc = like_pos(ref_vel), like_pos(ref_acc)
         self.yaw = (np.zeros((batch, steps)) if ref_yaw is None
                     else np.ascontiguousarray(np.broadcast_to(ref_yaw, (batch, steps)), dtype=np.float64))
 
@@ -70,13 +75,14 @@ class Predictor:
     def stride(self) -> int:
         return round(self.step / DT)
 
-    def rollout(self, history, types: Sequence[VehicleType], ref_pos, ref_vel=None, ref_yaw=None) -> np.ndarray:
+    def rollout(self, history, types: Sequence[VehicleType], ref_pos, ref_vel=None, ref_yaw=None,
+                ref_acc=None) -> np.ndarray:
         history = np.asarray(history, dtype=np.float64)
         b = len(types)
         if history.ndim != 3 or history.shape[0] != b or history.shape[2] != 12 \
                 or history.shape[1] < self.history_length:
             raise ValueError(f"history must be (B={b}, >= {self.history_length}, 12), got {history.shape}")
-        refs = References(b, ref_pos, ref_vel, ref_yaw)
+        refs = References(b, ref_pos, ref_vel, ref_yaw, ref_acc)
         if refs.steps % self.stride:
             raise ValueError(f"the horizon ({refs.steps} ms) must be a multiple of the step ({self.stride} ms)")
         return self._rollout(history[:, -self.history_length:], list(types), refs)
@@ -101,19 +107,20 @@ class PhysicsPredictor(_ModelPredictor):
 
     def _rollout(self, history, types, refs):
         fleet = Fleet(types, history[:, -1])
-        chunk = fleet.run(refs.pos.swapaxes(0, 1), refs.vel.swapaxes(0, 1), None, refs.yaw.T)
+        chunk = fleet.run(refs.pos.swapaxes(0, 1), refs.vel.swapaxes(0, 1), refs.acc.swapaxes(0, 1), refs.yaw.T)
         states = np.concatenate([chunk.state[1:], fleet.state[None]])  # after steps 1..S
         return states[self.stride - 1::self.stride].swapaxes(0, 1).copy()
 
 
 @njit(cache=True, parallel=True)
-def _mass_points(params, pos, vel, ref_pos, ref_vel, dt, stride, out):
+def _mass_points(params, pos, vel, ref_pos, ref_vel, ref_acc, dt, stride, out):
     n, steps = ref_pos.shape[0], ref_pos.shape[1]
     for i in prange(n):
         p, v = pos[i].copy(), vel[i].copy()
         for t in range(steps):
             for ax in range(3):
-                a = _position_axis(params, i, p[ax], v[ax], ref_pos[i, t, ax], ref_vel[i, t, ax], 0.0, 0.0)
+                a = _position_axis(params, i, p[ax], v[ax], ref_pos[i, t, ax], ref_vel[i, t, ax],
+                                   ref_acc[i, t, ax], 0.0)
                 v[ax] = min(max(v[ax] + dt * a, -params[i, P.V_MAX]), params[i, P.V_MAX])
                 p[ax] += dt * v[ax]
             if (t + 1) % stride == 0:
@@ -132,7 +139,7 @@ class MassPointPredictor(_ModelPredictor):
         out = np.zeros((len(types), refs.steps // self.stride, 12))
         now = history[:, -1]
         _mass_points(params, np.ascontiguousarray(now[:, :3]), np.ascontiguousarray(now[:, 3:6]),
-                     refs.pos, refs.vel, DT, self.stride, out)
+                     refs.pos, refs.vel, refs.acc, DT, self.stride, out)
         out[:, :, 8] = now[:, None, 8]  # heading held
         return out
 
@@ -193,11 +200,10 @@ class NetworkPredictor(Predictor):
         centres = pack_rbf_centres(types)
         memory = ControllerState.at_rest(run.state, params, centres)
         memory.command_filter[:, :, 1] = run.state[:, 9:12]  # the attitude follows its filtered command
-        zeros = np.zeros((len(types), 3))
         out = np.empty((len(types), refs.steps // self.stride, 12))
         for k in range(out.shape[1]):
             t = k * self.stride
-            sigma = control(run.state, refs.pos[:, t], refs.vel[:, t], zeros, refs.yaw[:, t], params, centres,
+            sigma = control(run.state, refs.pos[:, t], refs.vel[:, t], refs.acc[:, t], refs.yaw[:, t], params, centres,
                             memory.observer_rate, memory.observer_weights, memory.command_filter,
                             memory.applied_speed, self.step)
             out[:, k] = run.advance(sigma)
