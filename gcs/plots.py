@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -45,6 +46,65 @@ def plot_formation_flight(flight, path: str | Path, title: str = "") -> None:
         ax.legend(fontsize=6, ncol=4)
     ax.set_ylabel("|pair distance error| (m)")
     ax.set_xlabel("time (s)")
+    ax.grid(alpha=0.3)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_mission(scenario, mission, path: str | Path) -> None:
+    """Paper Figures 8-9 style: 3-D paths among the obstacles, x/y/z against time, J1-J4 and cycle time per cycle."""
+    from gcs.planning.scenario import Box
+
+    pos, t = mission.state[:, :, :3], mission.time
+    fig = plt.figure(figsize=(15, 9), constrained_layout=True)
+    grid = fig.add_gridspec(3, 3, width_ratios=[1.4, 1, 1])
+    ax3 = fig.add_subplot(grid[:, 0], projection="3d")
+    for ob in scenario.obstacles:
+        if isinstance(ob, Box):
+            x0, y0, z0 = ob.min
+            x1, y1, z1 = ob.max
+            for z in (z0, z1):
+                ax3.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], [z] * 5, color="0.5", lw=0.6)
+        else:
+            a = np.linspace(0, 2 * np.pi, 40)
+            x, y = ob.center[0] + ob.radius * np.cos(a), ob.center[1] + ob.radius * np.sin(a)
+            for z in (ob.bottom, min(ob.top, scenario.map.max[2])):
+                ax3.plot(x, y, np.full_like(x, z), color="0.5", lw=0.6)
+            for k in range(0, 40, 5):
+                ax3.plot([x[k]] * 2, [y[k]] * 2, [ob.bottom, min(ob.top, scenario.map.max[2])], color="0.7", lw=0.4)
+    ax3.plot(*mission.leader.T, "k--", lw=1, label="virtual leader")
+    for k, v in enumerate(scenario.formation.vehicles):
+        ax3.plot(*pos[:, k].T, lw=1.3, label=f"{v.sysid} ({v.type})")
+    ax3.scatter(*scenario.target, color="r", marker="*", s=80, label="target")
+    ax3.set_xlabel("x east (m)")
+    ax3.set_ylabel("y north (m)")
+    ax3.set_zlabel("z up (m)")
+    ax3.legend(loc="upper left", fontsize=8)
+    m = mission.metrics
+    ax3.set_title(f"{scenario.name} ({scenario.planner.method}): {m['flight_time_s']:.1f} s, "
+                  f"{m['mean_speed_mps']:.1f} m/s, clearance {m['min_obstacle_clearance_m']:.1f} m")
+    for row, axis in enumerate("xyz"):
+        ax = fig.add_subplot(grid[row, 1])
+        for k, v in enumerate(scenario.formation.vehicles):
+            ax.plot(t, pos[:, k, row], lw=0.9, label=str(v.sysid))
+        ax.set_ylabel(f"{axis} (m)")
+        ax.grid(alpha=0.3)
+    ax.set_xlabel("time (s)")
+    cycle_t = np.arange(len(mission.cycle_costs)) * 0.1
+    ax = fig.add_subplot(grid[0:2, 2])
+    for j in range(4):
+        ax.semilogy(cycle_t, np.maximum(mission.cycle_costs[:, j], 1e-3), lw=0.9, label=f"J{j + 1}")
+    ax.set_ylabel("predicted cost of the chosen plan")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax = fig.add_subplot(grid[2, 2])
+    ax.plot(cycle_t, 1e3 * mission.cycle_seconds, lw=0.8)
+    ax.axhline(100, color="r", lw=0.8, ls="--", label="100 ms cycle")
+    ax.set_ylim(0, max(150, 1.1 * np.percentile(1e3 * mission.cycle_seconds, 99)))
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("planning cycle (ms)")
+    ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

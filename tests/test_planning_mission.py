@@ -41,9 +41,10 @@ def test_proposed_method_flies_around_the_cylinder_to_the_target():
 def test_gcs_plan_prints_table6_and_writes_json(tmp_path, capsys):
     path = tmp_path / "small.yaml"
     path.write_text(yaml.safe_dump(_small()))
-    out = tmp_path / "plan.json"
+    out, plot = tmp_path / "plan.json", tmp_path / "plan.png"
     assert main(["plan", str(path), "--method", "apf-fixed", "--step", "0.005", "--rp", "20",
-                 "--json", str(out)]) == 0
+                 "--json", str(out), "--plot", str(plot)]) == 0
+    assert plot.stat().st_size > 20_000
     printed = capsys.readouterr().out
     assert "formation stability" in printed and "planning cycle (ms)" in printed
     result = json.loads(out.read_text())

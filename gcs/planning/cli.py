@@ -42,6 +42,11 @@ def plan_command(args) -> int:
         args.json.write_text(json.dumps({"scenario": scenario.name, "method": scenario.planner.method,
                                          "predictor": scenario.planner.predictor, **m}, indent=1))
         print(f"wrote {args.json}")
+    if args.plot:
+        from gcs.plots import plot_mission
+
+        plot_mission(scenario, mission, args.plot)
+        print(f"wrote {args.plot}")
     return 0
 
 
@@ -57,4 +62,5 @@ def add_commands(sub) -> None:
     p.add_argument("--time-limit", type=float, help="s of flight before giving up")
     p.add_argument("--wind", type=Path, help="disturbance file for the simulated flight (default: calm)")
     p.add_argument("--json", type=Path)
+    p.add_argument("--plot", type=Path, help="PNG: 3-D paths among the obstacles, x/y/z, J1-J4 and cycle time")
     p.set_defaults(func=plan_command)

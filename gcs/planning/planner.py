@@ -9,7 +9,6 @@ call the same function with the latest states.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -144,7 +143,6 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
     one by the planner's acceleration limit, its archive seeds the swarm.
     """
     memory = memory or Memory()
-    started = time.perf_counter()
     s = problem.scenario.planner
     evaluations = 0
 
@@ -170,5 +168,4 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
     targets, velocity, acceleration = formation_targets(leader[0], problem.offsets, memory.velocity)
     return Cycle(leader[0], targets, velocity, acceleration, float(chosen[0]), float(chosen[1]),
                  np.asarray(chosen_costs), Memory(archive, float(chosen[0]), bool(escaping[0]), velocity[-1, 0]),
-                 {"evaluations": evaluations, "seconds": time.perf_counter() - started,
-                  "archive_size": 0 if archive is None else len(archive.x)})
+                 {"evaluations": evaluations, "archive_size": 0 if archive is None else len(archive.x)})
