@@ -21,6 +21,9 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/python bench/bench_vehicle.py
+	$(VENV)/bin/python bench/bench_prediction.py
+	$(VENV)/bin/python bench/bench_planning_cycle.py
+	$(VENV)/bin/python bench/bench_mopso.py
 
 clean:
 	rm -rf $(VENV) out bench/results .pytest_cache
