@@ -9,7 +9,7 @@ call the same function with the latest states.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -75,7 +75,6 @@ class Cycle:
     rp: float  # chosen k_rep
     costs: np.ndarray  # (4,) J1..J4 of the chosen candidate, as predicted
     memory: Memory  # for the next cycle
-    diagnostics: dict = field(default_factory=dict)
 
 
 def _trailing_mean(x: np.ndarray, window: int) -> np.ndarray:
@@ -144,11 +143,8 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
     """
     memory = memory or Memory()
     s = problem.scenario.planner
-    evaluations = 0
 
     def objectives(params):
-        nonlocal evaluations
-        evaluations += len(params)
         return evaluate(problem, leader_start, history, params, memory)
 
     archive = None
@@ -167,5 +163,4 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
     leader, escaping = problem.paths(leader_start, chosen[None], memory.escaping)
     targets, velocity, acceleration = formation_targets(leader[0], problem.offsets, memory.velocity)
     return Cycle(leader[0], targets, velocity, acceleration, float(chosen[0]), float(chosen[1]),
-                 np.asarray(chosen_costs), Memory(archive, float(chosen[0]), bool(escaping[0]), velocity[-1, 0]),
-                 {"evaluations": evaluations, "archive_size": 0 if archive is None else len(archive.x)})
+                 np.asarray(chosen_costs), Memory(archive, float(chosen[0]), bool(escaping[0]), velocity[-1, 0]))
