@@ -31,9 +31,9 @@ MIN_STEP = 1e-4  # m per ms (0.1 m/s): the slowest a braking leader creeps, so t
 
 
 @njit(cache=True, inline="always")
-def apf_force(qx, qy, qz, tx, ty, tz, k_rep, k_att, rho0, n, eps1, eps2, mu, escape, was_escaping, nearest,
-              origin, res):
-    """Total force at q for one parameter set; returns (fx, fy, fz, escaping).
+def apf_force(qx, qy, qz, tx, ty, tz, k_rep, k_att, rho0, n, eps1, eps2, mu, escape, was_escaping,
+              ox, oy, oz, found):
+    """Total force at q for one parameter set, (o, found) its nearest obstacle cell; returns (fx, fy, fz, escaping).
 
     Once triggered, the escape holds while the obstacle still stands between the point and
     the target (within rho_0 and on the target's side): without this hysteresis the point
@@ -47,7 +47,6 @@ def apf_force(qx, qy, qz, tx, ty, tz, k_rep, k_att, rho0, n, eps1, eps2, mu, esc
     ux, uy, uz = ax / rho_t, ay / rho_t, az / rho_t
     fa = k_att * rho_t
     fx, fy, fz = fa * ux, fa * uy, fa * uz
-    ox, oy, oz, found = nearest_obstacle(nearest, origin, res, qx, qy, qz)
     if not found:
         return fx, fy, fz, False
     bx, by, bz = qx - ox, qy - oy, qz - oz
@@ -87,8 +86,9 @@ def _paths(start, target, steps, rps, horizon, k_att, rho0, n, eps1, eps2, mu, e
         count = 0
         esc = start_escaping
         for t in range(horizon):
+            ox, oy, oz, found = nearest_obstacle(nearest, origin, res, qx, qy, qz)
             fx, fy, fz, esc = apf_force(qx, qy, qz, target[0], target[1], target[2], rps[c], k_att, rho0, n,
-                                        eps1, eps2, mu, escape, esc, nearest, origin, res)
+                                        eps1, eps2, mu, escape, esc, ox, oy, oz, found)
             count += esc
             f = np.sqrt(fx * fx + fy * fy + fz * fz)
             dx, dy, dz = target[0] - qx, target[1] - qy, target[2] - qz
@@ -96,16 +96,14 @@ def _paths(start, target, steps, rps, horizon, k_att, rho0, n, eps1, eps2, mu, e
             if f > 1e-12:
                 step = min(steps[c], remaining)
                 ux, uy, uz = fx / f, fy / f, fz / f
-                if brake > 0.0:
+                if brake > 0.0 and found:
                     # approach any obstacle no faster than the formation can stop before it
-                    ox, oy, oz, found = nearest_obstacle(nearest, origin, res, qx, qy, qz)
-                    if found:
-                        bx, by, bz = ox - qx, oy - qy, oz - qz
-                        d = max(np.sqrt(bx * bx + by * by + bz * bz), 1e-9)
-                        closing = (ux * bx + uy * by + uz * bz) / d
-                        if closing > 0.0:
-                            allowed = np.sqrt(2.0 * brake * max(d - stop_margin, 0.0)) * 1e-3  # m per ms
-                            step = min(step, max(allowed, MIN_STEP) / closing)
+                    bx, by, bz = ox - qx, oy - qy, oz - qz
+                    d = max(np.sqrt(bx * bx + by * by + bz * bz), 1e-9)
+                    closing = (ux * bx + uy * by + uz * bz) / d
+                    if closing > 0.0:
+                        allowed = np.sqrt(2.0 * brake * max(d - stop_margin, 0.0)) * 1e-3  # m per ms
+                        step = min(step, max(allowed, MIN_STEP) / closing)
                 qx += step * ux
                 qy += step * uy
                 qz += step * uz

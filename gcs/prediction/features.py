@@ -26,7 +26,6 @@ from gcs.vehicle.dynamics import integrate, rotor_speed_from_throttle
 
 FEATURES = 12
 NOMINAL_SUBSTEPS = 2
-POSE = slice(0, 6)  # the paper's [x, y, z, roll, pitch, yaw] columns of a state
 ANGLES = slice(3, 6)  # roll, pitch, yaw within the feature/target layout
 
 
@@ -35,20 +34,13 @@ def wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def _reorder(state):
-    """Simulator state [p, v, angles, rates] -> feature layout [p, angles, v, rates]."""
+def to_layout(state):
+    """Simulator states (..., 12) [p, v, angles, rates] -> the feature/target order [p, angles, v, rates]."""
+    state = np.asarray(state)
     return np.concatenate([state[..., 0:3], state[..., 6:9], state[..., 3:6], state[..., 9:12]], axis=-1)
 
 
-def to_layout(state):
-    """Simulator states (..., 12) -> [p, angles, v, rates] order, the order of features and targets."""
-    return _reorder(np.asarray(state))
-
-
-def from_layout(x):
-    """Inverse of :func:`to_layout`."""
-    x = np.asarray(x)
-    return np.concatenate([x[..., 0:3], x[..., 6:9], x[..., 3:6], x[..., 9:12]], axis=-1)
+from_layout = to_layout  # swapping the two middle blocks is its own inverse
 
 
 def inputs_and_targets(states):
@@ -71,7 +63,6 @@ class MinMax:
         self.lo = np.asarray(lo, dtype=np.float64)
         span = np.asarray(hi, dtype=np.float64) - self.lo
         self.span = np.where(span > 1e-9, span, 1.0)  # a constant feature maps to 0
-        self._torch = {}
 
     @classmethod
     def fit(cls, x) -> MinMax:
@@ -83,12 +74,6 @@ class MinMax:
 
     def invert(self, x):
         return x * self.span + self.lo
-
-    def torch(self, dtype=torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
-        """(lo, span) as tensors, cached per dtype."""
-        if dtype not in self._torch:
-            self._torch[dtype] = (torch.as_tensor(self.lo, dtype=dtype), torch.as_tensor(self.span, dtype=dtype))
-        return self._torch[dtype]
 
     def to_dict(self) -> dict:
         return {"lo": torch.as_tensor(self.lo), "hi": torch.as_tensor(self.lo + self.span)}

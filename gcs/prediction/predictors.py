@@ -195,7 +195,7 @@ class NetworkPredictor(Predictor):
     @torch.no_grad()
     def _rollout(self, history, types, refs):
         run = self.start(history, types)
-        params = pack_parameters(types)
+        params = run.params.copy()
         params[:, P.POBS_ON] = params[:, P.AOBS_ON] = 0.0
         centres = pack_rbf_centres(types)
         memory = ControllerState.at_rest(run.state, params, centres)
