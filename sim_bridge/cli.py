@@ -2,6 +2,7 @@
 
 Commands:
   fly   headless closed-loop formation flight behind a virtual leader (no MAVLink)
+  run   a fleet of simulated vehicles that speak MAVLink like PX4
 """
 
 from __future__ import annotations
@@ -111,6 +112,40 @@ def print_summary(summary: dict, heading: str) -> None:
               f"(paper's UAV1-UAV2 stability {100 * f['paper_stability']:.2f} %)")
 
 
+def run_fleet(args: argparse.Namespace) -> int:
+    """Serve the fleet until SIGINT/SIGTERM (or --duration); print where each vehicle talks."""
+    import signal
+
+    from sim_bridge.fleet import FleetConfigError, SimFleet, load_fleet
+    from sim_bridge.run import Runner
+
+    try:
+        config, scenario = load_fleet(args.fleet)
+        fleet = SimFleet(config, scenario, base_port=args.base_port)
+    except (FleetConfigError, VehicleConfigError) as exc:
+        raise SystemExit(f"error: {exc}") from exc
+    except OSError as exc:
+        raise SystemExit(f"error: cannot open the vehicles' UDP sockets: {exc}") from exc
+    runner = Runner(fleet, args.speed)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: runner.request_stop())
+    print(f"sim-bridge: fleet {config.name!r}, {fleet.size} vehicles, speed {args.speed:g}x"
+          + (", MAVLink 2 signing on" if config.signing_key else ""))
+    print(f"{'sysid':>5} {'type':<8} {'listens on':<21} {'sends to':<21} {'home (lat, lon, alt)'}")
+    for v, ep, home in zip(config.vehicles, fleet.endpoints, fleet.homes, strict=True):
+        local, remote = ":".join(map(str, ep.address)), ":".join(map(str, ep.remote))
+        print(f"{v.sysid:>5} {v.type:<8} {local:<21} {remote:<21} "
+              f"{home.lat / 1e7:.7f}, {home.lon / 1e7:.7f}, {home.alt / 1e3:.2f}", flush=True)
+    try:
+        stats = runner.run(args.duration)
+    finally:
+        fleet.close()
+    counts = " ".join(f"{k}={n}" for k, n in sorted(fleet.counts().items()))
+    print(f"sim-bridge: stopped at t={fleet.now:.2f} s after {stats.wall_s:.2f} s wall, "
+          f"{stats.cpu_s:.2f} s CPU, {stats.late_chunks} late chunks; {counts}", flush=True)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sim-bridge", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -119,10 +154,22 @@ def main(argv: list[str] | None = None) -> int:
                          description="Fly the formation of a scenario behind a virtual leader with the "
                          "paper's dynamics and sliding-mode controller; print tracking and formation statistics.")
     add_fly_arguments(fly)
+    run = sub.add_parser("run", help="a fleet of simulated PX4 vehicles over MAVLink 2 / UDP",
+                         description="Simulate the fleet of a fleet file: each vehicle a MAVLink 2 endpoint "
+                         "(own sysid, compid 1) sending to 127.0.0.1:base_port + i and answering whoever talks "
+                         "to it, all stepped as one batch at 1 kHz. Stop with Ctrl-C or SIGTERM.")
+    run.add_argument("fleet", type=Path, help="fleet file, e.g. configs/fleets/paper4.yaml")
+    run.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default: 1)")
+    run.add_argument("--base-port", type=int, default=None,
+                     help="vehicle i sends to this port + i (default: the file's base_port, 14540)")
+    run.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     args = parser.parse_args(argv)
     if args.command == "fly":
         run_fly(args)
-    return 0
+        return 0
+    if not args.speed > 0:
+        parser.error("--speed must be positive")
+    return run_fleet(args)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,143 @@
+"""One vehicle's MAVLink 2 endpoint over UDP: parse with drop counters, encode, sign, apply link faults.
+
+Like PX4 in UDP mode, it sends to its ground-station address (127.0.0.1:14540 + i by
+default) and, once something valid arrives, answers whoever last talked to it. Each datagram
+is parsed on its own: corrupt, truncated, wrong-CRC and unknown bytes are dropped and
+counted, never raised. With a signing key, outgoing messages are signed and incoming ones
+must carry a valid signature (PX4's MAV_SIGN_CFG: only RADIO_STATUS may come unsigned).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import heapq
+import itertools
+import socket
+import time
+from collections import Counter
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim_bridge.faults import LinkFaults
+
+SIGNING_EPOCH = 1420070400  # 2015-01-01 UTC: MAVLink signing timestamps count 10 us from here
+UNSIGNED_ALLOWED = {mavlink.MAVLINK_MSG_ID_RADIO_STATUS}
+RECEIVE_BUFFER = 1 << 20  # bytes: room for a burst of setpoints and commands between two chunks
+
+
+def signing_key(secret: str) -> bytes:
+    """32-byte key: 64 hex digits as given, anything else hashed (MAVProxy's 'signing setup' passphrase)."""
+    try:
+        key = bytes.fromhex(secret)
+        if len(key) == 32:
+            return key
+    except ValueError:
+        pass
+    return hashlib.sha256(secret.encode()).digest()
+
+
+class Endpoint:
+    """UDP socket + pymavlink codec for system ``sysid``, component 1."""
+
+    def __init__(self, sysid: int, host: str, gcs_port: int, faults: LinkFaults, bind_port: int = 0,
+                 key: bytes | None = None):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
+        self.sock.bind((host, bind_port))
+        self.sock.setblocking(False)
+        self.remote = (host, gcs_port)
+        self.faults = faults
+        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=1)
+        self.mav.robust_parsing = True
+        if key is not None:
+            self.mav.signing.secret_key = key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = int((time.time() - SIGNING_EPOCH) * 1e5)
+            self.mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_ALLOWED
+        self.counts: Counter[str] = Counter()
+        self._outgoing: list[tuple[float, int, bytes]] = []
+        self._incoming: list[tuple[float, int, bytes, tuple]] = []
+        self._order = itertools.count()
+        self._now = 0.0
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    # pymavlink calls write() from mav.send(); the fault model sits between it and the socket
+    def write(self, buf: bytes) -> None:
+        if not self.faults.active:
+            self._sendto(buf)
+        elif self.faults.lost(self._now):
+            self.counts["lost_out"] += 1
+        else:
+            heapq.heappush(self._outgoing, (self._now + self.faults.delay(), next(self._order), bytes(buf)))
+
+    def send(self, msg, now: float) -> None:
+        self._now = now
+        self.mav.send(msg)
+
+    def _sendto(self, buf: bytes) -> None:
+        try:
+            self.sock.sendto(buf, self.remote)
+            self.counts["sent"] += 1
+        except OSError:
+            self.counts["send_errors"] += 1
+
+    def receive(self, now: float) -> list:
+        """Every valid message that has arrived by ``now`` (after the link's faults)."""
+        self._now = now
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # an ICMP error from an earlier send surfaces here on some systems
+                self.counts["socket_errors"] += 1
+                continue
+            if not self.faults.active:
+                self._incoming.append((now, next(self._order), data, addr))
+            elif self.faults.lost(now):
+                self.counts["lost_in"] += 1
+            else:
+                heapq.heappush(self._incoming, (now + self.faults.delay(), next(self._order), data, addr))
+        messages = []
+        while self._incoming and self._incoming[0][0] <= now:
+            _, _, data, addr = heapq.heappop(self._incoming)
+            messages.extend(self._parse(data, addr))
+        return messages
+
+    def flush(self, now: float) -> None:
+        """Send the delayed datagrams that are due."""
+        self._now = now
+        while self._outgoing and self._outgoing[0][0] <= now:
+            self._sendto(heapq.heappop(self._outgoing)[2])
+
+    def _parse(self, data: bytes, addr) -> list:
+        mav = self.mav
+        mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+        try:
+            messages = mav.parse_buffer(data) or []
+        except Exception:  # a malformed datagram must never take the vehicle down
+            self.counts["corrupt"] += 1
+            return []
+        if mav.buf_len():
+            self.counts["truncated"] += 1
+        good = []
+        for m in messages:
+            kind = m.get_type()
+            if kind == "BAD_DATA":
+                reason = str(m.reason)
+                self.counts["bad_signature" if "signature" in reason else "bad_crc" if "CRC" in reason
+                            else "corrupt"] += 1
+            elif kind.startswith("UNKNOWN_"):
+                self.counts["unknown"] += 1
+            else:
+                good.append(m)
+        if good:
+            self.counts["received"] += len(good)
+            self.remote = addr
+        return good

@@ -1,0 +1,391 @@
+"""A fleet of PX4-like vehicles: the fleet file's schema and one batched step of physics + MAVLink.
+
+:class:`SimFleet` owns the batch (:class:`gcs.vehicle.simulation.Fleet`), one
+:class:`~sim_bridge.px4.Autopilot`, :class:`~sim_bridge.endpoint.Endpoint` and stream
+:class:`~sim_bridge.telemetry.Schedule` per vehicle. :meth:`SimFleet.step` advances one chunk
+of simulated time (10 ms by default): read what arrived, run the commanders, fly the chunk
+at 1 kHz with the references held, keep the vehicles on the ground, look for collisions,
+send what is due. Pacing against the wall clock is the runner's business (``run.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.configfile import load_model
+from gcs.planning.scenario import GeodeticOrigin, Scenario, load_scenario
+from gcs.vehicle.controller import ControllerState
+from gcs.vehicle.disturbance import Disturbances
+from gcs.vehicle.params import P, load_vehicle_types
+from gcs.vehicle.simulation import Fleet
+from sim_bridge import frames, px4, telemetry
+from sim_bridge.endpoint import Endpoint, signing_key
+from sim_bridge.faults import FaultConfig, LinkFaults
+
+ma = mavlink
+Port = Annotated[int, Field(ge=1024, le=65535)]
+Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-1e5, le=1e5)]
+GROUND_CONTACT = 0.05  # m above the ground (and of reference above it) that counts as landed
+LANDED_SPEED = 0.5  # m/s: faster than this at ground height is a touch-down still in progress
+IDLE_THROTTLE = 0.1  # armed on the ground the motors idle (PX4's MPC_THR_MIN is 0.12)
+BATTERY_HOVER_MINUTES = 20.0  # minutes of hover a full battery holds: the remaining share falls with throttle
+MESSAGE_IDS = {name: getattr(ma, f"MAVLINK_MSG_ID_{name}") for name in
+               ("HEARTBEAT", "SYS_STATUS", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
+                "GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE", "HOME_POSITION", "POSITION_TARGET_LOCAL_NED",
+                "SERVO_OUTPUT_RAW", "GPS_GLOBAL_ORIGIN", "AUTOPILOT_VERSION")}
+
+
+class FleetConfigError(ValueError):
+    """A fleet file that cannot be flown; the message names the file and the field."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class FleetVehicle(_Strict):
+    sysid: Annotated[int, Field(ge=1, le=255)]
+    type: Annotated[str, Field(min_length=1)]
+    spawn: Annotated[list[Coordinate], Field(min_length=3, max_length=3)]  # world ENU, m; on the ground
+    heading: Annotated[float, Field(ge=-360, le=360, allow_inf_nan=False)] = 0.0  # deg from north, clockwise
+    gcs_port: Port | None = None  # default: base_port + index
+    faults: FaultConfig | None = None  # replaces the fleet's faults for this vehicle
+
+
+class FleetConfig(_Strict):
+    """A fleet file (``configs/fleets/*.yaml``)."""
+
+    name: Annotated[str, Field(min_length=1, max_length=100)]
+    scenario: Path | None = None  # origin, obstacles and (if ``vehicles`` is absent) the formation
+    origin: GeodeticOrigin | None = None  # default: the scenario's, else PX4 SITL's default home
+    host: str = "127.0.0.1"
+    base_port: Port = 14540  # vehicle i sends to base_port + i (PX4 SITL's offboard/API link)
+    prearm_delay: Annotated[float, Field(ge=0, le=600, allow_inf_nan=False)] = 5.0  # s to pass pre-arm (SITL 4.5-7)
+    chunk_ms: Annotated[int, Field(ge=1, le=50)] = 10  # simulated ms per batch step with held setpoints
+    telemetry: dict[str, Annotated[float, Field(ge=0, le=1000, allow_inf_nan=False)]] = {}  # message -> Hz
+    faults: FaultConfig = FaultConfig()
+    signing_key: str | None = None  # 64 hex digits or a passphrase; then unsigned commands are rejected
+    wind: Path | None = None  # disturbance file (configs/wind/*.yaml)
+    seed: Annotated[int, Field(ge=0, lt=2**63)] = 0  # faults' random streams
+    params: dict[str, float] = {}  # PX4 parameter defaults for every vehicle (e.g. COM_OBL_RC_ACT)
+    vehicles: Annotated[list[FleetVehicle], Field(max_length=255)] | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> FleetConfig:
+        for name in self.telemetry:
+            if name not in MESSAGE_IDS:
+                raise ValueError(f"telemetry.{name}: unknown stream (known: {', '.join(MESSAGE_IDS)})")
+        for name in self.params:
+            if name not in px4.PARAMETERS:
+                raise ValueError(f"params.{name}: unknown parameter")
+        if self.vehicles is None and self.scenario is None:
+            raise ValueError("vehicles: needed when no scenario gives the formation")
+        seen: dict[int, int] = {}
+        for k, v in enumerate(self.vehicles or []):
+            if v.sysid in seen:
+                raise ValueError(f"vehicles.{k}.sysid: {v.sysid} is already used by vehicles.{seen[v.sysid]}")
+            seen[v.sysid] = k
+        return self
+
+
+def load_fleet(path: str | Path) -> tuple[FleetConfig, Scenario | None]:
+    """Read a fleet file and the scenario it names (relative paths are relative to the fleet file)."""
+    path = Path(path)
+    config = load_model(path, FleetConfig, FleetConfigError)
+    updates = {k: path.parent / getattr(config, k) for k in ("scenario", "wind")
+               if getattr(config, k) is not None and not getattr(config, k).is_absolute()}
+    config = config.model_copy(update=updates)
+    scenario = None
+    if config.scenario is not None:
+        try:
+            scenario = load_scenario(config.scenario)
+        except (OSError, ValueError) as exc:
+            raise FleetConfigError(f"{path}: scenario: {exc}") from exc
+    if config.vehicles is None:
+        starts = scenario.starts()
+        vehicles = [FleetVehicle(sysid=v.sysid, type=v.type, spawn=list(starts[k]))
+                    for k, v in enumerate(scenario.formation.vehicles)]
+        config = config.model_copy(update={"vehicles": vehicles})
+    return config, scenario
+
+
+class SimFleet:
+    """Every vehicle of a fleet, stepped as one batch; ``base_port`` overrides the file's."""
+
+    def __init__(self, config: FleetConfig, scenario: Scenario | None = None, base_port: int | None = None):
+        known = load_vehicle_types()
+        vehicles = config.vehicles
+        for k, v in enumerate(vehicles):
+            if v.type not in known:
+                raise FleetConfigError(f"vehicles.{k}.type: unknown vehicle type {v.type!r} "
+                                       f"(known: {', '.join(sorted(known))})")
+        self.config = config
+        self.origin = config.origin or (scenario.origin if scenario else GeodeticOrigin())
+        self.obstacles = scenario if scenario is not None and scenario.obstacles else None
+        self.sysids = [v.sysid for v in vehicles]
+        self.spawn = np.array([v.spawn for v in vehicles], dtype=np.float64)
+        heading = np.radians([v.heading for v in vehicles])
+        types = [known[v.type] for v in vehicles]
+        disturbances = Disturbances.load(config.wind) if config.wind else None
+        self.physics = Fleet(types, Fleet.hovering_at(self.spawn, frames.yaw_ned_to_enu(heading)), disturbances,
+                             streams=self.sysids)
+        self.radius = self.physics.params[:, P.ARM]  # m: a vehicle touches what is closer than its arm
+        self.homes = telemetry.home_of(self.spawn, self.origin)
+        rates = {mid: hz for mid, (_, hz) in telemetry.STREAMS.items()}
+        rates |= {MESSAGE_IDS[name]: hz for name, hz in config.telemetry.items()}
+        key = signing_key(config.signing_key) if config.signing_key else None
+        base = config.base_port if base_port is None else base_port
+        self.autopilots, self.endpoints, self.schedules = [], [], []
+        for k, v in enumerate(vehicles):
+            ap = px4.Autopilot(v.sysid, config.prearm_delay, home_alt=self.homes[k].alt / 1e3,
+                               params=dict(config.params))
+            faults = LinkFaults(v.faults or config.faults, seed=config.seed * 1000 + v.sysid)
+            ap.params |= {"SIM_LOSS_PCT": faults.loss * 100, "SIM_LAT_MS": faults.latency * 1e3,
+                          "SIM_JITTER_MS": faults.jitter * 1e3}
+            port = v.gcs_port if v.gcs_port is not None else base + k
+            self.autopilots.append(ap)
+            self.endpoints.append(Endpoint(v.sysid, config.host, port, faults, key=key))
+            self.schedules.append(telemetry.Schedule(rates))
+        n = len(vehicles)
+        self.time_ms = 0
+        self.on_ground = np.ones(n, dtype=bool)
+        self.throttle = np.zeros((n, 4))
+        self.battery = np.ones(n)
+        self.colliding = np.zeros(n, dtype=bool)
+        self.collisions = [0] * n
+        self.refs = [px4.Reference(np.zeros(3), np.zeros(3), np.zeros(3), float(h), False) for h in heading]
+        self.snap = self._snapshot()
+
+    @property
+    def size(self) -> int:
+        return len(self.sysids)
+
+    @property
+    def now(self) -> float:
+        return self.time_ms / 1e3
+
+    def close(self) -> None:
+        for ep in self.endpoints:
+            ep.close()
+
+    def counts(self) -> dict[str, int]:
+        """Datagram and message counters summed over the fleet."""
+        total: dict[str, int] = {}
+        for ep in self.endpoints:
+            for k, n in ep.counts.items():
+                total[k] = total.get(k, 0) + n
+        return total
+
+    # ---------------------------------------------------------------- one chunk
+    def step(self) -> None:
+        now = self.now
+        for i, ep in enumerate(self.endpoints):
+            if ep.faults.hung(now):
+                ep.receive(now)  # what arrives while hung is read and thrown away, as a frozen process would lose it
+                continue
+            for msg in ep.receive(now):
+                self._handle(i, msg, now)
+        dt = self.config.chunk_ms / 1e3
+        snap = self.snap
+        for i, ap in enumerate(self.autopilots):
+            self.refs[i] = ap.update(now, dt, snap.pos[i], snap.vel[i], float(snap.euler[i, 2]),
+                                     bool(self.on_ground[i]))
+        self._fly(self.config.chunk_ms)
+        self.time_ms += self.config.chunk_ms
+        self._collide()
+        self.snap = self._snapshot()
+        self._send_due()
+
+    def _fly(self, steps: int) -> None:
+        refs = self.refs
+        pos = self.spawn + frames.ned_to_enu(np.array([r.pos for r in refs]))
+        vel = frames.ned_to_enu(np.array([r.vel for r in refs]))
+        acc = frames.ned_to_enu(np.array([r.acc for r in refs]))
+        yaw = frames.yaw_ned_to_enu(np.array([r.yaw for r in refs]))
+        motors = np.array([r.motors for r in refs])
+        ref_agl = pos[:, 2] - self.spawn[:, 2]
+        pinned = self.on_ground & (~motors | (ref_agl <= GROUND_CONTACT))
+        offset = None
+        if np.any(~motors & ~self.on_ground):  # motors off in the air (a crash, a forced disarm): it falls
+            offset = np.zeros((steps, self.size, 4))
+            offset[:, ~motors] = -1.0
+        chunk = self.physics.run(np.repeat(pos[None], steps, axis=0), np.repeat(vel[None], steps, axis=0),
+                                 np.repeat(acc[None], steps, axis=0), np.repeat(yaw[None], steps, axis=0), offset)
+        self.throttle = np.where(motors[:, None], chunk.throttle.mean(axis=0), 0.0)
+        state = self.physics.state
+        ground = self.spawn[:, 2]
+        below = state[:, 2] < ground
+        state[below, 2] = ground[below]
+        state[below, 5] = np.maximum(state[below, 5], 0.0)
+        speed = np.linalg.norm(state[:, 3:6], axis=1)
+        touching = (state[:, 2] - ground < GROUND_CONTACT) & (speed < LANDED_SPEED) & (ref_agl <= GROUND_CONTACT)
+        self.on_ground = pinned | touching | (~motors & below)
+        rest = self.on_ground
+        if np.any(rest):
+            self._rest(rest, motors)
+        hover = self.physics.types[0].hover_throttle if self.size else 0.5
+        self.battery = np.maximum(0.0, self.battery - self.throttle.mean(axis=1) / hover
+                                  * (steps / 1e3) / (BATTERY_HOVER_MINUTES * 60.0))
+
+    def _rest(self, rest: np.ndarray, motors: np.ndarray) -> None:
+        """Vehicles on the ground stand still, level, where they are; their controller restarts at rest."""
+        state = self.physics.state
+        state[rest, 2] = self.spawn[rest, 2]
+        state[rest, 3:8] = 0.0
+        state[rest, 9:12] = 0.0
+        c = self.physics.controller
+        fresh = ControllerState.at_rest(state[rest], self.physics.params[rest], self.physics.centres[rest])
+        c.observer_rate[rest] = fresh.observer_rate
+        c.observer_weights[rest] = fresh.observer_weights
+        c.command_filter[rest] = fresh.command_filter
+        c.applied_speed[rest] = fresh.applied_speed
+        self.throttle[rest] = np.where(motors[rest, None], IDLE_THROTTLE, 0.0)
+
+    def _collide(self) -> None:
+        if self.obstacles is None:
+            return
+        pos = self.physics.state[:, :3]
+        hit = self.obstacles.clearance(pos) < self.radius
+        for i in np.flatnonzero(hit & ~self.colliding):
+            self.collisions[i] += 1
+            ap = self.autopilots[i]
+            p = pos[i]
+            ap.say(px4.EMERGENCY, f"Collision with an obstacle at {p[0]:.1f} {p[1]:.1f} {p[2]:.1f}")
+            if ap.armed:
+                ap.disarm("collision")  # the airframe hits the obstacle: the motors stop and it falls
+        self.colliding = hit
+
+    def _snapshot(self) -> telemetry.Snapshot:
+        return telemetry.snapshot(self.time_ms, self.physics.state, self.spawn, self.origin, self.throttle,
+                                  self.battery)
+
+    def _view(self, i: int) -> telemetry.View:
+        return telemetry.View(self.snap, i, self.autopilots[i], self.refs[i], self.homes[i])
+
+    def _send_due(self) -> None:
+        now, now_us = self.now, self.time_ms * 1000
+        for i, ep in enumerate(self.endpoints):
+            if ep.faults.hung(now):
+                continue
+            self._say(i)
+            view = self._view(i)
+            for mid in self.schedules[i].due(now_us):
+                ep.send(telemetry.STREAMS[mid][0](ep.mav, view), now)
+            ep.flush(now)
+
+    def _say(self, i: int) -> None:
+        ap, ep = self.autopilots[i], self.endpoints[i]
+        for severity, text in ap.outbox:
+            ep.send(ep.mav.statustext_encode(severity, text.encode()[:50]), self.now)
+        ap.outbox.clear()
+
+    # ---------------------------------------------------------------- what arrives
+    def _for_me(self, i: int, msg) -> bool:
+        return (msg.target_system in (0, self.sysids[i])) and getattr(msg, "target_component", 0) in (0, 1)
+
+    def _handle(self, i: int, msg, now: float) -> None:
+        kind = msg.get_type()
+        ap, ep = self.autopilots[i], self.endpoints[i]
+        if kind == "HEARTBEAT":
+            if msg.type == ma.MAV_TYPE_GCS:
+                ap.gcs_heartbeat(now)
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if self._for_me(i, msg):
+                self._command(i, msg, now)
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            if self._for_me(i, msg):
+                sp = self._setpoint(i, msg)
+                if sp is None or not ap.offer_setpoint(sp, now):
+                    ep.counts["setpoints_rejected"] += 1
+        elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            if self._for_me(i, msg):
+                self._param(i, msg, now)
+        elif kind == "TIMESYNC" and msg.tc1 == 0:
+            ep.send(ep.mav.timesync_encode(self.time_ms * 1_000_000, msg.ts1), now)
+        self._say(i)
+
+    def _setpoint(self, i: int, msg) -> px4.Setpoint | None:
+        """The setpoint in local NED with NaN for ignored fields; None for a frame PX4 would not take."""
+        mask = msg.type_mask
+
+        def part(bit: int, values) -> np.ndarray:
+            return np.full(3, np.nan) if mask & bit == bit else np.array(values, dtype=np.float64)
+
+        pos = part(px4.IGNORE_POS, (msg.x, msg.y, msg.z))
+        vel = part(px4.IGNORE_VEL, (msg.vx, msg.vy, msg.vz))
+        acc = part(px4.IGNORE_ACC, (msg.afx, msg.afy, msg.afz))
+        if msg.coordinate_frame == px4.FRAME_BODY_NED:
+            if not np.all(np.isnan(pos)):
+                return None
+            yaw = float(self.snap.euler[i, 2])
+            c, s = math.cos(yaw), math.sin(yaw)
+            rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            vel, acc = rot @ vel, rot @ acc
+        elif msg.coordinate_frame != px4.FRAME_LOCAL_NED:
+            return None
+        yaw = math.nan if mask & px4.IGNORE_YAW else msg.yaw
+        yaw_rate = math.nan if mask & px4.IGNORE_YAW_RATE else msg.yaw_rate
+        if not all(math.isfinite(x) or math.isnan(x) for x in (*pos, *vel, *acc, yaw, yaw_rate)):
+            return None
+        return px4.Setpoint(pos, vel, acc, yaw, yaw_rate, mask)
+
+    def _command(self, i: int, msg, now: float) -> None:
+        ap, ep, schedule = self.autopilots[i], self.endpoints[i], self.schedules[i]
+        if msg.get_type() == "COMMAND_INT":
+            p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        else:
+            p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        cmd, reply = msg.command, None
+        if cmd in (px4.CMD_REQUEST_MESSAGE, px4.CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            mid = ma.MAVLINK_MSG_ID_AUTOPILOT_VERSION if cmd == px4.CMD_REQUEST_AUTOPILOT_CAPABILITIES else int(p[0])
+            known = mid in telemetry.STREAMS
+            result = px4.ACCEPTED if known else px4.DENIED
+            reply = telemetry.STREAMS[mid][0](ep.mav, self._view(i)) if known else None
+        elif cmd == px4.CMD_SET_MESSAGE_INTERVAL:
+            mid = int(p[0])
+            if mid in telemetry.STREAMS:
+                schedule.set(mid, int(p[1]), self.time_ms * 1000)
+                result = px4.ACCEPTED
+            else:
+                result = px4.DENIED
+        elif cmd == px4.CMD_GET_MESSAGE_INTERVAL:
+            result = px4.ACCEPTED
+            reply = ep.mav.message_interval_encode(int(p[0]), schedule.get(int(p[0])))
+        else:
+            result = ap.command(cmd, p, now)
+        ep.send(ep.mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), now)
+        if reply is not None:
+            ep.send(reply, now)
+
+    def _param(self, i: int, msg, now: float) -> None:
+        ap, ep = self.autopilots[i], self.endpoints[i]
+        kind = msg.get_type()
+        if kind == "PARAM_REQUEST_LIST":
+            names = px4.PARAM_NAMES
+        else:
+            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
+            index = getattr(msg, "param_index", -1)
+            if kind == "PARAM_REQUEST_READ" and index >= 0:
+                name = px4.PARAM_NAMES[index] if index < len(px4.PARAM_NAMES) else None
+            if name not in px4.PARAMETERS:
+                ap.say(px4.INFO, f"unknown param: {name}")
+                return
+            if kind == "PARAM_SET":
+                is_int = px4.PARAMETERS[name][1]
+                value = px4.decode_param(msg.param_value, is_int)
+                if not math.isfinite(value):
+                    return
+                ap.params[name] = value
+                ep.faults.apply(name, value, now)
+            names = [name]
+        for name in names:
+            is_int = px4.PARAMETERS[name][1]
+            ep.send(ep.mav.param_value_encode(name.encode(), px4.encode_param(ap.params[name], is_int),
+                                              ma.MAV_PARAM_TYPE_INT32 if is_int else ma.MAV_PARAM_TYPE_REAL32,
+                                              len(px4.PARAM_NAMES), px4.PARAM_NAMES.index(name)), now)

@@ -1,0 +1,389 @@
+"""PX4's commander as a pure, clock-driven object: modes, arming, parameters, failsafes, setpoints.
+
+No sockets and no wall clock: every input carries the simulated time ``now`` (s), so the
+behaviour is testable step by step. One :class:`Autopilot` per vehicle. Its outputs are the
+ACK result of each command, STATUSTEXTs (``outbox``), the HEARTBEAT fields and, from
+:meth:`Autopilot.update`, the reference the position controller flies (local NED).
+
+What PX4 does and this follows (PX4.md, PX4-Autopilot commander and failsafe sources):
+the user's mode intention and a failsafe override that clears on a mode command or disarm;
+mode changes always allowed while disarmed, OFFBOARD refused while armed without a live
+setpoint stream; arming refused before the pre-arm checks pass and in OFFBOARD without a
+stream, unless forced; disarming in the air only when forced; auto-disarm after landing
+(COM_DISARM_LAND) and when idle on the ground after arming (COM_DISARM_PRFLT); offboard loss
+(COM_OF_LOSS_T -> COM_OBL_RC_ACT) and ground-station link loss (COM_DL_LOSS_T -> NAV_DLL_ACT).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+# MAV_SEVERITY
+EMERGENCY, CRITICAL, WARNING, NOTICE, INFO = 0, 2, 4, 5, 6
+# MAV_LANDED_STATE
+ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4
+# MAV_STATE
+STANDBY, ACTIVE, CRITICAL_STATE = 3, 4, 5
+FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: arm/disarm without checks
+
+# PX4 custom modes (px4_custom_mode.h): main modes and the AUTO sub-modes this vehicle flies
+POSCTL, AUTO, OFFBOARD = 3, 4, 6
+TAKEOFF_SUB, LOITER_SUB, RTL_SUB, LAND_SUB = 2, 3, 5, 6
+MODE_NAMES = {(POSCTL, 0): "Position", (AUTO, TAKEOFF_SUB): "Takeoff", (AUTO, LOITER_SUB): "Hold",
+              (AUTO, RTL_SUB): "Return", (AUTO, LAND_SUB): "Land", (OFFBOARD, 0): "Offboard"}
+HOLD, TAKEOFF_MODE, RTL, LAND, OFFBOARD_MODE = ((AUTO, LOITER_SUB), (AUTO, TAKEOFF_SUB), (AUTO, RTL_SUB),
+                                                 (AUTO, LAND_SUB), (OFFBOARD, 0))
+
+# MAV_CMD
+CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_LAND, CMD_NAV_TAKEOFF = 20, 21, 22
+CMD_DO_SET_MODE, CMD_ARM_DISARM = 176, 400
+CMD_GET_MESSAGE_INTERVAL, CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE = 510, 511, 512
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+
+# POSITION_TARGET_TYPEMASK bits and frames
+IGNORE_POS, IGNORE_VEL, IGNORE_ACC = 0b111, 0b111 << 3, 0b111 << 6
+FORCE_SET, IGNORE_YAW, IGNORE_YAW_RATE = 512, 1024, 2048
+FRAME_LOCAL_NED, FRAME_BODY_NED = 1, 8
+
+TAKEOFF_DONE = 0.1  # m from the takeoff altitude at which PX4-like takeoff hands over to hold
+RTL_ARRIVED = 0.5  # m from home (horizontal) at which the return starts its descent
+LAND_PUSH = 0.3  # m below the ground that the landing reference reaches, so contact is certain
+
+# (default, is_int) of every parameter a ground station or a test may read or set. The SIM_*
+# ones are the simulator's own (like PX4 SITL's SIH_* parameters): fault injection at run time.
+PARAMETERS: dict[str, tuple[float, bool]] = {
+    "COM_OF_LOSS_T": (1.0, False),  # s without setpoints before the offboard-loss failsafe
+    "COM_OBL_RC_ACT": (0, True),  # 0-2 position/altitude/manual (no RC here: return), 3 return, 4 land, 5 hold,
+    # 6 terminate, 7 disarm
+    "COM_DISARM_LAND": (2.0, False),  # s on the ground after landing before disarming (<= 0: never)
+    "COM_DISARM_PRFLT": (10.0, False),  # s armed on the ground without taking off before disarming (<= 0: never)
+    "COM_DL_LOSS_T": (10, True),  # s without a ground-station heartbeat before NAV_DLL_ACT
+    "NAV_DLL_ACT": (0, True),  # 0 disabled, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm
+    "MAV_SYS_ID": (1, True),
+    "MIS_TAKEOFF_ALT": (2.5, False),  # m above home
+    "MPC_TKO_SPEED": (1.5, False),  # m/s climb in takeoff
+    "MPC_LAND_SPEED": (0.7, False),  # m/s descent in land
+    "MPC_XY_CRUISE": (5.0, False),  # m/s horizontal in return
+    "MPC_Z_VEL_MAX_UP": (3.0, False),  # m/s climb in return
+    "RTL_RETURN_ALT": (30.0, False),  # m above home the return climbs to first
+    "SIM_LOSS_PCT": (0.0, False),  # % of datagrams lost each way
+    "SIM_LAT_MS": (0.0, False),  # ms added latency each way
+    "SIM_JITTER_MS": (0.0, False),  # ms uniform jitter on top of the latency
+    "SIM_CUT_S": (0.0, False),  # setting it cuts the link for this many seconds from now
+    "SIM_HANG_S": (0.0, False),  # setting it makes the vehicle stop responding for this many seconds
+}
+PARAM_NAMES = list(PARAMETERS)
+FAILSAFE_ACTIONS = {"offboard": {3: RTL, 4: LAND, 5: HOLD}, "datalink": {1: HOLD, 2: RTL, 3: LAND}}
+DISARM_ACTIONS = {"offboard": (6, 7), "datalink": (5, 6)}
+
+
+def encode_param(value: float, is_int: bool) -> float:
+    """PARAM_VALUE's float field as PX4 fills it: int32 parameters byte-wise (MAVLink PARAM_ENCODE_BYTEWISE)."""
+    if is_int:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_param(raw: float, is_int: bool) -> float:
+    if is_int:
+        return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+    return float(raw)
+
+
+@dataclass
+class Setpoint:
+    """One SET_POSITION_TARGET_LOCAL_NED in local NED; NaN marks what it leaves to the vehicle."""
+
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+    yaw: float
+    yaw_rate: float
+    type_mask: int
+
+
+@dataclass
+class Reference:
+    """What the position controller flies this chunk (local NED, SI), and whether the motors run."""
+
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+    yaw: float
+    motors: bool
+
+
+@dataclass
+class Autopilot:
+    """One PX4 vehicle's commander. ``prearm_delay``: s after boot until the pre-arm checks pass."""
+
+    sysid: int
+    prearm_delay: float = 5.0
+    home_alt: float = 0.0  # m AMSL of home (the spawn point): NAV_TAKEOFF's altitude is AMSL
+    params: dict[str, float] = field(default_factory=dict)
+    armed: bool = False
+    user_mode: tuple[int, int] = HOLD  # a landed SITL vehicle idles in AUTO.LOITER (PX4.md)
+    failsafe_mode: tuple[int, int] | None = None
+    landed: bool = True
+    outbox: list[tuple[int, str]] = field(default_factory=list)
+    setpoint: Setpoint | None = None
+    last_setpoint: float = -math.inf
+    last_gcs_heartbeat: float | None = None
+    datalink_lost: bool = False
+
+    def __post_init__(self):
+        self.params = {name: float(d) for name, (d, _) in PARAMETERS.items()} | self.params
+        self.params["MAV_SYS_ID"] = float(self.sysid)
+        self._arm_time = 0.0
+        self._flown = False
+        self._ground_since = 0.0
+        self._target: np.ndarray | None = None  # the reference point the automatic modes move
+        self._yaw: float = math.nan
+        self._rtl_phase = 0
+        self._takeoff_alt: float | None = None  # m AMSL from NAV_TAKEOFF param 7; None: MIS_TAKEOFF_ALT
+
+    # ---------------------------------------------------------------- state seen from outside
+    @property
+    def mode(self) -> tuple[int, int]:
+        return self.failsafe_mode or self.user_mode
+
+    @property
+    def custom_mode(self) -> int:
+        main, sub = self.mode
+        return main << 16 | sub << 24
+
+    @property
+    def base_mode(self) -> int:
+        return 1 | (128 if self.armed else 0)  # CUSTOM_MODE_ENABLED, SAFETY_ARMED
+
+    @property
+    def system_status(self) -> int:
+        if self.failsafe_mode is not None:
+            return CRITICAL_STATE
+        return ACTIVE if self.armed else STANDBY
+
+    def prearm_ok(self, now: float) -> bool:
+        return now >= self.prearm_delay
+
+    def stream_alive(self, now: float) -> bool:
+        return now - self.last_setpoint <= self.params["COM_OF_LOSS_T"]
+
+    def landed_state(self) -> int:
+        if self.landed:
+            return ON_GROUND
+        if self.mode == TAKEOFF_MODE:
+            return TAKEOFF
+        if self.mode == LAND or (self.mode == RTL and self._rtl_phase == 2):
+            return LANDING
+        return IN_AIR
+
+    def say(self, severity: int, text: str) -> None:
+        self.outbox.append((severity, text))
+
+    # ---------------------------------------------------------------- inputs
+    def command(self, command: int, p: tuple[float, ...], now: float) -> int:
+        """Act on a COMMAND_LONG/COMMAND_INT addressed to this vehicle; return the MAV_RESULT."""
+        if command == CMD_ARM_DISARM:
+            return self._arm_disarm(p[0], p[1], now)
+        if command == CMD_DO_SET_MODE:
+            if not (int(p[0]) & 1):  # only custom modes carry a PX4 mode
+                return DENIED
+            key = (int(p[1]), int(p[2]) if int(p[1]) == AUTO else 0)
+            return self.set_mode(key, now) if key in MODE_NAMES else self._reject_mode(key)
+        if command == CMD_NAV_TAKEOFF:
+            self._takeoff_alt = None if math.isnan(p[6]) else p[6]
+            return self.set_mode(TAKEOFF_MODE, now)
+        if command == CMD_NAV_LAND:
+            return self.set_mode(LAND, now)
+        if command == CMD_NAV_RETURN_TO_LAUNCH:
+            return self.set_mode(RTL, now)
+        return UNSUPPORTED
+
+    def _reject_mode(self, key: tuple[int, int]) -> int:
+        name = MODE_NAMES.get(key, f"mode {key[0]}.{key[1]}")
+        self.say(CRITICAL, f"Switching to {name} is currently not available")
+        return TEMPORARILY_REJECTED
+
+    def set_mode(self, key: tuple[int, int], now: float) -> int:
+        """A user mode change: always allowed disarmed; OFFBOARD needs a live stream when armed."""
+        if key == OFFBOARD_MODE and self.armed and not self.stream_alive(now):
+            return self._reject_mode(key)
+        self.user_mode = key
+        self.failsafe_mode = None
+        self._enter(key)
+        return ACCEPTED
+
+    def _arm_disarm(self, arm: float, force: float, now: float) -> int:
+        forced = force == FORCE_MAGIC
+        if arm == 1.0:
+            if self.armed:
+                return ACCEPTED
+            if not forced and (not self.prearm_ok(now) or (self.mode == OFFBOARD_MODE and not self.stream_alive(now))):
+                self.say(CRITICAL, "Arming denied: Resolve system health failures first")
+                return TEMPORARILY_REJECTED
+            self.armed, self._arm_time, self._flown = True, now, False
+            self._ground_since = now
+            self._enter(self.mode)
+            self.say(INFO, "Armed by external command")
+            return ACCEPTED
+        if arm == 0.0:
+            if not self.armed:
+                return ACCEPTED
+            if not self.landed and not forced:
+                self.say(CRITICAL, "Disarming denied: not landed")
+                return TEMPORARILY_REJECTED
+            self.disarm("external command")
+            return ACCEPTED
+        return DENIED
+
+    def disarm(self, reason: str) -> None:
+        self.armed = False
+        self.failsafe_mode = None  # after disarming the heartbeat shows the user's mode again (PX4.md)
+        self.say(INFO, f"Disarmed by {reason}")
+
+    def offer_setpoint(self, sp: Setpoint, now: float) -> bool:
+        """A SET_POSITION_TARGET_LOCAL_NED for this vehicle; valid ones are proof of offboard life."""
+        if sp.type_mask & FORCE_SET:
+            return False
+        if self.setpoint is not None and self.setpoint.type_mask & IGNORE_POS != sp.type_mask & IGNORE_POS:
+            self._target = None  # a switch between position and velocity control starts from where it is
+        self.setpoint, self.last_setpoint = sp, now
+        return True
+
+    def gcs_heartbeat(self, now: float) -> None:
+        if self.datalink_lost:
+            self.datalink_lost = False
+            self.say(INFO, "Data link regained")
+        self.last_gcs_heartbeat = now
+
+    # ---------------------------------------------------------------- the clock
+    def update(self, now: float, dt: float, pos: np.ndarray, vel: np.ndarray, yaw: float, on_ground: bool
+               ) -> Reference:
+        """Advance failsafes and auto-disarm to ``now``; the reference for the next ``dt`` seconds."""
+        self._ground_contact(now, on_ground)
+        if self.armed:
+            self._failsafes(now)
+        if math.isnan(self._yaw):
+            self._yaw = yaw
+        if not self.armed:
+            self._target, self._yaw = None, yaw
+            return Reference(pos.copy(), np.zeros(3), np.zeros(3), yaw, False)
+        if self._target is None:
+            self._target = pos.copy()
+        mode = self.mode
+        if mode == OFFBOARD_MODE:
+            return self._offboard(dt, yaw)
+        if mode == TAKEOFF_MODE:
+            return self._climb(pos, dt)
+        if mode == LAND:
+            return self._descend(dt)
+        if mode == RTL:
+            return self._return(pos, dt)
+        return Reference(self._target.copy(), np.zeros(3), np.zeros(3), self._yaw, True)
+
+    def _ground_contact(self, now: float, on_ground: bool) -> None:
+        if on_ground and not self.landed:
+            self._ground_since = now
+            if self._flown:
+                self.say(INFO, "Landing detected")
+        self.landed = on_ground
+        if not on_ground and self.armed:
+            self._flown = True
+        if not (self.armed and on_ground):
+            return
+        grounded = now - self._ground_since
+        if self._flown and 0 < self.params["COM_DISARM_LAND"] <= grounded:
+            self.disarm("landing")
+        elif not self._flown and 0 < self.params["COM_DISARM_PRFLT"] <= now - self._arm_time:
+            self.disarm("auto preflight disarming")
+
+    def _failsafes(self, now: float) -> None:
+        if self.failsafe_mode is None and self.mode == OFFBOARD_MODE and not self.stream_alive(now):
+            self.say(CRITICAL, "No offboard signal")
+            self._failsafe("offboard", int(self.params["COM_OBL_RC_ACT"]))
+        timeout = self.params["COM_DL_LOSS_T"]
+        if (self.last_gcs_heartbeat is not None and not self.datalink_lost
+                and now - self.last_gcs_heartbeat > timeout):
+            self.datalink_lost = True
+            self.say(CRITICAL, "Connection to ground station lost")
+            if self.params["NAV_DLL_ACT"] != 0:
+                self._failsafe("datalink", int(self.params["NAV_DLL_ACT"]))
+
+    def _failsafe(self, kind: str, action: int) -> None:
+        if action in DISARM_ACTIONS[kind]:
+            self.say(CRITICAL, "Failsafe activated")
+            self.disarm("failsafe")
+            return
+        mode = FAILSAFE_ACTIONS[kind].get(action, RTL)  # position/altitude/manual need RC: PX4 returns (PX4.md)
+        self.say(CRITICAL, "Failsafe activated")
+        if mode != self.mode:
+            self.failsafe_mode = mode
+            self._enter(mode)
+
+    # ---------------------------------------------------------------- references per mode
+    def _enter(self, mode: tuple[int, int]) -> None:
+        """A new mode starts from the current position (taken on the next update)."""
+        self._target = None
+        self._rtl_phase = 0
+
+    def _offboard(self, dt: float, yaw: float) -> Reference:
+        sp = self.setpoint
+        if sp is None:
+            return Reference(self._target.copy(), np.zeros(3), np.zeros(3), self._yaw, True)
+        vel = np.nan_to_num(sp.vel)
+        acc = np.nan_to_num(sp.acc)
+        if sp.type_mask & IGNORE_POS == IGNORE_POS:
+            self._target = self._target + vel * dt  # velocity control: the reference moves with the setpoint
+        else:
+            self._target = np.where(np.isnan(sp.pos), self._target, sp.pos)
+        if not math.isnan(sp.yaw):
+            self._yaw = sp.yaw
+        elif not math.isnan(sp.yaw_rate):
+            self._yaw = self._yaw + sp.yaw_rate * dt
+        return Reference(self._target.copy(), vel, acc, self._yaw, True)
+
+    def _approach(self, goal: np.ndarray, speed: float, dt: float) -> Reference:
+        """Move the reference toward ``goal`` at ``speed`` with velocity feed-forward."""
+        gap = goal - self._target
+        dist = float(np.linalg.norm(gap))
+        if dist <= speed * dt:
+            self._target = goal.copy()
+            return Reference(self._target.copy(), np.zeros(3), np.zeros(3), self._yaw, True)
+        direction = gap / dist
+        self._target = self._target + direction * speed * dt
+        return Reference(self._target.copy(), direction * speed, np.zeros(3), self._yaw, True)
+
+    def _climb(self, pos: np.ndarray, dt: float) -> Reference:
+        alt = self.params["MIS_TAKEOFF_ALT"] if self._takeoff_alt is None else self._takeoff_alt - self.home_alt
+        goal = np.array([self._target[0], self._target[1], -alt])
+        if abs(pos[2] - goal[2]) < TAKEOFF_DONE:
+            self.user_mode, self._takeoff_alt = HOLD, None  # PX4 hands a finished takeoff to hold
+            self._target = goal
+            return Reference(goal.copy(), np.zeros(3), np.zeros(3), self._yaw, True)
+        return self._approach(goal, self.params["MPC_TKO_SPEED"], dt)
+
+    def _descend(self, dt: float) -> Reference:
+        goal = np.array([self._target[0], self._target[1], LAND_PUSH])
+        return self._approach(goal, self.params["MPC_LAND_SPEED"], dt)
+
+    def _return(self, pos: np.ndarray, dt: float) -> Reference:
+        """Climb to RTL_RETURN_ALT (if below), fly home at MPC_XY_CRUISE, land."""
+        z_return = min(self._target[2], -self.params["RTL_RETURN_ALT"])
+        if self._rtl_phase == 0:
+            ref = self._approach(np.array([self._target[0], self._target[1], z_return]),
+                                 self.params["MPC_Z_VEL_MAX_UP"], dt)
+            if np.all(ref.vel == 0):
+                self._rtl_phase = 1
+            return ref
+        if self._rtl_phase == 1:
+            ref = self._approach(np.array([0.0, 0.0, self._target[2]]), self.params["MPC_XY_CRUISE"], dt)
+            if np.hypot(pos[0], pos[1]) < RTL_ARRIVED and np.all(ref.vel == 0):
+                self._rtl_phase = 2
+            return ref
+        return self._descend(dt)
