@@ -10,6 +10,7 @@ send what is due. Pacing against the wall clock is the runner's business (``run.
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 from typing import Annotated
@@ -158,6 +159,7 @@ class SimFleet:
         self.throttle = np.zeros((n, 4))
         self.battery = np.ones(n)
         self.colliding = np.zeros(n, dtype=bool)
+        self._text_ids = itertools.count(1)
         self.collisions = [0] * n
         self.refs = [px4.Reference(np.zeros(3), np.zeros(3), np.zeros(3), float(h), False) for h in heading]
         self.snap = self._snapshot()
@@ -282,7 +284,8 @@ class SimFleet:
     def _say(self, i: int) -> None:
         ap, ep = self.autopilots[i], self.endpoints[i]
         for severity, text in ap.outbox:
-            ep.send(ep.mav.statustext_encode(severity, text.encode()[:50]), self.now)
+            for msg in telemetry.statustexts(ep.mav, severity, text, self._text_ids):
+                ep.send(msg, self.now)
         ap.outbox.clear()
 
     # ---------------------------------------------------------------- what arrives

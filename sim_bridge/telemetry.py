@@ -161,6 +161,16 @@ def autopilot_version(mav, v: View):
                                         0, 0, v.ap.sysid)
 
 
+def statustexts(mav, severity: int, text: str, ids) -> list:
+    """STATUSTEXT as MAVLink 2 sends a long text: 50-byte chunks sharing an id (next of ``ids``), else id 0."""
+    data = text.encode()
+    if len(data) <= 50:
+        return [mav.statustext_encode(severity, data)]
+    tid = next(ids) % 65535 + 1
+    chunks = [data[k:k + 50] for k in range(0, len(data), 50)]
+    return [mav.statustext_encode(severity, c, tid, seq) for seq, c in enumerate(chunks)]
+
+
 Builder = Callable[[object, View], object]
 # msg id -> (builder, default rate in Hz on PX4's onboard link; 0: only on request)
 STREAMS: dict[int, tuple[Builder, float]] = {

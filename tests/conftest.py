@@ -25,3 +25,176 @@ def paper_formation():
 def hold(points: np.ndarray, steps: int) -> np.ndarray:
     """(steps, N, 3) references that stay at ``points`` (N, 3)."""
     return np.repeat(np.asarray(points, dtype=np.float64)[None], steps, axis=0)
+
+
+# ---------------------------------------------------------------- sim_bridge: a MAVLink ground station for tests
+import itertools  # noqa: E402
+import math  # noqa: E402
+import os  # noqa: E402
+import socket  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+_ports = itertools.count(21000 + 200 * (os.getpid() % 100))  # per-process range, clear of PX4's 14540-14550
+
+
+def free_port_block(size: int = 8) -> int:
+    """First of ``size`` consecutive UDP ports no one here holds (tests never use 14540-14550)."""
+    while True:
+        base = next(_ports)
+        for _ in range(size - 1):
+            next(_ports)
+        socks = []
+        try:
+            for p in range(base, base + size):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+
+
+class GroundStation:
+    """A pymavlink ground station on one UDP port: records every message with its arrival time."""
+
+    def __init__(self, port: int, sysid: int = 255, key: bytes | None = None):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.05)
+        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=190)
+        self.mav.robust_parsing = True
+        if key is not None:
+            self.mav.signing.secret_key = key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.peers: dict[int, tuple] = {}  # sysid -> the vehicle's address
+        self.log: list[tuple[float, object]] = []
+        self.lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._receive, daemon=True)]
+        self._threads[0].start()
+        self._target: int | None = None
+
+    def write(self, buf: bytes) -> None:  # pymavlink's file: to the vehicle being addressed
+        self.sock.sendto(buf, self.peers[self._target])
+
+    def raw(self, sysid: int, data: bytes) -> None:
+        self.sock.sendto(data, self.peers[sysid])
+
+    def send(self, sysid: int, msg) -> None:
+        self._target = sysid
+        self.mav.send(msg)
+
+    def _receive(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (TimeoutError, OSError):
+                continue
+            for m in self.parser.parse_buffer(data) or []:
+                if m.get_type() == "BAD_DATA":
+                    continue
+                with self.lock:
+                    self.peers.setdefault(m.get_srcSystem(), addr)
+                    self.log.append((time.monotonic(), m))
+
+    def every(self, kind: str, sysid: int | None = None, since: float = 0.0) -> list:
+        with self.lock:
+            return [m for t, m in self.log if t >= since and m.get_type() == kind
+                    and (sysid is None or m.get_srcSystem() == sysid)]
+
+    def wait(self, kind: str, sysid: int | None = None, timeout: float = 10.0, since: float = 0.0,
+             where=lambda m: True):
+        """The first message of ``kind`` (from ``sysid``) arrived after ``since`` that satisfies ``where``."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for m in self.every(kind, sysid, since):
+                if where(m):
+                    return m
+            time.sleep(0.01)
+        raise AssertionError(f"no {kind} from {sysid} within {timeout} s")
+
+    def command(self, sysid: int, command: int, *params: float, timeout: float = 5.0):
+        """COMMAND_LONG with unused params NaN (as MAVSDK sends to PX4); return its COMMAND_ACK."""
+        p = list(params) + [math.nan] * (7 - len(params))
+        since = time.monotonic()
+        self.send(sysid, self.mav.command_long_encode(sysid, 1, command, 0, *p))
+        return self.wait("COMMAND_ACK", sysid, timeout, since, lambda m: m.command == command)
+
+    def statustexts(self, sysid: int, since: float = 0.0) -> list[str]:
+        return [m.text for m in self.every("STATUSTEXT", sysid, since)]
+
+    def start_heartbeat(self, sysid: int, rate: float = 1.0) -> None:
+        self._loop(rate, lambda: self.send(sysid, self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS,
+                                                                            mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)))
+
+    def stream_setpoints(self, sysid: int, setpoint: dict, rate: float = 20.0) -> threading.Event:
+        """Send ``setpoint`` (mutable: change it to move the vehicle) at ``rate`` until the event is set."""
+        stop = threading.Event()
+
+        def one():
+            if not stop.is_set():
+                s = setpoint
+                self.send(sysid, self.mav.set_position_target_local_ned_encode(
+                    0, sysid, 1, s.get("frame", 1), s["mask"], *s.get("pos", (0, 0, 0)), *s.get("vel", (0, 0, 0)),
+                    *s.get("acc", (0, 0, 0)), s.get("yaw", 0.0), 0.0))
+        self._loop(rate, one)
+        return stop
+
+    def _loop(self, rate: float, fn) -> None:
+        def loop():
+            while not self._stop.wait(1.0 / rate):
+                fn()
+        t = threading.Thread(target=loop, daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join()
+        self.sock.close()
+
+
+def start_fleet(vehicles: int = 1, speed: float = 1.0, types=("quad_a", "quad_b"), **config):
+    """A fleet of ``vehicles`` (sysids 1..n, 3 m apart, pre-arm passed at once) on a thread, every vehicle
+    sending to one free port (as to one MAVSDK instance); returns (runner, that port)."""
+    from sim_bridge.fleet import FleetConfig, SimFleet
+    from sim_bridge.run import Runner
+
+    port = free_port_block(1)
+    spec = [{"sysid": k + 1, "type": types[k % len(types)], "spawn": [3.0 * k, 0.0, 0.0], "gcs_port": port}
+            for k in range(vehicles)]
+    cfg = FleetConfig.model_validate({"name": "test", "prearm_delay": 0.0, "vehicles": spec} | config)
+    return Runner(SimFleet(cfg), speed).start(), port
+
+
+@pytest.fixture
+def sim():
+    """Factory: ``sim(vehicles, speed, key=None, **fleet fields)`` -> (fleet, ground station); stops every
+    fleet and closes every socket afterwards."""
+    made = []
+
+    def make(vehicles: int = 1, speed: float = 1.0, key: bytes | None = None, **config):
+        runner, port = start_fleet(vehicles, speed, **config)
+        gs = GroundStation(port, key=key)
+        made.append((runner, gs))
+        for k in range(vehicles):
+            gs.wait("HEARTBEAT", k + 1, timeout=60)  # the first run compiles the vehicle kernels (about 25 s)
+        return runner.fleet, gs
+
+    yield make
+    for runner, gs in made:
+        try:
+            runner.stop()
+        finally:
+            runner.fleet.close()
+            gs.close()
