@@ -37,6 +37,8 @@ POSCTL, AUTO, OFFBOARD = 3, 4, 6
 TAKEOFF_SUB, LOITER_SUB, RTL_SUB, LAND_SUB = 2, 3, 5, 6
 MODE_NAMES = {(POSCTL, 0): "Position", (AUTO, TAKEOFF_SUB): "Takeoff", (AUTO, LOITER_SUB): "Hold",
               (AUTO, RTL_SUB): "Return", (AUTO, LAND_SUB): "Land", (OFFBOARD, 0): "Offboard"}
+OTHER_MODE_NAMES = {(1, 0): "Manual", (2, 0): "Altitude", (5, 0): "Acro", (7, 0): "Stabilized",
+                    (AUTO, 4): "Mission", (AUTO, 1): "Ready"}  # modes this vehicle does not fly (no RC, no mission)
 HOLD, TAKEOFF_MODE, RTL, LAND, OFFBOARD_MODE = ((AUTO, LOITER_SUB), (AUTO, TAKEOFF_SUB), (AUTO, RTL_SUB),
                                                  (AUTO, LAND_SUB), (OFFBOARD, 0))
 
@@ -206,7 +208,7 @@ class Autopilot:
         return UNSUPPORTED
 
     def _reject_mode(self, key: tuple[int, int]) -> int:
-        name = MODE_NAMES.get(key, f"mode {key[0]}.{key[1]}")
+        name = MODE_NAMES.get(key) or OTHER_MODE_NAMES.get(key, f"mode {key[0]}.{key[1]}")
         self.say(CRITICAL, f"Switching to {name} is currently not available")
         return TEMPORARILY_REJECTED
 

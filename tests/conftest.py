@@ -130,11 +130,24 @@ class GroundStation:
         return self.wait("COMMAND_ACK", sysid, timeout, since, lambda m: m.command == command)
 
     def statustexts(self, sysid: int, since: float = 0.0) -> list[str]:
-        return [m.text for m in self.every("STATUSTEXT", sysid, since)]
+        """Texts in arrival order, MAVLink 2 chunks (same non-zero id) joined."""
+        texts, open_ids = [], {}
+        for m in self.every("STATUSTEXT", sysid, since):
+            if m.id == 0:
+                texts.append(m.text)
+            elif m.id in open_ids:
+                texts[open_ids[m.id]] += m.text
+            else:
+                open_ids[m.id] = len(texts)
+                texts.append(m.text)
+        return texts
 
-    def start_heartbeat(self, sysid: int, rate: float = 1.0) -> None:
-        self._loop(rate, lambda: self.send(sysid, self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS,
-                                                                            mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)))
+    def start_heartbeat(self, sysid: int, rate: float = 1.0) -> threading.Event:
+        """GCS heartbeats to ``sysid`` until the event is set."""
+        stop = threading.Event()
+        beat = self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        self._loop(rate, lambda: stop.is_set() or self.send(sysid, beat))
+        return stop
 
     def stream_setpoints(self, sysid: int, setpoint: dict, rate: float = 20.0) -> threading.Event:
         """Send ``setpoint`` (mutable: change it to move the vehicle) at ``rate`` until the event is set."""
@@ -144,7 +157,7 @@ class GroundStation:
             if not stop.is_set():
                 s = setpoint
                 self.send(sysid, self.mav.set_position_target_local_ned_encode(
-                    0, sysid, 1, s.get("frame", 1), s["mask"], *s.get("pos", (0, 0, 0)), *s.get("vel", (0, 0, 0)),
+                    0, s.get("target", sysid), 1, s.get("frame", 1), s["mask"], *s.get("pos", (0, 0, 0)), *s.get("vel", (0, 0, 0)),
                     *s.get("acc", (0, 0, 0)), s.get("yaw", 0.0), 0.0))
         self._loop(rate, one)
         return stop
