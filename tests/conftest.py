@@ -157,8 +157,8 @@ class GroundStation:
             if not stop.is_set():
                 s = setpoint
                 self.send(sysid, self.mav.set_position_target_local_ned_encode(
-                    0, s.get("target", sysid), 1, s.get("frame", 1), s["mask"], *s.get("pos", (0, 0, 0)), *s.get("vel", (0, 0, 0)),
-                    *s.get("acc", (0, 0, 0)), s.get("yaw", 0.0), 0.0))
+                    0, s.get("target", sysid), 1, s.get("frame", 1), s["mask"], *s.get("pos", (0, 0, 0)),
+                    *s.get("vel", (0, 0, 0)), *s.get("acc", (0, 0, 0)), s.get("yaw", 0.0), 0.0))
         self._loop(rate, one)
         return stop
 

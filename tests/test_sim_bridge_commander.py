@@ -137,7 +137,8 @@ def test_takeoff_hold_land_and_auto_disarm(sim):
     gs.wait("HEARTBEAT", 1, 20, since=t0, where=mode_is(HOLD))  # a finished takeoff hands over to hold
     lp = gs.wait("LOCAL_POSITION_NED", 1, since=time.monotonic())
     assert abs(lp.z + 2.5) < 0.1  # MIS_TAKEOFF_ALT, handed over within TAKEOFF_DONE
-    gs.wait("EXTENDED_SYS_STATE", 1, since=time.monotonic(), where=lambda m: m.landed_state == ma.MAV_LANDED_STATE_IN_AIR)
+    gs.wait("EXTENDED_SYS_STATE", 1, since=time.monotonic(),
+            where=lambda m: m.landed_state == ma.MAV_LANDED_STATE_IN_AIR)
     t1 = time.monotonic()
     assert gs.command(1, px4.CMD_NAV_LAND).result == px4.ACCEPTED
     gs.wait("HEARTBEAT", 1, 30, since=t1, where=lambda m: not m.base_mode & 128)
@@ -201,7 +202,7 @@ def test_offboard_setpoints_are_filtered_by_target_and_flown_in_their_frames(sim
 
 @pytest.mark.parametrize(("action", "mode"), [(0, RTL), (4, LAND), (5, HOLD)])
 def test_offboard_loss_triggers_the_configured_failsafe(sim, action, mode):
-    fleet, gs = sim(1, speed=2.0, telemetry=LIGHT | {"HEARTBEAT": 20.0},
+    _, gs = sim(1, speed=2.0, telemetry=LIGHT | {"HEARTBEAT": 20.0},
                     params={"COM_OBL_RC_ACT": action, "RTL_RETURN_ALT": 3.0})
     sp = fly_up(gs, 1, 2.0)
     sp.update(pos=(4.0, 3.0, -2.0))
@@ -226,7 +227,7 @@ def test_offboard_loss_triggers_the_configured_failsafe(sim, action, mode):
 
 
 def test_datalink_loss_triggers_nav_dll_act(sim):
-    fleet, gs = sim(1, speed=2.0, telemetry=LIGHT, params={"NAV_DLL_ACT": 3, "COM_DL_LOSS_T": 2})
+    _, gs = sim(1, speed=2.0, telemetry=LIGHT, params={"NAV_DLL_ACT": 3, "COM_DL_LOSS_T": 2})
     beat = gs.start_heartbeat(1, rate=2.0)
     assert gs.command(1, px4.CMD_NAV_TAKEOFF).result == px4.ACCEPTED
     assert gs.command(1, px4.CMD_ARM_DISARM, *ARM).result == px4.ACCEPTED
