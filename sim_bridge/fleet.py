@@ -259,8 +259,9 @@ class SimFleet:
             ap = self.autopilots[i]
             p = pos[i]
             ap.say(px4.EMERGENCY, f"Collision with an obstacle at {p[0]:.1f} {p[1]:.1f} {p[2]:.1f}")
+            self.physics.state[i, 3:6] = 0.0  # an inelastic hit: the airframe stops at the obstacle ...
             if ap.armed:
-                ap.disarm("collision")  # the airframe hits the obstacle: the motors stop and it falls
+                ap.disarm("collision")  # ... its motors stop and it falls
         self.colliding = hit
 
     def _snapshot(self) -> telemetry.Snapshot:

@@ -177,17 +177,21 @@ class GroundStation:
         self.sock.close()
 
 
-def start_fleet(vehicles: int = 1, speed: float = 1.0, types=("quad_a", "quad_b"), **config):
-    """A fleet of ``vehicles`` (sysids 1..n, 3 m apart, pre-arm passed at once) on a thread, every vehicle
-    sending to one free port (as to one MAVSDK instance); returns (runner, that port)."""
+def start_fleet(vehicles: int = 1, speed: float = 1.0, types=("quad_a", "quad_b"), spawns=None, scenario=None,
+                vehicle_faults=None, **config):
+    """A fleet of ``vehicles`` (sysids 1..n, 3 m apart unless ``spawns``, pre-arm passed at once) on a thread,
+    every vehicle sending to one free port (as to one MAVSDK instance); returns (runner, that port).
+    ``vehicle_faults``: per-vehicle fault overrides, by sysid."""
     from sim_bridge.fleet import FleetConfig, SimFleet
     from sim_bridge.run import Runner
 
     port = free_port_block(1)
-    spec = [{"sysid": k + 1, "type": types[k % len(types)], "spawn": [3.0 * k, 0.0, 0.0], "gcs_port": port}
+    spawns = spawns or [[3.0 * k, 0.0, 0.0] for k in range(vehicles)]
+    spec = [{"sysid": k + 1, "type": types[k % len(types)], "spawn": spawns[k], "gcs_port": port}
+            | ({"faults": vehicle_faults[k + 1]} if vehicle_faults and k + 1 in vehicle_faults else {})
             for k in range(vehicles)]
     cfg = FleetConfig.model_validate({"name": "test", "prearm_delay": 0.0, "vehicles": spec} | config)
-    return Runner(SimFleet(cfg), speed).start(), port
+    return Runner(SimFleet(cfg, scenario), speed).start(), port
 
 
 @pytest.fixture
