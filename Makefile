@@ -24,6 +24,7 @@ bench: $(STAMP)
 	$(VENV)/bin/python bench/bench_prediction.py
 	$(VENV)/bin/python bench/bench_planning_cycle.py
 	$(VENV)/bin/python bench/bench_mopso.py
+	$(VENV)/bin/python bench/bench_sim_bridge.py
 
 clean:
 	rm -rf $(VENV) out bench/results .pytest_cache

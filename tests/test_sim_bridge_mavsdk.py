@@ -112,7 +112,8 @@ def test_mavsdk_flies_two_vehicles(tmp_path):
         {"sysid": 2, "type": "quad_b", "spawn": [4.0, 0.0, 0.0], "gcs_port": port}]}
     path = tmp_path / "fleet.yaml"
     path.write_text(yaml.safe_dump(fleet))
-    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge.cli", "run", str(path), "--speed", "1"],
+    # --duration: a bound on its life should this test process die without stopping it
+    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge.cli", "run", str(path), "--duration", "300"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=os.environ | {"PYTHONUNBUFFERED": "1"})
     log: list[str] = []

@@ -1,0 +1,66 @@
+"""`sim-bridge run` as a process: where each vehicle talks, PX4's port convention, clean shutdown on
+SIGINT/SIGTERM; fleet files with mistakes fail with the field named."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from sim_bridge.cli import main
+
+from .conftest import GroundStation, free_port_block
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_run_serves_the_paper_fleet_on_px4_ports_and_stops_cleanly(sig):
+    base = free_port_block(4)
+    stations = [GroundStation(base + i) for i in range(4)]  # vehicle i sends to base + i, as PX4 SITL does
+    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge.cli", "run", "configs/fleets/paper4.yaml",
+                             "--base-port", str(base), "--speed", "2", "--duration", "600"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=os.environ | {"PYTHONUNBUFFERED": "1"})
+    try:
+        for i, gs in enumerate(stations):
+            hb = gs.wait("HEARTBEAT", i + 1, timeout=60)
+            assert (hb.autopilot, hb.type) == (12, 2)
+            assert gs.every("HEARTBEAT", None) == gs.every("HEARTBEAT", i + 1)  # only its own vehicle
+        assert stations[1].command(2, 400, 1.0).result == 1  # it answers (pre-arm takes 5 s in paper4.yaml)
+    finally:
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=20)
+        for gs in stations:
+            gs.close()
+    assert proc.returncode == 0, out
+    lines = out.splitlines()
+    assert lines[0] == "sim-bridge: fleet 'paper4', 4 vehicles, speed 2x"
+    for i in range(4):
+        assert f"127.0.0.1:{base + i}" in lines[2 + i] and lines[2 + i].split()[0] == str(i + 1)
+    assert lines[-1].startswith("sim-bridge: stopped at t=")
+    for i in range(4):  # every socket was released
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", base + i))
+
+
+@pytest.mark.parametrize(("doc", "field"), [
+    ({"name": "x", "vehicles": [], "bogus": 1}, "bogus: Extra inputs are not permitted"),
+    ({"name": "x", "vehicles": [{"sysid": 0, "type": "quad_a", "spawn": [0, 0, 0]}]}, "vehicles.0.sysid"),
+    ({"name": "x", "vehicles": [{"sysid": 1, "type": "quad_a", "spawn": [0, 0, 0]},
+                                {"sysid": 1, "type": "quad_b", "spawn": [3, 0, 0]}]}, "vehicles.1.sysid"),
+    ({"name": "x", "vehicles": [{"sysid": 1, "type": "quad_z", "spawn": [0, 0, 0]}]}, "vehicles.0.type"),
+    ({"name": "x", "telemetry": {"ATTITUDES": 5}, "vehicles": []}, "telemetry.ATTITUDES"),
+    ({"name": "x", "params": {"COM_OF_LOSS": 5}, "vehicles": []}, "params.COM_OF_LOSS"),
+    ({"name": "x", "faults": {"loss": 2}, "vehicles": []}, "faults.loss"),
+    ({"name": "x"}, "vehicles: needed when no scenario gives the formation"),
+])
+def test_bad_fleet_files_name_the_field(tmp_path, doc, field):
+    path = tmp_path / "fleet.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(SystemExit) as exc:
+        main(["run", str(path)])
+    assert str(path) in str(exc.value) or "vehicles.0.type" in str(exc.value)
+    assert field in str(exc.value)
