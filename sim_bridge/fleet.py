@@ -36,10 +36,7 @@ GROUND_CONTACT = 0.05  # m above the ground (and of reference above it) that cou
 LANDED_SPEED = 0.5  # m/s: faster than this at ground height is a touch-down still in progress
 IDLE_THROTTLE = 0.1  # armed on the ground the motors idle (PX4's MPC_THR_MIN is 0.12)
 BATTERY_HOVER_MINUTES = 20.0  # minutes of hover a full battery holds: the remaining share falls with throttle
-MESSAGE_IDS = {name: getattr(ma, f"MAVLINK_MSG_ID_{name}") for name in
-               ("HEARTBEAT", "SYS_STATUS", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
-                "GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE", "HOME_POSITION", "POSITION_TARGET_LOCAL_NED",
-                "SERVO_OUTPUT_RAW", "GPS_GLOBAL_ORIGIN", "AUTOPILOT_VERSION")}
+MESSAGE_IDS = {build.__name__.upper(): mid for mid, (build, _) in telemetry.STREAMS.items()}  # name -> msg id
 
 
 class FleetConfigError(ValueError):

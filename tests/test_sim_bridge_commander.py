@@ -202,18 +202,19 @@ def test_offboard_setpoints_are_filtered_by_target_and_flown_in_their_frames(sim
 
 @pytest.mark.parametrize(("action", "mode"), [(0, RTL), (4, LAND), (5, HOLD)])
 def test_offboard_loss_triggers_the_configured_failsafe(sim, action, mode):
-    _, gs = sim(1, speed=2.0, telemetry=LIGHT | {"HEARTBEAT": 20.0},
+    fleet, gs = sim(1, speed=2.0, telemetry=LIGHT | {"HEARTBEAT": 20.0},
                     params={"COM_OBL_RC_ACT": action, "RTL_RETURN_ALT": 3.0})
     sp = fly_up(gs, 1, 2.0)
     sp.update(pos=(4.0, 3.0, -2.0))
     gs.wait("LOCAL_POSITION_NED", 1, 15, where=lambda m: math.dist((m.x, m.y), (4.0, 3.0)) < 0.1)
     sp.update(mask=POSITION | px4.FORCE_SET)  # every later setpoint is invalid: the stream is lost
-    lost = gs.wait("LOCAL_POSITION_NED", 1, since=time.monotonic()).time_boot_ms / 1e3
     t = time.monotonic()
     gs.wait("HEARTBEAT", 1, 10, since=t, where=mode_is(mode))
     switched = gs.wait("LOCAL_POSITION_NED", 1, since=time.monotonic()).time_boot_ms / 1e3
-    # COM_OF_LOSS_T = 1 s; the stamps bracket the stream's end and the switch within 20 Hz heartbeats and chunks
-    assert 0.9 < switched - lost < 1.25
+    lost = fleet.autopilots[0].last_setpoint  # simulated time of the last valid setpoint
+    # COM_OF_LOSS_T = 1 s; the switch is seen within a 20 Hz (simulated) heartbeat, a chunk and the time this
+    # test's threads take to read it on a shared 2-core machine
+    assert 1.0 <= switched - lost < 1.0 + 0.05 + 0.01 + 0.2
     hb = gs.every("HEARTBEAT", 1, t)[-1]
     assert hb.system_status == ma.MAV_STATE_CRITICAL
     time.sleep(0.2)

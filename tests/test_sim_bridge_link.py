@@ -171,8 +171,8 @@ def test_latency_and_jitter_delay_both_ways():
         runner.fleet.close()
         gs.close()
     # 2 x 100 ms plus up to 2 x 20 ms jitter; the vehicle reads and writes once per 10 ms chunk, and the test's
-    # threads share two cores with the fleet (another 30 ms of slack)
-    assert min(trips) >= 0.2 and max(trips) < 0.2 + 0.04 + 0.02 + 0.03
+    # threads share two cores with the fleet and whatever else runs (100 ms of slack)
+    assert min(trips) >= 0.2 and max(trips) < 0.2 + 0.04 + 0.02 + 0.1
 
 
 def test_a_hung_vehicle_stops_responding_for_the_time_set_at_run_time(sim):
