@@ -1,13 +1,14 @@
 """The largest simulated fleet that holds real time, and CPU per vehicle, with PX4's default telemetry.
 
-    .venv/bin/python bench/bench_sim_bridge.py [--sizes 4 8 16 32 48 64] [--json bench/results/sim_bridge.json]
+    .venv/bin/python bench/bench_sim_bridge.py [--sizes 4 16 32 64 96 128] [--json bench/results/sim_bridge.json]
 
 Each fleet flies (armed, taken off, holding at 2.5 m) and streams every default stream (about
 260 messages a second a vehicle) to UDP ports where nobody listens, so the kernel drops them: the
 cost measured is the simulator's alone. Two measurements per size: unpaced (as fast as it
 goes: simulated seconds per wall second and CPU seconds per simulated second), then paced at
-speed 1.0 for a few seconds, where "holds real time" means no chunk more than MAX_LAG late and
-at most 5 % of chunks late at all.
+speed 1.0 for a few seconds, where "holds real time" means that no chunk finished more than
+HELD_LAG behind the wall clock (then no telemetry is late by more than that: a chunk finishing
+a millisecond late is scheduling jitter on a shared machine, not a fleet too large).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from sim_bridge import px4
 from sim_bridge.fleet import FleetConfig, SimFleet
 from sim_bridge.run import Runner
 
+HELD_LAG = 0.05  # s: five chunks
 PORT = 29500  # nobody listens here; vehicles send into the void, which the kernel drops
 
 
@@ -51,30 +53,33 @@ def measure(size: int, unpaced_s: float, paced_s: float) -> dict:
         "cpu_ms_per_vehicle_per_sim_s": 1e3 * fast.cpu_s / unpaced_s / size,
         "paced_late_share": paced.late_chunks / paced.chunks,
         "paced_resyncs": paced.resyncs,
+        "paced_max_lag_s": paced.max_lag_s,
         "paced_cpu_share": paced.cpu_s / paced.wall_s,
         "messages_per_s": fleet.counts().get("sent", 0) / fleet.now,
         "send_errors": fleet.counts().get("send_errors", 0),
-        "holds_real_time": paced.resyncs == 0 and paced.late_chunks <= 0.05 * paced.chunks,
+        "holds_real_time": paced.resyncs == 0 and paced.max_lag_s <= HELD_LAG,
     }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sizes", type=int, nargs="+", default=[4, 8, 16, 32, 48, 64])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[4, 16, 32, 64, 96, 128])
     parser.add_argument("--unpaced", type=float, default=5.0, help="simulated seconds timed unpaced")
-    parser.add_argument("--paced", type=float, default=5.0, help="seconds run at speed 1.0")
+    parser.add_argument("--paced", type=float, default=8.0, help="seconds run at speed 1.0")
     parser.add_argument("--json", type=Path, default=Path("bench/results/sim_bridge.json"))
     args = parser.parse_args()
 
     airborne_fleet(1).step()  # compile (or load the cache) outside the timings
-    rows = [measure(n, args.unpaced, args.paced) for n in args.sizes]
     print(f"cpu: {platform.processor() or platform.machine()}; default PX4 onboard telemetry, 10 ms chunks")
     print(f"{'vehicles':>8} {'x real time':>11} {'CPU s/sim s':>11} {'CPU ms/veh/s':>12} {'msgs/s':>8} "
-          f"{'late @1x':>8} {'holds 1x':>8}")
-    for r in rows:
+          f"{'late @1x':>8} {'max lag':>8} {'holds 1x':>8}")
+    rows = []
+    for n in args.sizes:
+        rows.append(r := measure(n, args.unpaced, args.paced))
         print(f"{r['vehicles']:>8} {r['real_time_factor']:>11.2f} {r['cpu_s_per_sim_s']:>11.3f} "
               f"{r['cpu_ms_per_vehicle_per_sim_s']:>12.2f} {r['messages_per_s']:>8.0f} "
-              f"{100 * r['paced_late_share']:>7.1f}% {'yes' if r['holds_real_time'] else 'no':>8}")
+              f"{100 * r['paced_late_share']:>7.1f}% {1e3 * r['paced_max_lag_s']:>6.1f}ms "
+              f"{'yes' if r['holds_real_time'] else 'no':>8}", flush=True)
     held = [r["vehicles"] for r in rows if r["holds_real_time"]]
     print(f"largest fleet that holds real time: {max(held) if held else 'none'} vehicles")
     args.json.parent.mkdir(parents=True, exist_ok=True)

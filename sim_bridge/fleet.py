@@ -133,6 +133,7 @@ class SimFleet:
         disturbances = Disturbances.load(config.wind) if config.wind else None
         self.physics = Fleet(types, Fleet.hovering_at(self.spawn, frames.yaw_ned_to_enu(heading)), disturbances,
                              streams=self.sysids)
+        self.hover_throttle = np.array([t.hover_throttle for t in types])
         self.radius = self.physics.params[:, P.ARM]  # m: a vehicle touches what is closer than its arm
         self.homes = telemetry.home_of(self.spawn, self.origin)
         rates = {mid: hz for mid, (_, hz) in telemetry.STREAMS.items()}
@@ -228,8 +229,7 @@ class SimFleet:
         rest = self.on_ground
         if np.any(rest):
             self._rest(rest, motors)
-        hover = self.physics.types[0].hover_throttle if self.size else 0.5
-        self.battery = np.maximum(0.0, self.battery - self.throttle.mean(axis=1) / hover
+        self.battery = np.maximum(0.0, self.battery - self.throttle.mean(axis=1) / self.hover_throttle
                                   * (steps / 1e3) / (BATTERY_HOVER_MINUTES * 60.0))
 
     def _rest(self, rest: np.ndarray, motors: np.ndarray) -> None:

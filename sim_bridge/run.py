@@ -27,6 +27,7 @@ class RunStats:
     wall_s: float = 0.0
     cpu_s: float = 0.0  # process CPU time while running (all threads)
     late_chunks: int = 0  # chunks that finished after their wall-clock deadline
+    max_lag_s: float = 0.0  # the furthest behind its wall-clock deadline a chunk finished (within MAX_LAG)
     resyncs: int = 0  # times the lag passed MAX_LAG and the schedule restarted
 
 
@@ -47,8 +48,9 @@ class Runner:
         fleet, stats = self.fleet, self.stats
         numba.set_num_threads(CHUNK_THREADS)  # per calling thread
         start = wall0 = time.perf_counter()
-        cpu0, sim0 = time.process_time(), fleet.now
-        while not self._stop.is_set() and (duration is None or fleet.now - sim0 < duration - 1e-9):
+        cpu0, first = time.process_time(), fleet.now
+        sim0 = first  # the pacing origin; a resync moves it, the duration still counts from ``first``
+        while not self._stop.is_set() and (duration is None or fleet.now - first < duration - 1e-9):
             fleet.step()
             stats.chunks += 1
             ahead = (fleet.now - sim0) / self.speed - (time.perf_counter() - wall0)
@@ -59,6 +61,7 @@ class Runner:
                 wall0, sim0 = time.perf_counter(), fleet.now
             elif ahead < 0:
                 stats.late_chunks += 1
+                stats.max_lag_s = max(stats.max_lag_s, -ahead)
         stats.wall_s += time.perf_counter() - start
         stats.cpu_s += time.process_time() - cpu0
         return stats
