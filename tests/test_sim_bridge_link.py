@@ -30,7 +30,8 @@ def sim_rate(messages, field: str) -> float:
 
 
 def test_default_rates_are_px4_onboard_rates_and_set_message_interval_changes_them(sim):
-    _, gs = sim(1, speed=1.0)
+    configured = {"SERVO_OUTPUT_RAW": 25.0}  # a fleet file's override of one default
+    _, gs = sim(1, speed=1.0, telemetry=configured)
     t0 = time.monotonic()
     time.sleep(6.0)
     t1 = time.monotonic()
@@ -39,6 +40,7 @@ def test_default_rates_are_px4_onboard_rates_and_set_message_interval_changes_th
         if hz == 0:
             continue
         name = build.__name__.upper()
+        hz = configured.get(name, hz)
         got = gs.every(name, 1, t0)
         wall = len(got) / (t1 - t0)
         stamped = sim_rate(got, STAMP[name]) if name in STAMP else None
