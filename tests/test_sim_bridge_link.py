@@ -191,6 +191,7 @@ def test_a_hung_vehicle_stops_responding_for_the_time_set_at_run_time(sim):
     assert not fleet.autopilots[0].armed  # the command sent while hung was never read
     assert gs.command(1, px4.CMD_ARM_DISARM, 1.0).result == px4.ACCEPTED
     gs.send(1, gs.mav.param_set_encode(1, 1, b"SIM_CUT_S", 1.0, ma.MAV_PARAM_TYPE_REAL32))
+    time.sleep(0.05)  # what the vehicle sent before it read the PARAM_SET may still be on its way
     t = time.monotonic()
     time.sleep(0.2)
     assert gs.every("LOCAL_POSITION_NED", 1, t) == []  # the link is cut for 1 s (0.5 s wall)
