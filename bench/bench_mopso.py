@@ -25,9 +25,8 @@ from pymoo.indicators.hv import HV
 from pymoo.optimize import minimize
 
 from gcs.paths import PAPER_SCENARIO
-from gcs.planning.gridmap import build_map
 from gcs.planning.mopso import mopso, non_dominated
-from gcs.planning.planner import Memory, Problem, evaluate, step_range
+from gcs.planning.planner import Memory, Problem, evaluate
 from gcs.planning.scenario import load_scenario
 from gcs.prediction.predictors import load_predictor
 from gcs.vehicle.params import load_vehicle_types
@@ -37,14 +36,13 @@ def planning_problem():
     scenario = load_scenario(PAPER_SCENARIO)
     types = scenario.formation.vehicle_types(load_vehicle_types())
     predictor = load_predictor(scenario.planner.predictor, types)
-    problem = Problem(scenario, build_map(scenario), types, predictor)
+    problem = Problem.build(scenario, types, predictor)
     history = np.zeros((len(types), predictor.history_length, 12))
     history[:, :, :3] = scenario.starts()[:, None]
     history[:, :, 3:5] = 8.0 / np.sqrt(2)
-    memory = Memory(step=0.008, velocity=np.array([8.0, 8.0, 0.0]) / np.sqrt(2))
-    low, high = step_range(problem, memory.step)
+    memory = Memory(velocity=np.array([8.0, 8.0, 0.0]) / np.sqrt(2))
     s = scenario.planner
-    bounds = (np.array([low, s.rp_range.low]), np.array([high, s.rp_range.high]))
+    bounds = (np.array([s.step_range.low, s.rp_range.low]), np.array([s.step_range.high, s.rp_range.high]))
     return scenario, (lambda x: evaluate(problem, scenario.formation.leader_start, history, x, memory)), bounds
 
 

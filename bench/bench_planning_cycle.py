@@ -18,6 +18,7 @@ from timing import best_of
 
 from gcs.paths import PAPER_SCENARIO
 from gcs.planning.gridmap import build_map
+from gcs.planning.guide import build_guide
 from gcs.planning.planner import Memory, Problem, plan_cycle
 from gcs.planning.scenario import load_scenario, parse_scenario
 from gcs.prediction.predictors import load_predictor
@@ -43,13 +44,14 @@ def main() -> None:
              "offset": [2.0 * (k % 4) - 3.0, -2.0 * (k // 4), 0.0]} for k in range(n)]
         scenario = parse_scenario(doc, known)
         types = scenario.formation.vehicle_types(known)
+        guide = build_guide(gridmap, scenario.target, Problem.margin_of(scenario))
         for name in PREDICTORS:
             predictor = load_predictor(name, types)
-            problem = Problem(scenario, gridmap, types, predictor)
+            problem = Problem(scenario, gridmap, guide, types, predictor)
             history = np.zeros((n, predictor.history_length, 12))
             history[:, :, :3] = scenario.starts()[:, None]
             history[:, :, 3] = 8.0
-            memory = Memory(step=0.008, velocity=np.array([8.0, 0.0, 0.0]))
+            memory = Memory(velocity=np.array([8.0, 0.0, 0.0]))
             seconds = best_of(lambda p=problem, h=history, m=memory, s=scenario: plan_cycle(
                 p, s.formation.leader_start, h, np.random.default_rng(0), m), args.repeats)
             rows.append({"vehicles": n, "predictor": name, "cycle_ms": 1e3 * seconds})

@@ -6,10 +6,11 @@ import numpy as np
 import yaml
 
 from gcs.cli import main
-from gcs.planning.gridmap import build_map
+from gcs.paths import PAPER_SCENARIO
 from gcs.planning.planner import Problem, plan_cycle
+from gcs.planning.random_fields import random_field
 from gcs.planning.runner import fly_mission
-from gcs.planning.scenario import parse_scenario
+from gcs.planning.scenario import load_scenario, parse_scenario
 from gcs.prediction.predictors import load_predictor
 from tests.test_planning_pieces import _small
 
@@ -17,15 +18,17 @@ from tests.test_planning_pieces import _small
 def test_planning_cycles_are_deterministic_for_a_seed(types):
     s = parse_scenario(_small())
     vehicle_types = s.formation.vehicle_types(types)
-    problem = Problem(s, build_map(s), vehicle_types, load_predictor(s.planner.predictor, vehicle_types))
+    problem = Problem.build(s, vehicle_types, load_predictor(s.planner.predictor, vehicle_types))
     history = np.zeros((2, problem.predictor.history_length, 12))
     history[:, :, :3] = s.starts()[:, None]
     a = plan_cycle(problem, s.formation.leader_start, history, np.random.default_rng(3))
     b = plan_cycle(problem, s.formation.leader_start, history, np.random.default_rng(3))
     assert np.array_equal(a.targets, b.targets) and (a.step, a.rp) == (b.step, b.rp)
     assert a.targets.shape == (100, 2, 3)
-    # from rest the leader may only speed up at the planner's acceleration limit
-    assert a.step <= s.planner.step_range.low + s.planner.max_acceleration * 0.1 * 1e-3 + 1e-12
+    # from rest the leader may only speed up at the planner's acceleration limit, whatever Delta_r it chose
+    speed = np.linalg.norm(np.diff(a.leader, axis=0), axis=1) / 1e-3
+    assert speed.max() <= s.planner.max_acceleration * 0.1 + 1e-9
+    assert np.linalg.norm(a.acceleration, axis=-1).max() <= s.planner.max_acceleration + 1e-9
 
 
 def test_proposed_method_flies_around_the_cylinder_to_the_target():
@@ -36,6 +39,22 @@ def test_proposed_method_flies_around_the_cylinder_to_the_target():
     assert m["min_obstacle_clearance_m"] > 0.5  # m: the vehicles pass the cylinder, not graze it
     assert m["formation_stability"] > 0.9
     assert m["total_distance_m"] >= 50.0  # at least the straight line
+
+
+def test_paper_scenario_flies_better_than_the_papers_table6():
+    m = fly_mission(load_scenario(PAPER_SCENARIO), progress=False).metrics
+    assert m["reached_target"] and not m["collision"]
+    # issue 4's bars, each better than the paper's proposed method (8.43 m/s, 0.72 m, 89.39 %)
+    assert m["mean_speed_mps"] >= 8.0
+    assert m["tracking_error_m"] <= 0.5
+    assert m["formation_stability"] >= 0.95
+
+
+def test_proposed_method_reaches_the_target_safely_in_nine_of_ten_random_fields():
+    outcomes = {seed: fly_mission(random_field(seed), progress=False).metrics for seed in range(10)}
+    safe = [seed for seed, m in outcomes.items() if m["reached_target"] and not m["collision"]]
+    assert len(safe) >= 9, {seed: (m["reached_target"], m["collision"], round(m["min_obstacle_clearance_m"], 2))
+                            for seed, m in outcomes.items()}
 
 
 def test_gcs_plan_prints_table6_and_writes_json(tmp_path, capsys):

@@ -11,6 +11,7 @@ from gcs.paths import PAPER_SCENARIO
 from gcs.planning.apf import leader_paths
 from gcs.planning.costs import costs, nominal_distances
 from gcs.planning.gridmap import build_map
+from gcs.planning.guide import build_guide
 from gcs.planning.mopso import Archive, crowding_distance, dominates, final_pick, mopso, non_dominated
 from gcs.planning.scenario import ApfSettings, MopsoSettings, ScenarioError, load_scenario, parse_scenario
 
@@ -71,9 +72,10 @@ def test_map_fields_are_exact_where_hand_computable():
 def test_apf_attraction_only_far_from_obstacles_moves_delta_r_per_ms():
     s = parse_scenario(_small(obstacles=[]))
     m = build_map(s)
-    path, escaped, _ = leader_paths(m, [5, 20, 5], s.target, [0.01, 0.005], [20, 20], ApfSettings(), 100)
-    assert np.allclose(path[:, -1], [[6.0, 20, 5], [5.5, 20, 5]])  # straight at 10 and 5 m/s
-    assert escaped.tolist() == [0, 0]
+    paths = leader_paths(m, [5, 20, 5], s.target, [0.01, 0.005], [20, 20], ApfSettings(), 100)
+    assert np.allclose(paths.position[:, -1], [[6.0, 20, 5], [5.5, 20, 5]])  # straight at 10 and 5 m/s
+    assert np.allclose(paths.velocity[:, -1], [[10.0, 0, 0], [5.0, 0, 0]])
+    assert paths.escaped.tolist() == [0, 0]
 
 
 def test_apf_repulsion_matches_the_formula():
@@ -81,7 +83,7 @@ def test_apf_repulsion_matches_the_formula():
     m = build_map(s)
     settings = ApfSettings(influence_distance=6.0, exponent=2)
     q = np.array([27.0, 15.0, 5.0])  # below the cylinder's lower edge: nearest cell (27 + ..)?
-    path, _, _ = leader_paths(m, q, s.target, [1e-6], [50.0], settings, 1, escape=False)
+    path = leader_paths(m, q, s.target, [1e-6], [50.0], settings, 1, escape=False).position
     direction = (path[0, 0] - q) / 1e-6
     # hand computation with the nearest obstacle cell the map reports
     flat = m.nearest[27, 15, 5]
@@ -94,22 +96,75 @@ def test_apf_repulsion_matches_the_formula():
     assert np.allclose(direction, force / np.linalg.norm(force), atol=1e-6)
 
 
+POCKET = [{"kind": "box", "min": [30, 8, 0], "max": [32, 32, 20]},  # a U of walls opening towards the start
+          {"kind": "box", "min": [18, 8, 0], "max": [32, 10, 20]},
+          {"kind": "box", "min": [18, 30, 0], "max": [32, 32, 20]}]
+
+
+def _fly(s, escape, guide=None, cycles=300, max_acceleration=np.inf):
+    """The leader alone for ``cycles`` 100 ms cycles at 10 m/s: its final distance to the target, its clearance."""
+    m = build_map(s)
+    q, v, escaping, clearance = np.asarray(s.formation.leader_start, dtype=float), np.zeros(3), False, np.inf
+    for _ in range(cycles):
+        paths = leader_paths(m, q, s.target, [0.01], [20.0], s.planner.apf, 100, escape, escaping, velocity=v,
+                             max_acceleration=max_acceleration, stop_margin=3.0, guide=guide)
+        q, v, escaping = paths.position[0, -1], paths.velocity[0, -1], paths.end_escaping[0]
+        clearance = min(clearance, s.clearance(paths.position[0]).min())
+    return np.linalg.norm(q - s.target), clearance
+
+
 def test_improved_apf_escapes_a_wall_that_traps_plain_apf():
     wall = [{"kind": "box", "min": [28, 10, 0], "max": [31, 30, 20]}]  # 20 m wide, full height, facing the target
     s = parse_scenario(_small(obstacles=wall))
-    m = build_map(s)
-
-    def fly(escape):
-        q, escaping = np.asarray(s.formation.leader_start, dtype=float), False
-        for _ in range(300):  # 30 s at 10 m/s: several times the 50 m straight line
-            path, _, end = leader_paths(m, q, s.target, [0.01], [20.0], s.planner.apf, 100, escape, escaping)
-            q, escaping = path[0, -1], end[0]
-        return np.linalg.norm(q - s.target), s.clearance(path[0]).min()
-
-    stalled, _ = fly(False)
-    escaped, clearance = fly(True)
+    stalled, _ = _fly(s, escape=False)  # 30 s at 10 m/s: several times the 50 m straight line
+    escaped, clearance = _fly(s, escape=True)
     assert stalled > 20.0  # plain APF sits in front of the wall
     assert escaped < 1.0 and clearance > 0.0
+
+
+def test_the_guide_leads_out_of_a_pocket_where_the_escape_force_does_not():
+    s = parse_scenario(_small(obstacles=POCKET))
+    guide = build_guide(build_map(s), s.target, 3.0)
+    # the escape force alone slides along the back wall into a corner of the U, and stays or breaks through
+    trapped, trapped_clearance = _fly(s, escape=True, max_acceleration=4.0)
+    assert trapped > 1.0 or trapped_clearance == 0.0
+    arrived, clearance = _fly(s, escape=True, guide=guide, max_acceleration=4.0)
+    assert arrived < 1.0
+    assert clearance > 3.0 - 0.5  # the stop margin, less what the leader may creep into it (0.5 m/s)
+
+
+def test_guide_lengths_are_shortest_paths():
+    s = parse_scenario(_small(obstacles=[]))
+    guide = build_guide(build_map(s), s.target, 3.0)
+    rng = np.random.default_rng(0)
+    points = rng.uniform([1, 1, 1], [59, 39, 19], (200, 3))
+    ratio = guide.distance_at(points) / np.linalg.norm(points - s.target, axis=1)
+    # 26-neighbour moves measure a straight line (a >= b >= c) as c sqrt(3) + (b - c) sqrt(2) + a - b: at most
+    # 12.8 % long (numerically, near direction (1, 0.6, 0.3)); never shorter, but for the interpolation near the target
+    far = np.linalg.norm(points - s.target, axis=1) > 5.0
+    assert ratio[far].min() >= 0.97 and ratio[far].max() <= 1.13
+    # with the pocket in the way, the way round is longer than the straight line
+    pocket = parse_scenario(_small(obstacles=POCKET))
+    around = build_guide(build_map(pocket), pocket.target, 3.0)
+    start = np.asarray(pocket.formation.leader_start, dtype=float)
+    assert around.distance_at(start[None])[0] > np.linalg.norm(start - pocket.target) + 10.0
+
+
+def test_leader_accelerates_within_its_limit_and_stops_short_of_a_wall():
+    wall = [{"kind": "box", "min": [28, 0, 0], "max": [31, 40, 20]}]  # the whole width: no way round
+    s = parse_scenario(_small(obstacles=wall, target=[55, 20, 5]))
+    m = build_map(s)
+    q, v, positions, velocities = np.array([5.0, 20, 5]), np.zeros(3), [], []
+    for _ in range(60):  # 6 s: enough to reach the wall at 10 m/s
+        paths = leader_paths(m, q, s.target, [0.01], [20.0], s.planner.apf, 100, escape=False, velocity=v,
+                             max_acceleration=4.0, stop_margin=3.0)
+        q, v = paths.position[0, -1], paths.velocity[0, -1]
+        positions.append(paths.position[0])
+        velocities.append(paths.velocity[0])
+    velocity = np.concatenate(velocities)
+    assert np.linalg.norm(np.diff(velocity, axis=0), axis=1).max() <= 4.0 * 1e-3 + 1e-9  # m/s per ms
+    assert np.linalg.norm(velocity, axis=1).max() > 5.0  # it did get going
+    assert s.clearance(np.concatenate(positions)).min() > 3.0 - 0.5  # stop margin less the creep into it
 
 
 def test_costs_on_a_hand_computed_flight():
@@ -120,13 +175,13 @@ def test_costs_on_a_hand_computed_flight():
     targets = np.zeros((1, 2, 3, 3)) + offsets  # 2 samples
     predicted = targets.copy()
     predicted[0, :, 1, 0] += 1.0  # vehicle 1 flies 1 m off in x: pair distances 4 and sqrt(32)
-    final = offsets + 10.0
-    j = costs(predicted, targets, final, offsets, m, ms_per_sample=10)[0]
+    remaining = np.array([[5.0, 6.0, 7.0]])  # each vehicle's way to go after the horizon
+    j = costs(predicted, targets, remaining, offsets, m, ms_per_sample=10)[0]
     pair_error = abs(4 - 3) + abs(np.sqrt(32) - 5) + 0
     assert j[0] == pytest.approx(2 * pair_error * 10)
     assert j[1] == pytest.approx(2 * 1.0 * 10)
     assert j[2] == 0.0
-    assert j[3] == pytest.approx(np.linalg.norm(targets[0, -1] - final, axis=1).sum())
+    assert j[3] == pytest.approx(18.0)
 
 
 def test_dominance_archive_and_crowding_on_a_known_front():

@@ -10,41 +10,46 @@ and, at a local minimum (repulsion nearly opposite the attraction and about as s
 the escape force F_d = F_perp + mu F_att with F_perp perpendicular to the repulsion, of
 its magnitude, horizontal and to the left of it, so every candidate escapes the same way.
 
-Braking: the point never closes on an obstacle faster than the formation could stop before
-it (the planner passes its acceleration limit and the formation's radius plus safety
-distance); motion along an obstacle is not slowed.
+Step normalisation: the force is a direction, Delta_r the distance a step moves along it;
+so Delta_r = 0.01 m per ms flies 10 m/s and 0.005 flies 5 m/s, the paper's speeds
+(SPEC.md section 4).
 
-Step normalisation: each step moves the point Delta_r metres along the total force (the
-force is a direction), never past the target; so Delta_r = 0.01 m per ms flies 10 m/s and
-0.005 flies 5 m/s, the paper's speeds (SPEC.md section 4).
+The leader as a vehicle would fly it: the paper's point jumps to the new direction of the
+force at every step, so it turns corners at full speed, which no quadrotor follows. Given
+an acceleration limit, the point's velocity instead moves towards Delta_r along the force
+by at most that limit per step, and the desired velocity never closes on an obstacle (or
+runs at the target) faster than the formation could stop before it: sqrt(2 a (d - margin))
+with margin the formation's radius plus its safety distance. Motion along an obstacle is
+not slowed. Without a limit (the default) the point moves as the paper's does.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
 
 from gcs.planning.gridmap import GridMap, nearest_obstacle
+from gcs.planning.guide import LOOKAHEAD, Guide, guide_direction
 from gcs.planning.scenario import ApfSettings
-
-MIN_STEP = 1e-4  # m per ms (0.1 m/s): the slowest a braking leader creeps, so that it can still turn away
 
 
 @njit(cache=True, inline="always")
-def apf_force(qx, qy, qz, tx, ty, tz, k_rep, k_att, rho0, n, eps1, eps2, mu, escape, was_escaping,
+def apf_force(qx, qy, qz, ux, uy, uz, rho_t, k_rep, k_att, rho0, n, eps1, eps2, mu, escape, was_escaping,
               ox, oy, oz, found):
-    """Total force at q for one parameter set, (o, found) its nearest obstacle cell; returns (fx, fy, fz, escaping).
+    """Total force at q for one parameter set; returns (fx, fy, fz, escaping).
+
+    u is the unit direction of attraction (straight at the target, or down the guide),
+    rho_t the distance to the target and (o, found) the nearest obstacle cell.
 
     Once triggered, the escape holds while the obstacle still stands between the point and
     the target (within rho_0 and on the target's side): without this hysteresis the point
     slides along a wall to its end and stalls at the corner, where the trigger's angle
     condition no longer holds.
     """
-    ax, ay, az = tx - qx, ty - qy, tz - qz
-    rho_t = np.sqrt(ax * ax + ay * ay + az * az)
     if rho_t < 1e-9:
         return 0.0, 0.0, 0.0, False
-    ux, uy, uz = ax / rho_t, ay / rho_t, az / rho_t
     fa = k_att * rho_t
     fx, fy, fz = fa * ux, fa * uy, fa * uz
     if not found:
@@ -78,58 +83,111 @@ def apf_force(qx, qy, qz, tx, ty, tz, k_rep, k_att, rho0, n, eps1, eps2, mu, esc
     return fx, fy, fz, escaping
 
 
+CREEP = 0.5e-3  # m per ms (0.5 m/s): how fast the point may still close on an obstacle inside the margin, so that
+# it can pass a narrow gap the guide leads through instead of stopping at its mouth
+
+
+@njit(cache=True, inline="always")
+def _capped(speed, accel, distance):
+    """The speed from which ``accel`` stops within ``distance``, if below ``speed`` (m per ms)."""
+    if distance <= 0.0:
+        return 0.0
+    return min(speed, np.sqrt(2.0 * accel * distance)) if np.isfinite(accel) else speed
+
+
 @njit(cache=True, parallel=True)
-def _paths(start, target, steps, rps, horizon, k_att, rho0, n, eps1, eps2, mu, escape, start_escaping,
-           stop_margin, brake, nearest, origin, res, out, escaped, end_escaping):
+def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, eps1, eps2, mu, escape,
+           start_escaping, accel, stop_margin, low, high, nearest, origin, res, guide, parent, guide_origin, guide_res,
+           hops, out, out_velocity, escaped, end_escaping):
+    use_guide = guide.shape[0] > 1
     for c in prange(steps.shape[0]):
         qx, qy, qz = start[0], start[1], start[2]
+        vx, vy, vz = start_velocity[0], start_velocity[1], start_velocity[2]
         count = 0
         esc = start_escaping
         for t in range(horizon):
+            dx, dy, dz = target[0] - qx, target[1] - qy, target[2] - qz
+            remaining = np.sqrt(dx * dx + dy * dy + dz * dz)
+            ux, uy, uz = dx / max(remaining, 1e-12), dy / max(remaining, 1e-12), dz / max(remaining, 1e-12)
+            if use_guide:
+                gx, gy, gz, ok = guide_direction(guide, parent, guide_origin, guide_res, target, hops, qx, qy, qz)
+                if ok:
+                    ux, uy, uz = gx, gy, gz
             ox, oy, oz, found = nearest_obstacle(nearest, origin, res, qx, qy, qz)
-            fx, fy, fz, esc = apf_force(qx, qy, qz, target[0], target[1], target[2], rps[c], k_att, rho0, n,
+            fx, fy, fz, esc = apf_force(qx, qy, qz, ux, uy, uz, remaining, rps[c], k_att, rho0, n,
                                         eps1, eps2, mu, escape, esc, ox, oy, oz, found)
             count += esc
             f = np.sqrt(fx * fx + fy * fy + fz * fz)
-            dx, dy, dz = target[0] - qx, target[1] - qy, target[2] - qz
-            remaining = np.sqrt(dx * dx + dy * dy + dz * dz)
+            wx, wy, wz = 0.0, 0.0, 0.0  # desired velocity, m per ms
             if f > 1e-12:
-                step = min(steps[c], remaining)
-                ux, uy, uz = fx / f, fy / f, fz / f
-                if brake > 0.0 and found:
-                    # approach any obstacle no faster than the formation can stop before it
+                speed = _capped(min(steps[c], remaining), accel, remaining)
+                wx, wy, wz = speed * fx / f, speed * fy / f, speed * fz / f
+                if found and np.isfinite(accel):
                     bx, by, bz = ox - qx, oy - qy, oz - qz
                     d = max(np.sqrt(bx * bx + by * by + bz * bz), 1e-9)
-                    closing = (ux * bx + uy * by + uz * bz) / d
-                    if closing > 0.0:
-                        allowed = np.sqrt(2.0 * brake * max(d - stop_margin, 0.0)) * 1e-3  # m per ms
-                        step = min(step, max(allowed, MIN_STEP) / closing)
-                qx += step * ux
-                qy += step * uy
-                qz += step * uz
+                    bx, by, bz = bx / d, by / d, bz / d
+                    closing = wx * bx + wy * by + wz * bz
+                    excess = closing - max(_capped(closing, accel, d - stop_margin), min(closing, CREEP))
+                    if excess > 0.0:  # remove only the part of the velocity that closes too fast
+                        wx, wy, wz = wx - excess * bx, wy - excess * by, wz - excess * bz
+                # and stop before the edges of the map
+                wx = min(wx, _capped(wx, accel, high[0] - qx)) if wx > 0 else max(wx, -_capped(-wx, accel, qx - low[0]))
+                wy = min(wy, _capped(wy, accel, high[1] - qy)) if wy > 0 else max(wy, -_capped(-wy, accel, qy - low[1]))
+                wz = min(wz, _capped(wz, accel, high[2] - qz)) if wz > 0 else max(wz, -_capped(-wz, accel, qz - low[2]))
+            if np.isfinite(accel):
+                ax, ay, az = wx - vx, wy - vy, wz - vz
+                change = np.sqrt(ax * ax + ay * ay + az * az)
+                scale = min(1.0, accel / change) if change > 0.0 else 1.0
+                vx, vy, vz = vx + scale * ax, vy + scale * ay, vz + scale * az
+            else:
+                vx, vy, vz = wx, wy, wz
+            qx = min(max(qx + vx, low[0]), high[0])
+            qy = min(max(qy + vy, low[1]), high[1])
+            qz = min(max(qz + vz, low[2]), high[2])
             out[c, t, 0], out[c, t, 1], out[c, t, 2] = qx, qy, qz
+            out_velocity[c, t, 0], out_velocity[c, t, 1], out_velocity[c, t, 2] = vx, vy, vz
         escaped[c] = count
         end_escaping[c] = esc
 
 
-def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSettings, horizon: int = 100,
-                 escape: bool = True, escaping: bool = False, stop_margin: float = 0.0,
-                 brake: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Leader points (C, horizon, 3), one per 1 ms step, for C (Delta_r, k_rep) pairs; escape-step counts (C,);
-    and whether each path ends escaping (C,), to pass as ``escaping`` to the path that continues it.
+@dataclass
+class LeaderPaths:
+    """C candidate leader paths over one horizon of 1 ms steps."""
 
-    ``escape=False`` is plain APF (no local-minimum force), for comparison. With ``brake``
-    (m/s^2) > 0 the point closes on any obstacle no faster than sqrt(2 brake (d - stop_margin)):
-    the formation, ``stop_margin`` wide plus its safety distance, can always stop before it.
+    position: np.ndarray  # (C, H, 3) m
+    velocity: np.ndarray  # (C, H, 3) m/s
+    escaped: np.ndarray  # (C,) steps on which the escape force acted
+    end_escaping: np.ndarray  # (C,) whether the path ends escaping: pass as ``escaping`` to the path that continues it
+
+
+NO_GUIDE = Guide(np.zeros(3), 1.0, np.full((1, 1, 1), np.inf), np.full((1, 1, 1), -1), np.zeros(3))
+
+
+def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSettings, horizon: int = 100,
+                 escape: bool = True, escaping: bool = False, velocity=(0.0, 0.0, 0.0),
+                 max_acceleration: float = np.inf, stop_margin: float = 0.0, guide: Guide | None = None,
+                 inset: float = 0.0) -> LeaderPaths:
+    """Leader paths for C (Delta_r, k_rep) pairs from ``start`` flying at ``velocity`` (m/s).
+
+    ``escape=False`` is plain APF (no local-minimum force), for comparison. With a finite
+    ``max_acceleration`` (m/s^2) the point flies as a vehicle would (module docstring),
+    ``stop_margin`` (m) away from obstacles; with a ``guide`` it is attracted along it.
+    The point stays ``inset`` (m) inside the map (or at its start, if that is closer).
     """
     steps = np.ascontiguousarray(steps, dtype=np.float64).reshape(-1)
     rps = np.ascontiguousarray(np.broadcast_to(rps, steps.shape), dtype=np.float64)
     out = np.empty((steps.shape[0], horizon, 3))
+    out_velocity = np.empty((steps.shape[0], horizon, 3))
     escaped = np.zeros(steps.shape[0], dtype=np.int64)
     end = np.zeros(steps.shape[0], dtype=np.bool_)
-    _paths(np.asarray(start, dtype=np.float64), np.asarray(target, dtype=np.float64), steps, rps, horizon,
+    g = guide or NO_GUIDE
+    start = np.asarray(start, dtype=np.float64)
+    low = np.minimum(gridmap.origin + inset, start)
+    high = np.maximum(gridmap.origin + gridmap.resolution * (np.array(gridmap.shape) - 1) - inset, start)
+    _paths(start, np.asarray(velocity, dtype=np.float64) * 1e-3,
+           np.asarray(target, dtype=np.float64), steps, rps, horizon,
            settings.k_att, settings.influence_distance, float(settings.exponent), settings.escape_angle,
-           settings.escape_balance, settings.escape_gain, escape, bool(escaping), float(stop_margin), float(brake),
-           gridmap.nearest, gridmap.origin,
-           gridmap.resolution, out, escaped, end)
-    return out, escaped, end
+           settings.escape_balance, settings.escape_gain, escape, bool(escaping), float(max_acceleration) * 1e-6,
+           float(stop_margin), low, high, gridmap.nearest, gridmap.origin, gridmap.resolution, g.distance, g.parent,
+           g.origin, g.resolution, max(1, round(LOOKAHEAD / g.resolution)), out, out_velocity, escaped, end)
+    return LeaderPaths(out, out_velocity * 1e3, escaped, end)

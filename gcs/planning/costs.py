@@ -8,13 +8,15 @@ whatever the predictor's step.
     J1 = sum_i sum_j | rho(P_ij, P_i,j+1) - d_j |      formation keeping (cyclic pairs)
     J2 = sum_i sum_j rho(P_ij, P°_ij)                  tracking
     J3 = sum_i sum_j risk(P_ij)                        obstacle risk: sum over obstacle cells within d_0 of (d_0 - d)
-    J4 = sum_j rho(P°_Hj, P_T,j)                        progress: last target point to the final target
+    J4 = sum_j w_j                                     progress: the way from the last target point P°_Hj on
 
-J4 departs from the paper, which measures it from the last *predicted* position: over a
-100 ms horizon the vehicles' inertia lets the slowest and the fastest candidate end within
-centimetres of each other, so that J4 cannot reward progress and the formation crawls
-(measured: 2.1 m/s on the paper scenario). The target points the candidate would fly
-show its progress directly.
+J4 departs from the paper, which measures rho(P_Hj, P_T,j) from the last *predicted*
+position: over a 100 ms horizon the vehicles' inertia lets the slowest and the fastest
+candidate end within centimetres of each other, so that J4 cannot reward progress and the
+formation crawls (measured: 2.1 m/s on the paper scenario). The target points the
+candidate would fly show its progress directly. The planner passes the way w_j still to go
+from there along the guide, which unlike the straight distance does not reward flying into
+a pocket that faces the target.
 """
 
 from __future__ import annotations
@@ -29,13 +31,13 @@ def nominal_distances(offsets: np.ndarray) -> np.ndarray:
     return np.linalg.norm(offsets - np.roll(offsets, -1, axis=0), axis=-1)
 
 
-def costs(predicted: np.ndarray, targets: np.ndarray, final_targets: np.ndarray, offsets: np.ndarray,
+def costs(predicted: np.ndarray, targets: np.ndarray, remaining: np.ndarray, offsets: np.ndarray,
           gridmap: GridMap, ms_per_sample: float) -> np.ndarray:
-    """[J1, J2, J3, J4] per candidate, (C, 4)."""
+    """[J1, J2, J3, J4] per candidate, (C, 4); ``remaining`` (C, N) is each vehicle's way to go from its last target."""
     d = nominal_distances(offsets)
     pair = np.linalg.norm(predicted - np.roll(predicted, -1, axis=2), axis=-1)  # (C, H, N)
     j1 = np.abs(pair - d).sum(axis=(1, 2)) if len(offsets) > 1 else np.zeros(len(predicted))
     j2 = np.linalg.norm(predicted - targets, axis=-1).sum(axis=(1, 2))
     j3 = gridmap.risk_at(predicted).sum(axis=(1, 2))
-    j4 = np.linalg.norm(targets[:, -1] - final_targets, axis=-1).sum(axis=1)
+    j4 = remaining.sum(axis=1)
     return np.stack([j1 * ms_per_sample, j2 * ms_per_sample, j3 * ms_per_sample, j4], axis=1)

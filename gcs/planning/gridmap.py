@@ -1,7 +1,8 @@
 """The obstacle map as grids computed once per scenario, so that planning never searches.
 
 - ``nearest``: for every cell, the flat index of the nearest obstacle cell (exact Euclidean
-  distance transform), so the APF finds q_ob for any point with one lookup.
+  distance transform), so the APF finds q_ob for any point with one lookup; ``distance``
+  is the distance to it.
 - ``risk``: the J3 obstacle-risk field, sum over obstacle cells c within d_0 of (d_0 - |x - c|)
   (SPEC.md section 6), one FFT convolution of the occupancy grid with that cone kernel,
   looked up by trilinear interpolation.
@@ -27,6 +28,7 @@ class GridMap:
     resolution: float
     occupied: np.ndarray  # (X, Y, Z) bool
     nearest: np.ndarray  # (X, Y, Z) int32 flat index of the nearest occupied cell, -1 if none
+    distance: np.ndarray  # (X, Y, Z) float32 distance to it (m), inf if none
     risk: np.ndarray  # (X, Y, Z) float32
     safety_distance: float
 
@@ -64,10 +66,13 @@ def build_map(scenario: Scenario) -> GridMap:
             masks = [(a >= lo) & (a <= hi) for a, lo, hi in zip(axes, ob.min, ob.max, strict=True)]
             occupied |= masks[0][:, None, None] & masks[1][None, :, None] & masks[2][None, None, :]
     if occupied.any():
-        _, index = ndimage.distance_transform_edt(~occupied, return_distances=True, return_indices=True)
+        distance, index = ndimage.distance_transform_edt(~occupied, sampling=m.resolution, return_distances=True,
+                                                         return_indices=True)
         nearest = np.ravel_multi_index(tuple(index), m.shape).astype(np.int32)
+        distance = distance.astype(np.float32)
     else:
         nearest = np.full(m.shape, -1, dtype=np.int32)
+        distance = np.full(m.shape, np.inf, dtype=np.float32)
     d0 = scenario.safety_distance
     reach = int(np.ceil(d0 / m.resolution))
     offsets = np.arange(-reach, reach + 1) * m.resolution
@@ -75,7 +80,7 @@ def build_map(scenario: Scenario) -> GridMap:
     kernel = np.maximum(0.0, d0 - r).astype(np.float32)
     risk = signal.fftconvolve(occupied.astype(np.float32), kernel, mode="same")
     risk = np.where(risk > 1e-4, risk, 0.0).astype(np.float32)  # FFT round-off far from obstacles
-    return GridMap(origin, m.resolution, occupied, nearest, risk, d0)
+    return GridMap(origin, m.resolution, occupied, nearest, distance, risk, d0)
 
 
 @njit(cache=True, inline="always")

@@ -11,11 +11,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
+import torch
 
-from gcs.planning.apf import leader_paths
+from gcs.planning.apf import LeaderPaths, leader_paths
 from gcs.planning.costs import costs
-from gcs.planning.gridmap import GridMap
+from gcs.planning.gridmap import GridMap, build_map
+from gcs.planning.guide import Guide, build_guide
 from gcs.planning.mopso import Archive, final_pick, mopso
 from gcs.planning.scenario import Scenario
 from gcs.prediction.predictors import Predictor
@@ -23,17 +26,45 @@ from gcs.vehicle.dynamics import DT
 from gcs.vehicle.params import VehicleType
 
 HORIZON = 100  # 1 ms steps per cycle: 100 ms (SPEC.md section 1)
-VELOCITY_WINDOW = 20  # ms over which the feed-forward velocity is averaged
+# s: J4 measures the way to go from where the leader would be this long after the horizon at its final velocity.
+# Within one acceleration-limited horizon the candidates' end points differ by centimetres, their speeds by up to
+# 0.8 m/s: looking one second on makes the speed a candidate commits to count, as the paper's instant Delta_r did.
+PROGRESS_LOOKAHEAD = 1.0
+
+
+def single_threaded() -> None:
+    """Plan on one thread (torch's for the whole process, numba's for the calling thread).
+
+    A cycle's kernels are small (batches of about fifty rows), and intra-op threads of torch
+    and numba spin-wait for each other and for any other busy process: on this 2-core
+    machine beside another busy process, one evaluation took 10-25 ms on one thread and
+    30-230 ms on two each.
+    """
+    torch.set_num_threads(1)
+    numba.set_num_threads(1)
 
 
 @dataclass
 class Problem:
-    """What stays fixed over a mission: map, formation, vehicle types, predictor, settings."""
+    """What stays fixed over a mission: map, guide, formation, vehicle types, predictor, settings."""
 
     scenario: Scenario
     gridmap: GridMap
+    guide: Guide
     types: list[VehicleType]
     predictor: Predictor
+
+    @classmethod
+    def build(cls, scenario: Scenario, types: list[VehicleType], predictor: Predictor) -> Problem:
+        """Precompute the map's fields and the guide to the target (once per mission)."""
+        gridmap = build_map(scenario)
+        guide = build_guide(gridmap, scenario.target, cls.margin_of(scenario))
+        return cls(scenario, gridmap, guide, types, predictor)
+
+    @staticmethod
+    def margin_of(scenario: Scenario) -> float:
+        """How far the leader keeps from obstacles: the formation's radius plus the safety distance."""
+        return float(np.linalg.norm(scenario.formation.offsets, axis=1).max()) + scenario.safety_distance
 
     @property
     def offsets(self) -> np.ndarray:
@@ -43,24 +74,37 @@ class Problem:
     def target(self) -> np.ndarray:
         return np.asarray(self.scenario.target, dtype=np.float64)
 
-    def paths(self, leader_start, params: np.ndarray, escaping: bool) -> tuple[np.ndarray, np.ndarray]:
-        """APF leader paths (C, HORIZON, 3) for (Delta_r, k_rep) pairs (C, 2), and whether each ends escaping."""
+    def paths(self, leader_start, params: np.ndarray, memory: Memory) -> LeaderPaths:
+        """APF leader paths over the horizon for (Delta_r, k_rep) pairs (C, 2), continuing the last cycle's flight."""
         s = self.scenario
-        margin = float(np.linalg.norm(self.offsets, axis=1).max()) + s.safety_distance
-        path, _, end = leader_paths(self.gridmap, leader_start, self.target, params[:, 0], params[:, 1],
-                                    s.planner.apf, HORIZON, escaping=escaping, stop_margin=margin,
-                                    brake=s.planner.max_acceleration)
-        return path, end
+        velocity = np.zeros(3) if memory.velocity is None else memory.velocity
+        return leader_paths(self.gridmap, leader_start, self.target, params[:, 0], params[:, 1], s.planner.apf,
+                            HORIZON, escaping=memory.escaping, velocity=velocity,
+                            max_acceleration=s.planner.max_acceleration, stop_margin=self.margin_of(s),
+                            guide=self.guide, inset=self.margin_of(s) - s.safety_distance)
+
+    def remaining(self, paths: LeaderPaths) -> np.ndarray:
+        """Each vehicle's way still to go (C, N) after the horizon and ``PROGRESS_LOOKAHEAD``, along the guide.
+
+        A look-ahead point inside an obstacle or off the guide counts the way from the end
+        point plus the look-ahead's length: heading at an obstacle is no progress.
+        """
+        end, velocity = paths.position[:, -1], paths.velocity[:, -1]
+        ahead = end + PROGRESS_LOOKAHEAD * velocity
+        along = self.guide.distance_at(ahead)
+        from_end = self.guide.distance_at(end)
+        from_end = np.where(np.isfinite(from_end), from_end, np.linalg.norm(end - self.target, axis=-1))
+        way = np.where(np.isfinite(along), along, from_end + PROGRESS_LOOKAHEAD * np.linalg.norm(velocity, axis=-1))
+        return np.repeat(way[:, None], len(self.offsets), axis=1)
 
 
 @dataclass
 class Memory:
-    """What one cycle hands to the next: the MOPSO archive (warm start), the Delta_r flown, the escape mode."""
+    """What one cycle hands to the next: the MOPSO archive (warm start), the escape mode, the leader's velocity."""
 
     archive: Archive | None = None
-    step: float = 0.0  # 0 at rest
     escaping: bool = False
-    velocity: np.ndarray | None = None  # (3,) the leader's feed-forward velocity at the end of the cycle
+    velocity: np.ndarray | None = None  # (3,) m/s at the end of the cycle; None at rest
 
 
 @dataclass
@@ -77,41 +121,28 @@ class Cycle:
     memory: Memory  # for the next cycle
 
 
-def _trailing_mean(x: np.ndarray, window: int) -> np.ndarray:
-    """Mean over the last ``window`` samples along axis -2; the first samples average what there is."""
-    c = np.cumsum(x, axis=-2)
-    out = c.copy()
-    out[..., window:, :] -= c[..., :-window, :]
-    count = np.minimum(np.arange(1, x.shape[-2] + 1), window)[:, None]
-    return out / count
+def formation_targets(paths: LeaderPaths, offsets: np.ndarray, previous_velocity=None):
+    """Target points (C, H, N, 3) and feed-forward velocities and accelerations from leader paths.
 
-
-def formation_targets(leader: np.ndarray, offsets: np.ndarray, previous_velocity=None):
-    """Target points (..., H, N, 3) and feed-forward velocities and accelerations from leader paths (..., H, 3).
-
-    The velocity is the leader's mean over the last ``VELOCITY_WINDOW`` ms, not its 1 ms
-    difference: where the APF point chatters at an obstacle, a 1 ms difference would feed
-    the controllers +-10 m/s every step. The acceleration is that velocity's change over
-    the same window, from ``previous_velocity`` (3,) (the last cycle's final one) on.
+    The leader's velocity is the feed-forward velocity of every vehicle (a translating
+    formation); its acceleration, the change of that velocity per step from
+    ``previous_velocity`` (3,) (the last cycle's final one) on, is bounded by the leader's
+    acceleration limit.
     """
-    targets = leader[..., :, None, :] + offsets
-    moved = np.diff(leader, axis=-2, prepend=leader[..., :1, :])
-    moved[..., 0, :] = moved[..., 1, :]
-    velocity = _trailing_mean(moved, VELOCITY_WINDOW) / DT
-    start = velocity[..., :1, :] if previous_velocity is None else np.broadcast_to(
-        previous_velocity, velocity[..., :1, :].shape)
-    change = np.diff(velocity, axis=-2, prepend=start)
-    acceleration = _trailing_mean(change, VELOCITY_WINDOW) / DT
+    targets = paths.position[..., :, None, :] + offsets
+    start = np.zeros(3) if previous_velocity is None else previous_velocity
+    start = np.broadcast_to(start, paths.velocity[..., :1, :].shape)
+    acceleration = np.diff(paths.velocity, axis=-2, prepend=start) / DT
     shape = targets.shape
-    return (targets, np.broadcast_to(velocity[..., :, None, :], shape).copy(),
+    return (targets, np.broadcast_to(paths.velocity[..., :, None, :], shape).copy(),
             np.broadcast_to(acceleration[..., :, None, :], shape).copy())
 
 
 def evaluate(problem: Problem, leader_start, history: np.ndarray, params: np.ndarray, memory: Memory) -> np.ndarray:
     """Costs (C, 4) of C candidate (Delta_r, k_rep) pairs from the vehicles' histories (N, L, 12)."""
     c, n = len(params), len(problem.types)
-    leader, _ = problem.paths(leader_start, params, memory.escaping)
-    targets, velocity, acceleration = formation_targets(leader, problem.offsets, memory.velocity)  # (C, H, N, 3)
+    paths = problem.paths(leader_start, params, memory)
+    targets, velocity, acceleration = formation_targets(paths, problem.offsets, memory.velocity)  # (C, H, N, 3)
 
     def per_vehicle(a):
         return a.transpose(0, 2, 1, 3).reshape(c * n, HORIZON, 3)
@@ -122,24 +153,16 @@ def evaluate(problem: Problem, leader_start, history: np.ndarray, params: np.nda
     positions = predicted[..., :3].reshape(c, n, samples, 3).transpose(0, 2, 1, 3)
     stride = HORIZON // samples
     sampled_targets = targets[:, stride - 1::stride]
-    final = problem.target + problem.offsets
-    return costs(positions, sampled_targets, final, problem.offsets, problem.gridmap, stride * DT * 1e3)
-
-
-def step_range(problem: Problem, previous_step: float) -> tuple[float, float]:
-    """Delta_r bounds this cycle: the configured range, within a speed change the formation can fly."""
-    s = problem.scenario.planner
-    change = s.max_acceleration * HORIZON * DT * DT  # m/s^2 x cycle -> m per ms
-    low = min(max(s.step_range.low, previous_step - change), s.step_range.high)
-    return low, max(low, min(s.step_range.high, previous_step + change))
+    return costs(positions, sampled_targets, problem.remaining(paths), problem.offsets,
+                 problem.gridmap, stride * DT * 1e3)
 
 
 def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.random.Generator,
                memory: Memory | None = None) -> Cycle:
     """Plan one cycle from the leader's current point and the vehicles' state histories (N, L, 12).
 
-    ``memory`` comes from the previous cycle (None at the start): its Delta_r bounds the new
-    one by the planner's acceleration limit, its archive seeds the swarm.
+    ``memory`` comes from the previous cycle (None at the start): the leader continues its
+    flight, the archive seeds the swarm.
     """
     memory = memory or Memory()
     s = problem.scenario.planner
@@ -148,19 +171,19 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
         return evaluate(problem, leader_start, history, params, memory)
 
     archive = None
-    low, high = step_range(problem, memory.step)
     if s.method == "apf-fixed":
-        chosen = np.array([min(s.fixed_step, high), s.fixed_rp])
+        chosen = np.array([s.fixed_step, s.fixed_rp])
         chosen_costs = objectives(chosen[None])[0]
     else:
-        archive = mopso(objectives, [low, s.rp_range.low], [high, s.rp_range.high], s.mopso, rng, memory.archive)
+        archive = mopso(objectives, [s.step_range.low, s.rp_range.low], [s.step_range.high, s.rp_range.high],
+                        s.mopso, rng, memory.archive)
         current = history[:, -1]
         speed = float(np.linalg.norm(current[:, 3:6], axis=1).mean())
         deviation = float(np.linalg.norm(current[:, :3] - (np.asarray(leader_start) + problem.offsets),
                                          axis=1).mean())
         k = final_pick(archive, speed, deviation)
         chosen, chosen_costs = archive.x[k], archive.f[k]
-    leader, escaping = problem.paths(leader_start, chosen[None], memory.escaping)
-    targets, velocity, acceleration = formation_targets(leader[0], problem.offsets, memory.velocity)
-    return Cycle(leader[0], targets, velocity, acceleration, float(chosen[0]), float(chosen[1]),
-                 np.asarray(chosen_costs), Memory(archive, float(chosen[0]), bool(escaping[0]), velocity[-1, 0]))
+    paths = problem.paths(leader_start, chosen[None], memory)
+    targets, velocity, acceleration = formation_targets(paths, problem.offsets, memory.velocity)
+    return Cycle(paths.position[0], targets[0], velocity[0], acceleration[0], float(chosen[0]), float(chosen[1]),
+                 np.asarray(chosen_costs), Memory(archive, bool(paths.end_escaping[0]), paths.velocity[0, -1]))

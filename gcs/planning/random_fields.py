@@ -13,7 +13,8 @@ def random_field(seed: int, size: float = 120.0, cylinders: int = 10) -> Scenari
     """A ``size`` x ``size`` m field of vertical cylinders between a start and a target near opposite corners.
 
     Cylinders (radius 3-7 m) are drawn until ``cylinders`` of them stand clear of the start
-    and the target; the target's corner and height are random too.
+    and the target; the target's corner and height are random too. The map's floor is the
+    ground the cylinders stand on, so that no way leads under them.
     """
     rng = np.random.default_rng(seed)
     start = [10.0, 10.0, 5.0]
@@ -30,7 +31,7 @@ def random_field(seed: int, size: float = 120.0, cylinders: int = 10) -> Scenari
         else:
             obstacles.append(candidate)
     doc = {
-        "name": f"random-{seed}", "map": {"min": [-10, -10, -5], "max": [size + 10, size + 10, 45]},
+        "name": f"random-{seed}", "map": {"min": [-10, -10, 0], "max": [size + 10, size + 10, 45]},
         "obstacles": obstacles,
         "formation": {"leader_start": start, "vehicles": [
             {"sysid": k + 1, "type": "quad_a" if k % 2 == 0 else "quad_b", "offset": o}

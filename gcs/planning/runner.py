@@ -1,7 +1,8 @@
 """Offline mission: the planner plans cycle by cycle while the simulator flies the formation.
 
 Only the planner's work counts as compute time (what a ground station computes); the
-simulator stands in for the vehicles. Metrics follow the paper's Table 6.
+simulator stands in for the vehicles. The one-off start-up (JIT compilation, network
+tracing) is reported apart, as ``warm_up_s``. Metrics follow the paper's Table 6.
 """
 
 from __future__ import annotations
@@ -12,8 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from gcs.planning.gridmap import build_map
-from gcs.planning.planner import HORIZON, Memory, Problem, plan_cycle
+from gcs.planning.planner import HORIZON, Memory, Problem, plan_cycle, single_threaded
 from gcs.planning.scenario import Scenario
 from gcs.prediction.predictors import load_predictor
 from gcs.vehicle.disturbance import Disturbances
@@ -22,6 +22,7 @@ from gcs.vehicle.params import load_vehicle_types
 from gcs.vehicle.simulation import Fleet
 
 SETTLE_TIME = 5.0  # s the formation may take to reach its final targets after the leader has
+WARM_UP_CYCLES = 3
 STABILITY_TOLERANCE = 0.5  # m, the paper's formation-stability band on d(UAV1, UAV2)
 
 
@@ -41,16 +42,24 @@ class Mission:
 
 def fly_mission(scenario: Scenario, disturbances: Disturbances | None = None, progress: bool = True) -> Mission:
     s = scenario.planner
+    single_threaded()
     known = load_vehicle_types()
     types = scenario.formation.vehicle_types(known)
     predictor_name = "mass_point" if s.method == "mass-point" else s.predictor
-    problem = Problem(scenario, build_map(scenario), types, load_predictor(predictor_name, types))
+    problem = Problem.build(scenario, types, load_predictor(predictor_name, types))
     fleet = Fleet(types, Fleet.hovering_at(scenario.starts()), disturbances)
     stride = problem.predictor.stride
     history = np.repeat(fleet.state[:, None], problem.predictor.history_length, axis=1)
     rng = np.random.default_rng(s.mopso.seed)
     leader = np.asarray(scenario.formation.leader_start, dtype=np.float64)
     final = problem.target + problem.offsets
+    # a few untimed cycles first compile the kernels and let TorchScript specialise the networks to the batch
+    # sizes of a cycle (it optimises a graph after its second run), as a ground station does before takeoff
+    started = time.perf_counter()
+    memory = None
+    for _ in range(WARM_UP_CYCLES):
+        memory = plan_cycle(problem, leader, history, np.random.default_rng(s.mopso.seed), memory).memory
+    warm_up = time.perf_counter() - started
     memory: Memory | None = None
     states, targets, leaders, cycle_costs, cycle_params, cycle_seconds = [], [], [], [], [], []
     arrived_at = None
@@ -82,7 +91,7 @@ def fly_mission(scenario: Scenario, disturbances: Disturbances | None = None, pr
     state = np.concatenate(states)
     mission = Mission(np.arange(len(state)) * DT, state, np.concatenate(targets), np.concatenate(leaders),
                       np.array(cycle_costs), np.array(cycle_params), np.array(cycle_seconds), {})
-    mission.metrics = table6(scenario, mission, arrived_at is not None)
+    mission.metrics = table6(scenario, mission, arrived_at is not None) | {"warm_up_s": warm_up}
     return mission
 
 

@@ -129,8 +129,8 @@ class ApfSettings(_Strict):
 
 
 class MopsoSettings(_Strict):
-    particles: Annotated[int, Field(ge=2, le=500)] = 12
-    iterations: Annotated[int, Field(ge=1, le=200)] = 4
+    particles: Annotated[int, Field(ge=2, le=500)] = 16
+    iterations: Annotated[int, Field(ge=1, le=200)] = 2
     archive: Annotated[int, Field(ge=2, le=500)] = 30
     inertia: Annotated[float, Field(ge=0, le=1.5)] = 0.5
     cognitive: Annotated[float, Field(ge=0, le=4)] = 1.5

@@ -163,6 +163,23 @@ class NetworkPredictor(Predictor):
         self.history_length = first.window + 1
         self.engine = engine
         self._steppers: dict[str, torch.nn.Module] = {}
+        self._digested: dict[str, tuple[bytes, object]] = {}  # per type: the last histories and their memory
+
+    def warm_up(self, name: str, history: np.ndarray):
+        """Type ``name``'s network memory after each row's history (B, W, 12 features).
+
+        Rows with the same history (the candidates of one vehicle in a planning cycle) are
+        digested once and the memory shared; and the last histories' memory is kept, since
+        every swarm iteration of a planning cycle starts from the same histories.
+        """
+        first: dict[bytes, int] = {}
+        inverse = np.array([first.setdefault(row.tobytes(), len(first)) for row in history])
+        unique = history[np.unique(inverse, return_index=True)[1]]
+        key = unique.tobytes()
+        if name not in self._digested or self._digested[name][0] != key:
+            model = self.models[name]
+            self._digested[name] = (key, model.network.start(_normalised(model.inputs, unique)))
+        return self.models[name].network.select(self._digested[name][1], torch.as_tensor(inverse))
 
     def stepper(self, name: str, memory, x: torch.Tensor, sigma: torch.Tensor):
         """The callable (memory, x, sigma) -> (change, memory) of type ``name``'s network.
@@ -223,23 +240,12 @@ class _NetworkRollout:
         layout = to_layout(history)
         inputs, _ = inputs_and_targets(layout)  # (B, W, 12) features of samples 1..W
         with torch.no_grad():
-            self.memory = {name: self._warm_up(self.models[name], inputs[idx, :-1])
-                           for name, idx in self.groups.items()}
+            self.memory = {name: predictor.warm_up(name, inputs[idx, :-1]) for name, idx in self.groups.items()}
         self.current = layout[:, -1].copy()
         self.features = inputs[:, -1]
         self.state = history[:, -1].copy()
         self.params = pack_parameters(types)
         self.step = predictor.step
-
-    @staticmethod
-    def _warm_up(model: PredictorModel, history: np.ndarray):
-        """The network's memory after each row's history; rows with the same history (the candidates
-        of one vehicle in a planning cycle) are digested once and the memory shared."""
-        first: dict[bytes, int] = {}
-        inverse = np.array([first.setdefault(row.tobytes(), len(first)) for row in history])
-        unique = history[np.unique(inverse, return_index=True)[1]]
-        memory = model.network.start(_normalised(model.inputs, unique))
-        return model.network.select(memory, torch.as_tensor(inverse))
 
     @torch.no_grad()
     def advance(self, sigma: np.ndarray) -> np.ndarray:
