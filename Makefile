@@ -24,6 +24,8 @@ bench: $(STAMP)
 	$(VENV)/bin/python bench/bench_prediction.py
 	$(VENV)/bin/python bench/bench_planning_cycle.py
 	$(VENV)/bin/python bench/bench_mopso.py
+	$(VENV)/bin/python bench/planning_generality.py
+	$(VENV)/bin/python bench/table6.py
 	$(VENV)/bin/python bench/bench_sim_bridge.py
 
 clean:

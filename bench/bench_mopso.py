@@ -26,7 +26,7 @@ from pymoo.optimize import minimize
 
 from gcs.paths import PAPER_SCENARIO
 from gcs.planning.mopso import mopso, non_dominated
-from gcs.planning.planner import Memory, Problem, evaluate
+from gcs.planning.planner import Memory, Problem, evaluate, single_threaded
 from gcs.planning.scenario import load_scenario
 from gcs.prediction.predictors import load_predictor
 from gcs.vehicle.params import load_vehicle_types
@@ -60,6 +60,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--json", type=Path, default=Path("bench/results/mopso.json"))
     args = parser.parse_args()
+    single_threaded()  # as the planner runs (gcs.planning.planner.single_threaded)
     scenario, f, (low, high) = planning_problem()
     settings = scenario.planner.mopso
     generations = settings.iterations + 1

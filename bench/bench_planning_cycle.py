@@ -19,7 +19,7 @@ from timing import best_of
 from gcs.paths import PAPER_SCENARIO
 from gcs.planning.gridmap import build_map
 from gcs.planning.guide import build_guide
-from gcs.planning.planner import Memory, Problem, plan_cycle
+from gcs.planning.planner import Memory, Problem, plan_cycle, single_threaded
 from gcs.planning.scenario import load_scenario, parse_scenario
 from gcs.prediction.predictors import load_predictor
 from gcs.vehicle.params import load_vehicle_types
@@ -33,6 +33,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--json", type=Path, default=Path("bench/results/planning_cycle.json"))
     args = parser.parse_args()
+    single_threaded()  # as the planner runs (gcs.planning.planner.single_threaded)
     paper = load_scenario(PAPER_SCENARIO)
     gridmap = build_map(paper)
     known = load_vehicle_types()

@@ -1,6 +1,6 @@
 """The planner on seeded random obstacle fields: how often the proposed method reaches the target safely.
 
-    .venv/bin/python bench/planning_generality.py [--fields 10] [--json bench/results/planning_generality.json]
+    .venv/bin/python bench/planning_generality.py [--fields 10] [--first 0] [--json out.json]
 
 Issue 4 asks for at least 9 of 10. Each field is `gcs.planning.random_fields.random_field(seed)`:
 120 x 120 m, ten cylinders, the paper's four-vehicle formation, calm air.
@@ -22,11 +22,12 @@ COLUMNS = ("reached_target", "collision", "min_obstacle_clearance_m", "flight_ti
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--fields", type=int, default=10)
+    parser.add_argument("--first", type=int, default=0, help="seed of the first field (the test flies 0-9)")
     parser.add_argument("--json", type=Path, default=Path("bench/results/planning_generality.json"))
     args = parser.parse_args()
     rows = []
     print(f"{'seed':>4} " + " ".join(f"{c[:14]:>14}" for c in COLUMNS))
-    for seed in range(args.fields):
+    for seed in range(args.first, args.first + args.fields):
         m = fly_mission(random_field(seed), progress=False).metrics
         rows.append({"seed": seed, **{c: m[c] for c in COLUMNS}})
         print(f"{seed:>4} " + " ".join(f"{m[c]:>14.2f}" if isinstance(m[c], float) else f"{m[c]!s:>14}"

@@ -158,9 +158,9 @@ class PlannerSettings(_Strict):
     fixed_rp: Positive = 20.0
     apf: ApfSettings = ApfSettings()
     mopso: MopsoSettings = MopsoSettings()
-    # the leader's speed changes by at most this per second (m/s^2), below the vehicles' 5 m/s^2, so that the
-    # formation can follow every plan: each cycle's Delta_r range is the previous choice +- this x 0.1 s
-    max_acceleration: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 4.0
+    # m/s^2: the leader's velocity (speed and direction) changes by at most this, below the vehicles' 5 m/s^2 per
+    # axis, so that the formation can follow every plan (paper scenario: 4 gave 95.5 % formation stability, 3.5 100 %)
+    max_acceleration: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 3.5
     time_limit: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 120.0  # s of flight
     arrival_tolerance: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 1.0  # m, leader to target
 
