@@ -1,0 +1,15 @@
+# gcs serve --config configs/gcs.yaml: the ground station for configs/fleets/paper4.yaml (or PX4 SITL):
+# PX4 instance i sends its API link to UDP 14540 + i, so the station listens there.
+links:
+  - udpin:127.0.0.1:14540
+  - udpin:127.0.0.1:14541
+  - udpin:127.0.0.1:14542
+  - udpin:127.0.0.1:14543
+api: {host: 127.0.0.1, port: 8600}  # any other host needs GCS_API_TOKEN
+database: runs/gcs.sqlite
+runs: runs  # one folder per mission: flight.tlog and result.json
+mission:  # gcs/mission/settings.py explains every field
+  setpoint_rate: 50
+  takeoff_altitude: 3.0
+  lost_timeout: 2.0
+  formation_limit: 5.0

@@ -1,0 +1,184 @@
+"""FastAPI application: missions, vehicles, health, and the /telemetry WebSocket.
+
+Mission documents are the planner's scenario schema, as JSON or YAML; invalid ones answer
+422 with each field path. Requests that contradict what runs (starting twice, vehicles
+busy or missing) answer 409 with the reason. Nothing here blocks the event loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from typing import Annotated, Any
+
+import yaml
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
+from pydantic import BaseModel
+
+from gcs.api.auth import require_token, websocket_allowed
+from gcs.mission.manager import MissionConflictError, MissionManager, MissionNotFoundError
+from gcs.planning.scenario import ScenarioError
+
+TELEMETRY_PERIOD = 0.2  # s between WebSocket frames
+MAX_DOCUMENT = 1 << 20  # bytes
+
+
+class FieldError(BaseModel):
+    loc: str
+    msg: str
+
+
+class Created(BaseModel):
+    id: str
+    state: str
+
+
+class Transition(BaseModel):
+    state: str
+    at: str
+    reason: str | None
+
+
+class MissionView(BaseModel):
+    id: str
+    name: str
+    state: str
+    created_at: str
+    document: dict[str, Any]
+    reason: str | None
+    result: dict[str, Any] | None
+    recording: str | None
+    options: dict[str, Any]
+    transitions: list[Transition]
+    progress: dict[str, Any] | None = None
+
+
+class Health(BaseModel):
+    status: str
+    vehicles: int
+    live_missions: int
+
+
+def _unprocessable(errors: list[tuple[str, str]]) -> HTTPException:
+    return HTTPException(422, [{"loc": loc, "msg": msg} for loc, msg in errors])
+
+
+def _manager(request: Request) -> MissionManager:
+    return request.app.state.manager
+
+
+Manager = Annotated[MissionManager, Depends(_manager)]
+router = APIRouter(prefix="/api/v1", dependencies=[Depends(require_token)])
+MISSION_ERRORS = {404: {"description": "no such mission"}, 409: {"description": "conflicts with what runs"}}
+
+
+async def _document(request: Request) -> dict:
+    body = await request.body()
+    if len(body) > MAX_DOCUMENT:
+        raise HTTPException(413, f"document larger than {MAX_DOCUMENT} bytes")
+    kind = request.headers.get("content-type", "application/json").split(";")[0].strip()
+    try:
+        doc = json.loads(body) if kind == "application/json" else yaml.safe_load(body)
+    except (ValueError, yaml.YAMLError) as exc:
+        raise _unprocessable([("", f"not valid {'JSON' if kind == 'application/json' else 'YAML'}: {exc}")]) from exc
+    if not isinstance(doc, dict):
+        raise _unprocessable([("", f"expected a mapping of fields, got {type(doc).__name__}")])
+    return doc
+
+
+@router.post("/missions", status_code=201, response_model=Created,
+             responses={422: {"description": "invalid scenario: field paths and messages"}},
+             openapi_extra={"requestBody": {"required": True, "content": {
+                 "application/json": {"schema": {"type": "object"}},
+                 "application/yaml": {"schema": {"type": "string"}}}}})
+async def upload(request: Request, manager: Manager,
+                 land: Annotated[bool, Query(description="land and disarm at the end (default: hold)")] = False):
+    """Upload a mission: the scenario document of `gcs plan` (JSON, or YAML with a YAML content type)."""
+    doc = await _document(request)
+    try:
+        mission_id = manager.upload(doc, land)
+    except ScenarioError as exc:
+        raise _unprocessable(exc.errors) from exc
+    return Created(id=mission_id, state="queued")
+
+
+@router.get("/missions", response_model=list[MissionView])
+async def list_missions(manager: Manager):
+    return [manager.get(m["id"]) for m in manager.store.all()]
+
+
+@router.get("/missions/{mission_id}", response_model=MissionView, responses=MISSION_ERRORS)
+async def get_mission(mission_id: str, manager: Manager):
+    """State, progress while live, the Table 6 result when done, and the failure reason."""
+    try:
+        return manager.get(mission_id)
+    except MissionNotFoundError:
+        raise HTTPException(404, f"no mission {mission_id}") from None
+
+
+@router.post("/missions/{mission_id}/start", response_model=MissionView, status_code=202, responses=MISSION_ERRORS)
+async def start_mission(mission_id: str, manager: Manager):
+    try:
+        manager.start(mission_id)
+        return manager.get(mission_id)
+    except MissionNotFoundError:
+        raise HTTPException(404, f"no mission {mission_id}") from None
+    except MissionConflictError as exc:
+        raise HTTPException(409, str(exc)) from None
+
+
+@router.post("/missions/{mission_id}/abort", response_model=MissionView, responses=MISSION_ERRORS)
+async def abort_mission(mission_id: str, manager: Manager):
+    """Every vehicle of the mission to hold (or land, if the mission lands)."""
+    try:
+        await manager.abort(mission_id)
+        return manager.get(mission_id)
+    except MissionNotFoundError:
+        raise HTTPException(404, f"no mission {mission_id}") from None
+    except MissionConflictError as exc:
+        raise HTTPException(409, str(exc)) from None
+
+
+@router.get("/vehicles")
+async def list_vehicles(manager: Manager) -> list[dict[str, Any]]:
+    return manager.station.snapshot()
+
+
+@router.get("/vehicles/{sysid}", responses={404: {"description": "no such vehicle"}})
+async def get_vehicle(sysid: int, manager: Manager) -> dict[str, Any]:
+    v = manager.station.vehicles.get(sysid)
+    if v is None:
+        raise HTTPException(404, f"no vehicle with sysid {sysid} has been heard")
+    return v.state.summary(time.monotonic())
+
+
+@router.get("/health", response_model=Health)
+async def health(manager: Manager):
+    return Health(status="ok", vehicles=len(manager.station.vehicles), live_missions=len(manager.busy_vehicles()))
+
+
+async def telemetry(ws: WebSocket):
+    """Vehicle states and live missions' progress, every 0.2 s."""
+    if not websocket_allowed(ws):
+        await ws.close(code=1008)
+        return
+    await ws.accept()
+    manager: MissionManager = ws.app.state.manager
+    try:
+        while True:
+            await ws.send_json({"time": time.time(), "vehicles": manager.station.snapshot(),
+                                "missions": [{"id": mid, "state": ex.state.value, "progress": ex.progress.as_dict()}
+                                             for mid, ex in manager.live.items()]})
+            await asyncio.sleep(TELEMETRY_PERIOD)
+    except (WebSocketDisconnect, RuntimeError):
+        return
+
+
+def create_app(manager: MissionManager, token: str | None) -> FastAPI:
+    app = FastAPI(title="Formation GCS", version="1", description=__doc__, openapi_url="/api/v1/openapi.json",
+                  docs_url="/api/v1/docs", redoc_url=None)
+    app.state.manager, app.state.token = manager, token
+    app.include_router(router)
+    app.add_api_websocket_route("/api/v1/telemetry", telemetry)
+    return app

@@ -1,0 +1,162 @@
+"""One vehicle's telemetry cache, updated message by message, in the project's frames where it matters.
+
+Positions stay in the vehicle's local NED as received; the world-frame view needs the
+vehicle's frame (its local origin against the mission origin), see :mod:`gcs.link.frames`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gcs.link import px4
+from gcs.link.frames import VehicleFrame, euler_ned_to_enu, euler_rates, ned_to_enu
+
+STATUSTEXT_HISTORY = 50
+LANDED_NAMES = {0: "unknown", 1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
+STATE_NAMES = {0: "uninit", 1: "boot", 2: "calibrating", 3: "standby", 4: "active", 5: "critical", 6: "emergency",
+               7: "poweroff", 8: "terminating"}
+MAV_STATE_CRITICAL = 5
+PREARM_CHECK = 0x10000000  # SYS_STATUS health bit MAV_SYS_STATUS_PREARM_CHECK
+MAV_TYPE_GCS = 6
+
+
+@dataclass
+class LinkQuality:
+    received: int = 0
+    dropped: int = 0  # sequence gaps
+    corrupt: int = 0  # bytes pymavlink could not decode on the vehicle's link (shared by every vehicle on it)
+
+
+@dataclass
+class VehicleState:
+    sysid: int
+    last_heartbeat: float | None = None  # time.monotonic()
+    autopilot: int | None = None
+    vehicle_type: int | None = None
+    armed: bool = False
+    mode: tuple[int, int] = (0, 0)
+    system_status: int = 0
+    landed_state: int = 0
+    prearm_ok: bool = False
+    position_ned: np.ndarray | None = None  # local NED, m
+    velocity_ned: np.ndarray | None = None
+    position_at: float = 0.0  # monotonic time it arrived
+    attitude: tuple[float, float, float, float, float, float] | None = None  # NED/FRD roll pitch yaw, p q r
+    global_position: tuple[float, float, float] | None = None  # lat, lon (deg), alt AMSL (m)
+    home: tuple[float, float, float, float, float, float] | None = None  # lat, lon, alt, local x, y, z
+    local_origin: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN lat, lon, alt
+    battery_remaining: int | None = None  # %
+    battery_voltage: float | None = None  # V
+    statustexts: deque = field(default_factory=lambda: deque(maxlen=STATUSTEXT_HISTORY))
+    quality: LinkQuality = field(default_factory=LinkQuality)
+    _seq: dict = field(default_factory=dict)
+    _text_chunks: dict = field(default_factory=dict)
+
+    def heartbeat_age(self, now: float | None = None) -> float:
+        if self.last_heartbeat is None:
+            return math.inf
+        return (time.monotonic() if now is None else now) - self.last_heartbeat
+
+    @property
+    def mode_name(self) -> str:
+        return px4.name(self.mode)
+
+    def update(self, msg, now: float) -> None:
+        """Fold one message from this vehicle (any component) into the cache."""
+        q = self.quality
+        q.received += 1
+        key, seq = msg.get_srcComponent(), msg.get_seq()
+        last = self._seq.get(key)
+        if last is not None:
+            q.dropped += (seq - last - 1) % 256
+        self._seq[key] = seq
+        handler = getattr(self, "_on_" + msg.get_type().lower(), None)
+        if handler is not None:
+            handler(msg, now)
+
+    def _on_heartbeat(self, m, now):
+        if m.type == MAV_TYPE_GCS or m.get_srcComponent() != 1:
+            return
+        self.last_heartbeat = now
+        self.autopilot, self.vehicle_type = m.autopilot, m.type
+        self.armed = bool(m.base_mode & px4.MODE_FLAG_ARMED)
+        self.mode = px4.decode(m.custom_mode)
+        self.system_status = m.system_status
+
+    def _on_sys_status(self, m, now):
+        self.prearm_ok = bool(m.onboard_control_sensors_health & PREARM_CHECK)
+        self.battery_remaining = None if m.battery_remaining < 0 else m.battery_remaining
+        self.battery_voltage = None if m.voltage_battery == 0xFFFF else m.voltage_battery / 1e3
+
+    def _on_extended_sys_state(self, m, now):
+        self.landed_state = m.landed_state
+
+    def _on_local_position_ned(self, m, now):
+        self.position_ned = np.array([m.x, m.y, m.z])
+        self.velocity_ned = np.array([m.vx, m.vy, m.vz])
+        self.position_at = now
+
+    def _on_attitude(self, m, now):
+        self.attitude = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
+
+    def _on_global_position_int(self, m, now):
+        self.global_position = (m.lat / 1e7, m.lon / 1e7, m.alt / 1e3)
+
+    def _on_home_position(self, m, now):
+        self.home = (m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3, m.x, m.y, m.z)
+
+    def _on_gps_global_origin(self, m, now):
+        self.local_origin = (m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3)
+
+    def _on_statustext(self, m, now):
+        """MAVLink 2 chunks of one long text share a non-zero id; a chunk shorter than 50 characters ends it."""
+        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
+        chunk_id = getattr(m, "id", 0)
+        if chunk_id:
+            text = self._text_chunks.pop(chunk_id, "") + text
+            if len(m.text) >= 50:
+                self._text_chunks[chunk_id] = text
+                return
+        self.statustexts.append((time.time(), m.severity, text))
+
+    def frame(self, world_origin) -> VehicleFrame | None:
+        """The local frame in the world: from GPS_GLOBAL_ORIGIN, else from HOME_POSITION less its local xyz."""
+        if self.local_origin is not None:
+            return VehicleFrame.from_geodetic(*self.local_origin, world_origin)
+        if self.home is None:
+            return None
+        lat, lon, alt, x, y, z = self.home
+        home = VehicleFrame.from_geodetic(lat, lon, alt, world_origin)
+        return VehicleFrame(home.origin_enu - ned_to_enu(np.array([x, y, z])))
+
+    def world_state(self, frame: VehicleFrame, now: float) -> np.ndarray | None:
+        """The 12-state row (world ENU position, velocity, Euler angles, Euler rates), position extrapolated to now."""
+        if self.position_ned is None or self.attitude is None:
+            return None
+        vel = frame.to_world(self.velocity_ned) - frame.origin_enu
+        pos = frame.to_world(self.position_ned) + vel * max(0.0, now - self.position_at)
+        roll, pitch, yaw, p, q, r = self.attitude
+        return np.concatenate([pos, vel, euler_ned_to_enu(roll, pitch, yaw), euler_rates(roll, pitch, p, q, r)])
+
+    def summary(self, now: float) -> dict:
+        """What the API shows."""
+        return {
+            "sysid": self.sysid, "connected": self.heartbeat_age(now) < 3.0,
+            "heartbeat_age_s": None if self.last_heartbeat is None else round(self.heartbeat_age(now), 3),
+            "armed": self.armed, "mode": self.mode_name, "system_status": STATE_NAMES.get(self.system_status, "?"),
+            "landed_state": LANDED_NAMES.get(self.landed_state, "?"), "prearm_ok": self.prearm_ok,
+            "position_ned": None if self.position_ned is None else self.position_ned.round(3).tolist(),
+            "velocity_ned": None if self.velocity_ned is None else self.velocity_ned.round(3).tolist(),
+            "attitude_rpy": None if self.attitude is None else [round(a, 4) for a in self.attitude[:3]],
+            "global_position": self.global_position, "home": self.home,
+            "battery": {"remaining_pct": self.battery_remaining, "voltage_v": self.battery_voltage},
+            "statustexts": [{"time": t, "severity": s, "text": x} for t, s, x in list(self.statustexts)[-10:]],
+            "link": {"received": self.quality.received, "dropped": self.quality.dropped,
+                     "corrupt": self.quality.corrupt},
+        }
+

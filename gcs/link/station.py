@@ -1,0 +1,117 @@
+"""The ground station's side of MAVLink: links, a state cache and commands per vehicle, its heartbeat.
+
+Vehicles appear when their first message arrives, on whichever link it came. The 1 Hz
+ground-station HEARTBEAT keeps PX4's data-link-loss failsafe (COM_DL_LOSS_T) quiet while
+this process lives; when it dies, the vehicles' own failsafes take over.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.link import px4
+from gcs.link.commands import CommandError, CommandTracker
+from gcs.link.connection import Link, Tap
+from gcs.link.state import VehicleState
+
+HEARTBEAT_PERIOD = 1.0
+# what a PX4 API link does not send unasked, or sends too rarely to wait for
+REQUESTED_MESSAGES = (mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+# Hz: PX4's onboard link sends about 260 messages a second a vehicle, most of them unused here; these rates
+# (SET_MESSAGE_INTERVAL) halve the parsing a fleet costs the ground station and the encoding it costs the vehicles
+STREAM_RATES = {mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0,
+                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0, mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 1.0}
+
+
+class Vehicle:
+    """A vehicle seen on a link: its cache, and what we can tell it."""
+
+    def __init__(self, sysid: int, link: Link, command_timeout: float, command_retries: int):
+        self.sysid, self.link = sysid, link
+        self.state = VehicleState(sysid)
+        self.commands = CommandTracker()
+        self.command_timeout, self.command_retries = command_timeout, command_retries
+
+    def send(self, msg) -> None:
+        self.link.send(self.sysid, msg)
+
+    async def command(self, command: int, *params, timeout: float | None = None) -> None:
+        await self.commands.run(self.send, self.sysid, command, params, timeout or self.command_timeout,
+                                self.command_retries)
+
+    async def set_mode(self, mode: tuple[int, int]) -> None:
+        flags = px4.MODE_FLAG_CUSTOM | (px4.MODE_FLAG_ARMED if self.state.armed else 0)
+        await self.command(mavlink.MAV_CMD_DO_SET_MODE, flags, mode[0], mode[1])
+
+    async def arm(self, arm: bool = True, force: bool = False) -> None:
+        await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1 if arm else 0, 21196 if force else None)
+
+    async def takeoff(self, altitude_amsl: float) -> None:
+        await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, None, None, None, None, None, None, altitude_amsl)
+
+    async def land(self) -> None:
+        await self.command(mavlink.MAV_CMD_NAV_LAND)
+
+    async def request_message(self, message_id: int) -> None:
+        await self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, message_id)
+
+
+class GroundStation:
+    """Every link and every vehicle heard on them."""
+
+    def __init__(self, urls: list[str], command_timeout: float = 0.5, command_retries: int = 4):
+        self.taps: list[Tap] = []
+        self.links = [Link(u, self._on_message, self.taps) for u in urls]
+        self.vehicles: dict[int, Vehicle] = {}
+        self.command_timeout, self.command_retries = command_timeout, command_retries
+        self._tasks: list[asyncio.Task] = []
+
+    async def start(self) -> GroundStation:
+        for link in self.links:
+            await link.open()
+        self._tasks.append(asyncio.create_task(self._heartbeat()))
+        return self
+
+    async def stop(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+        for link in self.links:
+            link.close()
+
+    def _on_message(self, link: Link, msg, now: float) -> None:
+        sysid = msg.get_srcSystem()
+        if msg.get_type() == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS:
+            return  # another ground station
+        vehicle = self.vehicles.get(sysid)
+        if vehicle is None:
+            vehicle = self.vehicles[sysid] = Vehicle(sysid, link, self.command_timeout, self.command_retries)
+            asyncio.get_running_loop().create_task(self._introduce(vehicle))
+        vehicle.state.update(msg, now)
+        vehicle.state.quality.corrupt = link.corrupt
+        if msg.get_type() == "COMMAND_ACK" and msg.target_system in (0, 255):
+            vehicle.commands.on_ack(msg)
+
+    async def _introduce(self, vehicle: Vehicle) -> None:
+        """Ask a new vehicle for its home and local origin (needed for the frame mapping), set its stream rates."""
+        for mid in REQUESTED_MESSAGES:
+            with contextlib.suppress(CommandError):  # without a GPS origin yet: DENIED; HOME_POSITION streams too
+                await vehicle.request_message(mid)
+        for mid, rate in STREAM_RATES.items():
+            with contextlib.suppress(CommandError):  # a vehicle that refuses keeps its rates: more to parse
+                await vehicle.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / rate)
+
+    async def _heartbeat(self) -> None:
+        while True:
+            for link in self.links:
+                link.send(None, link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                                          0, 0, mavlink.MAV_STATE_ACTIVE))
+            await asyncio.sleep(HEARTBEAT_PERIOD)
+
+    def snapshot(self) -> list[dict]:
+        now = time.monotonic()
+        return [v.state.summary(now) for _, v in sorted(self.vehicles.items())]

@@ -1,0 +1,72 @@
+"""A vehicle's offboard setpoint stream: SET_POSITION_TARGET_LOCAL_NED at a fixed rate from a source.
+
+The source gives the world-frame point, velocity and acceleration for a time, or None
+when it has nothing current (the planner stopped, or fell too far behind): then nothing
+is sent, so that PX4's offboard-loss failsafe sees a dead ground station instead of a
+stale setpoint resent forever. Each setpoint is the plan half a period ahead: PX4 holds a
+setpoint until the next, so this centres the hold on the plan. The heading is held (the
+planner plans positions only): a formation that turns its heads mid-flight only loses height.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.link.frames import VehicleFrame, vector_to_ned
+from gcs.link.station import Vehicle
+
+# position, velocity and acceleration feed-forward, yaw; yaw rate ignored; never FORCE_SET
+TYPE_MASK = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+NO_ACCELERATION = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                   | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+Source = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray] | None]
+
+
+class SetpointStreamer:
+    def __init__(self, vehicle: Vehicle, frame: VehicleFrame, source: Source, rate: float = 50.0,
+                 yaw_enu: float = 0.0, acceleration: bool = True):
+        self.vehicle, self.frame, self.source = vehicle, frame, source
+        self.type_mask = TYPE_MASK if acceleration else TYPE_MASK | NO_ACCELERATION
+        self.period = 1.0 / rate
+        self.yaw_ned = float(np.pi / 2 - yaw_enu)
+        self.sent = 0
+        self.skipped = 0  # periods with nothing current to send
+        self._task: asyncio.Task | None = None
+
+    def start(self) -> SetpointStreamer:
+        self._task = asyncio.get_running_loop().create_task(self._run())
+        return self
+
+    async def stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            await asyncio.gather(self._task, return_exceptions=True)
+            self._task = None
+
+    def send_once(self, now: float) -> bool:
+        point = self.source(now + self.period / 2)
+        if point is None:
+            self.skipped += 1
+            return False
+        pos, vel, acc = point
+        p, v, a = self.frame.to_local(pos), vector_to_ned(vel), vector_to_ned(acc)
+        boot_ms = int(time.monotonic() * 1e3) & 0xFFFFFFFF
+        self.vehicle.send(mavlink.MAVLink_set_position_target_local_ned_message(
+            boot_ms, self.vehicle.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, self.type_mask, *p, *v, *a, self.yaw_ned, 0.0))
+        self.sent += 1
+        return True
+
+    async def _run(self) -> None:
+        start = time.monotonic()
+        k = 0
+        while True:
+            now = time.monotonic()
+            self.send_once(now)
+            k = max(k + 1, math.floor((now - start) / self.period) + 1)  # a late tick is skipped, never doubled
+            await asyncio.sleep(max(0.0, start + k * self.period - time.monotonic()))

@@ -1,0 +1,361 @@
+"""One mission flown live: an asyncio state machine from preflight checks to hold (or landing).
+
+queued -> preflight (live vehicles checked, planner built and warmed up, streams of the
+current positions, arm, take off to the start height, OFFBOARD) -> flying (plan cycle by
+cycle in a worker thread, each cycle planned ``plan_lead`` before the current segment ends
+from the latest telemetry extrapolated to that boundary) -> completed, or failed / aborted
+with every vehicle left in hold (or landing). Every failure has a reason.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from gcs.link import px4
+from gcs.link.station import GroundStation, Vehicle
+from gcs.link.streamer import SetpointStreamer
+from gcs.mission.planner_process import PlannerProcess
+from gcs.mission.settings import MissionSettings
+from gcs.mission.track import Track
+from gcs.planning.planner import HORIZON
+from gcs.planning.runner import Mission, table6
+from gcs.planning.scenario import Scenario
+from gcs.vehicle.dynamics import DT
+
+MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4 = 2, 12
+MAV_STATE_CRITICAL = 5
+ARRIVED = 0.3  # m: a vehicle this close to its takeoff height has arrived (PX4's own takeoff ends within 0.3 m)
+POLL = 0.05  # s between checks while waiting on the vehicles
+
+
+class State(StrEnum):
+    QUEUED = "queued"
+    PREFLIGHT = "preflight"
+    FLYING = "flying"
+    COMPLETED = "completed"
+    FAILED = "failed"
+    ABORTED = "aborted"
+    INTERRUPTED = "interrupted"  # the ground station stopped while it flew
+
+
+TERMINAL = {State.COMPLETED, State.FAILED, State.ABORTED, State.INTERRUPTED}
+
+
+class MissionError(RuntimeError):
+    """A reason to stop flying; the message is the reason recorded."""
+
+
+@dataclass
+class Progress:
+    phase: str = "queued"
+    cycles: int = 0
+    to_go_m: float | None = None
+    fraction: float = 0.0
+    elapsed_s: float = 0.0
+    late_cycles: int = 0  # cycles that arrived after their segment was due
+
+    def as_dict(self) -> dict:
+        return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+
+
+@dataclass
+class Recorder:
+    """What the metrics need: telemetry states and the streamed targets, every predictor step."""
+
+    time: list = field(default_factory=list)
+    state: list = field(default_factory=list)
+    targets: list = field(default_factory=list)
+    leader: list = field(default_factory=list)
+
+
+class MissionExecutor:
+    """Fly ``scenario`` with the station's vehicles; ``on_state(state, reason)`` hears every transition."""
+
+    def __init__(self, scenario: Scenario, station: GroundStation, settings: MissionSettings,
+                 on_state: Callable[[State, str | None], None], land: bool = False):
+        self.scenario, self.station, self.settings, self.land = scenario, station, settings, land
+        self.on_state = on_state
+        self.sysids = [v.sysid for v in scenario.formation.vehicles]
+        self.state = State.QUEUED
+        self.reason: str | None = None
+        self.progress = Progress()
+        self.result: dict | None = None
+        self.streamers: list[SetpointStreamer] = []
+        self.track = Track(len(self.sysids), settings.stale_after)
+        self.record = Recorder()
+        self.planner: PlannerProcess | None = None
+        self._abort_state = State.ABORTED
+        self._task: asyncio.Task | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> asyncio.Task:
+        self._task = asyncio.get_running_loop().create_task(self._run())
+        return self._task
+
+    async def abort(self, interrupted: bool = False) -> None:
+        """Stop now, every vehicle to hold (or land); ``interrupted``: the ground station is shutting down."""
+        self._abort_state = State.INTERRUPTED if interrupted else State.ABORTED
+        if self._task is not None and not self._task.done():
+            self._task.cancel()
+            await asyncio.gather(self._task, return_exceptions=True)
+
+    def _enter(self, state: State, reason: str | None = None) -> None:
+        self.state, self.reason, self.progress.phase = state, reason, state.value
+        self.on_state(state, reason)
+
+    @property
+    def vehicles(self) -> list[Vehicle]:
+        return [self.station.vehicles[s] for s in self.sysids]
+
+    async def _run(self) -> None:
+        try:
+            self._enter(State.PREFLIGHT)
+            await self._preflight()
+            self._enter(State.FLYING)
+            await self._fly()
+            await self._finish(landing=self.land)
+            self._enter(State.COMPLETED)
+        except asyncio.CancelledError:
+            await self._safe(landing=self.land)
+            self._enter(self._abort_state, "aborted by the operator" if self._abort_state == State.ABORTED
+                        else "the ground station shut down; the vehicles were told to hold")
+        except Exception as exc:  # any failure ends in hold with its reason, never in a running stream
+            await self._safe(landing=False)
+            self._enter(State.FAILED, str(exc) or type(exc).__name__)
+        finally:
+            if self.planner is not None:
+                self.planner.close()
+            self._finalise_result()
+
+    # ------------------------------------------------------------------ preflight
+    def check(self) -> list[str]:
+        """Why these vehicles cannot fly this mission now (empty: they can)."""
+        problems = []
+        s, now = self.settings, time.monotonic()
+        for sysid, start in zip(self.sysids, self.scenario.starts(), strict=True):
+            v = self.station.vehicles.get(sysid)
+            if v is None or v.state.heartbeat_age(now) > s.lost_timeout:
+                problems.append(f"vehicle {sysid} is not connected")
+                continue
+            st = v.state
+            if st.autopilot != MAV_AUTOPILOT_PX4 or st.vehicle_type != MAV_TYPE_QUADROTOR:
+                problems.append(f"vehicle {sysid} is not a PX4 quadrotor (autopilot {st.autopilot}, "
+                                f"type {st.vehicle_type})")
+            if not st.prearm_ok:
+                problems.append(f"vehicle {sysid} is not armable (pre-arm checks failing)")
+            if st.armed:
+                problems.append(f"vehicle {sysid} is already armed")
+            frame = st.frame(self.scenario.origin)
+            pos = None if frame is None else st.world_state(frame, now)
+            if pos is None:
+                problems.append(f"vehicle {sysid} has no home position or local position yet")
+                continue
+            gap = float(np.linalg.norm(pos[:2] - start[:2]))
+            if gap > s.start_tolerance:
+                problems.append(f"vehicle {sysid} is {gap:.1f} m from its formation start "
+                                f"({start[0]:.1f}, {start[1]:.1f}), more than {s.start_tolerance} m")
+        return problems
+
+    async def _preflight(self) -> None:
+        problems = self.check()
+        if problems:
+            raise MissionError("; ".join(problems))
+        self.frames = [v.state.frame(self.scenario.origin) for v in self.vehicles]
+        self.progress.phase = "warming up the planner"
+        starts = self.scenario.starts()
+        homes = np.array([f.origin_enu for f in self.frames])
+        self.lift = float(max(0.0, np.max(homes[:, 2] + self.settings.takeoff_altitude - starts[:, 2])))
+        self.leader_start = np.asarray(self.scenario.formation.leader_start, dtype=np.float64) + [0, 0, self.lift]
+        self.planner = PlannerProcess(self.scenario.model_dump(mode="json"), self.leader_start)
+        self.stride, self.history_length = await asyncio.wrap_future(self.planner.shape())
+        now = time.monotonic()
+        here = np.array([v.state.world_state(f, now)[:3] for v, f in zip(self.vehicles, self.frames, strict=True)])
+        self.track.hold(here)
+        headings = [v.state.world_state(f, now)[8] for v, f in zip(self.vehicles, self.frames, strict=True)]
+        self.streamers = [SetpointStreamer(v, f, self.track.source(i), self.settings.setpoint_rate, yaw,
+                                           self.settings.acceleration_feed_forward).start()
+                          for i, (v, f, yaw) in enumerate(zip(self.vehicles, self.frames, headings, strict=True))]
+        self.progress.phase = "arming"
+        await asyncio.gather(*(v.arm() for v in self.vehicles))
+        self.progress.phase = "taking off"
+        heights = starts[:, 2] + self.lift
+        await asyncio.gather(*(v.takeoff(self._amsl(h)) for v, h in zip(self.vehicles, heights, strict=True)))
+        await self._wait(lambda: all(abs(v.state.world_state(f, time.monotonic())[2] - h) < ARRIVED
+                                     for v, f, h in zip(self.vehicles, self.frames, heights, strict=True)),
+                         self.settings.takeoff_timeout, "the formation did not reach its start height")
+        here = np.array([v.state.world_state(f, time.monotonic())[:3]
+                         for v, f in zip(self.vehicles, self.frames, strict=True)])
+        self.track.hold(np.column_stack([here[:, :2], heights]))
+        await asyncio.gather(*(v.set_mode(px4.OFFBOARD_MODE) for v in self.vehicles))
+        await self._wait(lambda: all(v.state.mode == px4.OFFBOARD_MODE for v in self.vehicles), 5.0,
+                         "a vehicle did not enter OFFBOARD")
+
+    def _amsl(self, height_world: float) -> float:
+        return self.scenario.origin.altitude + height_world
+
+    async def _wait(self, ready: Callable[[], bool], timeout: float, failure: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not ready():
+            self._check_vehicles()
+            if time.monotonic() > deadline:
+                raise MissionError(f"{failure} within {timeout:g} s")
+            await asyncio.sleep(POLL)
+
+    # ------------------------------------------------------------------ flight
+    async def _fly(self) -> None:
+        s, loop = self.scenario.planner, asyncio.get_running_loop()
+        length, step = self.history_length, self.stride * DT
+        target = np.asarray(self.scenario.target, dtype=np.float64)
+        final = target + self.scenario.formation.offsets
+        start_distance = float(np.linalg.norm(target - self.leader_start))
+        samples: list[np.ndarray] = []
+        cycle_seconds: list[float] = []
+        sampler = loop.create_task(self._sample(samples, step, length))
+        t0 = time.monotonic()
+        boundary = t0
+        arrived_at = None
+        cycles = int(np.ceil(s.time_limit / (HORIZON * DT)))
+        try:
+            for k in range(cycles):
+                history = self._history(samples, length, boundary, step)
+                leader, targets, velocity, acceleration, seconds = await asyncio.wrap_future(
+                    self.planner.plan(history))
+                cycle_seconds.append(seconds)
+                late = time.monotonic() - boundary
+                if late > 0:  # the streams went on from the last planned point at its velocity meanwhile
+                    self.progress.late_cycles += k > 0
+                    if k == 0 or late > self.settings.stale_after / 2:  # too late to catch up: start it now
+                        boundary = time.monotonic()
+                self.track.append(boundary, targets, velocity, acceleration)
+                self.record.leader.append(leader)
+                boundary += HORIZON * DT
+                to_go = float(np.linalg.norm(target - leader[-1]))
+                p = self.progress
+                p.cycles, p.to_go_m, p.elapsed_s = k + 1, to_go, time.monotonic() - t0
+                p.fraction = float(np.clip(1.0 - to_go / max(start_distance, 1e-9), 0.0, 1.0))
+                self._check_vehicles()
+                self._check_flight()
+                if arrived_at is None and to_go <= s.arrival_tolerance:
+                    arrived_at = k
+                if arrived_at is not None:
+                    here = self._positions()
+                    settled = np.linalg.norm(here - final, axis=1).max() <= s.arrival_tolerance
+                    if settled or (k - arrived_at) * HORIZON * DT >= self.settings.settle_time:
+                        break
+                await asyncio.sleep(max(0.0, boundary - self.settings.plan_lead - time.monotonic()))
+            else:
+                raise MissionError(f"the formation did not arrive within the time limit of {s.time_limit:g} s")
+            await asyncio.sleep(max(0.0, boundary - time.monotonic()))  # fly the last segment out
+        finally:
+            sampler.cancel()
+            self._cycle_seconds = np.array(cycle_seconds)
+            self._arrived = arrived_at is not None
+
+    async def _sample(self, samples: list, step: float, length: int) -> None:
+        """Every predictor step: the states for the planner's history, and the record for the metrics."""
+        start = time.monotonic()
+        k = 0
+        while True:
+            now = time.monotonic()
+            states = np.array([v.state.world_state(f, now) for v, f in zip(self.vehicles, self.frames, strict=True)])
+            samples.append((now, states))
+            del samples[:-length * 4]
+            point = self.track.sample(now)
+            if point is not None:
+                r = self.record
+                r.time.append(now)
+                r.state.append(states)
+                r.targets.append(point[0])
+            k += 1
+            await asyncio.sleep(max(0.0, start + k * step - time.monotonic()))
+
+    def _history(self, samples: list, length: int, boundary: float, step: float) -> np.ndarray:
+        """(N, length, 12): the latest samples, extrapolated at constant velocity to the segment boundary."""
+        now = time.monotonic()
+        rows = [s for _, s in samples[-length:]]
+        if not rows:
+            rows = [np.array([v.state.world_state(f, now) for v, f in zip(self.vehicles, self.frames, strict=True)])]
+        last = rows[-1]
+        ahead = round(max(0.0, boundary - now) / step)
+        for j in range(1, ahead + 1):
+            future = last.copy()
+            future[:, :3] += last[:, 3:6] * j * step
+            rows.append(future)
+        rows = rows[-length:]
+        rows = [rows[0]] * (length - len(rows)) + rows
+        return np.stack(rows, axis=1)
+
+    def _positions(self) -> np.ndarray:
+        now = time.monotonic()
+        return np.array([v.state.world_state(f, now)[:3] for v, f in zip(self.vehicles, self.frames, strict=True)])
+
+    def _check_vehicles(self) -> None:
+        """Lost vehicles and failsafes fail the mission (checked in every phase after preflight)."""
+        now = time.monotonic()
+        for v in self.vehicles:
+            st = v.state
+            if st.heartbeat_age(now) > self.settings.lost_timeout:
+                raise MissionError(f"vehicle {v.sysid} lost: no heartbeat for {st.heartbeat_age(now):.1f} s")
+            if st.system_status >= MAV_STATE_CRITICAL:
+                texts = "; ".join(t for _, _, t in list(st.statustexts)[-3:])
+                raise MissionError(f"vehicle {v.sysid} reports a failsafe ({texts})")
+
+    def _check_flight(self) -> None:
+        now = time.monotonic()
+        here = self._positions()
+        for v in self.vehicles:
+            if v.state.mode != px4.OFFBOARD_MODE:
+                raise MissionError(f"vehicle {v.sysid} left OFFBOARD for {v.state.mode_name}")
+        clearance = self.scenario.clearance(here)
+        worst = int(np.argmin(clearance))
+        if clearance[worst] <= self.settings.obstacle_margin:
+            raise MissionError(f"vehicle {self.sysids[worst]} breached an obstacle (clearance "
+                                 f"{clearance[worst]:.2f} m)")
+        point = self.track.sample(now)
+        if point is not None:
+            off = np.linalg.norm(here - point[0], axis=1)
+            worst = int(np.argmax(off))
+            if off[worst] > self.settings.formation_limit:
+                raise MissionError(f"vehicle {self.sysids[worst]} left the formation: {off[worst]:.1f} m from "
+                                     f"its planned point (limit {self.settings.formation_limit} m)")
+
+    # ------------------------------------------------------------------ the end
+    async def _finish(self, landing: bool) -> None:
+        """Hold where the mission ended (or land and wait for PX4's auto-disarm), then stop the streams."""
+        await asyncio.gather(*(v.set_mode(px4.HOLD) for v in self.vehicles))
+        await self._stop_streams()
+        if landing:
+            await asyncio.gather(*(v.land() for v in self.vehicles))
+            await self._wait(lambda: not any(v.state.armed for v in self.vehicles), 120.0,
+                             "the formation did not land and disarm")
+
+    async def _safe(self, landing: bool) -> None:
+        """Every vehicle that answers to hold (or land); a lost one is left to its own failsafe."""
+        connected = [v for v in self.vehicles if v.state.heartbeat_age() <= self.settings.lost_timeout]
+        if self.state == State.FLYING or any(v.state.armed for v in connected):
+            action = (lambda v: v.land()) if landing else (lambda v: v.set_mode(px4.HOLD))
+            await asyncio.gather(*(action(v) for v in connected), return_exceptions=True)
+        self.track.stop()
+        await self._stop_streams()
+
+    async def _stop_streams(self) -> None:
+        self.track.stop()
+        await asyncio.gather(*(s.stop() for s in self.streamers))
+
+    def _finalise_result(self) -> None:
+        r = self.record
+        if not r.state or not hasattr(self, "_cycle_seconds") or not len(self._cycle_seconds):
+            return
+        t = np.array(r.time)
+        mission = Mission(t - t[0], np.array(r.state), np.array(r.targets), np.concatenate(r.leader),
+                          np.zeros((0, 4)), np.zeros((0, 2)), self._cycle_seconds, {})
+        self.result = table6(self.scenario, mission, self._arrived) | {
+            "late_cycles": self.progress.late_cycles,
+            "setpoints_sent": {str(s.vehicle.sysid): s.sent for s in self.streamers},
+        }

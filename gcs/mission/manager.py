@@ -1,0 +1,89 @@
+"""Every mission of the ground station: upload, start, abort, and their records in the store.
+
+One executor per started mission; a vehicle belongs to at most one live mission. Each
+mission writes its .tlog and result JSON under ``runs/<id>/``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+from gcs.link.station import GroundStation
+from gcs.mission.executor import TERMINAL, MissionExecutor, State
+from gcs.mission.settings import MissionSettings
+from gcs.planning.scenario import parse_scenario
+from gcs.recording import TlogRecorder
+from gcs.store import Store
+
+
+class MissionConflictError(RuntimeError):
+    """The request contradicts what runs now (409)."""
+
+
+class MissionNotFoundError(KeyError):
+    pass
+
+
+class MissionManager:
+    def __init__(self, station: GroundStation, store: Store, settings: MissionSettings, runs: Path):
+        self.station, self.store, self.settings, self.runs = station, store, settings, Path(runs)
+        self.live: dict[str, MissionExecutor] = {}
+        store.recover()
+
+    def upload(self, document: dict, land: bool = False) -> str:
+        """Validate (raises ScenarioError with field paths) and store a queued mission."""
+        scenario = parse_scenario(document)
+        return self.store.add(scenario.name, document, {"land": land})
+
+    def get(self, mission_id: str) -> dict:
+        row = self.store.get(mission_id)
+        if row is None:
+            raise MissionNotFoundError(mission_id)
+        ex = self.live.get(mission_id)
+        row["progress"] = ex.progress.as_dict() if ex is not None else None
+        return row
+
+    def busy_vehicles(self) -> dict[int, str]:
+        return {sysid: mid for mid, ex in self.live.items() if ex.state not in TERMINAL for sysid in ex.sysids}
+
+    def start(self, mission_id: str) -> None:
+        row = self.get(mission_id)
+        if row["state"] != State.QUEUED or mission_id in self.live:
+            raise MissionConflictError(f"mission {mission_id} is {row['state']}: only a queued mission can start")
+        scenario = parse_scenario(row["document"])
+        busy = self.busy_vehicles()
+        taken = sorted({busy[v.sysid] for v in scenario.formation.vehicles if v.sysid in busy})
+        if taken:
+            raise MissionConflictError(f"vehicles of this mission fly mission {', '.join(taken)}")
+        ex = MissionExecutor(scenario, self.station, self.settings,
+                             lambda state, reason: self.store.transition(mission_id, state.value, reason),
+                             land=row["options"].get("land", False))
+        problems = ex.check()
+        if problems:
+            raise MissionConflictError("; ".join(problems))
+        recorder = TlogRecorder(self.runs / mission_id)
+        self.station.taps.append(recorder.write)
+        self.live[mission_id] = ex
+        task = ex.start()
+        task.add_done_callback(lambda _: self._done(mission_id, ex, recorder))
+
+    def _done(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder) -> None:
+        self.station.taps.remove(recorder.write)
+        result = None if ex.result is None else ex.result | {"state": ex.state.value, "reason": ex.reason}
+        recorder.close(result)
+        self.store.finish(mission_id, ex.result, str(recorder.path))
+
+    async def abort(self, mission_id: str) -> None:
+        row = self.get(mission_id)
+        ex = self.live.get(mission_id)
+        if row["state"] in {s.value for s in TERMINAL}:
+            raise MissionConflictError(f"mission {mission_id} is already {row['state']}")
+        if ex is None:  # queued, never started
+            self.store.transition(mission_id, State.ABORTED.value, "aborted before it started")
+            return
+        await ex.abort()
+
+    async def shutdown(self) -> None:
+        """Stopping the ground station: live missions end as interrupted, their vehicles told to hold."""
+        await asyncio.gather(*(ex.abort(interrupted=True) for ex in self.live.values()), return_exceptions=True)

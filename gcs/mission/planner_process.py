@@ -1,0 +1,71 @@
+"""The planner in a process of its own, so that neither the event loop nor the planner waits on the other's GIL.
+
+The worker builds the mission's Problem once (and warms it up, untimed, as `gcs plan`
+does), then plans one cycle per call, keeping the MOPSO memory, the random generator and
+the leader's point between calls. Only the vehicles' histories go in and one cycle's
+targets come out (a few kB per call).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+_worker = {}
+
+
+def _init(scenario_doc: dict, leader: list[float]) -> None:
+    from gcs.planning.planner import Problem, plan_cycle, single_threaded
+    from gcs.planning.runner import WARM_UP_CYCLES
+    from gcs.planning.scenario import parse_scenario
+    from gcs.prediction.predictors import load_predictor
+    from gcs.vehicle.params import load_vehicle_types
+
+    single_threaded()
+    scenario = parse_scenario(scenario_doc)
+    types = scenario.formation.vehicle_types(load_vehicle_types())
+    s = scenario.planner
+    problem = Problem.build(scenario, types, load_predictor(
+        "mass_point" if s.method == "mass-point" else s.predictor, types))
+    history = np.zeros((len(types), problem.predictor.history_length, 12))
+    history[:, :, :3] = scenario.starts()[:, None]
+    memory = None
+    for _ in range(WARM_UP_CYCLES):
+        memory = plan_cycle(problem, leader, history, np.random.default_rng(s.mopso.seed), memory).memory
+    _worker.update(problem=problem, rng=np.random.default_rng(s.mopso.seed), memory=None,
+                   leader=np.asarray(leader, dtype=np.float64), plan_cycle=plan_cycle)
+
+
+def _shape() -> tuple[int, int]:
+    p = _worker["problem"].predictor
+    return p.stride, p.history_length
+
+
+def _plan(history: np.ndarray):
+    w = _worker
+    started = time.perf_counter()
+    plan = w["plan_cycle"](w["problem"], w["leader"], history, w["rng"], w["memory"])
+    w["memory"], w["leader"] = plan.memory, plan.leader[-1]
+    return plan.leader, plan.targets, plan.velocity, plan.acceleration, time.perf_counter() - started
+
+
+class PlannerProcess:
+    """``await loop.run_in_executor(None, ...)``-free: the methods return concurrent futures of the pool."""
+
+    def __init__(self, scenario_doc: dict, leader):
+        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
+                                        initargs=(scenario_doc, list(map(float, leader))))
+
+    def shape(self):
+        """(predictor stride in ms, history length); waits for the build and warm-up."""
+        return self.pool.submit(_shape)
+
+    def plan(self, history: np.ndarray):
+        """(leader (100, 3), targets, velocity, acceleration (100, N, 3), seconds)."""
+        return self.pool.submit(_plan, history)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)

@@ -1,0 +1,27 @@
+"""How the executor flies a mission: the ground station's settings (configs/gcs.yaml ``mission``)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class MissionSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    setpoint_rate: Annotated[float, Field(ge=2, le=200)] = 50.0  # Hz; PX4 needs >= 2 Hz for offboard
+    acceleration_feed_forward: bool = True  # send the plan's accelerations with its velocities
+    start_tolerance: Positive = 1.5  # m: a vehicle this far from its formation start (horizontally) cannot start
+    takeoff_altitude: Positive = 3.0  # m above home: the least height the formation starts at
+    takeoff_timeout: Positive = 30.0  # s for every vehicle to reach it
+    lost_timeout: Positive = 2.0  # s without a HEARTBEAT: the vehicle is lost and the mission fails
+    formation_limit: Positive = 5.0  # m from its planned point: the vehicle has left the formation
+    obstacle_margin: Annotated[float, Field(ge=0)] = 0.0  # m: closer to an obstacle than this is a breach
+    settle_time: Positive = 5.0  # s after the leader arrives for every vehicle to reach its final point
+    plan_lead: Annotated[float, Field(gt=0, lt=0.1)] = 0.08  # s before a segment ends that the next is planned
+    stale_after: Positive = 0.5  # s a late plan may leave the streams on the last planned point
+    command_timeout: Positive = 0.5  # s per try (MAVSDK's for PX4)
+    command_retries: Annotated[int, Field(ge=1, le=20)] = 4

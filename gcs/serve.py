@@ -1,0 +1,108 @@
+"""`gcs serve`: the links, the store, the mission manager and the API on one event loop.
+
+The server binds to 127.0.0.1 unless told otherwise, and refuses any other address
+without GCS_API_TOKEN. Ctrl-C / SIGTERM tell every flying vehicle to hold and record the
+missions as interrupted; a hard kill leaves that to PX4's failsafes and to the next start.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import ipaddress
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Annotated
+
+import uvicorn
+from pydantic import BaseModel, ConfigDict, Field
+
+from gcs.api.app import create_app
+from gcs.configfile import load_model
+from gcs.link.station import GroundStation
+from gcs.mission.manager import MissionManager
+from gcs.mission.settings import MissionSettings
+from gcs.store import Store
+
+
+class ApiSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    host: str = "127.0.0.1"
+    port: Annotated[int, Field(ge=0, le=65535)] = 8600
+
+
+class ServeConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    links: list[str] = []
+    api: ApiSettings = ApiSettings()
+    database: Path = Path("runs/gcs.sqlite")
+    runs: Path = Path("runs")
+    mission: MissionSettings = MissionSettings()
+
+
+def load_config(path: str | Path) -> ServeConfig:
+    """Relative paths in the file are taken from the working directory, as on the command line."""
+    return load_model(Path(path), ServeConfig)
+
+
+def check_bind(host: str, token: str | None) -> None:
+    try:
+        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = False
+    if not loopback and not token:
+        raise SystemExit(f"refusing to serve on {host} without GCS_API_TOKEN (set it, or bind to 127.0.0.1)")
+
+
+class Server:
+    """Everything `gcs serve` runs; ``started`` is set once the API answers."""
+
+    def __init__(self, config: ServeConfig, token: str | None = None):
+        self.config, self.token = config, token if token is not None else os.environ.get("GCS_API_TOKEN") or None
+        check_bind(config.api.host, self.token)
+        m = config.mission
+        self.station = GroundStation(config.links, m.command_timeout, m.command_retries)
+        self.manager = MissionManager(self.station, Store(config.database), m, config.runs)
+        self.app = create_app(self.manager, self.token)
+        self.uvicorn = uvicorn.Server(uvicorn.Config(self.app, host=config.api.host, port=config.api.port,
+                                                     log_level="warning", lifespan="off"))
+
+    @property
+    def started(self) -> bool:
+        return self.uvicorn.started
+
+    def start_thread(self, timeout: float = 30.0) -> Server:
+        """Serve on a thread of its own (the demo and the tests); returns once the API answers."""
+        self._thread = threading.Thread(target=asyncio.run, args=(self.run(),), name="gcs-serve", daemon=True)
+        self._thread.start()
+        deadline = time.monotonic() + timeout
+        while not self.started:
+            if time.monotonic() > deadline or not self._thread.is_alive():
+                raise RuntimeError(f"the API did not start on {self.config.api.host}:{self.config.api.port}")
+            time.sleep(0.05)
+        return self
+
+    def stop_thread(self) -> None:
+        self.uvicorn.should_exit = True
+        self._thread.join(timeout=60)
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.config.api.host}:{self.config.api.port}/api/v1"
+
+    async def run(self) -> None:
+        await self.station.start()
+        try:
+            await self.uvicorn.serve()
+        finally:
+            await self.manager.shutdown()
+            await self.station.stop()
+
+
+def serve(config_path: Path) -> int:
+    server = Server(load_config(config_path))
+    print(f"gcs serve: API on http://{server.config.api.host}:{server.config.api.port}/api/v1 "
+          f"(docs at /docs), links {', '.join(server.config.links) or 'none'}", flush=True)
+    asyncio.run(server.run())
+    return 0

@@ -1,0 +1,111 @@
+"""Missions, their state transitions, results and recordings in SQLite (SQLAlchemy 2).
+
+A mission row is written when it is uploaded and on every transition, so a ground station
+that stops at any moment leaves a truthful record: at start-up, every mission that was in
+preflight or flight is marked interrupted, with the time it was found so.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import uuid
+from pathlib import Path
+
+from sqlalchemy import JSON, DateTime, ForeignKey, String, Text, create_engine, select
+from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
+
+LIVE_STATES = ("preflight", "flying")
+
+
+def _now() -> dt.datetime:
+    return dt.datetime.now(dt.UTC)
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class MissionRow(Base):
+    __tablename__ = "missions"
+    id: Mapped[str] = mapped_column(String(36), primary_key=True)
+    name: Mapped[str] = mapped_column(String(100))
+    state: Mapped[str] = mapped_column(String(20), index=True)
+    document: Mapped[dict] = mapped_column(JSON)
+    options: Mapped[dict] = mapped_column(JSON, default=dict)
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=_now)
+    reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    result: Mapped[dict | None] = mapped_column(JSON, nullable=True)
+    recording: Mapped[str | None] = mapped_column(Text, nullable=True)
+    transitions: Mapped[list[TransitionRow]] = relationship(order_by="TransitionRow.id", lazy="selectin")
+
+
+class TransitionRow(Base):
+    __tablename__ = "transitions"
+    id: Mapped[int] = mapped_column(primary_key=True, autoincrement=True)
+    mission_id: Mapped[str] = mapped_column(ForeignKey("missions.id"), index=True)
+    state: Mapped[str] = mapped_column(String(20))
+    at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=_now)
+    reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+
+
+class Store:
+    def __init__(self, path: str | Path):
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        self.engine = create_engine(f"sqlite:///{path}")
+        Base.metadata.create_all(self.engine)
+
+    def recover(self) -> list[str]:
+        """Mark missions left in preflight or flight by a stopped ground station as interrupted."""
+        with Session(self.engine) as s:
+            rows = s.scalars(select(MissionRow).where(MissionRow.state.in_(LIVE_STATES))).all()
+            for row in rows:
+                self._transition(s, row, "interrupted", f"the ground station stopped while the mission was "
+                                 f"{row.state}")
+            s.commit()
+            return [r.id for r in rows]
+
+    def add(self, name: str, document: dict, options: dict) -> str:
+        mission_id = str(uuid.uuid4())
+        with Session(self.engine) as s:
+            row = MissionRow(id=mission_id, name=name, state="queued", document=document, options=options)
+            s.add(row)
+            s.flush()
+            self._transition(s, row, "queued", None)
+            s.commit()
+        return mission_id
+
+    @staticmethod
+    def _transition(s: Session, row: MissionRow, state: str, reason: str | None) -> None:
+        row.state, row.reason = state, reason
+        s.add(TransitionRow(mission_id=row.id, state=state, reason=reason))
+
+    def transition(self, mission_id: str, state: str, reason: str | None = None) -> None:
+        with Session(self.engine) as s:
+            row = s.get(MissionRow, mission_id)
+            self._transition(s, row, state, reason)
+            s.commit()
+
+    def finish(self, mission_id: str, result: dict | None, recording: str | None) -> None:
+        with Session(self.engine) as s:
+            row = s.get(MissionRow, mission_id)
+            row.result = json.loads(json.dumps(result)) if result is not None else None
+            row.recording = recording
+            s.commit()
+
+    def get(self, mission_id: str) -> dict | None:
+        with Session(self.engine) as s:
+            row = s.get(MissionRow, mission_id)
+            return None if row is None else self._dict(row)
+
+    def all(self) -> list[dict]:
+        with Session(self.engine) as s:
+            return [self._dict(r) for r in s.scalars(select(MissionRow).order_by(MissionRow.created_at))]
+
+    @staticmethod
+    def _dict(r: MissionRow) -> dict:
+        return {"id": r.id, "name": r.name, "state": r.state, "created_at": r.created_at.isoformat(),
+                "document": r.document, "reason": r.reason, "result": r.result, "recording": r.recording,
+                "options": r.options,
+                "transitions": [{"state": t.state, "at": t.at.isoformat(), "reason": t.reason}
+                                for t in r.transitions]}

@@ -1,0 +1,147 @@
+"""The REST API against a real uvicorn server and SQLite file, without vehicles: bad input, auth, restarts."""
+
+from __future__ import annotations
+
+import json
+import socket
+from pathlib import Path
+
+import httpx
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from gcs.serve import ServeConfig, Server, check_bind
+from gcs.store import Store
+from tests.conftest import free_port_block
+
+PAPER = Path(__file__).parents[1] / "configs" / "scenarios" / "paper.yaml"
+TOKEN = "s3cret-token"
+
+
+def _server(tmp_path: Path, token: str = "", database: Path | None = None) -> Server:
+    config = ServeConfig(api={"host": "127.0.0.1", "port": free_port_block(1)},
+                         database=database or tmp_path / "gcs.sqlite", runs=tmp_path / "runs")
+    return Server(config, token=token).start_thread()
+
+
+@pytest.fixture
+def api(tmp_path):
+    server = _server(tmp_path)
+    with httpx.Client(base_url=server.url, timeout=10) as client:
+        yield client
+    server.stop_thread()
+
+
+def paper_doc() -> dict:
+    return yaml.safe_load(PAPER.read_text())
+
+
+def test_upload_list_get_and_health(api):
+    r = api.post("/missions", content=PAPER.read_bytes(), headers={"content-type": "application/yaml"})
+    assert r.status_code == 201, r.text
+    mission = r.json()["id"]
+    assert api.post("/missions", json=paper_doc()).status_code == 201  # JSON works as well as YAML
+    listed = api.get("/missions").json()
+    assert [m["state"] for m in listed] == ["queued", "queued"]
+    got = api.get(f"/missions/{mission}").json()
+    assert got["name"] == "paper" and got["transitions"][0]["state"] == "queued"
+    assert api.get("/health").json() == {"status": "ok", "vehicles": 0, "live_missions": 0}
+    assert api.get("/vehicles").json() == []
+
+
+def test_bad_input_gets_a_clear_4xx(api):
+    r = api.post("/missions", content=b"{not json", headers={"content-type": "application/json"})
+    assert r.status_code == 422 and "not valid JSON" in r.json()["detail"][0]["msg"]
+    r = api.post("/missions", json=[1, 2])
+    assert r.status_code == 422 and "expected a mapping" in r.json()["detail"][0]["msg"]
+    doc = paper_doc()
+    doc["formation"]["vehicles"][0]["sysid"] = "one"
+    doc["target"] = [1.0, 2.0]
+    r = api.post("/missions", json=doc)
+    assert r.status_code == 422
+    assert {e["loc"] for e in r.json()["detail"]} >= {"formation.vehicles.0.sysid", "target"}
+    doc = paper_doc()
+    doc["target"] = [35.0, 35.0, 50.0]  # inside the first cylinder
+    r = api.post("/missions", json=doc)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == "target"
+    assert api.get("/missions/nope").status_code == 404
+    assert api.post("/missions/nope/start").status_code == 404
+    assert api.get("/vehicles/7").status_code == 404
+    assert api.get("/vehicles/x").status_code == 422
+
+
+def test_start_without_vehicles_and_twice(api):
+    mission = api.post("/missions", json=paper_doc()).json()["id"]
+    r = api.post(f"/missions/{mission}/start")
+    assert r.status_code == 409 and "vehicle 1 is not connected" in r.json()["detail"]
+    assert api.get(f"/missions/{mission}").json()["state"] == "queued"  # a refused start changes nothing
+    assert api.post(f"/missions/{mission}/abort").json()["state"] == "aborted"
+    r = api.post(f"/missions/{mission}/start")
+    assert r.status_code == 409 and "aborted" in r.json()["detail"]
+    assert api.post(f"/missions/{mission}/abort").status_code == 409
+    assert api.get("/health").status_code == 200  # nothing broke
+
+
+def test_token_required_everywhere(tmp_path):
+    server = _server(tmp_path, token=TOKEN)
+    try:
+        with httpx.Client(base_url=server.url, timeout=10) as client:
+            calls = [("GET", "/health"), ("GET", "/missions"), ("POST", "/missions"), ("GET", "/missions/x"),
+                     ("POST", "/missions/x/start"), ("POST", "/missions/x/abort"), ("GET", "/vehicles"),
+                     ("GET", "/vehicles/1")]
+            for method, path in calls:
+                assert client.request(method, path).status_code == 401, path
+                bad = {"authorization": "Bearer wrong"}
+                assert client.request(method, path, headers=bad).status_code == 401, path
+            good = {"authorization": f"Bearer {TOKEN}"}
+            assert client.get("/health", headers=good).status_code == 200
+            assert client.get("/openapi.json").status_code == 200  # the schema itself is public
+    finally:
+        server.stop_thread()
+
+
+def test_refuses_other_hosts_without_token():
+    with pytest.raises(SystemExit, match="GCS_API_TOKEN"):
+        check_bind("0.0.0.0", None)
+    check_bind("0.0.0.0", TOKEN)
+    check_bind("127.0.0.1", None)
+
+
+def test_restart_marks_flying_missions_interrupted(tmp_path):
+    db = tmp_path / "gcs.sqlite"
+    store = Store(db)
+    flying = store.add("paper", paper_doc(), {})
+    store.transition(flying, "preflight")
+    store.transition(flying, "flying")
+    done = store.add("paper", paper_doc(), {})
+    store.transition(done, "completed")
+    server = _server(tmp_path, database=db)
+    try:
+        with httpx.Client(base_url=server.url, timeout=10) as client:
+            states = {m["id"]: m["state"] for m in client.get("/missions").json()}
+            assert states == {flying: "interrupted", done: "completed"}
+            history = [t["state"] for t in client.get(f"/missions/{flying}").json()["transitions"]]
+            assert history == ["queued", "preflight", "flying", "interrupted"]
+    finally:
+        server.stop_thread()
+
+
+JSON = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=8),
+                    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+                    max_leaves=20)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(body=JSON, path_id=st.text(alphabet="abc-019%", max_size=12), sysid=st.integers(-5, 300))
+def test_no_5xx_on_any_endpoint(api, body, path_id, sysid):
+    """Property-based requests on every operation of the OpenAPI schema: never a server error."""
+    spec = api.get("/openapi.json").json()
+    assert len(spec["paths"]) == 7
+    responses = [api.post("/missions", content=json.dumps(body), headers={"content-type": "application/json"}),
+                 api.post("/missions", content=json.dumps(body), headers={"content-type": "application/yaml"}),
+                 api.get(f"/missions/{path_id}"), api.post(f"/missions/{path_id}/start"),
+                 api.post(f"/missions/{path_id}/abort"), api.get(f"/vehicles/{sysid}"), api.get("/vehicles"),
+                 api.get("/missions"), api.get("/health")]
+    assert all(r.status_code < 500 for r in responses), [(r.request.url, r.status_code) for r in responses]
