@@ -1,4 +1,7 @@
-# Formation GCS: the demo in a container. Build: docker build -t formation-gcs .
+# Formation GCS: the ground station in a container. Build: docker build -t formation-gcs .
+# Serve (the API on 0.0.0.0 needs a token; vehicles send MAVLink to UDP 14540-14543):
+#   docker run -e GCS_API_TOKEN=... -p 8600:8600 -p 14540-14543:14540-14543/udp formation-gcs
+# The demo (simulated fleet, live flight, result): docker run --rm formation-gcs demo
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -17,12 +20,12 @@ COPY models ./models
 RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
     && pip install -e . \
     && useradd --create-home --uid 1000 gcs \
-    && mkdir -p "$NUMBA_CACHE_DIR" \
-    && chown gcs "$NUMBA_CACHE_DIR"
+    && mkdir -p "$NUMBA_CACHE_DIR" /app/out /app/runs \
+    && chown gcs "$NUMBA_CACHE_DIR" /app/out /app/runs
 
 USER gcs
-# compile the numba kernels once at build time so that the first run starts at once
-RUN gcs demo --out /tmp/warmup > /dev/null
+# compile the vehicle model's numba kernels once at build time so that the first run starts at once
+RUN sim-bridge fly --leader line --length 10 --speed 5 --duration 1 > /dev/null
 
 ENTRYPOINT ["gcs"]
-CMD ["demo", "--out", "/tmp/out"]
+CMD ["serve", "--config", "configs/gcs.yaml", "--host", "0.0.0.0"]

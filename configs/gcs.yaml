@@ -9,7 +9,7 @@ api: {host: 127.0.0.1, port: 8600}  # any other host needs GCS_API_TOKEN
 database: runs/gcs.sqlite
 runs: runs  # one folder per mission: flight.tlog and result.json
 mission:  # gcs/mission/settings.py explains every field
-  setpoint_rate: 50
+  setpoint_rate: 50  # Hz
   takeoff_altitude: 3.0
   lost_timeout: 2.0
   formation_limit: 5.0

@@ -1,13 +1,15 @@
 """``gcs``: the Formation ground-control station.
 
 Commands:
-  demo            fly the paper's four-vehicle formation (closed loop, gusty wind) and
-                  print its tracking and formation summary; writes JSON and a plot
+  demo            fly the paper mission through the ground station and its REST API against a
+                  simulated PX4-like fleet, live; print the Table 6 row, the .tlog and the plot
+  serve           run the ground station (configs/gcs.yaml): MAVLink links, missions, REST API
   vehicle-types   list and validate the vehicle types in configs/vehicles
   datagen         fly simulated training/test data for one vehicle type
   train           train a trajectory-predictor network
   evaluate-predictors  the paper's Tables 3-5 for every predictor
   plan            fly a scenario offline with the receding-horizon planner (Table 6)
+  record          fly a scenario offline and keep it as a regression recording
 """
 
 from __future__ import annotations
@@ -16,23 +18,20 @@ import argparse
 import sys
 from pathlib import Path
 
-from gcs.paths import GUSTY_WIND, VEHICLES_DIR
+from gcs.paths import CONFIG_DIR, VEHICLES_DIR
 from gcs.vehicle.params import VehicleConfigError, load_vehicle_type, load_vehicle_types
 
 
 def demo(args: argparse.Namespace) -> int:
-    """Until the ground station flies over MAVLink, the demo is the closed-loop formation flight."""
-    from sim_bridge.cli import add_fly_arguments, run_fly
+    from gcs.demo import run_demo
 
-    fly = argparse.ArgumentParser()
-    add_fly_arguments(fly)
-    out = args.out
-    run_fly(fly.parse_args([
-        "--leader", "figure8", "--speed", "10", "--duration", "30",
-        "--wind", str(GUSTY_WIND),
-        "--json", str(out / "demo.json"), "--plot", str(out / "demo.png"),
-    ]))
-    return 0
+    return run_demo(args.out, args.base_port, args.api_port, args.speed)
+
+
+def serve(args: argparse.Namespace) -> int:
+    from gcs.serve import serve as run
+
+    return run(args.config, args.host)
 
 
 def vehicle_types(args: argparse.Namespace) -> int:
@@ -53,11 +52,22 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="gcs", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("demo", help="fly the paper formation closed-loop and print its summary",
-                       description="Fly the paper's A-B-A-B formation on a 10 m/s figure-eight for 30 s "
-                       "in gusty wind (configs/wind/gusty.yaml) and print tracking and formation statistics.")
-    p.add_argument("--out", type=Path, default=Path("out"), help="folder for demo.json and demo.png (default: out)")
+    p = sub.add_parser("demo", help="fly the paper mission through the ground station against a simulated fleet",
+                       description="Start a sim-bridge fleet of the paper's four vehicles, the ground station and "
+                       "its API; upload configs/scenarios/paper.yaml over REST, fly it in real time with live "
+                       "progress, print the Table 6 row and where the .tlog and plot are. The headless "
+                       "closed-loop flight is `sim-bridge fly`.")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="database and runs folder (default: out/demo)")
+    p.add_argument("--base-port", type=int, default=24540, help="vehicle i sends to this + i (default: 24540)")
+    p.add_argument("--api-port", type=int, default=8601, help="API port on 127.0.0.1 (default: 8601)")
+    p.add_argument("--speed", type=float, default=1.0, help="simulator speed factor (default: real time)")
     p.set_defaults(func=demo)
+    p = sub.add_parser("serve", help="run the ground station: MAVLink links, missions, REST API",
+                       description="Run the ground station from a config file (links, API bind, database, "
+                       "mission settings). With GCS_API_TOKEN set, every request needs it as a bearer token.")
+    p.add_argument("--config", type=Path, default=CONFIG_DIR / "gcs.yaml", help="default: %(default)s")
+    p.add_argument("--host", help="bind the API here instead of the config's api.host (not loopback: needs a token)")
+    p.set_defaults(func=serve)
     p = sub.add_parser("vehicle-types", help="list and validate vehicle-type files",
                        description="Validate vehicle-type YAML files and show hover rotor speed, hover "
                        "throttle and thrust-to-weight of each.")
@@ -66,9 +76,11 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=vehicle_types)
     from gcs.planning.cli import add_commands as add_planning
     from gcs.prediction.cli import add_commands, run
+    from gcs.recordings import add_commands as add_recording
 
     add_commands(sub)
     add_planning(sub)
+    add_recording(sub)
     args = parser.parse_args(argv)
     return run(args.func, args)
 

@@ -109,3 +109,20 @@ def plot_mission(scenario, mission, path: str | Path) -> None:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_regression(recording, mission, path: str | Path, title: str = "") -> None:
+    """Recorded (thick, light) against re-flown (thin) paths from above and in height, per vehicle."""
+    fig, (top, side) = plt.subplots(1, 2, figsize=(14, 6), constrained_layout=True)
+    flown = mission.state[:, :, :3]
+    for k, vehicle in enumerate(recording.scenario.formation.vehicles):
+        line, = top.plot(recording.positions[:, k, 0], recording.positions[:, k, 1], lw=4, alpha=0.3)
+        top.plot(flown[:, k, 0], flown[:, k, 1], lw=1, color=line.get_color(), label=f"sysid {vehicle.sysid}")
+        side.plot(recording.time, recording.positions[:, k, 2], lw=4, alpha=0.3, color=line.get_color())
+        side.plot(mission.time, flown[:, k, 2], lw=1, color=line.get_color())
+    top.set(xlabel="x (m)", ylabel="y (m)", title="from above: recorded (thick) and re-flown (thin)", aspect="equal")
+    side.set(xlabel="t (s)", ylabel="z (m)", title="height")
+    top.legend()
+    fig.suptitle(title)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

@@ -8,6 +8,7 @@ missions as interrupted; a hard kill leaves that to PX4's failsafes and to the n
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import ipaddress
 import os
 import threading
@@ -100,9 +101,13 @@ class Server:
             await self.station.stop()
 
 
-def serve(config_path: Path) -> int:
-    server = Server(load_config(config_path))
+def serve(config_path: Path, host: str | None = None) -> int:
+    config = load_config(config_path)
+    if host:
+        config.api.host = host
+    server = Server(config)
     print(f"gcs serve: API on http://{server.config.api.host}:{server.config.api.port}/api/v1 "
           f"(docs at /docs), links {', '.join(server.config.links) or 'none'}", flush=True)
-    asyncio.run(server.run())
+    with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C: uvicorn has stopped and the missions are recorded
+        asyncio.run(server.run())
     return 0

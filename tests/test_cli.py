@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from gcs.paths import GUSTY_WIND
+
 BIN = Path(sys.executable).parent
 
 
@@ -19,7 +21,7 @@ def _run(*args):
 
 def test_sim_bridge_fly_writes_summary_json_and_plot(tmp_path):
     out = _run("sim-bridge", "fly", "--leader", "waypoints", "--waypoints", "20,0,5 20,20,5", "--speed", "6",
-               "--wind", "configs/wind/gusty.yaml",
+               "--wind", str(GUSTY_WIND),
                "--json", str(tmp_path / "f.json"), "--plot", str(tmp_path / "f.png"))
     assert out.returncode == 0, out.stderr
     assert "formation: max pair error" in out.stdout
@@ -38,8 +40,10 @@ def test_sim_bridge_fly_every_leader(leader):
     assert "formation: max pair error" in out.stdout
 
 
-def test_gcs_demo_flies_and_reports(tmp_path):
-    out = _run("gcs", "demo", "--out", str(tmp_path))
+def test_closed_loop_demo_flight_flies_and_reports(tmp_path):
+    """The former `gcs demo` (now `gcs demo` flies through the ground station: tests/test_demo.py)."""
+    out = _run("sim-bridge", "fly", "--leader", "figure8", "--speed", "10", "--duration", "30", "--wind",
+               str(GUSTY_WIND), "--json", str(tmp_path / "demo.json"), "--plot", str(tmp_path / "demo.png"))
     assert out.returncode == 0, out.stderr
     summary = json.loads((tmp_path / "demo.json").read_text())["summary"]
     assert summary["formation"]["all_pairs_within_tolerance"] > 0.95

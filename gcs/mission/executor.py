@@ -72,6 +72,8 @@ class Recorder:
     state: list = field(default_factory=list)
     targets: list = field(default_factory=list)
     leader: list = field(default_factory=list)
+    costs: list = field(default_factory=list)  # per cycle: J1..J4 as predicted
+    params: list = field(default_factory=list)  # per cycle: chosen (Delta_r, k_rep)
 
 
 class MissionExecutor:
@@ -86,6 +88,7 @@ class MissionExecutor:
         self.reason: str | None = None
         self.progress = Progress()
         self.result: dict | None = None
+        self.mission: Mission | None = None  # the flown mission, sampled every predictor step, once it has flown
         self.streamers: list[SetpointStreamer] = []
         self.track = Track(len(self.sysids), settings.stale_after)
         self.record = Recorder()
@@ -224,9 +227,11 @@ class MissionExecutor:
         try:
             for k in range(cycles):
                 history = self._history(samples, length, boundary, step)
-                leader, targets, velocity, acceleration, seconds = await asyncio.wrap_future(
+                leader, targets, velocity, acceleration, costs, params, seconds = await asyncio.wrap_future(
                     self.planner.plan(history))
                 cycle_seconds.append(seconds)
+                self.record.costs.append(costs)
+                self.record.params.append(params)
                 late = time.monotonic() - boundary
                 if late > 0:  # the streams went on from the last planned point at its velocity meanwhile
                     self.progress.late_cycles += k > 0
@@ -353,9 +358,13 @@ class MissionExecutor:
         if not r.state or not hasattr(self, "_cycle_seconds") or not len(self._cycle_seconds):
             return
         t = np.array(r.time)
-        mission = Mission(t - t[0], np.array(r.state), np.array(r.targets), np.concatenate(r.leader),
-                          np.zeros((0, 4)), np.zeros((0, 2)), self._cycle_seconds, {})
-        self.result = table6(self.scenario, mission, self._arrived) | {
+        self.mission = Mission(t - t[0], np.array(r.state), np.array(r.targets), np.concatenate(r.leader),
+                               np.array(r.costs), np.array(r.params), self._cycle_seconds, {})
+        self.result = table6(self.scenario, self.mission, self._arrived) | {
             "late_cycles": self.progress.late_cycles,
+            "tracking_error_per_vehicle_m": dict(zip(map(str, self.sysids), np.linalg.norm(
+                self.mission.state[:, :, :3] - self.mission.targets, axis=-1).mean(axis=0).round(3).tolist(),
+                strict=True)),
             "setpoints_sent": {str(s.vehicle.sysid): s.sent for s in self.streamers},
         }
+        self.mission.metrics = self.result

@@ -1,20 +1,24 @@
 """Every mission of the ground station: upload, start, abort, and their records in the store.
 
 One executor per started mission; a vehicle belongs to at most one live mission. Each
-mission writes its .tlog and result JSON under ``runs/<id>/``.
+mission writes its .tlog, result JSON and plot (paper Figures 8-9) under ``runs/<id>/``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import logging
 from pathlib import Path
 
 from gcs.link.station import GroundStation
 from gcs.mission.executor import TERMINAL, MissionExecutor, State
 from gcs.mission.settings import MissionSettings
 from gcs.planning.scenario import parse_scenario
+from gcs.plots import plot_mission
 from gcs.recording import TlogRecorder
 from gcs.store import Store
+
+log = logging.getLogger(__name__)
 
 
 class MissionConflictError(RuntimeError):
@@ -72,6 +76,11 @@ class MissionManager:
         self.station.taps.remove(recorder.write)
         result = None if ex.result is None else ex.result | {"state": ex.state.value, "reason": ex.reason}
         recorder.close(result)
+        if ex.mission is not None:
+            try:
+                plot_mission(ex.scenario, ex.mission, recorder.folder / "flight.png")
+            except Exception:  # a plot is a convenience: the record must be stored whatever happens to it
+                log.exception("mission %s: the plot failed", mission_id)
         self.store.finish(mission_id, ex.result, str(recorder.path))
 
     async def abort(self, mission_id: str) -> None:

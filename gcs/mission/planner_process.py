@@ -49,7 +49,8 @@ def _plan(history: np.ndarray):
     started = time.perf_counter()
     plan = w["plan_cycle"](w["problem"], w["leader"], history, w["rng"], w["memory"])
     w["memory"], w["leader"] = plan.memory, plan.leader[-1]
-    return plan.leader, plan.targets, plan.velocity, plan.acceleration, time.perf_counter() - started
+    return (plan.leader, plan.targets, plan.velocity, plan.acceleration, plan.costs, (plan.step, plan.rp),
+            time.perf_counter() - started)
 
 
 class PlannerProcess:
@@ -64,7 +65,7 @@ class PlannerProcess:
         return self.pool.submit(_shape)
 
     def plan(self, history: np.ndarray):
-        """(leader (100, 3), targets, velocity, acceleration (100, N, 3), seconds)."""
+        """(leader (100, 3), targets, velocity, acceleration (100, N, 3), costs (4,), (Delta_r, k_rep), seconds)."""
         return self.pool.submit(_plan, history)
 
     def close(self) -> None:
