@@ -144,3 +144,20 @@ def test_no_5xx_on_any_endpoint(api, body, path_id, sysid):
                  api.post(f"/missions/{path_id}/abort"), api.get(f"/vehicles/{sysid}"), api.get("/vehicles"),
                  api.get("/missions"), api.get("/health")]
     assert all(r.status_code < 500 for r in responses), [(r.request.url, r.status_code) for r in responses]
+
+
+def test_telemetry_websocket_streams_and_checks_the_token(tmp_path):
+    from websockets.exceptions import ConnectionClosed, InvalidStatus
+    from websockets.sync.client import connect
+
+    server = _server(tmp_path, token=TOKEN)
+    ws_url = server.url.replace("http://", "ws://") + "/telemetry"
+    try:
+        with connect(ws_url, additional_headers={"Authorization": f"Bearer {TOKEN}"}) as ws:
+            frames = [json.loads(ws.recv(timeout=5)) for _ in range(3)]
+        assert all(f["vehicles"] == [] and f["missions"] == [] for f in frames)
+        assert 0.3 <= frames[2]["time"] - frames[0]["time"] <= 0.7  # every 0.2 s, give or take the event loop
+        with pytest.raises((InvalidStatus, ConnectionClosed)), connect(ws_url) as ws:  # refused without it
+            ws.recv(timeout=5)
+    finally:
+        server.stop_thread()

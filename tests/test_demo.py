@@ -1,0 +1,25 @@
+"""`gcs demo` as a new user runs it: fleet, ground station, REST upload, live flight, result row, files."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.conftest import free_port_block
+
+BIN = Path(sys.executable).parent
+
+
+def test_demo_flies_the_paper_mission(tmp_path):
+    base, api = free_port_block(4), free_port_block(1)
+    out = subprocess.run([str(BIN / "gcs"), "demo", "--out", str(tmp_path), "--base-port", str(base),
+                          "--api-port", str(api)], capture_output=True, text=True, timeout=240)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    text = out.stdout
+    assert "mission completed" in text and "reach target             True" in text
+    assert "collision                False" in text
+    runs = list((tmp_path / "runs").iterdir())
+    assert len(runs) == 1
+    assert {p.name for p in runs[0].iterdir()} == {"flight.tlog", "result.json", "flight.png"}
+    assert (runs[0] / "flight.tlog").stat().st_size > 1_000_000  # about 40 s of four vehicles' telemetry
