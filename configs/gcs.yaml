@@ -11,5 +11,5 @@ runs: runs  # one folder per mission: flight.tlog and result.json
 mission:  # gcs/mission/settings.py explains every field
   setpoint_rate: 50  # Hz
   takeoff_altitude: 3.0
-  lost_timeout: 2.0
+  lost_timeout: 3.0  # s without a heartbeat; on lossy links raise it (at 10 % loss, 3 s misfires 0.1 % a second)
   formation_limit: 5.0

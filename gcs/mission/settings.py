@@ -17,7 +17,7 @@ class MissionSettings(BaseModel):
     start_tolerance: Positive = 1.5  # m: a vehicle this far from its formation start (horizontally) cannot start
     takeoff_altitude: Positive = 3.0  # m above home: the least height the formation starts at
     takeoff_timeout: Positive = 30.0  # s for every vehicle to reach it
-    lost_timeout: Positive = 2.0  # s without a HEARTBEAT: the vehicle is lost and the mission fails
+    lost_timeout: Positive = 3.0  # s without a HEARTBEAT (MAVSDK's disconnect time): lost, the mission fails
     formation_limit: Positive = 5.0  # m from its planned point: the vehicle has left the formation
     obstacle_margin: Annotated[float, Field(ge=0)] = 0.0  # m: closer to an obstacle than this is a breach
     settle_time: Positive = 5.0  # s after the leader arrives for every vehicle to reach its final point
