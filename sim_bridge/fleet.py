@@ -215,7 +215,8 @@ class SimFleet:
         if np.any(~motors & ~self.on_ground):  # motors off in the air (a crash, a forced disarm): it falls
             offset = np.zeros((steps, self.size, 4))
             offset[:, ~motors] = -1.0
-        chunk = self.physics.run(np.repeat(pos[None], steps, axis=0), np.repeat(vel[None], steps, axis=0),
+        ahead = (np.arange(steps) * 1e-3)[:, None, None] * vel[None]  # the reference moves on within the chunk
+        chunk = self.physics.run(pos[None] + ahead, np.repeat(vel[None], steps, axis=0),
                                  np.repeat(acc[None], steps, axis=0), np.repeat(yaw[None], steps, axis=0), offset)
         self.throttle = np.where(motors[:, None], chunk.throttle.mean(axis=0), 0.0)
         state = self.physics.state

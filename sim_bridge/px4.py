@@ -280,7 +280,7 @@ class Autopilot:
             self._target = pos.copy()
         mode = self.mode
         if mode == OFFBOARD_MODE:
-            return self._offboard(dt, yaw)
+            return self._offboard(now, dt)
         if mode == TAKEOFF_MODE:
             return self._climb(pos, dt)
         if mode == LAND:
@@ -334,7 +334,7 @@ class Autopilot:
         self._target = None
         self._rtl_phase = 0
 
-    def _offboard(self, dt: float, yaw: float) -> Reference:
+    def _offboard(self, now: float, dt: float) -> Reference:
         sp = self.setpoint
         if sp is None:
             return Reference(self._target.copy(), np.zeros(3), np.zeros(3), self._yaw, True)
@@ -343,7 +343,11 @@ class Autopilot:
         if sp.type_mask & IGNORE_POS == IGNORE_POS:
             self._target = self._target + vel * dt  # velocity control: the reference moves with the setpoint
         else:
-            self._target = np.where(np.isnan(sp.pos), self._target, sp.pos)
+            # a position with a velocity feed-forward is a point on a moving track: until the next setpoint the
+            # reference moves on along it. Held still, the stiff sliding-mode loop chases the sawtooth of a 10 m/s
+            # track streamed at 50 Hz (0.2 m a setpoint), and a quad_b saturates its rotors and overshoots a climb
+            ahead = vel * max(now - self.last_setpoint, 0.0)
+            self._target = np.where(np.isnan(sp.pos), self._target, sp.pos + ahead)
         if not math.isnan(sp.yaw):
             self._yaw = sp.yaw
         elif not math.isnan(sp.yaw_rate):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as ma
 
@@ -271,3 +272,15 @@ def test_parameter_protocol(sim):
     gs.send(1, gs.mav.param_set_encode(1, 1, b"NO_SUCH_PARAM", 1.0, ma.MAV_PARAM_TYPE_REAL32))
     gs.wait("STATUSTEXT", 1, since=t, where=lambda m: m.text == "unknown param: NO_SUCH_PARAM")
     assert gs.every("PARAM_VALUE", 1, t) == []
+
+
+def test_offboard_reference_moves_on_along_the_velocity_feed_forward_between_setpoints():
+    ap = px4.Autopilot(1, prearm_delay=0.0)
+    ap.armed, ap.landed, ap.user_mode = True, False, px4.OFFBOARD_MODE
+    position_velocity = 3576 & ~0b111000  # position and velocity, the rest ignored
+    sp = px4.Setpoint(np.array([0.0, 0.0, -10.0]), np.array([8.0, 0.0, -2.0]), np.full(3, np.nan), math.nan,
+                      math.nan, position_velocity)
+    assert ap.offer_setpoint(sp, now=1.0)
+    ref = ap.update(1.02, 0.01, np.array([0.0, 0.0, -10.0]), np.array([8.0, 0.0, -2.0]), 0.0, False)
+    # 20 ms after the setpoint a 50 Hz stream's next one is due: the track has moved on 8 x 0.02 m and 2 x 0.02 m up
+    assert np.allclose(ref.pos, [0.16, 0.0, -10.04]) and np.allclose(ref.vel, [8.0, 0.0, -2.0])
