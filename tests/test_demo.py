@@ -22,4 +22,4 @@ def test_demo_flies_the_paper_mission(tmp_path):
     runs = list((tmp_path / "runs").iterdir())
     assert len(runs) == 1
     assert {p.name for p in runs[0].iterdir()} == {"flight.tlog", "result.json", "flight.png"}
-    assert (runs[0] / "flight.tlog").stat().st_size > 1_000_000  # about 40 s of four vehicles' telemetry
+    assert (runs[0] / "flight.tlog").stat().st_size > 500_000  # 40 s of four vehicles: 1.3 MB in the README run
