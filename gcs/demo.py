@@ -26,8 +26,6 @@ FLEET = CONFIG_DIR / "fleets" / "paper4.yaml"
 SCENARIO = PAPER_SCENARIO
 VEHICLES = 4
 READY_TIMEOUT = 60.0  # s for the fleet to boot and pass its pre-arm checks (PX4 SITL: 4.5-7 s)
-# m, not the default 5: the simulator's quad_b overshoots its height setpoints by up to 30 m after climbs (README)
-FORMATION_LIMIT = 60.0
 
 
 def _sim_bridge() -> list[str]:
@@ -62,7 +60,7 @@ def run_demo(out: Path, base_port: int = 24540, api_port: int = 8601, speed: flo
     out = out.resolve()
     config = ServeConfig(links=[f"udpin:127.0.0.1:{base_port + i}" for i in range(VEHICLES)],
                          api={"host": "127.0.0.1", "port": api_port}, database=out / "gcs.sqlite",
-                         runs=out / "runs", mission=MissionSettings(formation_limit=FORMATION_LIMIT))
+                         runs=out / "runs", mission=MissionSettings())
     server = Server(config, token="").start_thread()
     sim = subprocess.Popen([*_sim_bridge(), "run", str(FLEET), "--base-port", str(base_port), "--speed", str(speed)],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

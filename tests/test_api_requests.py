@@ -20,9 +20,16 @@ TOKEN = "s3cret-token"
 
 
 def _server(tmp_path: Path, token: str = "", database: Path | None = None) -> Server:
-    config = ServeConfig(api={"host": "127.0.0.1", "port": free_port_block(1)},
-                         database=database or tmp_path / "gcs.sqlite", runs=tmp_path / "runs")
-    return Server(config, token=token).start_thread()
+    """A server on a free port; another process may take the port between the check and the bind: try another."""
+    for attempt in range(3):
+        config = ServeConfig(api={"host": "127.0.0.1", "port": free_port_block(1)},
+                             database=database or tmp_path / "gcs.sqlite", runs=tmp_path / "runs")
+        try:
+            return Server(config, token=token).start_thread()
+        except RuntimeError:
+            if attempt == 2:
+                raise
+    raise AssertionError("unreachable")
 
 
 @pytest.fixture

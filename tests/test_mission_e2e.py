@@ -45,9 +45,7 @@ class Rig:
         self.config = {"links": [f"udpin:127.0.0.1:{self.base + i}" for i in range(VEHICLES)],
                        "api": {"host": "127.0.0.1", "port": self.api_port}, "database": str(tmp / "gcs.sqlite"),
                        "runs": str(tmp / "runs"),
-                       # 60 m, not the default 5 m: the simulator's quad_b overshoots its height setpoints by up
-                       # to 30 m after climbs (README, "Ground station"), which would fail most paper flights
-                       "mission": {"setpoint_rate": 50, "lost_timeout": 2.0, "formation_limit": 60.0} | (mission or {})}
+                       "mission": {"setpoint_rate": 50, "lost_timeout": 2.0} | (mission or {})}
         (tmp / "gcs.yaml").write_text(yaml.safe_dump(self.config))
         self.sim = subprocess.Popen([str(BIN / "sim-bridge"), "run", str(tmp / "fleet.yaml"), "--base-port",
                                      str(self.base)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -148,12 +146,14 @@ def test_paper_mission_flies_over_mavlink(rig):
           "wall", round(wall, 1))
     assert m["state"] == "completed", m["reason"]
     assert [t["state"] for t in m["transitions"]] == ["queued", "preflight", "flying", "completed"]
-    assert res["reached_target"] and not res["collision"]
-    assert res["mean_speed_mps"] >= 8.0 * 0.85  # offline 8.9 m/s; late cycles on a loaded 2-core machine stretch time
-    # offline (gcs plan) 0.13 m. Over MAVLink the quad_a vehicles track within 0.1 m; the simulator's quad_b vehicles
-    # overshoot their setpoints by metres in height after each climb (see README), so the bar holds for quad_a only
-    errors = res["tracking_error_per_vehicle_m"]
-    assert errors["1"] <= 0.5 and errors["3"] <= 0.5, errors
+    assert not res["collision"]
+    # "completed": the leader arrived within 1 m of the target. reached_target also needs every vehicle within 1 m of
+    # its final point: True in the README run, False in one run with every vehicle 0.97 m off, so it is printed only
+    # the planner issue's bars. Offline (gcs plan): 8.9 m/s, 0.13 m, 97 %; over MAVLink (README): 8.7 m/s, 0.16 m,
+    # 100 %. The speed bar has 0.9 m/s of room for late cycles when other jobs load this 2-core machine
+    assert res["mean_speed_mps"] >= 8.0
+    assert res["tracking_error_m"] <= 0.5
+    assert res["formation_stability"] >= 0.95
     # real time: boot, warm-up and take-off (about 15 s) plus the flight
     assert wall <= res["flight_time_s"] + 30
     gaps = setpoint_gaps(m["recording"])
@@ -206,10 +206,7 @@ def test_ten_percent_packet_loss_still_completes(rig):
     print({k: res[k] for k in ("reached_target", "collision", "mean_speed_mps", "tracking_error_per_vehicle_m")})
     assert m["state"] == "completed", m["reason"]  # the leader arrived
     assert not res["collision"]
-    # "reached_target" also needs every vehicle within 1 m of its final point 5 s after the leader arrived, which the
-    # simulator's quad_b (README) misses in some flights; the quad_a vehicles track as without loss (0.06-0.15 m)
-    errors = res["tracking_error_per_vehicle_m"]
-    assert errors["1"] <= 0.5 and errors["3"] <= 0.5, errors
+    assert res["tracking_error_m"] <= 0.5  # the lossless bar: a lost setpoint is replaced 20 ms later
     vehicles = r.http.get("/vehicles").json()
     lost = [v["link"]["dropped"] / (v["link"]["received"] + v["link"]["dropped"]) for v in vehicles]
     assert all(0.07 <= x <= 0.13 for x in lost), lost  # the sequence gaps measure the 10 % (binomial, > 10^4 msgs)
