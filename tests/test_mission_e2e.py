@@ -182,8 +182,9 @@ def test_killed_ground_station_leaves_vehicles_to_px4_and_restarts_interrupted(r
 
 
 def test_silent_vehicle_fails_the_mission_and_the_others_hold(rig):
-    # vehicle 3 hangs (reads and sends nothing) 20 s into the fleet's life: mid-flight
-    r = rig(vehicle_faults={3: {"hang": {"start": 20.0, "duration": 30.0}}})
+    # vehicle 3 hangs (reads and sends nothing) 32 s into the fleet's life: boot, warm-up and take-off take 12-20 s,
+    # the flight 31 s, so it hangs mid-flight
+    r = rig(vehicle_faults={3: {"hang": {"start": 32.0, "duration": 30.0}}})
     r.fleet_ready()
     mission = r.fly()
     m = r.finished(mission, 90)
