@@ -17,9 +17,7 @@ def test_demo_flies_the_paper_mission(tmp_path):
                           "--api-port", str(api)], capture_output=True, text=True, timeout=240)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     text = out.stdout
-    # completed: the leader arrived; "reach target" (every vehicle within 1 m of its final point) is borderline, see
-    # tests/test_mission_e2e.py, and not asserted
-    assert "mission completed" in text and "reach target" in text
+    assert "mission completed" in text and "reach target             True" in text
     assert "collision                False" in text
     runs = list((tmp_path / "runs").iterdir())
     assert len(runs) == 1

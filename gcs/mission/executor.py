@@ -30,6 +30,9 @@ from gcs.vehicle.dynamics import DT
 
 MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4 = 2, 12
 MAV_STATE_CRITICAL = 5
+# the share of the arrival tolerance every vehicle must be within before the flight ends: the result judges the last
+# recorded sample against the whole tolerance, and a vehicle that only just crossed it may be back outside it by then
+SETTLED = 0.8
 ARRIVED = 0.3  # m: a vehicle this close to its takeoff height has arrived (PX4's own takeoff ends within 0.3 m)
 POLL = 0.05  # s between checks while waiting on the vehicles
 
@@ -250,7 +253,7 @@ class MissionExecutor:
                     arrived_at = k
                 if arrived_at is not None:
                     here = self._positions()
-                    settled = np.linalg.norm(here - final, axis=1).max() <= s.arrival_tolerance
+                    settled = np.linalg.norm(here - final, axis=1).max() <= SETTLED * s.arrival_tolerance
                     if settled or (k - arrived_at) * HORIZON * DT >= self.settings.settle_time:
                         break
                 await asyncio.sleep(max(0.0, boundary - self.settings.plan_lead - time.monotonic()))
