@@ -116,23 +116,33 @@ def _clearance(nearest, origin, resolution, points):
     return out
 
 
+@njit(cache=True, inline="always")
+def trilinear_sum(field, origin, resolution, x, y, z):
+    """Trilinear weights times values at (x, y, z), clamped to the grid, over the corner cells with a finite
+    value: (weighted sum, sum of those weights); the weights sum to 1 where every corner is finite."""
+    nx, ny, nz = field.shape
+    fx = min(max((x - origin[0]) / resolution, 0.0), nx - 1.0)
+    fy = min(max((y - origin[1]) / resolution, 0.0), ny - 1.0)
+    fz = min(max((z - origin[2]) / resolution, 0.0), nz - 1.0)
+    i, j, k = min(int(fx), nx - 2), min(int(fy), ny - 2), min(int(fz), nz - 2)
+    tx, ty, tz = fx - i, fy - j, fz - k
+    acc, weight = 0.0, 0.0
+    for di in range(2):
+        wx = tx if di else 1.0 - tx
+        for dj in range(2):
+            wy = ty if dj else 1.0 - ty
+            for dk in range(2):
+                wz = tz if dk else 1.0 - tz
+                value = field[i + di, j + dj, k + dk]
+                if np.isfinite(value):
+                    acc += wx * wy * wz * value
+                    weight += wx * wy * wz
+    return acc, weight
+
+
 @njit(cache=True, parallel=True)
 def _trilinear(field, origin, resolution, points):
-    nx, ny, nz = field.shape
     out = np.empty(points.shape[0])
     for p in prange(points.shape[0]):
-        fx = min(max((points[p, 0] - origin[0]) / resolution, 0.0), nx - 1.0)
-        fy = min(max((points[p, 1] - origin[1]) / resolution, 0.0), ny - 1.0)
-        fz = min(max((points[p, 2] - origin[2]) / resolution, 0.0), nz - 1.0)
-        i, j, k = min(int(fx), nx - 2), min(int(fy), ny - 2), min(int(fz), nz - 2)
-        tx, ty, tz = fx - i, fy - j, fz - k
-        acc = 0.0
-        for di in range(2):
-            wx = tx if di else 1.0 - tx
-            for dj in range(2):
-                wy = ty if dj else 1.0 - ty
-                for dk in range(2):
-                    wz = tz if dk else 1.0 - tz
-                    acc += wx * wy * wz * field[i + di, j + dj, k + dk]
-        out[p] = acc
+        out[p] = trilinear_sum(field, origin, resolution, points[p, 0], points[p, 1], points[p, 2])[0]
     return out

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from gcs.planning.gridmap import GridMap
+from gcs.planning.gridmap import GridMap, trilinear_sum
 
 MAX_GUIDE_CELLS = 1_000_000
 MARGIN_PENALTY = 20.0  # extra cost per metre travelled at zero clearance, falling linearly to 0 at the margin
@@ -96,34 +96,13 @@ def _dijkstra(cost, blocked, corner, target, resolution):
     return distance, parent
 
 
-@njit(cache=True, inline="always")
-def _distance_at(distance, origin, resolution, x, y, z):
-    """Trilinear path length at (x, y, z) over the corner cells that have one (inf where none has)."""
-    nx, ny, nz = distance.shape
-    fx = min(max((x - origin[0]) / resolution, 0.0), nx - 1.0)
-    fy = min(max((y - origin[1]) / resolution, 0.0), ny - 1.0)
-    fz = min(max((z - origin[2]) / resolution, 0.0), nz - 1.0)
-    i, j, k = min(int(fx), nx - 2), min(int(fy), ny - 2), min(int(fz), nz - 2)
-    tx, ty, tz = fx - i, fy - j, fz - k
-    acc, weight = 0.0, 0.0
-    for di in range(2):
-        wx = tx if di else 1.0 - tx
-        for dj in range(2):
-            wy = ty if dj else 1.0 - ty
-            for dk in range(2):
-                wz = tz if dk else 1.0 - tz
-                d = distance[i + di, j + dj, k + dk]
-                if np.isfinite(d):
-                    acc += wx * wy * wz * d
-                    weight += wx * wy * wz
-    return acc / weight if weight > 1e-9 else np.inf
-
-
 @njit(cache=True)
 def _distances(distance, origin, resolution, points):
+    """Trilinear path lengths at points (P, 3) over the corner cells that have one (inf where none has)."""
     out = np.empty(points.shape[0])
     for p in range(points.shape[0]):
-        out[p] = _distance_at(distance, origin, resolution, points[p, 0], points[p, 1], points[p, 2])
+        acc, weight = trilinear_sum(distance, origin, resolution, points[p, 0], points[p, 1], points[p, 2])
+        out[p] = acc / weight if weight > 1e-9 else np.inf
     return out
 
 

@@ -23,7 +23,7 @@ Finite = Annotated[float, Field(allow_inf_nan=False, ge=-1e5, le=1e5)]
 Positive = Annotated[float, Field(allow_inf_nan=False, gt=0, le=1e5)]
 Vec2 = Annotated[list[Finite], Field(min_length=2, max_length=2)]
 Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
-MAX_CELLS = 20_000_000  # grid cells: each field is 4 bytes a cell, and a map has three of them
+MAX_CELLS = 20_000_000  # grid cells: each field is 4 bytes a cell, and a map has four of them
 MAX_OBSTACLES = 2_000
 
 
