@@ -17,10 +17,11 @@ from pathlib import Path
 from typing import Annotated
 
 import uvicorn
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from gcs.api.app import create_app
 from gcs.configfile import load_model
+from gcs.link.connection import LinkError, parse_url
 from gcs.link.station import GroundStation
 from gcs.mission.manager import MissionManager
 from gcs.mission.settings import MissionSettings
@@ -40,6 +41,16 @@ class ServeConfig(BaseModel):
     database: Path = Path("runs/gcs.sqlite")
     runs: Path = Path("runs")
     mission: MissionSettings = MissionSettings()
+
+    @field_validator("links")
+    @classmethod
+    def _urls(cls, links: list[str]) -> list[str]:
+        for url in links:
+            try:
+                parse_url(url)
+            except LinkError as exc:
+                raise ValueError(str(exc)) from None
+        return links
 
 
 def load_config(path: str | Path) -> ServeConfig:

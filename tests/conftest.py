@@ -28,6 +28,7 @@ def hold(points: np.ndarray, steps: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- sim_bridge: a MAVLink ground station for tests
+import contextlib  # noqa: E402
 import itertools  # noqa: E402
 import math  # noqa: E402
 import os  # noqa: E402
@@ -215,3 +216,106 @@ def sim():
         finally:
             runner.fleet.close()
             gs.close()
+
+
+class StreamRelay:
+    """A telemetry radio or serial bridge: the fleet's UDP datagrams onto one byte stream and back.
+
+    ``kind`` "tcp": a TCP server the ground station connects to (``url``); "serial": a pseudo-terminal
+    whose device the ground station opens as a serial port. What comes down the stream is cut into
+    MAVLink frames and sent to every vehicle heard, as a radio broadcasts; each vehicle takes its own.
+    ``drop()`` breaks the stream once (a radio that browns out), to see the ground station reconnect.
+    """
+
+    def __init__(self, kind: str, udp_port: int):
+        import pty
+        import termios
+        import tty
+
+        self.kind = kind
+        self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.udp.bind(("127.0.0.1", udp_port))
+        self.vehicles: set[tuple] = set()
+        self.bytes_down = self.bytes_up = 0
+        self._stop = threading.Event()
+        self._drop = threading.Event()
+        if kind == "tcp":
+            self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.server.bind(("127.0.0.1", 0))
+            self.server.listen(1)
+            self.url = f"tcp:127.0.0.1:{self.server.getsockname()[1]}"
+        else:
+            self.master, slave = pty.openpty()
+            tty.setraw(self.master, termios.TCSANOW)
+            os.set_blocking(self.master, False)  # a full pty buffer drops datagrams, as a radio's does
+            self.url = f"serial:{os.ttyname(slave)}:921600"
+            self._slave = slave  # held open so the pty stays up while the ground station reopens it
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def drop(self) -> None:
+        self._drop.set()
+
+    def _run(self) -> None:
+        import select
+
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        while not self._stop.is_set():
+            stream = self._connect()
+            if stream is None:
+                continue
+            while not self._stop.is_set() and not self._drop.is_set():
+                ready, _, _ = select.select([self.udp, stream], [], [], 0.05)
+                if self.udp in ready:
+                    data, addr = self.udp.recvfrom(65535)
+                    self.vehicles.add(addr)
+                    self._write(stream, data)
+                    self.bytes_up += len(data)
+                if stream in ready:
+                    data = self._read(stream)
+                    if not data:
+                        break
+                    self.bytes_down += len(data)
+                    for msg in parser.parse_buffer(data) or []:
+                        if msg.get_type() != "BAD_DATA":
+                            for addr in self.vehicles:
+                                self.udp.sendto(msg.get_msgbuf(), addr)
+            if self.kind == "tcp":
+                stream.close()
+            self._drop.clear()
+
+    def _connect(self):
+        if self.kind == "serial":
+            return self.master
+        self.server.settimeout(0.2)
+        try:
+            conn, _ = self.server.accept()
+        except TimeoutError:
+            return None
+        conn.settimeout(None)
+        return conn
+
+    def _write(self, stream, data: bytes) -> None:
+        if self.kind == "tcp":
+            stream.sendall(data)
+        else:
+            with contextlib.suppress(BlockingIOError):
+                os.write(stream, data)
+
+    def _read(self, stream) -> bytes:
+        try:
+            return stream.recv(65535) if self.kind == "tcp" else os.read(stream, 65535)
+        except OSError:
+            return b""
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.udp.close()
+        if self.kind == "tcp":
+            self.server.close()
+        else:
+            os.close(self.master)
+            os.close(self._slave)

@@ -15,7 +15,7 @@ from gcs.link.frames import VehicleFrame
 from gcs.link.station import GroundStation
 from gcs.link.streamer import SetpointStreamer
 from gcs.planning.scenario import GeodeticOrigin
-from tests.conftest import start_fleet
+from tests.conftest import StreamRelay, start_fleet
 
 ORIGIN = GeodeticOrigin(latitude=47.397742, longitude=8.545594, altitude=488.0)
 SPAWNS = [[3.0, 4.0, 0.0], [-5.0, 2.0, 0.0]]
@@ -33,13 +33,15 @@ def test_frame_mapping_round_trip_and_axes():
 
 def test_urls_are_checked():
     assert parse_url("udpin:0.0.0.0:14540") == ("udpin", "0.0.0.0", 14540)
-    for bad in ("udp:1.2.3.4:5", "udpin:host", "tcp:host:99999"):
+    assert parse_url("serial:/dev/ttyUSB0:57600") == ("serial", "/dev/ttyUSB0", 57600)
+    assert parse_url("serial:///dev/ttyACM0:921600") == ("serial", "/dev/ttyACM0", 921600)  # MAVSDK's form
+    for bad in ("udp:1.2.3.4:5", "udpin:host", "tcp:host:99999", "serial:ttyUSB0:57600", "serial:/dev/ttyS0:12345"):
         with pytest.raises(LinkError):
             parse_url(bad)
 
 
-async def _session(port: int):
-    station = await GroundStation([f"udpin:127.0.0.1:{port}"], command_timeout=0.3, command_retries=3).start()
+async def _session(url: str, relay: StreamRelay | None = None):
+    station = await GroundStation([url], command_timeout=0.3, command_retries=3).start()
     try:
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and not (
@@ -81,18 +83,30 @@ async def _session(port: int):
         await v1.set_mode(px4.HOLD)
         await streamer.stop()
         out["quality"] = v1.state.quality
+        if relay is not None and relay.kind == "tcp":  # the stream breaks: the station reconnects by itself
+            link, before = station.links[0], v1.state.quality.received
+            relay.drop()
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline and not (link.connected and v1.state.quality.received > before + 50):
+                await asyncio.sleep(0.05)
+            out["reconnected"] = link.connected and v1.state.quality.received > before + 50
         return out
     finally:
         await station.stop()
 
 
-def test_station_against_two_vehicles_on_one_port():
+@pytest.mark.parametrize("kind", ["udpin", "tcp", "serial"])
+def test_station_against_two_vehicles_on_one_link(kind):
+    """Two vehicles on one UDP port, or behind one TCP connection or serial port (a radio, a bridge)."""
     runner, port = start_fleet(2, spawns=SPAWNS, origin=ORIGIN.model_dump())
+    relay = None if kind == "udpin" else StreamRelay(kind, port)
     try:
-        out = asyncio.run(_session(port))
+        out = asyncio.run(_session(relay.url if relay else f"udpin:127.0.0.1:{port}", relay))
     finally:
         runner.stop()
         runner.fleet.close()
+        if relay is not None:
+            relay.close()
     assert out["sysids"] == [1, 2]
     assert out["mode"] == px4.HOLD and not out["armed"] and out["prearm"]  # a landed PX4 idles in Hold
     assert np.allclose(out["world"], SPAWNS, atol=0.02)  # each local origin is its spawn: mapped back to the world
@@ -103,3 +117,5 @@ def test_station_against_two_vehicles_on_one_port():
     assert out["held"] < 0.1  # the simulator holds an offboard point within centimetres
     assert 5.0 * 50 * 0.9 <= out["sent"] <= 5.6 * 50 * 1.05  # 50 Hz for 5.3-5.6 s of streaming
     assert out["quality"].received > 500 and out["quality"].dropped == 0 and out["quality"].corrupt == 0
+    if kind == "tcp":
+        assert out["reconnected"]  # within 5 s: RECONNECT is 1 s, and 50 messages take 0.2 s
