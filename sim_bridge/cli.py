@@ -8,6 +8,7 @@ Commands:
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -143,6 +144,16 @@ def run_fleet(args: argparse.Namespace) -> int:
     counts = " ".join(f"{k}={n}" for k, n in sorted(fleet.counts().items()))
     print(f"sim-bridge: stopped at t={fleet.now:.2f} s after {stats.wall_s:.2f} s wall, "
           f"{stats.cpu_s:.2f} s CPU, {stats.late_chunks} late chunks; {counts}", flush=True)
+    streams = fleet.setpoint_streams()
+    for sysid, stream in streams.items():
+        if stream["setpoints"] > 1:
+            print(f"  vehicle {sysid}: {stream['setpoints']} setpoints, gap p50 {stream['gap_p50_ms']:.1f} ms "
+                  f"p99 {stream['gap_p99_ms']:.1f} ms max {stream['gap_max_ms']:.1f} ms", flush=True)
+    if args.stats is not None:
+        args.stats.parent.mkdir(parents=True, exist_ok=True)
+        args.stats.write_text(json.dumps({"sim_time_s": fleet.now, "wall_s": stats.wall_s, "cpu_s": stats.cpu_s,
+                                          "late_chunks": stats.late_chunks, "counts": fleet.counts(),
+                                          "setpoint_streams": streams}, indent=2))
     return 0
 
 
@@ -163,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--base-port", type=int, default=None,
                      help="vehicle i sends to this port + i (default: the file's base_port, 14540)")
     run.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    run.add_argument("--stats", type=Path, default=None,
+                     help="on stop, write the link counters and each vehicle's setpoint-stream gaps here (JSON)")
     args = parser.parse_args(argv)
     if args.command == "fly":
         run_fly(args)

@@ -5,6 +5,10 @@ default) and, once something valid arrives, answers whoever last talked to it. E
 is parsed on its own: corrupt, truncated, wrong-CRC and unknown bytes are dropped and
 counted, never raised. With a signing key, outgoing messages are signed and incoming ones
 must carry a valid signature (PX4's MAV_SIGN_CFG: only RADIO_STATUS may come unsigned).
+Every message is stamped (``_timestamp``, pymavlink's receive-time attribute) with the wall
+time its datagram reached the socket, from the kernel where it can (Linux SO_TIMESTAMP):
+the fleet steps in 10 ms chunks and reads its sockets once a chunk, so read time would
+blur the setpoint stream's timing by a chunk.
 """
 
 from __future__ import annotations
@@ -13,6 +17,8 @@ import hashlib
 import heapq
 import itertools
 import socket
+import struct
+import sys
 import time
 from collections import Counter
 
@@ -23,6 +29,8 @@ from sim_bridge.faults import LinkFaults
 SIGNING_EPOCH = 1420070400  # 2015-01-01 UTC: MAVLink signing timestamps count 10 us from here
 UNSIGNED_ALLOWED = {mavlink.MAVLINK_MSG_ID_RADIO_STATUS}
 RECEIVE_BUFFER = 1 << 20  # bytes: room for a burst of setpoints and commands between two chunks
+SO_TIMESTAMP = 29  # Linux's (asm-generic) SO_TIMESTAMP / SCM_TIMESTAMP: a struct timeval per datagram
+KERNEL_STAMPS = sys.platform == "linux"
 
 
 def signing_key(secret: str) -> bytes:
@@ -45,6 +53,8 @@ class Endpoint:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
         self.sock.bind((host, bind_port))
         self.sock.setblocking(False)
+        if KERNEL_STAMPS:
+            self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMP, 1)
         self.remote = (host, gcs_port)
         self.faults = faults
         self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=1)
@@ -56,7 +66,7 @@ class Endpoint:
             self.mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_ALLOWED
         self.counts: Counter[str] = Counter()
         self._outgoing: list[tuple[float, int, bytes]] = []
-        self._incoming: list[tuple[float, int, bytes, tuple]] = []
+        self._incoming: list[tuple[float, int, bytes, tuple, float]] = []  # due, order, data, from, arrival
         self._order = itertools.count()
         self._now = 0.0
 
@@ -92,23 +102,35 @@ class Endpoint:
         self._now = now
         while True:
             try:
-                data, addr = self.sock.recvfrom(65535)
+                data, ancillary, _, addr = self.sock.recvmsg(65535, socket.CMSG_SPACE(16))
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:  # an ICMP error from an earlier send surfaces here on some systems
                 self.counts["socket_errors"] += 1
                 continue
+            arrival = self._arrival(ancillary)
             if not self.faults.active:
-                self._incoming.append((now, next(self._order), data, addr))
+                self._incoming.append((now, next(self._order), data, addr, arrival))
             elif self.faults.lost(now):
                 self.counts["lost_in"] += 1
             else:
-                heapq.heappush(self._incoming, (now + self.faults.delay(), next(self._order), data, addr))
+                heapq.heappush(self._incoming, (now + self.faults.delay(), next(self._order), data, addr, arrival))
         messages = []
         while self._incoming and self._incoming[0][0] <= now:
-            _, _, data, addr = heapq.heappop(self._incoming)
-            messages.extend(self._parse(data, addr))
+            _, _, data, addr, arrival = heapq.heappop(self._incoming)
+            for m in self._parse(data, addr):
+                m._timestamp = arrival
+                messages.append(m)
         return messages
+
+    @staticmethod
+    def _arrival(ancillary) -> float:
+        """Wall time the datagram reached the socket: the kernel's stamp, or now where there is none."""
+        for level, kind, data in ancillary:
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMP and len(data) >= 16:
+                seconds, micros = struct.unpack_from("qq", data)
+                return seconds + micros * 1e-6
+        return time.time()
 
     def flush(self, now: float) -> None:
         """Send the delayed datagrams that are due."""

@@ -159,6 +159,7 @@ class SimFleet:
         self.colliding = np.zeros(n, dtype=bool)
         self._text_ids = itertools.count(1)
         self.collisions = [0] * n
+        self.setpoint_arrivals: list[list[float]] = [[] for _ in range(n)]  # wall times of accepted setpoints
         self.refs = [px4.Reference(np.zeros(3), np.zeros(3), np.zeros(3), float(h), False) for h in heading]
         self.snap = self._snapshot()
 
@@ -181,6 +182,21 @@ class SimFleet:
             for k, n in ep.counts.items():
                 total[k] = total.get(k, 0) + n
         return total
+
+    def setpoint_streams(self) -> dict[int, dict]:
+        """Per sysid: how many setpoints the vehicle took and the gaps between their arrivals (ms).
+
+        The vehicle's side of the ground station's setpoint stream: what a PX4 offboard
+        failsafe (COM_OF_LOSS_T) and the position controller actually get.
+        """
+        out = {}
+        for sysid, arrivals in zip(self.sysids, self.setpoint_arrivals, strict=True):
+            gaps = 1e3 * np.diff(arrivals)
+            out[sysid] = {"setpoints": len(arrivals)} | (
+                {f"gap_{k}_ms": round(float(v), 2) for k, v in
+                 (("p50", np.median(gaps)), ("p99", np.percentile(gaps, 99)), ("max", gaps.max()))}
+                if gaps.size else {})
+        return out
 
     # ---------------------------------------------------------------- one chunk
     def step(self) -> None:
@@ -305,6 +321,8 @@ class SimFleet:
                 sp = self._setpoint(i, msg)
                 if sp is None or not ap.offer_setpoint(sp, now):
                     ep.counts["setpoints_rejected"] += 1
+                else:
+                    self.setpoint_arrivals[i].append(msg._timestamp)
         elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             if self._for_me(i, msg):
                 self._param(i, msg, now)

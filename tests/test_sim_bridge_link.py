@@ -99,6 +99,25 @@ def test_each_vehicle_is_its_own_local_origin_and_home_is_geodetic(sim):
     assert version.flight_sw_version >> 24 == 1 and version.flight_sw_version >> 16 & 0xFF == 14
 
 
+def test_setpoints_are_stamped_when_they_reach_the_vehicle_not_when_the_chunk_reads_them(sim):
+    fleet, gs = sim(1, telemetry=LIGHT)
+    sent = []
+    for _ in range(100):  # 2 s at 50 Hz
+        sent.append(time.time())
+        gs.send(1, gs.mav.set_position_target_local_ned_encode(0, 1, 1, 1, 0b110111111000, 0, 0, -2, 0, 0, 0,
+                                                               0, 0, 0, 0, 0))
+        time.sleep(0.02)
+    time.sleep(0.1)
+    arrived = np.array(fleet.setpoint_arrivals[0])
+    assert len(arrived) == len(sent)
+    # loopback delivers in tens of microseconds; a stamp taken when the 10 ms chunk reads the socket would lag by
+    # up to 10 ms (5 ms on average), so 1 ms separates the two with room for a busy machine's scheduling
+    lag = arrived - np.array(sent)
+    assert 0.0 <= lag.min() and np.percentile(lag, 95) < 1e-3, lag
+    stream = fleet.setpoint_streams()[1]
+    assert stream["setpoints"] == 100 and 19.0 <= stream["gap_p50_ms"] <= 22.0  # sleep(0.02) plus the send
+
+
 def test_malformed_bytes_are_dropped_and_counted(sim):
     fleet, gs = sim(1, speed=2.0, telemetry=LIGHT)
     good = gs.mav.command_long_encode(1, 1, px4.CMD_ARM_DISARM, 0, *([math.nan] * 7)).pack(gs.mav)
