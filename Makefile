@@ -6,16 +6,33 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test lint bench clean
 
+# the web console's browser tests drive Debian's chromium through Playwright (never a downloaded browser):
+# installed here when missing and we are root with apt-get; otherwise a note, and those tests skip saying why
+define CHROMIUM
+if [ ! -x /usr/bin/chromium ]; then \
+  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+    echo "installing Debian's chromium for the web console's browser tests (tests/test_console_*.py)"; \
+    apt-get install -y chromium >/dev/null 2>&1 || \
+      (apt-get update >/dev/null && apt-get install -y chromium >/dev/null); \
+  else \
+    echo "NOTE: /usr/bin/chromium is missing and this is not root with apt-get: install Debian's chromium" \
+         "package (apt-get install chromium), or the browser tests tests/test_console_*.py skip"; \
+  fi; \
+fi
+endef
+
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install --quiet --upgrade pip
-	$(VENV)/bin/python -m pip install --quiet -e '.[dev]'
+	PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1 $(VENV)/bin/python -m pip install --quiet -e '.[dev]'
+	@$(CHROMIUM)
 	touch $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/gcs demo
 
 test: $(STAMP)
+	@$(CHROMIUM)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/python -m pytest
 

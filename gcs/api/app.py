@@ -9,19 +9,29 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import time
-from typing import Annotated, Any
+from pathlib import Path
+from typing import Annotated, Any, Literal
 
 import yaml
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse
+from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel
 
 from gcs.api.auth import require_token, websocket_allowed
+from gcs.mission.executor import TERMINAL
+from gcs.mission.live import LiveFeed, attach, scene, vehicle_views
 from gcs.mission.manager import MissionConflictError, MissionManager, MissionNotFoundError
-from gcs.planning.scenario import ScenarioError
+from gcs.planning.scenario import ScenarioError, parse_scenario
 
-TELEMETRY_PERIOD = 0.2  # s between WebSocket frames
+TELEMETRY_PERIOD = 0.2  # s between WebSocket frames unless the client asks for another ?rate=
+MAX_TELEMETRY_RATE = 30.0  # Hz
+CONSOLE_RATE = 15.0  # Hz: the web console's own rate, above its bar of 10 updates a second
 MAX_DOCUMENT = 1 << 20  # bytes
+STATIC = Path(__file__).resolve().parents[1] / "console" / "static"
+RECORDED_FILES = {"flight.tlog": "application/octet-stream", "result.json": "application/json"}
 
 
 class FieldError(BaseModel):
@@ -117,10 +127,17 @@ async def get_mission(mission_id: str, manager: Manager):
         raise HTTPException(404, f"no mission {mission_id}") from None
 
 
+async def _tap(ex) -> None:
+    """Tap the mission's planner for its cycle times as soon as it exists (see gcs.mission.live.attach)."""
+    while not attach(ex) and ex.state not in TERMINAL:
+        await asyncio.sleep(0.02)
+
+
 @router.post("/missions/{mission_id}/start", response_model=MissionView, status_code=202, responses=MISSION_ERRORS)
 async def start_mission(mission_id: str, manager: Manager):
     try:
         manager.start(mission_id)
+        asyncio.get_running_loop().create_task(_tap(manager.live[mission_id]))
         return manager.get(mission_id)
     except MissionNotFoundError:
         raise HTTPException(404, f"no mission {mission_id}") from None
@@ -138,6 +155,37 @@ async def abort_mission(mission_id: str, manager: Manager):
         raise HTTPException(404, f"no mission {mission_id}") from None
     except MissionConflictError as exc:
         raise HTTPException(409, str(exc)) from None
+
+
+@router.get("/missions/{mission_id}/scene", responses={404: {"description": "no such mission"}})
+async def get_scene(mission_id: str, manager: Manager) -> dict[str, Any]:
+    """The mission's map, obstacles, target and formation in the world frame (what the console draws)."""
+    try:
+        row = manager.get(mission_id)
+    except MissionNotFoundError:
+        raise HTTPException(404, f"no mission {mission_id}") from None
+    ex = manager.live.get(mission_id)
+    return scene(parse_scenario(row["document"]), getattr(ex, "lift", 0.0))
+
+
+@router.get("/missions/{mission_id}/files/{name}", response_class=FileResponse,
+            responses={200: {"content": {t: {} for t in RECORDED_FILES.values()},
+                             "description": "the recorded file"},
+                       404: {"description": "no such mission, or nothing recorded yet"}})
+async def get_file(mission_id: str, name: Literal["flight.tlog", "result.json"], manager: Manager):
+    """A mission's recording: the MAVLink telemetry log (flight.tlog) or its result (result.json)."""
+    try:
+        row = manager.get(mission_id)
+    except MissionNotFoundError:
+        raise HTTPException(404, f"no mission {mission_id}") from None
+    folder = manager.runs / mission_id
+    path = folder / name
+    if row["state"] == "queued" or not path.is_file():
+        raise HTTPException(404, f"mission {mission_id} has no {name} yet")
+    live = manager.live.get(mission_id)
+    if live is not None and live.state not in TERMINAL:
+        raise HTTPException(404, f"mission {mission_id} is still {live.state.value}: {name} is written at its end")
+    return FileResponse(path, media_type=RECORDED_FILES[name], filename=f"{mission_id}-{name}")
 
 
 @router.get("/vehicles")
@@ -158,19 +206,44 @@ async def health(manager: Manager):
     return Health(status="ok", vehicles=len(manager.station.vehicles), live_missions=len(manager.busy_vehicles()))
 
 
+def _console_missions(manager: MissionManager) -> dict:
+    """The live missions the console shows: every one not yet ended, and the newest."""
+    items = list(manager.live.items())
+    return {mid: ex for k, (mid, ex) in enumerate(items) if ex.state not in TERMINAL or k == len(items) - 1}
+
+
 async def telemetry(ws: WebSocket):
-    """Vehicle states and live missions' progress, every 0.2 s."""
+    """Vehicle states and live missions' progress, every 0.2 s (``?rate=`` Hz for another rate, up to 30).
+
+    ``?view=console`` adds what the web console draws: every vehicle in the world frame (``views``) and,
+    per live mission, its scene once, the planned segment, and only the new part of its trails and per-cycle
+    series (see gcs.mission.live).
+    """
     if not websocket_allowed(ws):
         await ws.close(code=1008)
         return
     await ws.accept()
     manager: MissionManager = ws.app.state.manager
     try:
+        rate = float(ws.query_params.get("rate", 1.0 / TELEMETRY_PERIOD))
+    except ValueError:
+        rate = 1.0 / TELEMETRY_PERIOD
+    period = 1.0 / min(max(rate, 0.1), MAX_TELEMETRY_RATE) if math.isfinite(rate) else TELEMETRY_PERIOD
+    feed = LiveFeed() if ws.query_params.get("view") == "console" else None
+    due = time.monotonic()
+    try:
         while True:
-            await ws.send_json({"time": time.time(), "vehicles": manager.station.snapshot(),
-                                "missions": [{"id": mid, "state": ex.state.value, "progress": ex.progress.as_dict()}
-                                             for mid, ex in manager.live.items()]})
-            await asyncio.sleep(TELEMETRY_PERIOD)
+            frame = {"time": time.time(), "vehicles": manager.station.snapshot(),
+                     "missions": [{"id": mid, "state": ex.state.value, "progress": ex.progress.as_dict()}
+                                  for mid, ex in manager.live.items()]}
+            if feed is not None:
+                live = _console_missions(manager)
+                origin = next((ex.scenario.origin for ex in reversed(live.values())), None)
+                frame["views"] = vehicle_views(manager.station, live, origin)
+                frame["live"] = feed.frame(live)
+            await ws.send_json(frame)
+            due = max(due + period, time.monotonic() - period)  # on schedule; never a burst after a stall
+            await asyncio.sleep(max(0.0, due - time.monotonic()))
     except (WebSocketDisconnect, RuntimeError):
         return
 
@@ -181,4 +254,6 @@ def create_app(manager: MissionManager, token: str | None) -> FastAPI:
     app.state.manager, app.state.token = manager, token
     app.include_router(router)
     app.add_api_websocket_route("/api/v1/telemetry", telemetry)
+    if STATIC.is_dir():  # the operator web console: static files, public; every call it makes needs the token
+        app.mount("/", StaticFiles(directory=STATIC, html=True), name="console")  # after the API: it matches last
     return app

@@ -1,4 +1,9 @@
-"""Bearer-token check: with GCS_API_TOKEN set, every request and WebSocket must carry it."""
+"""Bearer-token check: with GCS_API_TOKEN set, every request and WebSocket must carry it.
+
+REST calls carry ``Authorization: Bearer TOKEN``. A browser cannot set headers on a WebSocket, so the
+telemetry WebSocket also takes ``?token=TOKEN`` (what the web console sends); without either it is closed
+with 1008 (policy violation) before it is accepted. The static console itself is public: it holds no data.
+"""
 
 from __future__ import annotations
 
@@ -20,4 +25,8 @@ def require_token(request: Request) -> None:
 
 def websocket_allowed(ws: WebSocket) -> bool:
     token = ws.app.state.token
-    return not token or _valid(ws.headers.get("authorization"), token) or ws.query_params.get("token") == token
+    if not token:
+        return True
+    query = ws.query_params.get("token")
+    return _valid(ws.headers.get("authorization"), token) or (
+        query is not None and hmac.compare_digest(query.encode(), token.encode()))

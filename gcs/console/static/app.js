@@ -1,0 +1,480 @@
+// The operator console: live view, vehicles, mission control and plots over the ground station's API.
+import { ApiError, Unauthorized, download, get, post, telemetry, token } from "./api.js";
+import { drawMap, drawSide, fit, typeColor } from "./draw.js";
+import { locate } from "./locate.js";
+import { linePlot } from "./plots.js";
+
+const RATE = 15;            // Hz asked of the telemetry WebSocket (the console's bar: 10 updates a second)
+const PLOT_PERIOD = 250;    // ms between plot redraws (plots change per planning cycle, 10 a second)
+const MISSION_POLL = 2000;  // ms between mission-list refreshes
+const CLIENT_TRAIL = 1500;  // points kept per vehicle outside a mission (100 s at 15 Hz)
+const TERMINAL = new Set(["completed", "failed", "aborted", "interrupted"]);
+const $ = (id) => document.getElementById(id);
+
+const state = {
+  views: [], missions: [], live: new Map(), selected: null, follow: true, clientTrails: {},
+  dirty: true, plotsDirty: true, frames: [], rafDeltas: [], lastRaf: null, connected: false,
+};
+window.gcsConsole = {  // for tests and the curious: measured rates, never needed by the page itself
+  state,
+  updateRate(windowS = 5) {
+    const now = performance.now();
+    const recent = state.frames.filter((t) => now - t <= windowS * 1000);
+    return recent.length > 1 ? (recent.length - 1) / ((recent.at(-1) - recent[0]) / 1000) : 0;
+  },
+  frameTimes() { return state.rafDeltas.slice(); },
+  resetFrameTimes() { state.rafDeltas.length = 0; state.lastRaf = null; },
+};
+
+// ------------------------------------------------------------------------------------------------ auth
+let askingToken = null;
+function askToken(refused) {
+  if (askingToken) return askingToken;
+  const dlg = $("token-dialog");
+  $("token-error").hidden = !refused;
+  $("signout").hidden = true;
+  askingToken = new Promise((resolve) => {
+    dlg.addEventListener("close", function once() {
+      dlg.removeEventListener("close", once);
+      token.set($("token").value.trim());
+      $("token").value = "";
+      askingToken = null;
+      resolve();
+    });
+  });
+  dlg.showModal();
+  return askingToken;
+}
+
+async function authorised(fn) {
+  for (;;) {
+    try {
+      return await fn();
+    } catch (e) {
+      if (!(e instanceof Unauthorized)) throw e;
+      const had = token.get() !== "";
+      token.clear();
+      await askToken(had);
+    }
+  }
+}
+
+// ------------------------------------------------------------------------------------------------ telemetry
+function onFrame(f) {
+  state.frames.push(performance.now());
+  if (state.frames.length > 400) state.frames.splice(0, 200);
+  state.views = f.views || [];
+  for (const v of state.views) {
+    if (!v.pos) continue;
+    const tr = (state.clientTrails[v.sysid] ||= []);
+    tr.push(v.pos);
+    if (tr.length > CLIENT_TRAIL) tr.splice(0, tr.length - CLIENT_TRAIL);
+  }
+  for (const m of f.live || []) mergeLive(m);
+  let changed = false;
+  for (const m of f.missions || []) {
+    const row = state.missions.find((r) => r.id === m.id);
+    if (row && row.state !== m.state) { row.state = m.state; changed = true; }
+    if (row) row.progress = m.progress;
+  }
+  if (changed) refreshMissions();
+  if (state.follow) {
+    const newest = (f.live || []).at(-1);
+    if (newest && newest.id !== state.selected && !TERMINAL.has(newest.state)) select(newest.id, true);
+  }
+  state.dirty = true;
+  renderDetail();
+}
+
+function mergeLive(m) {
+  let L = state.live.get(m.id);
+  if (!L || m.reset) {
+    L = { scene: L?.scene, costs: [], cycleMs: [], leaderTrail: [], t: [], trails: null, formErr: [], trackErr: [] };
+    state.live.set(m.id, L);
+  }
+  Object.assign(L, { state: m.state, reason: m.reason, progress: m.progress });
+  if (m.scene) L.scene = m.scene;
+  if (m.cycles) {
+    L.costs.push(...m.cycles.costs);
+    L.cycleMs.push(...m.cycles.cycle_ms);
+    L.leaderTrail.push(...m.cycles.leader);
+    state.plotsDirty = true;
+  }
+  if (m.samples) {
+    const s = m.samples;
+    L.trails ||= s.pos[0].map(() => []);
+    for (const row of s.pos) row.forEach((p, k) => L.trails[k].push(p));
+    L.t.push(...s.t);
+    L.formErr.push(...s.formation_error_m);
+    L.trackErr.push(...s.tracking_error_m);
+    state.plotsDirty = true;
+  }
+  L.leader = m.leader || null;
+  L.segment = m.segment || null;
+}
+
+function setLink(kind, text) {
+  const el = $("link-status");
+  el.className = `badge ${kind}`;
+  el.textContent = text;
+}
+
+function connect() {
+  telemetry(RATE, onFrame, async (s) => {
+    state.connected = s === "open";
+    if (s === "open") setLink("ok", "connected");
+    else if (s === "refused") {
+      setLink("bad", "token refused");
+      token.clear();
+      await askToken(true);
+      connect();
+    } else setLink("bad", "disconnected: reconnecting");
+  });
+}
+
+// ------------------------------------------------------------------------------------------------ missions
+function notice(text) {
+  const el = $("notice");
+  el.hidden = !text;
+  el.textContent = text || "";
+}
+
+async function refreshMissions() {
+  try {
+    state.missions = await authorised(() => get("/missions"));
+  } catch (e) {
+    notice(`could not list missions: ${e.message}`);
+    return;
+  }
+  const body = $("mission-table").tBodies[0];
+  body.replaceChildren(...state.missions.slice().reverse().map((m) => {
+    const tr = document.createElement("tr");
+    tr.dataset.id = m.id;
+    if (m.id === state.selected) tr.className = "selected";
+    const cells = [m.name, m.id.slice(0, 8), null, m.created_at.replace("T", " ").slice(0, 19)];
+    cells.forEach((c, k) => {
+      const td = document.createElement("td");
+      if (k === 1) td.title = m.id;
+      if (k === 2) { const b = document.createElement("span"); b.className = `badge ${m.state}`; b.textContent = m.state; td.append(b); }
+      else td.textContent = c;
+      tr.append(td);
+    });
+    const td = document.createElement("td");
+    const b = document.createElement("button");
+    b.type = "button";
+    b.textContent = "Show";
+    b.setAttribute("aria-label", `Show mission ${m.id} (${m.name})`);
+    b.addEventListener("click", () => { state.follow = false; select(m.id); });
+    td.append(b);
+    tr.append(td);
+    return tr;
+  }));
+  if (!state.selected && state.missions.length) select(state.missions.at(-1).id, true);
+  renderDetail();
+}
+
+async function select(id, auto = false) {
+  state.selected = id;
+  if (!auto) state.follow = false;
+  for (const tr of $("mission-table").tBodies[0].rows) tr.className = tr.dataset.id === id ? "selected" : "";
+  if (!state.live.get(id)?.scene) {
+    try {
+      const scene = await authorised(() => get(`/missions/${id}/scene`));
+      const L = state.live.get(id) || { costs: [], cycleMs: [], leaderTrail: [], t: [], trails: null, formErr: [], trackErr: [] };
+      L.scene ||= scene;
+      state.live.set(id, L);
+    } catch (e) { /* a mission without a scene: nothing to draw */ }
+  }
+  state.dirty = state.plotsDirty = true;
+  renderDetail();
+}
+
+const RESULT_ROWS = [
+  ["reached_target", "reached target", (v) => (v ? "yes" : "no")],
+  ["collision", "collision", (v) => (v ? "yes" : "no")],
+  ["mean_speed_mps", "mean speed (m/s)", (v) => v.toFixed(2)],
+  ["tracking_error_m", "tracking error (m)", (v) => v.toFixed(3)],
+  ["formation_stability", "formation stability", (v) => `${(100 * v).toFixed(1)} %`],
+  ["flight_time_s", "flight time (s)", (v) => v.toFixed(1)],
+  ["path_length_m", "path length (m)", (v) => v.toFixed(1)],
+  ["planning_cycle_ms", "planning cycle (ms)", (v) => `p50 ${v.p50.toFixed(1)}, p95 ${v.p95.toFixed(1)}, max ${v.max.toFixed(1)}`],
+  ["late_cycles", "late cycles", (v) => `${v}`],
+];
+
+function renderDetail() {
+  const m = state.missions.find((r) => r.id === state.selected);
+  $("detail").hidden = !m;
+  if (!m) return;
+  const L = state.live.get(m.id);
+  const st = TERMINAL.has(m.state) ? m.state : L?.state || m.state;
+  const p = L?.progress || m.progress;
+  $("d-id").textContent = `${m.name} (${m.id})`;
+  const badge = $("d-state");
+  badge.textContent = st;
+  badge.className = `badge ${st}`;
+  $("d-reason").textContent = m.reason || L?.reason || "";
+  $("d-phase").textContent = p ? `${p.phase}, cycle ${p.cycles}, ${p.to_go_m === null ? "-" : p.to_go_m.toFixed(1) + " m to go"}` : "";
+  $("d-progress").value = p ? p.fraction : TERMINAL.has(st) ? (st === "completed" ? 1 : 0) : 0;
+  $("start").disabled = st !== "queued";
+  $("abort").disabled = TERMINAL.has(st);
+  const done = TERMINAL.has(m.state) && m.recording;
+  $("dl-tlog").hidden = $("dl-json").hidden = !done;
+  const table = $("result");
+  table.hidden = !m.result;
+  if (m.result && table.dataset.id !== m.id) {
+    table.dataset.id = m.id;
+    table.tBodies[0].replaceChildren(...RESULT_ROWS.filter(([k]) => k in m.result).map(([k, label, fmt]) => {
+      const tr = document.createElement("tr");
+      const th = document.createElement("th");
+      th.scope = "row";
+      th.textContent = label;
+      const td = document.createElement("td");
+      td.textContent = fmt(m.result[k]);
+      td.dataset.key = k;
+      tr.append(th, td);
+      return tr;
+    }));
+  }
+}
+
+async function act(verb) {
+  const id = state.selected;
+  notice("");
+  try {
+    await authorised(() => post(`/missions/${id}/${verb}`));
+    state.follow = true;
+  } catch (e) {
+    notice(`${verb} refused: ${e instanceof ApiError ? e.detail : e.message}`);
+  }
+  refreshMissions();
+}
+
+function confirmAbort() {
+  const dlg = $("abort-dialog");
+  $("abort-id").textContent = state.selected;
+  dlg.returnValue = "";
+  dlg.addEventListener("close", function once() {
+    dlg.removeEventListener("close", once);
+    if (dlg.returnValue === "confirm") act("abort");
+  });
+  dlg.showModal();
+}
+
+// ------------------------------------------------------------------------------------------------ upload
+function showErrors(text, errors) {
+  const box = $("errors");
+  box.replaceChildren();
+  if (!errors) return;
+  const lines = text.split("\n");
+  const at = new Map();
+  for (const e of errors) {
+    const k = locate(text, e.loc);
+    if (!at.has(k)) at.set(k, []);
+    at.get(k).push(e);
+  }
+  const head = document.createElement("p");
+  head.className = "error";
+  head.setAttribute("role", "alert");
+  head.textContent = `The server refused this scenario: ${errors.length} problem${errors.length > 1 ? "s" : ""}, shown at ${errors.length > 1 ? "their fields" : "its field"} below.`;
+  const view = document.createElement("div");
+  view.className = "doc-view";
+  view.setAttribute("aria-label", "The document with the server's errors at their fields");
+  lines.forEach((line, k) => {
+    const div = document.createElement("div");
+    div.className = at.has(k) ? "doc-line bad" : "doc-line";
+    div.dataset.line = String(k + 1);
+    const no = document.createElement("span");
+    no.className = "no";
+    no.textContent = String(k + 1);
+    div.append(no, line);
+    view.append(div);
+    for (const e of at.get(k) || []) {
+      const msg = document.createElement("div");
+      msg.className = "field-error";
+      msg.dataset.loc = e.loc;
+      msg.dataset.line = String(k + 1);
+      msg.textContent = `${e.loc || "(document)"}: ${e.msg}`;
+      view.append(msg);
+    }
+  });
+  box.append(head, view);
+  const first = view.querySelector(".doc-line.bad");
+  if (first) view.scrollTop = Math.max(0, first.offsetTop - view.offsetTop - 40);
+}
+
+async function upload(ev) {
+  ev.preventDefault();
+  const text = $("doc").value;
+  notice("");
+  if (!text.trim()) { showErrors(text, [{ loc: "", msg: "the document is empty: choose a file or paste a scenario" }]); return; }
+  const type = /^\s*[{[]/.test(text) ? "application/json" : "application/yaml";
+  const btn = $("upload-btn");
+  btn.disabled = true;
+  try {
+    const land = $("land").checked ? "?land=true" : "";
+    const r = await authorised(() => post(`/missions${land}`, text, type));
+    showErrors(text, null);
+    const ok = document.createElement("p");
+    ok.setAttribute("role", "status");
+    ok.textContent = `Uploaded as mission ${r.id} (${r.state}).`;
+    $("errors").append(ok);
+    await refreshMissions();
+    state.follow = false;
+    select(r.id);
+  } catch (e) {
+    if (e instanceof ApiError && e.status === 422 && Array.isArray(e.detail)) showErrors(text, e.detail);
+    else showErrors(text, [{ loc: "", msg: e.message }]);
+  } finally {
+    btn.disabled = false;
+  }
+}
+
+// ------------------------------------------------------------------------------------------------ vehicles
+const panels = new Map();
+const FIELDS = [["link", "link"], ["hb", "heartbeat"], ["armed", "armed"], ["mode", "PX4 mode"], ["landed", "landed"],
+  ["battery", "battery"], ["pos", "position (m)"], ["err", "tracking error"], ["loss", "packet loss"]];
+
+function panel(sysid) {
+  let p = panels.get(sysid);
+  if (p) return p;
+  const el = document.createElement("article");
+  el.className = "vehicle";
+  el.setAttribute("aria-label", `vehicle ${sysid}`);
+  el.dataset.sysid = String(sysid);
+  const h = document.createElement("h3");
+  const dl = document.createElement("dl");
+  const cells = {};
+  for (const [k, label] of FIELDS) {
+    const dt = document.createElement("dt");
+    dt.textContent = label;
+    const dd = document.createElement("dd");
+    dd.dataset.field = k;
+    cells[k] = dd;
+    dl.append(dt, dd);
+  }
+  el.append(h, dl);
+  $("vehicles").append(el);
+  p = { el, h, cells, last: {} };
+  panels.set(sysid, p);
+  return p;
+}
+
+function setText(p, k, text) {
+  if (p.last[k] !== text) { p.last[k] = text; p.cells[k].textContent = text; }
+}
+
+const fmt = (x, d = 1) => (x === null || x === undefined ? "-" : x.toFixed(d));
+
+function renderVehicles() {
+  for (const v of state.views) {
+    const p = panel(v.sysid);
+    const title = `Vehicle ${v.sysid}${v.type ? ` (${v.type})` : ""}`;
+    if (p.last.title !== title) { p.last.title = title; p.h.textContent = title; p.h.style.color = typeColor(v.type); }
+    if (p.last.lost !== v.lost) { p.last.lost = v.lost; p.el.classList.toggle("lost", v.lost); }
+    setText(p, "link", v.lost ? "LOST" : "connected");
+    setText(p, "hb", v.heartbeat_age_s === null ? "never" : `${fmt(v.heartbeat_age_s)} s ago`);
+    setText(p, "armed", v.armed ? "armed" : "disarmed");
+    setText(p, "mode", v.mode);
+    setText(p, "landed", v.landed.replace("_", " "));
+    setText(p, "battery", v.battery_pct === null ? "-" : `${v.battery_pct} % ${fmt(v.battery_v, 2)} V`);
+    setText(p, "pos", v.pos ? v.pos.map((x) => x.toFixed(1)).join(", ") : "-");
+    setText(p, "err", v.tracking_error_m === null ? "-" : `${fmt(v.tracking_error_m, 2)} m`);
+    setText(p, "loss", v.packet_loss === null ? "-" : `${fmt(100 * v.packet_loss)} %`);
+  }
+  $("fleet-count").textContent = `${state.views.length} heard, ${state.views.filter((v) => v.lost).length} lost`;
+}
+
+// ------------------------------------------------------------------------------------------------ drawing
+function currentLive() {
+  return state.selected ? state.live.get(state.selected) : null;
+}
+
+function drawViews() {
+  const L = currentLive();
+  const scene = L?.scene || null;
+  const inMission = new Set(scene ? scene.vehicles.map((v) => v.sysid) : []);
+  const trails = {};
+  const order = {};
+  state.views.forEach((v, k) => { order[v.sysid] = k; });
+  for (const v of state.views) {
+    const idx = scene ? scene.vehicles.findIndex((s) => s.sysid === v.sysid) : -1;
+    trails[v.sysid] = idx >= 0 && L.trails ? L.trails[idx] : inMission.has(v.sysid) ? [] : state.clientTrails[v.sysid];
+  }
+  const vehicles = state.views.map((v) => ({ ...v, type: v.type || scene?.vehicles.find((s) => s.sysid === v.sysid)?.type }));
+  const live = L && !TERMINAL.has(L.state);
+  const args = { scene, vehicles, trails, leader: L?.leader, leaderTrail: L?.leaderTrail, segment: live ? L.segment : null, order };
+  fit($("map"));
+  drawMap($("map"), args);
+  fit($("side"));
+  drawSide($("side"), args);
+  $("scene-name").textContent = scene ? `: ${scene.name}` : "";
+}
+
+function drawPlots() {
+  const L = currentLive() || { costs: [], cycleMs: [], t: [], formErr: [], trackErr: [] };
+  const k = L.costs.map((_, i) => i + 1);
+  for (const id of ["plot-costs", "plot-formation", "plot-cycle"]) fit($(id));
+  const colors = ["#58a6ff", "#ffa657", "#7ee787", "#d2a8ff"];
+  linePlot($("plot-costs"), { xLabel: "cycle", yLabel: "cost (log)", logY: true,
+    series: [0, 1, 2, 3].map((j) => ({ label: `J${j + 1}`, color: colors[j], x: k, y: L.costs.map((c) => c[j]) })) });
+  const tol = L.scene?.formation_tolerance_m ?? 0.5;
+  linePlot($("plot-formation"), { xLabel: "t (s)", yLabel: "m", limit: { y: tol, label: `${tol} m band` },
+    series: [{ label: "formation (worst pair)", color: "#58a6ff", x: L.t, y: L.formErr },
+      { label: "tracking (worst)", color: "#ffa657", x: L.t, y: L.trackErr }] });
+  const budget = L.scene?.cycle_budget_ms ?? 100;
+  linePlot($("plot-cycle"), { xLabel: "cycle", yLabel: "ms", limit: { y: budget, label: `${budget} ms budget` },
+    series: [{ label: "planning cycle", color: "#7ee787", x: k, y: L.cycleMs }] });
+}
+
+let lastPlot = 0;
+function frame(t) {
+  if (state.lastRaf !== null) {
+    state.rafDeltas.push(t - state.lastRaf);
+    if (state.rafDeltas.length > 20000) state.rafDeltas.splice(0, 10000);
+  }
+  state.lastRaf = t;
+  if (state.dirty) {
+    state.dirty = false;
+    drawViews();
+    renderVehicles();
+  }
+  if (state.plotsDirty && t - lastPlot >= PLOT_PERIOD) {
+    state.plotsDirty = false;
+    lastPlot = t;
+    drawPlots();
+  }
+  requestAnimationFrame(frame);
+}
+
+setInterval(() => {
+  const r = window.gcsConsole.updateRate(3);
+  $("rate").textContent = `${r.toFixed(1)} updates/s`;
+  $("clock").textContent = new Date().toISOString().slice(11, 19) + " UTC";
+  if (state.frames.length && performance.now() - state.frames.at(-1) > 2000 && state.connected) setLink("warn", "telemetry stalled");
+}, 1000);
+
+// ------------------------------------------------------------------------------------------------ start
+async function main() {
+  for (const [id, aspect] of [["map", 0.55], ["side", 0.2], ["plot-costs", 0.45], ["plot-formation", 0.45], ["plot-cycle", 0.45]]) {
+    $(id).dataset.aspect = String(aspect);
+  }
+  $("upload").addEventListener("submit", upload);
+  $("file").addEventListener("change", async () => {
+    const f = $("file").files[0];
+    if (f) $("doc").value = await f.text();
+  });
+  $("start").addEventListener("click", () => act("start"));
+  $("abort").addEventListener("click", confirmAbort);
+  $("signout").addEventListener("click", () => { token.clear(); location.reload(); });
+  $("dl-tlog").addEventListener("click", (ev) => { ev.preventDefault(); download(`/missions/${state.selected}/files/flight.tlog`, `${state.selected}-flight.tlog`).catch((e) => notice(e.message)); });
+  $("dl-json").addEventListener("click", (ev) => { ev.preventDefault(); download(`/missions/${state.selected}/files/result.json`, `${state.selected}-result.json`).catch((e) => notice(e.message)); });
+  window.addEventListener("resize", () => { state.dirty = state.plotsDirty = true; });
+  requestAnimationFrame(frame);
+  await authorised(() => get("/health"));
+  $("signout").hidden = !token.get();
+  connect();
+  await refreshMissions();
+  setInterval(refreshMissions, MISSION_POLL);
+}
+
+main().catch((e) => notice(`console failed to start: ${e.message}`));

@@ -1,0 +1,241 @@
+// Canvas drawing of the live view: the top-down map and the side view. World frame ENU, metres.
+export const COLORS = { quad_a: "#58a6ff", quad_b: "#ffa657", other: "#d2a8ff", leader: "#f2cc60",
+  segment: "#7ee787", lost: "#f85149", obstacle: "#3a4654", obstacleEdge: "#8b98a5", grid: "#1c242d",
+  text: "#e6edf3", muted: "#a8b6c4", target: "#7ee787", trail: 0.55 };
+
+export const typeColor = (t) => COLORS[t] || COLORS.other;
+
+// keep the canvas's pixels matched to its size on screen (and the device pixel ratio)
+export function fit(canvas) {
+  const dpr = window.devicePixelRatio || 1;
+  const w = Math.max(1, Math.round(canvas.clientWidth * dpr));
+  const h = Math.max(1, Math.round(canvas.clientWidth * dpr * canvas.dataset.aspect));
+  if (canvas.width !== w || canvas.height !== h) {
+    canvas.width = w;
+    canvas.height = h;
+    return true;
+  }
+  return false;
+}
+
+function bounds(scene, points) {
+  if (scene) return { min: scene.map.min, max: scene.map.max };
+  const xs = points.map((p) => p[0]);
+  const ys = points.map((p) => p[1]);
+  const zs = points.map((p) => p[2]);
+  if (!xs.length) return { min: [-20, -20, 0], max: [20, 20, 20] };
+  const pad = 10;
+  return { min: [Math.min(...xs) - pad, Math.min(...ys) - pad, Math.min(0, ...zs)],
+    max: [Math.max(...xs) + pad, Math.max(...ys) + pad, Math.max(10, ...zs) + 5] };
+}
+
+// world (x, y) -> canvas pixels, aspect kept, north up
+function transform(b, w, h, margin = 16) {
+  const sx = (w - 2 * margin) / (b.max[0] - b.min[0]);
+  const sy = (h - 2 * margin) / (b.max[1] - b.min[1]);
+  const s = Math.min(sx, sy);
+  const ox = margin + (w - 2 * margin - s * (b.max[0] - b.min[0])) / 2;
+  const oy = margin + (h - 2 * margin - s * (b.max[1] - b.min[1])) / 2;
+  return { s, x: (x) => ox + (x - b.min[0]) * s, y: (y) => h - oy - (y - b.min[1]) * s };
+}
+
+const cache = new WeakMap();
+
+function background(canvas, scene, b, T) {
+  const key = `${canvas.width}x${canvas.height}:${scene ? scene.name + JSON.stringify(b) : JSON.stringify(b)}`;
+  let c = cache.get(canvas);
+  if (c && c.key === key) return c.img;
+  const img = document.createElement("canvas");
+  img.width = canvas.width;
+  img.height = canvas.height;
+  const g = img.getContext("2d");
+  g.strokeStyle = COLORS.grid;
+  g.lineWidth = 1;
+  const step = niceStep((b.max[0] - b.min[0]) / 8);
+  g.fillStyle = COLORS.muted;
+  g.font = `${Math.round(11 * (window.devicePixelRatio || 1))}px system-ui`;
+  for (let x = Math.ceil(b.min[0] / step) * step; x <= b.max[0]; x += step) {
+    g.beginPath(); g.moveTo(T.x(x), T.y(b.min[1])); g.lineTo(T.x(x), T.y(b.max[1])); g.stroke();
+    g.fillText(`${x}`, T.x(x) + 2, T.y(b.min[1]) - 3);
+  }
+  for (let y = Math.ceil(b.min[1] / step) * step; y <= b.max[1]; y += step) {
+    g.beginPath(); g.moveTo(T.x(b.min[0]), T.y(y)); g.lineTo(T.x(b.max[0]), T.y(y)); g.stroke();
+    g.fillText(`${y}`, T.x(b.min[0]) + 2, T.y(y) - 2);
+  }
+  if (scene) {
+    for (const ob of scene.obstacles) {
+      g.fillStyle = COLORS.obstacle;
+      g.strokeStyle = COLORS.obstacleEdge;
+      g.beginPath();
+      if (ob.kind === "cylinder") {
+        g.arc(T.x(ob.center[0]), T.y(ob.center[1]), ob.radius * T.s, 0, 2 * Math.PI);
+      } else {
+        g.rect(T.x(ob.min[0]), T.y(ob.max[1]), (ob.max[0] - ob.min[0]) * T.s, (ob.max[1] - ob.min[1]) * T.s);
+      }
+      g.fill(); g.stroke();
+    }
+    g.strokeStyle = COLORS.target;
+    g.lineWidth = 2;
+    g.beginPath();
+    g.arc(T.x(scene.target[0]), T.y(scene.target[1]), 6, 0, 2 * Math.PI);
+    g.moveTo(T.x(scene.target[0]) - 9, T.y(scene.target[1])); g.lineTo(T.x(scene.target[0]) + 9, T.y(scene.target[1]));
+    g.moveTo(T.x(scene.target[0]), T.y(scene.target[1]) - 9); g.lineTo(T.x(scene.target[0]), T.y(scene.target[1]) + 9);
+    g.stroke();
+  }
+  cache.set(canvas, { key, img });
+  return img;
+}
+
+export function niceStep(raw) {
+  const p = 10 ** Math.floor(Math.log10(Math.max(raw, 1e-9)));
+  for (const m of [1, 2, 5, 10]) if (m * p >= raw) return m * p;
+  return 10 * p;
+}
+
+function polyline(g, pts, px, py) {
+  if (pts.length < 2) return;
+  g.beginPath();
+  g.moveTo(px(pts[0]), py(pts[0]));
+  for (let k = 1; k < pts.length; k++) g.lineTo(px(pts[k]), py(pts[k]));
+  g.stroke();
+}
+
+function glyph(g, x, y, heading, color, lost, size) {
+  g.save();
+  g.translate(x, y);
+  if (lost) {
+    g.strokeStyle = COLORS.lost;
+    g.lineWidth = 3;
+    g.beginPath(); g.moveTo(-size, -size); g.lineTo(size, size); g.moveTo(size, -size); g.lineTo(-size, size); g.stroke();
+  } else {
+    g.rotate(-(heading ?? Math.PI / 2));  // ENU yaw, counter-clockwise from east; canvas y points down
+    g.fillStyle = color;
+    g.strokeStyle = "#0b0f14";
+    g.lineWidth = 1.5;
+    g.beginPath(); g.moveTo(size * 1.3, 0); g.lineTo(-size * 0.8, size * 0.75); g.lineTo(-size * 0.4, 0);
+    g.lineTo(-size * 0.8, -size * 0.75); g.closePath(); g.fill(); g.stroke();
+  }
+  g.restore();
+}
+
+// the scene (may be null), the vehicles [{sysid, type, pos, yaw, lost}], trails {sysid: [[x,y,z]...]},
+// leader [x,y,z], leader trail, segment {leader: [...], vehicles: [[...]...]}
+export function drawMap(canvas, { scene, vehicles, trails, leader, leaderTrail, segment, order }) {
+  const g = canvas.getContext("2d");
+  const pts = vehicles.filter((v) => v.pos).map((v) => v.pos);
+  const b = bounds(scene, pts);
+  const T = transform(b, canvas.width, canvas.height);
+  g.clearRect(0, 0, canvas.width, canvas.height);
+  g.drawImage(background(canvas, scene, b, T), 0, 0);
+  const dpr = window.devicePixelRatio || 1;
+  const px = (p) => T.x(p[0]);
+  const py = (p) => T.y(p[1]);
+  g.lineWidth = 1.5 * dpr;
+  g.globalAlpha = COLORS.trail;
+  for (const v of vehicles) {
+    const tr = trails[v.sysid];
+    if (tr) { g.strokeStyle = typeColor(v.type); polyline(g, tr, px, py); }
+  }
+  if (leaderTrail) { g.strokeStyle = COLORS.leader; g.setLineDash([4 * dpr, 4 * dpr]); polyline(g, leaderTrail, px, py); g.setLineDash([]); }
+  g.globalAlpha = 1;
+  if (segment) {
+    g.strokeStyle = COLORS.segment;
+    g.lineWidth = 3 * dpr;
+    if (segment.leader) polyline(g, segment.leader, px, py);
+    for (const s of segment.vehicles || []) polyline(g, s, px, py);
+  }
+  if (leader) {
+    g.fillStyle = COLORS.leader;
+    g.beginPath(); g.arc(px(leader), py(leader), 5 * dpr, 0, 2 * Math.PI); g.fill();
+    g.font = `${Math.round(11 * dpr)}px system-ui`;
+    g.fillText("leader", px(leader) + 7 * dpr, py(leader) + 4 * dpr);
+  }
+  g.font = `600 ${Math.round(11 * dpr)}px system-ui`;
+  for (const v of vehicles) {
+    if (!v.pos) continue;
+    const color = typeColor(v.type);
+    glyph(g, px(v.pos), py(v.pos), v.yaw, color, v.lost, 7 * dpr);
+    g.fillStyle = v.lost ? COLORS.lost : COLORS.text;
+    const label = `${v.sysid}${v.type ? " " + v.type.replace("quad_", "") : ""}${v.lost ? " LOST" : ""}`;
+    const side = order && order[v.sysid] % 2 ? -1 : 1;  // alternate label sides so that neighbours stay readable
+    g.textAlign = side > 0 ? "left" : "right";
+    g.fillText(label, px(v.pos) + side * 10 * dpr, py(v.pos) - 8 * dpr);
+    g.textAlign = "left";
+  }
+}
+
+// side view: height against the distance along the start-to-target line (or east without a scene)
+export function drawSide(canvas, { scene, vehicles, trails, leader, leaderTrail }) {
+  const g = canvas.getContext("2d");
+  const w = canvas.width;
+  const h = canvas.height;
+  const dpr = window.devicePixelRatio || 1;
+  let dir = [1, 0];
+  let o = [0, 0];
+  if (scene) {
+    o = scene.leader_start;
+    const d = [scene.target[0] - o[0], scene.target[1] - o[1]];
+    const n = Math.hypot(d[0], d[1]) || 1;
+    dir = [d[0] / n, d[1] / n];
+  }
+  const along = (p) => (p[0] - o[0]) * dir[0] + (p[1] - o[1]) * dir[1];
+  const pts = vehicles.filter((v) => v.pos).map((v) => v.pos);
+  let u0, u1, z0, z1;
+  if (scene) {
+    const m = scene.map;
+    const corners = [[m.min[0], m.min[1]], [m.max[0], m.min[1]], [m.min[0], m.max[1]], [m.max[0], m.max[1]]].map(along);
+    [u0, u1] = [Math.min(...corners), Math.max(...corners)];
+    z0 = Math.max(m.min[2], -2);
+    z1 = Math.min(m.max[2], Math.max(scene.target[2] + (scene.lift || 0) + 15, 30));
+  } else {
+    const us = pts.map(along);
+    [u0, u1] = us.length ? [Math.min(...us) - 10, Math.max(...us) + 10] : [-20, 20];
+    [z0, z1] = [-2, Math.max(15, ...pts.map((p) => p[2] + 5))];
+  }
+  const m = 16 * dpr;
+  const X = (u) => m + (u - u0) / (u1 - u0) * (w - 2 * m);
+  const Z = (z) => h - m - (z - z0) / (z1 - z0) * (h - 2 * m);
+  g.clearRect(0, 0, w, h);
+  g.strokeStyle = COLORS.grid;
+  g.fillStyle = COLORS.muted;
+  g.font = `${Math.round(11 * dpr)}px system-ui`;
+  const zs = niceStep((z1 - z0) / 4);
+  for (let z = Math.ceil(z0 / zs) * zs; z <= z1; z += zs) {
+    g.beginPath(); g.moveTo(m, Z(z)); g.lineTo(w - m, Z(z)); g.stroke();
+    g.fillText(`${z} m`, 2, Z(z) - 2);
+  }
+  if (scene) {
+    g.fillStyle = COLORS.obstacle;
+    for (const ob of scene.obstacles) {
+      let a, b, lo, hi;
+      if (ob.kind === "cylinder") {
+        const c = along([ob.center[0], ob.center[1]]);
+        [a, b, lo, hi] = [c - ob.radius, c + ob.radius, ob.bottom, ob.top];
+      } else {
+        const us = [[ob.min[0], ob.min[1]], [ob.max[0], ob.min[1]], [ob.min[0], ob.max[1]], [ob.max[0], ob.max[1]]].map(along);
+        [a, b, lo, hi] = [Math.min(...us), Math.max(...us), ob.min[2], ob.max[2]];
+      }
+      g.globalAlpha = 0.55;
+      g.fillRect(X(a), Z(Math.min(hi, z1)), X(b) - X(a), Z(Math.max(lo, z0)) - Z(Math.min(hi, z1)));
+      g.globalAlpha = 1;
+    }
+    g.strokeStyle = COLORS.target;
+    g.beginPath(); g.arc(X(along(scene.target)), Z(scene.target[2] + (scene.lift || 0)), 5 * dpr, 0, 2 * Math.PI); g.stroke();
+  }
+  const pu = (p) => X(along(p));
+  const pz = (p) => Z(p[2]);
+  g.lineWidth = 1.5 * dpr;
+  g.globalAlpha = COLORS.trail;
+  for (const v of vehicles) {
+    const tr = trails[v.sysid];
+    if (tr) { g.strokeStyle = typeColor(v.type); polyline(g, tr, pu, pz); }
+  }
+  if (leaderTrail) { g.strokeStyle = COLORS.leader; polyline(g, leaderTrail, pu, pz); }
+  g.globalAlpha = 1;
+  for (const v of vehicles) {
+    if (!v.pos) continue;
+    g.fillStyle = v.lost ? COLORS.lost : typeColor(v.type);
+    g.beginPath(); g.arc(pu(v.pos), pz(v.pos), 4 * dpr, 0, 2 * Math.PI); g.fill();
+  }
+  if (leader) { g.fillStyle = COLORS.leader; g.beginPath(); g.arc(pu(leader), pz(leader), 4 * dpr, 0, 2 * Math.PI); g.fill(); }
+}
