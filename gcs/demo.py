@@ -39,7 +39,7 @@ def _wait_ready(client: httpx.Client, sim: subprocess.Popen) -> None:
         if sim.poll() is not None:
             raise SystemExit(f"sim-bridge exited with {sim.returncode}")
         vehicles = client.get("/vehicles").json()
-        ready = [v for v in vehicles if v["connected"] and v["prearm_ok"] and v["home"]]
+        ready = [v for v in vehicles if v["connected"] and v["prearm_ok"] and v["home"] and v["airframe"]]
         print(f"\rwaiting for the fleet: {len(ready)}/{VEHICLES} vehicles ready", end="", flush=True)
         if len(ready) == VEHICLES:
             print()
@@ -67,6 +67,7 @@ def run_demo(out: Path, base_port: int = 24540, api_port: int = 8601, speed: flo
     try:
         with httpx.Client(base_url=server.url, timeout=30) as client:
             print(f"ground station API: {server.url} (OpenAPI at {server.url}/docs)")
+            print(f"web console: {server.url.removesuffix('/api/v1')}/ (open it in a browser to watch the flight)")
             _wait_ready(client, sim)
             r = client.post("/missions", content=SCENARIO.read_bytes(), headers={"content-type": "application/yaml"})
             r.raise_for_status()

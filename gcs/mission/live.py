@@ -185,7 +185,7 @@ class LiveFeed:
             t0 = r.time[0]
             picks = []
             for k in range(c["sample"], n):
-                if r.time[k] - t0 >= c["next_t"] or (k == n - 1 and not picks):
+                if r.time[k] - t0 >= c["next_t"] - 1e-6:
                     picks.append(k)
                     c["next_t"] = r.time[k] - t0 + TRAIL_PERIOD
             if picks:

@@ -13,7 +13,7 @@ const $ = (id) => document.getElementById(id);
 
 const state = {
   views: [], missions: [], live: new Map(), selected: null, follow: true, clientTrails: {},
-  dirty: true, plotsDirty: true, frames: [], rafDeltas: [], lastRaf: null, connected: false,
+  dirty: true, plotsDirty: true, frames: [], rafDeltas: [], drawMs: [], lastRaf: null, connected: false,
 };
 window.gcsConsole = {  // for tests and the curious: measured rates, never needed by the page itself
   state,
@@ -23,7 +23,8 @@ window.gcsConsole = {  // for tests and the curious: measured rates, never neede
     return recent.length > 1 ? (recent.length - 1) / ((recent.at(-1) - recent[0]) / 1000) : 0;
   },
   frameTimes() { return state.rafDeltas.slice(); },
-  resetFrameTimes() { state.rafDeltas.length = 0; state.lastRaf = null; },
+  drawTimes() { return state.drawMs.slice(); },  // ms to draw both views and the panels, per telemetry update
+  resetFrameTimes() { state.rafDeltas.length = 0; state.drawMs.length = 0; state.lastRaf = null; },
 };
 
 // ------------------------------------------------------------------------------------------------ auth
@@ -435,8 +436,11 @@ function frame(t) {
   state.lastRaf = t;
   if (state.dirty) {
     state.dirty = false;
+    const t0 = performance.now();
     drawViews();
     renderVehicles();
+    state.drawMs.push(performance.now() - t0);
+    if (state.drawMs.length > 20000) state.drawMs.splice(0, 10000);
   }
   if (state.plotsDirty && t - lastPlot >= PLOT_PERIOD) {
     state.plotsDirty = false;

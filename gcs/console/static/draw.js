@@ -120,13 +120,61 @@ function glyph(g, x, y, heading, color, lost, size) {
 
 // the scene (may be null), the vehicles [{sysid, type, pos, yaw, lost}], trails {sysid: [[x,y,z]...]},
 // leader [x,y,z], leader trail, segment {leader: [...], vehicles: [[...]...]}
-export function drawMap(canvas, { scene, vehicles, trails, leader, leaderTrail, segment, order }) {
+export function drawMap(canvas, args) {
+  const { scene, vehicles } = args;
   const g = canvas.getContext("2d");
   const pts = vehicles.filter((v) => v.pos).map((v) => v.pos);
   const b = bounds(scene, pts);
   const T = transform(b, canvas.width, canvas.height);
   g.clearRect(0, 0, canvas.width, canvas.height);
   g.drawImage(background(canvas, scene, b, T), 0, 0);
+  overlay(g, T, args, 1);
+  if (scene && pts.length) inset(canvas, g, args, pts);
+}
+
+// a close-up of the formation in the map's top-right corner: at the map's scale 2 m offsets are a few pixels
+function inset(canvas, g, args, pts) {
+  const dpr = window.devicePixelRatio || 1;
+  const size = Math.round(Math.min(canvas.height * 0.62, canvas.width * 0.34));
+  const x0 = canvas.width - size - 8 * dpr;
+  const y0 = 8 * dpr;
+  const cx = pts.reduce((a, p) => a + p[0], 0) / pts.length;
+  const cy = pts.reduce((a, p) => a + p[1], 0) / pts.length;
+  const spread = Math.max(...pts.map((p) => Math.max(Math.abs(p[0] - cx), Math.abs(p[1] - cy))));
+  const half = Math.max(6, spread + 4);
+  const b = { min: [cx - half, cy - half], max: [cx + half, cy + half] };
+  const s = (size - 2) / (2 * half);
+  const T = { s, x: (x) => x0 + 1 + (x - b.min[0]) * s, y: (y) => y0 + size - 1 - (y - b.min[1]) * s };
+  g.save();
+  g.fillStyle = "#0b0f14";
+  g.strokeStyle = COLORS.obstacleEdge;
+  g.lineWidth = 1;
+  g.fillRect(x0, y0, size, size);
+  g.strokeRect(x0, y0, size, size);
+  g.beginPath(); g.rect(x0, y0, size, size); g.clip();
+  g.strokeStyle = COLORS.grid;
+  const step = niceStep(half / 3);
+  for (let x = Math.ceil(b.min[0] / step) * step; x <= b.max[0]; x += step) {
+    g.beginPath(); g.moveTo(T.x(x), y0); g.lineTo(T.x(x), y0 + size); g.stroke();
+  }
+  for (let y = Math.ceil(b.min[1] / step) * step; y <= b.max[1]; y += step) {
+    g.beginPath(); g.moveTo(x0, T.y(y)); g.lineTo(x0 + size, T.y(y)); g.stroke();
+  }
+  for (const ob of args.scene.obstacles) {
+    g.fillStyle = COLORS.obstacle;
+    g.beginPath();
+    if (ob.kind === "cylinder") g.arc(T.x(ob.center[0]), T.y(ob.center[1]), ob.radius * s, 0, 2 * Math.PI);
+    else g.rect(T.x(ob.min[0]), T.y(ob.max[1]), (ob.max[0] - ob.min[0]) * s, (ob.max[1] - ob.min[1]) * s);
+    g.fill();
+  }
+  overlay(g, T, args, 1.4);
+  g.fillStyle = COLORS.muted;
+  g.font = `${Math.round(11 * dpr)}px system-ui`;
+  g.fillText(`close-up, grid ${step} m`, x0 + 6 * dpr, y0 + size - 6 * dpr);
+  g.restore();
+}
+
+function overlay(g, T, { vehicles, trails, leader, leaderTrail, segment, order }, scale) {
   const dpr = window.devicePixelRatio || 1;
   const px = (p) => T.x(p[0]);
   const py = (p) => T.y(p[1]);
@@ -146,20 +194,20 @@ export function drawMap(canvas, { scene, vehicles, trails, leader, leaderTrail, 
   }
   if (leader) {
     g.fillStyle = COLORS.leader;
-    g.beginPath(); g.arc(px(leader), py(leader), 5 * dpr, 0, 2 * Math.PI); g.fill();
+    g.beginPath(); g.arc(px(leader), py(leader), 4 * dpr * scale, 0, 2 * Math.PI); g.fill();
     g.font = `${Math.round(11 * dpr)}px system-ui`;
-    g.fillText("leader", px(leader) + 7 * dpr, py(leader) + 4 * dpr);
+    g.fillText("leader", px(leader) + 7 * dpr, py(leader) + 12 * dpr);
   }
   g.font = `600 ${Math.round(11 * dpr)}px system-ui`;
   for (const v of vehicles) {
     if (!v.pos) continue;
-    const color = typeColor(v.type);
-    glyph(g, px(v.pos), py(v.pos), v.yaw, color, v.lost, 7 * dpr);
+    glyph(g, px(v.pos), py(v.pos), v.yaw, typeColor(v.type), v.lost, 6 * dpr * scale);
     g.fillStyle = v.lost ? COLORS.lost : COLORS.text;
-    const label = `${v.sysid}${v.type ? " " + v.type.replace("quad_", "") : ""}${v.lost ? " LOST" : ""}`;
+    const label = `${v.sysid}${v.type ? " " + v.type.replace("quad_", "") : ""}`;
     const side = order && order[v.sysid] % 2 ? -1 : 1;  // alternate label sides so that neighbours stay readable
     g.textAlign = side > 0 ? "left" : "right";
-    g.fillText(label, px(v.pos) + side * 10 * dpr, py(v.pos) - 8 * dpr);
+    g.fillText(label, px(v.pos) + side * 9 * dpr * scale, py(v.pos) - 7 * dpr);
+    if (v.lost) { g.textAlign = "center"; g.fillText("LOST", px(v.pos), py(v.pos) + 20 * dpr); }
     g.textAlign = "left";
   }
 }

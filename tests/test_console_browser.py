@@ -1,0 +1,475 @@
+"""The operator web console in real headless Chromium (Debian's, driven by Playwright) against real processes.
+
+A `sim-bridge run` fleet and a `gcs serve` (child processes, as tests/test_mission_e2e.py starts them) fly the
+paper mission that the console uploads, starts, watches and downloads; a second rig is aborted from the console;
+a 16-vehicle fleet streams telemetry while the page's frame times are measured; an in-process server with a
+token checks the sign-in.
+Screenshots of every stage go to out/console/ (test artifacts, not committed).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+import yaml
+
+from gcs.paths import PAPER_SCENARIO
+from tests.conftest import free_port_block
+
+BIN = Path(sys.executable).parent
+
+CHROMIUM = Path(os.environ.get("GCS_TEST_CHROMIUM", "/usr/bin/chromium"))
+ARTIFACTS = Path(__file__).parents[1] / "out" / "console"
+VIEWPORT = {"width": 1280, "height": 720}
+# these tests judge the console, not the planner's bars (tests/test_mission_e2e.py holds those): on this shared 2-core
+# machine with a browser drawing beside the flight, cycles come late more often, so the flight may stray further from
+# its plan and a heartbeat may come later than the e2e limits allow without anything being wrong with the console
+LENIENT = {"formation_limit": 25.0, "lost_timeout": 5.0}
+
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[dev]')")
+pytestmark = pytest.mark.skipif(not CHROMIUM.is_file(), reason=f"no browser at {CHROMIUM}: the Makefile installs "
+                                "Debian's chromium as root (apt-get install chromium)")
+
+
+# ---------------------------------------------------------------------------------------------- browser fixtures
+@pytest.fixture(scope="module")
+def browser():
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    with sync_api.sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=["--no-sandbox"])  # root in CI: no sandbox
+        yield b
+        b.close()
+
+
+class Console:
+    """One tab on the console, with every console error and uncaught exception it produced."""
+
+    def __init__(self, browser, url: str, context=None):
+        self.context = context or browser.new_context(viewport=VIEWPORT, accept_downloads=True)
+        self.page = self.context.new_page()
+        self.errors: list[str] = []
+        self.page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
+        self.page.on("pageerror", lambda e: self.errors.append(f"uncaught: {e}"))
+        self.page.goto(url)
+
+    def shot(self, name: str, full: bool = False) -> None:
+        self.page.screenshot(path=str(ARTIFACTS / name), full_page=full)
+
+    def state(self) -> str:
+        return self.page.inner_text("#d-state")
+
+    def wait_state(self, states: set[str], timeout: float) -> str:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if (s := self.state()) in states:
+                return s
+            self.page.wait_for_timeout(250)
+        raise AssertionError(f"the console did not show {states} within {timeout} s (shows {self.state()}, "
+                             f"{self.page.inner_text('#d-phase')}: {self.page.inner_text('#d-reason')})")
+
+    def positions(self) -> dict[int, np.ndarray]:
+        """Every vehicle panel's world position as the operator reads it."""
+        out = {}
+        for el in self.page.query_selector_all(".vehicle"):
+            text = el.query_selector("[data-field=pos]").inner_text()
+            if text != "-":
+                out[int(el.get_attribute("data-sysid"))] = np.array([float(x) for x in text.split(",")])
+        return out
+
+    def upload(self, path: Path | None = None, text: str | None = None, land: bool = False) -> None:
+        if path is not None:
+            self.page.set_input_files("#file", str(path))  # the file picker, as an operator would
+            self.page.wait_for_function("document.getElementById('doc').value.length > 0")
+        else:
+            self.page.fill("#doc", text)
+        if land:
+            self.page.check("#land")
+        self.page.click("#upload-btn")
+
+    def uploaded_id(self) -> str:
+        self.page.wait_for_selector("#errors [role=status]", timeout=10_000)
+        return re.search(r"mission (\S+) \(", self.page.inner_text("#errors [role=status]")).group(1)
+
+    def frame_times(self, seconds: float) -> np.ndarray:
+        self.page.evaluate("window.gcsConsole.resetFrameTimes()")
+        self.page.wait_for_timeout(seconds * 1000)
+        return np.array(self.page.evaluate("window.gcsConsole.frameTimes()"))
+
+    def close(self) -> None:
+        self.context.close()
+
+
+class Rig:
+    """A `sim-bridge run` fleet and a `gcs serve` on ports of their own, with an HTTP client on the API.
+
+    ``vehicles``: the fleet's vehicles (default: the paper's four at their formation starts)."""
+
+    def __init__(self, tmp: Path, vehicles: list[dict] | None = None, mission: dict | None = None):
+        port = free_port_block(1)  # every vehicle on one port, as to one MAVSDK instance
+        self.api_port = free_port_block(1)
+        if vehicles is None:
+            vehicles = [{"sysid": v["sysid"], "type": v["type"], "spawn": [*v["offset"][:2], 0.0]}
+                        for v in yaml.safe_load(PAPER_SCENARIO.read_text())["formation"]["vehicles"]]
+        self.n = len(vehicles)
+        fleet = {"name": "console", "scenario": str(PAPER_SCENARIO), "prearm_delay": 1.0, "seed": 7,
+                 "vehicles": [v | {"gcs_port": port} for v in vehicles]}
+        (tmp / "fleet.yaml").write_text(yaml.safe_dump(fleet))
+        (tmp / "gcs.yaml").write_text(yaml.safe_dump({
+            "links": [f"udpin:127.0.0.1:{port}"], "api": {"host": "127.0.0.1", "port": self.api_port},
+            "database": str(tmp / "gcs.sqlite"), "runs": str(tmp / "runs"), "mission": mission or {}}))
+        self.sim = subprocess.Popen([str(BIN / "sim-bridge"), "run", str(tmp / "fleet.yaml")],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        with open(tmp / "gcs.err", "wb") as err:
+            self.gcs = subprocess.Popen([str(BIN / "gcs"), "serve", "--config", str(tmp / "gcs.yaml")],
+                                        stdout=subprocess.DEVNULL, stderr=err, env=os.environ | {"GCS_API_TOKEN": ""})
+        self.http = httpx.Client(base_url=f"http://127.0.0.1:{self.api_port}/api/v1", timeout=20)
+        self.url = f"http://127.0.0.1:{self.api_port}/"
+
+    def ready(self, timeout: float = 90.0) -> None:
+        """Every vehicle heard, pre-arm passed and home known (the first start compiles the kernels)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                if sum(v["connected"] and v["prearm_ok"] and v["home"] is not None
+                       for v in self.http.get("/vehicles").json()) == self.n:
+                    return
+            except httpx.TransportError:
+                pass
+            time.sleep(0.5)
+        raise AssertionError(f"{self.n} vehicles were not ready within {timeout} s")
+
+    def close(self) -> None:
+        self.http.close()
+        for p in (self.gcs, self.sim):
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+
+
+def console_url(rig_or_port) -> str:
+    return f"http://127.0.0.1:{rig_or_port}/" if isinstance(rig_or_port, int) else rig_or_port.url
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    """The paper's four vehicles and a ground station, shared by the load, invalid-upload and flight tests."""
+    r = Rig(tmp_path_factory.mktemp("console"), mission=LENIENT)
+    try:
+        r.ready()
+        yield r
+    finally:
+        r.close()
+
+
+def accessible_names(page) -> list[dict]:
+    """Every visible control and the name a screen reader gives it (aria-label, its labels, text, title)."""
+    return page.evaluate("""() => [...document.querySelectorAll('button, input, textarea, select, a[href], summary')]
+        .filter((el) => el.offsetParent !== null && el.type !== 'hidden')
+        .map((el) => ({id: el.id || el.outerHTML.slice(0, 60),
+                       name: (el.getAttribute('aria-label') || [...(el.labels || [])].map((l) => l.textContent)
+                              .join(' ') || el.textContent || el.title || '').trim()}))""")
+
+
+def contrast_ratios(page) -> list[dict]:
+    """WCAG contrast of every visible text element's colour against the background behind it."""
+    return page.evaluate("""() => {
+      const lum = (c) => {
+        const [r, g, b] = c.match(/[\\d.]+/g).slice(0, 3).map((v) => {
+          v /= 255;
+          return v <= 0.03928 ? v / 12.92 : ((v + 0.055) / 1.055) ** 2.4;
+        });
+        return 0.2126 * r + 0.7152 * g + 0.0722 * b;
+      };
+      const bg = (el) => {
+        for (; el; el = el.parentElement) {
+          const c = getComputedStyle(el).backgroundColor;
+          const a = c.match(/[\\d.]+/g);
+          if (a && (a.length < 4 || +a[3] > 0.5)) return c;
+        }
+        return 'rgb(255,255,255)';
+      };
+      const texts = 'h1,h2,h3,p,span,label,th,td,dt,dd,button,a,summary,figcaption,div.field-error';
+      return [...document.querySelectorAll(texts)]
+        .filter((el) => el.offsetParent !== null
+                && [...el.childNodes].some((n) => n.nodeType === 3 && n.textContent.trim()))
+        .map((el) => {
+          const f = lum(getComputedStyle(el).color), b = lum(bg(el));
+          return {text: el.textContent.trim().slice(0, 30), ratio: (Math.max(f, b) + 0.05) / (Math.min(f, b) + 0.05)};
+        });
+    }""")
+
+
+# ---------------------------------------------------------------------------------------------- the tests
+def test_console_loads_without_errors_and_is_accessible_at_1280x720(browser, rig):
+    c = Console(browser, console_url(rig))
+    try:
+        c.page.wait_for_selector("#link-status.ok", timeout=15_000)
+        c.page.wait_for_function("document.querySelectorAll('.vehicle').length === 4", timeout=15_000)
+        c.page.wait_for_timeout(2000)  # a few seconds of telemetry: nothing may go wrong while it streams
+        assert c.errors == []
+        # the page is the API server's own, nothing from elsewhere
+        assert c.page.evaluate("performance.getEntriesByType('resource')"
+                               ".every((r) => r.name.startsWith(location.origin) || r.name.startsWith('ws'))")
+        # every control has a name, and Tab reaches the mission controls
+        names = accessible_names(c.page)
+        assert len(names) >= 5 and all(n["name"] for n in names), [n for n in names if not n["name"]]
+        reached = []
+        for _ in range(40):
+            c.page.keyboard.press("Tab")
+            reached.append(c.page.evaluate("document.activeElement.id"))
+        assert {"file", "doc", "land", "upload-btn"} <= set(reached), reached
+        # contrast: WCAG AA for normal text (4.5:1) everywhere
+        low = [r for r in contrast_ratios(c.page) if r["ratio"] < 4.5]
+        assert not low, low
+        # readable at 1280x720: no sideways scrolling, the map and the mission panel in the first screen, text >= 12 px
+        assert c.page.evaluate("document.scrollingElement.scrollWidth") <= VIEWPORT["width"]
+        for sel in ("#map", "#missions-h", "#upload-btn"):
+            box = c.page.locator(sel).bounding_box()
+            assert box["x"] >= 0 and box["x"] + box["width"] <= VIEWPORT["width"] and box["y"] < VIEWPORT["height"], sel
+        assert c.page.evaluate("Math.min(...[...document.querySelectorAll('dd, td, label, button')].map("
+                               "(el) => parseFloat(getComputedStyle(el).fontSize)))") >= 12
+        c.shot("01-loaded.png")
+    finally:
+        c.close()
+
+
+def test_invalid_scenario_shows_the_error_next_to_its_field(browser, rig, tmp_path):
+    c = Console(browser, console_url(rig))
+    try:
+        c.page.wait_for_selector("#link-status.ok", timeout=15_000)
+        text = PAPER_SCENARIO.read_text().replace("{sysid: 1, type: quad_a", "{sysid: one, type: quad_a")
+        c.upload(text=text)
+        err = c.page.wait_for_selector('.field-error[data-loc="formation.vehicles.0.sysid"]', timeout=10_000)
+        assert "integer" in err.inner_text()
+        line = next(k for k, s in enumerate(text.splitlines(), 1) if "sysid: one" in s)
+        assert err.get_attribute("data-line") == str(line)  # next to the line that holds the field
+        bad = c.page.locator(".doc-line.bad")
+        assert bad.count() == 1 and "sysid: one" in bad.inner_text()
+        c.shot("02-invalid-yaml.png")
+        # a JSON file through the file picker, two problems: each at its own line
+        doc = yaml.safe_load(PAPER_SCENARIO.read_text())
+        doc["target"] = [1.0, 2.0]
+        doc["obstacles"][2]["radius"] = -7.0
+        path = tmp_path / "bad.json"
+        path.write_text(json.dumps(doc, indent=2))
+        c.upload(path=path)
+        c.page.wait_for_selector('.field-error[data-loc="target"]', timeout=10_000)
+        radius = c.page.locator('.field-error[data-loc="obstacles.2.cylinder.radius"]')  # pydantic's union tag
+        assert radius.count() == 1
+        json_lines = path.read_text().splitlines()
+        line = int(radius.get_attribute("data-line"))
+        assert '"radius": -7.0' in json_lines[line - 1]
+        assert c.page.locator("#mission-table tbody tr").count() == 0  # nothing was stored
+        c.shot("03-invalid-json.png")
+        # the only console errors: the browser's own log of the two 422 answers
+        assert len(c.errors) == 2 and all("422" in e for e in c.errors), c.errors
+    finally:
+        c.close()
+
+
+def test_paper_mission_uploaded_started_and_flown_to_completion(browser, rig, tmp_path):
+    c = Console(browser, console_url(rig))
+    try:
+        c.page.wait_for_selector("#link-status.ok", timeout=15_000)
+        c.upload(path=PAPER_SCENARIO)
+        mission = c.uploaded_id()
+        assert c.wait_state({"queued"}, 10) == "queued"
+        before = c.positions()
+        assert sorted(before) == [1, 2, 3, 4]
+        c.page.click("#start")
+        c.wait_state({"flying"}, 90)  # the planner's warm-up takes 10-30 s on this machine, the take-off a few
+        frames = c.frame_times(10.0)  # ten seconds of formation flight
+        print(f"4 vehicles flying: frame time p50 {np.percentile(frames, 50):.1f} ms, p95 "
+              f"{np.percentile(frames, 95):.1f} ms, max {frames.max():.1f} ms over {len(frames)} frames")
+        rate = c.page.evaluate("window.gcsConsole.updateRate(5)")
+        print(f"telemetry updates in the browser while flying: {rate:.1f} /s")
+        assert rate >= 10.0  # the issue's bar; the console asks for 15 Hz
+        moved = c.positions()
+        travel = {k: float(np.linalg.norm(moved[k][:2] - before[k][:2])) for k in before}
+        assert min(travel.values()) > 20.0, travel  # 10 s at about 8 m/s
+        live = c.page.evaluate("(() => { const L = window.gcsConsole.state.live.get(window.gcsConsole.state.selected);"
+                               " return {cycles: L.costs.length, trail: L.trails[0].length, segment: !!L.segment,"
+                               " leader: L.leader}; })()")
+        assert live["cycles"] > 50 and live["trail"] > 50 and live["segment"] and live["leader"] is not None
+        c.shot("04-flying.png")
+        c.shot("04-flying-full.png", full=True)
+        c.wait_state({"completed", "failed", "aborted"}, 120)
+        c.page.wait_for_selector("#result:not([hidden]) td[data-key=reached_target]", timeout=15_000)
+        assert c.state() == "completed", c.page.inner_text("#d-reason")
+        assert c.page.inner_text("td[data-key=reached_target]") == "yes"
+        assert c.page.inner_text("td[data-key=collision]") == "no"
+        # the plotted cycle times are the planner's own: the same median as the result's
+        result = rig.http.get(f"/missions/{mission}").json()["result"]
+        cycle_ms = c.page.evaluate("window.gcsConsole.state.live.get(window.gcsConsole.state.selected).cycleMs")
+        known = [x for x in cycle_ms if x is not None]
+        assert len(known) >= 0.95 * len(cycle_ms) > 100
+        assert abs(float(np.median(known)) - result["planning_cycle_ms"]["p50"]) < 1.0
+        c.page.evaluate("window.scrollTo(0, 0)")
+        c.shot("05-completed.png")
+        c.shot("05-completed-full.png", full=True)
+        # the recordings, downloaded through the console (with whatever token it holds)
+        with c.page.expect_download() as d:
+            c.page.click("#dl-tlog")
+        tlog = tmp_path / "flight.tlog"
+        d.value.save_as(tlog)
+        assert tlog.stat().st_size > 100_000 and tlog.read_bytes() == Path(result_path(rig, mission)).read_bytes()
+        with c.page.expect_download() as d:
+            c.page.click("#dl-json")
+        d.value.save_as(tmp_path / "result.json")
+        assert json.loads((tmp_path / "result.json").read_text())["state"] == "completed"
+        assert c.errors == []
+    finally:
+        c.close()
+
+
+def result_path(rig, mission: str) -> str:
+    return rig.http.get(f"/missions/{mission}").json()["recording"]
+
+
+def test_abort_asks_for_confirmation_then_holds(browser, tmp_path):
+    r = Rig(tmp_path, mission=LENIENT)
+    c = None
+    try:
+        r.ready()
+        c = Console(browser, console_url(r))
+        c.page.wait_for_selector("#link-status.ok", timeout=15_000)
+        c.upload(path=PAPER_SCENARIO)
+        mission = c.uploaded_id()
+        c.page.click("#start")
+        c.wait_state({"flying"}, 90)
+        c.page.wait_for_timeout(2000)
+        c.page.click("#abort")
+        dialog = c.page.locator("#abort-dialog")
+        assert dialog.is_visible() and mission in dialog.inner_text()
+        c.shot("06-abort-confirm.png")
+        c.page.click("#abort-cancel")  # changed their mind: nothing happens
+        c.page.wait_for_timeout(1000)
+        assert not dialog.is_visible() and c.state() == "flying"
+        assert r.http.get(f"/missions/{mission}").json()["state"] == "flying"
+        c.page.click("#abort")
+        c.page.click("#abort-confirm")
+        assert c.wait_state({"aborted"}, 15) == "aborted"
+        m = r.http.get(f"/missions/{mission}").json()
+        assert m["state"] == "aborted" and m["reason"] == "aborted by the operator"
+        # PX4 reports the new mode in its next HEARTBEAT (1 Hz)
+        c.page.wait_for_function("[...document.querySelectorAll('.vehicle [data-field=mode]')].every("
+                                 "(el) => el.textContent === 'Hold')", timeout=5_000)
+        c.shot("07-aborted.png")
+        assert c.errors == []
+    finally:
+        if c is not None:
+            c.close()
+        r.close()
+
+
+def test_sixteen_vehicles_stream_smoothly_and_a_lost_one_is_unmistakable(browser, tmp_path):
+    # 16 landed vehicles, 4 x 4 and 5 m apart, every default stream; vehicle 16 hangs (sends nothing) 15 s in
+    vehicles = [{"sysid": k + 1, "type": ("quad_a", "quad_b")[k % 2], "spawn": [5.0 * (k % 4), 5.0 * (k // 4), 0.0]}
+                | ({"faults": {"hang": {"start": 15.0, "duration": 120.0}}} if k == 15 else {}) for k in range(16)]
+    r = Rig(tmp_path, vehicles=vehicles)
+    c = None
+    try:
+        r.ready()
+        c = Console(browser, console_url(r))
+        c.page.wait_for_function("document.querySelectorAll('.vehicle').length === 16", timeout=15_000)
+        c.page.wait_for_timeout(1000)
+        frames = c.frame_times(8.0)
+        rate = c.page.evaluate("window.gcsConsole.updateRate(8)")
+        draw = np.array(c.page.evaluate("window.gcsConsole.drawTimes()"))
+        p50, p95, worst = np.percentile(frames, 50), np.percentile(frames, 95), frames.max()
+        print(f"16 vehicles: {rate:.1f} updates/s; frame time p50 {p50:.1f} ms, p95 {p95:.1f} ms, max {worst:.1f} ms "
+              f"over {len(frames)} frames; drawing an update p50 {np.median(draw):.2f} ms, "
+              f"p95 {np.percentile(draw, 95):.2f} ms, max {draw.max():.2f} ms over {len(draw)} updates")
+        assert rate >= 10.0
+        assert len(draw) >= 8.0 * 10  # every update drawn (at most one draw per display frame)
+        # drawing both views and 16 panels takes well under one 60 Hz display frame (16.7 ms), so the page never
+        # needs more than the frame it is given
+        assert np.percentile(draw, 95) <= 16.7
+        # smooth: the page redraws at the display's rate (60 Hz, 16.7 ms) except for a few frames; p95 within two
+        # display frames (33 ms, a third of the 100 ms between updates at the 10 Hz bar) means no update waits for
+        # the page, and no frame as long as two update periods (200 ms) means nothing visibly freezes
+        assert p95 <= 34.0
+        assert worst <= 200.0
+        assert len(frames) >= 8.0 * 40  # at least 40 frames a second were drawn
+        c.shot("08-sixteen-vehicles.png", full=True)
+        # vehicle 16 goes silent: its panel and its map label say LOST
+        c.page.wait_for_selector('.vehicle.lost[data-sysid="16"]', timeout=30_000)
+        lost = c.page.locator(".vehicle.lost")
+        assert lost.count() == 1 and "LOST" in lost.locator("[data-field=link]").inner_text()
+        assert "1 lost" in c.page.inner_text("#fleet-count")
+        c.shot("09-lost-vehicle.png", full=True)
+        assert c.errors == []
+    finally:
+        if c is not None:
+            c.close()
+        r.close()
+
+
+def test_token_is_asked_once_and_kept_for_the_tab(browser, tmp_path):
+    from gcs.serve import ServeConfig, Server
+
+    token = "console-s3cret"
+    port = free_port_block(1)
+    server = Server(ServeConfig(api={"host": "127.0.0.1", "port": port}, database=tmp_path / "gcs.sqlite",
+                                runs=tmp_path / "runs"), token=token).start_thread()
+    c = None
+    try:
+        assert httpx.get(f"http://127.0.0.1:{port}/api/v1/health").status_code == 401  # the API itself is closed
+        assert httpx.get(f"http://127.0.0.1:{port}/").status_code == 200  # the console's files are not
+        c = Console(browser, console_url(port))
+        dialog = c.page.locator("#token-dialog")
+        dialog.wait_for(state="visible", timeout=10_000)
+        c.shot("10-token-asked.png")
+        c.page.fill("#token", "wrong")
+        c.page.click("#token-ok")
+        c.page.wait_for_selector("#token-error:not([hidden])", timeout=10_000)
+        c.page.fill("#token", token)
+        c.page.click("#token-ok")
+        c.page.wait_for_selector("#link-status.ok", timeout=10_000)  # the WebSocket took the token
+        c.page.wait_for_timeout(2000)
+        assert c.page.evaluate("window.gcsConsole.updateRate(2)") >= 10.0
+        assert c.page.evaluate("sessionStorage.getItem('gcs-token')") == token
+        c.page.reload()  # the same tab: not asked again
+        c.page.wait_for_selector("#link-status.ok", timeout=10_000)
+        assert not dialog.is_visible()
+        c.upload(path=PAPER_SCENARIO)  # REST with the bearer token
+        c.uploaded_id()
+        # the wrong token's two 401s (health, then the retry) are the only errors the browser logged
+        assert all("401" in e for e in c.errors) and len(c.errors) <= 3, c.errors
+        other = Console(browser, console_url(port))  # another tab (context): asked again
+        try:
+            other.page.locator("#token-dialog").wait_for(state="visible", timeout=10_000)
+        finally:
+            other.close()
+    finally:
+        if c is not None:
+            c.close()
+        server.stop_thread()
+
+
+def test_console_files_ship_with_the_package():
+    """A non-editable install has them: setuptools' package data names every file type the console has."""
+    import tomllib
+
+    import gcs.console
+
+    static = Path(gcs.console.__file__).parent / "static"
+    patterns = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-data"]["gcs.console"]
+    files = [p for p in static.iterdir() if p.is_file()]
+    assert {"index.html", "app.js"} <= {p.name for p in files}
+    assert all(any(p.match(pat.split("/")[-1]) for pat in patterns) for p in files), files
