@@ -143,7 +143,7 @@ class SimFleet:
         self.autopilots, self.endpoints, self.schedules = [], [], []
         for k, v in enumerate(vehicles):
             ap = px4.Autopilot(v.sysid, config.prearm_delay, home_alt=self.homes[k].alt / 1e3,
-                               params=dict(config.params))
+                               params={"SYS_AUTOSTART": types[k].autostart or 0} | dict(config.params))
             faults = LinkFaults(v.faults or config.faults, seed=config.seed * 1000 + v.sysid)
             ap.params |= {"SIM_LOSS_PCT": faults.loss * 100, "SIM_LAT_MS": faults.latency * 1e3,
                           "SIM_JITTER_MS": faults.jitter * 1e3}

@@ -68,6 +68,7 @@ PARAMETERS: dict[str, tuple[float, bool]] = {
     "COM_DL_LOSS_T": (10, True),  # s without a ground-station heartbeat before NAV_DLL_ACT
     "NAV_DLL_ACT": (0, True),  # 0 disabled, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm
     "MAV_SYS_ID": (1, True),
+    "SYS_AUTOSTART": (0, True),  # the airframe: the vehicle type's ``autostart``
     "MIS_TAKEOFF_ALT": (2.5, False),  # m above home
     "MPC_TKO_SPEED": (1.5, False),  # m/s climb in takeoff
     "MPC_LAND_SPEED": (0.7, False),  # m/s descent in land

@@ -1,8 +1,10 @@
-"""The REST API against a real uvicorn server and SQLite file, without vehicles: bad input, auth, restarts."""
+"""The REST API against a real uvicorn server and SQLite file: bad input, auth, restarts, and the preflight
+checks that refuse a start against a simulated fleet that does not match the mission."""
 
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import httpx
@@ -11,18 +13,19 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from gcs.planning.scenario import load_scenario
 from gcs.serve import ServeConfig, Server, check_bind
 from gcs.store import Store
-from tests.conftest import free_port_block
+from tests.conftest import free_port_block, start_fleet
 
 PAPER = Path(__file__).parents[1] / "configs" / "scenarios" / "paper.yaml"
 TOKEN = "s3cret-token"
 
 
-def _server(tmp_path: Path, token: str = "", database: Path | None = None) -> Server:
+def _server(tmp_path: Path, token: str = "", database: Path | None = None, links: tuple[str, ...] = ()) -> Server:
     """A server on a free port; another process may take the port between the check and the bind: try another."""
     for attempt in range(3):
-        config = ServeConfig(api={"host": "127.0.0.1", "port": free_port_block(1)},
+        config = ServeConfig(api={"host": "127.0.0.1", "port": free_port_block(1)}, links=list(links),
                              database=database or tmp_path / "gcs.sqlite", runs=tmp_path / "runs")
         try:
             return Server(config, token=token).start_thread()
@@ -90,6 +93,39 @@ def test_start_without_vehicles_and_twice(api):
     assert api.get("/health").status_code == 200  # nothing broke
 
 
+def test_start_refuses_vehicles_of_another_type_or_elsewhere(tmp_path):
+    scenario = load_scenario(PAPER)
+    spawns = scenario.starts() * [1, 1, 0]  # landed under their formation starts
+    spawns[3] += [3.0, 0.0, 0.0]  # vehicle 4 stands 3 m east of its start
+    runner, port = start_fleet(4, types=("quad_a", "quad_b"), spawns=spawns.tolist(),
+                               origin=scenario.origin.model_dump())
+    server = _server(tmp_path, links=(f"udpin:127.0.0.1:{port}",))
+    try:
+        with httpx.Client(base_url=server.url, timeout=10) as api:
+            deadline = time.monotonic() + 60  # a first fleet in this process compiles its kernels (about 25 s)
+            while not (len(vehicles := api.get("/vehicles").json()) == 4
+                       and all(v["connected"] and v["home"] and v["prearm_ok"] for v in vehicles)):
+                assert time.monotonic() < deadline, f"the fleet did not connect: {vehicles}"
+                time.sleep(0.1)
+            doc = paper_doc()
+            formation = doc["formation"]["vehicles"]
+            formation[0]["type"], formation[1]["type"] = "quad_b", "quad_a"  # the mission swaps 1 and 2
+            mission = api.post("/missions", json=doc).json()["id"]
+            r = api.post(f"/missions/{mission}/start")
+            detail = r.json()["detail"]
+            assert r.status_code == 409
+            assert "vehicle 1 is not a quad_b: its SYS_AUTOSTART is 4901, quad_b's is 4902" in detail
+            assert "vehicle 2 is not a quad_a: its SYS_AUTOSTART is 4902, quad_a's is 4901" in detail
+            assert "vehicle 3" not in detail
+            assert "vehicle 4 is 3.0 m from its formation start" in detail  # 3 m > the 1.5 m start tolerance
+            assert api.get(f"/missions/{mission}").json()["state"] == "queued"
+            assert all(not v["armed"] for v in api.get("/vehicles").json())  # nothing was told to move
+    finally:
+        server.stop_thread()
+        runner.stop()
+        runner.fleet.close()
+
+
 def test_token_required_everywhere(tmp_path):
     server = _server(tmp_path, token=TOKEN)
     try:
@@ -140,16 +176,19 @@ JSON = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(body=JSON, path_id=st.text(alphabet="abc-019%", max_size=12), sysid=st.integers(-5, 300))
-def test_no_5xx_on_any_endpoint(api, body, path_id, sysid):
-    """Property-based requests on every operation of the OpenAPI schema: never a server error."""
+@given(body=JSON, path_id=st.text(alphabet="abc-019%", max_size=12), sysid=st.integers(-5, 300),
+       name=st.sampled_from(["flight.tlog", "result.json"]) | st.text(alphabet="abc./%-", max_size=12))
+def test_no_5xx_on_any_endpoint(api, body, path_id, sysid, name):
+    """Property-based requests on every operation the OpenAPI schema lists: never a server error."""
     spec = api.get("/openapi.json").json()
-    assert len(spec["paths"]) == 7
-    responses = [api.post("/missions", content=json.dumps(body), headers={"content-type": "application/json"}),
-                 api.post("/missions", content=json.dumps(body), headers={"content-type": "application/yaml"}),
-                 api.get(f"/missions/{path_id}"), api.post(f"/missions/{path_id}/start"),
-                 api.post(f"/missions/{path_id}/abort"), api.get(f"/vehicles/{sysid}"), api.get("/vehicles"),
-                 api.get("/missions"), api.get("/health")]
+    assert len(spec["paths"]) >= 7
+    responses = [api.post("/missions", content=json.dumps(body), headers={"content-type": "application/yaml"})]
+    for path, operations in spec["paths"].items():
+        url = path.removeprefix("/api/v1").format(mission_id=path_id, sysid=sysid, name=name)
+        for method in operations:
+            extra = {"content": json.dumps(body), "headers": {"content-type": "application/json"}} \
+                if method == "post" else {}
+            responses.append(api.request(method, url, **extra))
     assert all(r.status_code < 500 for r in responses), [(r.request.url, r.status_code) for r in responses]
 
 

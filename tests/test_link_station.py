@@ -46,9 +46,11 @@ async def _session(url: str, relay: StreamRelay | None = None):
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and not (
                 len(station.vehicles) == 2 and all(v.state.home and v.state.local_origin and v.state.attitude
+                                                   and "SYS_AUTOSTART" in v.state.params and v.state.last_heartbeat
                                                    for v in station.vehicles.values())):
             await asyncio.sleep(0.05)
         out = {"sysids": sorted(station.vehicles)}
+        out["airframes"] = [station.vehicles[k].state.params.get("SYS_AUTOSTART", (None,))[0] for k in (1, 2)]
         v1 = station.vehicles[1]
         out["mode"], out["armed"], out["prearm"] = v1.state.mode, v1.state.armed, v1.state.prearm_ok
         out["world"] = [v.state.world_state(v.state.frame(ORIGIN), time.monotonic())[:3].tolist()
@@ -108,6 +110,7 @@ def test_station_against_two_vehicles_on_one_link(kind):
         if relay is not None:
             relay.close()
     assert out["sysids"] == [1, 2]
+    assert out["airframes"] == [4901, 4902]  # read at first contact: quad_a's and quad_b's SYS_AUTOSTART
     assert out["mode"] == px4.HOLD and not out["armed"] and out["prearm"]  # a landed PX4 idles in Hold
     assert np.allclose(out["world"], SPAWNS, atol=0.02)  # each local origin is its spawn: mapped back to the world
     assert "COMPONENT_ARM_DISARM failed: TEMPORARILY_REJECTED" in out["refused"]  # offboard without a stream

@@ -3,6 +3,7 @@
 # gcs/vehicle/params.py for the meaning of each field.
 name: quad_a
 description: Light quadrotor, 1.02 kg (paper type A, Net1)
+autostart: 4901  # PX4 SYS_AUTOSTART of this type's airframes (this project's id; PX4 numbers quadrotor-X airframes 4000-4999): set yours
 airframe:
   mass: 1.02
   arm_length: 0.23

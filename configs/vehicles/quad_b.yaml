@@ -3,6 +3,7 @@
 # gcs/vehicle/params.py for the meaning of each field.
 name: quad_b
 description: Heavy quadrotor, 1.4 kg (paper type B, Net2)
+autostart: 4902  # PX4 SYS_AUTOSTART of this type's airframes (this project's id; PX4 numbers quadrotor-X airframes 4000-4999): set yours
 airframe:
   mass: 1.4
   arm_length: 0.225

@@ -7,6 +7,7 @@ vehicle's frame (its local origin against the mission origin), see :mod:`gcs.lin
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -23,6 +24,7 @@ STATE_NAMES = {0: "uninit", 1: "boot", 2: "calibrating", 3: "standby", 4: "activ
 MAV_STATE_CRITICAL = 5
 PREARM_CHECK = 0x10000000  # SYS_STATUS health bit MAV_SYS_STATUS_PREARM_CHECK
 MAV_TYPE_GCS = 6
+INT_PARAM_TYPES = {1, 2, 3, 4, 5, 6}  # MAV_PARAM_TYPE_UINT8 ... INT32: PX4 sends them byte-wise in the float
 
 
 @dataclass
@@ -53,6 +55,7 @@ class VehicleState:
     battery_remaining: int | None = None  # %
     battery_voltage: float | None = None  # V
     statustexts: deque = field(default_factory=lambda: deque(maxlen=STATUSTEXT_HISTORY))
+    params: dict = field(default_factory=dict)  # name -> (value, monotonic time it arrived), as PARAM_VALUE told
     quality: LinkQuality = field(default_factory=LinkQuality)
     _seq: dict = field(default_factory=dict)
     _text_chunks: dict = field(default_factory=dict)
@@ -92,6 +95,15 @@ class VehicleState:
         self.prearm_ok = bool(m.onboard_control_sensors_health & PREARM_CHECK)
         self.battery_remaining = None if m.battery_remaining < 0 else m.battery_remaining
         self.battery_voltage = None if m.voltage_battery == 0xFFFF else m.voltage_battery / 1e3
+
+    def _on_param_value(self, m, now):
+        if m.get_srcComponent() != 1:
+            return
+        name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode().rstrip("\x00")
+        value = m.param_value
+        if m.param_type in INT_PARAM_TYPES:  # MAVLink's PARAM_ENCODE_BYTEWISE, as PX4 does it
+            value = struct.unpack("<i", struct.pack("<f", value))[0]
+        self.params[name] = (value, now)
 
     def _on_extended_sys_state(self, m, now):
         self.landed_state = m.landed_state
@@ -150,6 +162,7 @@ class VehicleState:
             "heartbeat_age_s": None if self.last_heartbeat is None else round(self.heartbeat_age(now), 3),
             "armed": self.armed, "mode": self.mode_name, "system_status": STATE_NAMES.get(self.system_status, "?"),
             "landed_state": LANDED_NAMES.get(self.landed_state, "?"), "prearm_ok": self.prearm_ok,
+            "airframe": self.params.get("SYS_AUTOSTART", (None,))[0],
             "position_ned": None if self.position_ned is None else self.position_ned.round(3).tolist(),
             "velocity_ned": None if self.velocity_ned is None else self.velocity_ned.round(3).tolist(),
             "attitude_rpy": None if self.attitude is None else [round(a, 4) for a in self.attitude[:3]],

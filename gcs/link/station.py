@@ -19,12 +19,17 @@ from gcs.link.connection import Link, Tap
 from gcs.link.state import VehicleState
 
 HEARTBEAT_PERIOD = 1.0
+AIRFRAME_TRIES, AIRFRAME_RETRY = 12, 5.0  # reads of SYS_AUTOSTART (each itself retried), s between them
 # what a PX4 API link does not send unasked, or sends too rarely to wait for
 REQUESTED_MESSAGES = (mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
 # Hz: PX4's onboard link sends about 260 messages a second a vehicle, most of them unused here; these rates
 # (SET_MESSAGE_INTERVAL) halve the parsing a fleet costs the ground station and the encoding it costs the vehicles
 STREAM_RATES = {mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0,
                 mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0, mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 1.0}
+
+
+class ParamError(RuntimeError):
+    """A parameter the vehicle did not report."""
 
 
 class Vehicle:
@@ -58,6 +63,19 @@ class Vehicle:
 
     async def request_message(self, message_id: int) -> None:
         await self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, message_id)
+
+    async def read_param(self, name: str) -> float:
+        """A parameter's value by PARAM_REQUEST_READ, retried as commands are (PX4 ignores unknown names)."""
+        for _ in range(self.command_retries):
+            asked = time.monotonic()
+            self.send(self.link.mav.param_request_read_encode(self.sysid, 1, name.encode(), -1))
+            while time.monotonic() < asked + self.command_timeout:
+                got = self.state.params.get(name)
+                if got is not None and got[1] >= asked:
+                    return got[0]
+                await asyncio.sleep(0.01)
+        raise ParamError(f"vehicle {self.sysid} did not report parameter {name} "
+                         f"({self.command_retries} tries of {self.command_timeout:g} s)")
 
 
 class GroundStation:
@@ -97,13 +115,20 @@ class GroundStation:
             vehicle.commands.on_ack(msg)
 
     async def _introduce(self, vehicle: Vehicle) -> None:
-        """Ask a new vehicle for its home and local origin (needed for the frame mapping), set its stream rates."""
+        """Ask a new vehicle for its home and local origin (needed for the frame mapping), set its stream rates,
+        read its airframe."""
         for mid in REQUESTED_MESSAGES:
             with contextlib.suppress(CommandError):  # without a GPS origin yet: DENIED; HOME_POSITION streams too
                 await vehicle.request_message(mid)
         for mid, rate in STREAM_RATES.items():
             with contextlib.suppress(CommandError):  # a vehicle that refuses keeps its rates: more to parse
                 await vehicle.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / rate)
+        for _ in range(AIRFRAME_TRIES):  # the airframe, to check the vehicle is of the type a mission says
+            try:
+                await vehicle.read_param("SYS_AUTOSTART")
+                break
+            except ParamError:  # a lossy link: ask again later
+                await asyncio.sleep(AIRFRAME_RETRY)
 
     async def _heartbeat(self) -> None:
         while True:

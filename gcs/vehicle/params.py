@@ -108,6 +108,9 @@ class VehicleType(_Strict):
 
     name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_\-]+$")]
     description: str = ""
+    autostart: Annotated[int, Field(ge=1)] | None = Field(
+        None, description="PX4 SYS_AUTOSTART of the airframes of this type; when set, the ground station flies "
+        "a vehicle as this type only if its SYS_AUTOSTART says so")
     airframe: Airframe
     motor: Motor
     position: PositionLoop
