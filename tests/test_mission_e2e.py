@@ -6,6 +6,7 @@ The flights are real time (speed 1.0): about 10 s of boot and take-off, then the
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -48,7 +49,8 @@ class Rig:
                        "mission": {"setpoint_rate": 50, "lost_timeout": 2.0} | (mission or {})}
         (tmp / "gcs.yaml").write_text(yaml.safe_dump(self.config))
         self.sim = subprocess.Popen([str(BIN / "sim-bridge"), "run", str(tmp / "fleet.yaml"), "--base-port",
-                                     str(self.base)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                     str(self.base), "--stats", str(tmp / "sim_stats.json")],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         self.gcs = self.http = None
         self.start_gcs()
 
@@ -78,11 +80,11 @@ class Rig:
         raise AssertionError(f"{failure} within {timeout} s")
 
     def fleet_ready(self) -> None:
-        self.until(lambda: sum(v["connected"] and v["prearm_ok"] and v["home"] is not None
+        self.until(lambda: sum(v["connected"] and v["prearm_ok"] and v["home"] is not None and v["airframe"]
                                for v in self.http.get("/vehicles").json()) == VEHICLES, 30, "the fleet was not ready")
 
-    def fly(self, timeout: float = 150.0) -> dict:
-        mission = self.http.post("/missions", content=PAPER_SCENARIO.read_bytes(),
+    def fly(self, land: bool = False) -> str:
+        mission = self.http.post("/missions", params={"land": land}, content=PAPER_SCENARIO.read_bytes(),
                                  headers={"content-type": "application/yaml"}).json()["id"]
         r = self.http.post(f"/missions/{mission}/start")
         assert r.status_code == 202, r.text
@@ -92,16 +94,25 @@ class Rig:
         return self.until(lambda: (m := self.http.get(f"/missions/{mission}").json())["recording"] and m,
                           timeout, "the mission did not finish")
 
+    def stop_sim(self) -> dict:
+        """Stop the fleet; what it measured on the vehicles' side (sim-bridge run --stats)."""
+        self._stop(self.sim)
+        return json.loads((self.tmp / "sim_stats.json").read_text())
+
     def close(self) -> None:
         self.http.close()
         for p in (self.gcs, self.sim):
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            self._stop(p)
+
+    @staticmethod
+    def _stop(p: subprocess.Popen | None) -> None:
+        if p is not None and p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
 
 
 @pytest.fixture
@@ -155,12 +166,16 @@ def test_paper_mission_flies_over_mavlink(rig):
     assert res["formation_stability"] >= 0.95
     # real time: boot, warm-up and take-off (about 15 s) plus the flight
     assert wall <= res["flight_time_s"] + 30
-    gaps = setpoint_gaps(m["recording"])
-    assert sorted(gaps) == [1, 2, 3, 4]
-    for sysid, g in gaps.items():
-        p99 = float(np.percentile(g, 99))
-        print(f"vehicle {sysid}: {len(g) + 1} setpoints, gap p50 {1e3 * np.median(g):.1f} ms p99 {1e3 * p99:.1f} ms")
-        assert p99 <= 1.5 * NOMINAL_GAP
+    # the setpoint streams as each vehicle received them (kernel arrival stamps), from preflight to the end
+    sent = setpoint_gaps(m["recording"])
+    received = r.stop_sim()["setpoint_streams"]
+    assert sorted(sent) == [1, 2, 3, 4] and sorted(received) == ["1", "2", "3", "4"]
+    for sysid, stream in received.items():
+        p99_sent = 1e3 * float(np.percentile(sent[int(sysid)], 99))
+        print(f"vehicle {sysid}: {stream['setpoints']} setpoints received, gap p50 {stream['gap_p50_ms']:.1f} ms "
+              f"p99 {stream['gap_p99_ms']:.1f} ms max {stream['gap_max_ms']:.1f} ms (p99 as sent {p99_sent:.1f} ms)")
+        assert stream["setpoints"] == len(sent[int(sysid)]) + 1  # loopback loses nothing: every one sent arrived
+        assert stream["gap_p99_ms"] <= 1.5 * 1e3 * NOMINAL_GAP
 
 
 def test_killed_ground_station_leaves_vehicles_to_px4_and_restarts_interrupted(rig):
@@ -195,16 +210,19 @@ def test_silent_vehicle_fails_the_mission_and_the_others_hold(rig):
                         if v["sysid"] != 3), 3, "the others did not hold")
 
 
-def test_ten_percent_packet_loss_still_completes(rig):
+def test_ten_percent_packet_loss_still_completes_and_lands(rig):
     # 10 % of the datagrams lost in each direction on every link: commands are retried, streams carry on
     # a vehicle is lost after 5 s without a heartbeat here: at 1 Hz and 10 % loss, 2 s (two heartbeats in a row,
     # 1 % a second) would call a healthy vehicle lost in about a third of the flights; 5 in a row: 1e-5 a second
     r = rig(faults={"loss": 0.1}, mission={"lost_timeout": 5.0})
     r.fleet_ready()
-    m = r.finished(r.fly())
+    m = r.finished(r.fly(land=True), 210)  # the landing from the target's height adds up to 40 s
     res = m["result"]
     print({k: res[k] for k in ("reached_target", "collision", "mean_speed_mps", "tracking_error_per_vehicle_m")})
-    assert m["state"] == "completed", m["reason"]  # the leader arrived
+    assert m["state"] == "completed", m["reason"]  # the leader arrived, and every vehicle landed and disarmed
+    # completed means PX4 disarmed every vehicle after touchdown (COM_DISARM_LAND); its HEARTBEAT shows it within 1 s
+    r.until(lambda: all(not v["armed"] and v["landed_state"] == "on_ground" and v["position_ned"][2] > -0.3
+                        for v in r.http.get("/vehicles").json()), 3, "the formation did not stay landed")
     assert not res["collision"]
     assert res["tracking_error_m"] <= 0.5  # the lossless bar: a lost setpoint is replaced 20 ms later
     vehicles = r.http.get("/vehicles").json()

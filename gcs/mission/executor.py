@@ -2,9 +2,12 @@
 
 queued -> preflight (live vehicles checked, planner built and warmed up, streams of the
 current positions, arm, take off to the start height, OFFBOARD) -> flying (plan cycle by
-cycle in a worker thread, each cycle planned ``plan_lead`` before the current segment ends
-from the latest telemetry extrapolated to that boundary) -> completed, or failed / aborted
-with every vehicle left in hold (or landing). Every failure has a reason.
+cycle in a planner process, each cycle started ``plan_lead`` before the current segment
+ends, or as long before as recent cycles took, from the latest telemetry extrapolated to
+that boundary; a cycle that cannot be ready in time is planned for a later start, the
+streams and the planner's leader carrying the last segment on at its velocity till then)
+-> completed, or failed / aborted with every vehicle left in hold (or landing). Every
+failure has a reason.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ MAV_STATE_CRITICAL = 5
 SETTLED = 0.8
 ARRIVED = 0.3  # m: a vehicle this close to its takeoff height has arrived (PX4's own takeoff ends within 0.3 m)
 POLL = 0.05  # s between checks while waiting on the vehicles
+LATE = 0.005  # s: a plan this late is not worth a later start (the streams carry it on for a setpoint or so)
 
 
 class State(StrEnum):
@@ -61,7 +65,7 @@ class Progress:
     to_go_m: float | None = None
     fraction: float = 0.0
     elapsed_s: float = 0.0
-    late_cycles: int = 0  # cycles that arrived after their segment was due
+    late_cycles: int = 0  # cycles planned for a later start because the planner could not keep up
 
     def as_dict(self) -> dict:
         return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
@@ -144,7 +148,8 @@ class MissionExecutor:
         """Why these vehicles cannot fly this mission now (empty: they can)."""
         problems = []
         s, now = self.settings, time.monotonic()
-        for sysid, start in zip(self.sysids, self.scenario.starts(), strict=True):
+        types = self.scenario.formation.vehicle_types()
+        for sysid, start, vtype in zip(self.sysids, self.scenario.starts(), types, strict=True):
             v = self.station.vehicles.get(sysid)
             if v is None or v.state.heartbeat_age(now) > s.lost_timeout:
                 problems.append(f"vehicle {sysid} is not connected")
@@ -153,6 +158,12 @@ class MissionExecutor:
             if st.autopilot != MAV_AUTOPILOT_PX4 or st.vehicle_type != MAV_TYPE_QUADROTOR:
                 problems.append(f"vehicle {sysid} is not a PX4 quadrotor (autopilot {st.autopilot}, "
                                 f"type {st.vehicle_type})")
+            if vtype.autostart is not None:
+                airframe = st.params.get("SYS_AUTOSTART", (None,))[0]
+                if airframe != vtype.autostart:
+                    problems.append(f"vehicle {sysid} is not a {vtype.name}: its SYS_AUTOSTART is "
+                                    f"{'unknown' if airframe is None else airframe}, {vtype.name}'s is "
+                                    f"{vtype.autostart}")
             if not st.prearm_ok:
                 problems.append(f"vehicle {sysid} is not armable (pre-arm checks failing)")
             if st.armed:
@@ -229,17 +240,27 @@ class MissionExecutor:
         cycles = int(np.ceil(s.time_limit / (HORIZON * DT)))
         try:
             for k in range(cycles):
+                # a segment that would arrive after it is due starts later instead: the streams carry the last one
+                # on at its velocity meanwhile, and the planner's leader does the same, so nothing jumps
+                skip = 0.0
+                if k > 0:
+                    due = time.monotonic() + self._expected_cycle(cycle_seconds)
+                    if due - boundary > LATE:
+                        skip = min(due - boundary, self.settings.stale_after)
+                        boundary += skip
+                        self.progress.late_cycles += 1
                 history = self._history(samples, length, boundary, step)
                 leader, targets, velocity, acceleration, costs, params, seconds = await asyncio.wrap_future(
-                    self.planner.plan(history))
+                    self.planner.plan(history, skip))
                 cycle_seconds.append(seconds)
                 self.record.costs.append(costs)
                 self.record.params.append(params)
-                late = time.monotonic() - boundary
-                if late > 0:  # the streams went on from the last planned point at its velocity meanwhile
-                    self.progress.late_cycles += k > 0
-                    if k == 0 or late > self.settings.stale_after / 2:  # too late to catch up: start it now
-                        boundary = time.monotonic()
+                if k == 0:  # the first segment starts when it is ready; the streams held the start point till then
+                    boundary = max(boundary, time.monotonic())
+                late = time.monotonic() - boundary - HORIZON * DT
+                if late > self.settings.stale_after:  # the streams have gone quiet: PX4 is failing safe by now
+                    raise MissionError(f"the planner fell behind: cycle {k + 1} came {late:.2f} s after its "
+                                       f"segment ended (stale_after {self.settings.stale_after:g} s)")
                 self.track.append(boundary, targets, velocity, acceleration)
                 self.record.leader.append(leader)
                 boundary += HORIZON * DT
@@ -256,7 +277,8 @@ class MissionExecutor:
                     settled = np.linalg.norm(here - final, axis=1).max() <= SETTLED * s.arrival_tolerance
                     if settled or (k - arrived_at) * HORIZON * DT >= self.settings.settle_time:
                         break
-                await asyncio.sleep(max(0.0, boundary - self.settings.plan_lead - time.monotonic()))
+                lead = max(self.settings.plan_lead, self._expected_cycle(cycle_seconds))
+                await asyncio.sleep(max(0.0, boundary - lead - time.monotonic()))
             else:
                 raise MissionError(f"the formation did not arrive within the time limit of {s.time_limit:g} s")
             await asyncio.sleep(max(0.0, boundary - time.monotonic()))  # fly the last segment out
@@ -264,6 +286,11 @@ class MissionExecutor:
             sampler.cancel()
             self._cycle_seconds = np.array(cycle_seconds)
             self._arrived = arrived_at is not None
+
+    @staticmethod
+    def _expected_cycle(cycle_seconds: list[float]) -> float:
+        """How long the next plan will take, with its round trip: the slowest of the last ten, plus 10 ms."""
+        return max(cycle_seconds[-10:], default=0.0) + 0.01
 
     async def _sample(self, samples: list, step: float, length: int) -> None:
         """Every predictor step: the states for the planner's history, and the record for the metrics."""

@@ -1,13 +1,16 @@
 """Every mission of the ground station: upload, start, abort, and their records in the store.
 
 One executor per started mission; a vehicle belongs to at most one live mission. Each
-mission writes its .tlog, result JSON and plot (paper Figures 8-9) under ``runs/<id>/``.
+mission writes its .tlog, result JSON and plot (paper Figures 8-9) under ``runs/<id>/``; the
+plot is drawn in a worker thread, one at a time (pyplot is not thread-safe), so that the
+second it takes does not stall the event loop that streams every other mission's setpoints.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import threading
 from pathlib import Path
 
 from gcs.link.station import GroundStation
@@ -19,6 +22,7 @@ from gcs.recording import TlogRecorder
 from gcs.store import Store
 
 log = logging.getLogger(__name__)
+_plotting = threading.Lock()
 
 
 class MissionConflictError(RuntimeError):
@@ -33,6 +37,7 @@ class MissionManager:
     def __init__(self, station: GroundStation, store: Store, settings: MissionSettings, runs: Path):
         self.station, self.store, self.settings, self.runs = station, store, settings, Path(runs)
         self.live: dict[str, MissionExecutor] = {}
+        self._closing: set[asyncio.Task] = set()  # finished missions whose plot and record are being written
         store.recover()
 
     def upload(self, document: dict, land: bool = False) -> str:
@@ -76,12 +81,22 @@ class MissionManager:
         self.station.taps.remove(recorder.write)
         result = None if ex.result is None else ex.result | {"state": ex.state.value, "reason": ex.reason}
         recorder.close(result)
+        task = asyncio.get_running_loop().create_task(self._close(mission_id, ex, recorder))
+        self._closing.add(task)
+        task.add_done_callback(self._closing.discard)
+
+    async def _close(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder) -> None:
         if ex.mission is not None:
             try:
-                plot_mission(ex.scenario, ex.mission, recorder.folder / "flight.png")
+                await asyncio.to_thread(self._plot, ex, recorder.folder / "flight.png")
             except Exception:  # a plot is a convenience: the record must be stored whatever happens to it
                 log.exception("mission %s: the plot failed", mission_id)
         self.store.finish(mission_id, ex.result, str(recorder.path))
+
+    @staticmethod
+    def _plot(ex: MissionExecutor, path: Path) -> None:
+        with _plotting:
+            plot_mission(ex.scenario, ex.mission, path)
 
     async def abort(self, mission_id: str) -> None:
         row = self.get(mission_id)
@@ -96,3 +111,4 @@ class MissionManager:
     async def shutdown(self) -> None:
         """Stopping the ground station: live missions end as interrupted, their vehicles told to hold."""
         await asyncio.gather(*(ex.abort(interrupted=True) for ex in self.live.values()), return_exceptions=True)
+        await asyncio.gather(*self._closing, return_exceptions=True)

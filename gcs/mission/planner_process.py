@@ -44,9 +44,11 @@ def _shape() -> tuple[int, int]:
     return p.stride, p.history_length
 
 
-def _plan(history: np.ndarray):
+def _plan(history: np.ndarray, skip: float):
     w = _worker
     started = time.perf_counter()
+    if skip > 0 and w["memory"] is not None and w["memory"].velocity is not None:
+        w["leader"] = w["leader"] + w["memory"].velocity * skip  # as the streams extrapolate the last segment
     plan = w["plan_cycle"](w["problem"], w["leader"], history, w["rng"], w["memory"])
     w["memory"], w["leader"] = plan.memory, plan.leader[-1]
     return (plan.leader, plan.targets, plan.velocity, plan.acceleration, plan.costs, (plan.step, plan.rp),
@@ -64,9 +66,12 @@ class PlannerProcess:
         """(predictor stride in ms, history length); waits for the build and warm-up."""
         return self.pool.submit(_shape)
 
-    def plan(self, history: np.ndarray):
-        """(leader (100, 3), targets, velocity, acceleration (100, N, 3), costs (4,), (Delta_r, k_rep), seconds)."""
-        return self.pool.submit(_plan, history)
+    def plan(self, history: np.ndarray, skip: float = 0.0):
+        """(leader (100, 3), targets, velocity, acceleration (100, N, 3), costs (4,), (Delta_r, k_rep), seconds).
+
+        ``skip`` s: the segment starts that long after the previous one ended, the leader
+        carried on at its end velocity meanwhile (a planner that cannot keep up)."""
+        return self.pool.submit(_plan, history, skip)
 
     def close(self) -> None:
         self.pool.shutdown(wait=False, cancel_futures=True)
