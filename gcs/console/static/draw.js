@@ -30,11 +30,11 @@ function bounds(scene, points) {
 }
 
 // world (x, y) -> canvas pixels, aspect kept, north up
-function transform(b, w, h, margin = 16) {
+function transform(b, w, h, margin = 16, left = false) {
   const sx = (w - 2 * margin) / (b.max[0] - b.min[0]);
   const sy = (h - 2 * margin) / (b.max[1] - b.min[1]);
   const s = Math.min(sx, sy);
-  const ox = margin + (w - 2 * margin - s * (b.max[0] - b.min[0])) / 2;
+  const ox = margin + (left ? 0 : (w - 2 * margin - s * (b.max[0] - b.min[0])) / 2);
   const oy = margin + (h - 2 * margin - s * (b.max[1] - b.min[1])) / 2;
   return { s, x: (x) => ox + (x - b.min[0]) * s, y: (y) => h - oy - (y - b.min[1]) * s };
 }
@@ -125,19 +125,20 @@ export function drawMap(canvas, args) {
   const g = canvas.getContext("2d");
   const pts = vehicles.filter((v) => v.pos).map((v) => v.pos);
   const b = bounds(scene, pts);
-  const T = transform(b, canvas.width, canvas.height);
+  const dpr = window.devicePixelRatio || 1;
+  const T = transform(b, canvas.width, canvas.height, 16 * dpr, !!scene);  // a mission's map on the left
   g.clearRect(0, 0, canvas.width, canvas.height);
   g.drawImage(background(canvas, scene, b, T), 0, 0);
-  overlay(g, T, args, 1);
-  if (scene && pts.length) inset(canvas, g, args, pts);
+  const x0 = T.x(b.max[0]) + 24 * dpr;  // the close-up beside the map, where the canvas has room
+  const size = Math.min(canvas.width - x0 - 8 * dpr, canvas.height - 16 * dpr);
+  const close = scene && pts.length && size >= 120 * dpr;
+  overlay(g, T, args, 1, !close);
+  if (close) inset(g, args, pts, x0, 8 * dpr, size);
 }
 
-// a close-up of the formation in the map's top-right corner: at the map's scale 2 m offsets are a few pixels
-function inset(canvas, g, args, pts) {
+// a close-up of the formation beside the map: at the map's scale 2 m offsets are a few pixels
+function inset(g, args, pts, x0, y0, size) {
   const dpr = window.devicePixelRatio || 1;
-  const size = Math.round(Math.min(canvas.height * 0.62, canvas.width * 0.34));
-  const x0 = canvas.width - size - 8 * dpr;
-  const y0 = 8 * dpr;
   const cx = pts.reduce((a, p) => a + p[0], 0) / pts.length;
   const cy = pts.reduce((a, p) => a + p[1], 0) / pts.length;
   const spread = Math.max(...pts.map((p) => Math.max(Math.abs(p[0] - cx), Math.abs(p[1] - cy))));
@@ -167,14 +168,14 @@ function inset(canvas, g, args, pts) {
     else g.rect(T.x(ob.min[0]), T.y(ob.max[1]), (ob.max[0] - ob.min[0]) * s, (ob.max[1] - ob.min[1]) * s);
     g.fill();
   }
-  overlay(g, T, args, 1.4);
+  overlay(g, T, args, 1.4, true);
   g.fillStyle = COLORS.muted;
   g.font = `${Math.round(11 * dpr)}px system-ui`;
   g.fillText(`close-up, grid ${step} m`, x0 + 6 * dpr, y0 + size - 6 * dpr);
   g.restore();
 }
 
-function overlay(g, T, { vehicles, trails, leader, leaderTrail, segment, order }, scale) {
+function overlay(g, T, { vehicles, trails, leader, leaderTrail, segment, order }, scale, labels) {
   const dpr = window.devicePixelRatio || 1;
   const px = (p) => T.x(p[0]);
   const py = (p) => T.y(p[1]);
@@ -196,12 +197,13 @@ function overlay(g, T, { vehicles, trails, leader, leaderTrail, segment, order }
     g.fillStyle = COLORS.leader;
     g.beginPath(); g.arc(px(leader), py(leader), 4 * dpr * scale, 0, 2 * Math.PI); g.fill();
     g.font = `${Math.round(11 * dpr)}px system-ui`;
-    g.fillText("leader", px(leader) + 7 * dpr, py(leader) + 12 * dpr);
+    if (labels) g.fillText("leader", px(leader) + 7 * dpr, py(leader) + 12 * dpr);
   }
   g.font = `600 ${Math.round(11 * dpr)}px system-ui`;
   for (const v of vehicles) {
     if (!v.pos) continue;
     glyph(g, px(v.pos), py(v.pos), v.yaw, typeColor(v.type), v.lost, 6 * dpr * scale);
+    if (!labels) continue;  // the close-up names them
     g.fillStyle = v.lost ? COLORS.lost : COLORS.text;
     const label = `${v.sysid}${v.type ? " " + v.type.replace("quad_", "") : ""}`;
     const side = order && order[v.sysid] % 2 ? -1 : 1;  // alternate label sides so that neighbours stay readable
