@@ -9,7 +9,8 @@ Commands:
   train           train a trajectory-predictor network
   evaluate-predictors  the paper's Tables 3-5 for every predictor
   plan            fly a scenario offline with the receding-horizon planner (Table 6)
-  record          fly a scenario offline and keep it as a regression recording
+  record          fly a scenario (offline, or over MAVLink) and keep it as a regression recording
+  replay          read a recorded .tlog back: paths, Table 6 metrics, damage
 """
 
 from __future__ import annotations
@@ -77,10 +78,12 @@ def main(argv: list[str] | None = None) -> int:
     from gcs.planning.cli import add_commands as add_planning
     from gcs.prediction.cli import add_commands, run
     from gcs.recordings import add_commands as add_recording
+    from gcs.replay import add_commands as add_replay
 
     add_commands(sub)
     add_planning(sub)
     add_recording(sub)
+    add_replay(sub)
     args = parser.parse_args(argv)
     return run(args.func, args)
 

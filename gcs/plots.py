@@ -126,3 +126,33 @@ def plot_regression(recording, mission, path: str | Path, title: str = "") -> No
     fig.suptitle(title)
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def plot_paths(t, positions, targets, sysids, path: str | Path, scenario=None, title: str = "") -> None:
+    """Flown paths from above (obstacles as outlines when a scenario is given) and heights against time."""
+    from gcs.planning.scenario import Box
+
+    fig, (top, side) = plt.subplots(1, 2, figsize=(14, 6), constrained_layout=True)
+    for ob in (scenario.obstacles if scenario is not None else []):
+        if isinstance(ob, Box):
+            (x0, y0, _), (x1, y1, _) = ob.min, ob.max
+            top.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="0.5", lw=0.8)
+        else:
+            a = np.linspace(0, 2 * np.pi, 40)
+            top.plot(ob.center[0] + ob.radius * np.cos(a), ob.center[1] + ob.radius * np.sin(a), color="0.5", lw=0.8)
+    for k, sysid in enumerate(sysids):
+        line, = top.plot(positions[:, k, 0], positions[:, k, 1], lw=1.3, label=f"sysid {sysid}")
+        side.plot(t, positions[:, k, 2], lw=1.3, color=line.get_color())
+        if targets is not None:
+            top.plot(targets[:, k, 0], targets[:, k, 1], lw=0.6, ls=":", color=line.get_color())
+            side.plot(t, targets[:, k, 2], lw=0.6, ls=":", color=line.get_color())
+    if scenario is not None:
+        top.scatter(*scenario.target[:2], color="r", marker="*", s=80, label="target")
+    top.set(xlabel="x east (m)", ylabel="y north (m)", title="from above: flown (solid), setpoints (dotted)",
+            aspect="equal")
+    side.set(xlabel="t (s)", ylabel="z up (m)", title="height")
+    top.legend(fontsize=8)
+    fig.suptitle(title)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
