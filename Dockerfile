@@ -1,5 +1,6 @@
 # Formation GCS: the ground station in a container. Build: docker build -t formation-gcs .
-# Serve (the API on 0.0.0.0 needs a token; vehicles send MAVLink to UDP 14540-14543):
+# Serve (configs/gcs.docker.yaml: the API and the links on every interface, so the API needs a token;
+# vehicles send MAVLink to UDP 14540-14543; the console is at http://localhost:8600/):
 #   docker run -e GCS_API_TOKEN=... -p 8600:8600 -p 14540-14543:14540-14543/udp formation-gcs
 # The demo (simulated fleet, live flight, result): docker run --rm formation-gcs demo
 FROM python:3.11-slim
@@ -28,4 +29,4 @@ USER gcs
 RUN sim-bridge fly --leader line --length 10 --speed 5 --duration 1 > /dev/null
 
 ENTRYPOINT ["gcs"]
-CMD ["serve", "--config", "configs/gcs.yaml", "--host", "0.0.0.0"]
+CMD ["serve", "--config", "configs/gcs.docker.yaml"]

@@ -117,8 +117,9 @@ def serve(config_path: Path, host: str | None = None) -> int:
     if host:
         config.api.host = host
     server = Server(config)
-    print(f"gcs serve: API on http://{server.config.api.host}:{server.config.api.port}/api/v1 "
-          f"(docs at /docs), links {', '.join(server.config.links) or 'none'}", flush=True)
+    base = f"http://{server.config.api.host}:{server.config.api.port}"
+    print(f"gcs serve: console at {base}/, API at {base}/api/v1 (docs at {base}/api/v1/docs), "
+          f"links {', '.join(server.config.links) or 'none'}", flush=True)
     with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C: uvicorn has stopped and the missions are recorded
         asyncio.run(server.run())
     return 0

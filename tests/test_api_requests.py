@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gcs.planning.scenario import load_scenario
-from gcs.serve import ServeConfig, Server, check_bind
+from gcs.serve import ServeConfig, Server, check_bind, load_config
 from gcs.store import Store
 from tests.conftest import free_port_block, start_fleet
 
@@ -124,6 +124,17 @@ def test_start_refuses_vehicles_of_another_type_or_elsewhere(tmp_path):
         server.stop_thread()
         runner.stop()
         runner.fleet.close()
+
+
+def test_shipped_configs_load_and_the_containers_needs_a_token():
+    root = Path(__file__).parents[1]
+    configs = sorted((root / "configs").glob("gcs*.yaml"))
+    assert len(configs) >= 2 and all(load_config(p).links for p in configs)
+    cmd = next(line for line in (root / "Dockerfile").read_text().splitlines() if line.startswith("CMD"))
+    docker = load_config(root / json.loads(cmd.removeprefix("CMD"))[-1])  # the image's default config
+    assert docker.api.host == "0.0.0.0" and all(url.startswith("udpin:0.0.0.0:") for url in docker.links)
+    with pytest.raises(SystemExit, match="without GCS_API_TOKEN"):
+        check_bind(docker.api.host, None)
 
 
 def test_token_required_everywhere(tmp_path):
