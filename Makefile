@@ -44,6 +44,7 @@ bench: $(STAMP)
 	$(VENV)/bin/python bench/planning_generality.py
 	$(VENV)/bin/python bench/table6.py
 	$(VENV)/bin/python bench/bench_sim_bridge.py
+	$(VENV)/bin/python bench/mavlink_path.py --repeats 3
 
 clean:
 	rm -rf $(VENV) out bench/results .pytest_cache

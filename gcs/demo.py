@@ -2,12 +2,14 @@
 
 A `sim-bridge run` child process flies the paper's four PX4-like vehicles; the ground
 station and its API run in this process; the demo uploads configs/scenarios/paper.yaml
-over REST, starts it, shows progress live and prints the Table 6 row and where the .tlog
-and the plot are. Ports are the demo's own (base 24540), not PX4's 14540.
+over REST, starts it, shows progress live and prints the Table 6 row, the setpoint streams
+as the vehicles received them, and where the .tlog and the plot are. Ports are the demo's
+own (base 24540), not PX4's 14540.
 """
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -57,13 +59,21 @@ def _show(mission: dict) -> None:
 
 
 def run_demo(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 1.0) -> int:
+    mission, streams = fly(out, base_port, api_port, speed)
+    return _report(mission, streams)
+
+
+def fly(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 1.0) -> tuple[dict, dict]:
+    """Fly the paper mission as the demo does: (the mission as the API shows it, the fleet's setpoint streams)."""
     out = out.resolve()
+    stats = out / "sim_stats.json"
+    stats.unlink(missing_ok=True)
     config = ServeConfig(links=[f"udpin:127.0.0.1:{base_port + i}" for i in range(VEHICLES)],
                          api={"host": "127.0.0.1", "port": api_port}, database=out / "gcs.sqlite",
                          runs=out / "runs", mission=MissionSettings())
     server = Server(config, token="").start_thread()
-    sim = subprocess.Popen([*_sim_bridge(), "run", str(FLEET), "--base-port", str(base_port), "--speed", str(speed)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sim = subprocess.Popen([*_sim_bridge(), "run", str(FLEET), "--base-port", str(base_port), "--speed", str(speed),
+                            "--stats", str(stats)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         with httpx.Client(base_url=server.url, timeout=30) as client:
             print(f"ground station API: {server.url} (OpenAPI at {server.url}/docs)")
@@ -84,13 +94,13 @@ def run_demo(out: Path, base_port: int = 24540, api_port: int = 8601, speed: flo
                 time.sleep(0.5)
             print()
     finally:
-        sim.terminate()
+        sim.terminate()  # SIGTERM: the fleet stops and writes its statistics
         sim.wait(timeout=10)
         server.stop_thread()
-    return _report(mission)
+    return mission, json.loads(stats.read_text())["setpoint_streams"] if stats.exists() else {}
 
 
-def _report(mission: dict) -> int:
+def _report(mission: dict, streams: dict) -> int:
     print(f"mission {mission['state']}" + (f": {mission['reason']}" if mission["reason"] else ""))
     m = mission["result"] or {}
     for key, label, fmt in TABLE6:
@@ -99,6 +109,10 @@ def _report(mission: dict) -> int:
     if "planning_cycle_ms" in m:
         c = m["planning_cycle_ms"]
         print(f"{'planning cycle (ms)':<24} p50 {c['p50']:.1f}  p95 {c['p95']:.1f}  max {c['max']:.1f}")
+    for sysid, s in streams.items():
+        if s["setpoints"] > 1:
+            print(f"{f'setpoints at vehicle {sysid}':<24} {s['setpoints']} received, gap p50 {s['gap_p50_ms']:.1f}  "
+                  f"p99 {s['gap_p99_ms']:.1f}  max {s['gap_max_ms']:.1f} ms")
     if mission["recording"]:
         folder = Path(mission["recording"]).parent
         print(f"telemetry log            {mission['recording']}  (pymavlink: mavlogdump.py {mission['recording']})")
