@@ -12,7 +12,7 @@ const TERMINAL = new Set(["completed", "failed", "aborted", "interrupted"]);
 const $ = (id) => document.getElementById(id);
 
 const state = {
-  views: [], missions: [], live: new Map(), selected: null, follow: true, clientTrails: {},
+  views: [], texts: {}, missions: [], live: new Map(), selected: null, follow: true, clientTrails: {},
   dirty: true, plotsDirty: true, frames: [], rafDeltas: [], drawMs: [], lastRaf: null, connected: false,
 };
 window.gcsConsole = {  // for tests and the curious: measured rates, never needed by the page itself
@@ -65,6 +65,7 @@ function onFrame(f) {
   state.frames.push(performance.now());
   if (state.frames.length > 400) state.frames.splice(0, 200);
   state.views = f.views || [];
+  state.texts = Object.fromEntries((f.vehicles || []).map((v) => [v.sysid, v.statustexts?.at(-1)?.text || ""]));
   for (const v of state.views) {
     if (!v.pos) continue;
     const tr = (state.clientTrails[v.sysid] ||= []);
@@ -333,7 +334,8 @@ async function upload(ev) {
 // ------------------------------------------------------------------------------------------------ vehicles
 const panels = new Map();
 const FIELDS = [["link", "link"], ["hb", "heartbeat"], ["armed", "armed"], ["mode", "PX4 mode"], ["landed", "landed"],
-  ["battery", "battery"], ["pos", "position (m)"], ["err", "tracking error"], ["loss", "packet loss"]];
+  ["battery", "battery"], ["pos", "position (m)"], ["err", "tracking error"], ["loss", "packet loss"],
+  ["text", "last message"]];
 
 function panel(sysid) {
   let p = panels.get(sysid);
@@ -381,6 +383,7 @@ function renderVehicles() {
     setText(p, "pos", v.pos ? v.pos.map((x) => x.toFixed(1)).join(", ") : "-");
     setText(p, "err", v.tracking_error_m === null ? "-" : `${fmt(v.tracking_error_m, 2)} m`);
     setText(p, "loss", v.packet_loss === null ? "-" : `${fmt(100 * v.packet_loss)} %`);
+    setText(p, "text", state.texts?.[v.sysid] || "-");
   }
   $("fleet-count").textContent = `${state.views.length} heard, ${state.views.filter((v) => v.lost).length} lost`;
 }
