@@ -7,7 +7,8 @@ import { linePlot } from "./plots.js";
 const RATE = 15;            // Hz asked of the telemetry WebSocket (the console's bar: 10 updates a second)
 const PLOT_PERIOD = 250;    // ms between plot redraws (plots change per planning cycle, 10 a second)
 const MISSION_POLL = 2000;  // ms between mission-list refreshes
-const CLIENT_TRAIL = 1500;  // points kept per vehicle outside a mission (100 s at 15 Hz)
+const CLIENT_TRAIL = 1500;  // points kept per vehicle outside a mission
+const TRAIL_STEP = 0.2;     // m a vehicle moves before its trail outside a mission gets a point
 const TERMINAL = new Set(["completed", "failed", "aborted", "interrupted"]);
 const $ = (id) => document.getElementById(id);
 
@@ -69,6 +70,8 @@ function onFrame(f) {
   for (const v of state.views) {
     if (!v.pos) continue;
     const tr = (state.clientTrails[v.sysid] ||= []);
+    const last = tr.at(-1);
+    if (last && Math.hypot(v.pos[0] - last[0], v.pos[1] - last[1], v.pos[2] - last[2]) < TRAIL_STEP) continue;
     tr.push(v.pos);
     if (tr.length > CLIENT_TRAIL) tr.splice(0, tr.length - CLIENT_TRAIL);
   }
@@ -398,15 +401,13 @@ function drawViews() {
   const scene = L?.scene || null;
   const inMission = new Set(scene ? scene.vehicles.map((v) => v.sysid) : []);
   const trails = {};
-  const order = {};
-  state.views.forEach((v, k) => { order[v.sysid] = k; });
   for (const v of state.views) {
     const idx = scene ? scene.vehicles.findIndex((s) => s.sysid === v.sysid) : -1;
     trails[v.sysid] = idx >= 0 && L.trails ? L.trails[idx] : inMission.has(v.sysid) ? [] : state.clientTrails[v.sysid];
   }
   const vehicles = state.views.map((v) => ({ ...v, type: v.type || scene?.vehicles.find((s) => s.sysid === v.sysid)?.type }));
   const live = L && !TERMINAL.has(L.state);
-  const args = { scene, vehicles, trails, leader: L?.leader, leaderTrail: L?.leaderTrail, segment: live ? L.segment : null, order };
+  const args = { scene, vehicles, trails, leader: L?.leader, leaderTrail: L?.leaderTrail, segment: live ? L.segment : null };
   fit($("map"));
   drawMap($("map"), args);
   fit($("side"));

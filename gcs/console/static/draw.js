@@ -175,7 +175,7 @@ function inset(g, args, pts, x0, y0, size) {
   g.restore();
 }
 
-function overlay(g, T, { vehicles, trails, leader, leaderTrail, segment, order }, scale, labels) {
+function overlay(g, T, { vehicles, trails, leader, leaderTrail, segment }, scale, labels) {
   const dpr = window.devicePixelRatio || 1;
   const px = (p) => T.x(p[0]);
   const py = (p) => T.y(p[1]);
@@ -205,11 +205,10 @@ function overlay(g, T, { vehicles, trails, leader, leaderTrail, segment, order }
     glyph(g, px(v.pos), py(v.pos), v.yaw, typeColor(v.type), v.lost, 6 * dpr * scale);
     if (!labels) continue;  // the close-up names them
     g.fillStyle = v.lost ? COLORS.lost : COLORS.text;
-    const label = `${v.sysid}${v.type ? " " + v.type.replace("quad_", "") : ""}`;
-    const side = order && order[v.sysid] % 2 ? -1 : 1;  // alternate label sides so that neighbours stay readable
-    g.textAlign = side > 0 ? "left" : "right";
-    g.fillText(label, px(v.pos) + side * 9 * dpr * scale, py(v.pos) - 7 * dpr);
-    if (v.lost) { g.textAlign = "center"; g.fillText("LOST", px(v.pos), py(v.pos) + 20 * dpr); }
+    const label = `${v.sysid}${v.type ? " " + v.type : ""}`;
+    g.textAlign = "center";  // centred above its glyph: neighbours side by side keep their labels apart
+    g.fillText(label, px(v.pos), py(v.pos) - 10 * dpr * scale);
+    if (v.lost) g.fillText("LOST", px(v.pos), py(v.pos) + 12 * dpr * scale + 8 * dpr);
     g.textAlign = "left";
   }
 }
