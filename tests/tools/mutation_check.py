@@ -1,11 +1,15 @@
-"""Does the regression suite catch real regressions? Re-fly every offline recording under each mutation.
+"""Does the regression suite catch real regressions? Re-fly the recordings under each mutation.
 
-    .venv/bin/python tests/tools/mutation_check.py [--json out/mutations.json]
+    .venv/bin/python tests/tools/mutation_check.py [--json out/mutations.json] [--only NAME ...]
 
 Each mutation is a change a careless edit could make; the check passes when every mutation
 makes at least one recording fail its comparison (gcs.recordings.compare) while the
-unchanged code passes all of them. Not part of the suite: it flies every recording once per
-mutation (about two minutes).
+unchanged code passes all of them. A mutation patches this process, so it re-flies the
+recordings of the paths it reaches: the controller gain, the APF step and the J3 weight live in
+the offline loop (over MAVLink the simulator and the planner are processes of their own), the
+frame mapping lives in the ground station (in this process on the MAVLink path; the offline path
+has no frames). Unchanged code re-flies every recording. Not part of the suite: it takes
+about 15 minutes (four real-time MAVLink flights).
 """
 
 from __future__ import annotations
@@ -13,11 +17,15 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import tempfile
 from pathlib import Path
 from unittest import mock
 
+import numpy as np
+
 import gcs.planning.planner as planner
 import gcs.planning.runner as runner
+from gcs.link.frames import VehicleFrame
 from gcs.recordings import compare, load_recording, refly
 from gcs.vehicle.params import P
 from gcs.vehicle.simulation import Fleet
@@ -47,32 +55,56 @@ def _weighted_costs(costs):
     return weighted
 
 
+_TURN = np.radians(0.5)
+_ROTATION = np.array([[np.cos(_TURN), -np.sin(_TURN), 0.0], [np.sin(_TURN), np.cos(_TURN), 0.0], [0.0, 0.0, 1.0]])
+_to_local = VehicleFrame.to_local
+
+
+def _turned_to_local(self, p_enu):
+    """World -> local NED half a degree off about the vehicle's origin (a heading slip in the projection)."""
+    offset = np.asarray(p_enu, dtype=np.float64) - self.origin_enu
+    return _to_local(self, self.origin_enu + offset @ _ROTATION.T)
+
+
+# name: (patch, the recording paths it reaches)
 MUTATIONS = {
-    "unchanged": contextlib.nullcontext,
-    "controller gain +20 % (position reaching gain)": lambda: mock.patch.object(runner, "Fleet", _StifferFleet),
-    "APF step normalisation: Delta_r flies 10 % faster": lambda: mock.patch.object(
-        planner, "leader_paths", _scaled_steps(planner.leader_paths)),
-    "cost weight: J3 x 2": lambda: mock.patch.object(planner, "costs", _weighted_costs(planner.costs)),
+    "unchanged": (contextlib.nullcontext, {"offline", "mavlink"}),
+    "controller gain +20 % (position reaching gain)": (
+        lambda: mock.patch.object(runner, "Fleet", _StifferFleet), {"offline"}),
+    "APF step normalisation: Delta_r flies 10 % faster": (
+        lambda: mock.patch.object(planner, "leader_paths", _scaled_steps(planner.leader_paths)), {"offline"}),
+    "cost weight: J3 x 2": (lambda: mock.patch.object(planner, "costs", _weighted_costs(planner.costs)), {"offline"}),
+    "frame mapping: world -> local NED turned 0.5 degree": (
+        lambda: mock.patch.object(VehicleFrame, "to_local", _turned_to_local), {"mavlink"}),
 }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", type=Path, default=Path("out/mutations.json"))
+    parser.add_argument("--only", nargs="*", help="run only the mutations whose names start with these words")
     args = parser.parse_args()
     folders = sorted(p for p in RECORDINGS.iterdir() if (p / "recording.json").exists())
     results = {}
-    for name, patch in MUTATIONS.items():
+    for name, (patch, paths) in MUTATIONS.items():
+        if args.only and not any(name.startswith(w) for w in args.only):
+            continue
         results[name] = {}
         with patch():
             for folder in folders:
                 recording = load_recording(folder)
-                comparison = compare(recording, refly(recording))
-                results[name][folder.name] = {"passed": comparison.passed, "why": comparison.explain(recording)}
-                print(f"{name:<52} {folder.name:<10} {'passes' if comparison.passed else 'FAILS'}: "
-                      f"{comparison.explain(recording)}", flush=True)
+                if recording.info["path"] not in paths:
+                    continue
+                with tempfile.TemporaryDirectory(prefix="mutation-") as work:
+                    try:
+                        comparison = compare(recording, refly(recording, Path(work)))
+                        passed, why = comparison.passed, comparison.explain(recording)
+                    except Exception as exc:  # a mission that cannot fly at all fails its regression test too
+                        passed, why = False, f"the re-flight failed: {exc}"
+                results[name][folder.name] = {"passed": passed, "why": why}
+                print(f"{name:<52} {folder.name:<22} {'passes' if passed else 'FAILS'}: {why}", flush=True)
     caught = {name: not all(r["passed"] for r in rows.values()) for name, rows in results.items()}
-    clean = not caught.pop("unchanged")
+    clean = not caught.pop("unchanged", False)
     print(f"unchanged code passes every recording: {clean}; mutations caught: "
           f"{sum(caught.values())} of {len(caught)}")
     args.json.parent.mkdir(parents=True, exist_ok=True)
