@@ -6,6 +6,7 @@ import { linePlot } from "./plots.js";
 
 const RATE = 15;            // Hz asked of the telemetry WebSocket (the console's bar: 10 updates a second)
 const PLOT_PERIOD = 250;    // ms between plot redraws (plots change per planning cycle, 10 a second)
+const PANEL_PERIOD = 200;   // ms between vehicle-panel refreshes (the map and side view follow every update)
 const MISSION_POLL = 2000;  // ms between mission-list refreshes
 const CLIENT_TRAIL = 1500;  // points kept per vehicle outside a mission
 const TRAIL_STEP = 0.2;     // m a vehicle moves before its trail outside a mission gets a point
@@ -432,6 +433,7 @@ function drawPlots() {
 }
 
 let lastPlot = 0;
+let lastPanels = -Infinity;
 function frame(t) {
   if (state.lastRaf !== null) {
     state.rafDeltas.push(t - state.lastRaf);
@@ -442,7 +444,10 @@ function frame(t) {
     state.dirty = false;
     const t0 = performance.now();
     drawViews();
-    renderVehicles();
+    if (t - lastPanels >= PANEL_PERIOD) {  // text that changes every update would re-lay the page out 15 times a second
+      lastPanels = t;
+      renderVehicles();
+    }
     state.drawMs.push(performance.now() - t0);
     if (state.drawMs.length > 20000) state.drawMs.splice(0, 10000);
   }
