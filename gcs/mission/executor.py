@@ -163,7 +163,8 @@ class MissionExecutor:
                 if airframe != vtype.autostart:
                     problems.append(f"vehicle {sysid} is not a {vtype.name}: its SYS_AUTOSTART is "
                                     f"{'unknown' if airframe is None else airframe}, {vtype.name}'s is "
-                                    f"{vtype.autostart}")
+                                    f"{vtype.autostart} (if it is one, set the type's autostart to its airframe, "
+                                    "or leave autostart out to fly without this check)")
             if not st.prearm_ok:
                 problems.append(f"vehicle {sysid} is not armable (pre-arm checks failing)")
             if st.armed:
