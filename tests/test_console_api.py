@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from gcs.mission.executor import Progress, Recorder, State
-from gcs.mission.live import TRAIL_PERIOD, LiveFeed, attach
+from gcs.mission.live import TRAIL_PERIOD, LiveFeed
 from gcs.mission.track import Track
 from gcs.paths import PAPER_SCENARIO
 from gcs.planning.scenario import parse_scenario
@@ -96,21 +96,10 @@ def test_console_websocket_view_at_its_rate_with_the_token_as_a_query(server):
             ws.recv(timeout=5)
 
 
-class FakePlanner:
-    def __init__(self):
-        from concurrent.futures import Future
-        self.Future = Future
-
-    def plan(self, history, skip=0.0):
-        f = self.Future()
-        f.set_result((None, None, None, None, None, None, 0.0421))
-        return f
-
-
 def fake_executor():
     scenario = parse_scenario(__import__("yaml").safe_load(PAPER_SCENARIO.read_text()))
     ex = SimpleNamespace(scenario=scenario, state=State.FLYING, reason=None, progress=Progress(phase="flying"),
-                         record=Recorder(), track=Track(4), planner=FakePlanner(), lift=3.0)
+                         record=Recorder(), track=Track(4), lift=3.0)
     return ex
 
 
@@ -127,11 +116,10 @@ def test_live_feed_sends_the_history_once_then_only_what_is_new():
             ex.record.state.append(np.column_stack([pos + rng.normal(0, 0.01, pos.shape), np.zeros((4, 9))]))
             ex.record.targets.append(pos)
             if k % 10 == 0:
-                ex.planner.plan(None)
+                ex.record.cycle_seconds.append(0.0421)
                 ex.record.costs.append(np.array([1.0, 2.0, 0.0, 3.0]))
                 ex.record.leader.append(np.tile([k * 0.08, k * 0.08, 3.0], (100, 1)))
 
-    attach(ex)
     feed = LiveFeed()
     fly(0, 200)
     first = feed.frame({"m": ex})[0]
@@ -148,17 +136,3 @@ def test_live_feed_sends_the_history_once_then_only_what_is_new():
     assert more["cycles"]["first"] == 20 and len(more["cycles"]["costs"]) == 5
     assert more["samples"]["t"][0] >= first["samples"]["t"][-1] + TRAIL_PERIOD - 1e-9
     assert len(LiveFeed().frame({"m": ex})[0]["cycles"]["costs"]) == 25  # a new console gets it all
-
-
-def test_attach_keeps_the_planner_call_and_its_result():
-    ex = fake_executor()
-    assert attach(ex) and attach(ex)  # once only
-    assert ex.planner.plan(np.zeros(3), 0.5).result()[-1] == 0.0421  # arguments passed on, result unchanged
-    assert ex.live_cycle_s == [0.0421]
-    late = fake_executor()
-    late.record.costs.extend([np.zeros(4)] * 3)  # three cycles before the tap: unknown, not invented
-    late.planner, planner = None, late.planner
-    assert not attach(late)
-    late.planner = planner
-    assert attach(late) and late.live_cycle_s == [None, None, None]
-

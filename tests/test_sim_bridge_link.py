@@ -113,7 +113,7 @@ def test_setpoints_are_stamped_when_they_reach_the_vehicle_not_when_the_chunk_re
     # loopback delivers in tens of microseconds; a stamp taken when the 10 ms chunk reads the socket would lag by
     # up to 10 ms (5 ms on average), so 1 ms separates the two with room for a busy machine's scheduling
     lag = arrived - np.array(sent)
-    assert 0.0 <= lag.min() and np.percentile(lag, 95) < 1e-3, lag
+    assert lag.min() >= 0.0 and np.percentile(lag, 95) < 1e-3, lag
     stream = fleet.setpoint_streams()[1]
     assert stream["setpoints"] == 100 and 19.0 <= stream["gap_p50_ms"] <= 22.0  # sleep(0.02) plus the send
 

@@ -22,7 +22,7 @@ from pydantic import BaseModel
 
 from gcs.api.auth import require_token, websocket_allowed
 from gcs.mission.executor import TERMINAL
-from gcs.mission.live import LiveFeed, attach, scene, vehicle_views
+from gcs.mission.live import LiveFeed, scene, vehicle_views
 from gcs.mission.manager import MissionConflictError, MissionManager, MissionNotFoundError
 from gcs.planning.scenario import ScenarioError, parse_scenario
 
@@ -127,17 +127,10 @@ async def get_mission(mission_id: str, manager: Manager):
         raise HTTPException(404, f"no mission {mission_id}") from None
 
 
-async def _tap(ex) -> None:
-    """Tap the mission's planner for its cycle times as soon as it exists (see gcs.mission.live.attach)."""
-    while not attach(ex) and ex.state not in TERMINAL:
-        await asyncio.sleep(0.02)
-
-
 @router.post("/missions/{mission_id}/start", response_model=MissionView, status_code=202, responses=MISSION_ERRORS)
 async def start_mission(mission_id: str, manager: Manager):
     try:
         manager.start(mission_id)
-        asyncio.get_running_loop().create_task(_tap(manager.live[mission_id]))
         return manager.get(mission_id)
     except MissionNotFoundError:
         raise HTTPException(404, f"no mission {mission_id}") from None

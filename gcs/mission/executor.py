@@ -81,6 +81,7 @@ class Recorder:
     leader: list = field(default_factory=list)
     costs: list = field(default_factory=list)  # per cycle: J1..J4 as predicted
     params: list = field(default_factory=list)  # per cycle: chosen (Delta_r, k_rep)
+    cycle_seconds: list = field(default_factory=list)  # per cycle: the planner's compute time, as its process measured
 
 
 class MissionExecutor:
@@ -233,7 +234,7 @@ class MissionExecutor:
         final = target + self.scenario.formation.offsets
         start_distance = float(np.linalg.norm(target - self.leader_start))
         samples: list[np.ndarray] = []
-        cycle_seconds: list[float] = []
+        cycle_seconds = self.record.cycle_seconds
         sampler = loop.create_task(self._sample(samples, step, length))
         t0 = time.monotonic()
         boundary = t0
@@ -285,7 +286,6 @@ class MissionExecutor:
             await asyncio.sleep(max(0.0, boundary - time.monotonic()))  # fly the last segment out
         finally:
             sampler.cancel()
-            self._cycle_seconds = np.array(cycle_seconds)
             self._arrived = arrived_at is not None
 
     @staticmethod
@@ -386,11 +386,11 @@ class MissionExecutor:
 
     def _finalise_result(self) -> None:
         r = self.record
-        if not r.state or not hasattr(self, "_cycle_seconds") or not len(self._cycle_seconds):
+        if not r.state or not r.cycle_seconds:
             return
         t = np.array(r.time)
         self.mission = Mission(t - t[0], np.array(r.state), np.array(r.targets), np.concatenate(r.leader),
-                               np.array(r.costs), np.array(r.params), self._cycle_seconds, {})
+                               np.array(r.costs), np.array(r.params), np.array(r.cycle_seconds), {})
         self.result = table6(self.scenario, self.mission, self._arrived) | {
             "late_cycles": self.progress.late_cycles,
             "tracking_error_per_vehicle_m": dict(zip(map(str, self.sysids), np.linalg.norm(

@@ -8,15 +8,10 @@ Three pieces, all plain JSON-ready dicts:
 - :class:`LiveFeed`: per WebSocket connection, each live mission's current picture (leader, the planned segment
   of the current cycle) and only what is new since the last frame of the growing series (flown trails, J1-J4
   and planning-cycle time per cycle, formation distance error over time), so a frame stays small at 10+ Hz.
-
-Planning-cycle time is measured in the planner's process (``planner_process._plan`` returns it with each
-cycle) and the executor keeps it only in a local list until the flight ends; :func:`attach` taps each cycle's
-future as it resolves so that the console sees it live.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
 from typing import Any
@@ -122,32 +117,6 @@ def _landed(code: int) -> str:
     return LANDED_NAMES.get(code, "?")
 
 
-# ---------------------------------------------------------------------------------------------- cycle times
-def attach(ex) -> bool:
-    """Tap the executor's planner so that each cycle's measured time lands in ``ex.live_cycle_s`` (once the
-    planner exists; True when tapped). The planner returns the time with the cycle; nothing else changes."""
-    if getattr(ex, "_live_tapped", False):
-        return True
-    planner = getattr(ex, "planner", None)
-    if planner is None:
-        return False
-    times: list = [None] * len(ex.record.costs)  # any cycle planned before the tap: unknown
-    plan = planner.plan
-
-    def record(f) -> None:
-        times.append(None if f.cancelled() or f.exception() is not None else f.result()[-1])
-
-    def plan_and_time(*args, **kwargs):  # the planner's own call, whatever its arguments, and its future as is
-        fut = plan(*args, **kwargs)
-        with contextlib.suppress(Exception):  # never let the console's tap fail a cycle
-            fut.add_done_callback(record)
-        return fut
-
-    planner.plan = plan_and_time
-    ex.live_cycle_s, ex._live_tapped = times, True
-    return True
-
-
 # ---------------------------------------------------------------------------------------------- live missions
 class LiveFeed:
     """One console connection's view of the live missions: the whole history on the first frame, then only
@@ -160,7 +129,6 @@ class LiveFeed:
         return [self.mission(mid, ex) for mid, ex in executors.items()]
 
     def mission(self, mid: str, ex) -> dict[str, Any]:
-        attach(ex)
         c = self.cursor.setdefault(mid, {"sample": 0, "cycle": 0, "next_t": -math.inf})
         r = ex.record
         out: dict[str, Any] = {"id": mid, "state": ex.state.value, "reason": ex.reason,
@@ -171,12 +139,11 @@ class LiveFeed:
         # growing per-cycle series: J1..J4 and the cycle time
         n_cycles = min(len(r.costs), len(r.leader))
         if n_cycles > c["cycle"]:
-            times = getattr(ex, "live_cycle_s", [])
+            times = r.cycle_seconds
             ks = range(c["cycle"], n_cycles)
             out["cycles"] = {"first": c["cycle"],
                              "costs": [_r(r.costs[k], 4) for k in ks],
-                             "cycle_ms": [None if k >= len(times) or times[k] is None else round(times[k] * 1e3, 2)
-                                          for k in ks],
+                             "cycle_ms": [round(times[k] * 1e3, 2) if k < len(times) else None for k in ks],
                              "leader": [_r(r.leader[k][-1]) for k in ks]}
             c["cycle"] = n_cycles
         # growing per-sample series: trails and the formation distance error, thinned to TRAIL_PERIOD
@@ -203,8 +170,7 @@ class LiveFeed:
             idx = np.linspace(0, len(seg) - 1, SEGMENT_POINTS).round().astype(int)
             out["leader"] = _r(seg[-1])
             out["segment"] = {"leader": _r(seg[idx])}
-            segments = getattr(ex.track, "_segments", None)  # the track keeps its last planned segments
-            if segments:
-                targets = np.asarray(segments[-1][1])
-                out["segment"]["vehicles"] = _r(np.swapaxes(targets[idx], 0, 1))
+            targets = ex.track.latest
+            if targets is not None:
+                out["segment"]["vehicles"] = _r(np.swapaxes(np.asarray(targets)[idx], 0, 1))
         return out

@@ -74,4 +74,8 @@ class PlannerProcess:
         return self.pool.submit(_plan, history, skip)
 
     def close(self) -> None:
+        """Stop the worker now, even mid-build or mid-cycle: a mission that ends leaves no planner behind."""
+        workers = list((getattr(self.pool, "_processes", None) or {}).values())
         self.pool.shutdown(wait=False, cancel_futures=True)
+        for w in workers:  # shutdown alone lets a worker finish its warm-up, and outlive a stopped ground station
+            w.terminate()

@@ -45,6 +45,11 @@ class Track:
         start, targets, _, _ = self._segments[-1]
         return start + len(targets) * DT
 
+    @property
+    def latest(self) -> np.ndarray | None:
+        """Every vehicle's points (100, N, 3) of the last planned segment (None before the first)."""
+        return self._segments[-1][1] if self._segments else None
+
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """Every vehicle's (target, velocity, acceleration) (N, 3) each at time ``t``, or None."""
         if self._stopped:
