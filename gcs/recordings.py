@@ -54,16 +54,17 @@ OUTCOMES = ("reached_target", "collision")
 # MAVLink-path flights are real time with the planner in the loop: when a plan comes 20 ms later, the telemetry it
 # starts from differs, MOPSO picks another candidate and the formation takes a turn a little wider or later, so
 # re-flights of unchanged code are not reproducible and their bars come from their measured spread. Measured on
-# this 2-core machine shared with two other engineers' test runs (load 2-5; planning cycle p50 49-125 ms against
-# 48 ms unloaded), paper scenario, eleven re-flights of unchanged code that ended as recorded (10 % loss: completed;
-# abort at 12 s: aborted): distance 2.6-35 m apart (1-13 %), flight time 0.01-4.0 s (the settle at the end), speed
-# 0.1-0.68 m/s, tracking 0.003-0.074 m, stability 0, clearance 0.02-0.84 m (an abort recorded at load 5 against
-# re-flights at load 2). Each bar is the worst of those and about half again. A wrong frame mapping costs a
-# tracking error of decimetres to metres; a lost vehicle or a breach changes the outcome.
+# this 2-core machine shared with two other engineers' test runs (load 1-5; planning cycle p50 49-125 ms against
+# 48 ms unloaded), paper scenario, twelve re-flights of unchanged code that ended as recorded (10 % loss: completed;
+# abort at 12 s: aborted): distance 0.4-35 m apart (up to 13 %), flight time 0.01-4.8 s (30.6-31.0 s at load 1,
+# 34.5-35.4 s at load 3-5: cycles late, then the settle at the end), speed 0.04-0.89 m/s (the same cause),
+# tracking 0.003-0.074 m, stability 0, clearance 0.02-0.84 m (an abort recorded at load 5 against re-flights at
+# load 2). Each bar is the worst of those and about half again. A wrong frame mapping costs a tracking error of
+# decimetres to metres; a lost vehicle or a breach changes the outcome.
 MAVLINK_TOLERANCES = {
-    "total_distance_m": (10.0, 0.1),
-    "flight_time_s": (6.0, 0.0),
-    "mean_speed_mps": (0.9, 0.0),
+    "total_distance_m": (15.0, 0.1),
+    "flight_time_s": (7.0, 0.0),
+    "mean_speed_mps": (1.3, 0.0),
     "tracking_error_m": (0.12, 0.0),
     "formation_stability": (0.05, 0.0),
     "min_obstacle_clearance_m": (1.2, 0.0),
