@@ -80,7 +80,7 @@ class Rig:
         raise AssertionError(f"{failure} within {timeout} s")
 
     def fleet_ready(self) -> None:
-        self.until(lambda: sum(v["connected"] and v["prearm_ok"] and v["home"] is not None and v["airframe"]
+        self.until(lambda: sum(bool(v["connected"] and v["prearm_ok"] and v["home"] and v["airframe"])
                                for v in self.http.get("/vehicles").json()) == VEHICLES, 30, "the fleet was not ready")
 
     def fly(self, land: bool = False) -> str:
