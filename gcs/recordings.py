@@ -82,16 +82,16 @@ MAVLINK_DEVIATING_SHARE = 0.1
 # while the log holds the 50 Hz setpoints sent from it; the replayed flight runs from the first all-OFFBOARD
 # heartbeat to the ground station's next command, while the executor starts sampling after its 50 ms poll has seen
 # that heartbeat and the store has recorded the transition (0.03-0.3 s later under load: hovering time the replay
-# counts and the executor does not). Measured on six flights (two e2e runs, four recordings; load 1-5): distance
-# 0.03-1.7 m, time 0.001-0.30 s, speed 0.0006-0.12 m/s, tracking 0.0006-0.0015 m, clearance 0.0007-0.003 m,
-# stability equal; each bar about 1.5x the worst
+# counts and the executor does not). Measured on 26 flights (two e2e runs, four recordings, 20 re-flights; load
+# 1-5): distance 0.002-1.7 m, time 0.001-0.30 s, speed 0.0006-0.12 m/s, tracking 0.0001-0.0015 m, clearance
+# 0.0002-0.0045 m, stability equal; each bar about 1.5-2x the worst
 REPLAY_TOLERANCES = {
     "total_distance_m": (2.5, 0.0),
     "flight_time_s": (0.5, 0.0),
     "mean_speed_mps": (0.2, 0.0),
     "tracking_error_m": (0.003, 0.0),
     "formation_stability": (0.01, 0.0),
-    "min_obstacle_clearance_m": (0.005, 0.0),
+    "min_obstacle_clearance_m": (0.008, 0.0),
 }
 TLOG_KEEP = {"HEARTBEAT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "LOCAL_POSITION_NED", "ATTITUDE",
              "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "COMMAND_ACK", "STATUSTEXT"}  # what a replay reads
