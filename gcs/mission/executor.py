@@ -102,6 +102,7 @@ class MissionExecutor:
         self.record = Recorder()
         self.planner: PlannerProcess | None = None
         self._abort_state = State.ABORTED
+        self.settle_note: str | None = None  # why a completed flight may not count as reached
         self._task: asyncio.Task | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -131,7 +132,7 @@ class MissionExecutor:
             self._enter(State.FLYING)
             await self._fly()
             await self._finish(landing=self.land)
-            self._enter(State.COMPLETED)
+            self._enter(State.COMPLETED, self.settle_note)
         except asyncio.CancelledError:
             await self._safe(landing=self.land)
             self._enter(self._abort_state, "aborted by the operator" if self._abort_state == State.ABORTED
@@ -275,9 +276,14 @@ class MissionExecutor:
                 if arrived_at is None and to_go <= s.arrival_tolerance:
                     arrived_at = k
                 if arrived_at is not None:
-                    here = self._positions()
-                    settled = np.linalg.norm(here - final, axis=1).max() <= SETTLED * s.arrival_tolerance
-                    if settled or (k - arrived_at) * HORIZON * DT >= self.settings.settle_time:
+                    off = np.linalg.norm(self._positions() - final, axis=1)
+                    if off.max() <= SETTLED * s.arrival_tolerance:
+                        break
+                    if (k - arrived_at) * HORIZON * DT >= self.settings.settle_time:
+                        worst = int(np.argmax(off))
+                        self.settle_note = (f"the leader arrived, but after the {self.settings.settle_time:g} s settle "
+                                            f"time vehicle {self.sysids[worst]} was still {off[worst]:.2f} m from its "
+                                            f"final point (arrival tolerance {s.arrival_tolerance:g} m)")
                         break
                 lead = max(self.settings.plan_lead, self._expected_cycle(cycle_seconds))
                 await asyncio.sleep(max(0.0, boundary - lead - time.monotonic()))
