@@ -10,9 +10,7 @@ own (base 24540), not PX4's 14540.
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -22,17 +20,13 @@ from gcs.mission.executor import TERMINAL
 from gcs.mission.settings import MissionSettings
 from gcs.paths import CONFIG_DIR, PAPER_SCENARIO
 from gcs.planning.cli import TABLE6
+from gcs.processes import sim_bridge_command, stop
 from gcs.serve import ServeConfig, Server
 
 FLEET = CONFIG_DIR / "fleets" / "paper4.yaml"
 SCENARIO = PAPER_SCENARIO
 VEHICLES = 4
 READY_TIMEOUT = 60.0  # s for the fleet to boot and pass its pre-arm checks (PX4 SITL: 4.5-7 s)
-
-
-def _sim_bridge() -> list[str]:
-    exe = shutil.which("sim-bridge") or str(Path(sys.executable).with_name("sim-bridge"))
-    return [exe]
 
 
 def _wait_ready(client: httpx.Client, sim: subprocess.Popen) -> None:
@@ -72,8 +66,9 @@ def fly(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 
                          api={"host": "127.0.0.1", "port": api_port}, database=out / "gcs.sqlite",
                          runs=out / "runs", mission=MissionSettings())
     server = Server(config, token="").start_thread()
-    sim = subprocess.Popen([*_sim_bridge(), "run", str(FLEET), "--base-port", str(base_port), "--speed", str(speed),
-                            "--stats", str(stats)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sim = subprocess.Popen([*sim_bridge_command(), "run", str(FLEET), "--base-port", str(base_port),
+                            "--speed", str(speed), "--stats", str(stats)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         with httpx.Client(base_url=server.url, timeout=30) as client:
             print(f"ground station API: {server.url} (OpenAPI at {server.url}/docs)")
@@ -94,8 +89,7 @@ def fly(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 
                 time.sleep(0.5)
             print()
     finally:
-        sim.terminate()  # SIGTERM: the fleet stops and writes its statistics
-        sim.wait(timeout=10)
+        stop(sim)  # the fleet stops and writes its statistics
         server.stop_thread()
     return mission, json.loads(stats.read_text())["setpoint_streams"] if stats.exists() else {}
 

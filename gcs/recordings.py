@@ -19,7 +19,6 @@ import contextlib
 import gzip
 import json
 import shutil
-import signal
 import socket
 import struct
 import subprocess
@@ -291,7 +290,7 @@ def fly_mavlink(scenario: Scenario, work: Path | None = None, loss_pct: float = 
     station's links, mission manager and executor on an event loop, real UDP, real time. ``abort_at``: the
     operator aborts that many seconds into the flying phase. ``work`` holds the store and runs/ (a temporary folder
     when None; then :attr:`MavlinkFlight.run` is gone once this returns unless copied)."""
-    from gcs.demo import _sim_bridge
+    from gcs.processes import sim_bridge_command, stop
 
     if work is None:
         work = Path(tempfile.mkdtemp(prefix="gcs-mavlink-"))
@@ -311,16 +310,11 @@ def fly_mavlink(scenario: Scenario, work: Path | None = None, loss_pct: float = 
     # the simulator in a process of its own, as `gcs demo` starts it: in this process its 1 kHz physics would share
     # the interpreter lock with the ground station's event loop and delay telemetry and setpoints
     with open(work / "sim-bridge.log", "wb") as log:
-        sim = subprocess.Popen([*_sim_bridge(), "run", str(work / "fleet.yaml")], stdout=log, stderr=log)
+        sim = subprocess.Popen([*sim_bridge_command(), "run", str(work / "fleet.yaml")], stdout=log, stderr=log)
     try:
         state, reason, ex, run = asyncio.run(_fly_station(scenario, ports, work, loss_pct, abort_at, sim))
     finally:
-        sim.send_signal(signal.SIGINT)
-        try:
-            sim.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.wait()
+        stop(sim)
     result_file = run / "result.json"
     result = json.loads(result_file.read_text()) if result_file.exists() else None
     mission = ex.mission

@@ -25,6 +25,7 @@ import pytest
 import yaml
 
 from gcs.paths import PAPER_SCENARIO
+from gcs.processes import stop
 from tests.conftest import free_port_block
 
 BIN = Path(sys.executable).parent
@@ -154,13 +155,7 @@ class Rig:
     def close(self) -> None:
         self.http.close()
         for p in (self.gcs, self.sim):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            stop(p)
             with contextlib.suppress(ProcessLookupError):  # a planner process stopped in its warm-up outlives it
                 os.killpg(p.pid, signal.SIGKILL)
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ import yaml
 from pymavlink import mavutil
 
 from gcs.paths import PAPER_SCENARIO
+from gcs.processes import stop
 from tests.conftest import free_port_block
 
 BIN = Path(sys.executable).parent
@@ -96,23 +96,13 @@ class Rig:
 
     def stop_sim(self) -> dict:
         """Stop the fleet; what it measured on the vehicles' side (sim-bridge run --stats)."""
-        self._stop(self.sim)
+        stop(self.sim)
         return json.loads((self.tmp / "sim_stats.json").read_text())
 
     def close(self) -> None:
         self.http.close()
         for p in (self.gcs, self.sim):
-            self._stop(p)
-
-    @staticmethod
-    def _stop(p: subprocess.Popen | None) -> None:
-        if p is not None and p.poll() is None:
-            p.send_signal(signal.SIGINT)
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            stop(p)
 
 
 @pytest.fixture
