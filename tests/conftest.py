@@ -271,7 +271,8 @@ class StreamRelay:
                 if self.udp in ready:
                     data, addr = self.udp.recvfrom(65535)
                     self.vehicles.add(addr)
-                    self._write(stream, data)
+                    if not self._write(stream, data):
+                        break  # the ground station closed its end
                     self.bytes_up += len(data)
                 if stream in ready:
                     data = self._read(stream)
@@ -297,12 +298,17 @@ class StreamRelay:
         conn.settimeout(None)
         return conn
 
-    def _write(self, stream, data: bytes) -> None:
-        if self.kind == "tcp":
-            stream.sendall(data)
-        else:
+    def _write(self, stream, data: bytes) -> bool:
+        """Forward to the stream; False when its other end has gone."""
+        if self.kind == "serial":
             with contextlib.suppress(BlockingIOError):
                 os.write(stream, data)
+            return True
+        try:
+            stream.sendall(data)
+        except OSError:
+            return False
+        return True
 
     def _read(self, stream) -> bytes:
         try:

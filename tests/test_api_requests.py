@@ -104,7 +104,7 @@ def test_start_refuses_vehicles_of_another_type_or_elsewhere(tmp_path):
         with httpx.Client(base_url=server.url, timeout=10) as api:
             deadline = time.monotonic() + 60  # a first fleet in this process compiles its kernels (about 25 s)
             while not (len(vehicles := api.get("/vehicles").json()) == 4
-                       and all(v["connected"] and v["home"] and v["prearm_ok"] for v in vehicles)):
+                       and all(v["connected"] and v["home"] and v["prearm_ok"] and v["airframe"] for v in vehicles)):
                 assert time.monotonic() < deadline, f"the fleet did not connect: {vehicles}"
                 time.sleep(0.1)
             doc = paper_doc()
