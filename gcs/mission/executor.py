@@ -36,6 +36,9 @@ MAV_STATE_CRITICAL = 5
 # the share of the arrival tolerance every vehicle must be within before the flight ends: the result judges the last
 # recorded sample against the whole tolerance, and a vehicle that only just crossed it may be back outside it by then
 SETTLED = 0.8
+# m/s: ... and every vehicle this slow, so that one passing through its point is not taken for one that stays there
+# (the last segment flown out after the check lasts at most 0.1 s: 0.1 m at this speed, inside the other 0.2)
+SETTLE_SPEED = 1.0
 ARRIVED = 0.3  # m: a vehicle this close to its takeoff height has arrived (PX4's own takeoff ends within 0.3 m)
 POLL = 0.05  # s between checks while waiting on the vehicles
 LATE = 0.005  # s: a plan this late is not worth a later start (the streams carry it on for a setpoint or so)
@@ -276,8 +279,10 @@ class MissionExecutor:
                 if arrived_at is None and to_go <= s.arrival_tolerance:
                     arrived_at = k
                 if arrived_at is not None:
-                    off = np.linalg.norm(self._positions() - final, axis=1)
-                    if off.max() <= SETTLED * s.arrival_tolerance:
+                    states = self._states()
+                    off = np.linalg.norm(states[:, :3] - final, axis=1)
+                    if off.max() <= SETTLED * s.arrival_tolerance and \
+                            np.linalg.norm(states[:, 3:6], axis=1).max() <= SETTLE_SPEED:
                         break
                     if (k - arrived_at) * HORIZON * DT >= self.settings.settle_time:
                         worst = int(np.argmax(off))
@@ -333,9 +338,10 @@ class MissionExecutor:
         rows = [rows[0]] * (length - len(rows)) + rows
         return np.stack(rows, axis=1)
 
-    def _positions(self) -> np.ndarray:
+    def _states(self) -> np.ndarray:
+        """(N, 12): every vehicle's latest world state, extrapolated to now."""
         now = time.monotonic()
-        return np.array([v.state.world_state(f, now)[:3] for v, f in zip(self.vehicles, self.frames, strict=True)])
+        return np.array([v.state.world_state(f, now) for v, f in zip(self.vehicles, self.frames, strict=True)])
 
     def _check_vehicles(self) -> None:
         """Lost vehicles and failsafes fail the mission (checked in every phase after preflight)."""
@@ -350,7 +356,7 @@ class MissionExecutor:
 
     def _check_flight(self) -> None:
         now = time.monotonic()
-        here = self._positions()
+        here = self._states()[:, :3]
         for v in self.vehicles:
             if v.state.mode != px4.OFFBOARD_MODE:
                 raise MissionError(f"vehicle {v.sysid} left OFFBOARD for {v.state.mode_name}")
