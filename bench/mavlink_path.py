@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from gcs.demo import fly
+from gcs.mission.flight_paths import fly_offline
 from gcs.paths import PAPER_SCENARIO
-from gcs.planning.runner import fly_mission
 from gcs.planning.scenario import load_scenario
 
 ROWS = (  # metric, label, format
@@ -54,7 +54,7 @@ def main() -> None:
     parser.add_argument("--json", type=Path, default=Path("bench/results/mavlink_path.json"))
     args = parser.parse_args()
     print("offline: gcs plan configs/scenarios/paper.yaml", flush=True)
-    offline = fly_mission(load_scenario(PAPER_SCENARIO), progress=False).metrics
+    offline = fly_offline(load_scenario(PAPER_SCENARIO), progress=False).mission.metrics
     live = []
     for k in range(args.repeats):
         print(f"live flight {k + 1}/{args.repeats}: sim-bridge run + ground station over UDP", flush=True)

@@ -12,8 +12,8 @@ import argparse
 import json
 from pathlib import Path
 
+from gcs.mission.flight_paths import fly_offline
 from gcs.planning.random_fields import random_field
-from gcs.planning.runner import fly_mission
 
 COLUMNS = ("reached_target", "collision", "min_obstacle_clearance_m", "flight_time_s", "mean_speed_mps",
            "tracking_error_m", "formation_stability", "realtime_ratio")
@@ -28,7 +28,7 @@ def main() -> None:
     rows = []
     print(f"{'seed':>4} " + " ".join(f"{c[:14]:>14}" for c in COLUMNS))
     for seed in range(args.first, args.first + args.fields):
-        m = fly_mission(random_field(seed), progress=False).metrics
+        m = fly_offline(random_field(seed), progress=False).mission.metrics
         rows.append({"seed": seed, **{c: m[c] for c in COLUMNS}})
         print(f"{seed:>4} " + " ".join(f"{m[c]:>14.2f}" if isinstance(m[c], float) else f"{m[c]!s:>14}"
                                        for c in COLUMNS), flush=True)

@@ -15,8 +15,8 @@ import argparse
 import json
 from pathlib import Path
 
+from gcs.mission.flight_paths import fly_offline
 from gcs.paths import CONFIG_DIR
-from gcs.planning.runner import fly_mission
 from gcs.planning.scenario import load_scenario
 
 METHODS = {  # column: planner settings
@@ -68,7 +68,7 @@ def main() -> None:
         results[name] = {}
         for column, settings in METHODS.items():
             planner = scenario.planner.model_copy(update=settings)
-            flown = fly_mission(scenario.model_copy(update={"planner": planner}), progress=True)
+            flown = fly_offline(scenario.model_copy(update={"planner": planner}), progress=True).mission
             results[name][column] = flown.metrics
         paper = name == "paper"
         print(f"\n{name}: ours" + (" / paper" if paper else ""))

@@ -1,13 +1,80 @@
-"""Flight metrics over recorded trajectories: tracking error and formation keeping.
+"""Flight metrics, one definition for every path: the paper's Table 6, tracking error, formation keeping.
 
-Arrays carry time first and vehicles second: positions (T, N, 3).
+The offline path, a mission over MAVLink (simulated or real) and ``gcs replay`` of a log all
+turn what was flown into a :class:`Mission` and read its row from :func:`table6`. Arrays carry
+time first and vehicles second: positions (T, N, 3).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-FORMATION_TOLERANCE = 0.5  # m, the paper's formation-stability band (SPEC.md section 9)
+if TYPE_CHECKING:
+    from gcs.planning.scenario import Scenario
+
+FORMATION_TOLERANCE = 0.5  # m, the paper's formation-stability band on d(UAV1, UAV2) (paper section 4, Table 6)
+
+
+@dataclass
+class Mission:
+    """A flown mission: states and targets sampled every ``step`` s, per-cycle plans and the metrics."""
+
+    time: np.ndarray  # (T,) s from the first sample
+    state: np.ndarray  # (T, N, 12)
+    targets: np.ndarray  # (T, N, 3)
+    leader: np.ndarray  # (cycles * 100, 3) the planned leader points, one per ms
+    cycle_costs: np.ndarray  # (cycles, 4)
+    cycle_params: np.ndarray  # (cycles, 2) chosen Delta_r, k_rep
+    cycle_seconds: np.ndarray  # (cycles,) planner compute time
+    metrics: dict
+    step: float = 0.01  # s between samples
+
+
+def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) -> dict:
+    """The paper's Table 6 row and the planner's timing.
+
+    Without a scenario (a log of unknown origin) what needs one is left out: whether the
+    target was reached, collisions, and the nominal formation (the one the flight started in).
+    """
+    positions = mission.state[:, :, :3]
+    offsets = None if scenario is None else scenario.formation.offsets
+    step_lengths = np.linalg.norm(np.diff(positions, axis=0), axis=-1)
+    flight_time = float(mission.time[-1] - mission.time[0] + mission.step)  # every sample stands for one step
+    distance = float(step_lengths.sum(axis=0).mean())
+    row = {
+        "total_distance_m": distance,
+        "flight_time_s": flight_time,
+        "mean_speed_mps": distance / flight_time,
+        "tracking_error_m": float(tracking_error(positions, mission.targets).mean()),
+        "formation_stability": paper_stability(positions, positions[0] if offsets is None else offsets),
+    }
+    if scenario is not None:
+        final = np.asarray(scenario.target) + offsets
+        gaps = scenario.clearance(positions[:: max(1, round(0.01 / mission.step))])  # 10 ms apart sees every hit
+        settled = np.linalg.norm(positions[-1] - final, axis=1).max() <= scenario.planner.arrival_tolerance
+        row = {"reached_target": bool(leader_arrived and settled), "collision": bool((gaps <= 0).any()),
+               "min_obstacle_clearance_m": float(gaps.min())} | row
+    if len(mission.cycle_seconds):
+        cycle_ms = 1e3 * mission.cycle_seconds
+        compute = float(mission.cycle_seconds.sum())
+        row |= {
+            "compute_time_s": compute,
+            "realtime_ratio": compute / flight_time,
+            "planning_cycle_ms": {"p50": float(np.percentile(cycle_ms, 50)),
+                                  "p95": float(np.percentile(cycle_ms, 95)), "max": float(cycle_ms.max())},
+            "cycles": len(cycle_ms),
+        }
+    return row
+
+
+def paper_stability(pos: np.ndarray, offsets: np.ndarray, tolerance: float = FORMATION_TOLERANCE) -> float:
+    """The paper's formation stability: the share of samples with d(vehicle 0, vehicle 1) in the band."""
+    if pos.shape[1] < 2:
+        return 1.0
+    return float(np.mean(pairwise_distance_error(pos[:, :2], offsets[:2])[:, 0] <= tolerance))
 
 
 def tracking_error(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -41,6 +108,6 @@ def formation_summary(pos: np.ndarray, offsets: np.ndarray, tolerance: float = F
         "max_pair_error_m": float(err.max()),
         "rms_pair_error_m": float(np.sqrt(np.mean(err**2))),
         "all_pairs_within_tolerance": float(np.mean(err.max(axis=1) <= tolerance)),
-        "paper_stability": float(np.mean(err[:, 0] <= tolerance)),
+        "paper_stability": paper_stability(pos, offsets, tolerance),
         "tolerance_m": tolerance,
     }

@@ -30,7 +30,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from gcs.planning.runner import Mission, fly_mission
+from gcs.metrics import Mission
+from gcs.mission.flight_paths import fly_offline
 from gcs.planning.scenario import Scenario, load_scenario
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.dynamics import DT
@@ -134,7 +135,7 @@ def decimate(mission: Mission) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def record(scenario: Scenario, out: Path, wind: str | None = None, command: str = "") -> Recording:
     """Fly ``scenario`` offline and write it as a recording in folder ``out``."""
-    mission = fly_mission(scenario, Disturbances.load(wind) if wind else None)
+    mission = fly_offline(scenario, Disturbances.load(wind) if wind else None).mission
     t, positions, targets = decimate(mission)
     info = {
         "name": scenario.name, "path": "offline", "command": command, "wind": wind,
@@ -241,7 +242,7 @@ def refly(recording: Recording, work: Path | None = None) -> Mission:
     """Fly a recording's scenario again by the path it was recorded with (``work``: the MAVLink run's folder)."""
     path = recording.info["path"]
     if path == "offline":
-        return fly_mission(recording.scenario, recording.wind, progress=False)
+        return fly_offline(recording.scenario, recording.wind, progress=False).mission
     if path == "mavlink":
         m = recording.info["mavlink"]
         flight = fly_mavlink(recording.scenario, work, m["loss_pct"], m["abort_at_s"], m["seed"])

@@ -15,7 +15,7 @@ OFFBOARD to the ground station's first command after it: hold, land or a mode ch
 position extrapolated at its velocity from its last LOCAL_POSITION_NED; the targets are the
 SET_POSITION_TARGET_LOCAL_NED setpoints the ground station sent, each the plan half a setpoint
 period after it was sent, carried along its velocity (and acceleration) feed-forward. Table 6
-comes from :func:`gcs.planning.runner.table6`. A log with no offboard phase (a PX4 mission, a
+comes from :func:`gcs.metrics.table6`. A log with no offboard phase (a PX4 mission, a
 manual flight) is sampled while any vehicle is armed, else over the whole log.
 
 A truncated or corrupt log is read up to the first damage (a frame cut short, a byte that
@@ -39,13 +39,12 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.link import px4
 from gcs.link.connection import GCS_SYSID
 from gcs.link.state import MAV_TYPE_GCS, VehicleState
-from gcs.planning.runner import Mission, table6
+from gcs.metrics import Mission, table6
 from gcs.planning.scenario import GeodeticOrigin, Scenario, load_scenario
 
 STEP = 0.01  # s: the executor samples its record every predictor step (cnn_lstm_stream: 10 ms)
 MAX_BACKWARDS = 1.0  # s a timestamp may go back (two links' taps interleave by microseconds, never by seconds)
 MAX_GAP = 3600.0  # s: a larger jump forwards is a corrupt timestamp, not a pause in the log
-STABILITY_TOLERANCE = 0.5  # m, the paper's band (gcs.planning.runner), used when no scenario gives the formation
 POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 IGNORE_POSITION = 0b111  # POSITION_TARGET_TYPEMASK_{X,Y,Z}_IGNORE
 IGNORE_VELOCITY = 0b111 << 3
@@ -354,28 +353,14 @@ def median_setpoint_period(records: list, sysids: list[int]) -> float:
 
 def _metrics(scenario: Scenario | None, t: np.ndarray, pos: np.ndarray, targets: np.ndarray | None,
              step: float) -> dict:
-    """Table 6 as the executor computes it (gcs.planning.runner.table6), less what a log cannot know."""
+    """Table 6 as the executor computes it (:func:`gcs.metrics.table6`), less what a log cannot know."""
     n = pos.shape[1]
     state = np.zeros((len(t), n, 12))
     state[:, :, :3] = pos
     mission = Mission(t - t[0], state, targets if targets is not None else pos, pos[:, 0], np.zeros((0, 4)),
-                      np.zeros((0, 2)), np.zeros(1), {})
-    if scenario is not None:
-        m = table6(scenario, mission, True)
-        # a log knows where the formation ended, not whether the planner's leader arrived: reached is settled
-        m = {k: v for k, v in m.items() if k not in ("compute_time_s", "realtime_ratio", "planning_cycle_ms",
-                                                       "cycles")}
-    else:
-        steps = np.linalg.norm(np.diff(pos, axis=0), axis=-1)
-        distance = float(steps.sum(axis=0).mean())
-        flight_time = float(mission.time[-1] + 1e-3)  # table6's convention: the last sample's time + one ms
-        m = {"total_distance_m": distance, "flight_time_s": flight_time, "mean_speed_mps": distance / flight_time}
-        if n > 1:  # without a scenario the formation is the one the flight started in
-            nominal = np.linalg.norm(pos[0, 0] - pos[0, 1])
-            pair = np.linalg.norm(pos[:, 0] - pos[:, 1], axis=-1)
-            m["formation_stability"] = float(np.mean(np.abs(pair - nominal) <= STABILITY_TOLERANCE))
-        if targets is not None:
-            m["tracking_error_m"] = float(np.linalg.norm(pos - targets, axis=-1).mean())
+                      np.zeros((0, 2)), np.zeros(0), {}, step)
+    # a log knows where the formation ended, not whether the planner's leader arrived: reached is settled
+    m = table6(mission, scenario, True)
     if targets is None:
         m.pop("tracking_error_m", None)
     else:

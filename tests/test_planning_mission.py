@@ -6,10 +6,10 @@ import numpy as np
 import yaml
 
 from gcs.cli import main
+from gcs.mission.flight_paths import fly_offline
 from gcs.paths import PAPER_SCENARIO
 from gcs.planning.planner import Problem, plan_cycle
 from gcs.planning.random_fields import random_field
-from gcs.planning.runner import fly_mission
 from gcs.planning.scenario import load_scenario, parse_scenario
 from gcs.prediction.predictors import load_predictor
 from tests.test_planning_pieces import _small
@@ -33,7 +33,7 @@ def test_planning_cycles_are_deterministic_for_a_seed(types):
 
 def test_proposed_method_flies_around_the_cylinder_to_the_target():
     s = parse_scenario(_small())
-    mission = fly_mission(s, progress=False)
+    mission = fly_offline(s, progress=False).mission
     m = mission.metrics
     assert m["reached_target"] and not m["collision"]
     assert m["min_obstacle_clearance_m"] > 0.5  # m: the vehicles pass the cylinder, not graze it
@@ -42,7 +42,7 @@ def test_proposed_method_flies_around_the_cylinder_to_the_target():
 
 
 def test_paper_scenario_flies_better_than_the_papers_table6():
-    m = fly_mission(load_scenario(PAPER_SCENARIO), progress=False).metrics
+    m = fly_offline(load_scenario(PAPER_SCENARIO), progress=False).mission.metrics
     assert m["reached_target"] and not m["collision"]
     # issue 4's bars, each better than the paper's proposed method (8.43 m/s, 0.72 m, 89.39 %)
     assert m["mean_speed_mps"] >= 8.0
@@ -51,7 +51,7 @@ def test_paper_scenario_flies_better_than_the_papers_table6():
 
 
 def test_proposed_method_reaches_the_target_safely_in_nine_of_ten_random_fields():
-    outcomes = {seed: fly_mission(random_field(seed), progress=False).metrics for seed in range(10)}
+    outcomes = {seed: fly_offline(random_field(seed), progress=False).mission.metrics for seed in range(10)}
     safe = [seed for seed, m in outcomes.items() if m["reached_target"] and not m["collision"]]
     assert len(safe) >= 9, {seed: (m["reached_target"], m["collision"], round(m["min_obstacle_clearance_m"], 2))
                             for seed, m in outcomes.items()}

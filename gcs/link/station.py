@@ -16,7 +16,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.link import px4
 from gcs.link.commands import CommandError, CommandTracker
 from gcs.link.connection import Link, Tap
+from gcs.link.frames import VehicleFrame
 from gcs.link.state import VehicleState
+from gcs.link.streamer import SetpointStreamer, Source
 
 HEARTBEAT_PERIOD = 1.0
 AIRFRAME_TRIES, AIRFRAME_RETRY = 12, 5.0  # reads of SYS_AUTOSTART (each itself retried), s between them
@@ -43,6 +45,11 @@ class Vehicle:
 
     def send(self, msg) -> None:
         self.link.send(self.sysid, msg)
+
+    def stream(self, frame: VehicleFrame, source: Source, rate: float, yaw_enu: float,
+               acceleration: bool) -> SetpointStreamer:
+        """An offboard setpoint stream to this vehicle (not yet started)."""
+        return SetpointStreamer(self, frame, source, rate, yaw_enu, acceleration)
 
     async def command(self, command: int, *params, timeout: float | None = None) -> None:
         await self.commands.run(self.send, self.sysid, command, params, timeout or self.command_timeout,

@@ -14,12 +14,15 @@ import asyncio
 import math
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link.frames import VehicleFrame, vector_to_ned
-from gcs.link.station import Vehicle
+
+if TYPE_CHECKING:
+    from gcs.link.station import Vehicle
 
 # position, velocity and acceleration feed-forward, yaw; yaw rate ignored; never FORCE_SET
 TYPE_MASK = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE

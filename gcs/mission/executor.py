@@ -8,26 +8,29 @@ that boundary; a cycle that cannot be ready in time is planned for a later start
 streams and the planner's leader carrying the last segment on at its velocity till then)
 -> completed, or failed / aborted with every vehicle left in hold (or landing). Every
 failure has a reason.
+
+Every schedule reads the running loop's clock (:mod:`gcs.core.clock`), and the vehicles and
+the planner are handed in: the same state machine flies real vehicles over MAVLink on the
+wall clock with the planner in a process of its own, simulated PX4 vehicles over in-memory
+MAVLink on virtual time, and the vehicle model directly (``gcs plan``, the offline path).
 """
 
 from __future__ import annotations
 
 import asyncio
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
 
+from gcs.core import clock
 from gcs.link import px4
-from gcs.link.station import GroundStation, Vehicle
-from gcs.link.streamer import SetpointStreamer
-from gcs.mission.planner_process import PlannerProcess
+from gcs.metrics import Mission, table6
+from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.settings import MissionSettings
 from gcs.mission.track import Track
 from gcs.planning.planner import HORIZON
-from gcs.planning.runner import Mission, table6
 from gcs.planning.scenario import Scenario
 from gcs.vehicle.dynamics import DT
 
@@ -85,25 +88,31 @@ class Recorder:
     costs: list = field(default_factory=list)  # per cycle: J1..J4 as predicted
     params: list = field(default_factory=list)  # per cycle: chosen (Delta_r, k_rep)
     cycle_seconds: list = field(default_factory=list)  # per cycle: the planner's compute time, as its process measured
+    step: float = 0.01  # s between samples: the predictor's stride
 
 
 class MissionExecutor:
-    """Fly ``scenario`` with the station's vehicles; ``on_state(state, reason)`` hears every transition."""
+    """Fly ``scenario`` with the station's vehicles; ``on_state(state, reason)`` hears every transition.
 
-    def __init__(self, scenario: Scenario, station: GroundStation, settings: MissionSettings,
-                 on_state: Callable[[State, str | None], None], land: bool = False):
+    ``station`` is anything with ``vehicles`` by sysid (a :class:`~gcs.link.station.GroundStation`,
+    or :class:`~gcs.mission.direct.DirectFleet` offline); ``planner`` builds the mission's planner.
+    """
+
+    def __init__(self, scenario: Scenario, station, settings: MissionSettings,
+                 on_state: Callable[[State, str | None], None], land: bool = False,
+                 planner: PlannerFactory = PlannerProcess):
         self.scenario, self.station, self.settings, self.land = scenario, station, settings, land
-        self.on_state = on_state
+        self.on_state, self.make_planner = on_state, planner
         self.sysids = [v.sysid for v in scenario.formation.vehicles]
         self.state = State.QUEUED
         self.reason: str | None = None
         self.progress = Progress()
         self.result: dict | None = None
         self.mission: Mission | None = None  # the flown mission, sampled every predictor step, once it has flown
-        self.streamers: list[SetpointStreamer] = []
+        self.streamers: list = []
         self.track = Track(len(self.sysids), settings.stale_after)
         self.record = Recorder()
-        self.planner: PlannerProcess | None = None
+        self.planner = None
         self._abort_state = State.ABORTED
         self.settle_note: str | None = None  # why a completed flight may not count as reached
         self._task: asyncio.Task | None = None
@@ -125,7 +134,7 @@ class MissionExecutor:
         self.on_state(state, reason)
 
     @property
-    def vehicles(self) -> list[Vehicle]:
+    def vehicles(self) -> list:
         return [self.station.vehicles[s] for s in self.sysids]
 
     async def _run(self) -> None:
@@ -152,7 +161,7 @@ class MissionExecutor:
     def check(self) -> list[str]:
         """Why these vehicles cannot fly this mission now (empty: they can)."""
         problems = []
-        s, now = self.settings, time.monotonic()
+        s, now = self.settings, clock.now()
         types = self.scenario.formation.vehicle_types()
         for sysid, start, vtype in zip(self.sysids, self.scenario.starts(), types, strict=True):
             v = self.station.vehicles.get(sysid)
@@ -195,24 +204,24 @@ class MissionExecutor:
         homes = np.array([f.origin_enu for f in self.frames])
         self.lift = float(max(0.0, np.max(homes[:, 2] + self.settings.takeoff_altitude - starts[:, 2])))
         self.leader_start = np.asarray(self.scenario.formation.leader_start, dtype=np.float64) + [0, 0, self.lift]
-        self.planner = PlannerProcess(self.scenario.model_dump(mode="json"), self.leader_start)
-        self.stride, self.history_length = await asyncio.wrap_future(self.planner.shape())
-        now = time.monotonic()
+        self.planner = self.make_planner(self.scenario, self.leader_start)
+        self.stride, self.history_length = await self.planner.start()
+        now = clock.now()
         here = np.array([v.state.world_state(f, now)[:3] for v, f in zip(self.vehicles, self.frames, strict=True)])
         self.track.hold(here)
         headings = [v.state.world_state(f, now)[8] for v, f in zip(self.vehicles, self.frames, strict=True)]
-        self.streamers = [SetpointStreamer(v, f, self.track.source(i), self.settings.setpoint_rate, yaw,
-                                           self.settings.acceleration_feed_forward).start()
+        self.streamers = [v.stream(f, self.track.source(i), self.settings.setpoint_rate, yaw,
+                                   self.settings.acceleration_feed_forward).start()
                           for i, (v, f, yaw) in enumerate(zip(self.vehicles, self.frames, headings, strict=True))]
         self.progress.phase = "arming"
         await asyncio.gather(*(v.arm() for v in self.vehicles))
         self.progress.phase = "taking off"
         heights = starts[:, 2] + self.lift
         await asyncio.gather(*(v.takeoff(self._amsl(h)) for v, h in zip(self.vehicles, heights, strict=True)))
-        await self._wait(lambda: all(abs(v.state.world_state(f, time.monotonic())[2] - h) < ARRIVED
+        await self._wait(lambda: all(abs(v.state.world_state(f, clock.now())[2] - h) < ARRIVED
                                      for v, f, h in zip(self.vehicles, self.frames, heights, strict=True)),
                          self.settings.takeoff_timeout, "the formation did not reach its start height")
-        here = np.array([v.state.world_state(f, time.monotonic())[:3]
+        here = np.array([v.state.world_state(f, clock.now())[:3]
                          for v, f in zip(self.vehicles, self.frames, strict=True)])
         self.track.hold(np.column_stack([here[:, :2], heights]))
         await asyncio.gather(*(v.set_mode(px4.OFFBOARD_MODE) for v in self.vehicles))
@@ -223,16 +232,17 @@ class MissionExecutor:
         return self.scenario.origin.altitude + height_world
 
     async def _wait(self, ready: Callable[[], bool], timeout: float, failure: str) -> None:
-        deadline = time.monotonic() + timeout
+        deadline = clock.now() + timeout
         while not ready():
             self._check_vehicles()
-            if time.monotonic() > deadline:
+            if clock.now() > deadline:
                 raise MissionError(f"{failure} within {timeout:g} s")
             await asyncio.sleep(POLL)
 
     # ------------------------------------------------------------------ flight
     async def _fly(self) -> None:
         s, loop = self.scenario.planner, asyncio.get_running_loop()
+        self.record.step = self.stride * DT
         length, step = self.history_length, self.stride * DT
         target = np.asarray(self.scenario.target, dtype=np.float64)
         final = target + self.scenario.formation.offsets
@@ -240,7 +250,7 @@ class MissionExecutor:
         samples: list[np.ndarray] = []
         cycle_seconds = self.record.cycle_seconds
         sampler = loop.create_task(self._sample(samples, step, length))
-        t0 = time.monotonic()
+        t0 = clock.now()
         boundary = t0
         arrived_at = None
         cycles = int(np.ceil(s.time_limit / (HORIZON * DT)))
@@ -250,20 +260,20 @@ class MissionExecutor:
                 # on at its velocity meanwhile, and the planner's leader does the same, so nothing jumps
                 skip = 0.0
                 if k > 0:
-                    due = time.monotonic() + self._expected_cycle(cycle_seconds)
+                    due = clock.now() + self._expected_cycle(cycle_seconds)
                     if due - boundary > LATE:
                         skip = min(due - boundary, self.settings.stale_after)
                         boundary += skip
                         self.progress.late_cycles += 1
                 history = self._history(samples, length, boundary, step)
-                leader, targets, velocity, acceleration, costs, params, seconds = await asyncio.wrap_future(
-                    self.planner.plan(history, skip))
+                leader, targets, velocity, acceleration, costs, params, seconds = await self.planner.plan(
+                    history, skip)
                 cycle_seconds.append(seconds)
                 self.record.costs.append(costs)
                 self.record.params.append(params)
                 if k == 0:  # the first segment starts when it is ready; the streams held the start point till then
-                    boundary = max(boundary, time.monotonic())
-                late = time.monotonic() - boundary - HORIZON * DT
+                    boundary = max(boundary, clock.now())
+                late = clock.now() - boundary - HORIZON * DT
                 if late > self.settings.stale_after:  # the streams have gone quiet: PX4 is failing safe by now
                     raise MissionError(f"the planner fell behind: cycle {k + 1} came {late:.2f} s after its "
                                        f"segment ended (stale_after {self.settings.stale_after:g} s)")
@@ -272,7 +282,7 @@ class MissionExecutor:
                 boundary += HORIZON * DT
                 to_go = float(np.linalg.norm(target - leader[-1]))
                 p = self.progress
-                p.cycles, p.to_go_m, p.elapsed_s = k + 1, to_go, time.monotonic() - t0
+                p.cycles, p.to_go_m, p.elapsed_s = k + 1, to_go, clock.now() - t0
                 p.fraction = float(np.clip(1.0 - to_go / max(start_distance, 1e-9), 0.0, 1.0))
                 self._check_vehicles()
                 self._check_flight()
@@ -291,10 +301,10 @@ class MissionExecutor:
                                             f"final point (arrival tolerance {s.arrival_tolerance:g} m)")
                         break
                 lead = max(self.settings.plan_lead, self._expected_cycle(cycle_seconds))
-                await asyncio.sleep(max(0.0, boundary - lead - time.monotonic()))
+                await clock.sleep_until(boundary - lead)
             else:
                 raise MissionError(f"the formation did not arrive within the time limit of {s.time_limit:g} s")
-            await asyncio.sleep(max(0.0, boundary - time.monotonic()))  # fly the last segment out
+            await clock.sleep_until(boundary)  # fly the last segment out
         finally:
             sampler.cancel()
             self._arrived = arrived_at is not None
@@ -306,10 +316,10 @@ class MissionExecutor:
 
     async def _sample(self, samples: list, step: float, length: int) -> None:
         """Every predictor step: the states for the planner's history, and the record for the metrics."""
-        start = time.monotonic()
+        start = clock.now()
         k = 0
         while True:
-            now = time.monotonic()
+            now = clock.now()
             states = np.array([v.state.world_state(f, now) for v, f in zip(self.vehicles, self.frames, strict=True)])
             samples.append((now, states))
             del samples[:-length * 4]
@@ -320,11 +330,11 @@ class MissionExecutor:
                 r.state.append(states)
                 r.targets.append(point[0])
             k += 1
-            await asyncio.sleep(max(0.0, start + k * step - time.monotonic()))
+            await clock.sleep_until(start + k * step)
 
     def _history(self, samples: list, length: int, boundary: float, step: float) -> np.ndarray:
         """(N, length, 12): the latest samples, extrapolated at constant velocity to the segment boundary."""
-        now = time.monotonic()
+        now = clock.now()
         rows = [s for _, s in samples[-length:]]
         if not rows:
             rows = [np.array([v.state.world_state(f, now) for v, f in zip(self.vehicles, self.frames, strict=True)])]
@@ -340,12 +350,12 @@ class MissionExecutor:
 
     def _states(self) -> np.ndarray:
         """(N, 12): every vehicle's latest world state, extrapolated to now."""
-        now = time.monotonic()
+        now = clock.now()
         return np.array([v.state.world_state(f, now) for v, f in zip(self.vehicles, self.frames, strict=True)])
 
     def _check_vehicles(self) -> None:
         """Lost vehicles and failsafes fail the mission (checked in every phase after preflight)."""
-        now = time.monotonic()
+        now = clock.now()
         for v in self.vehicles:
             st = v.state
             if st.heartbeat_age(now) > self.settings.lost_timeout:
@@ -355,7 +365,7 @@ class MissionExecutor:
                 raise MissionError(f"vehicle {v.sysid} reports a failsafe ({texts})")
 
     def _check_flight(self) -> None:
-        now = time.monotonic()
+        now = clock.now()
         here = self._states()[:, :3]
         for v in self.vehicles:
             if v.state.mode != px4.OFFBOARD_MODE:
@@ -385,7 +395,8 @@ class MissionExecutor:
 
     async def _safe(self, landing: bool) -> None:
         """Every vehicle that answers to hold (or land); a lost one is left to its own failsafe."""
-        connected = [v for v in self.vehicles if v.state.heartbeat_age() <= self.settings.lost_timeout]
+        now = clock.now()
+        connected = [v for v in self.vehicles if v.state.heartbeat_age(now) <= self.settings.lost_timeout]
         if self.state == State.FLYING or any(v.state.armed for v in connected):
             action = (lambda v: v.land()) if landing else (lambda v: v.set_mode(px4.HOLD))
             await asyncio.gather(*(action(v) for v in connected), return_exceptions=True)
@@ -402,8 +413,8 @@ class MissionExecutor:
             return
         t = np.array(r.time)
         self.mission = Mission(t - t[0], np.array(r.state), np.array(r.targets), np.concatenate(r.leader),
-                               np.array(r.costs), np.array(r.params), np.array(r.cycle_seconds), {})
-        self.result = table6(self.scenario, self.mission, self._arrived) | {
+                               np.array(r.costs), np.array(r.params), np.array(r.cycle_seconds), {}, r.step)
+        self.result = table6(self.mission, self.scenario, self._arrived) | {
             "late_cycles": self.progress.late_cycles,
             "tracking_error_per_vehicle_m": dict(zip(map(str, self.sysids), np.linalg.norm(
                 self.mission.state[:, :, :3] - self.mission.targets, axis=-1).mean(axis=0).round(3).tolist(),

@@ -1,77 +1,143 @@
-"""The planner in a process of its own, so that neither the event loop nor the planner waits on the other's GIL.
+"""The planner as a mission's executor sees it: build and warm up once, then one cycle per call.
 
-The worker builds the mission's Problem once (and warms it up, untimed, as `gcs plan`
-does), then plans one cycle per call, keeping the MOPSO memory, the random generator and
-the leader's point between calls. Only the vehicles' histories go in and one cycle's
-targets come out (a few kB per call).
+One :class:`PlanningSession` keeps what passes from cycle to cycle (the MOPSO memory, the
+random generator, the leader's point). It runs in one of two places:
+
+- :class:`PlannerProcess`, a process of its own, for flights on the wall clock: neither the
+  event loop nor the planner waits on the other's GIL, and only the vehicles' histories go in
+  and one cycle's targets come out (a few kB per call).
+- :class:`InlinePlanner`, in the event loop's own thread, for flights on virtual time: the
+  cycle runs while virtual time stands still, then the planner sleeps for what it is charged
+  (what it measured, by default), so that a slow cycle is late on the virtual clock as it
+  would be on the wall clock.
 """
 
 from __future__ import annotations
 
+import asyncio
 import multiprocessing
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
-_worker = {}
+from gcs.planning.planner import build_problem, plan_cycle, single_threaded, warm_up
+from gcs.planning.scenario import Scenario, parse_scenario
+from gcs.vehicle.params import load_vehicle_types
 
 
-def _init(scenario_doc: dict, leader: list[float]) -> None:
-    from gcs.planning.planner import Problem, plan_cycle, single_threaded
-    from gcs.planning.runner import WARM_UP_CYCLES
-    from gcs.planning.scenario import parse_scenario
-    from gcs.prediction.predictors import load_predictor
-    from gcs.vehicle.params import load_vehicle_types
-
-    single_threaded()
-    scenario = parse_scenario(scenario_doc)
-    types = scenario.formation.vehicle_types(load_vehicle_types())
-    s = scenario.planner
-    problem = Problem.build(scenario, types, load_predictor(
-        "mass_point" if s.method == "mass-point" else s.predictor, types))
-    history = np.zeros((len(types), problem.predictor.history_length, 12))
-    history[:, :, :3] = scenario.starts()[:, None]
-    memory = None
-    for _ in range(WARM_UP_CYCLES):
-        memory = plan_cycle(problem, leader, history, np.random.default_rng(s.mopso.seed), memory).memory
-    _worker.update(problem=problem, rng=np.random.default_rng(s.mopso.seed), memory=None,
-                   leader=np.asarray(leader, dtype=np.float64), plan_cycle=plan_cycle)
+class Plan(NamedTuple):
+    leader: np.ndarray  # (100, 3) one point per ms
+    targets: np.ndarray  # (100, N, 3)
+    velocity: np.ndarray  # (100, N, 3)
+    acceleration: np.ndarray  # (100, N, 3)
+    costs: np.ndarray  # (4,) J1..J4 as predicted
+    params: tuple[float, float]  # chosen (Delta_r, k_rep)
+    seconds: float  # the cycle's compute time, as measured where it ran
 
 
-def _shape() -> tuple[int, int]:
-    p = _worker["problem"].predictor
-    return p.stride, p.history_length
+class Planner(Protocol):
+    async def start(self) -> tuple[int, int]:
+        """Build and warm up; (predictor stride in ms, history length)."""
 
-
-def _plan(history: np.ndarray, skip: float):
-    w = _worker
-    started = time.perf_counter()
-    if skip > 0 and w["memory"] is not None and w["memory"].velocity is not None:
-        w["leader"] = w["leader"] + w["memory"].velocity * skip  # as the streams extrapolate the last segment
-    plan = w["plan_cycle"](w["problem"], w["leader"], history, w["rng"], w["memory"])
-    w["memory"], w["leader"] = plan.memory, plan.leader[-1]
-    return (plan.leader, plan.targets, plan.velocity, plan.acceleration, plan.costs, (plan.step, plan.rp),
-            time.perf_counter() - started)
-
-
-class PlannerProcess:
-    """``await loop.run_in_executor(None, ...)``-free: the methods return concurrent futures of the pool."""
-
-    def __init__(self, scenario_doc: dict, leader):
-        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
-                                        initargs=(scenario_doc, list(map(float, leader))))
-
-    def shape(self):
-        """(predictor stride in ms, history length); waits for the build and warm-up."""
-        return self.pool.submit(_shape)
-
-    def plan(self, history: np.ndarray, skip: float = 0.0):
-        """(leader (100, 3), targets, velocity, acceleration (100, N, 3), costs (4,), (Delta_r, k_rep), seconds).
+    async def plan(self, history: np.ndarray, skip: float = 0.0) -> Plan:
+        """The next cycle from the vehicles' histories (N, L, 12).
 
         ``skip`` s: the segment starts that long after the previous one ended, the leader
         carried on at its end velocity meanwhile (a planner that cannot keep up)."""
-        return self.pool.submit(_plan, history, skip)
+
+    def close(self) -> None:
+        """Stop now, even mid-build or mid-cycle."""
+
+
+PlannerFactory = Callable[[Scenario, np.ndarray], Planner]  # (scenario, the leader's start point) -> planner
+
+
+class PlanningSession:
+    """The mission's planning problem and what each cycle hands to the next."""
+
+    def __init__(self, scenario: Scenario, leader):
+        single_threaded()
+        types = scenario.formation.vehicle_types(load_vehicle_types())
+        self.problem = build_problem(scenario, types)
+        history = np.zeros((len(types), self.problem.predictor.history_length, 12))
+        history[:, :, :3] = scenario.starts()[:, None]
+        self.leader = np.asarray(leader, dtype=np.float64)
+        self.warm_up_s = warm_up(self.problem, self.leader, history)
+        self.rng = np.random.default_rng(scenario.planner.mopso.seed)
+        self.memory = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        p = self.problem.predictor
+        return p.stride, p.history_length
+
+    def plan(self, history: np.ndarray, skip: float) -> Plan:
+        started = time.perf_counter()
+        if skip > 0 and self.memory is not None and self.memory.velocity is not None:
+            self.leader = self.leader + self.memory.velocity * skip  # as the streams extrapolate the last segment
+        cycle = plan_cycle(self.problem, self.leader, history, self.rng, self.memory)
+        self.memory, self.leader = cycle.memory, cycle.leader[-1]
+        return Plan(cycle.leader, cycle.targets, cycle.velocity, cycle.acceleration, cycle.costs,
+                    (cycle.step, cycle.rp), time.perf_counter() - started)
+
+
+class InlinePlanner:
+    """The session in this thread; each cycle then waits ``charge(measured seconds)`` on the loop's clock.
+
+    For virtual time only: on the wall clock a cycle here would stall the setpoint streams.
+    ``charge=None`` charges nothing (the offline path: plans are ready the moment they are
+    asked for, and a flight is reproducible bit for bit).
+    """
+
+    def __init__(self, scenario: Scenario, leader, charge: Callable[[float], float] | None = float):
+        self.scenario, self.leader, self.charge = scenario, leader, charge
+        self.session: PlanningSession | None = None
+
+    async def start(self) -> tuple[int, int]:
+        self.session = PlanningSession(self.scenario, self.leader)
+        return self.session.shape
+
+    async def plan(self, history: np.ndarray, skip: float = 0.0) -> Plan:
+        plan = self.session.plan(history, skip)
+        if self.charge is not None:
+            await asyncio.sleep(self.charge(plan.seconds))
+        return plan
+
+    def close(self) -> None:
+        self.session = None
+
+
+_session: PlanningSession | None = None  # the worker process's
+
+
+def _init(scenario_doc: dict, leader: list[float]) -> None:
+    global _session
+    _session = PlanningSession(parse_scenario(scenario_doc), leader)
+
+
+def _shape() -> tuple[int, int]:
+    return _session.shape
+
+
+def _plan(history: np.ndarray, skip: float) -> Plan:
+    return _session.plan(history, skip)
+
+
+class PlannerProcess:
+    """The session in a worker process of its own (spawned: no inherited threads or sockets)."""
+
+    def __init__(self, scenario: Scenario, leader):
+        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
+                                        initargs=(scenario.model_dump(mode="json"), list(map(float, leader))))
+
+    async def start(self) -> tuple[int, int]:
+        return await asyncio.wrap_future(self.pool.submit(_shape))
+
+    async def plan(self, history: np.ndarray, skip: float = 0.0) -> Plan:
+        return await asyncio.wrap_future(self.pool.submit(_plan, history, skip))
 
     def close(self) -> None:
         """Stop the worker now, even mid-build or mid-cycle: a mission that ends leaves no planner behind."""

@@ -83,6 +83,9 @@ def apf_force(qx, qy, qz, ux, uy, uz, rho_t, k_rep, k_att, rho0, n, eps1, eps2, 
     return fx, fy, fz, escaping
 
 
+# share of the acceleration limit the point plans to brake for the target with: braking at the whole limit leaves
+# nothing for the turns the guide still asks for on the way in, and the point then overshot the target by 4 m
+TARGET_BRAKING = 0.8
 CREEP = 0.5e-3  # m per ms (0.5 m/s): how fast the point may still close on an obstacle inside the margin, so that
 # it can pass a narrow gap the guide leads through instead of stopping at its mouth
 
@@ -120,7 +123,7 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
             f = np.sqrt(fx * fx + fy * fy + fz * fz)
             wx, wy, wz = 0.0, 0.0, 0.0  # desired velocity, m per ms
             if f > 1e-12:
-                speed = _capped(min(steps[c], remaining), accel, remaining)
+                speed = _capped(min(steps[c], remaining), TARGET_BRAKING * accel, remaining)
                 wx, wy, wz = speed * fx / f, speed * fy / f, speed * fz / f
                 if found and np.isfinite(accel):
                     bx, by, bz = ox - qx, oy - qy, oz - qz

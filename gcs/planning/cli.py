@@ -1,11 +1,12 @@
-"""``gcs plan``: fly a scenario offline, planner cycle by cycle against the simulator."""
+"""``gcs plan``: fly a scenario on virtual time, by a flight path (offline, or over MAVLink), and print Table 6."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from gcs.planning.runner import fly_mission
+from gcs.core.methods import METHOD_NAMES
+from gcs.mission.flight_paths import flight_paths
 from gcs.planning.scenario import load_scenario
 from gcs.vehicle.disturbance import Disturbances
 
@@ -32,31 +33,40 @@ def plan_command(args) -> int:
     if updates:
         scenario = scenario.model_copy(update={"planner": scenario.planner.model_copy(update=updates)})
     wind = Disturbances.load(args.wind) if args.wind else None
-    mission = fly_mission(scenario, wind)
+    flown = flight_paths()[args.path]()(scenario, wind=wind)
+    mission = flown.mission
+    print(f"mission {flown.state.value}" + (f": {flown.reason}" if flown.reason else ""))
+    if mission is None:
+        return 1
     m = mission.metrics
     for key, label, fmt in TABLE6:
-        print(f"{label:<24} {fmt.format(m[key])}")
+        if key in m:
+            print(f"{label:<24} {fmt.format(m[key])}")
     c = m["planning_cycle_ms"]
     print(f"{'planning cycle (ms)':<24} p50 {c['p50']:.1f}  p95 {c['p95']:.1f}  max {c['max']:.1f}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"scenario": scenario.name, "method": scenario.planner.method,
-                                         "predictor": scenario.planner.predictor, **m}, indent=1))
+                                         "predictor": scenario.planner.predictor, "path": args.path,
+                                         "state": flown.state.value, "reason": flown.reason, **m}, indent=1))
         print(f"wrote {args.json}")
     if args.plot:
         from gcs.plots import plot_mission
 
         plot_mission(scenario, mission, args.plot)
         print(f"wrote {args.plot}")
-    return 0
+    return 0 if flown.state.value == "completed" else 1
 
 
 def add_commands(sub) -> None:
-    p = sub.add_parser("plan", help="fly a scenario offline: receding-horizon planner against the simulator",
-                       description="Plan a scenario cycle by cycle (100 ms) while the simulated formation flies "
-                       "it; prints the paper's Table 6 row.")
+    p = sub.add_parser("plan", help="fly a scenario on virtual time: offline, or the whole station over MAVLink",
+                       description="Fly a scenario through the ground station's mission executor on virtual time, "
+                       "planning cycle by cycle (100 ms); prints the paper's Table 6 row. --path offline flies the "
+                       "vehicle model directly (reproducible bit for bit); --path mavlink flies simulated PX4 "
+                       "vehicles over in-memory MAVLink, the planner charged its measured compute time.")
     p.add_argument("scenario", type=Path)
-    p.add_argument("--method", choices=["proposed", "apf-fixed", "mass-point"])
+    p.add_argument("--path", choices=sorted(flight_paths()), default="offline", help="default: offline")
+    p.add_argument("--method", choices=METHOD_NAMES)
     p.add_argument("--predictor", help="proposed method's predictor (default: the scenario's)")
     p.add_argument("--step", type=float, help="apf-fixed Delta_r (paper: 0.01 or 0.005)")
     p.add_argument("--rp", type=float, help="apf-fixed k_rep (paper: 20)")

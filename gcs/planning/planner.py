@@ -9,19 +9,21 @@ call the same function with the latest states.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 import torch
 
+from gcs.core.methods import METHODS, predictor_of
 from gcs.planning.apf import LeaderPaths, leader_paths
 from gcs.planning.costs import costs
 from gcs.planning.gridmap import GridMap, build_map
 from gcs.planning.guide import Guide, build_guide
 from gcs.planning.mopso import Archive, final_pick, mopso
 from gcs.planning.scenario import Scenario
-from gcs.prediction.predictors import Predictor
+from gcs.prediction.predictors import Predictor, load_predictor
 from gcs.vehicle.dynamics import DT
 from gcs.vehicle.params import VehicleType
 
@@ -30,6 +32,9 @@ HORIZON = 100  # 1 ms steps per cycle: 100 ms (SPEC.md section 1)
 # Within one acceleration-limited horizon the candidates' end points differ by centimetres, their speeds by up to
 # 0.8 m/s: looking one second on makes the speed a candidate commits to count, as the paper's instant Delta_r did.
 PROGRESS_LOOKAHEAD = 1.0
+# untimed cycles before the first that counts: they compile the kernels and let TorchScript specialise the networks
+# to a cycle's batch sizes (it optimises a graph after its second run), as a ground station does before takeoff
+WARM_UP_CYCLES = 3
 
 
 def single_threaded() -> None:
@@ -96,6 +101,22 @@ class Problem:
         from_end = np.where(np.isfinite(from_end), from_end, np.linalg.norm(end - self.target, axis=-1))
         way = np.where(np.isfinite(along), along, from_end + PROGRESS_LOOKAHEAD * np.linalg.norm(velocity, axis=-1))
         return np.repeat(way[:, None], len(self.offsets), axis=1)
+
+
+def build_problem(scenario: Scenario, types: list[VehicleType]) -> Problem:
+    """The mission's problem, with the predictor its planner method flies with."""
+    s = scenario.planner
+    return Problem.build(scenario, types, load_predictor(predictor_of(s.method, s.predictor), types))
+
+
+def warm_up(problem: Problem, leader, history: np.ndarray) -> float:
+    """Run the untimed warm-up cycles (their plans are thrown away); the seconds they took."""
+    started = time.perf_counter()
+    memory = None
+    for _ in range(WARM_UP_CYCLES):
+        rng = np.random.default_rng(problem.scenario.planner.mopso.seed)
+        memory = plan_cycle(problem, leader, history, rng, memory).memory
+    return time.perf_counter() - started
 
 
 @dataclass
@@ -171,7 +192,7 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
         return evaluate(problem, leader_start, history, params, memory)
 
     archive = None
-    if s.method == "apf-fixed":
+    if METHODS[s.method].picks == "fixed":
         chosen = np.array([s.fixed_step, s.fixed_rp])
         chosen_costs = objectives(chosen[None])[0]
     else:

@@ -16,6 +16,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from gcs.core.methods import METHOD_NAMES
 from gcs.formation import Formation
 from gcs.vehicle.params import VehicleType, load_vehicle_types
 
@@ -150,7 +151,7 @@ class Range(_Strict):
 
 
 class PlannerSettings(_Strict):
-    method: Literal["proposed", "apf-fixed", "mass-point"] = "proposed"
+    method: Literal[METHOD_NAMES] = "proposed"
     predictor: str = "cnn_lstm_stream"
     step_range: Range = Range(low=0.001, high=0.01)  # Delta_r, m per 1 ms (SPEC.md section 7)
     rp_range: Range = Range(low=10.0, high=100.0)  # k_rep

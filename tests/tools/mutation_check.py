@@ -23,8 +23,8 @@ from unittest import mock
 
 import numpy as np
 
+import gcs.mission.direct as direct
 import gcs.planning.planner as planner
-import gcs.planning.runner as runner
 from gcs.link.frames import VehicleFrame
 from gcs.recordings import compare, load_recording, refly
 from gcs.vehicle.params import P
@@ -70,7 +70,7 @@ def _turned_to_local(self, p_enu):
 MUTATIONS = {
     "unchanged": (contextlib.nullcontext, {"offline", "mavlink"}),
     "controller gain +20 % (position reaching gain)": (
-        lambda: mock.patch.object(runner, "Fleet", _StifferFleet), {"offline"}),
+        lambda: mock.patch.object(direct, "Fleet", _StifferFleet), {"offline"}),
     "APF step normalisation: Delta_r flies 10 % faster": (
         lambda: mock.patch.object(planner, "leader_paths", _scaled_steps(planner.leader_paths)), {"offline"}),
     "cost weight: J3 x 2": (lambda: mock.patch.object(planner, "costs", _weighted_costs(planner.costs)), {"offline"}),

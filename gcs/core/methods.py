@@ -1,0 +1,32 @@
+"""The planner's methods, as data: what each predicts the vehicles with and how it picks its APF parameters.
+
+The scenario schema's ``planner.method`` choices and the CLI's ``--method`` come from
+:data:`METHODS`, so a new method is one entry here and, if it picks its parameters in a new
+way, one branch where the planner reads ``picks``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class PlannerMethod:
+    name: str
+    picks: Literal["mopso", "fixed"]  # MOPSO over (Delta_r, k_rep) each cycle, or the scenario's fixed pair
+    predictor: str | None  # the predictor it always uses; None: the scenario's ``planner.predictor``
+    summary: str
+
+
+METHODS: dict[str, PlannerMethod] = {m.name: m for m in (
+    PlannerMethod("proposed", "mopso", None, "the paper's method: learned prediction, improved APF, MOPSO"),
+    PlannerMethod("apf-fixed", "fixed", None, "improved APF with a fixed (Delta_r, k_rep): the paper's methods 1-2"),
+    PlannerMethod("mass-point", "mopso", "mass_point", "MOPSO over a point-mass model: the paper's method 3"),
+)}
+METHOD_NAMES = tuple(METHODS)
+
+
+def predictor_of(method: str, predictor: str) -> str:
+    """The predictor a mission flies with: the method's own, else the scenario's choice."""
+    return METHODS[method].predictor or predictor
