@@ -248,7 +248,7 @@ class MissionExecutor:
         final = target + self.scenario.formation.offsets
         start_distance = float(np.linalg.norm(target - self.leader_start))
         samples: list[np.ndarray] = []
-        cycle_seconds = self.record.cycle_seconds
+        waits: list[float] = []  # per cycle: how long the plan took to come, on the loop's clock
         sampler = loop.create_task(self._sample(samples, step, length))
         t0 = clock.now()
         boundary = t0
@@ -260,15 +260,17 @@ class MissionExecutor:
                 # on at its velocity meanwhile, and the planner's leader does the same, so nothing jumps
                 skip = 0.0
                 if k > 0:
-                    due = clock.now() + self._expected_cycle(cycle_seconds)
+                    due = clock.now() + self._expected_wait(waits)
                     if due - boundary > LATE:
                         skip = min(due - boundary, self.settings.stale_after)
                         boundary += skip
                         self.progress.late_cycles += 1
                 history = self._history(samples, length, boundary, step)
+                asked = clock.now()
                 leader, targets, velocity, acceleration, costs, params, seconds = await self.planner.plan(
                     history, skip)
-                cycle_seconds.append(seconds)
+                waits.append(clock.now() - asked)
+                self.record.cycle_seconds.append(seconds)
                 self.record.costs.append(costs)
                 self.record.params.append(params)
                 if k == 0:  # the first segment starts when it is ready; the streams held the start point till then
@@ -300,7 +302,7 @@ class MissionExecutor:
                                             f"time vehicle {self.sysids[worst]} was still {off[worst]:.2f} m from its "
                                             f"final point (arrival tolerance {s.arrival_tolerance:g} m)")
                         break
-                lead = max(self.settings.plan_lead, self._expected_cycle(cycle_seconds))
+                lead = max(self.settings.plan_lead, self._expected_wait(waits))
                 await clock.sleep_until(boundary - lead)
             else:
                 raise MissionError(f"the formation did not arrive within the time limit of {s.time_limit:g} s")
@@ -310,9 +312,12 @@ class MissionExecutor:
             self._arrived = arrived_at is not None
 
     @staticmethod
-    def _expected_cycle(cycle_seconds: list[float]) -> float:
-        """How long the next plan will take, with its round trip: the slowest of the last ten, plus 10 ms."""
-        return max(cycle_seconds[-10:], default=0.0) + 0.01
+    def _expected_wait(waits: list[float]) -> float:
+        """How long the next plan will take to come: the slowest of the last ten, plus 10 ms.
+
+        Measured on the loop's clock, round trip included, not the planner's own compute time:
+        on virtual time a planner charged nothing is never late, whatever the machine's load."""
+        return max(waits[-10:], default=0.0) + 0.01
 
     async def _sample(self, samples: list, step: float, length: int) -> None:
         """Every predictor step: the states for the planner's history, and the record for the metrics."""
