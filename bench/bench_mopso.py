@@ -24,12 +24,12 @@ from pymoo.core.problem import Problem as PymooProblem
 from pymoo.indicators.hv import HV
 from pymoo.optimize import minimize
 
+from gcs.core.scenario import load_scenario
+from gcs.core.vehicle_types import load_vehicle_types
 from gcs.paths import PAPER_SCENARIO
 from gcs.planning.mopso import mopso, non_dominated
 from gcs.planning.planner import Memory, Problem, evaluate, single_threaded
-from gcs.planning.scenario import load_scenario
 from gcs.prediction.predictors import load_predictor
-from gcs.vehicle.params import load_vehicle_types
 
 
 def planning_problem():

@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 from timing import best_of
 
+from gcs.core.scenario import load_scenario, parse_scenario
+from gcs.core.vehicle_types import load_vehicle_types
 from gcs.paths import PAPER_SCENARIO
 from gcs.planning.gridmap import build_map
 from gcs.planning.guide import build_guide
 from gcs.planning.planner import Memory, Problem, plan_cycle, single_threaded
-from gcs.planning.scenario import load_scenario, parse_scenario
 from gcs.prediction.predictors import load_predictor
-from gcs.vehicle.params import load_vehicle_types
 
 SIZES = (4, 8, 16)
 PREDICTORS = ("cnn_lstm_stream", "physics", "mass_point")

@@ -17,13 +17,13 @@ import numba
 import numpy as np
 from timing import best_of
 
-from gcs.formation import load_formation
+from gcs.core.formation import load_formation
+from gcs.core.vehicle_types import load_vehicle_types
+from gcs.fly import fly_formation
 from gcs.paths import GUSTY_WIND, PAPER_SCENARIO
 from gcs.trajectories import FigureEight, curve_size_for
 from gcs.vehicle.disturbance import Disturbances
-from gcs.vehicle.params import load_vehicle_types
 from gcs.vehicle.simulation import Fleet
-from sim_bridge.flight import fly_formation
 
 WINDY = Disturbances.load(GUSTY_WIND)
 NOISY = WINDY.model_copy(update={"sensor_noise": WINDY.sensor_noise.model_copy(

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from gcs.core.scenario import load_scenario
 from gcs.demo import fly
 from gcs.paths import PAPER_SCENARIO
 from gcs.planning.runner import fly_mission
-from gcs.planning.scenario import load_scenario
 
 ROWS = (  # metric, label, format
     ("mean_speed_mps", "speed (m/s)", "{:.2f}"),

@@ -15,9 +15,9 @@ import argparse
 import json
 from pathlib import Path
 
+from gcs.core.scenario import load_scenario
 from gcs.paths import CONFIG_DIR
 from gcs.planning.runner import fly_mission
-from gcs.planning.scenario import load_scenario
 
 METHODS = {  # column: planner settings
     "proposed": {"method": "proposed"},

@@ -54,7 +54,7 @@ def plot_formation_flight(flight, path: str | Path, title: str = "") -> None:
 
 def plot_mission(scenario, mission, path: str | Path) -> None:
     """Paper Figures 8-9 style: 3-D paths among the obstacles, x/y/z against time, J1-J4 and cycle time per cycle."""
-    from gcs.planning.scenario import Box
+    from gcs.core.scenario import Box
 
     pos, t = mission.state[:, :, :3], mission.time
     fig = plt.figure(figsize=(15, 9), constrained_layout=True)
@@ -130,7 +130,7 @@ def plot_regression(recording, mission, path: str | Path, title: str = "") -> No
 
 def plot_paths(t, positions, targets, sysids, path: str | Path, scenario=None, title: str = "") -> None:
     """Flown paths from above (obstacles as outlines when a scenario is given) and heights against time."""
-    from gcs.planning.scenario import Box
+    from gcs.core.scenario import Box
 
     fig, (top, side) = plt.subplots(1, 2, figsize=(14, 6), constrained_layout=True)
     for ob in (scenario.obstacles if scenario is not None else []):

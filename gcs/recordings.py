@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from gcs.core.scenario import Scenario, load_scenario
 from gcs.planning.runner import Mission, fly_mission
-from gcs.planning.scenario import Scenario, load_scenario
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.dynamics import DT
 

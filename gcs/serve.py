@@ -20,7 +20,7 @@ import uvicorn
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from gcs.api.app import create_app
-from gcs.configfile import load_model
+from gcs.core.configfile import load_model
 from gcs.link.connection import LinkError, parse_url
 from gcs.link.station import GroundStation
 from gcs.mission.manager import MissionManager

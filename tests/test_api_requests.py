@@ -13,7 +13,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gcs.planning.scenario import load_scenario
+from gcs.core.scenario import load_scenario
 from gcs.serve import ServeConfig, Server, check_bind, load_config
 from gcs.store import Store
 from tests.conftest import free_port_block, start_fleet

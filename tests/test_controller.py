@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from gcs.formation import Formation
+from gcs.core.formation import Formation
+from gcs.fly import fly_formation
 from gcs.metrics import formation_summary, tracking_error
 from gcs.trajectories import FigureEight, curve_size_for, line
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.dynamics import DT, hover_rotor_speed, rotor_speed_from_throttle
 from gcs.vehicle.simulation import Fleet
-from sim_bridge.flight import fly_formation
 from tests.conftest import hold
 
 GUSTY = Disturbances.model_validate({

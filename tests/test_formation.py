@@ -3,7 +3,7 @@
 import pytest
 import yaml
 
-from gcs.formation import FormationError, load_formation
+from gcs.core.formation import FormationError, load_formation
 
 
 def _write(tmp_path, vehicles):

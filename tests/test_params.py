@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import yaml
 
-from gcs.vehicle.params import VehicleConfigError, load_vehicle_type, load_vehicle_types, pack_parameters
+from gcs.core.vehicle_types import VehicleConfigError, load_vehicle_type, load_vehicle_types
+from gcs.vehicle.params import pack_parameters
 from gcs.vehicle.simulation import Fleet
 from tests.conftest import hold
 

@@ -6,11 +6,11 @@ import numpy as np
 import yaml
 
 from gcs.cli import main
+from gcs.core.scenario import load_scenario, parse_scenario
 from gcs.paths import PAPER_SCENARIO
 from gcs.planning.planner import Problem, plan_cycle
 from gcs.planning.random_fields import random_field
 from gcs.planning.runner import fly_mission
-from gcs.planning.scenario import load_scenario, parse_scenario
 from gcs.prediction.predictors import load_predictor
 from tests.test_planning_pieces import _small
 

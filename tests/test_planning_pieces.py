@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import yaml
 
+from gcs.core.scenario import ApfSettings, MopsoSettings, ScenarioError, load_scenario, parse_scenario
 from gcs.paths import PAPER_SCENARIO
 from gcs.planning.apf import leader_paths
 from gcs.planning.costs import costs, nominal_distances
 from gcs.planning.gridmap import build_map
 from gcs.planning.guide import build_guide
 from gcs.planning.mopso import Archive, crowding_distance, dominates, final_pick, mopso, non_dominated
-from gcs.planning.scenario import ApfSettings, MopsoSettings, ScenarioError, load_scenario, parse_scenario
 
 PAPER = yaml.safe_load(PAPER_SCENARIO.read_text())
 

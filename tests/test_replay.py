@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from gcs.cli import main
-from gcs.planning.scenario import load_scenario
+from gcs.core.scenario import load_scenario
 from gcs.recordings import load_recording
 from gcs.replay import read_tlog, replay
 

@@ -21,10 +21,10 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel
 
 from gcs.api.auth import require_token, websocket_allowed
+from gcs.core.scenario import ScenarioError, parse_scenario
 from gcs.mission.executor import TERMINAL
 from gcs.mission.live import LiveFeed, scene, vehicle_views
 from gcs.mission.manager import MissionConflictError, MissionManager, MissionNotFoundError
-from gcs.planning.scenario import ScenarioError, parse_scenario
 
 TELEMETRY_PERIOD = 0.2  # s between WebSocket frames unless the client asks for another ?rate=
 MAX_TELEMETRY_RATE = 30.0  # Hz

@@ -1,7 +1,7 @@
 """The formation: which vehicles fly, of which type, at which offset from the virtual leader.
 
 It is the ``formation`` section of a scenario document (``configs/scenarios/*.yaml``).
-Offsets are in the ENU world frame, metres, relative to the virtual leader (SPEC.md 9).
+Offsets are in the ENU world frame, metres, relative to the virtual leader.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from typing import Annotated
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from gcs.configfile import load_model
-from gcs.vehicle.params import VehicleType, load_vehicle_types
+from gcs.core.configfile import load_model
+from gcs.core.vehicle_types import VehicleType, load_vehicle_types
 
 Vec3 = Annotated[list[Annotated[float, Field(allow_inf_nan=False, ge=-1e4, le=1e4)]],
                  Field(min_length=3, max_length=3)]

@@ -13,10 +13,10 @@ import logging
 import threading
 from pathlib import Path
 
+from gcs.core.scenario import parse_scenario
 from gcs.link.station import GroundStation
 from gcs.mission.executor import TERMINAL, MissionExecutor, State
 from gcs.mission.settings import MissionSettings
-from gcs.planning.scenario import parse_scenario
 from gcs.plots import plot_mission
 from gcs.recording import TlogRecorder
 from gcs.store import Store

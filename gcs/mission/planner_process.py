@@ -18,11 +18,11 @@ _worker = {}
 
 
 def _init(scenario_doc: dict, leader: list[float]) -> None:
+    from gcs.core.scenario import parse_scenario
+    from gcs.core.vehicle_types import load_vehicle_types
     from gcs.planning.planner import Problem, plan_cycle, single_threaded
     from gcs.planning.runner import WARM_UP_CYCLES
-    from gcs.planning.scenario import parse_scenario
     from gcs.prediction.predictors import load_predictor
-    from gcs.vehicle.params import load_vehicle_types
 
     single_threaded()
     scenario = parse_scenario(scenario_doc)

@@ -30,9 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from gcs.core.scenario import ApfSettings
 from gcs.planning.gridmap import GridMap, nearest_obstacle
 from gcs.planning.guide import LOOKAHEAD, Guide, guide_direction
-from gcs.planning.scenario import ApfSettings
 
 
 @njit(cache=True, inline="always")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from gcs.core.scenario import load_scenario
 from gcs.planning.runner import fly_mission
-from gcs.planning.scenario import load_scenario
 from gcs.vehicle.disturbance import Disturbances
 
 TABLE6 = (  # metric, label, format: the paper's Table 6 rows, then ours

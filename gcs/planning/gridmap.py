@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit, prange
 from scipy import ndimage, signal
 
-from gcs.planning.scenario import Box, Cylinder, Scenario
+from gcs.core.scenario import Box, Cylinder, Scenario
 
 
 @dataclass

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.planning.scenario import MopsoSettings
+from gcs.core.scenario import MopsoSettings
 
 
 def dominates(a: np.ndarray, b: np.ndarray) -> np.ndarray:

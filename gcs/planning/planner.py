@@ -15,15 +15,15 @@ import numba
 import numpy as np
 import torch
 
+from gcs.core.scenario import Scenario
+from gcs.core.vehicle_types import VehicleType
 from gcs.planning.apf import LeaderPaths, leader_paths
 from gcs.planning.costs import costs
 from gcs.planning.gridmap import GridMap, build_map
 from gcs.planning.guide import Guide, build_guide
 from gcs.planning.mopso import Archive, final_pick, mopso
-from gcs.planning.scenario import Scenario
 from gcs.prediction.predictors import Predictor
 from gcs.vehicle.dynamics import DT
-from gcs.vehicle.params import VehicleType
 
 HORIZON = 100  # 1 ms steps per cycle: 100 ms (SPEC.md section 1)
 # s: J4 measures the way to go from where the leader would be this long after the horizon at its final velocity.

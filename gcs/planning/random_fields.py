@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs.planning.scenario import Scenario, ScenarioError, parse_scenario
+from gcs.core.scenario import Scenario, ScenarioError, parse_scenario
 
 PAPER_OFFSETS = [[-2.0, 0.0, 0.0], [2.0, 0.0, 0.0], [-2.0, -2.0, 0.0], [2.0, -2.0, 0.0]]
 

@@ -13,12 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
+from gcs.core.scenario import Scenario
+from gcs.core.vehicle_types import load_vehicle_types
 from gcs.planning.planner import HORIZON, Memory, Problem, plan_cycle, single_threaded
-from gcs.planning.scenario import Scenario
 from gcs.prediction.predictors import load_predictor
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.dynamics import DT
-from gcs.vehicle.params import load_vehicle_types
 from gcs.vehicle.simulation import Fleet
 
 SETTLE_TIME = 5.0  # s the formation may take to reach its final targets after the leader has

@@ -6,13 +6,13 @@ import json
 import sys
 from pathlib import Path
 
+from gcs.core.vehicle_types import VehicleConfigError, load_vehicle_types
 from gcs.paths import GUSTY_WIND, MODELS_DIR, VEHICLES_DIR
 from gcs.prediction.datagen import DITHER, WIND_LEVELS, FlightData, FlightDataError, generate
 from gcs.prediction.modelfile import ModelFileError
 from gcs.prediction.predictors import PREDICTORS, load_predictor
 from gcs.prediction.training import TrainingSettings, train
 from gcs.vehicle.disturbance import Disturbances
-from gcs.vehicle.params import VehicleConfigError, load_vehicle_types
 
 TEST_SEED = 1_000_003  # evaluation flights use seeds no training command defaults to
 TEST_WIND_LEVELS = (*WIND_LEVELS, 1.0)

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from gcs.core.vehicle_types import VehicleType
 from gcs.prediction.references import planner_like
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.dynamics import DT
-from gcs.vehicle.params import VehicleType
 from gcs.vehicle.simulation import Fleet
 
 CHUNK_STEPS = 1000  # 1 s of flight per compiled call; one progress tick each

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
+from gcs.core.vehicle_types import VehicleType
 from gcs.prediction.datagen import FlightData
 from gcs.prediction.predictors import NetworkPredictor, Predictor
 from gcs.prediction.training import POSE_COLUMNS, interval_throttle
-from gcs.vehicle.params import VehicleType
 
 HORIZONS = (1, 5, 10, 50, 100)  # prediction steps of Table 4
 ROLLOUT_SECONDS = 10.0  # Table 5

@@ -16,9 +16,10 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from gcs.core.vehicle_types import VehicleType
 from gcs.prediction.features import MinMax
 from gcs.prediction.networks import build
-from gcs.vehicle.params import VehicleType, pack_parameters
+from gcs.vehicle.params import pack_parameters
 
 FORMAT = "formation-gcs-predictor/1"
 

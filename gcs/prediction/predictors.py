@@ -30,12 +30,13 @@ import numpy as np
 import torch
 from numba import njit, prange
 
+from gcs.core.vehicle_types import VehicleType
 from gcs.paths import MODELS_DIR
 from gcs.prediction.features import from_layout, inputs_and_targets, nominal_change, to_layout, wrap
 from gcs.prediction.modelfile import PredictorModel, load_model
 from gcs.vehicle.controller import ControllerState, _position_axis, control
 from gcs.vehicle.dynamics import DT
-from gcs.vehicle.params import P, VehicleType, pack_parameters, pack_rbf_centres
+from gcs.vehicle.params import P, pack_parameters, pack_rbf_centres
 from gcs.vehicle.simulation import Fleet
 
 DEFAULT_STEP = 0.01  # s: the shipped networks' prediction step

@@ -16,12 +16,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from gcs.core.vehicle_types import VehicleType
 from gcs.prediction.datagen import FlightData
 from gcs.prediction.features import MinMax, from_layout, inputs_and_targets, nominal_change, to_layout
 from gcs.prediction.modelfile import PredictorModel, type_fingerprint
 from gcs.prediction.networks import SEQUENCE_MODELS, build
 from gcs.vehicle.dynamics import DT
-from gcs.vehicle.params import VehicleType, pack_parameters
+from gcs.vehicle.params import pack_parameters
 
 VALIDATION_SHARE = 0.1
 POSE_COLUMNS = [0, 1, 2, 6, 7, 8]  # x, y, z, roll, pitch, yaw in a simulator state

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from gcs.core.vehicle_types import GRAVITY
 from gcs.vehicle.dynamics import (
     accelerations,
     hover_rotor_speed,
@@ -36,7 +37,7 @@ from gcs.vehicle.dynamics import (
     speeds_squared_for,
     throttle_of_speed,
 )
-from gcs.vehicle.params import GRAVITY, Obs, P
+from gcs.vehicle.params import Obs, P
 
 _ZERO3 = (0.0, 0.0, 0.0)
 

@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from gcs.vehicle.params import GRAVITY, P
+from gcs.core.vehicle_types import GRAVITY
+from gcs.vehicle.params import P
 
 STATE_SIZE = 12
 DT = 1e-3  # s, physics and control step (SPEC.md section 1)

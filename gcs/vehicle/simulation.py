@@ -15,10 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from gcs.core.vehicle_types import VehicleType
 from gcs.vehicle.controller import ControllerState, control_vehicle
 from gcs.vehicle.disturbance import Disturbances, measure, wind_at
 from gcs.vehicle.dynamics import DT, STATE_SIZE, rk4_step, speed_of_throttle
-from gcs.vehicle.params import P, VehicleType, pack_parameters, pack_rbf_centres
+from gcs.vehicle.params import P, pack_parameters, pack_rbf_centres
 
 BLOCK = 16  # vehicles a thread steps together: their per-step references and records are adjacent
 

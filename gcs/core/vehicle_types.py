@@ -1,0 +1,164 @@
+"""Vehicle types as data: airframe, motors and every controller/observer gain.
+
+A vehicle type is one YAML file (``configs/vehicles/*.yaml``) validated by
+:class:`VehicleType`. It is part of the mission schema that the station and the simulator
+share; the numerical kernels read it packed (:mod:`gcs.vehicle.params`).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from gcs.core.configfile import load_model
+from gcs.paths import VEHICLES_DIR
+
+GRAVITY = 9.8  # m/s^2, the paper's value
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Vec3Positive = Annotated[list[Positive], Field(min_length=3, max_length=3)]
+Vec3NonNegative = Annotated[list[NonNegative], Field(min_length=3, max_length=3)]
+
+
+class VehicleConfigError(ValueError):
+    """A vehicle-type file is missing a field or holds a non-physical value."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Airframe(_Strict):
+    """Rigid-body parameters of the paper's model (SI units)."""
+
+    mass: Positive = Field(description="m, kg")
+    arm_length: Positive = Field(description="l, rotor axis to centre of mass, m")
+    inertia: Vec3Positive = Field(description="[Ix, Iy, Iz], kg m^2")
+    rotor_inertia: NonNegative = Field(description="J, kg m^2 (gyroscopic term)")
+    drag_translational: Vec3NonNegative = Field(description="[K1, K2, K3], N s/m")
+    drag_rotational: Vec3NonNegative = Field(description="[K4, K5, K6]")
+    lift_coefficient: Positive = Field(description="b, N s^2 (thrust = b w^2)")
+    torque_coefficient: Positive = Field(description="C, N m s^2 (yaw torque = C w^2)")
+
+
+class Motor(_Strict):
+    """Linear throttle map w = speed_range * sigma + base_speed (paper eq. 6-7)."""
+
+    base_speed: NonNegative = Field(description="w_b, rotor speed at zero throttle, rad/s")
+    speed_range: Positive = Field(description="C_R, rotor speed added by full throttle, rad/s")
+
+
+class PositionLoop(_Strict):
+    """Sliding-mode position loop; limits are the paper's control-model limits."""
+
+    surface_slope: Positive = Field(description="lambda, 1/s: s = e' + lambda e")
+    reaching_gain: Positive = Field(description="k, 1/s: exponential part of the reaching law")
+    switching_gain: NonNegative = Field(description="eta, m/s^2: tanh part of the reaching law")
+    boundary_layer: Positive = Field(description="phi, m/s: tanh(s/phi) width")
+    max_velocity: Positive = Field(description="per-axis velocity limit, m/s")
+    max_acceleration: Positive = Field(description="per-axis commanded acceleration limit, m/s^2")
+    braking_acceleration: Positive = Field(
+        description="deceleration the approach profile plans with, m/s^2 (< max_acceleration)"
+    )
+    max_tilt_deg: Annotated[float, Field(gt=0, lt=80)] = Field(description="tilt limit, degrees")
+
+    @model_validator(mode="after")
+    def _braking_below_limit(self) -> PositionLoop:
+        if self.braking_acceleration >= self.max_acceleration:
+            raise ValueError("braking_acceleration must be below max_acceleration")
+        return self
+
+
+class AttitudeLoop(_Strict):
+    """Sliding-mode attitude loop on (roll, pitch, yaw) with a command filter."""
+
+    surface_slope: Positive = Field(description="lambda, 1/s")
+    reaching_gain: Positive = Field(description="k, 1/s")
+    switching_gain: NonNegative = Field(description="eta, rad/s^2")
+    boundary_layer: Positive = Field(description="phi, rad/s")
+    command_filter_bandwidth: Positive = Field(
+        description="natural frequency of the critically damped filter that smooths the "
+        "desired attitude and supplies its first two derivatives, rad/s"
+    )
+
+
+class RbfObserver(_Strict):
+    """RBF-network disturbance observer on one loop (three channels)."""
+
+    enabled: bool = True
+    observer_gain: Positive = Field(description="L, 1/s: rate-estimate correction gain")
+    adaptation_gain: Positive = Field(description="Gamma, 1/s^2: weight adaptation gain")
+    leakage: NonNegative = Field(description="sigma, 1/s: weight leakage (bounds the weights)")
+    centres: Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=1, max_length=16)] = Field(
+        description="Gaussian node centres over the channel's rate (m/s or rad/s)"
+    )
+    width: Positive = Field(description="Gaussian node width, same unit as the centres")
+
+
+class VehicleType(_Strict):
+    """One vehicle type: everything the model and controller need, nothing else."""
+
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_\-]+$")]
+    description: str = ""
+    autostart: Annotated[int, Field(ge=1)] | None = Field(
+        None, description="PX4 SYS_AUTOSTART of the airframes of this type; when set, the ground station flies "
+        "a vehicle as this type only if its SYS_AUTOSTART says so")
+    airframe: Airframe
+    motor: Motor
+    position: PositionLoop
+    attitude: AttitudeLoop
+    position_observer: RbfObserver
+    attitude_observer: RbfObserver
+
+    @property
+    def hover_speed(self) -> float:
+        """Rotor speed (rad/s) at which four rotors carry the weight."""
+        a = self.airframe
+        return math.sqrt(a.mass * GRAVITY / (4.0 * a.lift_coefficient))
+
+    @property
+    def hover_throttle(self) -> float:
+        return (self.hover_speed - self.motor.base_speed) / self.motor.speed_range
+
+    @property
+    def max_thrust_to_weight(self) -> float:
+        top = self.motor.base_speed + self.motor.speed_range
+        return (top / self.hover_speed) ** 2
+
+    @model_validator(mode="after")
+    def _can_hover_and_manoeuvre(self) -> VehicleType:
+        if not 0.1 <= self.hover_throttle <= 0.9:
+            raise ValueError(
+                f"motor: hover needs throttle {self.hover_throttle:.3f} (rotor speed "
+                f"{self.hover_speed:.1f} rad/s); choose base_speed/speed_range so it lies in [0.1, 0.9]"
+            )
+        need = math.hypot(GRAVITY + self.position.max_acceleration, self.position.max_acceleration)
+        if self.max_thrust_to_weight * GRAVITY < need:
+            raise ValueError(
+                f"motor: full throttle gives {self.max_thrust_to_weight:.2f} g, less than the "
+                f"{need / GRAVITY:.2f} g that position.max_acceleration needs"
+            )
+        return self
+
+
+def load_vehicle_type(path: str | Path) -> VehicleType:
+    """Load and validate one vehicle-type file; errors name the file and the field."""
+    return load_model(path, VehicleType, VehicleConfigError)
+
+
+def load_vehicle_types(directory: str | Path | None = None) -> dict[str, VehicleType]:
+    """Every ``*.yaml`` type in a folder, keyed by its ``name`` (which must be unique)."""
+    directory = Path(directory) if directory is not None else VEHICLES_DIR
+    types: dict[str, VehicleType] = {}
+    for path in sorted(directory.glob("*.yaml")):
+        vtype = load_vehicle_type(path)
+        if vtype.name in types:
+            raise VehicleConfigError(f"{path}: name {vtype.name!r} is already used by another file")
+        types[vtype.name] = vtype
+    if not types:
+        raise VehicleConfigError(f"{directory}: no vehicle-type files (*.yaml)")
+    return types
