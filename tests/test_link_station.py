@@ -7,14 +7,14 @@ import time
 
 import numpy as np
 import pytest
+from gcs.link.frames import VehicleFrame
 
-from gcs.link import px4
+from gcs.core import px4
+from gcs.core.scenario import GeodeticOrigin
 from gcs.link.commands import CommandError
 from gcs.link.connection import LinkError, parse_url
-from gcs.link.frames import VehicleFrame
 from gcs.link.station import GroundStation
 from gcs.link.streamer import SetpointStreamer
-from gcs.planning.scenario import GeodeticOrigin
 from tests.conftest import StreamRelay, start_fleet
 
 ORIGIN = GeodeticOrigin(latitude=47.397742, longitude=8.545594, altitude=488.0)

@@ -18,7 +18,7 @@ from collections.abc import Callable
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.link.frames import VehicleFrame, vector_to_ned
+from gcs.core.frames import VehicleFrame, vector_enu_to_ned, yaw_enu_to_ned
 from gcs.link.station import Vehicle
 
 # position, velocity and acceleration feed-forward, yaw; yaw rate ignored; never FORCE_SET
@@ -34,7 +34,7 @@ class SetpointStreamer:
         self.vehicle, self.frame, self.source = vehicle, frame, source
         self.type_mask = TYPE_MASK if acceleration else TYPE_MASK | NO_ACCELERATION
         self.period = 1.0 / rate
-        self.yaw_ned = float(np.pi / 2 - yaw_enu)
+        self.yaw_ned = float(yaw_enu_to_ned(yaw_enu))
         self.sent = 0
         self.skipped = 0  # periods with nothing current to send
         self._task: asyncio.Task | None = None
@@ -55,7 +55,7 @@ class SetpointStreamer:
             self.skipped += 1
             return False
         pos, vel, acc = point
-        p, v, a = self.frame.to_local(pos), vector_to_ned(vel), vector_to_ned(acc)
+        p, v, a = self.frame.to_local(pos), vector_enu_to_ned(vel), vector_enu_to_ned(acc)
         boot_ms = int(time.monotonic() * 1e3) & 0xFFFFFFFF
         self.vehicle.send(mavlink.MAVLink_set_position_target_local_ned_message(
             boot_ms, self.vehicle.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, self.type_mask, *p, *v, *a, self.yaw_ned, 0.0))

@@ -18,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from gcs.link.frames import euler_ned_to_enu, ned_to_enu
+from gcs.core.frames import VehicleFrame, yaw_ned_to_enu
+from gcs.core.scenario import GeodeticOrigin, Scenario
 from gcs.metrics import FORMATION_TOLERANCE, pairwise_distance_error
-from gcs.planning.scenario import GeodeticOrigin, Scenario
 
 TRAIL_PERIOD = 0.1  # s between trail and formation-error samples sent to the console
 SEGMENT_POINTS = 11  # points of the current 100-point planned segment sent (ends included)
@@ -61,11 +61,11 @@ def _world(state, origin: GeodeticOrigin, frame, now: float) -> tuple[list | Non
     """World ENU position and heading (rad, ENU: 0 east, counter-clockwise) of one vehicle, or Nones."""
     if state.position_ned is None:
         return None, None
-    yaw = None if state.attitude is None else euler_ned_to_enu(*state.attitude[:3])[2]
+    yaw = None if state.attitude is None else float(yaw_ned_to_enu(state.attitude[2]))
     if frame is None:
         frame = state.frame(origin)
     if frame is None:  # no home or origin yet: its local frame, as the best there is
-        return _r(ned_to_enu(state.position_ned)), yaw
+        return _r(VehicleFrame(np.zeros(3)).to_world(state.position_ned)), yaw
     if state.attitude is not None:
         row = state.world_state(frame, now)
         return _r(row[:3]), float(row[8])

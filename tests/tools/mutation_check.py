@@ -25,7 +25,7 @@ import numpy as np
 
 import gcs.planning.planner as planner
 import gcs.planning.runner as runner
-from gcs.link.frames import VehicleFrame
+from gcs.core.frames import VehicleFrame
 from gcs.recordings import compare, load_recording, refly
 from gcs.vehicle.params import P
 from gcs.vehicle.simulation import Fleet
