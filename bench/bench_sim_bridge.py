@@ -18,7 +18,8 @@ import json
 import platform
 from pathlib import Path
 
-from sim_bridge import px4
+from pymavlink.dialects.v20 import common as ma
+
 from sim_bridge.fleet import FleetConfig, SimFleet
 from sim_bridge.run import Runner
 
@@ -32,8 +33,8 @@ def airborne_fleet(size: int) -> SimFleet:
                  "gcs_port": PORT} for k in range(size)]
     fleet = SimFleet(FleetConfig.model_validate({"name": f"bench{size}", "prearm_delay": 0.0, "vehicles": vehicles}))
     for ap in fleet.autopilots:
-        ap.command(px4.CMD_NAV_TAKEOFF, (float("nan"),) * 7, 0.0)
-        ap.command(px4.CMD_ARM_DISARM, (1.0, 0.0) + (float("nan"),) * 5, 0.0)
+        ap.command(ma.MAV_CMD_NAV_TAKEOFF, (float("nan"),) * 7, 0.0)
+        ap.command(ma.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0) + (float("nan"),) * 5, 0.0)
     return fleet
 
 

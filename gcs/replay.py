@@ -5,7 +5,7 @@ as well): each MAVLink frame after a big-endian uint64 timestamp in microseconds
 from a vehicle is folded into that vehicle's :class:`gcs.link.state.VehicleState`, as the
 station does live, with the log's timestamp as the arrival time; positions reach the world
 frame through each vehicle's own local origin (GPS_GLOBAL_ORIGIN, else HOME_POSITION less its
-local xyz; :mod:`gcs.link.frames`) against the scenario's geodetic origin, or the first
+local xyz; :mod:`gcs.core.frames`) against the scenario's geodetic origin, or the first
 vehicle's origin when no scenario is given.
 
 The executor's way of recording a flight is reproduced (:meth:`MissionExecutor._sample` and
@@ -36,11 +36,12 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.link import px4
+from gcs.core import px4
+from gcs.core.frames import vector_ned_to_enu
+from gcs.core.scenario import GeodeticOrigin, Scenario, load_scenario
 from gcs.link.connection import GCS_SYSID
-from gcs.link.state import MAV_TYPE_GCS, VehicleState
+from gcs.link.state import VehicleState
 from gcs.planning.runner import Mission, table6
-from gcs.planning.scenario import GeodeticOrigin, Scenario, load_scenario
 
 STEP = 0.01  # s: the executor samples its record every predictor step (cnn_lstm_stream: 10 ms)
 MAX_BACKWARDS = 1.0  # s a timestamp may go back (two links' taps interleave by microseconds, never by seconds)
@@ -208,9 +209,8 @@ def _setpoint_from(msg, frame, t: float, period: float) -> _Setpoint | None:
         return None
     zero = np.zeros(3)
     pos = frame.to_world([msg.x, msg.y, msg.z])
-    vel = zero if msg.type_mask & IGNORE_VELOCITY else frame.to_world([msg.vx, msg.vy, msg.vz]) - frame.origin_enu
-    acc = zero if msg.type_mask & IGNORE_ACCELERATION else frame.to_world(
-        [msg.afx, msg.afy, msg.afz]) - frame.origin_enu
+    vel = zero if msg.type_mask & IGNORE_VELOCITY else vector_ned_to_enu([msg.vx, msg.vy, msg.vz])
+    acc = zero if msg.type_mask & IGNORE_ACCELERATION else vector_ned_to_enu([msg.afx, msg.afy, msg.afz])
     return _Setpoint(t + period / 2, pos, vel, acc)
 
 
@@ -229,7 +229,7 @@ def replay(log: Tlog | str | Path, scenario: Scenario | None = None, step: float
     wanted = [v.sysid for v in scenario.formation.vehicles] if scenario is not None else None
     # who is a vehicle: a component-1 HEARTBEAT that is not a ground station's
     seen = sorted({m.get_srcSystem() for _, m in records if m.get_type() == "HEARTBEAT"
-                   and m.type != MAV_TYPE_GCS and m.get_srcComponent() == 1 and m.get_srcSystem() != GCS_SYSID})
+                   and m.type != mavlink.MAV_TYPE_GCS and m.get_srcComponent() == 1 and m.get_srcSystem() != GCS_SYSID})
     sysids = wanted if wanted is not None else seen
     missing = [s for s in sysids if s not in seen]
     if missing:
@@ -307,9 +307,9 @@ def flight_window(records: list, sysids: list[int]) -> tuple[str, float, float]:
     for t, m in records:
         src = m.get_srcSystem()
         kind = m.get_type()
-        if kind == "HEARTBEAT" and src in modes and m.get_srcComponent() == 1 and m.type != MAV_TYPE_GCS:
-            modes[src] = px4.decode(m.custom_mode)
-            armed[src] = bool(m.base_mode & px4.MODE_FLAG_ARMED)
+        if kind == "HEARTBEAT" and src in modes and m.get_srcComponent() == 1 and m.type != mavlink.MAV_TYPE_GCS:
+            modes[src] = px4.decode_mode(m.custom_mode)
+            armed[src] = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             if offboard_start is None and all(md == px4.OFFBOARD_MODE for md in modes.values()):
                 offboard_start = t
             elif offboard_start is not None and modes[src] != px4.OFFBOARD_MODE:
@@ -338,7 +338,7 @@ def _ends_flight(m) -> bool:
     """A command that ends an offboard flight: a mode other than OFFBOARD, land, return, disarm, ... (a retried
     OFFBOARD request, or a stream-rate or message request, does not)."""
     if m.command == mavlink.MAV_CMD_DO_SET_MODE:
-        return int(m.param2) != px4.OFFBOARD
+        return int(m.param2) != px4.MainMode.OFFBOARD
     return m.command in ENDING_COMMANDS
 
 

@@ -13,7 +13,6 @@ blur the setpoint stream's timing by a chunk.
 
 from __future__ import annotations
 
-import hashlib
 import heapq
 import itertools
 import socket
@@ -24,24 +23,13 @@ from collections import Counter
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.core.px4 import signing_timestamp
 from sim_bridge.faults import LinkFaults
 
-SIGNING_EPOCH = 1420070400  # 2015-01-01 UTC: MAVLink signing timestamps count 10 us from here
 UNSIGNED_ALLOWED = {mavlink.MAVLINK_MSG_ID_RADIO_STATUS}
 RECEIVE_BUFFER = 1 << 20  # bytes: room for a burst of setpoints and commands between two chunks
 SO_TIMESTAMP = 29  # Linux's (asm-generic) SO_TIMESTAMP / SCM_TIMESTAMP: a struct timeval per datagram
 KERNEL_STAMPS = sys.platform == "linux"
-
-
-def signing_key(secret: str) -> bytes:
-    """32-byte key: 64 hex digits as given, anything else hashed (MAVProxy's 'signing setup' passphrase)."""
-    try:
-        key = bytes.fromhex(secret)
-        if len(key) == 32:
-            return key
-    except ValueError:
-        pass
-    return hashlib.sha256(secret.encode()).digest()
 
 
 class Endpoint:
@@ -62,7 +50,7 @@ class Endpoint:
         if key is not None:
             self.mav.signing.secret_key = key
             self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = int((time.time() - SIGNING_EPOCH) * 1e5)
+            self.mav.signing.timestamp = signing_timestamp(time.time())
             self.mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_ALLOWED
         self.counts: Counter[str] = Counter()
         self._outgoing: list[tuple[float, int, bytes]] = []

@@ -19,14 +19,17 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.configfile import load_model
-from gcs.planning.scenario import GeodeticOrigin, Scenario, load_scenario
+from gcs.core import frames
+from gcs.core import px4 as protocol
+from gcs.core.configfile import load_model
+from gcs.core.scenario import GeodeticOrigin, Scenario, load_scenario
+from gcs.core.vehicle_types import load_vehicle_types
 from gcs.vehicle.controller import ControllerState
 from gcs.vehicle.disturbance import Disturbances
-from gcs.vehicle.params import P, load_vehicle_types
+from gcs.vehicle.params import P
 from gcs.vehicle.simulation import Fleet
-from sim_bridge import frames, px4, telemetry
-from sim_bridge.endpoint import Endpoint, signing_key
+from sim_bridge import px4, telemetry
+from sim_bridge.endpoint import Endpoint
 from sim_bridge.faults import FaultConfig, LinkFaults
 
 ma = mavlink
@@ -138,7 +141,7 @@ class SimFleet:
         self.homes = telemetry.home_of(self.spawn, self.origin)
         rates = {mid: hz for mid, (_, hz) in telemetry.STREAMS.items()}
         rates |= {MESSAGE_IDS[name]: hz for name, hz in config.telemetry.items()}
-        key = signing_key(config.signing_key) if config.signing_key else None
+        key = protocol.signing_key(config.signing_key) if config.signing_key else None
         base = config.base_port if base_port is None else base_port
         self.autopilots, self.endpoints, self.schedules = [], [], []
         for k, v in enumerate(vehicles):
@@ -220,9 +223,9 @@ class SimFleet:
 
     def _fly(self, steps: int) -> None:
         refs = self.refs
-        pos = self.spawn + frames.ned_to_enu(np.array([r.pos for r in refs]))
-        vel = frames.ned_to_enu(np.array([r.vel for r in refs]))
-        acc = frames.ned_to_enu(np.array([r.acc for r in refs]))
+        pos = frames.VehicleFrame(self.spawn).to_world(np.array([r.pos for r in refs]))
+        vel = frames.vector_ned_to_enu(np.array([r.vel for r in refs]))
+        acc = frames.vector_ned_to_enu(np.array([r.acc for r in refs]))
         yaw = frames.yaw_ned_to_enu(np.array([r.yaw for r in refs]))
         motors = np.array([r.motors for r in refs])
         ref_agl = pos[:, 2] - self.spawn[:, 2]
@@ -272,7 +275,7 @@ class SimFleet:
             self.collisions[i] += 1
             ap = self.autopilots[i]
             p = pos[i]
-            ap.say(px4.EMERGENCY, f"Collision with an obstacle at {p[0]:.1f} {p[1]:.1f} {p[2]:.1f}")
+            ap.say(ma.MAV_SEVERITY_EMERGENCY, f"Collision with an obstacle at {p[0]:.1f} {p[1]:.1f} {p[2]:.1f}")
             self.physics.state[i, 3:6] = 0.0  # an inelastic hit: the airframe stops at the obstacle ...
             if ap.armed:
                 ap.disarm("collision")  # ... its motors stop and it falls
@@ -337,20 +340,20 @@ class SimFleet:
         def part(bit: int, values) -> np.ndarray:
             return np.full(3, np.nan) if mask & bit == bit else np.array(values, dtype=np.float64)
 
-        pos = part(px4.IGNORE_POS, (msg.x, msg.y, msg.z))
-        vel = part(px4.IGNORE_VEL, (msg.vx, msg.vy, msg.vz))
-        acc = part(px4.IGNORE_ACC, (msg.afx, msg.afy, msg.afz))
-        if msg.coordinate_frame == px4.FRAME_BODY_NED:
+        pos = part(protocol.POSITION_IGNORE, (msg.x, msg.y, msg.z))
+        vel = part(protocol.VELOCITY_IGNORE, (msg.vx, msg.vy, msg.vz))
+        acc = part(protocol.ACCELERATION_IGNORE, (msg.afx, msg.afy, msg.afz))
+        if msg.coordinate_frame == ma.MAV_FRAME_BODY_NED:
             if not np.all(np.isnan(pos)):
                 return None
             yaw = float(self.snap.euler[i, 2])
             c, s = math.cos(yaw), math.sin(yaw)
             rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
             vel, acc = rot @ vel, rot @ acc
-        elif msg.coordinate_frame != px4.FRAME_LOCAL_NED:
+        elif msg.coordinate_frame != ma.MAV_FRAME_LOCAL_NED:
             return None
-        yaw = math.nan if mask & px4.IGNORE_YAW else msg.yaw
-        yaw_rate = math.nan if mask & px4.IGNORE_YAW_RATE else msg.yaw_rate
+        yaw = math.nan if mask & ma.POSITION_TARGET_TYPEMASK_YAW_IGNORE else msg.yaw
+        yaw_rate = math.nan if mask & ma.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else msg.yaw_rate
         if not all(math.isfinite(x) or math.isnan(x) for x in (*pos, *vel, *acc, yaw, yaw_rate)):
             return None
         return px4.Setpoint(pos, vel, acc, yaw, yaw_rate, mask)
@@ -362,20 +365,20 @@ class SimFleet:
         else:
             p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         cmd, reply = msg.command, None
-        if cmd in (px4.CMD_REQUEST_MESSAGE, px4.CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            mid = ma.MAVLINK_MSG_ID_AUTOPILOT_VERSION if cmd == px4.CMD_REQUEST_AUTOPILOT_CAPABILITIES else int(p[0])
+        if cmd in (ma.MAV_CMD_REQUEST_MESSAGE, ma.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            mid = ma.MAVLINK_MSG_ID_AUTOPILOT_VERSION if cmd == ma.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else int(p[0])
             known = mid in telemetry.STREAMS
-            result = px4.ACCEPTED if known else px4.DENIED
+            result = ma.MAV_RESULT_ACCEPTED if known else ma.MAV_RESULT_DENIED
             reply = telemetry.STREAMS[mid][0](ep.mav, self._view(i)) if known else None
-        elif cmd == px4.CMD_SET_MESSAGE_INTERVAL:
+        elif cmd == ma.MAV_CMD_SET_MESSAGE_INTERVAL:
             mid = int(p[0])
             if mid in telemetry.STREAMS:
                 schedule.set(mid, int(p[1]), self.time_ms * 1000)
-                result = px4.ACCEPTED
+                result = ma.MAV_RESULT_ACCEPTED
             else:
-                result = px4.DENIED
-        elif cmd == px4.CMD_GET_MESSAGE_INTERVAL:
-            result = px4.ACCEPTED
+                result = ma.MAV_RESULT_DENIED
+        elif cmd == ma.MAV_CMD_GET_MESSAGE_INTERVAL:
+            result = ma.MAV_RESULT_ACCEPTED
             reply = ep.mav.message_interval_encode(int(p[0]), schedule.get(int(p[0])))
         else:
             result = ap.command(cmd, p, now)
@@ -394,11 +397,11 @@ class SimFleet:
             if kind == "PARAM_REQUEST_READ" and index >= 0:
                 name = px4.PARAM_NAMES[index] if index < len(px4.PARAM_NAMES) else None
             if name not in px4.PARAMETERS:
-                ap.say(px4.INFO, f"unknown param: {name}")
+                ap.say(ma.MAV_SEVERITY_INFO, f"unknown param: {name}")
                 return
             if kind == "PARAM_SET":
                 is_int = px4.PARAMETERS[name][1]
-                value = px4.decode_param(msg.param_value, is_int)
+                value = protocol.decode_param(msg.param_value, is_int)
                 if not math.isfinite(value):
                     return
                 ap.params[name] = value
@@ -406,6 +409,6 @@ class SimFleet:
             names = [name]
         for name in names:
             is_int = px4.PARAMETERS[name][1]
-            ep.send(ep.mav.param_value_encode(name.encode(), px4.encode_param(ap.params[name], is_int),
-                                              ma.MAV_PARAM_TYPE_INT32 if is_int else ma.MAV_PARAM_TYPE_REAL32,
+            ep.send(ep.mav.param_value_encode(name.encode(), protocol.encode_param(ap.params[name], is_int),
+                                              protocol.param_type(is_int),
                                               len(px4.PARAM_NAMES), px4.PARAM_NAMES.index(name)), now)

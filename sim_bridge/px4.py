@@ -5,7 +5,7 @@ behaviour is testable step by step. One :class:`Autopilot` per vehicle. Its outp
 ACK result of each command, STATUSTEXTs (``outbox``), the HEARTBEAT fields and, from
 :meth:`Autopilot.update`, the reference the position controller flies (local NED).
 
-What PX4 does and this follows (PX4.md, PX4-Autopilot commander and failsafe sources):
+What PX4 does and this follows (PX4-Autopilot's commander and failsafe sources):
 the user's mode intention and a failsafe override that clears on a mode command or disarm;
 mode changes always allowed while disarmed, OFFBOARD refused while armed without a live
 setpoint stream; arming refused before the pre-arm checks pass and in OFFBOARD without a
@@ -17,42 +17,26 @@ stream, unless forced; disarming in the air only when forced; auto-disarm after 
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass, field
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 
-# MAV_RESULT
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
-# MAV_SEVERITY
-EMERGENCY, CRITICAL, WARNING, NOTICE, INFO = 0, 2, 4, 5, 6
-# MAV_LANDED_STATE
-ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4
-# MAV_STATE
-STANDBY, ACTIVE, CRITICAL_STATE = 3, 4, 5
-FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: arm/disarm without checks
+from gcs.core.px4 import (
+    FORCE_MAGIC,
+    HOLD,
+    LAND,
+    OFFBOARD_MODE,
+    POSITION,
+    POSITION_IGNORE,
+    RETURN,
+    TAKEOFF,
+    MainMode,
+    encode_mode,
+    mode_name,
+)
 
-# PX4 custom modes (px4_custom_mode.h): main modes and the AUTO sub-modes this vehicle flies
-POSCTL, AUTO, OFFBOARD = 3, 4, 6
-TAKEOFF_SUB, LOITER_SUB, RTL_SUB, LAND_SUB = 2, 3, 5, 6
-MODE_NAMES = {(POSCTL, 0): "Position", (AUTO, TAKEOFF_SUB): "Takeoff", (AUTO, LOITER_SUB): "Hold",
-              (AUTO, RTL_SUB): "Return", (AUTO, LAND_SUB): "Land", (OFFBOARD, 0): "Offboard"}
-OTHER_MODE_NAMES = {(1, 0): "Manual", (2, 0): "Altitude", (5, 0): "Acro", (7, 0): "Stabilized",
-                    (AUTO, 4): "Mission", (AUTO, 1): "Ready"}  # modes this vehicle does not fly (no RC, no mission)
-HOLD, TAKEOFF_MODE, RTL, LAND, OFFBOARD_MODE = ((AUTO, LOITER_SUB), (AUTO, TAKEOFF_SUB), (AUTO, RTL_SUB),
-                                                 (AUTO, LAND_SUB), (OFFBOARD, 0))
-
-# MAV_CMD
-CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_LAND, CMD_NAV_TAKEOFF = 20, 21, 22
-CMD_DO_SET_MODE, CMD_ARM_DISARM = 176, 400
-CMD_GET_MESSAGE_INTERVAL, CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE = 510, 511, 512
-CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
-
-# POSITION_TARGET_TYPEMASK bits and frames
-IGNORE_POS, IGNORE_VEL, IGNORE_ACC = 0b111, 0b111 << 3, 0b111 << 6
-FORCE_SET, IGNORE_YAW, IGNORE_YAW_RATE = 512, 1024, 2048
-FRAME_LOCAL_NED, FRAME_BODY_NED = 1, 8
-
+FLOWN_MODES = {POSITION, TAKEOFF, HOLD, RETURN, LAND, OFFBOARD_MODE}  # no RC and no mission: the others are refused
 TAKEOFF_DONE = 0.1  # m from the takeoff altitude at which PX4-like takeoff hands over to hold
 RTL_ARRIVED = 0.5  # m from home (horizontal) at which the return starts its descent
 LAND_PUSH = 0.3  # m below the ground that the landing reference reaches, so contact is certain
@@ -82,21 +66,8 @@ PARAMETERS: dict[str, tuple[float, bool]] = {
     "SIM_HANG_S": (0.0, False),  # setting it makes the vehicle stop responding for this many seconds
 }
 PARAM_NAMES = list(PARAMETERS)
-FAILSAFE_ACTIONS = {"offboard": {3: RTL, 4: LAND, 5: HOLD}, "datalink": {1: HOLD, 2: RTL, 3: LAND}}
+FAILSAFE_ACTIONS = {"offboard": {3: RETURN, 4: LAND, 5: HOLD}, "datalink": {1: HOLD, 2: RETURN, 3: LAND}}
 DISARM_ACTIONS = {"offboard": (6, 7), "datalink": (5, 6)}
-
-
-def encode_param(value: float, is_int: bool) -> float:
-    """PARAM_VALUE's float field as PX4 fills it: int32 parameters byte-wise (MAVLink PARAM_ENCODE_BYTEWISE)."""
-    if is_int:
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-    return float(value)
-
-
-def decode_param(raw: float, is_int: bool) -> float:
-    if is_int:
-        return float(struct.unpack("<i", struct.pack("<f", raw))[0])
-    return float(raw)
 
 
 @dataclass
@@ -131,7 +102,7 @@ class Autopilot:
     home_alt: float = 0.0  # m AMSL of home (the spawn point): NAV_TAKEOFF's altitude is AMSL
     params: dict[str, float] = field(default_factory=dict)
     armed: bool = False
-    user_mode: tuple[int, int] = HOLD  # a landed SITL vehicle idles in AUTO.LOITER (PX4.md)
+    user_mode: tuple[int, int] = HOLD  # a landed SITL vehicle idles in AUTO.LOITER
     failsafe_mode: tuple[int, int] | None = None
     landed: bool = True
     outbox: list[tuple[int, str]] = field(default_factory=list)
@@ -158,18 +129,17 @@ class Autopilot:
 
     @property
     def custom_mode(self) -> int:
-        main, sub = self.mode
-        return main << 16 | sub << 24
+        return encode_mode(self.mode)
 
     @property
     def base_mode(self) -> int:
-        return 1 | (128 if self.armed else 0)  # CUSTOM_MODE_ENABLED, SAFETY_ARMED
+        return mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
 
     @property
     def system_status(self) -> int:
         if self.failsafe_mode is not None:
-            return CRITICAL_STATE
-        return ACTIVE if self.armed else STANDBY
+            return mavlink.MAV_STATE_CRITICAL
+        return mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
 
     def prearm_ok(self, now: float) -> bool:
         return now >= self.prearm_delay
@@ -179,12 +149,12 @@ class Autopilot:
 
     def landed_state(self) -> int:
         if self.landed:
-            return ON_GROUND
-        if self.mode == TAKEOFF_MODE:
-            return TAKEOFF
-        if self.mode == LAND or (self.mode == RTL and self._rtl_phase == 2):
-            return LANDING
-        return IN_AIR
+            return mavlink.MAV_LANDED_STATE_ON_GROUND
+        if self.mode == TAKEOFF:
+            return mavlink.MAV_LANDED_STATE_TAKEOFF
+        if self.mode == LAND or (self.mode == RETURN and self._rtl_phase == 2):
+            return mavlink.MAV_LANDED_STATE_LANDING
+        return mavlink.MAV_LANDED_STATE_IN_AIR
 
     def say(self, severity: int, text: str) -> None:
         self.outbox.append((severity, text))
@@ -192,26 +162,25 @@ class Autopilot:
     # ---------------------------------------------------------------- inputs
     def command(self, command: int, p: tuple[float, ...], now: float) -> int:
         """Act on a COMMAND_LONG/COMMAND_INT addressed to this vehicle; return the MAV_RESULT."""
-        if command == CMD_ARM_DISARM:
+        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             return self._arm_disarm(p[0], p[1], now)
-        if command == CMD_DO_SET_MODE:
+        if command == mavlink.MAV_CMD_DO_SET_MODE:
             if not (int(p[0]) & 1):  # only custom modes carry a PX4 mode
-                return DENIED
-            key = (int(p[1]), int(p[2]) if int(p[1]) == AUTO else 0)
-            return self.set_mode(key, now) if key in MODE_NAMES else self._reject_mode(key)
-        if command == CMD_NAV_TAKEOFF:
+                return mavlink.MAV_RESULT_DENIED
+            key = (int(p[1]), int(p[2]) if int(p[1]) == MainMode.AUTO else 0)
+            return self.set_mode(key, now) if key in FLOWN_MODES else self._reject_mode(key)
+        if command == mavlink.MAV_CMD_NAV_TAKEOFF:
             self._takeoff_alt = None if math.isnan(p[6]) else p[6]
-            return self.set_mode(TAKEOFF_MODE, now)
-        if command == CMD_NAV_LAND:
+            return self.set_mode(TAKEOFF, now)
+        if command == mavlink.MAV_CMD_NAV_LAND:
             return self.set_mode(LAND, now)
-        if command == CMD_NAV_RETURN_TO_LAUNCH:
-            return self.set_mode(RTL, now)
-        return UNSUPPORTED
+        if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return self.set_mode(RETURN, now)
+        return mavlink.MAV_RESULT_UNSUPPORTED
 
     def _reject_mode(self, key: tuple[int, int]) -> int:
-        name = MODE_NAMES.get(key) or OTHER_MODE_NAMES.get(key, f"mode {key[0]}.{key[1]}")
-        self.say(CRITICAL, f"Switching to {name} is currently not available")
-        return TEMPORARILY_REJECTED
+        self.say(mavlink.MAV_SEVERITY_CRITICAL, f"Switching to {mode_name(key)} is currently not available")
+        return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 
     def set_mode(self, key: tuple[int, int], now: float) -> int:
         """A user mode change: always allowed disarmed; OFFBOARD needs a live stream when armed."""
@@ -220,41 +189,41 @@ class Autopilot:
         self.user_mode = key
         self.failsafe_mode = None
         self._enter(key)
-        return ACCEPTED
+        return mavlink.MAV_RESULT_ACCEPTED
 
     def _arm_disarm(self, arm: float, force: float, now: float) -> int:
         forced = force == FORCE_MAGIC
         if arm == 1.0:
             if self.armed:
-                return ACCEPTED
+                return mavlink.MAV_RESULT_ACCEPTED
             if not forced and (not self.prearm_ok(now) or (self.mode == OFFBOARD_MODE and not self.stream_alive(now))):
-                self.say(CRITICAL, "Arming denied: Resolve system health failures first")
-                return TEMPORARILY_REJECTED
+                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Arming denied: Resolve system health failures first")
+                return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             self.armed, self._arm_time, self._flown = True, now, False
             self._ground_since = now
             self._enter(self.mode)
-            self.say(INFO, "Armed by external command")
-            return ACCEPTED
+            self.say(mavlink.MAV_SEVERITY_INFO, "Armed by external command")
+            return mavlink.MAV_RESULT_ACCEPTED
         if arm == 0.0:
             if not self.armed:
-                return ACCEPTED
+                return mavlink.MAV_RESULT_ACCEPTED
             if not self.landed and not forced:
-                self.say(CRITICAL, "Disarming denied: not landed")
-                return TEMPORARILY_REJECTED
+                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
+                return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             self.disarm("external command")
-            return ACCEPTED
-        return DENIED
+            return mavlink.MAV_RESULT_ACCEPTED
+        return mavlink.MAV_RESULT_DENIED
 
     def disarm(self, reason: str) -> None:
         self.armed = False
-        self.failsafe_mode = None  # after disarming the heartbeat shows the user's mode again (PX4.md)
-        self.say(INFO, f"Disarmed by {reason}")
+        self.failsafe_mode = None  # after disarming the heartbeat shows the user's mode again
+        self.say(mavlink.MAV_SEVERITY_INFO, f"Disarmed by {reason}")
 
     def offer_setpoint(self, sp: Setpoint, now: float) -> bool:
         """A SET_POSITION_TARGET_LOCAL_NED for this vehicle; valid ones are proof of offboard life."""
-        if sp.type_mask & FORCE_SET:
+        if sp.type_mask & mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET:
             return False
-        if self.setpoint is not None and self.setpoint.type_mask & IGNORE_POS != sp.type_mask & IGNORE_POS:
+        if self.setpoint is not None and self.setpoint.type_mask & POSITION_IGNORE != sp.type_mask & POSITION_IGNORE:
             self._target = None  # a switch between position and velocity control starts from where it is
         self.setpoint, self.last_setpoint = sp, now
         return True
@@ -262,7 +231,7 @@ class Autopilot:
     def gcs_heartbeat(self, now: float) -> None:
         if self.datalink_lost:
             self.datalink_lost = False
-            self.say(INFO, "Data link regained")
+            self.say(mavlink.MAV_SEVERITY_INFO, "Data link regained")
         self.last_gcs_heartbeat = now
 
     # ---------------------------------------------------------------- the clock
@@ -282,11 +251,11 @@ class Autopilot:
         mode = self.mode
         if mode == OFFBOARD_MODE:
             return self._offboard(now, dt)
-        if mode == TAKEOFF_MODE:
+        if mode == TAKEOFF:
             return self._climb(pos, dt)
         if mode == LAND:
             return self._descend(dt)
-        if mode == RTL:
+        if mode == RETURN:
             return self._return(pos, dt)
         return Reference(self._target.copy(), np.zeros(3), np.zeros(3), self._yaw, True)
 
@@ -294,7 +263,7 @@ class Autopilot:
         if on_ground and not self.landed:
             self._ground_since = now
             if self._flown:
-                self.say(INFO, "Landing detected")
+                self.say(mavlink.MAV_SEVERITY_INFO, "Landing detected")
         self.landed = on_ground
         if not on_ground and self.armed:
             self._flown = True
@@ -308,23 +277,23 @@ class Autopilot:
 
     def _failsafes(self, now: float) -> None:
         if self.failsafe_mode is None and self.mode == OFFBOARD_MODE and not self.stream_alive(now):
-            self.say(CRITICAL, "No offboard signal")
+            self.say(mavlink.MAV_SEVERITY_CRITICAL, "No offboard signal")
             self._failsafe("offboard", int(self.params["COM_OBL_RC_ACT"]))
         timeout = self.params["COM_DL_LOSS_T"]
         if (self.last_gcs_heartbeat is not None and not self.datalink_lost
                 and now - self.last_gcs_heartbeat > timeout):
             self.datalink_lost = True
-            self.say(CRITICAL, "Connection to ground station lost")
+            self.say(mavlink.MAV_SEVERITY_CRITICAL, "Connection to ground station lost")
             if self.params["NAV_DLL_ACT"] != 0:
                 self._failsafe("datalink", int(self.params["NAV_DLL_ACT"]))
 
     def _failsafe(self, kind: str, action: int) -> None:
         if action in DISARM_ACTIONS[kind]:
-            self.say(CRITICAL, "Failsafe activated")
+            self.say(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe activated")
             self.disarm("failsafe")
             return
-        mode = FAILSAFE_ACTIONS[kind].get(action, RTL)  # position/altitude/manual need RC: PX4 returns (PX4.md)
-        self.say(CRITICAL, "Failsafe activated")
+        mode = FAILSAFE_ACTIONS[kind].get(action, RETURN)  # position/altitude/manual need RC: PX4 returns
+        self.say(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe activated")
         if mode != self.mode:
             self.failsafe_mode = mode
             self._enter(mode)
@@ -341,7 +310,7 @@ class Autopilot:
             return Reference(self._target.copy(), np.zeros(3), np.zeros(3), self._yaw, True)
         vel = np.nan_to_num(sp.vel)
         acc = np.nan_to_num(sp.acc)
-        if sp.type_mask & IGNORE_POS == IGNORE_POS:
+        if sp.type_mask & POSITION_IGNORE == POSITION_IGNORE:
             self._target = self._target + vel * dt  # velocity control: the reference moves with the setpoint
         else:
             # a position with a velocity feed-forward is a point on a moving track: until the next setpoint the

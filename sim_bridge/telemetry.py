@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_bridge import frames
+from gcs.core import frames, px4
 from sim_bridge.px4 import Autopilot, Reference
 
 ma = mavlink
@@ -65,12 +65,12 @@ class Home:
 def snapshot(time_ms: int, state: np.ndarray, spawn: np.ndarray, origin, throttle: np.ndarray,
              battery: np.ndarray) -> Snapshot:
     """Convert the fleet's ENU state rows (N, 12) to MAVLink's frames and units in one pass."""
-    pos_ned = frames.enu_to_ned(state[:, :3] - spawn)
+    pos_ned = frames.VehicleFrame(spawn).to_local(state[:, :3])
     roll, pitch, yaw = frames.euler_enu_to_ned(state[:, 6], state[:, 7], state[:, 8])
-    p, q, r = frames.body_rates(state[:, 6], state[:, 7], state[:, 9], state[:, 10], state[:, 11])
+    p, q, r = frames.euler_rates_to_body_rates(state[:, 6], state[:, 7], state[:, 9], state[:, 10], state[:, 11])
     lat, lon, alt = frames.enu_to_geodetic(state[:, :3], origin.latitude, origin.longitude, origin.altitude)
-    return Snapshot(time_ms, pos_ned, frames.enu_to_ned(state[:, 3:6]), np.stack([roll, pitch, yaw], axis=1),
-                    np.stack([p, q, r], axis=1), frames.quaternion(roll, pitch, yaw),
+    return Snapshot(time_ms, pos_ned, frames.vector_enu_to_ned(state[:, 3:6]), np.stack([roll, pitch, yaw], axis=1),
+                    np.stack([p, q, r], axis=1), frames.euler_to_quaternion(roll, pitch, yaw),
                     np.round(lat * 1e7).astype(np.int64), np.round(lon * 1e7).astype(np.int64),
                     np.round(alt * 1e3).astype(np.int64), throttle, battery)
 
@@ -162,13 +162,9 @@ def autopilot_version(mav, v: View):
 
 
 def statustexts(mav, severity: int, text: str, ids) -> list:
-    """STATUSTEXT as MAVLink 2 sends a long text: 50-byte chunks sharing an id (next of ``ids``), else id 0."""
-    data = text.encode()
-    if len(data) <= 50:
-        return [mav.statustext_encode(severity, data)]
-    tid = next(ids) % 65535 + 1
-    chunks = [data[k:k + 50] for k in range(0, len(data), 50)]
-    return [mav.statustext_encode(severity, c, tid, seq) for seq, c in enumerate(chunks)]
+    """STATUSTEXT as MAVLink 2 sends a long text: chunks sharing an id (the next of ``ids``), else id 0."""
+    return [mav.statustext_encode(severity, chunk, chunk_id, seq)
+            for chunk, chunk_id, seq in px4.split_statustext(text, next(ids) % 65535 + 1)]
 
 
 Builder = Callable[[object, View], object]

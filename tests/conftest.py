@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from gcs.formation import load_formation
+from gcs.core.formation import load_formation
+from gcs.core.vehicle_types import load_vehicle_types
 from gcs.paths import PAPER_SCENARIO
-from gcs.vehicle.params import load_vehicle_types
 
 
 @pytest.fixture(scope="session")
@@ -37,6 +37,8 @@ import threading  # noqa: E402
 import time  # noqa: E402
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from gcs.core.px4 import StatustextJoiner, signing_timestamp  # noqa: E402
 
 _ports = itertools.count(21000 + 200 * (os.getpid() % 100))  # per-process range, clear of PX4's 14540-14550
 
@@ -73,7 +75,7 @@ class GroundStation:
         if key is not None:
             self.mav.signing.secret_key = key
             self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+            self.mav.signing.timestamp = signing_timestamp(time.time())
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
         self.peers: dict[int, tuple] = {}  # sysid -> the vehicle's address
@@ -131,17 +133,10 @@ class GroundStation:
         return self.wait("COMMAND_ACK", sysid, timeout, since, lambda m: m.command == command)
 
     def statustexts(self, sysid: int, since: float = 0.0) -> list[str]:
-        """Texts in arrival order, MAVLink 2 chunks (same non-zero id) joined."""
-        texts, open_ids = [], {}
-        for m in self.every("STATUSTEXT", sysid, since):
-            if m.id == 0:
-                texts.append(m.text)
-            elif m.id in open_ids:
-                texts[open_ids[m.id]] += m.text
-            else:
-                open_ids[m.id] = len(texts)
-                texts.append(m.text)
-        return texts
+        """Texts in the order they were completed, MAVLink 2 chunks (same non-zero id) joined."""
+        joiner = StatustextJoiner()
+        texts = (joiner.add(m.text, m.id) for m in self.every("STATUSTEXT", sysid, since))
+        return [t for t in texts if t is not None]
 
     def start_heartbeat(self, sysid: int, rate: float = 1.0) -> threading.Event:
         """GCS heartbeats to ``sysid`` until the event is set."""

@@ -14,14 +14,15 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as ma
 
+from gcs.core import px4 as protocol
 from sim_bridge import px4
 
 HOLD, TAKEOFF, LAND, RTL, OFFBOARD = 0x03040000, 0x02040000, 0x06040000, 0x05040000, 0x00060000
 LIGHT = {"ATTITUDE": 10.0, "ATTITUDE_QUATERNION": 5.0, "GLOBAL_POSITION_INT": 5.0, "HEARTBEAT": 10.0}
 ARM, DISARM_FORCE = (1.0,), (0.0, 21196.0)
 DENIED_TEXT = "Arming denied: Resolve system health failures first"
-POSITION = 3576  # position only (PX4.md)
-POSITION_YAW = 2552  # position + yaw, as MAVSDK sends
+POSITION_YAW = protocol.VELOCITY_IGNORE | protocol.ACCELERATION_IGNORE | ma.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+POSITION = POSITION_YAW | ma.POSITION_TARGET_TYPEMASK_YAW_IGNORE  # position only
 
 
 def mode_is(custom: int):
@@ -33,8 +34,8 @@ def fly_up(gs, sysid: int, alt: float = 2.0) -> dict:
     sp = {"mask": POSITION_YAW, "pos": (0.0, 0.0, -alt), "yaw": 0.0}
     gs.stream_setpoints(sysid, sp)
     time.sleep(0.2)
-    assert gs.command(sysid, px4.CMD_DO_SET_MODE, 1, 6).result == px4.ACCEPTED
-    assert gs.command(sysid, px4.CMD_ARM_DISARM, *ARM).result == px4.ACCEPTED
+    assert gs.command(sysid, ma.MAV_CMD_DO_SET_MODE, 1, 6).result == ma.MAV_RESULT_ACCEPTED
+    assert gs.command(sysid, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM).result == ma.MAV_RESULT_ACCEPTED
     gs.wait("LOCAL_POSITION_NED", sysid, 20, where=lambda m: abs(m.z + alt) < 0.1)
     return sp
 
@@ -44,7 +45,7 @@ def test_heartbeat_says_px4_quadrotor_in_hold(sim):
     hb = gs.wait("HEARTBEAT", 1)
     assert (hb.autopilot, hb.type, hb.base_mode, hb.custom_mode) == (12, 2, 1, HOLD)
     assert (hb.system_status, hb.mavlink_version) == (ma.MAV_STATE_STANDBY, 3)
-    assert gs.command(1, px4.CMD_ARM_DISARM, *ARM).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM).result == ma.MAV_RESULT_ACCEPTED
     hb = gs.wait("HEARTBEAT", 1, since=time.monotonic(), where=lambda m: m.base_mode & 128)
     assert (hb.base_mode, hb.system_status) == (129, ma.MAV_STATE_ACTIVE)
 
@@ -55,12 +56,12 @@ def test_arming_before_prearm_is_refused_unless_forced(sim):
     assert status.onboard_control_sensors_present & ma.MAV_SYS_STATUS_PREARM_CHECK
     assert not status.onboard_control_sensors_health & ma.MAV_SYS_STATUS_PREARM_CHECK
     t = time.monotonic()
-    assert gs.command(1, px4.CMD_ARM_DISARM, *ARM).result == px4.TEMPORARILY_REJECTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM).result == ma.MAV_RESULT_TEMPORARILY_REJECTED
     gs.wait("STATUSTEXT", 1, since=t)
     time.sleep(0.2)  # the second chunk of the 51-character text
     assert gs.statustexts(1, t) == [DENIED_TEXT]
-    assert gs.command(1, px4.CMD_ARM_DISARM, 1.0, 21196.0).result == px4.ACCEPTED
-    assert gs.command(1, px4.CMD_ARM_DISARM, 0.0).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 21196.0).result == ma.MAV_RESULT_ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 0.0).result == ma.MAV_RESULT_ACCEPTED
     time.sleep(0.3)
     assert gs.statustexts(1, t)[1:] == ["Armed by external command", "Disarmed by external command"]
 
@@ -68,26 +69,26 @@ def test_arming_before_prearm_is_refused_unless_forced(sim):
 def test_offboard_refusals_without_a_setpoint_stream(sim):
     _, gs = sim(1, speed=2.0, telemetry=LIGHT)
     # disarmed, PX4 takes the mode (PX4.md, SIH) ...
-    assert gs.command(1, px4.CMD_DO_SET_MODE, 1, 6).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_DO_SET_MODE, 1, 6).result == ma.MAV_RESULT_ACCEPTED
     gs.wait("HEARTBEAT", 1, since=time.monotonic(), where=mode_is(OFFBOARD))
     # ... but refuses to arm in it
     t = time.monotonic()
-    assert gs.command(1, px4.CMD_ARM_DISARM, *ARM).result == px4.TEMPORARILY_REJECTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM).result == ma.MAV_RESULT_TEMPORARILY_REJECTED
     time.sleep(0.3)
     assert gs.statustexts(1, t) == [DENIED_TEXT]
     # armed and flying in hold, the switch to offboard itself is refused
-    assert gs.command(1, px4.CMD_NAV_TAKEOFF).result == px4.ACCEPTED
-    assert gs.command(1, px4.CMD_ARM_DISARM, *ARM).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_NAV_TAKEOFF).result == ma.MAV_RESULT_ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM).result == ma.MAV_RESULT_ACCEPTED
     gs.wait("HEARTBEAT", 1, 20, since=time.monotonic(), where=mode_is(HOLD))
     t = time.monotonic()
-    assert gs.command(1, px4.CMD_DO_SET_MODE, 129, 6).result == px4.TEMPORARILY_REJECTED
+    assert gs.command(1, ma.MAV_CMD_DO_SET_MODE, 129, 6).result == ma.MAV_RESULT_TEMPORARILY_REJECTED
     time.sleep(0.3)
     assert gs.statustexts(1, t) == ["Switching to Offboard is currently not available"]
     assert gs.wait("HEARTBEAT", 1, since=time.monotonic()).custom_mode == HOLD
     # with a live stream it is taken
     gs.stream_setpoints(1, {"mask": POSITION, "pos": (1.0, 0.0, -2.5)})
     time.sleep(0.2)
-    assert gs.command(1, px4.CMD_DO_SET_MODE, 129, 6).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_DO_SET_MODE, 129, 6).result == ma.MAV_RESULT_ACCEPTED
     gs.wait("LOCAL_POSITION_NED", 1, 10, where=lambda m: abs(m.x - 1.0) < 0.1)
 
 
@@ -95,10 +96,10 @@ def test_disarm_in_the_air_needs_force_and_the_vehicle_falls_to_the_ground(sim):
     _, gs = sim(1, speed=2.0, telemetry=LIGHT)
     fly_up(gs, 1, 3.0)
     t = time.monotonic()
-    assert gs.command(1, px4.CMD_ARM_DISARM, 0.0).result == px4.TEMPORARILY_REJECTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 0.0).result == ma.MAV_RESULT_TEMPORARILY_REJECTED
     time.sleep(0.2)
     assert gs.statustexts(1, t) == ["Disarming denied: not landed"]
-    assert gs.command(1, px4.CMD_ARM_DISARM, *DISARM_FORCE).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *DISARM_FORCE).result == ma.MAV_RESULT_ACCEPTED
     t = time.monotonic()
     gs.wait("EXTENDED_SYS_STATE", 1, 10, since=t, where=lambda m: m.landed_state == ma.MAV_LANDED_STATE_ON_GROUND)
     time.sleep(0.3)
@@ -110,20 +111,22 @@ def test_disarm_in_the_air_needs_force_and_the_vehicle_falls_to_the_ground(sim):
 
 def test_unknown_unsupported_and_duplicate_commands(sim):
     _, gs = sim(1, speed=2.0, telemetry=LIGHT)
-    assert gs.command(1, 31000).result == px4.UNSUPPORTED
-    assert gs.command(1, px4.CMD_REQUEST_MESSAGE, 9999).result == px4.DENIED
-    assert gs.command(1, px4.CMD_DO_SET_MODE, 0, 6).result == px4.DENIED  # no custom-mode flag: not a PX4 mode
+    assert gs.command(1, 31000).result == ma.MAV_RESULT_UNSUPPORTED
+    assert gs.command(1, ma.MAV_CMD_REQUEST_MESSAGE, 9999).result == ma.MAV_RESULT_DENIED
+    # no custom-mode flag: not a PX4 mode
+    assert gs.command(1, ma.MAV_CMD_DO_SET_MODE, 0, 6).result == ma.MAV_RESULT_DENIED
     t = time.monotonic()
-    assert gs.command(1, px4.CMD_DO_SET_MODE, 1, 1).result == px4.TEMPORARILY_REJECTED  # MANUAL needs RC
-    assert gs.command(1, px4.CMD_ARM_DISARM, *ARM).result == px4.ACCEPTED
-    assert gs.command(1, px4.CMD_ARM_DISARM, *ARM).result == px4.ACCEPTED  # a retry of a done command
-    assert gs.command(1, px4.CMD_DO_SET_MODE, 1, 4, 3).result == px4.ACCEPTED
-    assert gs.command(1, px4.CMD_DO_SET_MODE, 1, 4, 3).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_DO_SET_MODE, 1, 1).result == ma.MAV_RESULT_TEMPORARILY_REJECTED  # MANUAL needs RC
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM).result == ma.MAV_RESULT_ACCEPTED
+    # a retry of a done command
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM).result == ma.MAV_RESULT_ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == ma.MAV_RESULT_ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == ma.MAV_RESULT_ACCEPTED
     time.sleep(0.3)
     assert gs.statustexts(1, t) == ["Switching to Manual is currently not available", "Armed by external command"]
     # a command for another system is not answered
     since = time.monotonic()
-    gs.send(1, gs.mav.command_long_encode(7, 1, px4.CMD_ARM_DISARM, 0, *([math.nan] * 7)))
+    gs.send(1, gs.mav.command_long_encode(7, 1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 0, *([math.nan] * 7)))
     time.sleep(0.5)
     assert gs.every("COMMAND_ACK", 1, since) == []
 
@@ -131,17 +134,17 @@ def test_unknown_unsupported_and_duplicate_commands(sim):
 def test_takeoff_hold_land_and_auto_disarm(sim):
     fleet, gs = sim(1, speed=3.0, telemetry=LIGHT)
     t0 = time.monotonic()
-    assert gs.command(1, px4.CMD_NAV_TAKEOFF).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_NAV_TAKEOFF).result == ma.MAV_RESULT_ACCEPTED
     gs.wait("HEARTBEAT", 1, since=t0, where=mode_is(TAKEOFF))
     gs.wait("EXTENDED_SYS_STATE", 1, since=time.monotonic())  # disarmed in takeoff mode it stays on the ground
-    assert gs.command(1, px4.CMD_ARM_DISARM, *ARM).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM).result == ma.MAV_RESULT_ACCEPTED
     gs.wait("HEARTBEAT", 1, 20, since=t0, where=mode_is(HOLD))  # a finished takeoff hands over to hold
     lp = gs.wait("LOCAL_POSITION_NED", 1, since=time.monotonic())
     assert abs(lp.z + 2.5) < 0.1  # MIS_TAKEOFF_ALT, handed over within TAKEOFF_DONE
     gs.wait("EXTENDED_SYS_STATE", 1, since=time.monotonic(),
             where=lambda m: m.landed_state == ma.MAV_LANDED_STATE_IN_AIR)
     t1 = time.monotonic()
-    assert gs.command(1, px4.CMD_NAV_LAND).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_NAV_LAND).result == ma.MAV_RESULT_ACCEPTED
     gs.wait("HEARTBEAT", 1, 30, since=t1, where=lambda m: not m.base_mode & 128)
     states = [m.landed_state for m in gs.every("EXTENDED_SYS_STATE", 1, t0)]
     order = [s for k, s in enumerate(states) if k == 0 or s != states[k - 1]]
@@ -166,7 +169,7 @@ def test_auto_disarm_when_idle_on_the_ground(sim):
     gs.send(1, gs.mav.param_set_encode(1, 1, b"COM_DISARM_PRFLT", 2.0, ma.MAV_PARAM_TYPE_REAL32))
     assert gs.wait("PARAM_VALUE", 1).param_value == 2.0
     t = time.monotonic()
-    assert gs.command(1, px4.CMD_ARM_DISARM, *ARM).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM).result == ma.MAV_RESULT_ACCEPTED
     gs.wait("HEARTBEAT", 1, 10, since=t, where=lambda m: not m.base_mode & 128)
     assert gs.statustexts(1, t) == ["Armed by external command", "Disarmed by auto preflight disarming"]
     armed = next(m.time_usec for m in gs.every("SERVO_OUTPUT_RAW", 1, t) if m.servo1_raw != 900) / 1e6
@@ -178,10 +181,10 @@ def test_offboard_setpoints_are_filtered_by_target_and_flown_in_their_frames(sim
     # vehicle 1 hears only setpoints for system 7: no proof of life for it, so arming in offboard is refused
     gs.stream_setpoints(1, {"mask": POSITION, "pos": (0.0, 0.0, -2.0), "target": 7})
     # FORCE_SET is not a setpoint PX4 takes
-    gs.stream_setpoints(1, {"mask": POSITION | px4.FORCE_SET, "pos": (0.0, 0.0, -2.0)})
+    gs.stream_setpoints(1, {"mask": POSITION | ma.POSITION_TARGET_TYPEMASK_FORCE_SET, "pos": (0.0, 0.0, -2.0)})
     time.sleep(0.3)
-    assert gs.command(1, px4.CMD_DO_SET_MODE, 1, 6).result == px4.ACCEPTED
-    assert gs.command(1, px4.CMD_ARM_DISARM, *ARM).result == px4.TEMPORARILY_REJECTED
+    assert gs.command(1, ma.MAV_CMD_DO_SET_MODE, 1, 6).result == ma.MAV_RESULT_ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM).result == ma.MAV_RESULT_TEMPORARILY_REJECTED
     assert fleet.endpoints[0].counts["setpoints_rejected"] > 0
     # vehicle 2: position + yaw in LOCAL_NED; it reaches the point and the heading
     sp = fly_up(gs, 2, 2.0)
@@ -191,14 +194,14 @@ def test_offboard_setpoints_are_filtered_by_target_and_flown_in_their_frames(sim
     gs.wait("ATTITUDE", 2, 10, where=lambda m: abs(m.yaw - math.pi / 2) < 0.02)
     # velocity in BODY_NED: 1 m/s forward while facing east is 1 m/s east
     sp.clear()
-    sp.update(mask=0b110111000111, frame=px4.FRAME_BODY_NED, vel=(1.0, 0.0, 0.0))
+    sp.update(mask=0b110111000111, frame=ma.MAV_FRAME_BODY_NED, vel=(1.0, 0.0, 0.0))
     time.sleep(2.0)
     lp = gs.every("LOCAL_POSITION_NED", 2)[-1]
     assert abs(lp.vy - 1.0) < 0.05 and abs(lp.vx) < 0.05 and abs(lp.vz) < 0.05  # steady state of the SMC loop
     # a broadcast (target 0) setpoint is proof of life for vehicle 1
     gs.stream_setpoints(1, {"mask": POSITION, "pos": (0.0, 0.0, -1.5), "target": 0})
     time.sleep(0.3)
-    assert gs.command(1, px4.CMD_ARM_DISARM, *ARM).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM).result == ma.MAV_RESULT_ACCEPTED
 
 
 @pytest.mark.parametrize(("action", "mode"), [(0, RTL), (4, LAND), (5, HOLD)])
@@ -208,7 +211,8 @@ def test_offboard_loss_triggers_the_configured_failsafe(sim, action, mode):
     sp = fly_up(gs, 1, 2.0)
     sp.update(pos=(4.0, 3.0, -2.0))
     gs.wait("LOCAL_POSITION_NED", 1, 15, where=lambda m: math.dist((m.x, m.y), (4.0, 3.0)) < 0.1)
-    sp.update(mask=POSITION | px4.FORCE_SET)  # every later setpoint is invalid: the stream is lost
+    # every later setpoint is invalid: the stream is lost
+    sp.update(mask=POSITION | ma.POSITION_TARGET_TYPEMASK_FORCE_SET)
     t = time.monotonic()
     gs.wait("HEARTBEAT", 1, 10, since=t, where=mode_is(mode))
     switched = gs.wait("LOCAL_POSITION_NED", 1, since=time.monotonic()).time_boot_ms / 1e3
@@ -231,8 +235,8 @@ def test_offboard_loss_triggers_the_configured_failsafe(sim, action, mode):
 def test_datalink_loss_triggers_nav_dll_act(sim):
     _, gs = sim(1, speed=2.0, telemetry=LIGHT, params={"NAV_DLL_ACT": 3, "COM_DL_LOSS_T": 2})
     beat = gs.start_heartbeat(1, rate=2.0)
-    assert gs.command(1, px4.CMD_NAV_TAKEOFF).result == px4.ACCEPTED
-    assert gs.command(1, px4.CMD_ARM_DISARM, *ARM).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_NAV_TAKEOFF).result == ma.MAV_RESULT_ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM).result == ma.MAV_RESULT_ACCEPTED
     gs.wait("HEARTBEAT", 1, 20, since=time.monotonic(), where=mode_is(HOLD))
     beat.set()
     t = time.monotonic()
@@ -257,7 +261,7 @@ def test_parameter_protocol(sim):
     got = {v.param_id: v for v in values}
     assert got["COM_OF_LOSS_T"].param_value == 1.0 and got["COM_OF_LOSS_T"].param_type == ma.MAV_PARAM_TYPE_REAL32
     sysid = got["MAV_SYS_ID"]
-    assert sysid.param_type == ma.MAV_PARAM_TYPE_INT32 and px4.decode_param(sysid.param_value, True) == 1
+    assert sysid.param_type == ma.MAV_PARAM_TYPE_INT32 and protocol.decode_param(sysid.param_value, True) == 1
     t = time.monotonic()
     gs.send(1, gs.mav.param_request_read_encode(1, 1, b"COM_DISARM_PRFLT", -1))
     assert gs.wait("PARAM_VALUE", 1, since=t).param_value == 10.0
@@ -265,9 +269,9 @@ def test_parameter_protocol(sim):
     gs.send(1, gs.mav.param_request_read_encode(1, 1, b"", px4.PARAM_NAMES.index("NAV_DLL_ACT")))
     assert gs.wait("PARAM_VALUE", 1, since=t).param_id == "NAV_DLL_ACT"
     t = time.monotonic()
-    gs.send(1, gs.mav.param_set_encode(1, 1, b"NAV_DLL_ACT", px4.encode_param(2, True), ma.MAV_PARAM_TYPE_INT32))
+    gs.send(1, gs.mav.param_set_encode(1, 1, b"NAV_DLL_ACT", protocol.encode_param(2, True), ma.MAV_PARAM_TYPE_INT32))
     echo = gs.wait("PARAM_VALUE", 1, since=t)
-    assert echo.param_id == "NAV_DLL_ACT" and px4.decode_param(echo.param_value, True) == 2
+    assert echo.param_id == "NAV_DLL_ACT" and protocol.decode_param(echo.param_value, True) == 2
     t = time.monotonic()
     gs.send(1, gs.mav.param_set_encode(1, 1, b"NO_SUCH_PARAM", 1.0, ma.MAV_PARAM_TYPE_REAL32))
     gs.wait("STATUSTEXT", 1, since=t, where=lambda m: m.text == "unknown param: NO_SUCH_PARAM")
@@ -276,7 +280,7 @@ def test_parameter_protocol(sim):
 
 def test_offboard_reference_moves_on_along_the_velocity_feed_forward_between_setpoints():
     ap = px4.Autopilot(1, prearm_delay=0.0)
-    ap.armed, ap.landed, ap.user_mode = True, False, px4.OFFBOARD_MODE
+    ap.armed, ap.landed, ap.user_mode = True, False, protocol.OFFBOARD_MODE
     position_velocity = 3576 & ~0b111000  # position and velocity, the rest ignored
     sp = px4.Setpoint(np.array([0.0, 0.0, -10.0]), np.array([8.0, 0.0, -2.0]), np.full(3, np.nan), math.nan,
                       math.nan, position_velocity)

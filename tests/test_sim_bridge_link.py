@@ -9,8 +9,9 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import common as ma
 
-from gcs.planning.scenario import parse_scenario
-from sim_bridge import frames, px4
+from gcs.core import frames
+from gcs.core.px4 import signing_timestamp
+from gcs.core.scenario import parse_scenario
 from sim_bridge.telemetry import STREAMS
 
 from .conftest import GroundStation, start_fleet
@@ -55,7 +56,7 @@ def test_default_rates_are_px4_onboard_rates_and_set_message_interval_changes_th
     # 20 Hz on request, off with -1, back to the default 30 Hz with 0; GET_MESSAGE_INTERVAL reports it
     lpn = ma.MAVLINK_MSG_ID_LOCAL_POSITION_NED
     for interval, hz in ((50_000, 20.0), (-1, 0.0), (0, 30.0)):
-        assert gs.command(1, px4.CMD_SET_MESSAGE_INTERVAL, lpn, interval).result == px4.ACCEPTED
+        assert gs.command(1, ma.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, interval).result == ma.MAV_RESULT_ACCEPTED
         t = time.monotonic()
         time.sleep(2.0)
         got = gs.every("LOCAL_POSITION_NED", 1, t + 0.1)
@@ -64,9 +65,9 @@ def test_default_rates_are_px4_onboard_rates_and_set_message_interval_changes_th
         else:
             assert abs(sim_rate(got, "time_boot_ms") / hz - 1) < RATE_TOLERANCE
     t = time.monotonic()
-    assert gs.command(1, px4.CMD_GET_MESSAGE_INTERVAL, lpn).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_GET_MESSAGE_INTERVAL, lpn).result == ma.MAV_RESULT_ACCEPTED
     assert gs.wait("MESSAGE_INTERVAL", 1, since=t).interval_us == round(1e6 / 30)
-    assert gs.command(1, px4.CMD_SET_MESSAGE_INTERVAL, 9999, 1000).result == px4.DENIED
+    assert gs.command(1, ma.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000).result == ma.MAV_RESULT_DENIED
 
 
 def test_each_vehicle_is_its_own_local_origin_and_home_is_geodetic(sim):
@@ -77,7 +78,7 @@ def test_each_vehicle_is_its_own_local_origin_and_home_is_geodetic(sim):
         for msg_id, kind in ((ma.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION"),
                              (ma.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, "GPS_GLOBAL_ORIGIN")):
             t = time.monotonic()
-            assert gs.command(sysid, px4.CMD_REQUEST_MESSAGE, msg_id).result == px4.ACCEPTED
+            assert gs.command(sysid, ma.MAV_CMD_REQUEST_MESSAGE, msg_id).result == ma.MAV_RESULT_ACCEPTED
             m = gs.wait(kind, sysid, since=t)
             enu = frames.geodetic_to_enu(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3,
                                          origin["latitude"], origin["longitude"], origin["altitude"])
@@ -93,7 +94,8 @@ def test_each_vehicle_is_its_own_local_origin_and_home_is_geodetic(sim):
     assert np.allclose(enu, [29.0, 45.0, 2.0], atol=0.1)  # the 0.05 m hold above plus the encoding's 1 cm
     assert abs(g.relative_alt - 2000) < 100  # mm above home
     t = time.monotonic()
-    assert gs.command(1, px4.CMD_REQUEST_MESSAGE, ma.MAVLINK_MSG_ID_AUTOPILOT_VERSION).result == px4.ACCEPTED
+    ack = gs.command(1, ma.MAV_CMD_REQUEST_MESSAGE, ma.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert ack.result == ma.MAV_RESULT_ACCEPTED
     version = gs.wait("AUTOPILOT_VERSION", 1, since=t)
     assert version.capabilities & ma.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     assert version.flight_sw_version >> 24 == 1 and version.flight_sw_version >> 16 & 0xFF == 14
@@ -120,7 +122,7 @@ def test_setpoints_are_stamped_when_they_reach_the_vehicle_not_when_the_chunk_re
 
 def test_malformed_bytes_are_dropped_and_counted(sim):
     fleet, gs = sim(1, speed=2.0, telemetry=LIGHT)
-    good = gs.mav.command_long_encode(1, 1, px4.CMD_ARM_DISARM, 0, *([math.nan] * 7)).pack(gs.mav)
+    good = gs.mav.command_long_encode(1, 1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 0, *([math.nan] * 7)).pack(gs.mav)
     gs.raw(1, b"garbage that is not MAVLink")
     gs.raw(1, good[:20])  # truncated
     gs.raw(1, good[:-1] + bytes([good[-1] ^ 0xFF]))  # wrong CRC
@@ -132,7 +134,8 @@ def test_malformed_bytes_are_dropped_and_counted(sim):
     counts = fleet.endpoints[0].counts
     assert counts["truncated"] >= 1 and counts["bad_crc"] >= 1 and counts["unknown"] == 1
     assert counts["corrupt"] >= 1
-    assert gs.command(1, px4.CMD_ARM_DISARM, 1.0).result == px4.ACCEPTED  # the vehicle is unharmed
+    # the vehicle is unharmed
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == ma.MAV_RESULT_ACCEPTED
 
 
 def test_signing_rejects_unsigned_and_wrongly_signed_commands(sim):
@@ -143,15 +146,15 @@ def test_signing_rejects_unsigned_and_wrongly_signed_commands(sim):
     counts = fleet.endpoints[0].counts
     for secret in (None, bytes(32)):  # unsigned, then signed with the wrong key
         gs.mav.signing.secret_key, gs.mav.signing.sign_outgoing = secret, secret is not None
-        gs.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+        gs.mav.signing.timestamp = signing_timestamp(time.time())
         before = counts["bad_signature"]
         t = time.monotonic()
-        gs.send(1, gs.mav.command_long_encode(1, 1, px4.CMD_ARM_DISARM, 0, 1.0, *([math.nan] * 6)))
+        gs.send(1, gs.mav.command_long_encode(1, 1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0, *([math.nan] * 6)))
         time.sleep(0.5)
         assert gs.every("COMMAND_ACK", 1, t) == []
         assert counts["bad_signature"] == before + 1
     gs.mav.signing.secret_key, gs.mav.signing.sign_outgoing = key, True
-    assert gs.command(1, px4.CMD_ARM_DISARM, 1.0).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == ma.MAV_RESULT_ACCEPTED
 
 
 def fault_run(speed: float, **config):
@@ -185,7 +188,7 @@ def test_latency_and_jitter_delay_both_ways():
         trips = []
         for _ in range(5):
             t = time.monotonic()
-            assert gs.command(1, px4.CMD_ARM_DISARM, 0.0).result == px4.ACCEPTED
+            assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 0.0).result == ma.MAV_RESULT_ACCEPTED
             trips.append(time.monotonic() - t)
     finally:
         runner.stop()
@@ -201,14 +204,14 @@ def test_a_hung_vehicle_stops_responding_for_the_time_set_at_run_time(sim):
     gs.send(1, gs.mav.param_set_encode(1, 1, b"SIM_HANG_S", 2.0, ma.MAV_PARAM_TYPE_REAL32))
     t = time.monotonic()
     time.sleep(0.2)
-    gs.send(1, gs.mav.command_long_encode(1, 1, px4.CMD_ARM_DISARM, 0, 1.0, *([math.nan] * 6)))
+    gs.send(1, gs.mav.command_long_encode(1, 1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0, *([math.nan] * 6)))
     time.sleep(0.6)  # still inside the 2 s (1 s wall) hang
     assert gs.every("COMMAND_ACK", 1, t) == []
     gs.wait("HEARTBEAT", 1, 5, since=t)
     stamps = np.array([m.time_boot_ms for m in gs.every("LOCAL_POSITION_NED", 1)]) / 1e3
     assert np.max(np.diff(stamps)) > 2.0 - 0.05  # the silence lasted SIM_HANG_S of simulated time
     assert not fleet.autopilots[0].armed  # the command sent while hung was never read
-    assert gs.command(1, px4.CMD_ARM_DISARM, 1.0).result == px4.ACCEPTED
+    assert gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == ma.MAV_RESULT_ACCEPTED
     gs.send(1, gs.mav.param_set_encode(1, 1, b"SIM_CUT_S", 1.0, ma.MAV_PARAM_TYPE_REAL32))
     time.sleep(0.05)  # what the vehicle sent before it read the PARAM_SET may still be on its way
     t = time.monotonic()

@@ -1,24 +1,175 @@
-"""PX4's custom modes as a ground station sees them (px4_custom_mode.h, PX4.md)."""
+"""PX4 and MAVLink protocol facts that the station and the simulator must agree on, written once.
+
+Everything MAVLink's common dialect defines comes from pymavlink; what is PX4's own (the
+custom modes of ``px4_custom_mode.h``, the force-arm magic number) is here. Both sides read
+these, so a wrong belief about the protocol shows up against pymavlink's encoder and parser
+in the tests instead of being shared silently by both ends.
+"""
 
 from __future__ import annotations
 
-MAIN_NAMES = {1: "Manual", 2: "Altitude", 3: "Position", 4: "Auto", 5: "Acro", 6: "Offboard", 7: "Stabilized",
-              8: "Rattitude"}
-AUTO_NAMES = {1: "Ready", 2: "Takeoff", 3: "Hold", 4: "Mission", 5: "Return", 6: "Land", 8: "Follow",
-              9: "Precland"}
-AUTO, OFFBOARD = 4, 6
-HOLD, TAKEOFF, RETURN, LAND = (AUTO, 3), (AUTO, 2), (AUTO, 5), (AUTO, 6)
-OFFBOARD_MODE = (OFFBOARD, 0)
-MODE_FLAG_CUSTOM, MODE_FLAG_ARMED = 1, 128
+import enum
+import hashlib
+import struct
+from datetime import UTC, datetime
+
+from pymavlink.dialects.v20 import common as mavlink
 
 
-def decode(custom_mode: int) -> tuple[int, int]:
-    """(main, sub) from HEARTBEAT.custom_mode = main << 16 | sub << 24."""
+# ---------------------------------------------------------------------------------------------- custom modes
+class MainMode(enum.IntEnum):
+    """PX4's main modes (HEARTBEAT.custom_mode bits 16-23)."""
+
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+    RATTITUDE = 8
+
+
+class AutoMode(enum.IntEnum):
+    """PX4's sub-modes of AUTO (HEARTBEAT.custom_mode bits 24-31)."""
+
+    READY = 1
+    TAKEOFF = 2
+    LOITER = 3
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+    FOLLOW_TARGET = 8
+    PRECLAND = 9
+
+
+Mode = tuple[int, int]  # (main, sub); sub is 0 outside AUTO
+POSITION: Mode = (MainMode.POSCTL, 0)
+OFFBOARD_MODE: Mode = (MainMode.OFFBOARD, 0)
+TAKEOFF: Mode = (MainMode.AUTO, AutoMode.TAKEOFF)
+HOLD: Mode = (MainMode.AUTO, AutoMode.LOITER)
+RETURN: Mode = (MainMode.AUTO, AutoMode.RTL)
+LAND: Mode = (MainMode.AUTO, AutoMode.LAND)
+
+MAIN_NAMES = {MainMode.MANUAL: "Manual", MainMode.ALTCTL: "Altitude", MainMode.POSCTL: "Position",
+              MainMode.AUTO: "Auto", MainMode.ACRO: "Acro", MainMode.OFFBOARD: "Offboard",
+              MainMode.STABILIZED: "Stabilized", MainMode.RATTITUDE: "Rattitude"}
+AUTO_NAMES = {AutoMode.READY: "Ready", AutoMode.TAKEOFF: "Takeoff", AutoMode.LOITER: "Hold",
+              AutoMode.MISSION: "Mission", AutoMode.RTL: "Return", AutoMode.LAND: "Land",
+              AutoMode.FOLLOW_TARGET: "Follow", AutoMode.PRECLAND: "Precland"}  # as QGroundControl shows them
+
+
+def encode_mode(mode: Mode) -> int:
+    """HEARTBEAT.custom_mode of (main, sub): main << 16 | sub << 24."""
+    main, sub = mode
+    return int(main) << 16 | int(sub) << 24
+
+
+def decode_mode(custom_mode: int) -> Mode:
+    """(main, sub) from HEARTBEAT.custom_mode."""
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
-def name(mode: tuple[int, int]) -> str:
+def mode_name(mode: Mode) -> str:
+    """The mode's name as PX4's messages and ground stations spell it."""
     main, sub = mode
-    if main == AUTO:
+    if main == MainMode.AUTO:
         return AUTO_NAMES.get(sub, f"Auto.{sub}")
     return MAIN_NAMES.get(main, f"Mode {main}")
+
+
+FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: PX4 arms or disarms without its checks
+
+# SET_POSITION_TARGET_LOCAL_NED type_mask: each of position, velocity, acceleration ignored as a whole
+POSITION_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                   | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+VELOCITY_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                   | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+ACCELERATION_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                       | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+
+
+# ---------------------------------------------------------------------------------------------- enum names
+def enum_names(enum_name: str) -> dict[int, str]:
+    """Value -> short lower-case name of a MAVLink enum (MAV_STATE_STANDBY -> 'standby'), from pymavlink."""
+    prefix = enum_name + "_"
+    return {value: entry.name.removeprefix(prefix).lower()
+            for value, entry in mavlink.enums[enum_name].items() if not entry.name.endswith("_ENUM_END")}
+
+
+# ---------------------------------------------------------------------------------------------- parameters
+INT_PARAM_TYPES = frozenset({mavlink.MAV_PARAM_TYPE_UINT8, mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT16,
+                             mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT32,
+                             mavlink.MAV_PARAM_TYPE_INT32})  # sent byte-wise in PARAM_VALUE's float
+
+
+def param_type(is_int: bool) -> int:
+    """The MAV_PARAM_TYPE PX4 gives its parameters: int32 or float."""
+    return mavlink.MAV_PARAM_TYPE_INT32 if is_int else mavlink.MAV_PARAM_TYPE_REAL32
+
+
+def encode_param(value: float, is_int: bool) -> float:
+    """PARAM_VALUE/PARAM_SET's float field as PX4 fills it: integers byte-wise (PARAM_ENCODE_BYTEWISE)."""
+    if is_int:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_param(raw: float, is_int: bool) -> float:
+    """The value a PARAM_VALUE/PARAM_SET float field carries (see :func:`encode_param`)."""
+    if is_int:
+        return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+    return float(raw)
+
+
+# ---------------------------------------------------------------------------------------------- signing
+SIGNING_EPOCH = datetime(2015, 1, 1, tzinfo=UTC).timestamp()  # MAVLink 2 signing timestamps count from here
+
+
+def signing_key(secret: str) -> bytes:
+    """32-byte key: 64 hex digits as given, anything else hashed (MAVProxy's 'signing setup' passphrase)."""
+    try:
+        key = bytes.fromhex(secret)
+    except ValueError:
+        key = b""
+    return key if len(key) == 32 else hashlib.sha256(secret.encode()).digest()
+
+
+def signing_timestamp(unix_time: float) -> int:
+    """The signing timestamp (10 us units since :data:`SIGNING_EPOCH`) a link starts from at ``unix_time``."""
+    return int((unix_time - SIGNING_EPOCH) * 1e5)
+
+
+# ---------------------------------------------------------------------------------------------- STATUSTEXT
+STATUSTEXT_LENGTH = 50  # bytes of text in one STATUSTEXT
+
+
+def split_statustext(text: str, chunk_id: int) -> list[tuple[bytes, int, int]]:
+    """(text, id, chunk_seq) of each STATUSTEXT a text needs: one with id 0 when it fits, else 50-byte chunks
+    sharing ``chunk_id`` (1-65535), the last shorter than 50 bytes (an empty one when the text fills them)."""
+    data = text.encode()
+    if len(data) <= STATUSTEXT_LENGTH:
+        return [(data, 0, 0)]
+    chunks = [data[k:k + STATUSTEXT_LENGTH] for k in range(0, len(data), STATUSTEXT_LENGTH)]
+    if len(chunks[-1]) == STATUSTEXT_LENGTH:
+        chunks.append(b"")
+    return [(c, chunk_id, seq) for seq, c in enumerate(chunks)]
+
+
+class StatustextJoiner:
+    """Joins the chunks of long STATUSTEXTs back into one text per id, as :func:`split_statustext` cut them."""
+
+    def __init__(self):
+        self._partial: dict[int, str] = {}
+
+    def add(self, text: str, chunk_id: int) -> str | None:
+        """One STATUSTEXT's text (as pymavlink decodes it: one character a byte) and id; the whole text once it
+        is complete, else None."""
+        text = text.split("\x00", 1)[0]
+        if not chunk_id:
+            return text
+        whole = self._partial.pop(chunk_id, "") + text
+        if len(text) == STATUSTEXT_LENGTH:  # a full chunk: more follow
+            self._partial[chunk_id] = whole
+            return None
+        return whole

@@ -1,30 +1,25 @@
 """One vehicle's telemetry cache, updated message by message, in the project's frames where it matters.
 
 Positions stay in the vehicle's local NED as received; the world-frame view needs the
-vehicle's frame (its local origin against the mission origin), see :mod:`gcs.link.frames`.
+vehicle's frame (its local origin against the mission origin), see :mod:`gcs.core.frames`.
 """
 
 from __future__ import annotations
 
 import math
-import struct
 import time
 from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.link import px4
-from gcs.link.frames import VehicleFrame, euler_ned_to_enu, euler_rates, ned_to_enu
+from gcs.core import px4
+from gcs.core.frames import VehicleFrame, body_rates_to_euler_rates, euler_ned_to_enu, vector_ned_to_enu
 
 STATUSTEXT_HISTORY = 50
-LANDED_NAMES = {0: "unknown", 1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
-STATE_NAMES = {0: "uninit", 1: "boot", 2: "calibrating", 3: "standby", 4: "active", 5: "critical", 6: "emergency",
-               7: "poweroff", 8: "terminating"}
-MAV_STATE_CRITICAL = 5
-PREARM_CHECK = 0x10000000  # SYS_STATUS health bit MAV_SYS_STATUS_PREARM_CHECK
-MAV_TYPE_GCS = 6
-INT_PARAM_TYPES = {1, 2, 3, 4, 5, 6}  # MAV_PARAM_TYPE_UINT8 ... INT32: PX4 sends them byte-wise in the float
+LANDED_NAMES = px4.enum_names("MAV_LANDED_STATE")
+STATE_NAMES = px4.enum_names("MAV_STATE")
 
 
 @dataclass
@@ -58,7 +53,7 @@ class VehicleState:
     params: dict = field(default_factory=dict)  # name -> (value, monotonic time it arrived), as PARAM_VALUE told
     quality: LinkQuality = field(default_factory=LinkQuality)
     _seq: dict = field(default_factory=dict)
-    _text_chunks: dict = field(default_factory=dict)
+    _texts: px4.StatustextJoiner = field(default_factory=px4.StatustextJoiner)
 
     def heartbeat_age(self, now: float | None = None) -> float:
         if self.last_heartbeat is None:
@@ -67,7 +62,7 @@ class VehicleState:
 
     @property
     def mode_name(self) -> str:
-        return px4.name(self.mode)
+        return px4.mode_name(self.mode)
 
     def update(self, msg, now: float) -> None:
         """Fold one message from this vehicle (any component) into the cache."""
@@ -83,16 +78,16 @@ class VehicleState:
             handler(msg, now)
 
     def _on_heartbeat(self, m, now):
-        if m.type == MAV_TYPE_GCS or m.get_srcComponent() != 1:
+        if m.type == mavlink.MAV_TYPE_GCS or m.get_srcComponent() != 1:
             return
         self.last_heartbeat = now
         self.autopilot, self.vehicle_type = m.autopilot, m.type
-        self.armed = bool(m.base_mode & px4.MODE_FLAG_ARMED)
-        self.mode = px4.decode(m.custom_mode)
+        self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.mode = px4.decode_mode(m.custom_mode)
         self.system_status = m.system_status
 
     def _on_sys_status(self, m, now):
-        self.prearm_ok = bool(m.onboard_control_sensors_health & PREARM_CHECK)
+        self.prearm_ok = bool(m.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
         self.battery_remaining = None if m.battery_remaining < 0 else m.battery_remaining
         self.battery_voltage = None if m.voltage_battery == 0xFFFF else m.voltage_battery / 1e3
 
@@ -100,10 +95,7 @@ class VehicleState:
         if m.get_srcComponent() != 1:
             return
         name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode().rstrip("\x00")
-        value = m.param_value
-        if m.param_type in INT_PARAM_TYPES:  # MAVLink's PARAM_ENCODE_BYTEWISE, as PX4 does it
-            value = struct.unpack("<i", struct.pack("<f", value))[0]
-        self.params[name] = (value, now)
+        self.params[name] = (px4.decode_param(m.param_value, m.param_type in px4.INT_PARAM_TYPES), now)
 
     def _on_extended_sys_state(self, m, now):
         self.landed_state = m.landed_state
@@ -126,15 +118,10 @@ class VehicleState:
         self.local_origin = (m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3)
 
     def _on_statustext(self, m, now):
-        """MAVLink 2 chunks of one long text share a non-zero id; a chunk shorter than 50 characters ends it."""
-        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
-        chunk_id = getattr(m, "id", 0)
-        if chunk_id:
-            text = self._text_chunks.pop(chunk_id, "") + text
-            if len(m.text) >= 50:
-                self._text_chunks[chunk_id] = text
-                return
-        self.statustexts.append((time.time(), m.severity, text))
+        text = self._texts.add(m.text if isinstance(m.text, str) else m.text.decode(errors="replace"),
+                               getattr(m, "id", 0))
+        if text is not None:
+            self.statustexts.append((time.time(), m.severity, text))
 
     def frame(self, world_origin) -> VehicleFrame | None:
         """The local frame in the world: from GPS_GLOBAL_ORIGIN, else from HOME_POSITION less its local xyz."""
@@ -144,16 +131,17 @@ class VehicleState:
             return None
         lat, lon, alt, x, y, z = self.home
         home = VehicleFrame.from_geodetic(lat, lon, alt, world_origin)
-        return VehicleFrame(home.origin_enu - ned_to_enu(np.array([x, y, z])))
+        return VehicleFrame(home.origin_enu - vector_ned_to_enu([x, y, z]))
 
     def world_state(self, frame: VehicleFrame, now: float) -> np.ndarray | None:
         """The 12-state row (world ENU position, velocity, Euler angles, Euler rates), position extrapolated to now."""
         if self.position_ned is None or self.attitude is None:
             return None
-        vel = frame.to_world(self.velocity_ned) - frame.origin_enu
+        vel = vector_ned_to_enu(self.velocity_ned)
         pos = frame.to_world(self.position_ned) + vel * max(0.0, now - self.position_at)
         roll, pitch, yaw, p, q, r = self.attitude
-        return np.concatenate([pos, vel, euler_ned_to_enu(roll, pitch, yaw), euler_rates(roll, pitch, p, q, r)])
+        euler = euler_ned_to_enu(roll, pitch, yaw)
+        return np.concatenate([pos, vel, euler, body_rates_to_euler_rates(euler[0], euler[1], p, q, r)])
 
     def summary(self, now: float) -> dict:
         """What the API shows."""

@@ -13,7 +13,6 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.link import px4
 from gcs.link.commands import CommandError, CommandTracker
 from gcs.link.connection import Link, Tap
 from gcs.link.state import VehicleState
@@ -49,7 +48,9 @@ class Vehicle:
                                 self.command_retries)
 
     async def set_mode(self, mode: tuple[int, int]) -> None:
-        flags = px4.MODE_FLAG_CUSTOM | (px4.MODE_FLAG_ARMED if self.state.armed else 0)
+        flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.state.armed:
+            flags |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         await self.command(mavlink.MAV_CMD_DO_SET_MODE, flags, mode[0], mode[1])
 
     async def arm(self, arm: bool = True, force: bool = False) -> None:

@@ -19,8 +19,10 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
+from pymavlink.dialects.v20.common import MAV_AUTOPILOT_PX4, MAV_STATE_CRITICAL, MAV_TYPE_QUADROTOR
 
-from gcs.link import px4
+from gcs.core import px4
+from gcs.core.scenario import Scenario
 from gcs.link.station import GroundStation, Vehicle
 from gcs.link.streamer import SetpointStreamer
 from gcs.mission.planner_process import PlannerProcess
@@ -28,11 +30,8 @@ from gcs.mission.settings import MissionSettings
 from gcs.mission.track import Track
 from gcs.planning.planner import HORIZON
 from gcs.planning.runner import Mission, table6
-from gcs.planning.scenario import Scenario
 from gcs.vehicle.dynamics import DT
 
-MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4 = 2, 12
-MAV_STATE_CRITICAL = 5
 # the share of the arrival tolerance every vehicle must be within before the flight ends: the result judges the last
 # recorded sample against the whole tolerance, and a vehicle that only just crossed it may be back outside it by then
 SETTLED = 0.8
