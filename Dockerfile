@@ -26,7 +26,7 @@ RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
 
 USER gcs
 # compile the vehicle model's numba kernels once at build time so that the first run starts at once
-RUN sim-bridge fly --leader line --length 10 --speed 5 --duration 1 > /dev/null
+RUN gcs fly --leader line --length 10 --speed 5 --duration 1 > /dev/null
 
 ENTRYPOINT ["gcs"]
 CMD ["serve", "--config", "configs/gcs.docker.yaml"]

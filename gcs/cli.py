@@ -1,6 +1,7 @@
 """``gcs``: the Formation ground-control station.
 
 Commands:
+  fly             headless closed-loop formation flight behind a virtual leader (no MAVLink)
   demo            fly the paper mission through the ground station and its REST API against a
                   simulated PX4-like fleet, live; print the Table 6 row, the .tlog and the plot
   serve           run the ground station (configs/gcs.yaml): MAVLink links, missions, REST API
@@ -19,8 +20,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from gcs.core.vehicle_types import VehicleConfigError, load_vehicle_type, load_vehicle_types
 from gcs.paths import CONFIG_DIR, VEHICLES_DIR
-from gcs.vehicle.params import VehicleConfigError, load_vehicle_type, load_vehicle_types
 
 
 def demo(args: argparse.Namespace) -> int:
@@ -57,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
                        description="Start a sim-bridge fleet of the paper's four vehicles, the ground station and "
                        "its API; upload configs/scenarios/paper.yaml over REST, fly it in real time with live "
                        "progress, print the Table 6 row and where the .tlog and plot are. The headless "
-                       "closed-loop flight is `sim-bridge fly`.")
+                       "closed-loop flight is `gcs fly`.")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="database and runs folder (default: out/demo)")
     p.add_argument("--base-port", type=int, default=24540, help="vehicle i sends to this + i (default: 24540)")
     p.add_argument("--api-port", type=int, default=8601, help="API port on 127.0.0.1 (default: 8601)")
@@ -75,11 +76,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("files", nargs="*", type=Path, help="files to check (default: every file in --dir)")
     p.add_argument("--dir", type=Path, default=VEHICLES_DIR, help="folder of types (default: %(default)s)")
     p.set_defaults(func=vehicle_types)
+    from gcs.fly import add_commands as add_fly
     from gcs.planning.cli import add_commands as add_planning
     from gcs.prediction.cli import add_commands, run
     from gcs.recordings import add_commands as add_recording
     from gcs.replay import add_commands as add_replay
 
+    add_fly(sub)
     add_commands(sub)
     add_planning(sub)
     add_recording(sub)

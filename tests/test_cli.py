@@ -19,8 +19,8 @@ def _run(*args):
     return subprocess.run([exe, *args[1:]], capture_output=True, text=True, timeout=300)
 
 
-def test_sim_bridge_fly_writes_summary_json_and_plot(tmp_path):
-    out = _run("sim-bridge", "fly", "--leader", "waypoints", "--waypoints", "20,0,5 20,20,5", "--speed", "6",
+def test_gcs_fly_writes_summary_json_and_plot(tmp_path):
+    out = _run("gcs", "fly", "--leader", "waypoints", "--waypoints", "20,0,5 20,20,5", "--speed", "6",
                "--wind", str(GUSTY_WIND),
                "--json", str(tmp_path / "f.json"), "--plot", str(tmp_path / "f.png"))
     assert out.returncode == 0, out.stderr
@@ -34,15 +34,15 @@ def test_sim_bridge_fly_writes_summary_json_and_plot(tmp_path):
 
 
 @pytest.mark.parametrize("leader", ["line", "circle", "figure8"])
-def test_sim_bridge_fly_every_leader(leader):
-    out = _run("sim-bridge", "fly", "--leader", leader, "--speed", "5", "--length", "30", "--duration", "8")
+def test_gcs_fly_every_leader(leader):
+    out = _run("gcs", "fly", "--leader", leader, "--speed", "5", "--length", "30", "--duration", "8")
     assert out.returncode == 0, out.stderr
     assert "formation: max pair error" in out.stdout
 
 
 def test_closed_loop_demo_flight_flies_and_reports(tmp_path):
     """The former `gcs demo` (now `gcs demo` flies through the ground station: tests/test_demo.py)."""
-    out = _run("sim-bridge", "fly", "--leader", "figure8", "--speed", "10", "--duration", "30", "--wind",
+    out = _run("gcs", "fly", "--leader", "figure8", "--speed", "10", "--duration", "30", "--wind",
                str(GUSTY_WIND), "--json", str(tmp_path / "demo.json"), "--plot", str(tmp_path / "demo.png"))
     assert out.returncode == 0, out.stderr
     summary = json.loads((tmp_path / "demo.json").read_text())["summary"]
@@ -51,7 +51,7 @@ def test_closed_loop_demo_flight_flies_and_reports(tmp_path):
 
 
 @pytest.mark.parametrize("command", [["gcs", "--help"], ["gcs", "demo", "--help"], ["gcs", "vehicle-types", "--help"],
-                                     ["sim-bridge", "--help"], ["sim-bridge", "fly", "--help"]])
+                                     ["sim-bridge", "--help"], ["gcs", "fly", "--help"]])
 def test_every_command_explains_itself(command):
     out = _run(*command)
     assert out.returncode == 0 and "usage:" in out.stdout
@@ -60,6 +60,6 @@ def test_every_command_explains_itself(command):
 def test_bad_scenario_is_a_clear_error(tmp_path):
     bad = tmp_path / "s.yaml"
     bad.write_text("formation:\n  vehicles:\n    - {sysid: 1, type: nope, offset: [0, 0, 0]}\n")
-    out = _run("sim-bridge", "fly", "--vehicles", str(bad))
+    out = _run("gcs", "fly", "--vehicles", str(bad))
     assert out.returncode != 0
     assert "unknown vehicle type 'nope'" in out.stderr
