@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from gcs.planning.scenario import Scenario
+    from gcs.core.scenario import Scenario
 
 FORMATION_TOLERANCE = 0.5  # m, the paper's formation-stability band on d(UAV1, UAV2) (paper section 4, Table 6)
 

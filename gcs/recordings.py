@@ -30,9 +30,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from gcs.core.scenario import Scenario, load_scenario
 from gcs.metrics import Mission
 from gcs.mission.flight_paths import fly_offline
-from gcs.planning.scenario import Scenario, load_scenario
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.dynamics import DT
 

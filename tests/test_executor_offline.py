@@ -10,14 +10,13 @@ import asyncio
 import numpy as np
 import pytest
 
-from gcs.core import clock
-from gcs.link import px4
+from gcs.core import clock, px4
+from gcs.core.scenario import parse_scenario
 from gcs.mission.direct import DirectFleet
 from gcs.mission.executor import MissionExecutor, State
 from gcs.mission.flight_paths import fly_offline, run_mission
 from gcs.mission.planners import InlinePlanner
 from gcs.mission.settings import MissionSettings
-from gcs.planning.scenario import parse_scenario
 from tests.test_planning_pieces import _small
 
 

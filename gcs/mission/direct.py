@@ -16,11 +16,10 @@ from collections import deque
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.core import clock
-from gcs.link import px4
-from gcs.link.frames import VehicleFrame
+from gcs.core import clock, px4
+from gcs.core.frames import VehicleFrame
+from gcs.core.vehicle_types import VehicleType
 from gcs.vehicle.disturbance import Disturbances
-from gcs.vehicle.params import VehicleType
 from gcs.vehicle.simulation import Fleet
 
 CHUNK = 10  # ms of physics per step of the batch
@@ -45,7 +44,7 @@ class DirectState:
 
     @property
     def mode_name(self) -> str:
-        return px4.name(self.mode)
+        return px4.mode_name(self.mode)
 
     def heartbeat_age(self, now: float) -> float:
         return 0.0

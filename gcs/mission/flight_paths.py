@@ -22,13 +22,13 @@ from importlib.metadata import entry_points
 from tqdm import tqdm
 
 from gcs.core import clock
+from gcs.core.scenario import Scenario
+from gcs.core.vehicle_types import load_vehicle_types
 from gcs.mission.direct import DirectFleet
 from gcs.mission.executor import MissionExecutor
 from gcs.mission.planners import InlinePlanner
 from gcs.mission.settings import MissionSettings
-from gcs.planning.scenario import Scenario
 from gcs.vehicle.disturbance import Disturbances
-from gcs.vehicle.params import load_vehicle_types
 
 ENTRY_POINTS = "formation_gcs.flight_paths"
 FlightPath = Callable[..., MissionExecutor]  # (scenario, wind=None, progress=True, **options) -> the flown executor

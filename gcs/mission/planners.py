@@ -23,9 +23,9 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
+from gcs.core.scenario import Scenario, parse_scenario
+from gcs.core.vehicle_types import load_vehicle_types
 from gcs.planning.planner import build_problem, plan_cycle, single_threaded, warm_up
-from gcs.planning.scenario import Scenario, parse_scenario
-from gcs.vehicle.params import load_vehicle_types
 
 
 class Plan(NamedTuple):

@@ -6,8 +6,8 @@ import json
 from pathlib import Path
 
 from gcs.core.methods import METHOD_NAMES
+from gcs.core.scenario import load_scenario
 from gcs.mission.flight_paths import flight_paths
-from gcs.planning.scenario import load_scenario
 from gcs.vehicle.disturbance import Disturbances
 
 TABLE6 = (  # metric, label, format: the paper's Table 6 rows, then ours
