@@ -32,10 +32,12 @@ def test_frame_mapping_round_trip_and_axes():
 
 
 def test_urls_are_checked():
-    assert parse_url("udpin:0.0.0.0:14540") == ("udpin", "0.0.0.0", 14540)
-    assert parse_url("serial:/dev/ttyUSB0:57600") == ("serial", "/dev/ttyUSB0", 57600)
-    assert parse_url("serial:///dev/ttyACM0:921600") == ("serial", "/dev/ttyACM0", 921600)  # MAVSDK's form
-    for bad in ("udp:1.2.3.4:5", "udpin:host", "tcp:host:99999", "serial:ttyUSB0:57600", "serial:/dev/ttyS0:12345"):
+    assert parse_url("udpin:0.0.0.0:14540") == ("udpin", ("0.0.0.0", 14540))
+    assert parse_url("serial:/dev/ttyUSB0:57600") == ("serial", ("/dev/ttyUSB0", 57600))
+    assert parse_url("serial:///dev/ttyACM0:921600") == ("serial", ("/dev/ttyACM0", 921600))  # MAVSDK's form
+    assert parse_url("memory:bench") == ("memory", ("bench",))
+    for bad in ("udp:1.2.3.4:5", "udpin:host", "tcp:host:99999", "serial:ttyUSB0:57600", "serial:/dev/ttyS0:12345",
+                "memory:", "memory:a:b"):
         with pytest.raises(LinkError):
             parse_url(bad)
 

@@ -1,14 +1,16 @@
-"""One MAVLink 2 connection (UDP in/out, TCP, serial), several vehicles on it told apart by sysid.
+"""MAVLink 2 links of the ground station, one class per transport, made from a URL by :func:`make_link`.
 
 URLs as MAVProxy and MAVSDK write them: ``udpin:HOST:PORT`` listens (PX4 sends its API link
 to it and we answer each vehicle at the address it sends from), ``udpout:HOST:PORT`` sends
 first, ``tcp:HOST:PORT`` connects, ``serial:DEVICE:BAUD`` (or MAVSDK's
 ``serial:///dev/ttyUSB0:57600``) opens a telemetry radio or a flight controller's USB port
-raw, 8N1. A stream link (TCP, serial) that drops or cannot open is retried every
-``RECONNECT`` seconds, and it sheds what it cannot send: a radio slower than the stream
-must not queue seconds of stale setpoints. Every datagram is parsed on its own with a
-parser per peer; what cannot be decoded is counted, never raised. Every message in either
-direction goes to the taps (the .tlog recorder) as its wire bytes.
+raw, 8N1, and ``memory:NAME`` attaches to the in-process hub of that name
+(:mod:`gcs.core.wire`), which behaves like ``udpin``. A stream link (TCP, serial) that drops
+or cannot open is retried every ``RECONNECT`` seconds, and it sheds what it cannot send: a
+radio slower than the stream must not queue seconds of stale setpoints. Every datagram is
+parsed on its own with a parser per peer; what cannot be decoded is counted, never raised.
+Every message in either direction goes to the taps (the .tlog recorder) as its wire bytes.
+Several vehicles share a link, told apart by sysid.
 """
 
 from __future__ import annotations
@@ -18,10 +20,12 @@ import contextlib
 import logging
 import os
 import termios
-import time
 from collections.abc import Callable
+from typing import ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.core import clock, wire
 
 GCS_SYSID, GCS_COMPID = 255, 190  # QGroundControl's ids: what PX4 expects a ground station to use
 
@@ -36,25 +40,15 @@ class LinkError(ValueError):
     pass
 
 
-def parse_url(url: str) -> tuple[str, str, int]:
-    """(kind, host or serial device, port or baud rate) of a link URL."""
-    kind, _, rest = url.partition(":")
-    if kind == "serial":
-        device, _, baud = rest.removeprefix("//").rpartition(":")
-        if not device.startswith("/") or not baud.isdigit():
-            raise LinkError(f"link {url!r}: expected serial:DEVICE:BAUD, e.g. serial:/dev/ttyUSB0:57600")
-        if not hasattr(termios, f"B{baud}"):
-            raise LinkError(f"link {url!r}: {baud} is not a baud rate this system's serial ports support")
-        return kind, device, int(baud)
+def _host_port(url: str, rest: str) -> tuple[str, int]:
     try:
         host, port = rest.split(":")
         port = int(port)
     except ValueError:
-        raise LinkError(f"link {url!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT "
-                        "or serial:DEVICE:BAUD") from None
-    if kind not in ("udpin", "udpout", "tcp") or not 0 < port < 65536:
-        raise LinkError(f"link {url!r}: unknown kind {kind!r} or port {port} out of range")
-    return kind, host, port
+        raise LinkError(f"link {url!r}: expected {url.partition(':')[0]}:HOST:PORT") from None
+    if not host or not 0 < port < 65536:
+        raise LinkError(f"link {url!r}: port {port} out of range")
+    return host, port
 
 
 def open_serial(device: str, baud: int) -> int:
@@ -86,39 +80,147 @@ class _Encoder:
         self.buf = bytes(data)
 
 
-class Link(asyncio.DatagramProtocol):
-    """A connection; ``on_message(link, msg, now)`` gets every decoded message."""
+class Link:
+    """A connection; ``on_message(link, msg, now)`` gets every decoded message.
+
+    A transport is a subclass with a ``scheme``, :meth:`address` (the URL checked, the part
+    after the scheme), :meth:`open`, :meth:`close` and :meth:`_transmit`; it feeds what it
+    receives to :meth:`_feed` with the peer it came from.
+    """
+
+    scheme: ClassVar[str]
 
     def __init__(self, url: str, on_message: Callable, taps: list[Tap]):
         self.url = url
-        self.kind, self.host, self.port = parse_url(url)
+        self.address = self.parse(url, url.partition(":")[2])
         self.on_message = on_message
         self.taps = taps
         self.corrupt = 0
-        self.shed = 0  # messages a stream link dropped because it could not send them in time
-        self.connected = self.kind in ("udpin", "udpout")
+        self.connected = True
         self._encoder = _Encoder()
         self._mav = mavlink.MAVLink(self._encoder, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
         self._parsers: dict = {}
-        self._peers: dict[int, tuple] = {}  # sysid -> address it sends from
-        self._transport = None
+        self._peers: dict[int, object] = {}  # sysid -> the peer it sends from
+
+    @staticmethod
+    def parse(url: str, rest: str) -> tuple:
+        raise NotImplementedError
+
+    async def open(self) -> Link:
+        return self
+
+    def close(self) -> None:
+        pass
+
+    def _transmit(self, buf: bytes, sysid: int | None) -> None:
+        raise NotImplementedError
+
+    def _feed(self, data: bytes, peer) -> None:
+        parser = self._parsers.get(peer)
+        if parser is None:
+            parser = self._parsers[peer] = mavlink.MAVLink(None)
+            parser.robust_parsing = True
+        try:
+            messages = parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed frames even when robust
+            self.corrupt += 1
+            return
+        now, wall = clock.now(), clock.wall()
+        for msg in messages:
+            if msg.get_type() == "BAD_DATA":
+                self.corrupt += 1
+                continue
+            if peer is not None:
+                self._peers[msg.get_srcSystem()] = peer
+            for tap in self.taps:
+                tap(msg.get_msgbuf(), wall)
+            self.on_message(self, msg, now)
+
+    def _targets(self, sysid: int | None) -> list:
+        """The peers a message for ``sysid`` goes to (None: every vehicle heard on this link)."""
+        if sysid is None:
+            return list(self._peers.values())
+        peer = self._peers.get(sysid)
+        return [] if peer is None else [peer]
+
+    def send(self, sysid: int | None, msg) -> None:
+        """Encode ``msg`` and send it to vehicle ``sysid`` (None: to every vehicle heard on this link)."""
+        self._mav.send(msg)
+        buf = self._encoder.buf
+        wall = clock.wall()
+        for tap in self.taps:
+            tap(buf, wall)
+        self._transmit(buf, sysid)
+
+    @property
+    def mav(self):
+        """Message constructors (``link.mav.heartbeat_encode(...)``)."""
+        return self._mav
+
+
+class _DatagramLink(Link, asyncio.DatagramProtocol):
+    def __init__(self, url: str, on_message: Callable, taps: list[Tap]):
+        super().__init__(url, on_message, taps)
+        self._transport: asyncio.DatagramTransport | None = None
+
+    parse = staticmethod(_host_port)
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+    def connection_made(self, transport) -> None:
+        self._transport = transport
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self._feed(data, addr)
+
+
+class UdpInLink(_DatagramLink):
+    """Listens; answers each vehicle at the address it sends from."""
+
+    scheme = "udpin"
+
+    async def open(self) -> Link:
+        await asyncio.get_running_loop().create_datagram_endpoint(lambda: self, local_addr=self.address)
+        return self
+
+    def _transmit(self, buf: bytes, sysid: int | None) -> None:
+        if self._transport is not None:
+            for addr in self._targets(sysid):
+                self._transport.sendto(buf, addr)
+
+
+class UdpOutLink(_DatagramLink):
+    """Sends first, to one address, whatever the sysid."""
+
+    scheme = "udpout"
+
+    async def open(self) -> Link:
+        await asyncio.get_running_loop().create_datagram_endpoint(lambda: self, remote_addr=self.address)
+        return self
+
+    def _transmit(self, buf: bytes, sysid: int | None) -> None:
+        if self._transport is not None:
+            self._transport.sendto(buf)
+
+
+class _StreamLink(Link):
+    """One byte stream to every vehicle behind it, reopened when it breaks; sheds what it cannot send."""
+
+    def __init__(self, url: str, on_message: Callable, taps: list[Tap]):
+        super().__init__(url, on_message, taps)
+        self.connected = False
+        self.shed = 0  # messages dropped because they could not be sent in time
         self._writer: asyncio.StreamWriter | None = None
         self._read_pipe: asyncio.ReadTransport | None = None  # a serial port's reading side
         self._reader_task: asyncio.Task | None = None
 
     async def open(self) -> Link:
-        loop = asyncio.get_running_loop()
-        if self.kind == "udpin":
-            await loop.create_datagram_endpoint(lambda: self, local_addr=(self.host, self.port))
-        elif self.kind == "udpout":
-            await loop.create_datagram_endpoint(lambda: self, remote_addr=(self.host, self.port))
-        else:
-            self._reader_task = asyncio.create_task(self._keep_stream())
+        self._reader_task = asyncio.create_task(self._keep_stream())
         return self
 
     def close(self) -> None:
-        if self._transport is not None:
-            self._transport.close()
         if self._reader_task is not None:
             self._reader_task.cancel()
         self._close_stream()
@@ -129,8 +231,11 @@ class Link(asyncio.DatagramProtocol):
                 transport.close()
         self._read_pipe = self._writer = None
 
+    async def _open_stream(self) -> asyncio.StreamReader:
+        raise NotImplementedError
+
     async def _keep_stream(self) -> None:
-        """Open the TCP or serial stream, read it until it ends, and open it again."""
+        """Open the stream, read it until it ends, and open it again."""
         warned = False
         while True:
             try:
@@ -142,19 +247,45 @@ class Link(asyncio.DatagramProtocol):
             else:
                 self.connected, warned = True, False
                 with contextlib.suppress(OSError):
-                    await self._read_stream(reader)
+                    while data := await reader.read(4096):
+                        self._feed(data, None)
                 self.connected = False
                 self._close_stream()
                 self._parsers.pop(None, None)  # a half-received frame from before the break is not to be continued
                 log.warning("link %s: closed; reconnecting", self.url)
             await asyncio.sleep(RECONNECT)
 
+    def _transmit(self, buf: bytes, sysid: int | None) -> None:
+        if self._writer is None or self._writer.transport.get_write_buffer_size() > SEND_BACKLOG:
+            self.shed += 1
+        else:
+            self._writer.write(buf)
+
+
+class TcpLink(_StreamLink):
+    scheme = "tcp"
+    parse = staticmethod(_host_port)
+
     async def _open_stream(self) -> asyncio.StreamReader:
-        if self.kind == "tcp":
-            reader, self._writer = await asyncio.open_connection(self.host, self.port)
-            return reader
+        reader, self._writer = await asyncio.open_connection(*self.address)
+        return reader
+
+
+class SerialLink(_StreamLink):
+    scheme = "serial"
+
+    @staticmethod
+    def parse(url: str, rest: str) -> tuple[str, int]:
+        device, _, baud = rest.removeprefix("//").rpartition(":")
+        if not device.startswith("/") or not baud.isdigit():
+            raise LinkError(f"link {url!r}: expected serial:DEVICE:BAUD, e.g. serial:/dev/ttyUSB0:57600")
+        if not hasattr(termios, f"B{baud}"):
+            raise LinkError(f"link {url!r}: {baud} is not a baud rate this system's serial ports support")
+        return device, int(baud)
+
+    async def _open_stream(self) -> asyncio.StreamReader:
         loop = asyncio.get_running_loop()
-        fd = open_serial(self.host, self.port)
+        fd = open_serial(*self.address)
         reader = asyncio.StreamReader()
         self._read_pipe, _ = await loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader),
                                                           os.fdopen(fd, "rb", 0))
@@ -163,59 +294,54 @@ class Link(asyncio.DatagramProtocol):
         self._writer = asyncio.StreamWriter(transport, protocol, reader, loop)
         return reader
 
-    # ------------------------------------------------------------------ receiving
-    def connection_made(self, transport) -> None:
-        self._transport = transport
 
-    def datagram_received(self, data: bytes, addr) -> None:
-        self._feed(data, addr)
+class MemoryLink(Link):
+    """The station's end of an in-process hub: answers each vehicle at its hub address, broadcasts to all."""
 
-    async def _read_stream(self, reader: asyncio.StreamReader) -> None:
-        while data := await reader.read(4096):
-            self._feed(data, None)
+    scheme = "memory"
 
-    def _feed(self, data: bytes, addr) -> None:
-        parser = self._parsers.get(addr)
-        if parser is None:
-            parser = self._parsers[addr] = mavlink.MAVLink(None)
-            parser.robust_parsing = True
-        try:
-            messages = parser.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some malformed frames even when robust
-            self.corrupt += 1
+    def __init__(self, url: str, on_message: Callable, taps: list[Tap]):
+        super().__init__(url, on_message, taps)
+        self._hub: wire.MemoryHub | None = None
+
+    @staticmethod
+    def parse(url: str, rest: str) -> tuple[str]:
+        if not rest or ":" in rest:
+            raise LinkError(f"link {url!r}: expected memory:NAME, a name without colons")
+        return (rest,)
+
+    async def open(self) -> Link:
+        self._hub = wire.hub(self.address[0])
+        self._hub.attach_station(self._feed)
+        return self
+
+    def close(self) -> None:
+        if self._hub is not None:
+            self._hub.detach_station()
+            self._hub = None
+
+    def _transmit(self, buf: bytes, sysid: int | None) -> None:
+        if self._hub is None:
             return
-        now, wall = time.monotonic(), time.time()
-        for msg in messages:
-            if msg.get_type() == "BAD_DATA":
-                self.corrupt += 1
-                continue
-            if addr is not None:
-                self._peers[msg.get_srcSystem()] = addr
-            for tap in self.taps:
-                tap(msg.get_msgbuf(), wall)
-            self.on_message(self, msg, now)
+        if sysid is None:
+            self._hub.to_vehicles(buf, None)
+        else:
+            for peer in self._targets(sysid):
+                self._hub.to_vehicles(buf, peer)
 
-    # ------------------------------------------------------------------ sending
-    def send(self, sysid: int | None, msg) -> None:
-        """Encode ``msg`` and send it to vehicle ``sysid`` (None: to every vehicle heard on this link)."""
-        self._mav.send(msg)
-        buf = self._encoder.buf
-        for tap in self.taps:
-            tap(buf, time.time())
-        if self.kind in ("tcp", "serial"):
-            if self._writer is None or self._writer.transport.get_write_buffer_size() > SEND_BACKLOG:
-                self.shed += 1
-            else:
-                self._writer.write(buf)
-        elif self.kind == "udpout":
-            self._transport.sendto(buf)
-        elif self._transport is not None:
-            targets = self._peers.values() if sysid is None else [self._peers.get(sysid)]
-            for addr in targets:
-                if addr is not None:
-                    self._transport.sendto(buf, addr)
 
-    @property
-    def mav(self):
-        """Message constructors (``link.mav.heartbeat_encode(...)``)."""
-        return self._mav
+LINKS: dict[str, type[Link]] = {c.scheme: c for c in (UdpInLink, UdpOutLink, TcpLink, SerialLink, MemoryLink)}
+
+
+def parse_url(url: str) -> tuple[str, tuple]:
+    """(scheme, address) of a link URL; raises LinkError naming what is wrong."""
+    scheme, _, rest = url.partition(":")
+    cls = LINKS.get(scheme)
+    if cls is None:
+        raise LinkError(f"link {url!r}: unknown kind {scheme!r} (known: {', '.join(LINKS)})")
+    return scheme, cls.parse(url, rest)
+
+
+def make_link(url: str, on_message: Callable, taps: list[Tap]) -> Link:
+    """The link for ``url``, not yet open."""
+    return LINKS[parse_url(url)[0]](url, on_message, taps)
