@@ -7,10 +7,8 @@ busy or missing) answer 409 with the reason. Nothing here blocks the event loop.
 
 from __future__ import annotations
 
-import asyncio
 import json
 import math
-import time
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -21,6 +19,7 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel
 
 from gcs.api.auth import require_token, websocket_allowed
+from gcs.core import clock
 from gcs.mission.executor import TERMINAL
 from gcs.mission.live import LiveFeed, scene, vehicle_views
 from gcs.mission.manager import MissionConflictError, MissionManager, MissionNotFoundError
@@ -183,7 +182,7 @@ async def get_file(mission_id: str, name: Literal["flight.tlog", "result.json"],
 
 @router.get("/vehicles")
 async def list_vehicles(manager: Manager) -> list[dict[str, Any]]:
-    return manager.station.snapshot()
+    return manager.station.snapshot(clock.now())
 
 
 @router.get("/vehicles/{sysid}", responses={404: {"description": "no such vehicle"}})
@@ -191,7 +190,7 @@ async def get_vehicle(sysid: int, manager: Manager) -> dict[str, Any]:
     v = manager.station.vehicles.get(sysid)
     if v is None:
         raise HTTPException(404, f"no vehicle with sysid {sysid} has been heard")
-    return v.state.summary(time.monotonic())
+    return v.state.summary(clock.now())
 
 
 @router.get("/health", response_model=Health)
@@ -223,10 +222,10 @@ async def telemetry(ws: WebSocket):
         rate = 1.0 / TELEMETRY_PERIOD
     period = 1.0 / min(max(rate, 0.1), MAX_TELEMETRY_RATE) if math.isfinite(rate) else TELEMETRY_PERIOD
     feed = LiveFeed() if ws.query_params.get("view") == "console" else None
-    due = time.monotonic()
+    due = clock.now()
     try:
         while True:
-            frame = {"time": time.time(), "vehicles": manager.station.snapshot(),
+            frame = {"time": clock.wall(), "vehicles": manager.station.snapshot(clock.now()),
                      "missions": [{"id": mid, "state": ex.state.value, "progress": ex.progress.as_dict()}
                                   for mid, ex in manager.live.items()]}
             if feed is not None:
@@ -235,8 +234,8 @@ async def telemetry(ws: WebSocket):
                 frame["views"] = vehicle_views(manager.station, live, origin)
                 frame["live"] = feed.frame(live)
             await ws.send_json(frame)
-            due = max(due + period, time.monotonic() - period)  # on schedule; never a burst after a stall
-            await asyncio.sleep(max(0.0, due - time.monotonic()))
+            due = max(due + period, clock.now() - period)  # on schedule; never a burst after a stall
+            await clock.sleep_until(due)
     except (WebSocketDisconnect, RuntimeError):
         return
 

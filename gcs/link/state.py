@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import math
 import struct
-import time
 from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from gcs.core import clock
 from gcs.link import px4
 from gcs.link.frames import VehicleFrame, euler_ned_to_enu, euler_rates, ned_to_enu
 
@@ -37,7 +37,7 @@ class LinkQuality:
 @dataclass
 class VehicleState:
     sysid: int
-    last_heartbeat: float | None = None  # time.monotonic()
+    last_heartbeat: float | None = None  # clock.now() it arrived
     autopilot: int | None = None
     vehicle_type: int | None = None
     armed: bool = False
@@ -47,7 +47,7 @@ class VehicleState:
     prearm_ok: bool = False
     position_ned: np.ndarray | None = None  # local NED, m
     velocity_ned: np.ndarray | None = None
-    position_at: float = 0.0  # monotonic time it arrived
+    position_at: float = 0.0  # clock.now() it arrived
     attitude: tuple[float, float, float, float, float, float] | None = None  # NED/FRD roll pitch yaw, p q r
     global_position: tuple[float, float, float] | None = None  # lat, lon (deg), alt AMSL (m)
     home: tuple[float, float, float, float, float, float] | None = None  # lat, lon, alt, local x, y, z
@@ -55,15 +55,15 @@ class VehicleState:
     battery_remaining: int | None = None  # %
     battery_voltage: float | None = None  # V
     statustexts: deque = field(default_factory=lambda: deque(maxlen=STATUSTEXT_HISTORY))
-    params: dict = field(default_factory=dict)  # name -> (value, monotonic time it arrived), as PARAM_VALUE told
+    params: dict = field(default_factory=dict)  # name -> (value, clock.now() it arrived), as PARAM_VALUE told
     quality: LinkQuality = field(default_factory=LinkQuality)
     _seq: dict = field(default_factory=dict)
     _text_chunks: dict = field(default_factory=dict)
 
-    def heartbeat_age(self, now: float | None = None) -> float:
+    def heartbeat_age(self, now: float) -> float:
         if self.last_heartbeat is None:
             return math.inf
-        return (time.monotonic() if now is None else now) - self.last_heartbeat
+        return now - self.last_heartbeat
 
     @property
     def mode_name(self) -> str:
@@ -134,7 +134,7 @@ class VehicleState:
             if len(m.text) >= 50:
                 self._text_chunks[chunk_id] = text
                 return
-        self.statustexts.append((time.time(), m.severity, text))
+        self.statustexts.append((clock.wall(), m.severity, text))
 
     def frame(self, world_origin) -> VehicleFrame | None:
         """The local frame in the world: from GPS_GLOBAL_ORIGIN, else from HOME_POSITION less its local xyz."""

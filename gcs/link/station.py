@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.core import clock
 from gcs.link import px4
 from gcs.link.commands import CommandError, CommandTracker
-from gcs.link.connection import Link, Tap
+from gcs.link.connection import Link, Tap, make_link
 from gcs.link.state import VehicleState
 
 HEARTBEAT_PERIOD = 1.0
@@ -67,9 +67,9 @@ class Vehicle:
     async def read_param(self, name: str) -> float:
         """A parameter's value by PARAM_REQUEST_READ, retried as commands are (PX4 ignores unknown names)."""
         for _ in range(self.command_retries):
-            asked = time.monotonic()
+            asked = clock.now()
             self.send(self.link.mav.param_request_read_encode(self.sysid, 1, name.encode(), -1))
-            while time.monotonic() < asked + self.command_timeout:
+            while clock.now() < asked + self.command_timeout:
                 got = self.state.params.get(name)
                 if got is not None and got[1] >= asked:
                     return got[0]
@@ -83,7 +83,7 @@ class GroundStation:
 
     def __init__(self, urls: list[str], command_timeout: float = 0.5, command_retries: int = 4):
         self.taps: list[Tap] = []
-        self.links = [Link(u, self._on_message, self.taps) for u in urls]
+        self.links = [make_link(u, self._on_message, self.taps) for u in urls]
         self.vehicles: dict[int, Vehicle] = {}
         self.command_timeout, self.command_retries = command_timeout, command_retries
         self._tasks: list[asyncio.Task] = []
@@ -137,6 +137,5 @@ class GroundStation:
                                                           0, 0, mavlink.MAV_STATE_ACTIVE))
             await asyncio.sleep(HEARTBEAT_PERIOD)
 
-    def snapshot(self) -> list[dict]:
-        now = time.monotonic()
+    def snapshot(self, now: float) -> list[dict]:
         return [v.state.summary(now) for _, v in sorted(self.vehicles.items())]

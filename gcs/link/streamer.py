@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import asyncio
 import math
-import time
 from collections.abc import Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.core import clock
 from gcs.link.frames import VehicleFrame, vector_to_ned
 from gcs.link.station import Vehicle
 
@@ -56,17 +56,17 @@ class SetpointStreamer:
             return False
         pos, vel, acc = point
         p, v, a = self.frame.to_local(pos), vector_to_ned(vel), vector_to_ned(acc)
-        boot_ms = int(time.monotonic() * 1e3) & 0xFFFFFFFF
+        boot_ms = int(now * 1e3) & 0xFFFFFFFF
         self.vehicle.send(mavlink.MAVLink_set_position_target_local_ned_message(
             boot_ms, self.vehicle.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, self.type_mask, *p, *v, *a, self.yaw_ned, 0.0))
         self.sent += 1
         return True
 
     async def _run(self) -> None:
-        start = time.monotonic()
+        start = clock.now()
         k = 0
         while True:
-            now = time.monotonic()
+            now = clock.now()
             self.send_once(now)
             k = max(k + 1, math.floor((now - start) / self.period) + 1)  # a late tick is skipped, never doubled
-            await asyncio.sleep(max(0.0, start + k * self.period - time.monotonic()))
+            await clock.sleep_until(start + k * self.period)

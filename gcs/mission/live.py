@@ -13,11 +13,11 @@ Three pieces, all plain JSON-ready dicts:
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 import numpy as np
 
+from gcs.core import clock
 from gcs.link.frames import euler_ned_to_enu, ned_to_enu
 from gcs.metrics import FORMATION_TOLERANCE, pairwise_distance_error
 from gcs.planning.scenario import GeodeticOrigin, Scenario
@@ -78,7 +78,7 @@ def vehicle_views(station, executors: dict, origin: GeodeticOrigin | None = None
     A vehicle of a mission uses that mission's frame (its origin against the scenario's geodetic origin);
     any other uses ``origin`` (the latest mission's, else PX4 SITL's default home).
     """
-    now = time.monotonic()
+    now = clock.now()
     origin = origin or GeodeticOrigin()
     owner: dict[int, tuple] = {}
     for mid, ex in executors.items():  # later missions win: the newest is the one flying
