@@ -134,7 +134,7 @@ def run_fleet(args: argparse.Namespace) -> int:
           + (", MAVLink 2 signing on" if config.signing_key else ""))
     print(f"{'sysid':>5} {'type':<8} {'listens on':<21} {'sends to':<21} {'home (lat, lon, alt)'}")
     for v, ep, home in zip(config.vehicles, fleet.endpoints, fleet.homes, strict=True):
-        local, remote = ":".join(map(str, ep.address)), ":".join(map(str, ep.remote))
+        local, remote = ":".join(map(str, ep.transport.address)), ":".join(map(str, ep.transport.remote))
         print(f"{v.sysid:>5} {v.type:<8} {local:<21} {remote:<21} "
               f"{home.lat / 1e7:.7f}, {home.lon / 1e7:.7f}, {home.alt / 1e3:.2f}", flush=True)
     try:

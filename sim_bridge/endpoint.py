@@ -1,14 +1,15 @@
-"""One vehicle's MAVLink 2 endpoint over UDP: parse with drop counters, encode, sign, apply link faults.
+"""One vehicle's MAVLink 2 endpoint: parse with drop counters, encode, sign, apply link faults; over a transport.
 
-Like PX4 in UDP mode, it sends to its ground-station address (127.0.0.1:14540 + i by
-default) and, once something valid arrives, answers whoever last talked to it. Each datagram
-is parsed on its own: corrupt, truncated, wrong-CRC and unknown bytes are dropped and
-counted, never raised. With a signing key, outgoing messages are signed and incoming ones
-must carry a valid signature (PX4's MAV_SIGN_CFG: only RADIO_STATUS may come unsigned).
-Every message is stamped (``_timestamp``, pymavlink's receive-time attribute) with the wall
-time its datagram reached the socket, from the kernel where it can (Linux SO_TIMESTAMP):
-the fleet steps in 10 ms chunks and reads its sockets once a chunk, so read time would
-blur the setpoint stream's timing by a chunk.
+Like PX4 in UDP mode, it sends to its ground-station address and, once something valid
+arrives, answers whoever last talked to it. Each datagram is parsed on its own: corrupt,
+truncated, wrong-CRC and unknown bytes are dropped and counted, never raised. With a
+signing key, outgoing messages are signed and incoming ones must carry a valid signature
+(PX4's MAV_SIGN_CFG: only RADIO_STATUS may come unsigned). Every message is stamped
+(``_timestamp``, pymavlink's receive-time attribute) with the wall time its datagram arrived
+at the transport, not when the fleet's 10 ms chunk read it, which would blur the setpoint
+stream's timing by a chunk. The transport is a UDP socket (:class:`UdpTransport`, stamped by
+the kernel where it can: Linux SO_TIMESTAMP) or an in-process hub (:class:`MemoryTransport`,
+stamped from :func:`gcs.core.clock.wall`); the fault model sits between it and the codec.
 """
 
 from __future__ import annotations
@@ -21,9 +22,11 @@ import struct
 import sys
 import time
 from collections import Counter
+from typing import Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.core import clock, wire
 from sim_bridge.faults import LinkFaults
 
 SIGNING_EPOCH = 1420070400  # 2015-01-01 UTC: MAVLink signing timestamps count 10 us from here
@@ -44,11 +47,22 @@ def signing_key(secret: str) -> bytes:
     return hashlib.sha256(secret.encode()).digest()
 
 
-class Endpoint:
-    """UDP socket + pymavlink codec for system ``sysid``, component 1."""
+class Transport(Protocol):
+    """Moves datagrams for an endpoint; ``receive`` returns (data, sender, arrival wall time) for each."""
 
-    def __init__(self, sysid: int, host: str, gcs_port: int, faults: LinkFaults, bind_port: int = 0,
-                 key: bytes | None = None):
+    def sendto(self, buf: bytes) -> None: ...
+
+    def receive(self) -> list[tuple[bytes, object, float]]: ...
+
+    def answer(self, sender) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class UdpTransport:
+    """A UDP socket that sends to the ground station's address, then to whoever last sent something valid."""
+
+    def __init__(self, host: str, gcs_port: int, bind_port: int = 0):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
         self.sock.bind((host, bind_port))
@@ -56,6 +70,76 @@ class Endpoint:
         if KERNEL_STAMPS:
             self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMP, 1)
         self.remote = (host, gcs_port)
+        self.errors = 0  # datagrams the socket reported an error for (an ICMP unreachable, a full buffer)
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def sendto(self, buf: bytes) -> None:
+        self.sock.sendto(buf, self.remote)
+
+    def receive(self) -> list[tuple[bytes, object, float]]:
+        got = []
+        while True:
+            try:
+                data, ancillary, _, addr = self.sock.recvmsg(65535, socket.CMSG_SPACE(16))
+            except (BlockingIOError, InterruptedError):
+                return got
+            except OSError:  # an ICMP error from an earlier send surfaces here on some systems
+                self.errors += 1
+                continue
+            got.append((data, addr, self._arrival(ancillary)))
+
+    @staticmethod
+    def _arrival(ancillary) -> float:
+        """Wall time the datagram reached the socket: the kernel's stamp, or now where there is none."""
+        for level, kind, data in ancillary:
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMP and len(data) >= 16:
+                seconds, micros = struct.unpack_from("qq", data)
+                return seconds + micros * 1e-6
+        return time.time()
+
+    def answer(self, sender) -> None:
+        self.remote = sender
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class MemoryTransport:
+    """A vehicle's end of an in-process hub (``memory:NAME``): everything goes to the station attached there.
+
+    Datagrams are queued as the loop delivers them, stamped with the loop's wall clock.
+    """
+
+    def __init__(self, name: str):
+        self.hub = wire.hub(name)
+        self.address = self.hub.attach_vehicle(self._deliver)
+        self._queue: list[tuple[bytes, object, float]] = []
+
+    def _deliver(self, data: bytes, sender) -> None:
+        self._queue.append((data, sender, clock.wall()))
+
+    def sendto(self, buf: bytes) -> None:
+        self.hub.to_station(buf, self.address)
+
+    def receive(self) -> list[tuple[bytes, object, float]]:
+        got, self._queue = self._queue, []
+        return got
+
+    def answer(self, sender) -> None:
+        pass  # the hub has one station
+
+    def close(self) -> None:
+        self.hub.detach_vehicle(self.address)
+
+
+class Endpoint:
+    """A transport + pymavlink codec for system ``sysid``, component 1."""
+
+    def __init__(self, sysid: int, transport: Transport, faults: LinkFaults, key: bytes | None = None):
+        self.transport = transport
         self.faults = faults
         self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=1)
         self.mav.robust_parsing = True
@@ -70,12 +154,8 @@ class Endpoint:
         self._order = itertools.count()
         self._now = 0.0
 
-    @property
-    def address(self) -> tuple[str, int]:
-        return self.sock.getsockname()
-
     def close(self) -> None:
-        self.sock.close()
+        self.transport.close()
 
     # pymavlink calls write() from mav.send(); the fault model sits between it and the socket
     def write(self, buf: bytes) -> None:
@@ -92,7 +172,7 @@ class Endpoint:
 
     def _sendto(self, buf: bytes) -> None:
         try:
-            self.sock.sendto(buf, self.remote)
+            self.transport.sendto(buf)
             self.counts["sent"] += 1
         except OSError:
             self.counts["send_errors"] += 1
@@ -100,15 +180,7 @@ class Endpoint:
     def receive(self, now: float) -> list:
         """Every valid message that has arrived by ``now`` (after the link's faults)."""
         self._now = now
-        while True:
-            try:
-                data, ancillary, _, addr = self.sock.recvmsg(65535, socket.CMSG_SPACE(16))
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:  # an ICMP error from an earlier send surfaces here on some systems
-                self.counts["socket_errors"] += 1
-                continue
-            arrival = self._arrival(ancillary)
+        for data, addr, arrival in self.transport.receive():
             if not self.faults.active:
                 self._incoming.append((now, next(self._order), data, addr, arrival))
             elif self.faults.lost(now):
@@ -122,15 +194,6 @@ class Endpoint:
                 m._timestamp = arrival
                 messages.append(m)
         return messages
-
-    @staticmethod
-    def _arrival(ancillary) -> float:
-        """Wall time the datagram reached the socket: the kernel's stamp, or now where there is none."""
-        for level, kind, data in ancillary:
-            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMP and len(data) >= 16:
-                seconds, micros = struct.unpack_from("qq", data)
-                return seconds + micros * 1e-6
-        return time.time()
 
     def flush(self, now: float) -> None:
         """Send the delayed datagrams that are due."""
@@ -161,5 +224,5 @@ class Endpoint:
                 good.append(m)
         if good:
             self.counts["received"] += len(good)
-            self.remote = addr
+            self.transport.answer(addr)
         return good

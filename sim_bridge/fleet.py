@@ -26,7 +26,7 @@ from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.params import P, load_vehicle_types
 from gcs.vehicle.simulation import Fleet
 from sim_bridge import frames, px4, telemetry
-from sim_bridge.endpoint import Endpoint, signing_key
+from sim_bridge.endpoint import Endpoint, MemoryTransport, UdpTransport, signing_key
 from sim_bridge.faults import FaultConfig, LinkFaults
 
 ma = mavlink
@@ -114,9 +114,14 @@ def load_fleet(path: str | Path) -> tuple[FleetConfig, Scenario | None]:
 
 
 class SimFleet:
-    """Every vehicle of a fleet, stepped as one batch; ``base_port`` overrides the file's."""
+    """Every vehicle of a fleet, stepped as one batch; ``base_port`` overrides the file's.
 
-    def __init__(self, config: FleetConfig, scenario: Scenario | None = None, base_port: int | None = None):
+    ``memory``: the name of an in-process hub (:mod:`gcs.core.wire`) every vehicle attaches to
+    instead of its UDP port, for a ground station on ``memory:NAME`` in the same process.
+    """
+
+    def __init__(self, config: FleetConfig, scenario: Scenario | None = None, base_port: int | None = None,
+                 memory: str | None = None):
         known = load_vehicle_types()
         vehicles = config.vehicles
         for k, v in enumerate(vehicles):
@@ -147,9 +152,10 @@ class SimFleet:
             faults = LinkFaults(v.faults or config.faults, seed=config.seed * 1000 + v.sysid)
             ap.params |= {"SIM_LOSS_PCT": faults.loss * 100, "SIM_LAT_MS": faults.latency * 1e3,
                           "SIM_JITTER_MS": faults.jitter * 1e3}
-            port = v.gcs_port if v.gcs_port is not None else base + k
+            transport = (MemoryTransport(memory) if memory is not None else
+                         UdpTransport(config.host, v.gcs_port if v.gcs_port is not None else base + k))
             self.autopilots.append(ap)
-            self.endpoints.append(Endpoint(v.sysid, config.host, port, faults, key=key))
+            self.endpoints.append(Endpoint(v.sysid, transport, faults, key=key))
             self.schedules.append(telemetry.Schedule(rates))
         n = len(vehicles)
         self.time_ms = 0

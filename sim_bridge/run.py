@@ -1,4 +1,5 @@
-"""Pacing a :class:`~sim_bridge.fleet.SimFleet` against the wall clock, in a thread or in the foreground.
+"""Pacing a :class:`~sim_bridge.fleet.SimFleet`: against the wall clock in a thread or in the foreground
+(:class:`Runner`), or on the event loop's clock (:func:`run_on_clock`).
 
 One chunk at a time: step the fleet, then sleep until the wall clock has caught up with
 simulated time divided by the speed factor. A run that falls behind does not sprint to
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 
 import numba
 
+from gcs.core import clock
 from sim_bridge.fleet import SimFleet
 
 # A 10 ms chunk is 10 steps: numba's thread pool costs more to wake (8 ms on a busy 2-core machine) than
@@ -98,3 +100,20 @@ class Runner:
             self.stop()
         finally:
             self.fleet.close()
+
+
+async def run_on_clock(fleet: SimFleet, duration: float | None = None) -> None:
+    """Step ``fleet`` on the running loop's clock, one chunk per ``chunk_ms``, until cancelled (or ``duration``).
+
+    For a fleet in the ground station's process on :class:`~gcs.core.clock.VirtualTimeLoop`
+    (its endpoints on in-memory transports): each chunk is due at ``start + k * chunk`` on
+    :func:`~gcs.core.clock.now`, so simulated time and the loop's time advance together. On a
+    busy real loop a late chunk is flown when it can, never skipped.
+    """
+    chunk = fleet.config.chunk_ms / 1e3
+    start, first = clock.now(), fleet.now
+    k = 0
+    while duration is None or fleet.now - first < duration - 1e-9:
+        fleet.step()
+        k += 1
+        await clock.sleep_until(start + k * chunk)
