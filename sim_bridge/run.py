@@ -108,12 +108,19 @@ async def run_on_clock(fleet: SimFleet, duration: float | None = None) -> None:
     For a fleet in the ground station's process on :class:`~gcs.core.clock.VirtualTimeLoop`
     (its endpoints on in-memory transports): each chunk is due at ``start + k * chunk`` on
     :func:`~gcs.core.clock.now`, so simulated time and the loop's time advance together. On a
-    busy real loop a late chunk is flown when it can, never skipped.
+    busy real loop a late chunk is flown when it can, never skipped. Each chunk is stepped on
+    ``CHUNK_THREADS`` numba threads and the loop thread's setting put back after it, for the
+    planner or anything else numba runs on the same thread.
     """
     chunk = fleet.config.chunk_ms / 1e3
     start, first = clock.now(), fleet.now
     k = 0
     while duration is None or fleet.now - first < duration - 1e-9:
-        fleet.step()
+        threads = numba.get_num_threads()
+        numba.set_num_threads(CHUNK_THREADS)
+        try:
+            fleet.step()
+        finally:
+            numba.set_num_threads(threads)
         k += 1
         await clock.sleep_until(start + k * chunk)
