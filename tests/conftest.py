@@ -325,3 +325,145 @@ class StreamRelay:
         else:
             os.close(self.master)
             os.close(self._slave)
+
+
+# ---------------------------------------------------------------- sim_bridge over in-memory MAVLink, on virtual time
+import asyncio  # noqa: E402
+
+from gcs.core import clock, wire  # noqa: E402
+
+_memory_hubs = itertools.count()
+
+
+class MemoryStation:
+    """A pymavlink ground station on an in-memory hub, on virtual time: records every message with the
+    loop time it arrived (:func:`gcs.core.clock.now`, the fleet's simulated time)."""
+
+    def __init__(self, name: str, sysid: int = 255, key: bytes | None = None):
+        self.hub = wire.hub(name)
+        self.hub.attach_station(self._receive)
+        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=190)
+        self.mav.robust_parsing = True
+        if key is not None:
+            self.mav.signing.secret_key = key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.peers: dict[int, tuple] = {}  # sysid -> the vehicle's address on the hub
+        self.log: list[tuple[float, object]] = []
+        self._tasks: list[asyncio.Task] = []
+        self._target: int | None = None
+
+    def write(self, buf: bytes) -> None:  # pymavlink's file: to the vehicle being addressed
+        self.hub.to_vehicles(buf, self.peers[self._target])
+
+    def raw(self, sysid: int, data: bytes) -> None:
+        self.hub.to_vehicles(data, self.peers[sysid])
+
+    def send(self, sysid: int, msg) -> None:
+        self._target = sysid
+        self.mav.send(msg)
+
+    def _receive(self, data: bytes, addr) -> None:
+        for m in self.parser.parse_buffer(data) or []:
+            if m.get_type() != "BAD_DATA":
+                self.peers.setdefault(m.get_srcSystem(), addr)
+                self.log.append((clock.now(), m))
+
+    def every(self, kind: str, sysid: int | None = None, since: float = 0.0) -> list:
+        return [m for t, m in self.log if t >= since and m.get_type() == kind
+                and (sysid is None or m.get_srcSystem() == sysid)]
+
+    async def wait(self, kind: str, sysid: int | None = None, timeout: float = 10.0, since: float = 0.0,
+                   where=lambda m: True):
+        """The first message of ``kind`` (from ``sysid``) arrived after ``since`` that satisfies ``where``."""
+        deadline = clock.now() + timeout
+        while clock.now() < deadline:
+            for m in self.every(kind, sysid, since):
+                if where(m):
+                    return m
+            await asyncio.sleep(0.01)
+        raise AssertionError(f"no {kind} from {sysid} within {timeout} s")
+
+    async def command(self, sysid: int, command: int, *params: float, timeout: float = 5.0):
+        """COMMAND_LONG with unused params NaN (as MAVSDK sends to PX4); return its COMMAND_ACK."""
+        p = list(params) + [math.nan] * (7 - len(params))
+        since = clock.now()
+        self.send(sysid, self.mav.command_long_encode(sysid, 1, command, 0, *p))
+        return await self.wait("COMMAND_ACK", sysid, timeout, since, lambda m: m.command == command)
+
+    def statustexts(self, sysid: int, since: float = 0.0) -> list[str]:
+        """Texts in arrival order, MAVLink 2 chunks (same non-zero id) joined."""
+        texts, open_ids = [], {}
+        for m in self.every("STATUSTEXT", sysid, since):
+            if m.id == 0:
+                texts.append(m.text)
+            elif m.id in open_ids:
+                texts[open_ids[m.id]] += m.text
+            else:
+                open_ids[m.id] = len(texts)
+                texts.append(m.text)
+        return texts
+
+    def start_heartbeat(self, sysid: int, rate: float = 1.0) -> asyncio.Task:
+        """GCS heartbeats to ``sysid`` until the task is cancelled."""
+        beat = self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        return self._every(rate, lambda: self.send(sysid, beat))
+
+    def stream_setpoints(self, sysid: int, setpoint: dict, rate: float = 20.0) -> asyncio.Task:
+        """Send ``setpoint`` (mutable: change it to move the vehicle) at ``rate`` until the task is cancelled."""
+        def one():
+            s = setpoint
+            self.send(sysid, self.mav.set_position_target_local_ned_encode(
+                0, s.get("target", sysid), 1, s.get("frame", 1), s["mask"], *s.get("pos", (0, 0, 0)),
+                *s.get("vel", (0, 0, 0)), *s.get("acc", (0, 0, 0)), s.get("yaw", 0.0), 0.0))
+        return self._every(rate, one)
+
+    def _every(self, rate: float, fn) -> asyncio.Task:
+        async def loop():
+            start, k = clock.now(), 0
+            while True:
+                k += 1
+                await clock.sleep_until(start + k / rate)
+                fn()
+        task = asyncio.get_running_loop().create_task(loop())
+        self._tasks.append(task)
+        return task
+
+    def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        self.hub.detach_station()
+
+
+def on_virtual(body, vehicles: int = 1, key: bytes | None = None, types=("quad_a", "quad_b"), spawns=None,
+               scenario=None, vehicle_faults=None, wait: bool = True, **config):
+    """``await body(fleet, station)`` on virtual time: a fleet of ``vehicles`` (sysids 1..n, 3 m apart unless
+    ``spawns``, pre-arm passed at once) on in-memory transports, a :class:`MemoryStation` on the same hub,
+    the fleet stepped by :func:`sim_bridge.run.run_on_clock`; after every vehicle's first heartbeat unless
+    ``wait`` is false (faults may eat them). ``vehicle_faults``: per-vehicle fault overrides, by sysid."""
+    from sim_bridge.fleet import FleetConfig, SimFleet
+    from sim_bridge.run import run_on_clock
+
+    spawns = spawns or [[3.0 * k, 0.0, 0.0] for k in range(vehicles)]
+    spec = [{"sysid": k + 1, "type": types[k % len(types)], "spawn": spawns[k]}
+            | ({"faults": vehicle_faults[k + 1]} if vehicle_faults and k + 1 in vehicle_faults else {})
+            for k in range(vehicles)]
+    cfg = FleetConfig.model_validate({"name": "test", "prearm_delay": 0.0, "vehicles": spec} | config)
+    name = f"sim-{next(_memory_hubs)}"
+    fleet = SimFleet(cfg, scenario, memory=name)
+
+    async def main():
+        gs = MemoryStation(name, key=key)
+        sim = asyncio.create_task(run_on_clock(fleet))
+        try:
+            for k in range(vehicles if wait else 0):
+                await gs.wait("HEARTBEAT", k + 1, timeout=2.0)  # the first comes with the first chunk
+            return await body(fleet, gs)
+        finally:
+            sim.cancel()
+            gs.close()
+            fleet.close()
+
+    return clock.run_virtual(main)
