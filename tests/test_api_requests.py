@@ -93,6 +93,7 @@ def test_start_without_vehicles_and_twice(api):
     assert api.get("/health").status_code == 200  # nothing broke
 
 
+@pytest.mark.realtime
 def test_start_refuses_vehicles_of_another_type_or_elsewhere(tmp_path):
     scenario = load_scenario(PAPER)
     spawns = scenario.starts() * [1, 1, 0]  # landed under their formation starts
