@@ -2,7 +2,8 @@
 
 The .tlog format is MAVProxy's and QGroundControl's: each message's wire bytes after a
 big-endian uint64 timestamp in microseconds since the Unix epoch; pymavlink's mavlogdump
-reads it. The station's links hand every message in both directions to :meth:`write`.
+reads it. The station's links hand every message in both directions to :meth:`write`, stamped
+with :func:`gcs.core.clock.wall` (virtual on a virtual-time loop).
 """
 
 from __future__ import annotations

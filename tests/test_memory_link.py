@@ -117,7 +117,8 @@ def test_vehicles_appear_answer_commands_and_fly_offboard_with_the_tlog_tap_seei
         out["tlog_sources"] = {mavlink.MAVLink(None).parse_char(buf).get_srcSystem() for buf, _ in tlog}
         walls = np.array([w for _, w in tlog])
         out["tlog_span_s"], out["tlog_monotone"] = walls[-1] - walls[0], bool(np.all(np.diff(walls) >= 0))
-        out["virtual_s"] = clock.now() - started
+        out["texts"] = [(t - walls[0], text) for t, _, text in v1.state.statustexts]
+        out["virtual_s"] = clock.now()  # since the loop began at 0, when the fleet sent its first chunk
         out["quality"] = v1.state.quality
         return out
 
@@ -133,7 +134,10 @@ def test_vehicles_appear_answer_commands_and_fly_offboard_with_the_tlog_tap_seei
     assert out["held_m"] < 0.1  # the simulated PX4 holds an offboard point within centimetres in calm air
     assert out["sent"] == pytest.approx(50 * 10.2, abs=2)  # 50 Hz for the 0.2 s lead-in and 10 s held, +-1 tick
     assert out["tlog_sources"] == {1, 2, 3, 255}  # the three vehicles' messages and the station's own
-    assert out["tlog_monotone"] and out["tlog_span_s"] == pytest.approx(out["virtual_s"], abs=1.0)  # wall follows
+    # the tlog's wall stamps follow virtual time, to a chunk at either end
+    assert out["tlog_monotone"] and out["tlog_span_s"] == pytest.approx(out["virtual_s"], abs=2 * CHUNK)
+    texts = dict((text, t) for t, text in out["texts"])  # stamped on the same virtual wall clock as the tlog
+    assert 0 < texts["Arming denied: Resolve system health failures first"] < texts["Armed by external command"]
     q = out["quality"]
     assert q.received > 1000 and q.dropped == 0 and q.corrupt == 0
 

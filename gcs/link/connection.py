@@ -132,6 +132,7 @@ class Link:
                 continue
             if peer is not None:
                 self._peers[msg.get_srcSystem()] = peer
+            msg._timestamp = wall  # pymavlink's receive-time attribute, as a .tlog reader sets it
             for tap in self.taps:
                 tap(msg.get_msgbuf(), wall)
             self.on_message(self, msg, now)

@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs.core import clock
 from gcs.link import px4
 from gcs.link.frames import VehicleFrame, euler_ned_to_enu, euler_rates, ned_to_enu
 
@@ -37,7 +36,7 @@ class LinkQuality:
 @dataclass
 class VehicleState:
     sysid: int
-    last_heartbeat: float | None = None  # clock.now() it arrived
+    last_heartbeat: float | None = None  # the ``now`` it arrived at (the station's clock)
     autopilot: int | None = None
     vehicle_type: int | None = None
     armed: bool = False
@@ -47,7 +46,7 @@ class VehicleState:
     prearm_ok: bool = False
     position_ned: np.ndarray | None = None  # local NED, m
     velocity_ned: np.ndarray | None = None
-    position_at: float = 0.0  # clock.now() it arrived
+    position_at: float = 0.0  # the ``now`` it arrived at
     attitude: tuple[float, float, float, float, float, float] | None = None  # NED/FRD roll pitch yaw, p q r
     global_position: tuple[float, float, float] | None = None  # lat, lon (deg), alt AMSL (m)
     home: tuple[float, float, float, float, float, float] | None = None  # lat, lon, alt, local x, y, z
@@ -55,7 +54,7 @@ class VehicleState:
     battery_remaining: int | None = None  # %
     battery_voltage: float | None = None  # V
     statustexts: deque = field(default_factory=lambda: deque(maxlen=STATUSTEXT_HISTORY))
-    params: dict = field(default_factory=dict)  # name -> (value, clock.now() it arrived), as PARAM_VALUE told
+    params: dict = field(default_factory=dict)  # name -> (value, the ``now`` it arrived at), as PARAM_VALUE told
     quality: LinkQuality = field(default_factory=LinkQuality)
     _seq: dict = field(default_factory=dict)
     _text_chunks: dict = field(default_factory=dict)
@@ -70,7 +69,10 @@ class VehicleState:
         return px4.name(self.mode)
 
     def update(self, msg, now: float) -> None:
-        """Fold one message from this vehicle (any component) into the cache."""
+        """Fold one message from this vehicle (any component) into the cache; ``now`` is the station's clock.
+
+        A STATUSTEXT keeps the wall time it arrived, the message's ``_timestamp`` (set by the
+        station's link, or by a .tlog reader from the log)."""
         q = self.quality
         q.received += 1
         key, seq = msg.get_srcComponent(), msg.get_seq()
@@ -134,7 +136,7 @@ class VehicleState:
             if len(m.text) >= 50:
                 self._text_chunks[chunk_id] = text
                 return
-        self.statustexts.append((clock.wall(), m.severity, text))
+        self.statustexts.append((m._timestamp, m.severity, text))  # the wall time it arrived
 
     def frame(self, world_origin) -> VehicleFrame | None:
         """The local frame in the world: from GPS_GLOBAL_ORIGIN, else from HOME_POSITION less its local xyz."""
