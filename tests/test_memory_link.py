@@ -93,6 +93,7 @@ def test_vehicles_appear_answer_commands_and_fly_offboard_with_the_tlog_tap_seei
         out = {"introduced_s": await until(lambda: introduced(station, 3), 10.0)}
         out["airframes"] = [station.vehicles[k].state.params["SYS_AUTOSTART"][0] for k in (1, 2, 3)]
         out["ages"] = [v.state.heartbeat_age(clock.now()) for v in station.vehicles.values()]
+        out["gcs_beats"] = [clock.now() - ap.last_gcs_heartbeat for ap in fleet.autopilots]  # the station's, broadcast
         out["world"] = [here(station.vehicles[k]).tolist() for k in (1, 2, 3)]
         v1, v2 = station.vehicles[1], station.vehicles[2]
         await v1.set_mode(px4.OFFBOARD_MODE)
@@ -126,6 +127,7 @@ def test_vehicles_appear_answer_commands_and_fly_offboard_with_the_tlog_tap_seei
     assert out["introduced_s"] < 1.0  # home, origin, stream rates and SYS_AUTOSTART: a few round trips of 10 ms
     assert out["airframes"] == [4901, 4902, 4901]  # quad_a's and quad_b's SYS_AUTOSTART
     assert max(out["ages"]) <= 1.0 + CHUNK  # 1 Hz heartbeats
+    assert max(out["gcs_beats"]) <= 1.0 + CHUNK  # the station's 1 Hz heartbeat (sysid None) reaches every vehicle
     assert np.allclose(out["world"], SPAWNS, atol=0.02)  # each local origin is its spawn; 0.02 m: 1e-7 deg encoding
     assert "COMPONENT_ARM_DISARM failed: TEMPORARILY_REJECTED" in out["refused"]
     assert "no COMMAND_ACK" in out["timeout"] and "3 tries" in out["timeout"]
