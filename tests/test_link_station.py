@@ -10,7 +10,7 @@ import pytest
 
 from gcs.link import px4
 from gcs.link.commands import CommandError
-from gcs.link.connection import LinkError, parse_url
+from gcs.link.connection import LINKS, LinkError, make_link, parse_url
 from gcs.link.frames import VehicleFrame
 from gcs.link.station import GroundStation
 from gcs.link.streamer import SetpointStreamer
@@ -40,6 +40,11 @@ def test_urls_are_checked():
                 "memory:", "memory:a:b"):
         with pytest.raises(LinkError):
             parse_url(bad)
+    urls = ("udpin:0.0.0.0:14540", "udpout:10.0.0.2:14550", "tcp:127.0.0.1:5760", "serial:/dev/ttyUSB0:57600",
+            "memory:bench")
+    made = [make_link(url, lambda *_: None, []) for url in urls]  # made, not opened: nothing is bound
+    assert [type(link) for link in made] == list(LINKS.values())  # one class per transport, found by its scheme
+    assert [link.address for link in made] == [parse_url(url)[1] for url in urls]
 
 
 async def _session(url: str, relay: StreamRelay | None = None):

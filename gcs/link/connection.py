@@ -83,9 +83,10 @@ class _Encoder:
 class Link:
     """A connection; ``on_message(link, msg, now)`` gets every decoded message.
 
-    A transport is a subclass with a ``scheme``, :meth:`address` (the URL checked, the part
-    after the scheme), :meth:`open`, :meth:`close` and :meth:`_transmit`; it feeds what it
-    receives to :meth:`_feed` with the peer it came from.
+    A transport is a subclass with a ``scheme`` (its key in :data:`LINKS`), :meth:`parse`
+    (the part of the URL after the scheme, checked, into ``address``), :meth:`open`,
+    :meth:`close` and :meth:`_transmit`; it feeds what it receives to :meth:`_feed` with the
+    peer it came from (None on a stream, which has one).
     """
 
     scheme: ClassVar[str]
@@ -107,10 +108,10 @@ class Link:
         raise NotImplementedError
 
     async def open(self) -> Link:
-        return self
+        raise NotImplementedError
 
     def close(self) -> None:
-        pass
+        raise NotImplementedError
 
     def _transmit(self, buf: bytes, sysid: int | None) -> None:
         raise NotImplementedError
@@ -140,7 +141,7 @@ class Link:
     def _targets(self, sysid: int | None) -> list:
         """The peers a message for ``sysid`` goes to (None: every vehicle heard on this link)."""
         if sysid is None:
-            return list(self._peers.values())
+            return list(dict.fromkeys(self._peers.values()))  # once each: vehicles may share a peer
         peer = self._peers.get(sysid)
         return [] if peer is None else [peer]
 
