@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.core import clock
+from gcs.core import clock, wire
 from gcs.link import px4
 from gcs.link.commands import CommandError
 from gcs.link.station import GroundStation, Vehicle
@@ -211,3 +211,31 @@ def test_a_link_cut_grows_the_heartbeat_age_and_fires_the_offboard_loss_failsafe
     # ... and the station learns of the failsafe from the first heartbeat (1 Hz) after the 4 s cut
     assert out["cut_at"] + 4.0 <= out["seen"] <= out["cut_at"] + 4.0 + 1.0 + 2 * CHUNK
     assert "No offboard signal" not in out["texts"]  # said during the cut: lost with everything else
+
+
+def test_the_hub_delivers_through_the_loop_and_loses_what_no_station_hears():
+    async def main():
+        hub = wire.hub("unit")
+        got: list[tuple[str, bytes, object]] = []
+        a = hub.attach_vehicle(lambda data, sender: got.append(("a", data, sender)))
+        b = hub.attach_vehicle(lambda data, sender: got.append(("b", data, sender)))
+        hub.to_station(b"before", a)  # no station yet: lost, as on a UDP port no one listens on
+        hub.attach_station(lambda data, sender: got.append(("station", data, sender)))
+        with pytest.raises(RuntimeError):
+            hub.attach_station(lambda data, sender: None)  # one ground station per hub, as PX4's API link has
+        hub.to_station(b"hello", b)
+        hub.to_vehicles(b"to a", a)
+        hub.to_vehicles(b"to all", None)
+        queued = list(got)  # nothing is delivered inside the sender's call ...
+        await asyncio.sleep(0)
+        delivered = list(got)  # ... but on the loop's next turn, in order
+        hub.detach_vehicle(a)
+        hub.detach_vehicle(b)
+        hub.detach_station()
+        return queued, delivered, wire.hub("unit") is hub
+
+    queued, delivered, same = clock.run_virtual(main)
+    assert queued == []
+    assert delivered == [("station", b"hello", ("unit", 2)), ("a", b"to a", None), ("a", b"to all", None),
+                         ("b", b"to all", None)]
+    assert not same  # forgotten once everyone detached: a later hub of that name starts empty
