@@ -12,7 +12,7 @@ from gcs.core import px4
 from gcs.core.frames import VehicleFrame
 from gcs.core.scenario import GeodeticOrigin
 from gcs.link.commands import CommandError
-from gcs.link.connection import LinkError, parse_url
+from gcs.link.connection import LINKS, LinkError, make_link, parse_url
 from gcs.link.station import GroundStation
 from gcs.link.streamer import SetpointStreamer
 from tests.conftest import StreamRelay, start_fleet
@@ -32,12 +32,19 @@ def test_frame_mapping_round_trip_and_axes():
 
 
 def test_urls_are_checked():
-    assert parse_url("udpin:0.0.0.0:14540") == ("udpin", "0.0.0.0", 14540)
-    assert parse_url("serial:/dev/ttyUSB0:57600") == ("serial", "/dev/ttyUSB0", 57600)
-    assert parse_url("serial:///dev/ttyACM0:921600") == ("serial", "/dev/ttyACM0", 921600)  # MAVSDK's form
-    for bad in ("udp:1.2.3.4:5", "udpin:host", "tcp:host:99999", "serial:ttyUSB0:57600", "serial:/dev/ttyS0:12345"):
+    assert parse_url("udpin:0.0.0.0:14540") == ("udpin", ("0.0.0.0", 14540))
+    assert parse_url("serial:/dev/ttyUSB0:57600") == ("serial", ("/dev/ttyUSB0", 57600))
+    assert parse_url("serial:///dev/ttyACM0:921600") == ("serial", ("/dev/ttyACM0", 921600))  # MAVSDK's form
+    assert parse_url("memory:bench") == ("memory", ("bench",))
+    for bad in ("udp:1.2.3.4:5", "udpin:host", "tcp:host:99999", "serial:ttyUSB0:57600", "serial:/dev/ttyS0:12345",
+                "memory:", "memory:a:b"):
         with pytest.raises(LinkError):
             parse_url(bad)
+    urls = ("udpin:0.0.0.0:14540", "udpout:10.0.0.2:14550", "tcp:127.0.0.1:5760", "serial:/dev/ttyUSB0:57600",
+            "memory:bench")
+    made = [make_link(url, lambda *_: None, []) for url in urls]  # made, not opened: nothing is bound
+    assert [type(link) for link in made] == list(LINKS.values())  # one class per transport, found by its scheme
+    assert [link.address for link in made] == [parse_url(url)[1] for url in urls]
 
 
 async def _session(url: str, relay: StreamRelay | None = None):
@@ -97,6 +104,7 @@ async def _session(url: str, relay: StreamRelay | None = None):
         await station.stop()
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("kind", ["udpin", "tcp", "serial"])
 def test_station_against_two_vehicles_on_one_link(kind):
     """Two vehicles on one UDP port, or behind one TCP connection or serial port (a radio, a bridge)."""

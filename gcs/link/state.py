@@ -7,7 +7,6 @@ vehicle's frame (its local origin against the mission origin), see :mod:`gcs.cor
 from __future__ import annotations
 
 import math
-import time
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -32,7 +31,7 @@ class LinkQuality:
 @dataclass
 class VehicleState:
     sysid: int
-    last_heartbeat: float | None = None  # time.monotonic()
+    last_heartbeat: float | None = None  # the ``now`` it arrived at (the station's clock)
     autopilot: int | None = None
     vehicle_type: int | None = None
     armed: bool = False
@@ -42,7 +41,7 @@ class VehicleState:
     prearm_ok: bool = False
     position_ned: np.ndarray | None = None  # local NED, m
     velocity_ned: np.ndarray | None = None
-    position_at: float = 0.0  # monotonic time it arrived
+    position_at: float = 0.0  # the ``now`` it arrived at
     attitude: tuple[float, float, float, float, float, float] | None = None  # NED/FRD roll pitch yaw, p q r
     global_position: tuple[float, float, float] | None = None  # lat, lon (deg), alt AMSL (m)
     home: tuple[float, float, float, float, float, float] | None = None  # lat, lon, alt, local x, y, z
@@ -50,22 +49,25 @@ class VehicleState:
     battery_remaining: int | None = None  # %
     battery_voltage: float | None = None  # V
     statustexts: deque = field(default_factory=lambda: deque(maxlen=STATUSTEXT_HISTORY))
-    params: dict = field(default_factory=dict)  # name -> (value, monotonic time it arrived), as PARAM_VALUE told
+    params: dict = field(default_factory=dict)  # name -> (value, the ``now`` it arrived at), as PARAM_VALUE told
     quality: LinkQuality = field(default_factory=LinkQuality)
     _seq: dict = field(default_factory=dict)
     _texts: px4.StatustextJoiner = field(default_factory=px4.StatustextJoiner)
 
-    def heartbeat_age(self, now: float | None = None) -> float:
+    def heartbeat_age(self, now: float) -> float:
         if self.last_heartbeat is None:
             return math.inf
-        return (time.monotonic() if now is None else now) - self.last_heartbeat
+        return now - self.last_heartbeat
 
     @property
     def mode_name(self) -> str:
         return px4.mode_name(self.mode)
 
     def update(self, msg, now: float) -> None:
-        """Fold one message from this vehicle (any component) into the cache."""
+        """Fold one message from this vehicle (any component) into the cache; ``now`` is the station's clock.
+
+        A STATUSTEXT keeps the wall time it arrived, the message's ``_timestamp`` (set by the
+        station's link, or by a .tlog reader from the log)."""
         q = self.quality
         q.received += 1
         key, seq = msg.get_srcComponent(), msg.get_seq()
@@ -121,7 +123,7 @@ class VehicleState:
         text = self._texts.add(m.text if isinstance(m.text, str) else m.text.decode(errors="replace"),
                                getattr(m, "id", 0))
         if text is not None:
-            self.statustexts.append((time.time(), m.severity, text))
+            self.statustexts.append((m._timestamp, m.severity, text))  # the wall time it arrived
 
     def frame(self, world_origin) -> VehicleFrame | None:
         """The local frame in the world: from GPS_GLOBAL_ORIGIN, else from HOME_POSITION less its local xyz."""
