@@ -117,7 +117,9 @@ class MissionExecutor:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> asyncio.Task:
-        self._task = asyncio.get_running_loop().create_task(self._run())
+        """The mission's task, started on the first call."""
+        if self._task is None:
+            self._task = asyncio.get_running_loop().create_task(self._run())
         return self._task
 
     async def abort(self, interrupted: bool = False) -> None:

@@ -16,6 +16,7 @@ from pathlib import Path
 from gcs.core.scenario import parse_scenario
 from gcs.link.station import GroundStation
 from gcs.mission.executor import TERMINAL, MissionExecutor, State
+from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.settings import MissionSettings
 from gcs.plots import plot_mission
 from gcs.recording import TlogRecorder
@@ -34,8 +35,10 @@ class MissionNotFoundError(KeyError):
 
 
 class MissionManager:
-    def __init__(self, station: GroundStation, store: Store, settings: MissionSettings, runs: Path):
+    def __init__(self, station: GroundStation, store: Store, settings: MissionSettings, runs: Path,
+                 planner: PlannerFactory = PlannerProcess):
         self.station, self.store, self.settings, self.runs = station, store, settings, Path(runs)
+        self.planner = planner
         self.live: dict[str, MissionExecutor] = {}
         self._closing: set[asyncio.Task] = set()  # finished missions whose plot and record are being written
         store.recover()
@@ -67,7 +70,7 @@ class MissionManager:
             raise MissionConflictError(f"vehicles of this mission fly mission {', '.join(taken)}")
         ex = MissionExecutor(scenario, self.station, self.settings,
                              lambda state, reason: self.store.transition(mission_id, state.value, reason),
-                             land=row["options"].get("land", False))
+                             land=row["options"].get("land", False), planner=self.planner)
         problems = ex.check()
         if problems:
             raise MissionConflictError("; ".join(problems))

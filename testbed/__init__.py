@@ -1,0 +1,1 @@
+"""Rigs that compose the ground station and the simulator in one process (neither imports the other)."""
