@@ -23,7 +23,12 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
-from pymavlink.dialects.v20.common import MAV_AUTOPILOT_PX4, MAV_STATE_CRITICAL, MAV_TYPE_QUADROTOR
+from pymavlink.dialects.v20.common import (
+    MAV_AUTOPILOT_PX4,
+    MAV_SEVERITY_WARNING,
+    MAV_STATE_CRITICAL,
+    MAV_TYPE_QUADROTOR,
+)
 
 from gcs.core import clock, px4
 from gcs.core.scenario import Scenario
@@ -138,6 +143,7 @@ class MissionExecutor:
         return [self.station.vehicles[s] for s in self.sysids]
 
     async def _run(self) -> None:
+        self._started_wall = clock.wall()
         try:
             self._enter(State.PREFLIGHT)
             await self._preflight()
@@ -365,9 +371,11 @@ class MissionExecutor:
             st = v.state
             if st.heartbeat_age(now) > self.settings.lost_timeout:
                 raise MissionError(f"vehicle {v.sysid} lost: no heartbeat for {st.heartbeat_age(now):.1f} s")
-            if st.system_status >= MAV_STATE_CRITICAL:
-                texts = "; ".join(t for _, _, t in list(st.statustexts)[-3:])
-                raise MissionError(f"vehicle {v.sysid} reports a failsafe ({texts})")
+            if st.system_status >= MAV_STATE_CRITICAL:  # PX4 reports a failsafe by its state, and acts by its mode
+                texts = [t for at, severity, t in st.statustexts  # this mission's warnings and worse
+                         if at >= self._started_wall and severity <= MAV_SEVERITY_WARNING][-3:]
+                raise MissionError(f"vehicle {v.sysid} is failing safe: {px4.enum_names('MAV_STATE')[st.system_status]}"
+                                   f" in {st.mode_name}" + (f" ({'; '.join(texts)})" if texts else ""))
 
     def _check_flight(self) -> None:
         now = clock.now()
