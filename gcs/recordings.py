@@ -3,26 +3,24 @@
 A recording is a folder: ``scenario.yaml`` (the document as flown), ``trajectory.npz`` (every
 vehicle's position and target, decimated to ``SAMPLE_RATE`` Hz, float32: a 30 s four-vehicle
 flight is about 60 kB) and ``recording.json`` (how it was recorded, its Table 6 metrics and
-its discrete outcome). Two paths record and re-fly: ``offline`` (planner and simulator in one
-loop, bit-reproducible) and ``mavlink`` (a sim_bridge fleet on real UDP, the ground station's
-links, mission manager and executor, in real time, optionally with packet loss on every link
-or an operator abort mid-flight; ``gcs record --path mavlink``). A MAVLink recording also keeps
-the flight's .tlog, filtered to what a replay reads and decimated (``flight.tlog.gz``, about
-200 kB), and its replayed metrics. The comparison is by deviation, not by bytes, so it also
-serves flights whose timing is not bit-reproducible.
+its discrete outcome). A recording is flown, and re-flown, by a flight path of
+:mod:`gcs.mission.flight_paths`, on virtual time: ``offline`` (the executor and planner against
+the vehicle model) or ``mavlink`` (the whole ground station over in-memory MAVLink against
+simulated PX4 vehicles, optionally with packet loss on every link or an operator abort
+mid-flight). Both repeat bit for bit on one machine: the MAVLink path charges every planning
+cycle a fixed ``RECORDING_CHARGE`` instead of its measured compute time. A MAVLink recording also
+keeps the flight's .tlog, filtered to what a replay reads and decimated (``flight.tlog.gz``), and
+its replayed metrics. The comparison is by deviation, with tolerances for float round-off on
+another machine or library build.
 """
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import gzip
 import json
 import shutil
-import socket
 import struct
 import subprocess
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,9 +30,8 @@ import yaml
 
 from gcs.core.scenario import Scenario, load_scenario
 from gcs.metrics import Mission
-from gcs.mission.flight_paths import fly_offline
-from gcs.vehicle.disturbance import Disturbances
-from gcs.vehicle.dynamics import DT
+from gcs.mission.executor import MissionExecutor
+from gcs.mission.flight_paths import flight_paths
 
 SAMPLE_RATE = 20  # Hz: fine enough for a 0.15 m deviation check at 10 m/s (0.5 m between samples is interpolated)
 DEVIATION_LIMIT = 0.15  # m from the recorded trajectory ...
@@ -50,41 +47,14 @@ METRIC_TOLERANCES = {
     "formation_stability": (0.02, 0.0),
     "min_obstacle_clearance_m": (0.3, 0.0),
 }
-OUTCOMES = ("reached_target", "collision")
-# MAVLink-path flights are real time with the planner in the loop: when a plan comes 20 ms later, the telemetry it
-# starts from differs, MOPSO picks another candidate and the formation takes a turn a little wider or later, so
-# re-flights of unchanged code are not reproducible and their bars come from their measured spread. Measured on
-# this 2-core machine shared with two other engineers' test runs (load 1-5; planning cycle p50 49-125 ms against
-# 48 ms unloaded), paper scenario, twelve re-flights of unchanged code that ended as recorded (10 % loss: completed;
-# abort at 12 s: aborted): distance 0.4-35 m apart (up to 13 %), flight time 0.01-4.8 s (30.6-31.0 s at load 1,
-# 34.5-35.4 s at load 3-5: cycles late, then the settle at the end), speed 0.04-0.89 m/s (the same cause),
-# tracking 0.003-0.074 m, stability 0, clearance 0.02-0.84 m (an abort recorded at load 5 against re-flights at
-# load 2). Each bar is the worst of those and about half again. A wrong frame mapping costs a tracking error of
-# decimetres to metres; a lost vehicle or a breach changes the outcome.
-MAVLINK_TOLERANCES = {
-    "total_distance_m": (15.0, 0.1),
-    "flight_time_s": (7.0, 0.0),
-    "mean_speed_mps": (1.3, 0.0),
-    "tracking_error_m": (0.12, 0.0),
-    "formation_stability": (0.05, 0.0),
-    "min_obstacle_clearance_m": (1.2, 0.0),
-}
-MAVLINK_OUTCOMES = ("reached_target", "collision", "state", "reason")
-# Over MAVLink a re-flight's timing differs by seconds (the settle, cycles late under load), so its deviation is
-# measured by path, not by time: each recorded sample's distance to the nearest point of the same vehicle's re-flown
-# path. Measured (seven re-flights of unchanged code): p50 0.12-0.8 m, p95 0.7-4.3 m, in one 7.9 m (a wider turn
-# round a cylinder, planning p95 132 ms); the bar is 5 m for at most 10 % of samples, which the worst exceeded.
-MAVLINK_DEVIATION_LIMIT = 5.0
-MAVLINK_DEVIATING_SHARE = 0.1
-# `gcs replay` of a whole .tlog against the live executor's result.json: not bit-exact, because the executor samples
-# on the monotonic clock whenever its sampler task wakes (late by 0-20 ms on a loaded machine), the log keeps the
-# wall-clock arrival of each message truncated to the microsecond, and the executor's targets are its 1 ms plan
-# while the log holds the 50 Hz setpoints sent from it; the replayed flight runs from the first all-OFFBOARD
-# heartbeat to the ground station's next command, while the executor starts sampling after its 50 ms poll has seen
-# that heartbeat and the store has recorded the transition (0.03-0.3 s later under load: hovering time the replay
-# counts and the executor does not). Measured on 26 flights (two e2e runs, four recordings, 20 re-flights; load
-# 1-5): distance 0.002-1.7 m, time 0.001-0.30 s, speed 0.0006-0.12 m/s, tracking 0.0001-0.0015 m, clearance
-# 0.0002-0.0045 m, stability equal; each bar about 1.5-2x the worst
+OUTCOMES = ("reached_target", "collision", "state", "reason")
+# s of planner compute charged to every cycle of a MAVLink-path recording: a fixed charge makes the flight repeat bit
+# for bit (the measured one follows the machine's load); about the planner's p50 on this machine (28-55 ms)
+RECORDING_CHARGE = 0.04
+# `gcs replay` of a whole .tlog against the executor's result.json: not bit-exact, because the log keeps each
+# message's arrival truncated to the microsecond, the executor's targets are its 1 ms plan while the log holds the
+# 50 Hz setpoints sent from it, and the replayed flight runs from the first all-OFFBOARD heartbeat to the ground
+# station's next command, while the executor samples from its first planned segment on
 REPLAY_TOLERANCES = {
     "total_distance_m": (2.5, 0.0),
     "flight_time_s": (0.5, 0.0),
@@ -97,6 +67,7 @@ TLOG_KEEP = {"HEARTBEAT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "LOCAL_POSITION_
              "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "COMMAND_ACK", "STATUSTEXT"}  # what a replay reads
 TLOG_MARGIN = 2.0  # s of the streams kept before and after the offboard flight (take-off's end, the hold)
 TLOG_DECIMATE = {"LOCAL_POSITION_NED": 3, "ATTITUDE": 3, "SET_POSITION_TARGET_LOCAL_NED": 3}  # 30/50 Hz -> 10/17 Hz
+RUNS_KEPT = Path("out/record")  # where `gcs record --path mavlink` leaves the whole run of each recording
 
 
 @dataclass
@@ -110,8 +81,9 @@ class Recording:
     info: dict  # how it was recorded, metrics, outcome
 
     @property
-    def wind(self) -> Disturbances | None:
-        return Disturbances.load(self.info["wind"]) if self.info.get("wind") else None
+    def options(self) -> dict:
+        """How it was flown: ``path`` and that path's options (wind, loss, abort_at, seed)."""
+        return self.info["flown"]
 
 
 def _fmt(x) -> str:
@@ -119,35 +91,60 @@ def _fmt(x) -> str:
 
 
 def decimate(mission: Mission) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(time, positions, targets) of a flown mission at ``SAMPLE_RATE`` Hz.
-
-    An offline mission is sampled every ms: every 50th sample. The executor's record (MAVLink path) is sampled on
-    the wall clock every predictor step, not exactly evenly: it is interpolated onto the 20 Hz grid.
-    """
-    stride = round(1.0 / (SAMPLE_RATE * DT))
-    if len(mission.time) > 1 and np.allclose(np.diff(mission.time), DT):
-        return (mission.time[::stride], mission.state[::stride, :, :3].astype(np.float32),
-                mission.targets[::stride].astype(np.float32))
+    """(time, positions, targets) of a flown mission interpolated onto a ``SAMPLE_RATE`` Hz grid."""
     t = np.arange(0.0, mission.time[-1] + 1e-9, 1.0 / SAMPLE_RATE)
     return (t, _positions_at(mission.time, mission.state[:, :, :3], t).astype(np.float32),
             _positions_at(mission.time, mission.targets, t).astype(np.float32))
 
 
-def record(scenario: Scenario, out: Path, wind: str | None = None, command: str = "") -> Recording:
-    """Fly ``scenario`` offline and write it as a recording in folder ``out``."""
-    mission = fly_offline(scenario, Disturbances.load(wind) if wind else None).mission
+def fly(scenario: Scenario, options: dict, work: Path | None = None) -> MissionExecutor:
+    """Fly ``scenario`` by ``options["path"]`` with that path's options (``work``: the MAVLink run's folder)."""
+    options = dict(options)
+    path = options.pop("path")
+    if path == "mavlink":
+        options |= {"charge": lambda _: RECORDING_CHARGE, "work": work}
+    flown = flight_paths()[path]()(scenario, progress=False, **options)
+    if flown.mission is None:
+        raise RuntimeError(f"the mission never flew: {flown.state.value}: {flown.reason}")
+    flown.mission.metrics = dict(flown.result) | {"state": flown.state.value, "reason": flown.reason}
+    return flown
+
+
+def record(scenario: Scenario, out: Path, options: dict, command: str = "") -> Recording:
+    """Fly ``scenario`` (see :func:`fly`) and write it as a recording in folder ``out``."""
+    work = RUNS_KEPT / out.name  # a MAVLink run (full .tlog, result.json, plot) stays here, outside the corpus
+    shutil.rmtree(work, ignore_errors=True)
+    flown = fly(scenario, options, work)
+    mission = flown.mission
     t, positions, targets = decimate(mission)
     info = {
-        "name": scenario.name, "path": "offline", "command": command, "wind": wind,
+        "name": scenario.name, "command": command, "flown": options,
         "recorded_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "commit": _commit(),
         "sample_rate_hz": SAMPLE_RATE, "metrics": {k: v for k, v in mission.metrics.items() if k in METRIC_TOLERANCES},
         "outcome": {k: mission.metrics[k] for k in OUTCOMES},
+        "planning": {"late_cycles": mission.metrics["late_cycles"],
+                     "planning_cycle_ms": mission.metrics["planning_cycle_ms"]},
     }
     out.mkdir(parents=True, exist_ok=True)
+    if options["path"] == "mavlink":
+        info |= _keep_tlog(flown.run_folder / "flight.tlog", scenario, out)
     (out / "scenario.yaml").write_text(yaml.safe_dump(scenario.model_dump(mode="json"), sort_keys=False))
     np.savez_compressed(out / "trajectory.npz", time=t, positions=positions, targets=targets)
     (out / "recording.json").write_text(json.dumps(info, indent=1))
     return Recording(scenario, t, positions, targets, info)
+
+
+def _keep_tlog(tlog: Path, scenario: Scenario, out: Path) -> dict:
+    """The small .tlog into ``out``, and what `gcs replay` measures on it and on the whole one."""
+    from gcs.replay import replay
+
+    full = replay(tlog, scenario)
+    size, period = write_small_tlog(tlog, out / "flight.tlog.gz", [v.sysid for v in scenario.formation.vehicles])
+    small = replay(out / "flight.tlog.gz", scenario, setpoint_period=period)
+    return {"replay_full_tlog": {k: full.metrics[k] for k in REPLAY_TOLERANCES},
+            "tlog": {"file": "flight.tlog.gz", "bytes": size, "keeps": sorted(TLOG_KEEP), "decimated": TLOG_DECIMATE,
+                     "margin_s": TLOG_MARGIN, "setpoint_period_s": period},
+            "replay": small.metrics}
 
 
 def load_recording(folder: Path) -> Recording:
@@ -166,41 +163,27 @@ class Comparison:
     metric_changes: dict[str, tuple[float, float]]  # metric: (recorded, re-flown), those out of tolerance
     outcome_changes: dict[str, tuple[bool, bool]]  # outcome: (recorded, re-flown), those that differ
     p95: float = 0.0  # m: the 95th percentile over samples of the worst vehicle's deviation
-    limit: float = DEVIATION_LIMIT  # m: the path's deviation limit ...
-    allowed_share: float = DEVIATING_SHARE  # ... and the share of samples allowed beyond it
 
     @property
     def passed(self) -> bool:
-        return self.deviating_share <= self.allowed_share and not self.metric_changes and not self.outcome_changes
+        return self.deviating_share <= DEVIATING_SHARE and not self.metric_changes and not self.outcome_changes
 
     def explain(self, recording: Recording) -> str:
         vehicle, at, metres = self.worst
         sysid = recording.scenario.formation.vehicles[vehicle].sysid
-        lines = [f"{self.deviating_share:.1%} of samples deviate by more than {self.limit} m "
-                 f"(allowed {self.allowed_share:.0%}); worst: vehicle {sysid} at t = {at:.2f} s, {metres:.2f} m "
+        lines = [f"{self.deviating_share:.1%} of samples deviate by more than {DEVIATION_LIMIT} m "
+                 f"(allowed {DEVIATING_SHARE:.0%}); worst: vehicle {sysid} at t = {at:.2f} s, {metres:.2f} m "
                  f"(time shift {self.shift:+.2f} s)"]
         lines += [f"{k}: recorded {_fmt(a)}, re-flown {_fmt(b)}" for k, (a, b) in self.metric_changes.items()]
         lines += [f"{k}: recorded {a}, re-flown {b}" for k, (a, b) in self.outcome_changes.items()]
         return "; ".join(lines)
 
 
-def tolerances(recording: Recording) -> tuple[dict, tuple, float, float]:
-    """(metric tolerances, outcomes compared, deviation limit, deviating share) for the recording's path."""
-    if recording.info["path"] == "mavlink":
-        return MAVLINK_TOLERANCES, MAVLINK_OUTCOMES, MAVLINK_DEVIATION_LIMIT, MAVLINK_DEVIATING_SHARE
-    return METRIC_TOLERANCES, OUTCOMES, DEVIATION_LIMIT, DEVIATING_SHARE
-
-
 def compare(recording: Recording, mission: Mission) -> Comparison:
     """Deviation of ``mission`` from ``recording`` after the best time shift, and changed metrics and outcomes."""
-    metric_tolerances, outcomes, limit, share = tolerances(recording)
     t, positions, _ = decimate(mission)
-    shifts = np.arange(-MAX_SHIFT, MAX_SHIFT + 1e-9, 1.0 / SAMPLE_RATE)
     best = None
-    if recording.info["path"] == "mavlink":
-        best = (0.0, path_deviation(recording.positions, mission.state[:, :, :3]))
-        shifts = []
-    for shift in shifts:
+    for shift in np.arange(-MAX_SHIFT, MAX_SHIFT + 1e-9, 1.0 / SAMPLE_RATE):
         flown = _positions_at(t + shift, positions, recording.time)
         deviation = np.linalg.norm(flown - recording.positions, axis=-1)  # (T, N)
         if best is None or deviation.mean() < best[1].mean():
@@ -208,27 +191,18 @@ def compare(recording: Recording, mission: Mission) -> Comparison:
     shift, deviation = best
     k, vehicle = np.unravel_index(int(np.argmax(deviation)), deviation.shape)
     metric_changes = {}
-    for key, (absolute, relative) in metric_tolerances.items():
+    for key, (absolute, relative) in METRIC_TOLERANCES.items():
         a, b = recording.info["metrics"].get(key), mission.metrics.get(key)
         if a is None or b is None:
             if a != b:
                 metric_changes[key] = (a, b)
         elif abs(b - a) > absolute + relative * abs(a):
             metric_changes[key] = (a, b)
-    outcome_changes = {key: (recording.info["outcome"].get(key), mission.metrics.get(key)) for key in outcomes
+    outcome_changes = {key: (recording.info["outcome"].get(key), mission.metrics.get(key)) for key in OUTCOMES
                        if recording.info["outcome"].get(key) != mission.metrics.get(key)}
-    return Comparison(shift, float((deviation > limit).any(axis=1).mean()),
+    return Comparison(shift, float((deviation > DEVIATION_LIMIT).any(axis=1).mean()),
                       (int(vehicle), float(recording.time[k]), float(deviation[k, vehicle])),
-                      metric_changes, outcome_changes, float(np.percentile(deviation.max(axis=1), 95)), limit, share)
-
-
-def path_deviation(recorded: np.ndarray, flown: np.ndarray) -> np.ndarray:
-    """(T, N): each recorded sample's distance to the nearest point of the same vehicle's flown path (any time)."""
-    out = np.empty(recorded.shape[:2])
-    for k in range(recorded.shape[1]):
-        d = recorded[:, None, k, :] - flown[None, :, k, :]  # (T, F, 3)
-        out[:, k] = np.sqrt(np.min(np.einsum("tfi,tfi->tf", d, d), axis=1))
-    return out
+                      metric_changes, outcome_changes, float(np.percentile(deviation.max(axis=1), 95)))
 
 
 def _positions_at(t: np.ndarray, positions: np.ndarray, at: np.ndarray) -> np.ndarray:
@@ -238,137 +212,9 @@ def _positions_at(t: np.ndarray, positions: np.ndarray, at: np.ndarray) -> np.nd
         len(at), *positions.shape[1:])
 
 
-def refly(recording: Recording, work: Path | None = None) -> Mission:
-    """Fly a recording's scenario again by the path it was recorded with (``work``: the MAVLink run's folder)."""
-    path = recording.info["path"]
-    if path == "offline":
-        return fly_offline(recording.scenario, recording.wind, progress=False).mission
-    if path == "mavlink":
-        m = recording.info["mavlink"]
-        flight = fly_mavlink(recording.scenario, work, m["loss_pct"], m["abort_at_s"], m["seed"])
-        if flight.mission is None:
-            raise RuntimeError(f"the mission never flew: {flight.state}: {flight.reason}")
-        return flight.mission
-    raise ValueError(f"recording {recording.info['name']!r} was made by an unknown path {path!r}")
-
-
-# ---------------------------------------------------------------------------------------------- the MAVLink path
-RUNS_KEPT = Path("out/record")  # where `gcs record --path mavlink` leaves the whole run of each recording
-READY_TIMEOUT = 60.0  # s for the fleet to boot, be heard and pass its pre-arm checks (1 s prearm_delay here)
-FLIGHT_TIMEOUT = 300.0  # s from start to a terminal state (the paper flight takes 45-60 s with take-off)
-
-
-@dataclass
-class MavlinkFlight:
-    """A mission flown through the ground station over UDP against a sim_bridge fleet, in this process."""
-
-    mission: Mission | None  # the executor's record (metrics: its result, state and reason), None if it never flew
-    result: dict | None  # runs/<id>/result.json as the ground station wrote it
-    run: Path  # runs/<id>/: flight.tlog, result.json, flight.png
-    state: str
-    reason: str | None
-    wall_s: float
-
-
-def _free_udp_ports(n: int) -> list[int]:
-    """``n`` UDP ports on 127.0.0.1 that the system just handed out as free."""
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
-
-
-def fly_mavlink(scenario: Scenario, work: Path | None = None, loss_pct: float = 0.0, abort_at: float | None = None,
-                seed: int = 7) -> MavlinkFlight:
-    """Fly ``scenario`` as `gcs serve` flies it: a `sim-bridge run` fleet (every vehicle landed at its formation start,
-    ``loss_pct`` % of datagrams lost each way on every link, faults seeded by ``seed``) as a child process, the ground
-    station's links, mission manager and executor on an event loop, real UDP, real time. ``abort_at``: the
-    operator aborts that many seconds into the flying phase. ``work`` holds the store and runs/ (a temporary folder
-    when None; then :attr:`MavlinkFlight.run` is gone once this returns unless copied)."""
-    from gcs.processes import sim_bridge_command, stop
-
-    if work is None:
-        work = Path(tempfile.mkdtemp(prefix="gcs-mavlink-"))
-    work.mkdir(parents=True, exist_ok=True)
-    n = len(scenario.formation.vehicles)
-    ports = _free_udp_ports(n)
-    starts = scenario.starts()
-    # the fleet file tests/test_mission_e2e.py flies: landed at the formation start, 1 s pre-arm, seeded faults
-    fleet = {"name": f"record-{scenario.name}", "prearm_delay": 1.0, "seed": seed,
-             "origin": scenario.origin.model_dump(), "faults": {"loss": loss_pct / 100.0},
-             "vehicles": [{"sysid": v.sysid, "type": v.type, "spawn": [float(starts[k, 0]), float(starts[k, 1]), 0.0],
-                           "gcs_port": ports[k]} for k, v in enumerate(scenario.formation.vehicles)]}
-    (work / "scenario.yaml").write_text(yaml.safe_dump(scenario.model_dump(mode="json"), sort_keys=False))
-    fleet["scenario"] = str((work / "scenario.yaml").resolve())  # obstacles: the simulator reports collisions
-    (work / "fleet.yaml").write_text(yaml.safe_dump(fleet, sort_keys=False))
-    started = time.monotonic()
-    # the simulator in a process of its own, as `gcs demo` starts it: in this process its 1 kHz physics would share
-    # the interpreter lock with the ground station's event loop and delay telemetry and setpoints
-    with open(work / "sim-bridge.log", "wb") as log:
-        sim = subprocess.Popen([*sim_bridge_command(), "run", str(work / "fleet.yaml")], stdout=log, stderr=log)
-    try:
-        state, reason, ex, run = asyncio.run(_fly_station(scenario, ports, work, loss_pct, abort_at, sim))
-    finally:
-        stop(sim)
-    result_file = run / "result.json"
-    result = json.loads(result_file.read_text()) if result_file.exists() else None
-    mission = ex.mission
-    if mission is not None:
-        mission.metrics = dict(ex.result) | {"state": state, "reason": reason}
-    return MavlinkFlight(mission, result, run, state, reason, time.monotonic() - started)
-
-
-async def _fly_station(scenario: Scenario, ports: list[int], work: Path, loss_pct: float, abort_at: float | None,
-                       sim: subprocess.Popen):
-    from gcs.link.station import GroundStation
-    from gcs.mission.executor import TERMINAL, State
-    from gcs.mission.manager import MissionConflictError, MissionManager
-    from gcs.mission.settings import MissionSettings
-    from gcs.store import Store
-
-    # as tests/test_mission_e2e.py: with 10 % loss a vehicle is lost after 5 s without a heartbeat (at 1 Hz, 3 s
-    # would call a healthy vehicle lost every few minutes of flight); lossless, PX4's / MAVSDK's 3 s
-    settings = MissionSettings(lost_timeout=5.0 if loss_pct else 3.0)
-    station = await GroundStation([f"udpin:127.0.0.1:{p}" for p in ports], settings.command_timeout,
-                                  settings.command_retries).start()
-    try:
-        manager = MissionManager(station, Store(work / "gcs.sqlite"), settings, work / "runs")
-        mission_id = manager.upload(scenario.model_dump(mode="json"))
-        deadline = time.monotonic() + READY_TIMEOUT
-        while True:  # ready when the manager's own preflight check passes (connected, armable, at the start, ...)
-            try:
-                manager.start(mission_id)
-                break
-            except MissionConflictError as exc:
-                if time.monotonic() > deadline or sim.poll() is not None:
-                    raise RuntimeError(f"the fleet was not ready within {READY_TIMEOUT:g} s: {exc} (sim-bridge "
-                                       f"{'exited ' + str(sim.returncode) if sim.poll() is not None else 'running'}"
-                                       f", log {work / 'sim-bridge.log'})") from exc
-            await asyncio.sleep(0.2)
-        ex = manager.live[mission_id]
-        deadline = time.monotonic() + FLIGHT_TIMEOUT
-        flying_since = None
-        while not (ex.state in TERMINAL and manager.store.get(mission_id)["recording"]):
-            if flying_since is None and ex.state == State.FLYING:
-                flying_since = time.monotonic()
-            if abort_at is not None and flying_since is not None and time.monotonic() - flying_since >= abort_at \
-                    and ex.state not in TERMINAL:
-                await manager.abort(mission_id)
-                abort_at = None
-            if time.monotonic() > deadline:
-                await manager.abort(mission_id)
-                raise RuntimeError(f"the mission did not end within {FLIGHT_TIMEOUT:g} s")
-            await asyncio.sleep(0.05)
-        return ex.state.value, ex.reason, ex, work / "runs" / mission_id
-    finally:
-        with contextlib.suppress(Exception):
-            await station.stop()
+def refly(recording: Recording, work: Path | None = None) -> MissionExecutor:
+    """Fly a recording's scenario again as it was flown (``work``: the MAVLink run's folder)."""
+    return fly(recording.scenario, recording.options, work)
 
 
 def write_small_tlog(source: Path, out: Path, sysids: list[int]) -> tuple[int, float]:
@@ -398,44 +244,6 @@ def write_small_tlog(source: Path, out: Path, sysids: list[int]) -> tuple[int, f
     return out.stat().st_size, median_setpoint_period(records, sysids)
 
 
-def record_mavlink(scenario: Scenario, out: Path, loss_pct: float = 0.0, abort_at: float | None = None,
-                   seed: int = 7, command: str = "") -> Recording:
-    """Fly ``scenario`` over MAVLink (:func:`fly_mavlink`) and write it as a recording in folder ``out``."""
-    from gcs.replay import replay
-
-    work = RUNS_KEPT / out.name  # the whole run (full .tlog, result.json, plot) stays here, outside the corpus
-    shutil.rmtree(work, ignore_errors=True)
-    flight = fly_mavlink(scenario, work, loss_pct, abort_at, seed)
-    if flight.mission is None:
-        raise RuntimeError(f"the mission never flew: {flight.state}: {flight.reason}")
-    mission = flight.mission
-    out.mkdir(parents=True, exist_ok=True)
-    full = replay(flight.run / "flight.tlog", scenario)
-    sysids = [v.sysid for v in scenario.formation.vehicles]
-    size, period = write_small_tlog(flight.run / "flight.tlog", out / "flight.tlog.gz", sysids)
-    small = replay(out / "flight.tlog.gz", scenario, setpoint_period=period)
-    t, positions, targets = decimate(mission)
-    metrics = {k: mission.metrics[k] for k in MAVLINK_TOLERANCES}
-    info = {
-        "name": scenario.name, "path": "mavlink", "command": command, "wind": None,
-        "recorded_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "commit": _commit(),
-        "sample_rate_hz": SAMPLE_RATE, "metrics": metrics,
-        "outcome": {k: mission.metrics[k] for k in MAVLINK_OUTCOMES},
-        "mavlink": {"loss_pct": loss_pct, "abort_at_s": abort_at, "seed": seed, "wall_s": round(flight.wall_s, 1),
-                    "late_cycles": mission.metrics.get("late_cycles"),
-                    "planning_cycle_ms": mission.metrics.get("planning_cycle_ms")},
-        # what `gcs replay` measured on the whole .tlog of this flight, and on the small one kept here
-        "replay_full_tlog": {k: full.metrics[k] for k in MAVLINK_TOLERANCES},
-        "tlog": {"file": "flight.tlog.gz", "bytes": size, "keeps": sorted(TLOG_KEEP), "decimated": TLOG_DECIMATE,
-                 "margin_s": TLOG_MARGIN, "setpoint_period_s": period},
-        "replay": small.metrics,
-    }
-    (out / "scenario.yaml").write_text(yaml.safe_dump(scenario.model_dump(mode="json"), sort_keys=False))
-    np.savez_compressed(out / "trajectory.npz", time=t, positions=positions, targets=targets)
-    (out / "recording.json").write_text(json.dumps(info, indent=1))
-    return Recording(scenario, t, positions, targets, info)
-
-
 def _commit() -> str:
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
@@ -446,35 +254,36 @@ def _commit() -> str:
 
 def record_command(args) -> int:
     scenario = load_scenario(args.scenario)
-    command = f"gcs record {args.scenario} --out {args.out}"
+    options = {"path": args.path} | ({"wind": str(args.wind)} if args.wind else {})
     if args.path == "mavlink":
-        command += " --path mavlink" + (f" --loss {args.loss:g}" if args.loss else "") + (
-            f" --abort-at {args.abort_at:g}" if args.abort_at is not None else "") + f" --seed {args.seed}"
-        rec = record_mavlink(scenario, args.out, args.loss, args.abort_at, args.seed, command)
-    else:
-        if args.loss or args.abort_at is not None:
-            raise ValueError("--loss and --abort-at need --path mavlink")
-        command += f" --wind {args.wind}" if args.wind else ""
-        rec = record(scenario, args.out, str(args.wind) if args.wind else None, command)
+        options |= {"loss": args.loss / 100.0, "abort_at": args.abort_at, "seed": args.seed}
+    elif args.loss or args.abort_at is not None:
+        raise ValueError("--loss and --abort-at need --path mavlink")
+    command = f"gcs record {args.scenario} --out {args.out} --path {args.path}" + (
+        f" --wind {args.wind}" if args.wind else "") + (
+        f" --loss {args.loss:g}" if args.loss else "") + (
+        f" --abort-at {args.abort_at:g}" if args.abort_at is not None else "") + (
+        f" --seed {args.seed}" if args.path == "mavlink" else "")
+    rec = record(scenario, args.out, options, command)
     m, o = rec.info["metrics"], rec.info["outcome"]
-    print(f"recorded {scenario.name} ({rec.info['path']}) in {args.out}: reached {o['reached_target']}, "
-          f"collision {o['collision']}" + (f", {o['state']}" + (f" ({o['reason']})" if o["reason"] else "")
-                                           if "state" in o else "")
-          + f", {m['flight_time_s']:.1f} s, {m['mean_speed_mps']:.2f} m/s, {len(rec.time)} samples")
+    print(f"recorded {scenario.name} ({args.path}) in {args.out}: {o['state']}" + (
+        f" ({o['reason']})" if o["reason"] else "") + f", reached {o['reached_target']}, collision {o['collision']}, "
+          f"{m['flight_time_s']:.1f} s, {m['mean_speed_mps']:.2f} m/s, {len(rec.time)} samples")
     return 0
 
 
 def add_commands(sub) -> None:
     p = sub.add_parser("record", help="fly a scenario (offline, or over MAVLink) and keep it as a regression recording",
-                       description="Fly a scenario and write its scenario, trajectory "
+                       description="Fly a scenario on virtual time and write its scenario, trajectory "
                        f"({SAMPLE_RATE} Hz), metrics and outcome into a folder, such as tests/recordings/NAME. "
-                       "--path offline (default): the planner and simulator in one loop. --path mavlink: a "
-                       "sim_bridge fleet, the ground station and its mission executor in this process over real "
-                       "UDP in real time; the folder also gets a small, decimated flight.tlog.gz.")
+                       "--path offline (default): the executor and planner against the vehicle model. --path "
+                       "mavlink: the whole ground station over in-memory MAVLink against simulated PX4 vehicles, "
+                       f"each planning cycle charged {RECORDING_CHARGE * 1e3:g} ms; the folder also gets a small, "
+                       "decimated flight.tlog.gz.")
     p.add_argument("scenario", type=Path)
     p.add_argument("--out", type=Path, required=True, help="the recording's folder")
-    p.add_argument("--path", choices=("offline", "mavlink"), default="offline", help="default: %(default)s")
-    p.add_argument("--wind", type=Path, help="disturbance file (offline path; default: calm)")
+    p.add_argument("--path", choices=sorted(flight_paths()), default="offline", help="default: %(default)s")
+    p.add_argument("--wind", type=Path, help="disturbance file (default: calm)")
     p.add_argument("--loss", type=float, default=0.0, help="%% of datagrams lost each way on every link (mavlink)")
     p.add_argument("--abort-at", type=float, help="abort this many seconds into the flight (mavlink)")
     p.add_argument("--seed", type=int, default=7, help="the fleet's fault streams (mavlink; default: %(default)s)")

@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Callable
 from importlib.metadata import entry_points
+from pathlib import Path
 
 from tqdm import tqdm
 
@@ -31,7 +32,7 @@ from gcs.mission.settings import MissionSettings
 from gcs.vehicle.disturbance import Disturbances
 
 ENTRY_POINTS = "formation_gcs.flight_paths"
-FlightPath = Callable[..., MissionExecutor]  # (scenario, wind=None, progress=True, **options) -> the flown executor
+FlightPath = Callable[..., MissionExecutor]  # (scenario, wind=None (a file), progress=True, **options) -> executor
 
 
 async def run_mission(executor: MissionExecutor, progress: bool) -> MissionExecutor:
@@ -48,14 +49,17 @@ async def run_mission(executor: MissionExecutor, progress: bool) -> MissionExecu
     return executor
 
 
-def fly_offline(scenario: Scenario, wind: Disturbances | None = None, progress: bool = True,
+def fly_offline(scenario: Scenario, wind: str | Path | None = None, progress: bool = True,
                 settings: MissionSettings | None = None) -> MissionExecutor:
-    """The mission on the vehicle model directly, on virtual time; the planner charged nothing."""
+    """The mission on the vehicle model directly, on virtual time; the planner charged nothing.
+
+    ``wind``: a disturbance file (configs/wind/*.yaml)."""
     settings = settings or MissionSettings()
+    disturbances = Disturbances.load(wind) if wind else None
     async def main() -> MissionExecutor:
         types = scenario.formation.vehicle_types(load_vehicle_types())
         fleet = DirectFleet([v.sysid for v in scenario.formation.vehicles], types, scenario.starts(),
-                            scenario.origin.altitude, wind)
+                            scenario.origin.altitude, disturbances)
         executor = MissionExecutor(scenario, fleet, settings, lambda state, reason: None,
                                    planner=lambda sc, leader: InlinePlanner(sc, leader, charge=None))
         physics = fleet.start()

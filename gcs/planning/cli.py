@@ -8,7 +8,6 @@ from pathlib import Path
 from gcs.core.methods import METHOD_NAMES
 from gcs.core.scenario import load_scenario
 from gcs.mission.flight_paths import flight_paths
-from gcs.vehicle.disturbance import Disturbances
 
 TABLE6 = (  # metric, label, format: the paper's Table 6 rows, then ours
     ("reached_target", "reach target", "{}"),
@@ -32,8 +31,7 @@ def plan_command(args) -> int:
                                  ("time_limit", args.time_limit)) if v is not None}
     if updates:
         scenario = scenario.model_copy(update={"planner": scenario.planner.model_copy(update=updates)})
-    wind = Disturbances.load(args.wind) if args.wind else None
-    flown = flight_paths()[args.path]()(scenario, wind=wind)
+    flown = flight_paths()[args.path]()(scenario, wind=args.wind)
     mission = flown.mission
     print(f"mission {flown.state.value}" + (f": {flown.reason}" if flown.reason else ""))
     if mission is None:

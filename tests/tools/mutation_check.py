@@ -3,13 +3,12 @@
     .venv/bin/python tests/tools/mutation_check.py [--json out/mutations.json] [--only NAME ...]
 
 Each mutation is a change a careless edit could make; the check passes when every mutation
-makes at least one recording fail its comparison (gcs.recordings.compare) while the
-unchanged code passes all of them. A mutation patches this process, so it re-flies the
-recordings of the paths it reaches: the controller gain, the APF step and the J3 weight live in
-the offline loop (over MAVLink the simulator and the planner are processes of their own), the
-frame mapping lives in the ground station (in this process on the MAVLink path; the offline path
-has no frames). Unchanged code re-flies every recording. Not part of the suite: it takes
-about 15 minutes (four real-time MAVLink flights).
+makes at least one recording fail its comparison (gcs.recordings.compare, what
+tests/test_regression_recordings.py asserts in the fast tier) while the unchanged code passes
+all of them. Every recording is flown on virtual time in this process, planner, station and
+simulated vehicles alike, so a mutation patched here reaches every path it touches: the
+controller gain, the APF step and the J3 weight both paths, the frame mapping the MAVLink path
+(the offline path flies the vehicle model without frames). About 5 minutes.
 """
 
 from __future__ import annotations
@@ -66,14 +65,25 @@ def _turned_to_local(self, p_enu):
     return _to_local(self, self.origin_enu + offset @ _ROTATION.T)
 
 
+@contextlib.contextmanager
+def _both(*patches):
+    with contextlib.ExitStack() as stack:
+        for p in patches:
+            stack.enter_context(p)
+        yield
+
+
 # name: (patch, the recording paths it reaches)
 MUTATIONS = {
     "unchanged": (contextlib.nullcontext, {"offline", "mavlink"}),
     "controller gain +20 % (position reaching gain)": (
-        lambda: mock.patch.object(direct, "Fleet", _StifferFleet), {"offline"}),
+        lambda: _both(mock.patch.object(direct, "Fleet", _StifferFleet),
+                      mock.patch.object(sim_fleet, "Fleet", _StifferFleet)), {"offline", "mavlink"}),
     "APF step normalisation: Delta_r flies 10 % faster": (
-        lambda: mock.patch.object(planner, "leader_paths", _scaled_steps(planner.leader_paths)), {"offline"}),
-    "cost weight: J3 x 2": (lambda: mock.patch.object(planner, "costs", _weighted_costs(planner.costs)), {"offline"}),
+        lambda: mock.patch.object(planner, "leader_paths", _scaled_steps(planner.leader_paths)),
+        {"offline", "mavlink"}),
+    "cost weight: J3 x 2": (lambda: mock.patch.object(planner, "costs", _weighted_costs(planner.costs)),
+                            {"offline", "mavlink"}),
     "frame mapping: world -> local NED turned 0.5 degree": (
         lambda: mock.patch.object(VehicleFrame, "to_local", _turned_to_local), {"mavlink"}),
 }
@@ -93,11 +103,11 @@ def main() -> None:
         with patch():
             for folder in folders:
                 recording = load_recording(folder)
-                if recording.info["path"] not in paths:
+                if recording.options["path"] not in paths:
                     continue
                 with tempfile.TemporaryDirectory(prefix="mutation-") as work:
                     try:
-                        comparison = compare(recording, refly(recording, Path(work)))
+                        comparison = compare(recording, refly(recording, Path(work)).mission)
                         passed, why = comparison.passed, comparison.explain(recording)
                     except Exception as exc:  # a mission that cannot fly at all fails its regression test too
                         passed, why = False, f"the re-flight failed: {exc}"
