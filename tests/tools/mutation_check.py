@@ -24,6 +24,7 @@ import numpy as np
 
 import gcs.mission.direct as direct
 import gcs.planning.planner as planner
+import sim_bridge.fleet as sim_fleet
 from gcs.core.frames import VehicleFrame
 from gcs.recordings import compare, load_recording, refly
 from gcs.vehicle.params import P
