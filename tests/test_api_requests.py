@@ -4,7 +4,6 @@ checks that refuse a start against a simulated fleet that does not match the mis
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import httpx
@@ -13,10 +12,9 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gcs.core.scenario import load_scenario
 from gcs.serve import ServeConfig, Server, check_bind, load_config
 from gcs.store import Store
-from tests.conftest import free_port_block, start_fleet
+from tests.conftest import free_port_block
 
 PAPER = Path(__file__).parents[1] / "configs" / "scenarios" / "paper.yaml"
 TOKEN = "s3cret-token"
@@ -91,40 +89,6 @@ def test_start_without_vehicles_and_twice(api):
     assert r.status_code == 409 and "aborted" in r.json()["detail"]
     assert api.post(f"/missions/{mission}/abort").status_code == 409
     assert api.get("/health").status_code == 200  # nothing broke
-
-
-@pytest.mark.realtime
-def test_start_refuses_vehicles_of_another_type_or_elsewhere(tmp_path):
-    scenario = load_scenario(PAPER)
-    spawns = scenario.starts() * [1, 1, 0]  # landed under their formation starts
-    spawns[3] += [3.0, 0.0, 0.0]  # vehicle 4 stands 3 m east of its start
-    runner, port = start_fleet(4, types=("quad_a", "quad_b"), spawns=spawns.tolist(),
-                               origin=scenario.origin.model_dump())
-    server = _server(tmp_path, links=(f"udpin:127.0.0.1:{port}",))
-    try:
-        with httpx.Client(base_url=server.url, timeout=10) as api:
-            deadline = time.monotonic() + 60  # a first fleet in this process compiles its kernels (about 25 s)
-            while not (len(vehicles := api.get("/vehicles").json()) == 4
-                       and all(v["connected"] and v["home"] and v["prearm_ok"] and v["airframe"] for v in vehicles)):
-                assert time.monotonic() < deadline, f"the fleet did not connect: {vehicles}"
-                time.sleep(0.1)
-            doc = paper_doc()
-            formation = doc["formation"]["vehicles"]
-            formation[0]["type"], formation[1]["type"] = "quad_b", "quad_a"  # the mission swaps 1 and 2
-            mission = api.post("/missions", json=doc).json()["id"]
-            r = api.post(f"/missions/{mission}/start")
-            detail = r.json()["detail"]
-            assert r.status_code == 409
-            assert "vehicle 1 is not a quad_b: its SYS_AUTOSTART is 4901, quad_b's is 4902" in detail
-            assert "vehicle 2 is not a quad_a: its SYS_AUTOSTART is 4902, quad_a's is 4901" in detail
-            assert "vehicle 3" not in detail
-            assert "vehicle 4 is 3.0 m from its formation start" in detail  # 3 m > the 1.5 m start tolerance
-            assert api.get(f"/missions/{mission}").json()["state"] == "queued"
-            assert all(not v["armed"] for v in api.get("/vehicles").json())  # nothing was told to move
-    finally:
-        server.stop_thread()
-        runner.stop()
-        runner.fleet.close()
 
 
 def test_shipped_configs_load_and_the_containers_needs_a_token():

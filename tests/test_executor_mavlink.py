@@ -128,7 +128,7 @@ def test_a_stalled_planner_fails_the_mission_before_px4s_offboard_loss(tmp_path)
 
 
 def test_ten_percent_loss_completes_and_lands(tmp_path):
-    ex, rig, states, _ = _fly(tmp_path, loss=0.1, land=True, settings=MissionSettings(lost_timeout=5.0))
+    ex, _, states, _ = _fly(tmp_path, loss=0.1, land=True, settings=MissionSettings(lost_timeout=5.0))
     assert ex.state == State.COMPLETED, ex.reason
     assert ex.result["reached_target"] and ex.result["tracking_error_m"] <= 0.3
     assert all(not s.armed for s in states.values())

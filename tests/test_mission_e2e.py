@@ -1,7 +1,11 @@
 """End to end: a mission uploaded over HTTP to a real `gcs serve`, flown by a real `sim-bridge run` over UDP.
 
 Each test starts its own fleet and ground station on ports of their own and stops both.
-The flights are real time (speed 1.0): about 10 s of boot and take-off, then the flight.
+The flights are real time (speed 1.0): about 10 s of boot and take-off, then the flight. They
+measure what only real time shows: the setpoint stream as the vehicles receive it, the
+planner in its own process, a ground station killed for real. The executor's behaviours
+(refusals, lost vehicle, failsafe, abort, late planner, packet loss, landing) are tested on
+virtual time in tests/test_executor_mavlink.py.
 """
 
 from __future__ import annotations
@@ -126,6 +130,8 @@ def setpoint_gaps(tlog: str) -> dict[int, np.ndarray]:
     return {k: np.diff(v) for k, v in times.items()}
 
 
+@pytest.mark.realtime
+@pytest.mark.subprocess
 def test_paper_mission_flies_over_mavlink(rig):
     r = rig()
     r.fleet_ready()
@@ -168,6 +174,8 @@ def test_paper_mission_flies_over_mavlink(rig):
         assert stream["gap_p99_ms"] <= 1.5 * 1e3 * NOMINAL_GAP
 
 
+@pytest.mark.realtime
+@pytest.mark.subprocess
 def test_killed_ground_station_leaves_vehicles_to_px4_and_restarts_interrupted(rig):
     r = rig()
     r.fleet_ready()
@@ -183,38 +191,3 @@ def test_killed_ground_station_leaves_vehicles_to_px4_and_restarts_interrupted(r
     modes = r.until(lambda: (vs := r.http.get("/vehicles").json()) and all(v["mode"] in ("Return", "Land")
                                                                              for v in vs) and vs, 15, "no failsafe")
     assert len(modes) == VEHICLES and all(v["armed"] or v["landed_state"] == "on_ground" for v in modes)
-
-
-def test_silent_vehicle_fails_the_mission_and_the_others_hold(rig):
-    # vehicle 3 hangs (reads and sends nothing) 32 s into the fleet's life: boot, warm-up and take-off take 12-20 s,
-    # the flight 31 s, so it hangs mid-flight
-    r = rig(vehicle_faults={3: {"hang": {"start": 32.0, "duration": 30.0}}})
-    r.fleet_ready()
-    mission = r.fly()
-    m = r.finished(mission, 90)
-    assert m["state"] == "failed" and "vehicle 3 lost" in m["reason"]
-    lost_at = next(t["at"] for t in m["transitions"] if t["state"] == "failed")
-    assert lost_at
-    # PX4 shows the new mode in its next HEARTBEAT (1 Hz)
-    r.until(lambda: all(v["mode"] == "Hold" and v["armed"] for v in r.http.get("/vehicles").json()
-                        if v["sysid"] != 3), 3, "the others did not hold")
-
-
-def test_ten_percent_packet_loss_still_completes_and_lands(rig):
-    # 10 % of the datagrams lost in each direction on every link: commands are retried, streams carry on
-    # a vehicle is lost after 5 s without a heartbeat here: at 1 Hz and 10 % loss, 2 s (two heartbeats in a row,
-    # 1 % a second) would call a healthy vehicle lost in about a third of the flights; 5 in a row: 1e-5 a second
-    r = rig(faults={"loss": 0.1}, mission={"lost_timeout": 5.0})
-    r.fleet_ready()
-    m = r.finished(r.fly(land=True), 210)  # the landing from the target's height adds up to 40 s
-    res = m["result"]
-    print({k: res[k] for k in ("reached_target", "collision", "mean_speed_mps", "tracking_error_per_vehicle_m")})
-    assert m["state"] == "completed", m["reason"]  # the leader arrived, and every vehicle landed and disarmed
-    # completed means PX4 disarmed every vehicle after touchdown (COM_DISARM_LAND); its HEARTBEAT shows it within 1 s
-    r.until(lambda: all(not v["armed"] and v["landed_state"] == "on_ground" and v["position_ned"][2] > -0.3
-                        for v in r.http.get("/vehicles").json()), 3, "the formation did not stay landed")
-    assert not res["collision"]
-    assert res["tracking_error_m"] <= 0.5  # the lossless bar: a lost setpoint is replaced 20 ms later
-    vehicles = r.http.get("/vehicles").json()
-    lost = [v["link"]["dropped"] / (v["link"]["received"] + v["link"]["dropped"]) for v in vehicles]
-    assert all(0.07 <= x <= 0.13 for x in lost), lost  # the sequence gaps measure the 10 % (binomial, > 10^4 msgs)
