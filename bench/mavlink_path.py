@@ -1,12 +1,16 @@
-"""What the MAVLink path costs: the paper mission offline (`gcs plan`) beside the same mission flown live.
+"""What the MAVLink path costs: the paper mission by every flight path, side by side, in one run.
 
     .venv/bin/python bench/mavlink_path.py [--repeats 1] [--json bench/results/mavlink_path.json]
 
-Offline, the planner and the simulated fleet share one process and one clock. Live, as
-`gcs demo` flies it: a `sim-bridge run` fleet over UDP, the ground station planning in
-real time, setpoints at 50 Hz, telemetry back at PX4's rates, the take-off first. The
-table shows both side by side, with the setpoint streams as the vehicles received them
-(kernel arrival stamps). Run it on a quiet machine: the live flight is real time, and
+- offline (`gcs plan --path offline`): the executor and planner against the vehicle model, on
+  virtual time, the planner charged nothing;
+- virtual MAVLink (`gcs plan --path mavlink`): the whole station over in-memory MAVLink against
+  simulated PX4 vehicles on virtual time, the planner charged its measured compute time;
+- live, as `gcs demo` flies it: a `sim-bridge run` fleet over UDP, the ground station planning
+  in real time, setpoints at 50 Hz, with the setpoint streams as the vehicles received them
+  (kernel arrival stamps).
+
+Each column says its wall time. Run it on a quiet machine: the live flight is real time, and
 another busy process slows its planner and stretches its cycles.
 """
 
@@ -22,7 +26,7 @@ import numpy as np
 
 from gcs.core.scenario import load_scenario
 from gcs.demo import fly
-from gcs.mission.flight_paths import fly_offline
+from gcs.mission.flight_paths import flight_paths
 from gcs.paths import PAPER_SCENARIO
 
 ROWS = (  # metric, label, format
@@ -53,13 +57,19 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=1, help="live flights (default: %(default)s)")
     parser.add_argument("--json", type=Path, default=Path("bench/results/mavlink_path.json"))
     args = parser.parse_args()
-    print("offline: gcs plan configs/scenarios/paper.yaml", flush=True)
-    offline = fly_offline(load_scenario(PAPER_SCENARIO), progress=False).mission.metrics
-    live = []
+    paths = {}
+    for name in ("offline", "mavlink"):
+        print(f"{name}: gcs plan {PAPER_SCENARIO.name} --path {name}", flush=True)
+        started = time.monotonic()
+        flown = flight_paths()[name]()(load_scenario(PAPER_SCENARIO), progress=False)
+        paths[name] = flown.result | {"state": flown.state.value, "reason": flown.reason,
+                                      "wall_s": time.monotonic() - started}
+    offline = paths["offline"]
+    live = [paths["mavlink"]]
     for k in range(args.repeats):
         print(f"live flight {k + 1}/{args.repeats}: sim-bridge run + ground station over UDP", flush=True)
         live.append(live_row(k))
-    columns = ["offline"] + [f"live {k + 1}" for k in range(len(live))]
+    columns = ["offline", "virtual MAVLink"] + [f"live {k + 1}" for k in range(len(live) - 1)]
     print(f"\n{'':<30}" + "".join(f"{c:>14}" for c in columns))
     for metric, label, fmt in ROWS:
         print(f"{label:<30}" + "".join(f"{fmt.format(r[metric]) if metric in r else '-':>14}"
@@ -71,12 +81,13 @@ def main() -> None:
                        ("setpoint_gap_p99_ms", "setpoint gap p99, worst (ms)"),
                        ("setpoint_gap_max_ms", "setpoint gap max, worst (ms)"),
                        ("late_cycles", "late cycles"), ("wall_s", "wall time, start to end (s)")):
-        print(f"{label:<30}{'-':>14}" + "".join(f"{r.get(key, float('nan')):>14.1f}" for r in live))
-    if live:
-        speed = np.array([r["mean_speed_mps"] for r in live])
-        print(f"\nlive - offline speed: {np.mean(speed) - offline['mean_speed_mps']:+.2f} m/s (mean of {len(live)})")
+        print(f"{label:<30}" + "".join(f"{r.get(key, float('nan')):>14.1f}" for r in [offline, *live]))
+    if len(live) > 1:
+        speed = np.array([r["mean_speed_mps"] for r in live[1:]])
+        print(f"\nlive - offline speed: {np.mean(speed) - offline['mean_speed_mps']:+.2f} m/s (mean of {len(speed)})")
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"offline": offline, "live": live}, indent=1, default=str))
+    args.json.write_text(json.dumps({"offline": offline, "virtual_mavlink": live[0], "live": live[1:]}, indent=1,
+                                    default=str))
     print(f"wrote {args.json}")
 
 
