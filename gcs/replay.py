@@ -48,9 +48,6 @@ MAX_BACKWARDS = 1.0  # s a timestamp may go back (two links' taps interleave by 
 MAX_GAP = 3600.0  # s: a larger jump forwards is a corrupt timestamp, not a pause in the log
 STABILITY_TOLERANCE = 0.5  # m, the paper's band (gcs.planning.runner), used when no scenario gives the formation
 POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
-IGNORE_POSITION = 0b111  # POSITION_TARGET_TYPEMASK_{X,Y,Z}_IGNORE
-IGNORE_VELOCITY = 0b111 << 3
-IGNORE_ACCELERATION = 0b111 << 6
 
 
 @dataclass
@@ -205,12 +202,12 @@ def _world_origin(vehicles: dict[int, _Vehicle]) -> GeodeticOrigin | None:
 
 
 def _setpoint_from(msg, frame, t: float, period: float) -> _Setpoint | None:
-    if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED or msg.type_mask & IGNORE_POSITION:
+    if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED or msg.type_mask & px4.POSITION_IGNORE:
         return None
     zero = np.zeros(3)
     pos = frame.to_world([msg.x, msg.y, msg.z])
-    vel = zero if msg.type_mask & IGNORE_VELOCITY else vector_ned_to_enu([msg.vx, msg.vy, msg.vz])
-    acc = zero if msg.type_mask & IGNORE_ACCELERATION else vector_ned_to_enu([msg.afx, msg.afy, msg.afz])
+    vel = zero if msg.type_mask & px4.VELOCITY_IGNORE else vector_ned_to_enu([msg.vx, msg.vy, msg.vz])
+    acc = zero if msg.type_mask & px4.ACCELERATION_IGNORE else vector_ned_to_enu([msg.afx, msg.afy, msg.afz])
     return _Setpoint(t + period / 2, pos, vel, acc)
 
 
@@ -229,7 +226,8 @@ def replay(log: Tlog | str | Path, scenario: Scenario | None = None, step: float
     wanted = [v.sysid for v in scenario.formation.vehicles] if scenario is not None else None
     # who is a vehicle: a component-1 HEARTBEAT that is not a ground station's
     seen = sorted({m.get_srcSystem() for _, m in records if m.get_type() == "HEARTBEAT"
-                   and m.type != mavlink.MAV_TYPE_GCS and m.get_srcComponent() == 1 and m.get_srcSystem() != GCS_SYSID})
+                   and m.type != mavlink.MAV_TYPE_GCS and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+                   and m.get_srcSystem() != GCS_SYSID})
     sysids = wanted if wanted is not None else seen
     missing = [s for s in sysids if s not in seen]
     if missing:
@@ -307,7 +305,8 @@ def flight_window(records: list, sysids: list[int]) -> tuple[str, float, float]:
     for t, m in records:
         src = m.get_srcSystem()
         kind = m.get_type()
-        if kind == "HEARTBEAT" and src in modes and m.get_srcComponent() == 1 and m.type != mavlink.MAV_TYPE_GCS:
+        if (kind == "HEARTBEAT" and src in modes and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+                and m.type != mavlink.MAV_TYPE_GCS):
             modes[src] = px4.decode_mode(m.custom_mode)
             armed[src] = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             if offboard_start is None and all(md == px4.OFFBOARD_MODE for md in modes.values()):

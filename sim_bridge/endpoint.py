@@ -45,7 +45,7 @@ class Endpoint:
             self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMP, 1)
         self.remote = (host, gcs_port)
         self.faults = faults
-        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=1)
+        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
         self.mav.robust_parsing = True
         if key is not None:
             self.mav.signing.secret_key = key

@@ -308,7 +308,8 @@ class SimFleet:
 
     # ---------------------------------------------------------------- what arrives
     def _for_me(self, i: int, msg) -> bool:
-        return (msg.target_system in (0, self.sysids[i])) and getattr(msg, "target_component", 0) in (0, 1)
+        return (msg.target_system in (0, self.sysids[i])
+                and getattr(msg, "target_component", 0) in (0, ma.MAV_COMP_ID_AUTOPILOT1))
 
     def _handle(self, i: int, msg, now: float) -> None:
         kind = msg.get_type()

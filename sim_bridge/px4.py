@@ -165,7 +165,7 @@ class Autopilot:
         if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             return self._arm_disarm(p[0], p[1], now)
         if command == mavlink.MAV_CMD_DO_SET_MODE:
-            if not (int(p[0]) & 1):  # only custom modes carry a PX4 mode
+            if not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:  # only custom modes carry a PX4 mode
                 return mavlink.MAV_RESULT_DENIED
             key = (int(p[1]), int(p[2]) if int(p[1]) == MainMode.AUTO else 0)
             return self.set_mode(key, now) if key in FLOWN_MODES else self._reject_mode(key)

@@ -7,9 +7,9 @@ import time
 
 import numpy as np
 import pytest
-from gcs.link.frames import VehicleFrame
 
 from gcs.core import px4
+from gcs.core.frames import VehicleFrame
 from gcs.core.scenario import GeodeticOrigin
 from gcs.link.commands import CommandError
 from gcs.link.connection import LinkError, parse_url

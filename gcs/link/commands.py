@@ -46,7 +46,7 @@ class CommandTracker:
         fut = self._pending[command] = loop.create_future()
         try:
             for attempt in range(retries):
-                send(mavlink.MAVLink_command_long_message(sysid, 1, command, attempt, *p))
+                send(mavlink.MAVLink_command_long_message(sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, command, attempt, *p))
                 try:
                     result = await asyncio.wait_for(asyncio.shield(fut), timeout)
                 except TimeoutError:

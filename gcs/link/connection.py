@@ -23,7 +23,8 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-GCS_SYSID, GCS_COMPID = 255, 190  # QGroundControl's ids: what PX4 expects a ground station to use
+# QGroundControl's ids: what PX4 expects of a ground station
+GCS_SYSID, GCS_COMPID = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER
 
 Tap = Callable[[bytes, float], None]  # wire bytes, wall time (s)
 RECONNECT = 1.0  # s between attempts to (re)open a stream link

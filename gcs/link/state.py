@@ -78,7 +78,7 @@ class VehicleState:
             handler(msg, now)
 
     def _on_heartbeat(self, m, now):
-        if m.type == mavlink.MAV_TYPE_GCS or m.get_srcComponent() != 1:
+        if m.type == mavlink.MAV_TYPE_GCS or m.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1:
             return
         self.last_heartbeat = now
         self.autopilot, self.vehicle_type = m.autopilot, m.type
@@ -92,7 +92,7 @@ class VehicleState:
         self.battery_voltage = None if m.voltage_battery == 0xFFFF else m.voltage_battery / 1e3
 
     def _on_param_value(self, m, now):
-        if m.get_srcComponent() != 1:
+        if m.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1:
             return
         name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode().rstrip("\x00")
         self.params[name] = (px4.decode_param(m.param_value, m.param_type in px4.INT_PARAM_TYPES), now)

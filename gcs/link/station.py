@@ -69,7 +69,8 @@ class Vehicle:
         """A parameter's value by PARAM_REQUEST_READ, retried as commands are (PX4 ignores unknown names)."""
         for _ in range(self.command_retries):
             asked = time.monotonic()
-            self.send(self.link.mav.param_request_read_encode(self.sysid, 1, name.encode(), -1))
+            self.send(self.link.mav.param_request_read_encode(self.sysid, mavlink.MAV_COMP_ID_AUTOPILOT1,
+                                                              name.encode(), -1))
             while time.monotonic() < asked + self.command_timeout:
                 got = self.state.params.get(name)
                 if got is not None and got[1] >= asked:

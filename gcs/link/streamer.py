@@ -18,13 +18,12 @@ from collections.abc import Callable
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.core import px4
 from gcs.core.frames import VehicleFrame, vector_enu_to_ned, yaw_enu_to_ned
 from gcs.link.station import Vehicle
 
 # position, velocity and acceleration feed-forward, yaw; yaw rate ignored; never FORCE_SET
 TYPE_MASK = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-NO_ACCELERATION = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
-                   | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
 Source = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray] | None]
 
 
@@ -32,7 +31,7 @@ class SetpointStreamer:
     def __init__(self, vehicle: Vehicle, frame: VehicleFrame, source: Source, rate: float = 50.0,
                  yaw_enu: float = 0.0, acceleration: bool = True):
         self.vehicle, self.frame, self.source = vehicle, frame, source
-        self.type_mask = TYPE_MASK if acceleration else TYPE_MASK | NO_ACCELERATION
+        self.type_mask = TYPE_MASK if acceleration else TYPE_MASK | px4.ACCELERATION_IGNORE
         self.period = 1.0 / rate
         self.yaw_ned = float(yaw_enu_to_ned(yaw_enu))
         self.sent = 0
@@ -58,7 +57,8 @@ class SetpointStreamer:
         p, v, a = self.frame.to_local(pos), vector_enu_to_ned(vel), vector_enu_to_ned(acc)
         boot_ms = int(time.monotonic() * 1e3) & 0xFFFFFFFF
         self.vehicle.send(mavlink.MAVLink_set_position_target_local_ned_message(
-            boot_ms, self.vehicle.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, self.type_mask, *p, *v, *a, self.yaw_ned, 0.0))
+            boot_ms, self.vehicle.sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, mavlink.MAV_FRAME_LOCAL_NED, self.type_mask,
+            *p, *v, *a, self.yaw_ned, 0.0))
         self.sent += 1
         return True
 
