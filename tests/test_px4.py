@@ -61,7 +61,8 @@ def test_integer_parameters_travel_byte_wise(value):
     assert struct.pack("<f", raw) == struct.pack("<i", value)  # the float's four bytes are the int32's
     got = through_the_wire(mavlink.MAVLink_param_value_message(b"SYS_AUTOSTART", raw, px4.param_type(True), 20, 3))
     assert got.param_type in px4.INT_PARAM_TYPES
-    assert px4.decode_param(got.param_value, got.param_type in px4.INT_PARAM_TYPES) == value
+    decoded = px4.decode_param(got.param_value, got.param_type in px4.INT_PARAM_TYPES)
+    assert decoded == value and isinstance(decoded, int)  # SYS_AUTOSTART 4901, not 4901.0, in the API
 
 
 @PROPERTY

@@ -116,9 +116,9 @@ def encode_param(value: float, is_int: bool) -> float:
 
 
 def decode_param(raw: float, is_int: bool) -> float:
-    """The value a PARAM_VALUE/PARAM_SET float field carries (see :func:`encode_param`)."""
+    """The value a PARAM_VALUE/PARAM_SET float field carries (see :func:`encode_param`), an int for integers."""
     if is_int:
-        return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+        return struct.unpack("<i", struct.pack("<f", raw))[0]
     return float(raw)
 
 
