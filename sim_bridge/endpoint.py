@@ -129,7 +129,7 @@ class Endpoint:
     def __init__(self, sysid: int, transport: Transport, faults: LinkFaults, key: bytes | None = None):
         self.transport = transport
         self.faults = faults
-        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=1)
+        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
         self.mav.robust_parsing = True
         if key is not None:
             self.mav.signing.secret_key = key
