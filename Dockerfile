@@ -1,5 +1,5 @@
 # Formation GCS: the ground station in a container. Build: docker build -t formation-gcs .
-# Serve (configs/gcs.docker.yaml: the API and the links on every interface, so the API needs a token;
+# Serve (gcs/core/data/gcs.docker.yaml, packaged: the API and the links on every interface, so the API needs a token;
 # vehicles send MAVLink to UDP 14540-14543; the console is at http://localhost:8600/):
 #   docker run -e GCS_API_TOKEN=... -p 8600:8600 -p 14540-14543:14540-14543/udp formation-gcs
 # The demo (simulated fleet, live flight, result): docker run --rm formation-gcs demo
@@ -14,12 +14,10 @@ WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY gcs ./gcs
 COPY sim_bridge ./sim_bridge
-COPY configs ./configs
-COPY models ./models
 # the CPU build of torch first: from PyPI, torch resolves to a multi-GB CUDA build;
-# then the project, editable, so that the packages find configs/ and models/ beside them
+# then the project as a package: its vehicle types, scenarios, configs and weights are package data
 RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
-    && pip install -e . \
+    && pip install . \
     && useradd --create-home --uid 1000 gcs \
     && mkdir -p "$NUMBA_CACHE_DIR" /app/out /app/runs \
     && chown gcs "$NUMBA_CACHE_DIR" /app/out /app/runs
@@ -29,4 +27,4 @@ USER gcs
 RUN sim-bridge fly --leader line --length 10 --speed 5 --duration 1 > /dev/null
 
 ENTRYPOINT ["gcs"]
-CMD ["serve", "--config", "configs/gcs.docker.yaml"]
+CMD ["serve", "--config", "gcs/core/data/gcs.docker.yaml"]

@@ -24,7 +24,7 @@ from pymoo.core.problem import Problem as PymooProblem
 from pymoo.indicators.hv import HV
 from pymoo.optimize import minimize
 
-from gcs.paths import PAPER_SCENARIO
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.planning.mopso import mopso, non_dominated
 from gcs.planning.planner import Memory, Problem, evaluate, single_threaded
 from gcs.planning.scenario import load_scenario

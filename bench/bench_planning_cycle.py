@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from timing import best_of
 
-from gcs.paths import PAPER_SCENARIO
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.planning.gridmap import build_map
 from gcs.planning.guide import build_guide
 from gcs.planning.planner import Memory, Problem, plan_cycle, single_threaded

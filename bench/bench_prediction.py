@@ -23,7 +23,6 @@ import numpy as np
 import torch
 from timing import best_of
 
-from gcs.paths import MODELS_DIR
 from gcs.prediction.modelfile import ModelFileError
 from gcs.prediction.predictors import ENGINES, NETWORKS, load_predictor
 from gcs.vehicle.params import load_vehicle_types
@@ -55,7 +54,7 @@ def case(batch: int, history_length: int, vehicles: int | None = None, seed: int
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--models-dir", type=Path, default=MODELS_DIR)
+    parser.add_argument("--models-dir", type=Path, help="default: the settings' model folders")
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--json", type=Path, default=Path("bench/results/prediction.json"))
     args = parser.parse_args()

@@ -17,8 +17,8 @@ import numba
 import numpy as np
 from timing import best_of
 
+from gcs.core.settings import GUSTY_WIND, PAPER_SCENARIO
 from gcs.formation import load_formation
-from gcs.paths import GUSTY_WIND, PAPER_SCENARIO
 from gcs.trajectories import FigureEight, curve_size_for
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.params import load_vehicle_types

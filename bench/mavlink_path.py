@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.demo import fly
-from gcs.paths import PAPER_SCENARIO
 from gcs.planning.runner import fly_mission
 from gcs.planning.scenario import load_scenario
 
@@ -53,7 +53,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=1, help="live flights (default: %(default)s)")
     parser.add_argument("--json", type=Path, default=Path("bench/results/mavlink_path.json"))
     args = parser.parse_args()
-    print("offline: gcs plan configs/scenarios/paper.yaml", flush=True)
+    print("offline: gcs plan gcs/core/data/scenarios/paper.yaml", flush=True)
     offline = fly_mission(load_scenario(PAPER_SCENARIO), progress=False).metrics
     live = []
     for k in range(args.repeats):

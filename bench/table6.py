@@ -15,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from gcs.paths import CONFIG_DIR
+from gcs.core.settings import find_scenario
 from gcs.planning.runner import fly_mission
 from gcs.planning.scenario import load_scenario
 
@@ -59,12 +59,12 @@ def cell(metric: str, fmt: str, ours: dict, paper_value=None) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenarios", nargs="+", default=["paper", "pocket"],
-                        help="names under configs/scenarios/ (default: %(default)s)")
+                        help="names under gcs/core/data/scenarios/ (default: %(default)s)")
     parser.add_argument("--json", type=Path, default=Path("bench/results/table6.json"))
     args = parser.parse_args()
     results = {}
     for name in args.scenarios:
-        scenario = load_scenario(CONFIG_DIR / "scenarios" / f"{name}.yaml")
+        scenario = load_scenario(find_scenario(name))
         results[name] = {}
         for column, settings in METHODS.items():
             planner = scenario.planner.model_copy(update=settings)

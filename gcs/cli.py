@@ -3,8 +3,8 @@
 Commands:
   demo            fly the paper mission through the ground station and its REST API against a
                   simulated PX4-like fleet, live; print the Table 6 row, the .tlog and the plot
-  serve           run the ground station (configs/gcs.yaml): MAVLink links, missions, REST API
-  vehicle-types   list and validate the vehicle types in configs/vehicles
+  serve           run the ground station (gcs/core/data/gcs.yaml): MAVLink links, missions, REST API
+  vehicle-types   list and validate the vehicle types (the settings' folders, then the packaged ones)
   datagen         fly simulated training/test data for one vehicle type
   train           train a trajectory-predictor network
   evaluate-predictors  the paper's Tables 3-5 for every predictor
@@ -19,7 +19,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from gcs.paths import CONFIG_DIR, VEHICLES_DIR
+from pydantic import ValidationError
+
+from gcs.configfile import describe
+from gcs.core.settings import STATION_CONFIG, configure
 from gcs.vehicle.params import VehicleConfigError, load_vehicle_type, load_vehicle_types
 
 
@@ -52,10 +55,18 @@ def vehicle_types(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="gcs", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--settings", type=Path, metavar="FILE",
+                        help="settings file (default: $FORMATION_GCS_SETTINGS, "
+                        "else ~/.config/formation-gcs/settings.yaml)")
+    for name, what in (("vehicle-types", "vehicle-type files"), ("scenarios", "scenario files"),
+                       ("models", "trained predictors")):
+        parser.add_argument(f"--{name}", type=Path, action="append", metavar="DIR",
+                            help=f"a folder of {what}, searched before the packaged ones (repeatable; "
+                            f"overrides $FORMATION_GCS_{name.upper().replace('-', '_')} and the settings file)")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("demo", help="fly the paper mission through the ground station against a simulated fleet",
                        description="Start a sim-bridge fleet of the paper's four vehicles, the ground station and "
-                       "its API; upload configs/scenarios/paper.yaml over REST, fly it in real time with live "
+                       "its API; upload the paper scenario over REST, fly it in real time with live "
                        "progress, print the Table 6 row and where the .tlog and plot are. The headless "
                        "closed-loop flight is `sim-bridge fly`.")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="database and runs folder (default: out/demo)")
@@ -66,14 +77,14 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("serve", help="run the ground station: MAVLink links, missions, REST API",
                        description="Run the ground station from a config file (links, API bind, database, "
                        "mission settings). With GCS_API_TOKEN set, every request needs it as a bearer token.")
-    p.add_argument("--config", type=Path, default=CONFIG_DIR / "gcs.yaml", help="default: %(default)s")
+    p.add_argument("--config", type=Path, default=STATION_CONFIG, help="default: the packaged gcs.yaml")
     p.add_argument("--host", help="bind the API here instead of the config's api.host (not loopback: needs a token)")
     p.set_defaults(func=serve)
     p = sub.add_parser("vehicle-types", help="list and validate vehicle-type files",
                        description="Validate vehicle-type YAML files and show hover rotor speed, hover "
                        "throttle and thrust-to-weight of each.")
     p.add_argument("files", nargs="*", type=Path, help="files to check (default: every file in --dir)")
-    p.add_argument("--dir", type=Path, default=VEHICLES_DIR, help="folder of types (default: %(default)s)")
+    p.add_argument("--dir", type=Path, help="folder of types (default: the settings' folders, then the packaged one)")
     p.set_defaults(func=vehicle_types)
     from gcs.planning.cli import add_commands as add_planning
     from gcs.prediction.cli import add_commands, run
@@ -85,6 +96,10 @@ def main(argv: list[str] | None = None) -> int:
     add_recording(sub)
     add_replay(sub)
     args = parser.parse_args(argv)
+    try:
+        configure(args.vehicle_types, args.scenarios, args.models, args.settings)
+    except ValidationError as exc:
+        parser.error(f"settings: {describe(exc)}")
     return run(args.func, args)
 
 

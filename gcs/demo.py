@@ -1,7 +1,7 @@
 """`gcs demo`: the whole product in one command, the way a user drives it.
 
 A `sim-bridge run` child process flies the paper's four PX4-like vehicles; the ground
-station and its API run in this process; the demo uploads configs/scenarios/paper.yaml
+station and its API run in this process; the demo uploads gcs/core/data/scenarios/paper.yaml
 over REST, starts it, shows progress live and prints the Table 6 row, the setpoint streams
 as the vehicles received them, and where the .tlog and the plot are. Ports are the demo's
 own (base 24540), not PX4's 14540.
@@ -16,14 +16,14 @@ from pathlib import Path
 
 import httpx
 
+from gcs.core.settings import PAPER_FLEET, PAPER_SCENARIO
 from gcs.mission.executor import TERMINAL
 from gcs.mission.settings import MissionSettings
-from gcs.paths import CONFIG_DIR, PAPER_SCENARIO
 from gcs.planning.cli import TABLE6
 from gcs.processes import sim_bridge_command, stop
 from gcs.serve import ServeConfig, Server
 
-FLEET = CONFIG_DIR / "fleets" / "paper4.yaml"
+FLEET = PAPER_FLEET
 SCENARIO = PAPER_SCENARIO
 VEHICLES = 4
 READY_TIMEOUT = 60.0  # s for the fleet to boot and pass its pre-arm checks (PX4 SITL: 4.5-7 s)

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from gcs.core.settings import find_scenario
 from gcs.planning.runner import Mission, fly_mission
 from gcs.planning.scenario import Scenario, load_scenario
 from gcs.vehicle.disturbance import Disturbances
@@ -444,7 +445,7 @@ def _commit() -> str:
 
 
 def record_command(args) -> int:
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(find_scenario(args.scenario))
     command = f"gcs record {args.scenario} --out {args.out}"
     if args.path == "mavlink":
         command += " --path mavlink" + (f" --loss {args.loss:g}" if args.loss else "") + (
@@ -470,7 +471,7 @@ def add_commands(sub) -> None:
                        "--path offline (default): the planner and simulator in one loop. --path mavlink: a "
                        "sim_bridge fleet, the ground station and its mission executor in this process over real "
                        "UDP in real time; the folder also gets a small, decimated flight.tlog.gz.")
-    p.add_argument("scenario", type=Path)
+    p.add_argument("scenario", help="scenario file, or a name in the scenario folders")
     p.add_argument("--out", type=Path, required=True, help="the recording's folder")
     p.add_argument("--path", choices=("offline", "mavlink"), default="offline", help="default: %(default)s")
     p.add_argument("--wind", type=Path, help="disturbance file (offline path; default: calm)")

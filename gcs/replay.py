@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.core.settings import find_scenario
 from gcs.link import px4
 from gcs.link.connection import GCS_SYSID
 from gcs.link.state import MAV_TYPE_GCS, VehicleState
@@ -392,7 +393,7 @@ def plot_replay(result: Replay, path: str | Path, scenario: Scenario | None = No
 
 
 def replay_command(args) -> int:
-    scenario = load_scenario(args.scenario) if args.scenario else None
+    scenario = load_scenario(find_scenario(args.scenario)) if args.scenario else None
     try:
         result = replay(args.tlog, scenario, args.step, args.setpoint_period)
     except (OSError, ValueError) as exc:
@@ -422,7 +423,8 @@ def add_commands(sub) -> None:
                        "ground station's telemetry decoding, align the vehicles in time and in the world frame and "
                        "compute the Table 6 metrics of the flight. A damaged log is read up to the damage (exit 1).")
     p.add_argument("tlog", type=Path)
-    p.add_argument("--scenario", type=Path, help="the mission's scenario: world origin, formation, target, obstacles")
+    p.add_argument("--scenario", help="the mission's scenario (a file or a name): world origin, formation, target, "
+                   "obstacles")
     p.add_argument("--json", type=Path, help="write the metrics and what was read here")
     p.add_argument("--plot", type=Path, help="plot the paths here (.png)")
     p.add_argument("--step", type=float, default=STEP, help="sampling step in s (default: the executor's %(default)s)")

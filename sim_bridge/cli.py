@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.formation import FormationError, load_formation
-from gcs.paths import PAPER_SCENARIO
 from gcs.trajectories import Circle, FigureEight, Trajectory, Waypoints, curve_size_for, line
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.params import VehicleConfigError, load_vehicle_types
@@ -62,7 +62,7 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                    help="points relative to the leader start, e.g. '50,0,10 50,50,10'")
     p.add_argument("--duration", type=float, default=None,
                    help="seconds to fly (default: 20 for curves, until the leader stops + 3 s otherwise)")
-    p.add_argument("--wind", type=Path, default=None, help="disturbance file (e.g. configs/wind/gusty.yaml)")
+    p.add_argument("--wind", type=Path, default=None, help="disturbance file (e.g. gcs/core/data/wind/gusty.yaml)")
     p.add_argument("--seed", type=int, default=None, help="override the disturbance file's seed")
     p.add_argument("--no-observer", action="store_true", help="switch the RBF disturbance observers off")
     p.add_argument("--json", type=Path, default=None, help="write summary and 50 Hz series as JSON here")
@@ -169,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
                          description="Simulate the fleet of a fleet file: each vehicle a MAVLink 2 endpoint "
                          "(own sysid, compid 1) sending to 127.0.0.1:base_port + i and answering whoever talks "
                          "to it, all stepped as one batch at 1 kHz. Stop with Ctrl-C or SIGTERM.")
-    run.add_argument("fleet", type=Path, help="fleet file, e.g. configs/fleets/paper4.yaml")
+    run.add_argument("fleet", type=Path, help="fleet file, e.g. gcs/core/data/fleets/paper4.yaml")
     run.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default: 1)")
     run.add_argument("--base-port", type=int, default=None,
                      help="vehicle i sends to this port + i (default: the file's base_port, 14540)")

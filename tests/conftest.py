@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.formation import load_formation
-from gcs.paths import PAPER_SCENARIO
 from gcs.vehicle.params import load_vehicle_types
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from gcs.paths import GUSTY_WIND
+from gcs.core.settings import GUSTY_WIND
 
 BIN = Path(sys.executable).parent
 

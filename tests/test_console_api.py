@@ -10,10 +10,10 @@ import httpx
 import numpy as np
 import pytest
 
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.mission.executor import Progress, Recorder, State
 from gcs.mission.live import TRAIL_PERIOD, LiveFeed
 from gcs.mission.track import Track
-from gcs.paths import PAPER_SCENARIO
 from gcs.planning.scenario import parse_scenario
 from gcs.serve import ServeConfig, Server
 from tests.conftest import free_port_block

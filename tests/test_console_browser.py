@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 import yaml
 
-from gcs.paths import PAPER_SCENARIO
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.processes import stop
 from tests.conftest import free_port_block
 

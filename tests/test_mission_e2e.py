@@ -19,7 +19,7 @@ import pytest
 import yaml
 from pymavlink import mavutil
 
-from gcs.paths import PAPER_SCENARIO
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.processes import stop
 from tests.conftest import free_port_block
 

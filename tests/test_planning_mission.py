@@ -6,7 +6,7 @@ import numpy as np
 import yaml
 
 from gcs.cli import main
-from gcs.paths import PAPER_SCENARIO
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.planning.planner import Problem, plan_cycle
 from gcs.planning.random_fields import random_field
 from gcs.planning.runner import fly_mission

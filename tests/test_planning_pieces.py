@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
-from gcs.paths import PAPER_SCENARIO
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.planning.apf import leader_paths
 from gcs.planning.costs import costs, nominal_distances
 from gcs.planning.gridmap import build_map

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gcs.paths import GUSTY_WIND
+from gcs.core.settings import GUSTY_WIND
 from gcs.prediction.datagen import FlightData, FlightDataError, generate
 from gcs.prediction.features import MinMax, from_layout, inputs_and_targets, to_layout, wrap
 from gcs.prediction.references import V_MAX, planner_like

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from gcs.paths import GUSTY_WIND
+from gcs.core.settings import GUSTY_WIND
 from gcs.prediction.datagen import generate
 from gcs.prediction.modelfile import ModelFileError, load_model
 from gcs.prediction.networks import ARCHITECTURES, StreamingCnnLstm, build

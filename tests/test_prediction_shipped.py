@@ -1,8 +1,8 @@
-"""The trained models shipped in models/ still meet the accuracy bar of issue 3."""
+"""The trained models shipped in gcs/core/data/models/ still meet the accuracy bar of issue 3."""
 
 import pytest
 
-from gcs.paths import GUSTY_WIND
+from gcs.core.settings import GUSTY_WIND
 from gcs.prediction.datagen import WIND_LEVELS, generate
 from gcs.prediction.evaluation import closed_loop, draw_starts
 from gcs.prediction.predictors import load_predictor

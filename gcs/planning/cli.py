@@ -5,8 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from gcs.core.settings import find_scenario
 from gcs.planning.runner import fly_mission
-from gcs.planning.scenario import load_scenario
+from gcs.planning.scenario import load_scenario, parse_scenario
 from gcs.vehicle.disturbance import Disturbances
 
 TABLE6 = (  # metric, label, format: the paper's Table 6 rows, then ours
@@ -25,12 +26,15 @@ TABLE6 = (  # metric, label, format: the paper's Table 6 rows, then ours
 
 
 def plan_command(args) -> int:
-    scenario = load_scenario(args.scenario)
+    path = find_scenario(args.scenario)
+    scenario = load_scenario(path)
     updates = {k: v for k, v in (("method", args.method), ("predictor", args.predictor),
                                  ("fixed_step", args.step), ("fixed_rp", args.rp),
                                  ("time_limit", args.time_limit)) if v is not None}
-    if updates:
-        scenario = scenario.model_copy(update={"planner": scenario.planner.model_copy(update=updates)})
+    if updates:  # validated as the file was: a value out of the schema's range is an error naming field and limit
+        doc = scenario.model_dump(mode="json")
+        scenario = parse_scenario({**doc, "planner": {**doc["planner"], **updates}},
+                                  source=f"{path} with the command line's options")
     wind = Disturbances.load(args.wind) if args.wind else None
     mission = fly_mission(scenario, wind)
     m = mission.metrics
@@ -55,7 +59,7 @@ def add_commands(sub) -> None:
     p = sub.add_parser("plan", help="fly a scenario offline: receding-horizon planner against the simulator",
                        description="Plan a scenario cycle by cycle (100 ms) while the simulated formation flies "
                        "it; prints the paper's Table 6 row.")
-    p.add_argument("scenario", type=Path)
+    p.add_argument("scenario", help="scenario file, or a name in the scenario folders (the packaged: paper, pocket)")
     p.add_argument("--method", choices=["proposed", "apf-fixed", "mass-point"])
     p.add_argument("--predictor", help="proposed method's predictor (default: the scenario's)")
     p.add_argument("--step", type=float, help="apf-fixed Delta_r (paper: 0.01 or 0.005)")

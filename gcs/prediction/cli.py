@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from gcs.paths import GUSTY_WIND, MODELS_DIR, VEHICLES_DIR
+from gcs.core.settings import GUSTY_WIND, settings
 from gcs.prediction.datagen import DITHER, WIND_LEVELS, FlightData, FlightDataError, generate
 from gcs.prediction.modelfile import ModelFileError
 from gcs.prediction.predictors import PREDICTORS, load_predictor
@@ -18,11 +18,12 @@ TEST_SEED = 1_000_003  # evaluation flights use seeds no training command defaul
 TEST_WIND_LEVELS = (*WIND_LEVELS, 1.0)
 
 
-def _types(directory: Path, names: list[str]):
+def _types(directory: Path | None, names: list[str]):
     known = load_vehicle_types(directory)
     missing = [n for n in names if n not in known]
     if missing:
-        raise VehicleConfigError(f"unknown vehicle type(s) {', '.join(missing)} in {directory} "
+        where = directory or ", ".join(map(str, settings().vehicle_type_dirs))
+        raise VehicleConfigError(f"unknown vehicle type(s) {', '.join(missing)} in {where} "
                                  f"(have {', '.join(known)})")
     return [known[n] for n in names]
 
@@ -40,13 +41,13 @@ def datagen(args) -> int:
 def train_command(args) -> int:
     data = FlightData.load(args.data)
     vehicle_type, = _types(args.vehicles_dir, [data.vehicle_type])
-    settings = TrainingSettings(step=args.step, window=args.window, epochs=args.epochs, batch=args.batch,
+    training = TrainingSettings(step=args.step, window=args.window, epochs=args.epochs, batch=args.batch,
                                 lr=args.lr, samples_per_epoch=args.samples_per_epoch,
                                 sequences_per_epoch=args.sequences_per_epoch, patience=args.patience,
                                 seed=args.seed, residual=not args.no_residual)
-    model = train(args.model, data, vehicle_type, settings)
+    model = train(args.model, data, vehicle_type, training)
     model.training["data"]["file"] = str(args.data)
-    out = args.out or MODELS_DIR / f"{vehicle_type.name}_{args.model}.pt"
+    out = args.out or settings().model_output / f"{vehicle_type.name}_{args.model}.pt"
     model.save(out)
     t = model.training
     print(f"wrote {out}: {args.model} for {vehicle_type.name}, {t['parameters']} parameters, "
@@ -118,7 +119,7 @@ def add_commands(sub) -> None:
                        "the paper's settings are --epochs 200 --batch 64 --lr 1e-3 --samples-per-epoch 1800000.")
     p.add_argument("--model", required=True, choices=[n for n in PREDICTORS if n not in ("physics", "mass_point")])
     p.add_argument("--data", type=Path, required=True)
-    p.add_argument("--out", type=Path, help="model file (default: models/<type>_<model>.pt)")
+    p.add_argument("--out", type=Path, help="model file (default: <type>_<model>.pt in the first model folder)")
     for name, kind in (("step", float), ("window", int), ("epochs", int), ("batch", int), ("lr", float),
                        ("samples-per-epoch", int), ("sequences-per-epoch", int), ("patience", int), ("seed", int)):
         p.add_argument(f"--{name}", type=kind, default=getattr(defaults, name.replace("-", "_")),
@@ -140,18 +141,18 @@ def add_commands(sub) -> None:
                    help="wind multiples of the generated test flights (default: the training levels and full gusty)")
     p.add_argument("--rollouts", type=int, default=64, help="10 s rollouts per type for Table 5")
     p.add_argument("--seed", type=int, default=0, help="seed of the start points")
-    p.add_argument("--models-dir", type=Path, default=MODELS_DIR)
+    p.add_argument("--models-dir", type=Path, help="default: the settings' model folders")
     p.add_argument("--json", type=Path)
     p.add_argument("--plot", type=Path)
     p.set_defaults(func=evaluate_command)
     for p in (sub.choices["datagen"], sub.choices["train"], sub.choices["evaluate-predictors"]):
-        p.add_argument("--vehicles-dir", type=Path, default=VEHICLES_DIR)
+        p.add_argument("--vehicles-dir", type=Path, help="default: the settings' vehicle-type folders")
 
 
 def run(func, args) -> int:
     try:
         return func(args)
-    except (VehicleConfigError, FlightDataError, ModelFileError, ValueError) as exc:
+    except (VehicleConfigError, FlightDataError, ModelFileError, ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from numba import njit, prange
 
-from gcs.paths import MODELS_DIR
+from gcs.core.settings import settings
 from gcs.prediction.features import from_layout, inputs_and_targets, nominal_change, to_layout, wrap
 from gcs.prediction.modelfile import PredictorModel, load_model
 from gcs.vehicle.controller import ControllerState, _position_axis, control
@@ -288,13 +288,15 @@ NETWORKS = ("cnn_lstm", "cnn_lstm_stream", "lstm", "cnn", "fc")
 PREDICTORS = ("physics", "mass_point", *NETWORKS)
 
 
-def model_path(models_dir: Path, vehicle_type: str, architecture: str) -> Path:
-    return Path(models_dir) / f"{vehicle_type}_{architecture}.pt"
+def model_path(models_dir: Path | None, vehicle_type: str, architecture: str) -> Path:
+    """``models_dir``/<type>_<architecture>.pt, or that file in the settings' model folders."""
+    name = f"{vehicle_type}_{architecture}.pt"
+    return Path(models_dir) / name if models_dir is not None else settings().find_model(name)
 
 
-def load_predictor(name: str, types: Sequence[VehicleType], models_dir: Path = MODELS_DIR,
+def load_predictor(name: str, types: Sequence[VehicleType], models_dir: Path | None = None,
                    step: float = DEFAULT_STEP, engine: str = "torchscript") -> Predictor:
-    """A predictor by name for these vehicle types (networks from ``models_dir``/<type>_<name>.pt)."""
+    """A predictor by name for these vehicle types (networks from ``models_dir``, else the settings' folders)."""
     if name == "physics":
         return PhysicsPredictor(step)
     if name == "mass_point":

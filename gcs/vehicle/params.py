@@ -1,6 +1,6 @@
 """Vehicle types as data: airframe, motors and every controller/observer gain.
 
-A vehicle type is one YAML file (``configs/vehicles/*.yaml``) validated by
+A vehicle type is one YAML file (``gcs/core/data/vehicles/*.yaml``) validated by
 :class:`VehicleType`. The numerical kernels never see these objects: they read a
 packed ``(N, len(P))`` float matrix, one row per vehicle, so that any mix of types
 can be stepped as one batch. :class:`P` names its columns.
@@ -18,7 +18,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from gcs.configfile import load_model
-from gcs.paths import VEHICLES_DIR
+from gcs.core.settings import settings
 
 GRAVITY = 9.8  # m/s^2, the paper's value (SPEC.md section 2)
 
@@ -155,16 +155,20 @@ def load_vehicle_type(path: str | Path) -> VehicleType:
 
 
 def load_vehicle_types(directory: str | Path | None = None) -> dict[str, VehicleType]:
-    """Every ``*.yaml`` type in a folder, keyed by its ``name`` (which must be unique)."""
-    directory = Path(directory) if directory is not None else VEHICLES_DIR
+    """Every ``*.yaml`` type keyed by its ``name``: of one folder, or of the settings' folders, where a user's
+    type shadows a packaged one of the same name (within a folder a name must be unique)."""
+    folders = [Path(directory)] if directory is not None else settings().vehicle_type_dirs
     types: dict[str, VehicleType] = {}
-    for path in sorted(directory.glob("*.yaml")):
-        vtype = load_vehicle_type(path)
-        if vtype.name in types:
-            raise VehicleConfigError(f"{path}: name {vtype.name!r} is already used by another file")
-        types[vtype.name] = vtype
+    for folder in folders:
+        found: dict[str, VehicleType] = {}
+        for path in sorted(folder.glob("*.yaml")):
+            vtype = load_vehicle_type(path)
+            if vtype.name in found:
+                raise VehicleConfigError(f"{path}: name {vtype.name!r} is already used by another file")
+            found[vtype.name] = vtype
+        types = {**found, **types}
     if not types:
-        raise VehicleConfigError(f"{directory}: no vehicle-type files (*.yaml)")
+        raise VehicleConfigError(f"{', '.join(map(str, folders))}: no vehicle-type files (*.yaml)")
     return types
 
 
