@@ -166,7 +166,8 @@ def load_vehicle_types(directory: str | Path | None = None) -> dict[str, Vehicle
             if vtype.name in found:
                 raise VehicleConfigError(f"{path}: name {vtype.name!r} is already used by another file")
             found[vtype.name] = vtype
-        types = {**found, **types}
+        for name, vtype in found.items():
+            types.setdefault(name, vtype)
     if not types:
         raise VehicleConfigError(f"{', '.join(map(str, folders))}: no vehicle-type files (*.yaml)")
     return types

@@ -1,0 +1,101 @@
+"""A non-editable install finds its vehicle types, scenarios and weights as package data, from any folder.
+
+The project is built into a wheel from a copy of what the Dockerfile copies, installed without
+dependencies into a fresh venv that sees this environment's third-party packages through a path
+file (not its site folder: the editable install's finder there is never run), and run from a folder
+with no checkout above it and no PYTHONPATH. The venv is kept in the user's cache, keyed by a hash
+of those sources: numba's cache is keyed by the source files' paths, so a venv at a new path each
+run would compile every kernel again (about 70 s instead of about 15 s).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ("pyproject.toml", "README.md", "gcs", "sim_bridge")
+
+pytestmark = pytest.mark.subprocess
+
+
+def _run(*command, cwd, timeout=300):
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH" and not k.startswith("FORMATION_GCS_")}
+    out = subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, f"{' '.join(map(str, command))}: {out.stdout}\n{out.stderr}"
+    return out.stdout
+
+
+def _digest() -> str:
+    digest = hashlib.sha256(sys.prefix.encode())
+    for name in SHIPPED:
+        root = ROOT / name
+        for path in sorted([root] if root.is_file() else (p for p in root.rglob("*") if p.is_file())):
+            if "__pycache__" not in path.parts:
+                digest.update(path.relative_to(ROOT).as_posix().encode() + path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+@pytest.fixture(scope="module")
+def installed() -> Path:
+    """The venv's bin folder after `pip install --no-deps <wheel>`, built once per version of the sources."""
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "formation-gcs"
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp = cache / f"package-{_digest()}"
+    with (cache / "package.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another test run building the same sources waits for it
+        if not (tmp / "ready").exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir()
+            _install(tmp)
+            (tmp / "ready").touch()
+    return tmp / "venv" / "bin"
+
+
+def _install(tmp: Path) -> None:
+    source = tmp / "source"
+    source.mkdir()
+    for name in SHIPPED:
+        copy = shutil.copytree if (ROOT / name).is_dir() else shutil.copy
+        copy(ROOT / name, source / name, **({"ignore": shutil.ignore_patterns("__pycache__")}
+                                            if (ROOT / name).is_dir() else {}))
+    _run(sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "-w", tmp / "wheel",
+         source, cwd=tmp)
+    wheel, = (tmp / "wheel").glob("formation_gcs-*.whl")
+    venv = tmp / "venv"
+    _run(sys.executable, "-m", "venv", "--without-pip", venv, cwd=tmp)
+    python = venv / "bin" / "python"
+    _run(sys.executable, "-m", "pip", "--python", python, "install", "--quiet", "--no-deps", wheel, cwd=tmp)
+    site = Path(_run(python, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))", cwd=tmp).strip())
+    (site / "third_party.pth").write_text(sysconfig.get_path("purelib") + "\n")
+
+
+def test_the_installed_package_holds_its_data(installed, tmp_path):
+    where = _run(installed / "python", "-c", "import gcs.core.settings as s; print(s.PACKAGED)", cwd=tmp_path)
+    packaged = Path(where.strip())
+    assert packaged.is_relative_to(installed.parent), packaged  # the venv's copy, not the checkout's
+    names = sorted(p.relative_to(packaged).as_posix() for p in packaged.rglob("*") if p.suffix in (".yaml", ".pt"))
+    assert names == sorted(p.relative_to(ROOT / "gcs/core/data").as_posix()
+                           for p in (ROOT / "gcs/core/data").rglob("*") if p.suffix in (".yaml", ".pt"))
+    listed = _run(installed / "gcs", "vehicle-types", cwd=tmp_path)
+    assert [line.split()[0] for line in listed.splitlines()[1:]] == ["quad_a", "quad_b"]
+
+
+def test_gcs_plan_of_the_packaged_paper_scenario_from_outside_the_checkout(installed, tmp_path):
+    """The scenario by name, its vehicle types and the CNN-LSTM weights, all from the wheel; 3 s of flight
+    prove each is found (the whole flight's numbers are tests/test_planning_mission.py's)."""
+    out = _run(installed / "gcs", "plan", "paper", "--time-limit", "3", "--json", "plan.json", cwd=tmp_path)
+    assert "speed (m/s)" in out
+    result = json.loads((tmp_path / "plan.json").read_text())
+    assert result["scenario"] == "paper" and result["predictor"] == "cnn_lstm_stream"
+    assert result["collision"] is False
+    assert 2.9 <= result["flight_time_s"] <= 3.0  # the limit, less at most one 10 ms sample of the 100 ms cycles
