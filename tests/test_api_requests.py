@@ -13,12 +13,12 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from gcs.core.settings import PACKAGED, PAPER_SCENARIO
 from gcs.planning.scenario import load_scenario
 from gcs.serve import ServeConfig, Server, check_bind, load_config
 from gcs.store import Store
 from tests.conftest import free_port_block, start_fleet
 
-PAPER = Path(__file__).parents[1] / "configs" / "scenarios" / "paper.yaml"
 TOKEN = "s3cret-token"
 
 
@@ -44,11 +44,11 @@ def api(tmp_path):
 
 
 def paper_doc() -> dict:
-    return yaml.safe_load(PAPER.read_text())
+    return yaml.safe_load(PAPER_SCENARIO.read_text())
 
 
 def test_upload_list_get_and_health(api):
-    r = api.post("/missions", content=PAPER.read_bytes(), headers={"content-type": "application/yaml"})
+    r = api.post("/missions", content=PAPER_SCENARIO.read_bytes(), headers={"content-type": "application/yaml"})
     assert r.status_code == 201, r.text
     mission = r.json()["id"]
     assert api.post("/missions", json=paper_doc()).status_code == 201  # JSON works as well as YAML
@@ -93,8 +93,9 @@ def test_start_without_vehicles_and_twice(api):
     assert api.get("/health").status_code == 200  # nothing broke
 
 
+@pytest.mark.realtime
 def test_start_refuses_vehicles_of_another_type_or_elsewhere(tmp_path):
-    scenario = load_scenario(PAPER)
+    scenario = load_scenario(PAPER_SCENARIO)
     spawns = scenario.starts() * [1, 1, 0]  # landed under their formation starts
     spawns[3] += [3.0, 0.0, 0.0]  # vehicle 4 stands 3 m east of its start
     runner, port = start_fleet(4, types=("quad_a", "quad_b"), spawns=spawns.tolist(),
@@ -128,7 +129,7 @@ def test_start_refuses_vehicles_of_another_type_or_elsewhere(tmp_path):
 
 def test_shipped_configs_load_and_the_containers_needs_a_token():
     root = Path(__file__).parents[1]
-    configs = sorted((root / "configs").glob("gcs*.yaml"))
+    configs = sorted(PACKAGED.glob("gcs*.yaml"))
     assert len(configs) >= 2 and all(load_config(p).links for p in configs)
     cmd = next(line for line in (root / "Dockerfile").read_text().splitlines() if line.startswith("CMD"))
     docker = load_config(root / json.loads(cmd.removeprefix("CMD"))[-1])  # the image's default config
@@ -203,6 +204,7 @@ def test_no_5xx_on_any_endpoint(api, body, path_id, sysid, name):
     assert all(r.status_code < 500 for r in responses), [(r.request.url, r.status_code) for r in responses]
 
 
+@pytest.mark.realtime
 def test_telemetry_websocket_streams_and_checks_the_token(tmp_path):
     from websockets.exceptions import ConnectionClosed, InvalidStatus
     from websockets.sync.client import connect

@@ -12,6 +12,8 @@ from gcs.core.settings import GUSTY_WIND
 
 BIN = Path(sys.executable).parent
 
+pytestmark = pytest.mark.subprocess  # every test runs a console script
+
 
 def _run(*args):
     exe = shutil.which(args[0], path=str(BIN))

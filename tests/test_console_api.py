@@ -78,6 +78,7 @@ def test_recorded_files_endpoint_is_in_openapi_protected_and_limited_to_two_file
         assert anonymous.get(f"/missions/{mission}/scene").status_code == 401
 
 
+@pytest.mark.realtime
 def test_console_websocket_view_at_its_rate_with_the_token_as_a_query(server):
     from websockets.exceptions import ConnectionClosed, InvalidStatus
     from websockets.sync.client import connect

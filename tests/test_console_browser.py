@@ -39,8 +39,9 @@ VIEWPORT = {"width": 1280, "height": 720}
 LENIENT = {"formation_limit": 25.0, "lost_timeout": 5.0}
 
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[dev]')")
-pytestmark = pytest.mark.skipif(not CHROMIUM.is_file(), reason=f"no browser at {CHROMIUM}: the Makefile installs "
-                                "Debian's chromium as root (apt-get install chromium)")
+pytestmark = [pytest.mark.browser, pytest.mark.realtime, pytest.mark.subprocess,
+              pytest.mark.skipif(not CHROMIUM.is_file(), reason=f"no browser at {CHROMIUM}: `make test` installs "
+                                 "Debian's chromium as root (apt-get install chromium)")]
 
 
 # ---------------------------------------------------------------------------------------------- browser fixtures

@@ -6,9 +6,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tests.conftest import free_port_block
 
 BIN = Path(sys.executable).parent
+pytestmark = [pytest.mark.realtime, pytest.mark.subprocess]  # gcs demo flies sim-bridge in real time
 
 
 def test_demo_flies_the_paper_mission(tmp_path):

@@ -97,6 +97,7 @@ async def _session(url: str, relay: StreamRelay | None = None):
         await station.stop()
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("kind", ["udpin", "tcp", "serial"])
 def test_station_against_two_vehicles_on_one_link(kind):
     """Two vehicles on one UDP port, or behind one TCP connection or serial port (a radio, a bridge)."""

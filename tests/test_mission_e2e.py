@@ -24,6 +24,7 @@ from gcs.processes import stop
 from tests.conftest import free_port_block
 
 BIN = Path(sys.executable).parent
+pytestmark = [pytest.mark.realtime, pytest.mark.subprocess]  # sim-bridge and gcs serve fly in real time
 VEHICLES = 4
 NOMINAL_GAP = 0.02  # s: the 50 Hz setpoint rate of the ground station's config below
 

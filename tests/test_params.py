@@ -56,6 +56,7 @@ def test_unreadable_and_non_mapping_files_are_reported(tmp_path):
         load_vehicle_type(tmp_path / "list.yaml")
 
 
+@pytest.mark.subprocess
 def test_cli_rejects_bad_file_with_exit_code_2(tmp_path, types):
     path = write_variant(tmp_path, types, lambda d: d["airframe"].__setitem__("mass", 0.0))
     run = subprocess.run([sys.executable, "-m", "gcs", "vehicle-types", str(path)], capture_output=True, text=True)

@@ -48,7 +48,9 @@ ATTEMPTS = 3
 REAL_TIME_P95_MS = 150.0  # the 100 ms cycle and half again: the abort recording itself was made at p95 143 ms
 
 
-@pytest.mark.parametrize("folder", RECORDINGS, ids=[p.name for p in RECORDINGS])
+@pytest.mark.parametrize("folder", [
+    pytest.param(p, id=p.name, marks=[pytest.mark.realtime, pytest.mark.subprocess])  # sim-bridge, real time
+    if load_recording(p).info["path"] == "mavlink" else pytest.param(p, id=p.name) for p in RECORDINGS])
 def test_recorded_mission_flies_as_recorded(folder, tmp_path):
     recording = load_recording(folder)
     if recording.info["path"] != "mavlink":

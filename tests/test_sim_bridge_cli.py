@@ -17,6 +17,8 @@ from sim_bridge.cli import main
 from .conftest import GroundStation, free_port_block
 
 
+@pytest.mark.realtime
+@pytest.mark.subprocess
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_run_serves_the_paper_fleet_on_px4_ports_and_stops_cleanly(sig):
     base = free_port_block(4)

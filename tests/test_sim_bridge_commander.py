@@ -39,6 +39,7 @@ def fly_up(gs, sysid: int, alt: float = 2.0) -> dict:
     return sp
 
 
+@pytest.mark.realtime
 def test_heartbeat_says_px4_quadrotor_in_hold(sim):
     _, gs = sim(1, speed=2.0, telemetry=LIGHT)
     hb = gs.wait("HEARTBEAT", 1)
@@ -49,6 +50,7 @@ def test_heartbeat_says_px4_quadrotor_in_hold(sim):
     assert (hb.base_mode, hb.system_status) == (129, ma.MAV_STATE_ACTIVE)
 
 
+@pytest.mark.realtime
 def test_arming_before_prearm_is_refused_unless_forced(sim):
     _, gs = sim(1, speed=2.0, telemetry=LIGHT, prearm_delay=600.0)
     status = gs.wait("SYS_STATUS", 1)
@@ -65,6 +67,7 @@ def test_arming_before_prearm_is_refused_unless_forced(sim):
     assert gs.statustexts(1, t)[1:] == ["Armed by external command", "Disarmed by external command"]
 
 
+@pytest.mark.realtime
 def test_offboard_refusals_without_a_setpoint_stream(sim):
     _, gs = sim(1, speed=2.0, telemetry=LIGHT)
     # disarmed, PX4 takes the mode (PX4.md, SIH) ...
@@ -91,6 +94,7 @@ def test_offboard_refusals_without_a_setpoint_stream(sim):
     gs.wait("LOCAL_POSITION_NED", 1, 10, where=lambda m: abs(m.x - 1.0) < 0.1)
 
 
+@pytest.mark.realtime
 def test_disarm_in_the_air_needs_force_and_the_vehicle_falls_to_the_ground(sim):
     _, gs = sim(1, speed=2.0, telemetry=LIGHT)
     fly_up(gs, 1, 3.0)
@@ -108,6 +112,7 @@ def test_disarm_in_the_air_needs_force_and_the_vehicle_falls_to_the_ground(sim):
     assert servo.servo1_raw == servo.servo4_raw == 900  # disarmed outputs (PWM_MAIN_DISARM)
 
 
+@pytest.mark.realtime
 def test_unknown_unsupported_and_duplicate_commands(sim):
     _, gs = sim(1, speed=2.0, telemetry=LIGHT)
     assert gs.command(1, 31000).result == px4.UNSUPPORTED
@@ -128,6 +133,7 @@ def test_unknown_unsupported_and_duplicate_commands(sim):
     assert gs.every("COMMAND_ACK", 1, since) == []
 
 
+@pytest.mark.realtime
 def test_takeoff_hold_land_and_auto_disarm(sim):
     fleet, gs = sim(1, speed=3.0, telemetry=LIGHT)
     t0 = time.monotonic()
@@ -161,6 +167,7 @@ def disarm_time(gs, since: float) -> float:
     return next(m.time_usec for m in gs.every("SERVO_OUTPUT_RAW", 1, since) if m.servo1_raw == 900) / 1e6
 
 
+@pytest.mark.realtime
 def test_auto_disarm_when_idle_on_the_ground(sim):
     _, gs = sim(1, speed=3.0, telemetry=LIGHT)
     gs.send(1, gs.mav.param_set_encode(1, 1, b"COM_DISARM_PRFLT", 2.0, ma.MAV_PARAM_TYPE_REAL32))
@@ -173,6 +180,7 @@ def test_auto_disarm_when_idle_on_the_ground(sim):
     assert abs(disarm_time(gs, t) - armed - 2.0) < 0.15  # COM_DISARM_PRFLT; two 10 Hz servo samples and a chunk
 
 
+@pytest.mark.realtime
 def test_offboard_setpoints_are_filtered_by_target_and_flown_in_their_frames(sim):
     fleet, gs = sim(2, speed=2.0, telemetry=LIGHT)
     # vehicle 1 hears only setpoints for system 7: no proof of life for it, so arming in offboard is refused
@@ -201,6 +209,7 @@ def test_offboard_setpoints_are_filtered_by_target_and_flown_in_their_frames(sim
     assert gs.command(1, px4.CMD_ARM_DISARM, *ARM).result == px4.ACCEPTED
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize(("action", "mode"), [(0, RTL), (4, LAND), (5, HOLD)])
 def test_offboard_loss_triggers_the_configured_failsafe(sim, action, mode):
     fleet, gs = sim(1, speed=2.0, telemetry=LIGHT | {"HEARTBEAT": 20.0},
@@ -228,6 +237,7 @@ def test_offboard_loss_triggers_the_configured_failsafe(sim, action, mode):
         gs.wait("HEARTBEAT", 1, 5, since=time.monotonic(), where=mode_is(OFFBOARD))
 
 
+@pytest.mark.realtime
 def test_datalink_loss_triggers_nav_dll_act(sim):
     _, gs = sim(1, speed=2.0, telemetry=LIGHT, params={"NAV_DLL_ACT": 3, "COM_DL_LOSS_T": 2})
     beat = gs.start_heartbeat(1, rate=2.0)
@@ -246,6 +256,7 @@ def test_datalink_loss_triggers_nav_dll_act(sim):
     gs.wait("STATUSTEXT", 1, 5, since=t, where=lambda m: m.text == "Data link regained")
 
 
+@pytest.mark.realtime
 def test_parameter_protocol(sim):
     _, gs = sim(1, speed=2.0, telemetry=LIGHT)
     t = time.monotonic()

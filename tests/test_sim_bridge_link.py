@@ -7,6 +7,7 @@ import math
 import time
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as ma
 
 from gcs.planning.scenario import parse_scenario
@@ -16,6 +17,7 @@ from sim_bridge.telemetry import STREAMS
 from .conftest import GroundStation, start_fleet
 from .test_sim_bridge_commander import LIGHT, fly_up
 
+pytestmark = pytest.mark.realtime  # every test flies a fleet paced to the wall clock over UDP
 RATE_TOLERANCE = 0.10  # the bar for measured against configured rates
 STAMP = {"ATTITUDE": "time_boot_ms", "ATTITUDE_QUATERNION": "time_boot_ms", "LOCAL_POSITION_NED": "time_boot_ms",
          "GLOBAL_POSITION_INT": "time_boot_ms", "POSITION_TARGET_LOCAL_NED": "time_boot_ms",

@@ -23,6 +23,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa:
 
 REACH = 0.2  # m: the bar for reaching a setpoint
 SETPOINTS = {1: [(0.0, 0.0, -3.0), (4.0, 2.0, -4.0)], 2: [(0.0, 0.0, -2.5), (-3.0, 1.0, -3.5)]}
+pytestmark = [pytest.mark.realtime, pytest.mark.subprocess]  # MAVSDK's server and sim-bridge fly in real time
 
 
 async def until(agen, pred, timeout: float):
