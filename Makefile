@@ -1,13 +1,15 @@
-# Quick start: `make demo` flies the default formation, `make test` runs the test suite.
-# Both create .venv with the machine's python3 and install the project on first use.
+# Quick start: `make demo` flies the default formation, `make test` runs the test suite (what CI runs),
+# `make check` lint and the fast tier (no wall-clock flights, no child processes, no browser) on every change.
+# Each creates .venv with the machine's python3 and installs the project there on first use; only `make test`
+# installs anything outside it (chromium, for the browser tests).
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo check test bench clean
 
 # the web console's browser tests drive Debian's chromium through Playwright (never a downloaded browser):
-# installed here when missing and we are root with apt-get; otherwise a note, and those tests skip saying why
+# `make test` installs it when missing and we are root with apt-get; otherwise a note, and those tests skip saying why
 define CHROMIUM
 if [ ! -x /usr/bin/chromium ]; then \
   if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
@@ -25,11 +27,16 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install --quiet --upgrade pip
 	PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1 $(VENV)/bin/python -m pip install --quiet -e '.[dev]'
-	@$(CHROMIUM)
 	touch $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/gcs demo
+
+FAST := not realtime and not subprocess and not browser
+
+check: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/python -m pytest -m "$(FAST)"
 
 test: $(STAMP)
 	@$(CHROMIUM)
