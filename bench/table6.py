@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/table6.py [--scenarios paper pocket] [--json bench/results/table6.json]
 
-Methods (SPEC.md section 8): proposed (APF + MOPSO on the CNN-LSTM predictor), method 1 and 2
+Methods (paper Table 6): proposed (APF + MOPSO on the CNN-LSTM predictor), method 1 and 2
 (fixed APF, Delta_r 0.01 and 0.005, k_rep 20), method 3 (MOPSO on mass points). Every method
 flies the same leader model (acceleration limit, braking, guide) and the same simulator in
 calm air; they differ only in how (Delta_r, k_rep) is chosen, as in the paper. The paper
@@ -25,7 +25,7 @@ METHODS = {  # column: planner settings
     "method 2 (apf 0.005/20)": {"method": "apf-fixed", "fixed_step": 0.005, "fixed_rp": 20.0},
     "method 3 (mass point)": {"method": "mass-point"},
 }
-PAPER = {  # SPEC.md section 9, in METHODS order
+PAPER = {  # paper Table 6, in METHODS order
     "total_distance_m": (281.58, 282.04, 274.92, 295.35),
     "flight_time_s": (33.4, 27.25, 54.49, 29.4),
     "mean_speed_mps": (8.43, 10.35, 5.04, 10.05),

@@ -1,7 +1,7 @@
 """The formation: which vehicles fly, of which type, at which offset from the virtual leader.
 
 It is the ``formation`` section of a scenario document (``gcs/core/data/scenarios/*.yaml``).
-Offsets are in the ENU world frame, metres, relative to the virtual leader (SPEC.md 9).
+Offsets are in the ENU world frame, metres, relative to the virtual leader (paper section 4.2).
 """
 
 from __future__ import annotations

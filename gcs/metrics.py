@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-FORMATION_TOLERANCE = 0.5  # m, the paper's formation-stability band (SPEC.md section 9)
+FORMATION_TOLERANCE = 0.5  # m, the paper's formation-stability band (paper section 4.2)
 
 
 def tracking_error(pos: np.ndarray, target: np.ndarray) -> np.ndarray:

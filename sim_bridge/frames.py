@@ -1,6 +1,6 @@
 """The MAVLink boundary's frames: ENU world <-> per-vehicle local NED, Euler angles, geodetic.
 
-SPEC.md section 1: world -> NED is (n, e, d) = (y, x, -z), yaw_ned = pi/2 - yaw_enu, roll
+docs/frames.md: world -> NED is (n, e, d) = (y, x, -z), yaw_ned = pi/2 - yaw_enu, roll
 unchanged and pitch negated between the FLU body in ENU and the FRD body in NED. Geodetic
 coordinates use PX4's local projection (azimuthal equidistant about a reference point,
 ``MapProjection`` in PX4), so that latitude/longitude round-trip with what a PX4 vehicle reports.

@@ -5,7 +5,7 @@ behaviour is testable step by step. One :class:`Autopilot` per vehicle. Its outp
 ACK result of each command, STATUSTEXTs (``outbox``), the HEARTBEAT fields and, from
 :meth:`Autopilot.update`, the reference the position controller flies (local NED).
 
-What PX4 does and this follows (PX4.md, PX4-Autopilot commander and failsafe sources):
+What PX4 does and this follows (docs/px4.md, PX4-Autopilot commander and failsafe sources):
 the user's mode intention and a failsafe override that clears on a mode command or disarm;
 mode changes always allowed while disarmed, OFFBOARD refused while armed without a live
 setpoint stream; arming refused before the pre-arm checks pass and in OFFBOARD without a
@@ -131,7 +131,7 @@ class Autopilot:
     home_alt: float = 0.0  # m AMSL of home (the spawn point): NAV_TAKEOFF's altitude is AMSL
     params: dict[str, float] = field(default_factory=dict)
     armed: bool = False
-    user_mode: tuple[int, int] = HOLD  # a landed SITL vehicle idles in AUTO.LOITER (PX4.md)
+    user_mode: tuple[int, int] = HOLD  # a landed SITL vehicle idles in AUTO.LOITER (docs/px4.md)
     failsafe_mode: tuple[int, int] | None = None
     landed: bool = True
     outbox: list[tuple[int, str]] = field(default_factory=list)
@@ -247,7 +247,7 @@ class Autopilot:
 
     def disarm(self, reason: str) -> None:
         self.armed = False
-        self.failsafe_mode = None  # after disarming the heartbeat shows the user's mode again (PX4.md)
+        self.failsafe_mode = None  # after disarming the heartbeat shows the user's mode again (docs/px4.md)
         self.say(INFO, f"Disarmed by {reason}")
 
     def offer_setpoint(self, sp: Setpoint, now: float) -> bool:
@@ -323,7 +323,7 @@ class Autopilot:
             self.say(CRITICAL, "Failsafe activated")
             self.disarm("failsafe")
             return
-        mode = FAILSAFE_ACTIONS[kind].get(action, RTL)  # position/altitude/manual need RC: PX4 returns (PX4.md)
+        mode = FAILSAFE_ACTIONS[kind].get(action, RTL)  # position/altitude/manual need RC: PX4 returns (docs/px4.md)
         self.say(CRITICAL, "Failsafe activated")
         if mode != self.mode:
             self.failsafe_mode = mode

@@ -180,7 +180,7 @@ def test_killed_ground_station_leaves_vehicles_to_px4_and_restarts_interrupted(r
     r.start_gcs()
     m = r.http.get(f"/missions/{mission}").json()
     assert m["state"] == "interrupted" and "stopped while the mission was flying" in m["reason"]
-    # PX4: no offboard setpoints for COM_OF_LOSS_T (1 s) -> failsafe, RTL without RC (PX4.md)
+    # PX4: no offboard setpoints for COM_OF_LOSS_T (1 s) -> failsafe, RTL without RC (docs/px4.md)
     modes = r.until(lambda: (vs := r.http.get("/vehicles").json()) and all(v["mode"] in ("Return", "Land")
                                                                              for v in vs) and vs, 15, "no failsafe")
     assert len(modes) == VEHICLES and all(v["armed"] or v["landed_state"] == "on_ground" for v in modes)

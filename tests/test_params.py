@@ -21,7 +21,7 @@ def write_variant(tmp_path, types, edit, name="bad.yaml"):
 
 
 def test_paper_types_hover_at_the_analytic_rotor_speeds(types):
-    # SPEC.md: about 204 and 557 rad/s; sqrt(m g / 4 b) gives 204.08 and 557.14
+    # the paper's types: about 204 and 557 rad/s; sqrt(m g / 4 b) gives 204.08 and 557.14
     assert types["quad_a"].hover_speed == pytest.approx(204.0, rel=0.01)
     assert types["quad_b"].hover_speed == pytest.approx(557.0, rel=0.01)
     for t in types.values():  # motor constants chosen so that hover sits near mid throttle

@@ -20,7 +20,7 @@ HOLD, TAKEOFF, LAND, RTL, OFFBOARD = 0x03040000, 0x02040000, 0x06040000, 0x05040
 LIGHT = {"ATTITUDE": 10.0, "ATTITUDE_QUATERNION": 5.0, "GLOBAL_POSITION_INT": 5.0, "HEARTBEAT": 10.0}
 ARM, DISARM_FORCE = (1.0,), (0.0, 21196.0)
 DENIED_TEXT = "Arming denied: Resolve system health failures first"
-POSITION = 3576  # position only (PX4.md)
+POSITION = 3576  # position only (docs/px4.md)
 POSITION_YAW = 2552  # position + yaw, as MAVSDK sends
 
 
@@ -70,7 +70,7 @@ def test_arming_before_prearm_is_refused_unless_forced(sim):
 @pytest.mark.realtime
 def test_offboard_refusals_without_a_setpoint_stream(sim):
     _, gs = sim(1, speed=2.0, telemetry=LIGHT)
-    # disarmed, PX4 takes the mode (PX4.md, SIH) ...
+    # disarmed, PX4 takes the mode (docs/px4.md, SIH) ...
     assert gs.command(1, px4.CMD_DO_SET_MODE, 1, 6).result == px4.ACCEPTED
     gs.wait("HEARTBEAT", 1, since=time.monotonic(), where=mode_is(OFFBOARD))
     # ... but refuses to arm in it

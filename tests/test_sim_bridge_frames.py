@@ -10,7 +10,7 @@ from sim_bridge import frames, px4
 
 
 def test_enu_ned_and_yaw_conventions():
-    assert np.array_equal(frames.enu_to_ned([1.0, 2.0, 3.0]), [2.0, 1.0, -3.0])  # SPEC.md 1: (y, x, -z)
+    assert np.array_equal(frames.enu_to_ned([1.0, 2.0, 3.0]), [2.0, 1.0, -3.0])  # docs/frames.md: (y, x, -z)
     assert frames.yaw_enu_to_ned(0.0) == math.pi / 2  # facing east
     assert frames.yaw_enu_to_ned(math.pi / 2) == 0.0  # facing north
     assert np.isclose(frames.yaw_enu_to_ned(math.pi), -math.pi / 2)  # facing west

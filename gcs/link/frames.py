@@ -1,4 +1,4 @@
-"""World ENU <-> one vehicle's local NED frame, through the vehicle's geodetic local origin (SPEC.md 1).
+"""World ENU <-> one vehicle's local NED frame, through the vehicle's geodetic local origin (docs/frames.md).
 
 A PX4 vehicle's LOCAL_POSITION_NED is relative to where its estimator started
 (GPS_GLOBAL_ORIGIN); the mission's world frame is relative to the scenario's geodetic

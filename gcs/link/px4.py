@@ -1,4 +1,4 @@
-"""PX4's custom modes as a ground station sees them (px4_custom_mode.h, PX4.md)."""
+"""PX4's custom modes as a ground station sees them (px4_custom_mode.h, docs/px4.md)."""
 
 from __future__ import annotations
 

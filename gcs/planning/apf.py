@@ -1,4 +1,4 @@
-"""Improved artificial potential field (SPEC.md section 4), vectorised over candidate parameter sets.
+"""Improved artificial potential field (paper section 3.2), vectorised over candidate parameter sets.
 
 The virtual leader moves from q towards the target q_t one 1 ms step at a time:
 
@@ -12,7 +12,7 @@ its magnitude, horizontal and to the left of it, so every candidate escapes the 
 
 Step normalisation: the force is a direction, Delta_r the distance a step moves along it;
 so Delta_r = 0.01 m per ms flies 10 m/s and 0.005 flies 5 m/s, the paper's speeds
-(SPEC.md section 4).
+(paper section 3.2).
 
 The leader as a vehicle would fly it: the paper's point jumps to the new direction of the
 force at every step, so it turns corners at full speed, which no quadrotor follows. Given

@@ -1,4 +1,4 @@
-"""The four planning costs (SPEC.md section 6) over a batch of predicted formation flights.
+"""The four planning costs (paper section 3.4) over a batch of predicted formation flights.
 
 P (C, H, N, 3) are the positions predicted for C candidates at H samples of the horizon,
 P° (C, H, N, 3) the target points the vehicles were given at those samples. Sums over

@@ -4,7 +4,7 @@
   distance transform), so the APF finds q_ob for any point with one lookup; ``distance``
   is the distance to it.
 - ``risk``: the J3 obstacle-risk field, sum over obstacle cells c within d_0 of (d_0 - |x - c|)
-  (SPEC.md section 6), one FFT convolution of the occupancy grid with that cone kernel,
+  (paper section 3.4), one FFT convolution of the occupancy grid with that cone kernel,
   looked up by trilinear interpolation.
 
 The paper computed obstacle distances by searching the grid at every evaluation; that was

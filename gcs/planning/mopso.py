@@ -1,4 +1,4 @@
-"""Multi-objective particle swarm optimisation (SPEC.md section 7, paper Algorithm 1).
+"""Multi-objective particle swarm optimisation (paper section 3.5, Algorithm 1).
 
 Minimises M objectives over a box. Pareto dominance; a personal best is replaced when the
 new position dominates it and chosen at random when neither dominates; an external archive

@@ -25,7 +25,7 @@ from gcs.prediction.predictors import Predictor
 from gcs.vehicle.dynamics import DT
 from gcs.vehicle.params import VehicleType
 
-HORIZON = 100  # 1 ms steps per cycle: 100 ms (SPEC.md section 1)
+HORIZON = 100  # 1 ms steps per cycle: 100 ms (docs/frames.md)
 # s: J4 measures the way to go from where the leader would be this long after the horizon at its final velocity.
 # Within one acceleration-limited horizon the candidates' end points differ by centimetres, their speeds by up to
 # 0.8 m/s: looking one second on makes the speed a candidate commits to count, as the paper's instant Delta_r did.

@@ -116,7 +116,7 @@ Obstacle = Annotated[Cylinder | Box, Field(discriminator="kind")]
 
 
 class ApfSettings(_Strict):
-    """Improved APF constants (SPEC.md section 4); the step size and k_rep are MOPSO's to choose."""
+    """Improved APF constants (paper section 3.2); the step size and k_rep are MOPSO's to choose."""
 
     k_att: Positive = 1.0
     # rho_0, m: obstacles farther than this do not repel; it must cover the formation's radius plus the
@@ -152,7 +152,7 @@ class Range(_Strict):
 class PlannerSettings(_Strict):
     method: Literal["proposed", "apf-fixed", "mass-point"] = "proposed"
     predictor: str = "cnn_lstm_stream"
-    step_range: Range = Range(low=0.001, high=0.01)  # Delta_r, m per 1 ms (SPEC.md section 7)
+    step_range: Range = Range(low=0.001, high=0.01)  # Delta_r, m per 1 ms (paper section 3.5)
     rp_range: Range = Range(low=10.0, high=100.0)  # k_rep
     fixed_step: Positive = 0.01  # apf-fixed: paper methods 1 (0.01) and 2 (0.005)
     fixed_rp: Positive = 20.0

@@ -1,4 +1,4 @@
-"""The paper's four predictor networks (SPEC.md section 5) and a streaming CNN-LSTM.
+"""The paper's four predictor networks (paper section 3.3) and a streaming CNN-LSTM.
 
 All work on normalised features (:mod:`gcs.prediction.features`): a window of W samples
 (B, W, 12) and the throttle at the newest sample (B, 4) -> the change to the next sample

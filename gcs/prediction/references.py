@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-CYCLE = 0.1  # s, the planner's cycle (SPEC.md section 8)
-V_MAX = 10.0  # m/s, the fastest the planner asks for (SPEC.md section 7: Delta_r <= 0.01 m per 1 ms)
+CYCLE = 0.1  # s, the planner's cycle (paper Algorithm 2)
+V_MAX = 10.0  # m/s, the fastest the planner asks for (paper section 3.5: Delta_r <= 0.01 m per 1 ms)
 CENTRIPETAL_MAX = 6.0  # m/s^2: turns a little beyond the controller's 5 m/s^2, as APF swerves can be
 TURN_RATE_MAX = 1.5  # rad/s
 CLIMB_MAX = 0.6  # rad, flight-path angle

@@ -1,4 +1,4 @@
-"""Sliding-mode formation tracking controller with RBF disturbance observers (SPEC.md 3).
+"""Sliding-mode formation tracking controller with RBF disturbance observers (paper section 2.2).
 
 One control step per vehicle, at the physics rate:
 

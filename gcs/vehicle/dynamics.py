@@ -1,4 +1,4 @@
-"""The paper's 12-state quadrotor model, its rotor map and motor map (SPEC.md section 2).
+"""The paper's 12-state quadrotor model, its rotor map and motor map (paper section 2.1).
 
 State row (one per vehicle, ENU world, FLU body, SI units)::
 
@@ -23,7 +23,7 @@ from numba import njit, prange
 from gcs.vehicle.params import GRAVITY, P
 
 STATE_SIZE = 12
-DT = 1e-3  # s, physics and control step (SPEC.md section 1)
+DT = 1e-3  # s, physics and control step (docs/frames.md)
 
 
 @njit(cache=True, inline="always")

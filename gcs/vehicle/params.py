@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from gcs.configfile import load_model
 from gcs.core.settings import settings
 
-GRAVITY = 9.8  # m/s^2, the paper's value (SPEC.md section 2)
+GRAVITY = 9.8  # m/s^2, the paper's value (paper section 2.1)
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -37,7 +37,7 @@ class _Strict(BaseModel):
 
 
 class Airframe(_Strict):
-    """Rigid-body parameters of SPEC.md section 2 (SI units)."""
+    """Rigid-body parameters of paper section 2.1 (SI units)."""
 
     mass: Positive = Field(description="m, kg")
     arm_length: Positive = Field(description="l, rotor axis to centre of mass, m")

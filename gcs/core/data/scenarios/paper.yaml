@@ -1,4 +1,4 @@
-# The scenario of Qian et al., Drones 2025, section 4 (SPEC.md section 9).
+# The scenario of Qian et al., Drones 2025, section 4.2.
 # The paper does not publish its obstacles: these vertical cylinders are ours. Four stand
 # on the straight line from the start to the target (at 20, 40, 60 and 80 % of the way)
 # and five more beside it, so the formation must weave, not just fly straight.

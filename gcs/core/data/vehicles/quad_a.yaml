@@ -1,4 +1,4 @@
-# Type A of Qian et al., Drones 2025 (UAV1 and UAV3): airframe from SPEC.md section 2.
+# Type A of Qian et al., Drones 2025 (UAV1 and UAV3): airframe from paper section 2.1.
 # Units: SI. Every controller and observer gain of the type lives here; see
 # gcs/vehicle/params.py for the meaning of each field.
 name: quad_a

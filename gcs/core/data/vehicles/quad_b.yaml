@@ -1,4 +1,4 @@
-# Type B of Qian et al., Drones 2025 (UAV2 and UAV4): airframe from SPEC.md section 2.
+# Type B of Qian et al., Drones 2025 (UAV2 and UAV4): airframe from paper section 2.1.
 # Units: SI. Every controller and observer gain of the type lives here; see
 # gcs/vehicle/params.py for the meaning of each field.
 name: quad_b
