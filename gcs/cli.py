@@ -55,12 +55,13 @@ def vehicle_types(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="gcs", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--settings", type=Path, metavar="FILE",
+    parser.add_argument("--settings", type=Path, metavar="FILE", dest="settings_file",
                         help="settings file (default: $FORMATION_GCS_SETTINGS, "
                         "else ~/.config/formation-gcs/settings.yaml)")
     for name, what in (("vehicle-types", "vehicle-type files"), ("scenarios", "scenario files"),
                        ("models", "trained predictors")):
         parser.add_argument(f"--{name}", type=Path, action="append", metavar="DIR",
+                            dest=f"settings_{name.replace('-', '_')}",  # subcommands have options of these names
                             help=f"a folder of {what}, searched before the packaged ones (repeatable; "
                             f"overrides $FORMATION_GCS_{name.upper().replace('-', '_')} and the settings file)")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -97,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     add_replay(sub)
     args = parser.parse_args(argv)
     try:
-        configure(args.vehicle_types, args.scenarios, args.models, args.settings)
+        configure(args.settings_vehicle_types, args.settings_scenarios, args.settings_models, args.settings_file)
     except ValidationError as exc:
         parser.error(f"settings: {describe(exc)}")
     return run(args.func, args)
