@@ -19,9 +19,11 @@ ENV = ("FORMATION_GCS_VEHICLE_TYPES", "FORMATION_GCS_SCENARIOS", "FORMATION_GCS_
 
 @pytest.fixture(autouse=True)
 def clean_environment(monkeypatch, tmp_path):
-    """No settings from the machine running the tests; monkeypatch restores whatever configure() writes."""
+    """No settings from the machine running the tests. Set before deleted: monkeypatch records a variable
+    only when it exists, and so also undoes what configure() writes into the environment."""
     for name in ENV:
-        monkeypatch.delenv(name, raising=False)
+        monkeypatch.setenv(name, "")
+        monkeypatch.delenv(name)
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "no-config"))
 
 
