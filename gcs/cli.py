@@ -101,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
         configure(args.settings_vehicle_types, args.settings_scenarios, args.settings_models, args.settings_file)
     except ValidationError as exc:
         parser.error(f"settings: {describe(exc)}")
+    except FileNotFoundError as exc:
+        parser.error(str(exc))
     return run(args.func, args)
 
 

@@ -122,6 +122,14 @@ def test_cli_folder_that_does_not_exist_is_a_usage_error(tmp_path, capsys):
     assert "settings: models.0: Path does not point to a directory" in capsys.readouterr().err
 
 
+def test_a_named_settings_file_must_exist(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["--settings", str(tmp_path / "missing.yaml"), "vehicle-types"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert f"settings file {tmp_path / 'missing.yaml'} (FORMATION_GCS_SETTINGS) does not exist" in err
+
+
 def test_cli_vehicle_types_lists_the_users_type(tmp_path, capsys):
     _own_type(tmp_path / "types")
     assert cli.main(["--vehicle-types", str(tmp_path / "types"), "vehicle-types"]) == 0

@@ -36,9 +36,13 @@ Folders = Annotated[list[DirectoryPath], NoDecode]  # the environment gives them
 
 
 def settings_file() -> Path:
-    """The YAML settings file: $FORMATION_GCS_SETTINGS, else the user's config folder's (it may not exist)."""
+    """The YAML settings file: $FORMATION_GCS_SETTINGS (which must exist), else the user's config folder's (which
+    may not)."""
     if os.environ.get(SETTINGS_FILE_ENV):
-        return Path(os.environ[SETTINGS_FILE_ENV])
+        path = Path(os.environ[SETTINGS_FILE_ENV])
+        if not path.is_file():
+            raise FileNotFoundError(f"settings file {path} ({SETTINGS_FILE_ENV}) does not exist")
+        return path
     config_home = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
     return config_home / "formation-gcs" / "settings.yaml"
 
