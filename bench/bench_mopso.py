@@ -25,8 +25,8 @@ from pymoo.indicators.hv import HV
 from pymoo.optimize import minimize
 
 from gcs.core.scenario import load_scenario
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.core.vehicle_types import load_vehicle_types
-from gcs.paths import PAPER_SCENARIO
 from gcs.planning.mopso import mopso, non_dominated
 from gcs.planning.planner import Memory, Problem, evaluate, single_threaded
 from gcs.prediction.predictors import load_predictor

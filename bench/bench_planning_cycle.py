@@ -17,8 +17,8 @@ import numpy as np
 from timing import best_of
 
 from gcs.core.scenario import load_scenario, parse_scenario
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.core.vehicle_types import load_vehicle_types
-from gcs.paths import PAPER_SCENARIO
 from gcs.planning.gridmap import build_map
 from gcs.planning.guide import build_guide
 from gcs.planning.planner import Memory, Problem, plan_cycle, single_threaded

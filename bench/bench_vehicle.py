@@ -18,9 +18,9 @@ import numpy as np
 from timing import best_of
 
 from gcs.core.formation import load_formation
+from gcs.core.settings import GUSTY_WIND, PAPER_SCENARIO
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.fly import fly_formation
-from gcs.paths import GUSTY_WIND, PAPER_SCENARIO
 from gcs.trajectories import FigureEight, curve_size_for
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.simulation import Fleet

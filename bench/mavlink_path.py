@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from gcs.core.scenario import load_scenario
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.demo import fly
 from gcs.mission.flight_paths import flight_paths
-from gcs.paths import PAPER_SCENARIO
 
 ROWS = (  # metric, label, format
     ("mean_speed_mps", "speed (m/s)", "{:.2f}"),

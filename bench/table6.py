@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/table6.py [--scenarios paper pocket] [--json bench/results/table6.json]
 
-Methods (SPEC.md section 8): proposed (APF + MOPSO on the CNN-LSTM predictor), method 1 and 2
+Methods (paper Table 6): proposed (APF + MOPSO on the CNN-LSTM predictor), method 1 and 2
 (fixed APF, Delta_r 0.01 and 0.005, k_rep 20), method 3 (MOPSO on mass points). Every method
 flies the same leader model (acceleration limit, braking, guide) and the same simulator in
 calm air; they differ only in how (Delta_r, k_rep) is chosen, as in the paper. The paper
@@ -16,8 +16,8 @@ import json
 from pathlib import Path
 
 from gcs.core.scenario import load_scenario
+from gcs.core.settings import find_scenario
 from gcs.mission.flight_paths import fly_offline
-from gcs.paths import CONFIG_DIR
 
 METHODS = {  # column: planner settings
     "proposed": {"method": "proposed"},
@@ -25,7 +25,7 @@ METHODS = {  # column: planner settings
     "method 2 (apf 0.005/20)": {"method": "apf-fixed", "fixed_step": 0.005, "fixed_rp": 20.0},
     "method 3 (mass point)": {"method": "mass-point"},
 }
-PAPER = {  # SPEC.md section 9, in METHODS order
+PAPER = {  # paper Table 6, in METHODS order
     "total_distance_m": (281.58, 282.04, 274.92, 295.35),
     "flight_time_s": (33.4, 27.25, 54.49, 29.4),
     "mean_speed_mps": (8.43, 10.35, 5.04, 10.05),
@@ -59,12 +59,12 @@ def cell(metric: str, fmt: str, ours: dict, paper_value=None) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenarios", nargs="+", default=["paper", "pocket"],
-                        help="names under configs/scenarios/ (default: %(default)s)")
+                        help="names under gcs/core/data/scenarios/ (default: %(default)s)")
     parser.add_argument("--json", type=Path, default=Path("bench/results/table6.json"))
     args = parser.parse_args()
     results = {}
     for name in args.scenarios:
-        scenario = load_scenario(CONFIG_DIR / "scenarios" / f"{name}.yaml")
+        scenario = load_scenario(find_scenario(name))
         results[name] = {}
         for column, settings in METHODS.items():
             planner = scenario.planner.model_copy(update=settings)

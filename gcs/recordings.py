@@ -29,6 +29,7 @@ import numpy as np
 import yaml
 
 from gcs.core.scenario import Scenario, load_scenario
+from gcs.core.settings import find_scenario
 from gcs.metrics import Mission
 from gcs.mission.executor import MissionExecutor
 from gcs.mission.flight_paths import flight_paths
@@ -253,7 +254,7 @@ def _commit() -> str:
 
 
 def record_command(args) -> int:
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(find_scenario(args.scenario))
     options = {"path": args.path} | ({"wind": str(args.wind)} if args.wind else {})
     if args.path == "mavlink":
         options |= {"loss": args.loss / 100.0, "abort_at": args.abort_at, "seed": args.seed}
@@ -280,7 +281,7 @@ def add_commands(sub) -> None:
                        "mavlink: the whole ground station over in-memory MAVLink against simulated PX4 vehicles, "
                        f"each planning cycle charged {RECORDING_CHARGE * 1e3:g} ms; the folder also gets a small, "
                        "decimated flight.tlog.gz.")
-    p.add_argument("scenario", type=Path)
+    p.add_argument("scenario", help="scenario file, or a name in the scenario folders")
     p.add_argument("--out", type=Path, required=True, help="the recording's folder")
     p.add_argument("--path", choices=sorted(flight_paths()), default="offline", help="default: %(default)s")
     p.add_argument("--wind", type=Path, help="disturbance file (default: calm)")

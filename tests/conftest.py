@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from gcs.core.formation import load_formation
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.core.vehicle_types import load_vehicle_types
-from gcs.paths import PAPER_SCENARIO
 
 
 @pytest.fixture(scope="session")

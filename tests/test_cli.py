@@ -8,9 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from gcs.paths import GUSTY_WIND
+from gcs.core.settings import GUSTY_WIND
 
 BIN = Path(sys.executable).parent
+
+pytestmark = pytest.mark.subprocess  # every test runs a console script
 
 
 def _run(*args):

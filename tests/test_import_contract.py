@@ -18,8 +18,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PROJECT = ("gcs", "sim_bridge", "testbed")  # top-level packages the contract is about
-# gcs.paths counts as part of the core for now: the core's package data and settings replace it at the merge
-CORE = ("gcs.core", "gcs.paths")
+CORE = ("gcs.core",)
 
 
 @dataclass(frozen=True)
@@ -115,7 +114,7 @@ def test_the_rules_edge_by_edge():
     assert allowed("sim_bridge.fleet", "gcs.core.frames") and allowed("sim_bridge.fleet", "gcs.vehicle.simulation")
     assert not allowed("sim_bridge.fleet", "gcs.planning.scenario") and not allowed("sim_bridge.cli", "gcs.plots")
     assert not allowed("gcs.core.scenario", "gcs.planning.gridmap") and not allowed("gcs.core.px4", "sim_bridge.px4")
-    assert allowed("gcs.core.scenario", "gcs.core.formation") and allowed("gcs.core.vehicle_types", "gcs.paths")
+    assert allowed("gcs.core.scenario", "gcs.core.formation") and allowed("gcs.core.vehicle_types", "gcs.core.settings")
     assert not allowed("gcs.vehicle.params", "gcs.planning.scenario") and allowed("gcs.vehicle.params", "gcs.core")
     # relative imports are resolved before they are judged
     tree = ast.parse("from ..link import station\nfrom . import frames\n")

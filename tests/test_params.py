@@ -22,7 +22,7 @@ def write_variant(tmp_path, types, edit, name="bad.yaml"):
 
 
 def test_paper_types_hover_at_the_analytic_rotor_speeds(types):
-    # SPEC.md: about 204 and 557 rad/s; sqrt(m g / 4 b) gives 204.08 and 557.14
+    # the paper's types: about 204 and 557 rad/s; sqrt(m g / 4 b) gives 204.08 and 557.14
     assert types["quad_a"].hover_speed == pytest.approx(204.0, rel=0.01)
     assert types["quad_b"].hover_speed == pytest.approx(557.0, rel=0.01)
     for t in types.values():  # motor constants chosen so that hover sits near mid throttle
@@ -57,6 +57,7 @@ def test_unreadable_and_non_mapping_files_are_reported(tmp_path):
         load_vehicle_type(tmp_path / "list.yaml")
 
 
+@pytest.mark.subprocess
 def test_cli_rejects_bad_file_with_exit_code_2(tmp_path, types):
     path = write_variant(tmp_path, types, lambda d: d["airframe"].__setitem__("mass", 0.0))
     run = subprocess.run([sys.executable, "-m", "gcs", "vehicle-types", str(path)], capture_output=True, text=True)

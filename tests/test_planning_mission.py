@@ -7,8 +7,8 @@ import yaml
 
 from gcs.cli import main
 from gcs.core.scenario import load_scenario, parse_scenario
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.mission.flight_paths import fly_offline
-from gcs.paths import PAPER_SCENARIO
 from gcs.planning.planner import Problem, plan_cycle
 from gcs.planning.random_fields import random_field
 from gcs.prediction.predictors import load_predictor

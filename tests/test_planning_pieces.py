@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from gcs.core.scenario import ApfSettings, MopsoSettings, ScenarioError, load_scenario, parse_scenario
-from gcs.paths import PAPER_SCENARIO
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.planning.apf import leader_paths
 from gcs.planning.costs import costs, nominal_distances
 from gcs.planning.gridmap import build_map

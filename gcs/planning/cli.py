@@ -6,7 +6,8 @@ import json
 from pathlib import Path
 
 from gcs.core.methods import METHOD_NAMES
-from gcs.core.scenario import load_scenario
+from gcs.core.scenario import load_scenario, parse_scenario
+from gcs.core.settings import find_scenario
 from gcs.mission.flight_paths import flight_paths
 
 TABLE6 = (  # metric, label, format: the paper's Table 6 rows, then ours
@@ -25,12 +26,15 @@ TABLE6 = (  # metric, label, format: the paper's Table 6 rows, then ours
 
 
 def plan_command(args) -> int:
-    scenario = load_scenario(args.scenario)
+    path = find_scenario(args.scenario)
+    scenario = load_scenario(path)
     updates = {k: v for k, v in (("method", args.method), ("predictor", args.predictor),
                                  ("fixed_step", args.step), ("fixed_rp", args.rp),
                                  ("time_limit", args.time_limit)) if v is not None}
-    if updates:
-        scenario = scenario.model_copy(update={"planner": scenario.planner.model_copy(update=updates)})
+    if updates:  # validated as the file was: a value out of the schema's range is an error naming field and limit
+        doc = scenario.model_dump(mode="json")
+        scenario = parse_scenario({**doc, "planner": {**doc["planner"], **updates}},
+                                  source=f"{path} with the command line's options")
     flown = flight_paths()[args.path]()(scenario, wind=args.wind)
     mission = flown.mission
     print(f"mission {flown.state.value}" + (f": {flown.reason}" if flown.reason else ""))
@@ -62,7 +66,7 @@ def add_commands(sub) -> None:
                        "planning cycle by cycle (100 ms); prints the paper's Table 6 row. --path offline flies the "
                        "vehicle model directly (reproducible bit for bit); --path mavlink flies simulated PX4 "
                        "vehicles over in-memory MAVLink, the planner charged its measured compute time.")
-    p.add_argument("scenario", type=Path)
+    p.add_argument("scenario", help="scenario file, or a name in the scenario folders (the packaged: paper, pocket)")
     p.add_argument("--path", choices=sorted(flight_paths()), default="offline", help="default: offline")
     p.add_argument("--method", choices=METHOD_NAMES)
     p.add_argument("--predictor", help="proposed method's predictor (default: the scenario's)")

@@ -1,24 +1,24 @@
-# Type B of Qian et al., Drones 2025 (UAV2 and UAV4): airframe from SPEC.md section 2.
+# Type A of Qian et al., Drones 2025 (UAV1 and UAV3): airframe from paper section 2.1.
 # Units: SI. Every controller and observer gain of the type lives here; see
-# gcs/vehicle/params.py for the meaning of each field.
-name: quad_b
-description: Heavy quadrotor, 1.4 kg (paper type B, Net2)
-autostart: 4902  # PX4 SYS_AUTOSTART of this type's airframes (this project's id; PX4 numbers quadrotor-X airframes 4000-4999): set yours
+# gcs/core/vehicle_types.py for the meaning of each field.
+name: quad_a
+description: Light quadrotor, 1.02 kg (paper type A, Net1)
+autostart: 4901  # PX4 SYS_AUTOSTART of this type's airframes (this project's id; PX4 numbers quadrotor-X airframes 4000-4999): set yours
 airframe:
-  mass: 1.4
-  arm_length: 0.225
-  inertia: [0.0211, 0.0211, 0.0366]
-  rotor_inertia: 1.287e-4
+  mass: 1.02
+  arm_length: 0.23
+  inertia: [0.0075, 0.0075, 0.013]
+  rotor_inertia: 6.0e-5
   drag_translational: [0.01, 0.01, 0.01]
   drag_rotational: [0.012, 0.012, 0.012]
-  lift_coefficient: 1.105e-5
-  torque_coefficient: 1.779e-7
-# The paper gives no motor constants. Hover needs 557.1 rad/s; with w = 680 sigma + 220
-# hover sits at throttle 0.496 and full throttle gives (900/557.1)^2 = 2.61 g, enough for
+  lift_coefficient: 6.0e-5
+  torque_coefficient: 7.5e-7
+# The paper gives no motor constants. Hover needs 204.1 rad/s; with w = 250 sigma + 80
+# hover sits at throttle 0.496 and full throttle gives (330/204.1)^2 = 2.61 g, enough for
 # the 5 m/s^2 acceleration limit on every axis at once (1.59 g) plus attitude authority.
 motor:
-  base_speed: 220.0
-  speed_range: 680.0
+  base_speed: 80.0
+  speed_range: 250.0
 position:
   surface_slope: 1.5        # 1/s: error pole of the sliding surface
   reaching_gain: 4.0        # 1/s: velocity-error pole, ~3x the surface pole
