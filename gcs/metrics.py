@@ -36,13 +36,21 @@ class Mission:
 def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) -> dict:
     """The paper's Table 6 row and the planner's timing.
 
-    Without a scenario (a log of unknown origin) what needs one is left out: whether the
+    Distance, flight time and speed run to the first sample with every vehicle within the
+    arrival tolerance of its final point (the executor then flies on until the formation has
+    settled there, which only confirms the arrival); tracking error and formation stability
+    count every sample. Reached means settled at the last sample. Without a scenario (a log of unknown origin) what needs one is left out: whether the
     target was reached, collisions, and the nominal formation (the one the flight started in).
     """
     positions = mission.state[:, :, :3]
     offsets = None if scenario is None else scenario.formation.offsets
-    step_lengths = np.linalg.norm(np.diff(positions, axis=0), axis=-1)
-    flight_time = float(mission.time[-1] - mission.time[0] + mission.step)  # every sample stands for one step
+    end = len(positions)
+    if scenario is not None:  # the flight is over once every vehicle has arrived; what follows only settles it
+        off = np.linalg.norm(positions - (np.asarray(scenario.target) + offsets), axis=-1).max(axis=1)
+        arrived = np.flatnonzero(off <= scenario.planner.arrival_tolerance)
+        end = int(arrived[0]) + 1 if len(arrived) else end
+    step_lengths = np.linalg.norm(np.diff(positions[:end], axis=0), axis=-1)
+    flight_time = float(mission.time[end - 1] - mission.time[0] + mission.step)  # every sample stands for a step
     distance = float(step_lengths.sum(axis=0).mean())
     row = {
         "total_distance_m": distance,
