@@ -32,16 +32,20 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/gcs demo
 
-FAST := not realtime and not subprocess and not browser
+FAST := not realtime and not subprocess and not browser and not slow
+CORES := $(shell nproc)
 
+# the tests off the wall clock run on every core; the real-time ones after them, alone, so that no other test's
+# load delays their flights
 check: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/python -m pytest -m "$(FAST)"
+	$(VENV)/bin/python -m pytest -n $(CORES) -m "$(FAST)"
 
 test: $(STAMP)
 	@$(CHROMIUM)
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/python -m pytest
+	$(VENV)/bin/python -m pytest -n $(CORES) -m "not realtime"
+	$(VENV)/bin/python -m pytest -m realtime
 
 bench: $(STAMP)
 	$(VENV)/bin/python bench/bench_vehicle.py

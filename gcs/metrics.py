@@ -39,8 +39,9 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) ->
     Distance, flight time and speed run to the first sample with every vehicle within the
     arrival tolerance of its final point (the executor then flies on until the formation has
     settled there, which only confirms the arrival); tracking error and formation stability
-    count every sample. Reached means settled at the last sample. Without a scenario (a log of unknown origin) what needs one is left out: whether the
-    target was reached, collisions, and the nominal formation (the one the flight started in).
+    count every sample. Reached means settled at the last sample. Without a scenario (a log
+    of unknown origin) what needs one is left out: whether the target was reached, collisions,
+    and the nominal formation (the one the flight started in).
     """
     positions = mission.state[:, :, :3]
     offsets = None if scenario is None else scenario.formation.offsets

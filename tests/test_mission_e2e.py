@@ -131,8 +131,6 @@ def setpoint_gaps(tlog: str) -> dict[int, np.ndarray]:
     return {k: np.diff(v) for k, v in times.items()}
 
 
-@pytest.mark.realtime
-@pytest.mark.subprocess
 def test_paper_mission_flies_over_mavlink(rig):
     r = rig()
     r.fleet_ready()
@@ -175,8 +173,6 @@ def test_paper_mission_flies_over_mavlink(rig):
         assert stream["gap_p99_ms"] <= 1.5 * 1e3 * NOMINAL_GAP
 
 
-@pytest.mark.realtime
-@pytest.mark.subprocess
 def test_killed_ground_station_leaves_vehicles_to_px4_and_restarts_interrupted(rig):
     r = rig()
     r.fleet_ready()

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 import yaml
 
 from gcs.cli import main
@@ -41,6 +42,7 @@ def test_proposed_method_flies_around_the_cylinder_to_the_target():
     assert m["total_distance_m"] >= 50.0  # at least the straight line
 
 
+@pytest.mark.slow
 def test_paper_scenario_flies_better_than_the_papers_table6():
     m = fly_offline(load_scenario(PAPER_SCENARIO), progress=False).mission.metrics
     assert m["reached_target"] and not m["collision"]
@@ -50,6 +52,7 @@ def test_paper_scenario_flies_better_than_the_papers_table6():
     assert m["formation_stability"] >= 0.95
 
 
+@pytest.mark.slow
 def test_proposed_method_reaches_the_target_safely_in_nine_of_ten_random_fields():
     outcomes = {seed: fly_offline(random_field(seed), progress=False).mission.metrics for seed in range(10)}
     safe = [seed for seed, m in outcomes.items() if m["reached_target"] and not m["collision"]]

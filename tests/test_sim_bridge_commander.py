@@ -226,7 +226,6 @@ def test_offboard_setpoints_are_filtered_by_target_and_flown_in_their_frames():
     on_virtual(body, 2, telemetry=LIGHT)
 
 
-@pytest.mark.realtime
 @pytest.mark.parametrize(("action", "mode"), [(0, RTL), (4, LAND), (5, HOLD)])
 def test_offboard_loss_triggers_the_configured_failsafe(action, mode):
     async def body(fleet, gs):

@@ -106,8 +106,6 @@ async def mission(port: int, log: list[str]) -> dict[int, list[float]]:
         drone.destroy()
 
 
-@pytest.mark.realtime
-@pytest.mark.subprocess
 def test_mavsdk_flies_two_vehicles(tmp_path):
     port = free_port_block(1)
     fleet = {"name": "mavsdk", "prearm_delay": 1.0, "vehicles": [

@@ -26,6 +26,7 @@ import gcs.mission.direct as direct
 import gcs.planning.planner as planner
 import sim_bridge.fleet as sim_fleet
 from gcs.core.frames import VehicleFrame
+from gcs.link.station import Vehicle
 from gcs.recordings import compare, load_recording, refly
 from gcs.vehicle.params import P
 from gcs.vehicle.simulation import Fleet
@@ -57,13 +58,22 @@ def _weighted_costs(costs):
 
 _TURN = np.radians(0.5)
 _ROTATION = np.array([[np.cos(_TURN), -np.sin(_TURN), 0.0], [np.sin(_TURN), np.cos(_TURN), 0.0], [0.0, 0.0, 1.0]])
-_to_local = VehicleFrame.to_local
 
 
-def _turned_to_local(self, p_enu):
+class _TurnedFrame(VehicleFrame):
     """World -> local NED half a degree off about the vehicle's origin (a heading slip in the projection)."""
-    offset = np.asarray(p_enu, dtype=np.float64) - self.origin_enu
-    return _to_local(self, self.origin_enu + offset @ _ROTATION.T)
+
+    def to_local(self, p_enu):
+        offset = np.asarray(p_enu, dtype=np.float64) - self.origin_enu
+        return super().to_local(self.origin_enu + offset @ _ROTATION.T)
+
+
+_stream = Vehicle.stream
+
+
+def _turned_stream(self, frame, *args):
+    """The station's setpoint streams only: the simulated vehicles keep the true frames."""
+    return _stream(self, _TurnedFrame(frame.origin_enu), *args)
 
 
 @contextlib.contextmanager
@@ -86,7 +96,7 @@ MUTATIONS = {
     "cost weight: J3 x 2": (lambda: mock.patch.object(planner, "costs", _weighted_costs(planner.costs)),
                             {"offline", "mavlink"}),
     "frame mapping: world -> local NED turned 0.5 degree": (
-        lambda: mock.patch.object(VehicleFrame, "to_local", _turned_to_local), {"mavlink"}),
+        lambda: mock.patch.object(Vehicle, "stream", _turned_stream), {"mavlink"}),
 }
 
 
