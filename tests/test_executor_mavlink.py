@@ -24,7 +24,9 @@ from testbed.virtual import VirtualRig
 from tests.test_planning_pieces import _small
 
 CYCLE = 0.04  # s of planner compute charged per cycle
-SMALL = parse_scenario(_small())  # 2 vehicles (quad_a, quad_b), 50 m past one cylinder
+# 2 vehicles (quad_a, quad_b), 50 m past one cylinder; planned with the point-mass predictor, whose cycle costs 6 ms
+# of real time instead of the CNN-LSTM's 40: what is tested here is the executor, and the charge is fixed anyway
+SMALL = parse_scenario(_small(planner={"method": "mass-point"}))
 
 
 def _vehicle(sysid: int, **changes) -> dict:

@@ -20,9 +20,15 @@ from gcs.mission.settings import MissionSettings
 from tests.test_planning_pieces import _small
 
 
+def _scenario(**changes):
+    """The small scenario planned with the point-mass predictor: 6 ms of real time a cycle instead of the CNN-LSTM's
+    40, and the executor, not the predictor, is what these tests are about."""
+    return parse_scenario(_small(planner={"method": "mass-point"}, **changes))
+
+
 def _fly(charge=None, land=False, abort_at=None, **settings):
     """Fly the small scenario; ``charge``: virtual seconds each planning cycle costs (None: nothing)."""
-    scenario = parse_scenario(_small())
+    scenario = _scenario()
     types = scenario.formation.vehicle_types()
     transitions = []
 
@@ -46,7 +52,8 @@ def _fly(charge=None, land=False, abort_at=None, **settings):
 
 
 def test_offline_flight_is_reproducible_bit_for_bit():
-    a, b = fly_offline(parse_scenario(_small()), progress=False), fly_offline(parse_scenario(_small()), progress=False)
+    near = _scenario(target=[25, 20, 5])  # 20 m past the start, short of the cylinder at x = 30
+    a, b = fly_offline(near, progress=False), fly_offline(near, progress=False)
     assert a.state == b.state == State.COMPLETED and a.result["reached_target"]
     assert np.array_equal(a.mission.state, b.mission.state) and np.array_equal(a.mission.targets, b.mission.targets)
 

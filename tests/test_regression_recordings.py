@@ -28,7 +28,13 @@ RECORDINGS = sorted(p for p in (Path(__file__).parent / "recordings").iterdir() 
 ARTIFACTS = Path(__file__).parents[1] / "out" / "regression"
 
 
-@pytest.mark.parametrize("folder", RECORDINGS, ids=[p.name for p in RECORDINGS])
+# the paper mission offline is the slowest re-flight and the one the others cover: its mutations are caught by the
+# pocket (offline) and the paper over MAVLink too (tests/tools/mutation_check.py), so it is left to the full suite
+SLOW = {"paper"}
+
+
+@pytest.mark.parametrize("folder", [pytest.param(p, id=p.name, marks=[pytest.mark.slow] if p.name in SLOW else [])
+                                    for p in RECORDINGS])
 def test_recorded_mission_flies_as_recorded(folder, tmp_path):
     recording = load_recording(folder)
     flown = refly(recording, tmp_path)
