@@ -14,6 +14,7 @@ WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY gcs ./gcs
 COPY sim_bridge ./sim_bridge
+COPY testbed ./testbed
 # the CPU build of torch first: from PyPI, torch resolves to a multi-GB CUDA build;
 # then the project as a package: its vehicle types, scenarios, configs and weights are package data
 RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \

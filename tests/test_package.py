@@ -23,15 +23,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = ("pyproject.toml", "README.md", "gcs", "sim_bridge")
+SHIPPED = ("pyproject.toml", "README.md", "gcs", "sim_bridge", "testbed")
 
 pytestmark = pytest.mark.subprocess
 
 
-def _run(*command, cwd, timeout=300):
+def _run(*command, cwd, timeout=300, status=0):
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH" and not k.startswith("FORMATION_GCS_")}
     out = subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
-    assert out.returncode == 0, f"{' '.join(map(str, command))}: {out.stdout}\n{out.stderr}"
+    assert out.returncode == status, f"{' '.join(map(str, command))}: {out.stdout}\n{out.stderr}"
     return out.stdout
 
 
@@ -92,10 +92,23 @@ def test_the_installed_package_holds_its_data(installed, tmp_path):
 
 def test_gcs_plan_of_the_packaged_paper_scenario_from_outside_the_checkout(installed, tmp_path):
     """The scenario by name, its vehicle types and the CNN-LSTM weights, all from the wheel; 3 s of flight
-    prove each is found (the whole flight's numbers are tests/test_planning_mission.py's)."""
-    out = _run(installed / "gcs", "plan", "paper", "--time-limit", "3", "--json", "plan.json", cwd=tmp_path)
+    prove each is found (the whole flight's numbers are tests/test_planning_mission.py's): the mission then
+    fails for its time limit, and gcs plan says so and exits 1."""
+    out = _run(installed / "gcs", "plan", "paper", "--time-limit", "3", "--json", "plan.json", cwd=tmp_path, status=1)
+    assert "mission failed: the formation did not arrive within the time limit of 3 s" in out
     assert "speed (m/s)" in out
     result = json.loads((tmp_path / "plan.json").read_text())
-    assert result["scenario"] == "paper" and result["predictor"] == "cnn_lstm_stream"
+    assert result["scenario"] == "paper" and result["predictor"] == "cnn_lstm_stream" and result["state"] == "failed"
     assert result["collision"] is False
     assert 2.9 <= result["flight_time_s"] <= 3.0  # the limit, less at most one 10 ms sample of the 100 ms cycles
+
+
+def test_the_mavlink_path_is_found_through_its_entry_point(installed, tmp_path):
+    """`--path mavlink` lives in `testbed`, which the station never imports: the wheel's entry point finds it."""
+    out = _run(installed / "gcs", "plan", "paper", "--path", "mavlink", "--time-limit", "3", "--json", "plan.json",
+               cwd=tmp_path, status=1)
+    assert "mission failed: the formation did not arrive within the time limit of 3 s" in out
+    result = json.loads((tmp_path / "plan.json").read_text())
+    assert result["path"] == "mavlink" and result["collision"] is False
+    assert sum(result["setpoints_sent"].values()) > 4 * 100  # 4 vehicles streamed at 50 Hz for 3 s of flight
+
