@@ -31,6 +31,9 @@ from gcs.store import Store
 from sim_bridge.fleet import FleetConfig, SimFleet
 from sim_bridge.run import run_on_clock
 
+# ms of simulated time per fleet step: setpoints arrive at 50 Hz, one a step, each stamped when it arrives; telemetry
+# goes out at its rates rounded to the step. Twice sim-bridge run's 10 ms: the paper flight costs 3 s less wall time
+CHUNK_MS = 20
 READY_TIMEOUT = 30.0  # s (virtual) for every vehicle to be heard, to report its airframe and to pass pre-arm
 _hubs = itertools.count(1)
 
@@ -45,17 +48,17 @@ class VirtualRig:
 
     def __init__(self, scenario: Scenario, work: Path, *, loss: float = 0.0, seed: int = 7, wind: Path | None = None,
                  settings: MissionSettings | None = None, charge: Callable[[float], float] | None = float,
-                 fleet: dict | None = None):
+                 fleet: dict | None = None, plots: bool = True):
         self.scenario, self.work = scenario, Path(work)
         self.settings = settings or MissionSettings()
         starts = scenario.starts()
-        document = {"name": f"rig-{scenario.name}", "prearm_delay": 1.0, "seed": seed,
+        document = {"name": f"rig-{scenario.name}", "prearm_delay": 1.0, "seed": seed, "chunk_ms": CHUNK_MS,
                     "origin": scenario.origin.model_dump(), "faults": {"loss": loss},
                     "wind": None if wind is None else str(wind),
                     "vehicles": [{"sysid": v.sysid, "type": v.type, "spawn": [*map(float, starts[k, :2]), 0.0]}
                                  for k, v in enumerate(scenario.formation.vehicles)]}
         self.config = FleetConfig.model_validate(document | (fleet or {}))
-        self.charge = charge
+        self.charge, self.plots = charge, plots
         self.hub = f"rig-{next(_hubs)}"
 
     async def __aenter__(self) -> VirtualRig:
@@ -65,7 +68,8 @@ class VirtualRig:
         self.station = await GroundStation([f"memory:{self.hub}"], s.command_timeout, s.command_retries).start()
         self.simulation = asyncio.get_running_loop().create_task(run_on_clock(self.fleet))
         self.manager = MissionManager(self.station, Store(self.work / "gcs.sqlite"), s, self.work / "runs",
-                                      planner=lambda sc, leader: InlinePlanner(sc, leader, self.charge))
+                                      planner=lambda sc, leader: InlinePlanner(sc, leader, self.charge),
+                                      plots=self.plots)
         return self
 
     async def __aexit__(self, *exc) -> None:
@@ -123,15 +127,15 @@ def fly_over_mavlink(scenario: Scenario, wind: Path | None = None, progress: boo
                      charge: Callable[[float], float] | None = float) -> MissionExecutor:
     """The ``mavlink`` flight path: ``scenario`` through the whole station on virtual time (see the module).
 
-    ``work`` keeps the store and runs/ (a temporary folder when None). With 10 % loss and more a vehicle
-    counts as lost after 5 s without a heartbeat instead of 3 (at 1 Hz and 10 % loss each way, 3 s would call a
-    healthy vehicle lost every few minutes of flight)."""
+    ``work`` keeps the store and runs/ with each flight's plot (a temporary folder, without plots, when
+    None). With 10 % loss and more a vehicle counts as lost after 5 s without a heartbeat instead of 3
+    (at 1 Hz and 10 % loss each way, 3 s would call a healthy vehicle lost every few minutes of flight)."""
     settings = MissionSettings(lost_timeout=5.0 if loss >= 0.1 else 3.0)
 
     async def main() -> MissionExecutor:
         with tempfile.TemporaryDirectory(prefix="gcs-virtual-") as scratch:
             async with VirtualRig(scenario, work or Path(scratch), loss=loss, seed=seed, wind=wind, settings=settings,
-                                  charge=charge) as rig:
+                                  charge=charge, plots=work is not None) as rig:
                 executor = await rig.fly(land=land, abort_at=abort_at, progress=progress)
                 executor.run_folder = rig.run_folder
                 return executor

@@ -36,9 +36,10 @@ class MissionNotFoundError(KeyError):
 
 class MissionManager:
     def __init__(self, station: GroundStation, store: Store, settings: MissionSettings, runs: Path,
-                 planner: PlannerFactory = PlannerProcess):
+                 planner: PlannerFactory = PlannerProcess, plots: bool = True):
+        """``plots=False``: no flight.png per mission (a flight whose run folder nobody keeps)."""
         self.station, self.store, self.settings, self.runs = station, store, settings, Path(runs)
-        self.planner = planner
+        self.planner, self.plots = planner, plots
         self.live: dict[str, MissionExecutor] = {}
         self._closing: set[asyncio.Task] = set()  # finished missions whose plot and record are being written
         store.recover()
@@ -89,7 +90,7 @@ class MissionManager:
         task.add_done_callback(self._closing.discard)
 
     async def _close(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder) -> None:
-        if ex.mission is not None:
+        if ex.mission is not None and self.plots:
             try:
                 await asyncio.to_thread(self._plot, ex, recorder.folder / "flight.png")
             except Exception:  # a plot is a convenience: the record must be stored whatever happens to it
