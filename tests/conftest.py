@@ -63,14 +63,12 @@ def free_port_block(size: int = 8) -> int:
                 s.close()
 
 
-class GroundStation:
-    """A pymavlink ground station on one UDP port: records every message with its arrival time."""
+class _Station:
+    """What both test ground stations share: pymavlink's codec (signed with ``key``), a log of every message with
+    the time it arrived on the subclass's clock, and the messages they send; ``_to(peer, data)`` delivers."""
 
-    def __init__(self, port: int, sysid: int = 255, key: bytes | None = None):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.settimeout(0.05)
-        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=190)
+    def __init__(self, sysid: int, key: bytes | None):
+        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
         self.mav.robust_parsing = True
         if key is not None:
             self.mav.signing.secret_key = key
@@ -80,21 +78,62 @@ class GroundStation:
         self.parser.robust_parsing = True
         self.peers: dict[int, tuple] = {}  # sysid -> the vehicle's address
         self.log: list[tuple[float, object]] = []
-        self.lock = threading.Lock()
-        self._stop = threading.Event()
-        self._threads = [threading.Thread(target=self._receive, daemon=True)]
-        self._threads[0].start()
         self._target: int | None = None
 
     def write(self, buf: bytes) -> None:  # pymavlink's file: to the vehicle being addressed
-        self.sock.sendto(buf, self.peers[self._target])
+        self._to(self.peers[self._target], buf)
 
     def raw(self, sysid: int, data: bytes) -> None:
-        self.sock.sendto(data, self.peers[sysid])
+        self._to(self.peers[sysid], data)
 
     def send(self, sysid: int, msg) -> None:
         self._target = sysid
         self.mav.send(msg)
+
+    def _record(self, data: bytes, addr, at: float) -> None:
+        for m in self.parser.parse_buffer(data) or []:
+            if m.get_type() != "BAD_DATA":
+                self.peers.setdefault(m.get_srcSystem(), addr)
+                self.log.append((at, m))
+
+    def every(self, kind: str, sysid: int | None = None, since: float = 0.0) -> list:
+        return [m for t, m in list(self.log) if t >= since and m.get_type() == kind
+                and (sysid is None or m.get_srcSystem() == sysid)]
+
+    def statustexts(self, sysid: int, since: float = 0.0) -> list[str]:
+        """Texts in the order they were completed, MAVLink 2 chunks (same non-zero id) joined."""
+        joiner = StatustextJoiner()
+        texts = (joiner.add(m.text, m.id) for m in self.every("STATUSTEXT", sysid, since))
+        return [t for t in texts if t is not None]
+
+    def _command(self, sysid: int, command: int, params) -> None:
+        """COMMAND_LONG with unused params NaN (as MAVSDK sends to PX4)."""
+        p = list(params) + [math.nan] * (7 - len(params))
+        self.send(sysid, self.mav.command_long_encode(sysid, 1, command, 0, *p))
+
+    def _heartbeat(self):
+        return self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def _setpoint(self, sysid: int, s: dict) -> None:
+        self.send(sysid, self.mav.set_position_target_local_ned_encode(
+            0, s.get("target", sysid), 1, s.get("frame", 1), s["mask"], *s.get("pos", (0, 0, 0)),
+            *s.get("vel", (0, 0, 0)), *s.get("acc", (0, 0, 0)), s.get("yaw", 0.0), 0.0))
+
+
+class GroundStation(_Station):
+    """A pymavlink ground station on one UDP port: records every message with its arrival time (monotonic)."""
+
+    def __init__(self, port: int, sysid: int = 255, key: bytes | None = None):
+        super().__init__(sysid, key)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.05)
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._receive, daemon=True)]
+        self._threads[0].start()
+
+    def _to(self, peer, data: bytes) -> None:
+        self.sock.sendto(data, peer)
 
     def _receive(self) -> None:
         while not self._stop.is_set():
@@ -102,17 +141,7 @@ class GroundStation:
                 data, addr = self.sock.recvfrom(65535)
             except (TimeoutError, OSError):
                 continue
-            for m in self.parser.parse_buffer(data) or []:
-                if m.get_type() == "BAD_DATA":
-                    continue
-                with self.lock:
-                    self.peers.setdefault(m.get_srcSystem(), addr)
-                    self.log.append((time.monotonic(), m))
-
-    def every(self, kind: str, sysid: int | None = None, since: float = 0.0) -> list:
-        with self.lock:
-            return [m for t, m in self.log if t >= since and m.get_type() == kind
-                    and (sysid is None or m.get_srcSystem() == sysid)]
+            self._record(data, addr, time.monotonic())
 
     def wait(self, kind: str, sysid: int | None = None, timeout: float = 10.0, since: float = 0.0,
              where=lambda m: True):
@@ -126,36 +155,21 @@ class GroundStation:
         raise AssertionError(f"no {kind} from {sysid} within {timeout} s")
 
     def command(self, sysid: int, command: int, *params: float, timeout: float = 5.0):
-        """COMMAND_LONG with unused params NaN (as MAVSDK sends to PX4); return its COMMAND_ACK."""
-        p = list(params) + [math.nan] * (7 - len(params))
+        """COMMAND_LONG (see _Station); return its COMMAND_ACK."""
         since = time.monotonic()
-        self.send(sysid, self.mav.command_long_encode(sysid, 1, command, 0, *p))
+        self._command(sysid, command, params)
         return self.wait("COMMAND_ACK", sysid, timeout, since, lambda m: m.command == command)
-
-    def statustexts(self, sysid: int, since: float = 0.0) -> list[str]:
-        """Texts in the order they were completed, MAVLink 2 chunks (same non-zero id) joined."""
-        joiner = StatustextJoiner()
-        texts = (joiner.add(m.text, m.id) for m in self.every("STATUSTEXT", sysid, since))
-        return [t for t in texts if t is not None]
 
     def start_heartbeat(self, sysid: int, rate: float = 1.0) -> threading.Event:
         """GCS heartbeats to ``sysid`` until the event is set."""
-        stop = threading.Event()
-        beat = self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        stop, beat = threading.Event(), self._heartbeat()
         self._loop(rate, lambda: stop.is_set() or self.send(sysid, beat))
         return stop
 
     def stream_setpoints(self, sysid: int, setpoint: dict, rate: float = 20.0) -> threading.Event:
         """Send ``setpoint`` (mutable: change it to move the vehicle) at ``rate`` until the event is set."""
         stop = threading.Event()
-
-        def one():
-            if not stop.is_set():
-                s = setpoint
-                self.send(sysid, self.mav.set_position_target_local_ned_encode(
-                    0, s.get("target", sysid), 1, s.get("frame", 1), s["mask"], *s.get("pos", (0, 0, 0)),
-                    *s.get("vel", (0, 0, 0)), *s.get("acc", (0, 0, 0)), s.get("yaw", 0.0), 0.0))
-        self._loop(rate, one)
+        self._loop(rate, lambda: stop.is_set() or self._setpoint(sysid, setpoint))
         return stop
 
     def _loop(self, rate: float, fn) -> None:
@@ -330,45 +344,18 @@ from gcs.core import clock, wire  # noqa: E402
 _memory_hubs = itertools.count()
 
 
-class MemoryStation:
+class MemoryStation(_Station):
     """A pymavlink ground station on an in-memory hub, on virtual time: records every message with the
     loop time it arrived (:func:`gcs.core.clock.now`, the fleet's simulated time)."""
 
     def __init__(self, name: str, sysid: int = 255, key: bytes | None = None):
+        super().__init__(sysid, key)
         self.hub = wire.hub(name)
-        self.hub.attach_station(self._receive)
-        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=190)
-        self.mav.robust_parsing = True
-        if key is not None:
-            self.mav.signing.secret_key = key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
-        self.parser = mavlink.MAVLink(None)
-        self.parser.robust_parsing = True
-        self.peers: dict[int, tuple] = {}  # sysid -> the vehicle's address on the hub
-        self.log: list[tuple[float, object]] = []
+        self.hub.attach_station(lambda data, addr: self._record(data, addr, clock.now()))
         self._tasks: list[asyncio.Task] = []
-        self._target: int | None = None
 
-    def write(self, buf: bytes) -> None:  # pymavlink's file: to the vehicle being addressed
-        self.hub.to_vehicles(buf, self.peers[self._target])
-
-    def raw(self, sysid: int, data: bytes) -> None:
-        self.hub.to_vehicles(data, self.peers[sysid])
-
-    def send(self, sysid: int, msg) -> None:
-        self._target = sysid
-        self.mav.send(msg)
-
-    def _receive(self, data: bytes, addr) -> None:
-        for m in self.parser.parse_buffer(data) or []:
-            if m.get_type() != "BAD_DATA":
-                self.peers.setdefault(m.get_srcSystem(), addr)
-                self.log.append((clock.now(), m))
-
-    def every(self, kind: str, sysid: int | None = None, since: float = 0.0) -> list:
-        return [m for t, m in self.log if t >= since and m.get_type() == kind
-                and (sysid is None or m.get_srcSystem() == sysid)]
+    def _to(self, peer, data: bytes) -> None:
+        self.hub.to_vehicles(data, peer)
 
     async def wait(self, kind: str, sysid: int | None = None, timeout: float = 10.0, since: float = 0.0,
                    where=lambda m: True):
@@ -382,38 +369,19 @@ class MemoryStation:
         raise AssertionError(f"no {kind} from {sysid} within {timeout} s")
 
     async def command(self, sysid: int, command: int, *params: float, timeout: float = 5.0):
-        """COMMAND_LONG with unused params NaN (as MAVSDK sends to PX4); return its COMMAND_ACK."""
-        p = list(params) + [math.nan] * (7 - len(params))
+        """COMMAND_LONG (see _Station); return its COMMAND_ACK."""
         since = clock.now()
-        self.send(sysid, self.mav.command_long_encode(sysid, 1, command, 0, *p))
+        self._command(sysid, command, params)
         return await self.wait("COMMAND_ACK", sysid, timeout, since, lambda m: m.command == command)
-
-    def statustexts(self, sysid: int, since: float = 0.0) -> list[str]:
-        """Texts in arrival order, MAVLink 2 chunks (same non-zero id) joined."""
-        texts, open_ids = [], {}
-        for m in self.every("STATUSTEXT", sysid, since):
-            if m.id == 0:
-                texts.append(m.text)
-            elif m.id in open_ids:
-                texts[open_ids[m.id]] += m.text
-            else:
-                open_ids[m.id] = len(texts)
-                texts.append(m.text)
-        return texts
 
     def start_heartbeat(self, sysid: int, rate: float = 1.0) -> asyncio.Task:
         """GCS heartbeats to ``sysid`` until the task is cancelled."""
-        beat = self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        beat = self._heartbeat()
         return self._every(rate, lambda: self.send(sysid, beat))
 
     def stream_setpoints(self, sysid: int, setpoint: dict, rate: float = 20.0) -> asyncio.Task:
         """Send ``setpoint`` (mutable: change it to move the vehicle) at ``rate`` until the task is cancelled."""
-        def one():
-            s = setpoint
-            self.send(sysid, self.mav.set_position_target_local_ned_encode(
-                0, s.get("target", sysid), 1, s.get("frame", 1), s["mask"], *s.get("pos", (0, 0, 0)),
-                *s.get("vel", (0, 0, 0)), *s.get("acc", (0, 0, 0)), s.get("yaw", 0.0), 0.0))
-        return self._every(rate, one)
+        return self._every(rate, lambda: self._setpoint(sysid, setpoint))
 
     def _every(self, rate: float, fn) -> asyncio.Task:
         async def loop():
