@@ -137,3 +137,27 @@ def test_ten_percent_loss_completes_and_lands(tmp_path):
     # the station's sequence-gap counter measures the loss: 10 % +- 3 % (binomial over > 2000 messages)
     lost = [s.quality.dropped / (s.quality.received + s.quality.dropped) for s in states.values()]
     assert all(0.07 <= x <= 0.13 for x in lost), lost
+
+
+def test_a_flying_mission_cannot_start_again_nor_another_on_its_vehicles(tmp_path):
+    async def main():
+        async with VirtualRig(SMALL, tmp_path, charge=lambda _: CYCLE) as r:
+            await r.introduced()
+            doc = SMALL.model_dump(mode="json")
+            first = r.manager.upload(doc)
+            r.manager.start(first)
+            while r.manager.live[first].state != State.FLYING:
+                await asyncio.sleep(0.1)
+            refusals = []
+            for mission in (first, r.manager.upload(doc)):
+                with pytest.raises(MissionConflictError) as refused:
+                    r.manager.start(mission)
+                refusals.append(str(refused.value))
+            ex = r.manager.live[first]
+            await ex.start()
+            return first, refusals, ex.state
+    first, refusals, state = clock.run_virtual(main)
+    assert refusals[0] == f"mission {first} is flying: only a queued mission can start"
+    assert refusals[1] == f"vehicles of this mission fly mission {first}"
+    assert state == State.COMPLETED  # neither refusal changed the flight
+

@@ -28,9 +28,9 @@ RECORDINGS = sorted(p for p in (Path(__file__).parent / "recordings").iterdir() 
 ARTIFACTS = Path(__file__).parents[1] / "out" / "regression"
 
 
-# the paper mission offline is the slowest re-flight and the one the others cover: its mutations are caught by the
-# pocket (offline) and the paper over MAVLink too (tests/tools/mutation_check.py), so it is left to the full suite
-SLOW = {"paper"}
+# the two slowest re-flights are left to the full suite: every mutation they catch is also caught by the pocket
+# (offline) and the aborted paper flight over MAVLink (tests/tools/mutation_check.py), which stay in the fast tier
+SLOW = {"paper", "paper_mavlink_loss10"}
 
 
 @pytest.mark.parametrize("folder", [pytest.param(p, id=p.name, marks=[pytest.mark.slow] if p.name in SLOW else [])
