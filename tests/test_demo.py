@@ -49,6 +49,6 @@ def test_demo_flies_the_paper_mission(tmp_path):
         r"setpoints at vehicle (\d+)\s+(\d+) received, gap p50 [\d.]+\s+p99 ([\d.]+)", text)}
     assert sorted(received) == [1, 2, 3, 4]
     for sysid, (count, p99) in received.items():
-        assert count == result["setpoints_sent"][str(sysid)] + 1  # loopback loses nothing (+ the first of the hold)
+        assert count == result["setpoints_sent"][str(sysid)]  # loopback loses nothing: every one sent arrived
         assert p99 <= 1.5 * NOMINAL_GAP_MS
 
