@@ -48,11 +48,12 @@ def signing_key(secret: str) -> bytes:
 
 
 class Transport(Protocol):
-    """Moves datagrams for an endpoint; ``receive`` returns (data, sender, arrival wall time) for each."""
+    """Moves datagrams for an endpoint; ``receive`` returns (data, sender, arrival wall time) for each and counts
+    its own errors in the endpoint's ``counts``."""
 
     def sendto(self, buf: bytes) -> None: ...
 
-    def receive(self) -> list[tuple[bytes, object, float]]: ...
+    def receive(self, counts: Counter[str]) -> list[tuple[bytes, object, float]]: ...
 
     def answer(self, sender) -> None: ...
 
@@ -70,7 +71,6 @@ class UdpTransport:
         if KERNEL_STAMPS:
             self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMP, 1)
         self.remote = (host, gcs_port)
-        self.errors = 0  # datagrams the socket reported an error for (an ICMP unreachable, a full buffer)
 
     @property
     def address(self) -> tuple[str, int]:
@@ -79,7 +79,7 @@ class UdpTransport:
     def sendto(self, buf: bytes) -> None:
         self.sock.sendto(buf, self.remote)
 
-    def receive(self) -> list[tuple[bytes, object, float]]:
+    def receive(self, counts: Counter[str]) -> list[tuple[bytes, object, float]]:
         got = []
         while True:
             try:
@@ -87,7 +87,7 @@ class UdpTransport:
             except (BlockingIOError, InterruptedError):
                 return got
             except OSError:  # an ICMP error from an earlier send surfaces here on some systems
-                self.errors += 1
+                counts["socket_errors"] += 1
                 continue
             got.append((data, addr, self._arrival(ancillary)))
 
@@ -124,7 +124,7 @@ class MemoryTransport:
     def sendto(self, buf: bytes) -> None:
         self.hub.to_station(buf, self.address)
 
-    def receive(self) -> list[tuple[bytes, object, float]]:
+    def receive(self, counts: Counter[str]) -> list[tuple[bytes, object, float]]:
         got, self._queue = self._queue, []
         return got
 
@@ -180,7 +180,7 @@ class Endpoint:
     def receive(self, now: float) -> list:
         """Every valid message that has arrived by ``now`` (after the link's faults)."""
         self._now = now
-        for data, addr, arrival in self.transport.receive():
+        for data, addr, arrival in self.transport.receive(self.counts):
             if not self.faults.active:
                 self._incoming.append((now, next(self._order), data, addr, arrival))
             elif self.faults.lost(now):
