@@ -102,8 +102,8 @@ class Runner:
             self.fleet.close()
 
 
-async def run_on_clock(fleet: SimFleet, duration: float | None = None) -> None:
-    """Step ``fleet`` on the running loop's clock, one chunk per ``chunk_ms``, until cancelled (or ``duration``).
+async def run_on_clock(fleet: SimFleet) -> None:
+    """Step ``fleet`` on the running loop's clock, one chunk per ``chunk_ms``, until cancelled.
 
     For a fleet in the ground station's process on :class:`~gcs.core.clock.VirtualTimeLoop`
     (its endpoints on in-memory transports): each chunk is due at ``start + k * chunk`` on
@@ -113,9 +113,9 @@ async def run_on_clock(fleet: SimFleet, duration: float | None = None) -> None:
     planner or anything else numba runs on the same thread.
     """
     chunk = fleet.config.chunk_ms / 1e3
-    start, first = clock.now(), fleet.now
+    start = clock.now()
     k = 0
-    while duration is None or fleet.now - first < duration - 1e-9:
+    while True:
         threads = numba.get_num_threads()
         numba.set_num_threads(CHUNK_THREADS)
         try:

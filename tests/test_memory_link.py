@@ -239,3 +239,31 @@ def test_the_hub_delivers_through_the_loop_and_loses_what_no_station_hears():
     assert delivered == [("station", b"hello", ("unit", 2)), ("a", b"to a", None), ("a", b"to all", None),
                          ("b", b"to all", None)]
     assert not same  # forgotten once everyone detached: a later hub of that name starts empty
+
+
+def test_the_virtual_driver_keeps_simulated_time_on_the_loops_clock_until_cancelled():
+    cfg = FleetConfig.model_validate({"name": "driver", "vehicles": [{"sysid": 1, "type": "quad_a",
+                                                                      "spawn": [0.0, 0.0, 0.0]}]})
+    fleet = SimFleet(cfg, memory="driver")
+
+    async def main():
+        sim = asyncio.create_task(run_on_clock(fleet))
+        seen = []
+        for _ in range(3):
+            await asyncio.sleep(1.0)
+            seen.append((clock.now(), fleet.now))
+        sim.cancel()
+        await asyncio.gather(sim, return_exceptions=True)
+        stopped = fleet.now
+        await asyncio.sleep(1.0)
+        return seen, stopped, fleet.now
+
+    try:
+        seen, stopped, later = clock.run_virtual(main, start=100.0)
+    finally:
+        fleet.close()
+    # a chunk at 100.00, 100.01, ...: by loop time 100 + t the fleet has flown t s (the chunk due at t itself may
+    # run before or after the sleeper wakes: one chunk either way)
+    for loop_time, sim_time in seen:
+        assert abs(sim_time - (loop_time - 100.0)) <= CHUNK + 1e-9
+    assert later == stopped  # cancelled: no chunk after it
