@@ -1,6 +1,6 @@
 """COMMAND_LONG with ACK tracking: retries on silence, clear errors for refusals and timeouts.
 
-As MAVSDK does with PX4 (PX4.md): unused parameters are NaN, a silent command is resent
+As MAVSDK does with PX4: unused parameters are NaN, a silent command is resent
 with ``confirmation`` counting up, and IN_PROGRESS keeps the wait open.
 """
 
