@@ -125,8 +125,8 @@ def main() -> None:
                 results[name][folder.name] = {"passed": passed, "why": why}
                 print(f"{name:<52} {folder.name:<22} {'passes' if passed else 'FAILS'}: {why}", flush=True)
     caught = {name: not all(r["passed"] for r in rows.values()) for name, rows in results.items()}
-    clean = not caught.pop("unchanged", False)
-    print(f"unchanged code passes every recording: {clean}; mutations caught: "
+    clean = not caught.pop("unchanged") if "unchanged" in caught else None  # None: not flown (--only)
+    print(f"unchanged code passes every recording: {'not flown' if clean is None else clean}; mutations caught: "
           f"{sum(caught.values())} of {len(caught)}")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"results": results, "caught": caught, "clean": clean}, indent=1))
