@@ -111,6 +111,12 @@ def fly(scenario: Scenario, options: dict, work: Path | None = None) -> MissionE
     return flown
 
 
+def run_folder(work: Path) -> Path:
+    """runs/<mission id>/ (flight.tlog, result.json) that a MAVLink flight with ``work`` left there."""
+    folder, = (work / "runs").iterdir()
+    return folder
+
+
 def record(scenario: Scenario, out: Path, options: dict, command: str = "") -> Recording:
     """Fly ``scenario`` (see :func:`fly`) and write it as a recording in folder ``out``."""
     work = RUNS_KEPT / out.name  # a MAVLink run (full .tlog, result.json, plot) stays here, outside the corpus
@@ -128,7 +134,7 @@ def record(scenario: Scenario, out: Path, options: dict, command: str = "") -> R
     }
     out.mkdir(parents=True, exist_ok=True)
     if options["path"] == "mavlink":
-        info |= _keep_tlog(flown.run_folder / "flight.tlog", scenario, out)
+        info |= _keep_tlog(run_folder(work) / "flight.tlog", scenario, out)
     (out / "scenario.yaml").write_text(yaml.safe_dump(scenario.model_dump(mode="json"), sort_keys=False))
     np.savez_compressed(out / "trajectory.npz", time=t, positions=positions, targets=targets)
     (out / "recording.json").write_text(json.dumps(info, indent=1))

@@ -127,8 +127,8 @@ def fly_over_mavlink(scenario: Scenario, wind: Path | None = None, progress: boo
                      charge: Callable[[float], float] | None = float) -> MissionExecutor:
     """The ``mavlink`` flight path: ``scenario`` through the whole station on virtual time (see the module).
 
-    ``work`` keeps the store and runs/ with each flight's plot (a temporary folder, without plots, when
-    None). With 10 % loss and more a vehicle counts as lost after 5 s without a heartbeat instead of 3
+    ``work`` keeps the store and runs/<mission id>/ with each flight's plot (a temporary folder, without
+    plots, when None). With 10 % loss and more a vehicle counts as lost after 5 s without a heartbeat instead of 3
     (at 1 Hz and 10 % loss each way, 3 s would call a healthy vehicle lost every few minutes of flight)."""
     settings = MissionSettings(lost_timeout=5.0 if loss >= 0.1 else 3.0)
 
@@ -136,8 +136,6 @@ def fly_over_mavlink(scenario: Scenario, wind: Path | None = None, progress: boo
         with tempfile.TemporaryDirectory(prefix="gcs-virtual-") as scratch:
             async with VirtualRig(scenario, work or Path(scratch), loss=loss, seed=seed, wind=wind, settings=settings,
                                   charge=charge, plots=work is not None) as rig:
-                executor = await rig.fly(land=land, abort_at=abort_at, progress=progress)
-                executor.run_folder = rig.run_folder
-                return executor
+                return await rig.fly(land=land, abort_at=abort_at, progress=progress)
 
     return clock.run_virtual(main)

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from gcs.plots import plot_regression
-from gcs.recordings import REPLAY_TOLERANCES, compare, load_recording, refly
+from gcs.recordings import REPLAY_TOLERANCES, compare, load_recording, refly, run_folder
 from gcs.replay import replay
 
 RECORDINGS = sorted(p for p in (Path(__file__).parent / "recordings").iterdir() if (p / "recording.json").exists())
@@ -52,7 +52,7 @@ def test_recorded_mission_flies_as_recorded(folder, tmp_path):
     if recording.options["path"] != "mavlink":
         return
     # the ground station's live result against `gcs replay` of the log it wrote meanwhile
-    replayed = replay(flown.run_folder / "flight.tlog", recording.scenario).metrics
+    replayed = replay(run_folder(tmp_path) / "flight.tlog", recording.scenario).metrics
     for key, (absolute, relative) in REPLAY_TOLERANCES.items():
         live = flown.result[key]
         assert abs(replayed[key] - live) <= absolute + relative * abs(live), (

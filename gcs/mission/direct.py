@@ -93,7 +93,7 @@ class DirectVehicle:
 
     async def set_mode(self, mode: tuple[int, int]) -> None:
         if mode != px4.OFFBOARD_MODE:
-            self.hold_at = self.state.world_state(None, 0.0)[:3]
+            self.hold_at = self.fleet.physics.state[self.index, :3].copy()
             self.climb = None
         self.state.mode = mode
 

@@ -32,6 +32,7 @@ from pymavlink.dialects.v20.common import (
 
 from gcs.core import clock, px4
 from gcs.core.scenario import Scenario
+from gcs.link.state import STATE_NAMES
 from gcs.metrics import Mission, table6
 from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.settings import MissionSettings
@@ -212,10 +213,9 @@ class MissionExecutor:
         self.leader_start = np.asarray(self.scenario.formation.leader_start, dtype=np.float64) + [0, 0, self.lift]
         self.planner = self.make_planner(self.scenario, self.leader_start)
         self.stride, self.history_length = await self.planner.start()
-        now = clock.now()
-        here = np.array([v.state.world_state(f, now)[:3] for v, f in zip(self.vehicles, self.frames, strict=True)])
-        self.track.hold(here)
-        headings = [v.state.world_state(f, now)[8] for v, f in zip(self.vehicles, self.frames, strict=True)]
+        now_states = self._states(clock.now())
+        self.track.hold(now_states[:, :3])
+        headings = now_states[:, 8]
         self.streamers = [v.stream(f, self.track.source(i), self.settings.setpoint_rate, yaw,
                                    self.settings.acceleration_feed_forward).start()
                           for i, (v, f, yaw) in enumerate(zip(self.vehicles, self.frames, headings, strict=True))]
@@ -224,11 +224,9 @@ class MissionExecutor:
         self.progress.phase = "taking off"
         heights = starts[:, 2] + self.lift
         await asyncio.gather(*(v.takeoff(self._amsl(h)) for v, h in zip(self.vehicles, heights, strict=True)))
-        await self._wait(lambda: all(abs(v.state.world_state(f, clock.now())[2] - h) < ARRIVED
-                                     for v, f, h in zip(self.vehicles, self.frames, heights, strict=True)),
+        await self._wait(lambda: np.all(np.abs(self._states(clock.now())[:, 2] - heights) < ARRIVED),
                          self.settings.takeoff_timeout, "the formation did not reach its start height")
-        here = np.array([v.state.world_state(f, clock.now())[:3]
-                         for v, f in zip(self.vehicles, self.frames, strict=True)])
+        here = self._states(clock.now())
         self.track.hold(np.column_stack([here[:, :2], heights]))
         await asyncio.gather(*(v.set_mode(px4.OFFBOARD_MODE) for v in self.vehicles))
         await self._wait(lambda: all(v.state.mode == px4.OFFBOARD_MODE for v in self.vehicles), 5.0,
@@ -293,11 +291,11 @@ class MissionExecutor:
                 p.cycles, p.to_go_m, p.elapsed_s = k + 1, to_go, clock.now() - t0
                 p.fraction = float(np.clip(1.0 - to_go / max(start_distance, 1e-9), 0.0, 1.0))
                 self._check_vehicles()
-                self._check_flight()
+                states = self._states(clock.now())
+                self._check_flight(states[:, :3])
                 if arrived_at is None and to_go <= s.arrival_tolerance:
                     arrived_at = k
                 if arrived_at is not None:
-                    states = self._states()
                     off = np.linalg.norm(states[:, :3] - final, axis=1)
                     if off.max() <= SETTLED * s.arrival_tolerance and \
                             np.linalg.norm(states[:, 3:6], axis=1).max() <= SETTLE_SPEED:
@@ -331,7 +329,7 @@ class MissionExecutor:
         k = 0
         while True:
             now = clock.now()
-            states = np.array([v.state.world_state(f, now) for v, f in zip(self.vehicles, self.frames, strict=True)])
+            states = self._states(now)
             samples.append((now, states))
             del samples[:-length * 4]
             point = self.track.sample(now)
@@ -348,7 +346,7 @@ class MissionExecutor:
         now = clock.now()
         rows = [s for _, s in samples[-length:]]
         if not rows:
-            rows = [np.array([v.state.world_state(f, now) for v, f in zip(self.vehicles, self.frames, strict=True)])]
+            rows = [self._states(now)]
         last = rows[-1]
         ahead = round(max(0.0, boundary - now) / step)
         for j in range(1, ahead + 1):
@@ -359,9 +357,8 @@ class MissionExecutor:
         rows = [rows[0]] * (length - len(rows)) + rows
         return np.stack(rows, axis=1)
 
-    def _states(self) -> np.ndarray:
-        """(N, 12): every vehicle's latest world state, extrapolated to now."""
-        now = clock.now()
+    def _states(self, now: float) -> np.ndarray:
+        """(N, 12): every vehicle's latest world state, extrapolated to ``now``."""
         return np.array([v.state.world_state(f, now) for v, f in zip(self.vehicles, self.frames, strict=True)])
 
     def _check_vehicles(self) -> None:
@@ -374,12 +371,12 @@ class MissionExecutor:
             if st.system_status >= MAV_STATE_CRITICAL:  # PX4 reports a failsafe by its state, and acts by its mode
                 texts = [t for at, severity, t in st.statustexts  # this mission's warnings and worse
                          if at >= self._started_wall and severity <= MAV_SEVERITY_WARNING][-3:]
-                raise MissionError(f"vehicle {v.sysid} is failing safe: {px4.enum_names('MAV_STATE')[st.system_status]}"
+                raise MissionError(f"vehicle {v.sysid} is failing safe: {STATE_NAMES[st.system_status]}"
                                    f" in {st.mode_name}" + (f" ({'; '.join(texts)})" if texts else ""))
 
-    def _check_flight(self) -> None:
+    def _check_flight(self, here: np.ndarray) -> None:
+        """Out of OFFBOARD, in an obstacle or off the formation (``here``: every vehicle's position now) fails it."""
         now = clock.now()
-        here = self._states()[:, :3]
         for v in self.vehicles:
             if v.state.mode != px4.OFFBOARD_MODE:
                 raise MissionError(f"vehicle {v.sysid} left OFFBOARD for {v.state.mode_name}")

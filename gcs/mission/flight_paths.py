@@ -16,6 +16,7 @@ so the station never imports the simulator that a path flies against.
 from __future__ import annotations
 
 import asyncio
+import functools
 from collections.abc import Callable
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -71,8 +72,10 @@ def fly_offline(scenario: Scenario, wind: str | Path | None = None, progress: bo
     return clock.run_virtual(main)
 
 
+@functools.cache
 def flight_paths() -> dict[str, Callable[[], FlightPath]]:
-    """Every path by name, each as a loader (importing a path's package only when it is chosen)."""
+    """Every path by name, each as a loader (importing a path's package only when it is chosen); the installed
+    entry points are read once a process, not at every command's set-up."""
     found = {"offline": lambda: fly_offline}
     for ep in entry_points(group=ENTRY_POINTS):
         found.setdefault(ep.name, ep.load)
