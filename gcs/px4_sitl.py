@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import time
 from dataclasses import dataclass, field
@@ -26,6 +27,7 @@ from gcs.core.scenario import Scenario
 
 SIH_QUADX = 10040  # PX4's SIH quadrotor airframe (sihsim_quadx)
 API_PORT = 14540  # instance k sends its onboard link to this + k
+OWN_PORT = 14580  # ... from this + k, which it binds
 MAX_INSTANCE = 9  # PX4 sends instances 10 and up all to 14549
 
 
@@ -90,6 +92,7 @@ class Px4Fleet:
             raise Px4SitlError(f"PX4 instances {self.first_instance}..{last} do not fit 0..{MAX_INSTANCE}: "
                                "PX4 sends instances 10 and up to one shared port")
         self.sysids = self.sysids or list(range(1, len(self.homes) + 1))
+        self.work = Path(self.work).resolve()  # the instances run in folders of their own
 
     @property
     def ports(self) -> list[int]:
@@ -100,7 +103,19 @@ class Px4Fleet:
     def links(self) -> list[str]:
         return [f"udpin:127.0.0.1:{p}" for p in self.ports]
 
+    def _check_free(self) -> None:
+        """Two PX4s of one instance number share every port and both fail: refuse before starting one."""
+        for k in range(len(self.homes)):
+            instance = self.first_instance + k
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+                try:
+                    probe.bind(("127.0.0.1", OWN_PORT + instance))
+                except OSError:
+                    raise Px4SitlError(f"PX4 instance {instance} is already running (UDP {OWN_PORT + instance} is "
+                                       "taken): stop it or choose other instance numbers") from None
+
     def start(self) -> Px4Fleet:
+        self._check_free()
         o = self.scenario.origin
         self.work.mkdir(parents=True, exist_ok=True)
         root = runnable(self.root, self.work / "px4")

@@ -65,6 +65,17 @@ class PositionLoop(_Strict):
         description="deceleration the approach profile plans with, m/s^2 (< max_acceleration)"
     )
     max_tilt_deg: Annotated[float, Field(gt=0, lt=80)] = Field(description="tilt limit, degrees")
+    max_climb_rate: Positive | None = Field(None, description="m/s up (PX4: MPC_Z_VEL_MAX_UP); default max_velocity")
+    max_descent_rate: Positive | None = Field(None, description="m/s down (PX4: MPC_Z_VEL_MAX_DN); default "
+                                              "max_velocity")
+
+    @property
+    def climb_rate(self) -> float:
+        return self.max_climb_rate or self.max_velocity
+
+    @property
+    def descent_rate(self) -> float:
+        return self.max_descent_rate or self.max_velocity
 
     @model_validator(mode="after")
     def _braking_below_limit(self) -> PositionLoop:
@@ -99,6 +110,24 @@ class RbfObserver(_Strict):
     width: Positive = Field(description="Gaussian node width, same unit as the centres")
 
 
+class Px4Setpoints(_Strict):
+    """How the station shapes offboard setpoints for a vehicle flown by PX4's multicopter position controller.
+
+    PX4 knows no drag: its velocity integrator learns it while the vehicle falls behind, and
+    then carries it past a stop. The plan's acceleration changes every millisecond, which
+    PX4's attitude loop cannot follow. Measured on PX4 SIH flying the paper mission's planned
+    leader path (bench/px4_response.py), mean distance from the plan: 1.74 m as planned,
+    0.78 m with the drag added, 0.50-0.58 m with the acceleration averaged over 0.2 s too.
+    """
+
+    drag_compensation: bool = Field(True, description="add the airframe's drag (drag_translational / mass "
+                                    "times velocity) to the acceleration feed-forward")
+    acceleration_window: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.2, description="s: the acceleration feed-forward is the plan's mean over this window, centred")
+    lead: Annotated[float, Field(ge=0, le=0.5)] = Field(0.0, description="s: each setpoint is the plan this far "
+                                                        "ahead, for a link with latency (a telemetry radio)")
+
+
 class VehicleType(_Strict):
     """One vehicle type: everything the model and controller need, nothing else."""
 
@@ -113,12 +142,24 @@ class VehicleType(_Strict):
     attitude: AttitudeLoop
     position_observer: RbfObserver
     attitude_observer: RbfObserver
+    px4: Px4Setpoints | None = Field(None, description="set for a type PX4's own controllers fly: setpoints are "
+                                     "shaped for them and PX4's limits are checked before a flight")
+
+    @property
+    def drag(self) -> list[float]:
+        """Drag acceleration per m/s on each axis (1/s)."""
+        return [k / self.airframe.mass for k in self.airframe.drag_translational]
 
     @property
     def hover_speed(self) -> float:
         """Rotor speed (rad/s) at which four rotors carry the weight."""
         a = self.airframe
         return math.sqrt(a.mass * GRAVITY / (4.0 * a.lift_coefficient))
+
+    @property
+    def horizontal_thrust(self) -> float:
+        """m/s^2 of horizontal acceleration the tilt limit allows at constant height."""
+        return GRAVITY * math.tan(math.radians(self.position.max_tilt_deg))
 
     @property
     def hover_throttle(self) -> float:

@@ -46,9 +46,10 @@ class Vehicle:
         self.link.send(self.sysid, msg)
 
     def stream(self, frame: VehicleFrame, source: Source, rate: float, yaw_enu: float,
-               acceleration: bool) -> SetpointStreamer:
+               acceleration: bool, lead: float = 0.0, drag=(0.0, 0.0, 0.0),
+               window: float = 0.0) -> SetpointStreamer:
         """An offboard setpoint stream to this vehicle (not yet started)."""
-        return SetpointStreamer(self, frame, source, rate, yaw_enu, acceleration)
+        return SetpointStreamer(self, frame, source, rate, yaw_enu, acceleration, lead, drag, window)
 
     async def command(self, command: int, *params, timeout: float | None = None) -> None:
         await self.commands.run(self.send, self.sysid, command, params, timeout or self.command_timeout,

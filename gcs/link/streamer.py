@@ -6,6 +6,12 @@ is sent, so that PX4's offboard-loss failsafe sees a dead ground station instead
 stale setpoint resent forever. Each setpoint is the plan half a period ahead: PX4 holds a
 setpoint until the next, so this centres the hold on the plan. The heading is held (the
 planner plans positions only): a formation that turns its heads mid-flight only loses height.
+
+For PX4's own controllers (a vehicle type's ``px4`` section) the stream also leads the plan
+by the time PX4 takes to follow, sends the plan's mean acceleration over a window (the
+plan's own changes every millisecond, which PX4's attitude loop cannot follow and only
+shakes the vehicle), and adds the airframe's drag to the acceleration feed-forward, which
+PX4's controller otherwise leaves its velocity integrator to learn.
 """
 
 from __future__ import annotations
@@ -31,10 +37,14 @@ Source = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray] | None]
 
 class SetpointStreamer:
     def __init__(self, vehicle: Vehicle, frame: VehicleFrame, source: Source, rate: float = 50.0,
-                 yaw_enu: float = 0.0, acceleration: bool = True):
+                 yaw_enu: float = 0.0, acceleration: bool = True, lead: float = 0.0, drag=(0.0, 0.0, 0.0),
+                 window: float = 0.0):
         self.vehicle, self.frame, self.source = vehicle, frame, source
         self.type_mask = TYPE_MASK if acceleration else TYPE_MASK | px4.ACCELERATION_IGNORE
         self.period = 1.0 / rate
+        self.ahead = self.period / 2 + lead  # s: how far ahead of now each setpoint is sampled
+        self.drag = np.asarray(drag, dtype=np.float64)  # 1/s per axis (world ENU)
+        self.window = window  # s: the acceleration sent is the plan's mean over this window (0: the plan's own)
         self.yaw_ned = float(yaw_enu_to_ned(yaw_enu))
         self.sent = 0
         self.skipped = 0  # periods with nothing current to send
@@ -51,11 +61,17 @@ class SetpointStreamer:
             self._task = None
 
     def send_once(self, now: float) -> bool:
-        point = self.source(now + self.period / 2)
+        point = self.source(now + self.ahead)
         if point is None:
             self.skipped += 1
             return False
         pos, vel, acc = point
+        if self.window > 0:
+            at = now + self.ahead
+            before, after = self.source(at - self.window / 2), self.source(at + self.window / 2)
+            if before is not None and after is not None:
+                acc = (after[1] - before[1]) / self.window
+        acc = acc + self.drag * vel
         p, v, a = self.frame.to_local(pos), vector_enu_to_ned(vel), vector_enu_to_ned(acc)
         boot_ms = int(now * 1e3) & 0xFFFFFFFF
         self.vehicle.send(mavlink.MAVLink_set_position_target_local_ned_message(

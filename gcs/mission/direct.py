@@ -81,7 +81,10 @@ class DirectVehicle:
         self.hold_at = fleet.spawn[index].copy()
         self.climb: tuple[float, float] | None = None  # (target height, vertical speed) of a takeoff or landing
 
-    def stream(self, frame: VehicleFrame, source, rate: float, yaw_enu: float, acceleration: bool) -> DirectStream:
+    def stream(self, frame: VehicleFrame, source, rate: float, yaw_enu: float, acceleration: bool,
+               lead: float = 0.0, drag=(0.0, 0.0, 0.0), window: float = 0.0) -> DirectStream:
+        """The plan itself, every physics step: the model flies its own controller, so setpoints shaped for
+        PX4's (``lead``, ``drag``, ``window``) are not applied."""
         return DirectStream(self, source)
 
     async def arm(self) -> None:

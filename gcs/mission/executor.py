@@ -51,6 +51,15 @@ POLL = 0.05  # s between checks while waiting on the vehicles
 LATE = 0.005  # s: a plan this late is not worth a later start (the streams carry it on for a setpoint or so)
 
 
+def _shaping(vtype) -> tuple[float, list[float], float]:
+    """(lead s, drag 1/s per axis, acceleration window s) of the setpoints for a vehicle of this type: nothing
+    unless PX4 flies it."""
+    if vtype.px4 is None:
+        return 0.0, [0.0, 0.0, 0.0], 0.0
+    p = vtype.px4
+    return p.lead, vtype.drag if p.drag_compensation else [0.0, 0.0, 0.0], p.acceleration_window
+
+
 class State(StrEnum):
     QUEUED = "queued"
     PREFLIGHT = "preflight"
@@ -216,9 +225,11 @@ class MissionExecutor:
         now_states = self._states(clock.now())
         self.track.hold(now_states[:, :3])
         headings = now_states[:, 8]
+        types = self.scenario.formation.vehicle_types()
         self.streamers = [v.stream(f, self.track.source(i), self.settings.setpoint_rate, yaw,
-                                   self.settings.acceleration_feed_forward).start()
-                          for i, (v, f, yaw) in enumerate(zip(self.vehicles, self.frames, headings, strict=True))]
+                                   self.settings.acceleration_feed_forward, *_shaping(t)).start()
+                          for i, (v, f, yaw, t) in enumerate(zip(self.vehicles, self.frames, headings, types,
+                                                                 strict=True))]
         self.progress.phase = "arming"
         await asyncio.gather(*(v.arm() for v in self.vehicles))
         self.progress.phase = "taking off"

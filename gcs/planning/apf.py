@@ -21,10 +21,17 @@ by at most that limit per step, and the desired velocity never closes on an obst
 runs at the target) faster than the formation could stop before it: sqrt(2 a (d - margin))
 with margin the formation's radius plus its safety distance. Motion along an obstacle is
 not slowed. Without a limit (the default) the point moves as the paper's does.
+
+The flight envelope (:class:`Envelope`) bounds the point by what the slowest vehicle of the
+formation can fly: its climb and descent rates, and the horizontal thrust its tilt limit
+leaves once the drag of its speed is met (|a + drag v| <= g tan(tilt)). A PX4 SIH quadrotor
+meets 1 m/s^2 of drag per m/s: at 8 m/s its 45 degrees leave 1.8 m/s^2 to speed up with, so
+a plan that ignores drag asks for accelerations the vehicle cannot give and it falls behind.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,6 +97,42 @@ CREEP = 0.5e-3  # m per ms (0.5 m/s): how fast the point may still close on an o
 # it can pass a narrow gap the guide leads through instead of stopping at its mouth
 
 
+@dataclass(frozen=True)
+class Envelope:
+    """What every vehicle of a formation can fly: drag (1/s), horizontal thrust (m/s^2), climb and descent (m/s)."""
+
+    drag: float = 0.0
+    thrust: float = math.inf
+    climb: float = math.inf
+    descent: float = math.inf
+
+    @classmethod
+    def of(cls, types) -> Envelope:
+        """The formation's envelope: the most drag, the least thrust and vertical speed of its vehicle types."""
+        return cls(max(max(t.airframe.drag_translational[:2]) / t.airframe.mass for t in types),
+                   min(t.horizontal_thrust for t in types), min(t.position.climb_rate for t in types),
+                   min(t.position.descent_rate for t in types))
+
+    def cruise(self, turn: float) -> float:
+        """The fastest speed (m/s) that still leaves ``turn`` m/s^2 to turn with (inf without drag)."""
+        if self.drag <= 0.0 or not math.isfinite(turn):
+            return math.inf
+        return math.sqrt(max(self.thrust * self.thrust - turn * turn, 0.0)) / self.drag
+
+
+@njit(cache=True, inline="always")
+def _thrust_share(ax, ay, dx, dy, limit):
+    """The largest share s in [0, 1] of the horizontal change (ax, ay) with |s a + d| <= limit (d: the drag)."""
+    aa = ax * ax + ay * ay
+    if aa <= 0.0:
+        return 1.0
+    ad = ax * dx + ay * dy
+    disc = ad * ad - aa * (dx * dx + dy * dy - limit * limit)
+    if disc < 0.0:
+        return 0.0
+    return min(1.0, max(0.0, (-ad + np.sqrt(disc)) / aa))
+
+
 @njit(cache=True, inline="always")
 def _capped(speed, accel, distance):
     """The speed from which ``accel`` stops within ``distance``, if below ``speed`` (m per ms)."""
@@ -100,7 +143,8 @@ def _capped(speed, accel, distance):
 
 @njit(cache=True, parallel=True)
 def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, eps1, eps2, mu, escape,
-           start_escaping, accel, stop_margin, low, high, nearest, origin, res, guide, parent, guide_origin, guide_res,
+           start_escaping, accel, drag, thrust, cruise, climb, descent, stop_margin, low, high, nearest, origin, res,
+           guide, parent, guide_origin, guide_res,
            hops, out, out_velocity, escaped, end_escaping):
     use_guide = guide.shape[0] > 1
     for c in prange(steps.shape[0]):
@@ -123,8 +167,8 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
             f = np.sqrt(fx * fx + fy * fy + fz * fz)
             wx, wy, wz = 0.0, 0.0, 0.0  # desired velocity, m per ms
             if f > 1e-12:
-                speed = _capped(min(steps[c], remaining), TARGET_BRAKING * accel, remaining)
-                wx, wy, wz = speed * fx / f, speed * fy / f, speed * fz / f
+                speed = _capped(min(steps[c], remaining, cruise), TARGET_BRAKING * accel, remaining)
+                wx, wy, wz = speed * fx / f, speed * fy / f, min(max(speed * fz / f, -descent), climb)
                 if found and np.isfinite(accel):
                     bx, by, bz = ox - qx, oy - qy, oz - qz
                     d = max(np.sqrt(bx * bx + by * by + bz * bz), 1e-9)
@@ -141,6 +185,8 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
                 ax, ay, az = wx - vx, wy - vy, wz - vz
                 change = np.sqrt(ax * ax + ay * ay + az * az)
                 scale = min(1.0, accel / change) if change > 0.0 else 1.0
+                if np.isfinite(thrust):
+                    scale = min(scale, _thrust_share(ax, ay, drag * vx, drag * vy, thrust))
                 vx, vy, vz = vx + scale * ax, vy + scale * ay, vz + scale * az
             else:
                 vx, vy, vz = wx, wy, wz
@@ -169,12 +215,13 @@ NO_GUIDE = Guide(np.zeros(3), 1.0, np.full((1, 1, 1), np.inf), np.full((1, 1, 1)
 def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSettings, horizon: int = 100,
                  escape: bool = True, escaping: bool = False, velocity=(0.0, 0.0, 0.0),
                  max_acceleration: float = np.inf, stop_margin: float = 0.0, guide: Guide | None = None,
-                 inset: float = 0.0) -> LeaderPaths:
+                 inset: float = 0.0, envelope: Envelope = Envelope()) -> LeaderPaths:
     """Leader paths for C (Delta_r, k_rep) pairs from ``start`` flying at ``velocity`` (m/s).
 
     ``escape=False`` is plain APF (no local-minimum force), for comparison. With a finite
     ``max_acceleration`` (m/s^2) the point flies as a vehicle would (module docstring),
-    ``stop_margin`` (m) away from obstacles; with a ``guide`` it is attracted along it.
+    ``stop_margin`` (m) away from obstacles, inside the formation's ``envelope``; with a
+    ``guide`` it is attracted along it.
     The point stays ``inset`` (m) inside the map (or at its start, if that is closer).
     """
     steps = np.ascontiguousarray(steps, dtype=np.float64).reshape(-1)
@@ -191,6 +238,8 @@ def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSetti
            np.asarray(target, dtype=np.float64), steps, rps, horizon,
            settings.k_att, settings.influence_distance, float(settings.exponent), settings.escape_angle,
            settings.escape_balance, settings.escape_gain, escape, bool(escaping), float(max_acceleration) * 1e-6,
-           float(stop_margin), low, high, gridmap.nearest, gridmap.origin, gridmap.resolution, g.distance, g.parent,
+           envelope.drag * 1e-3, envelope.thrust * 1e-6, envelope.cruise(max_acceleration) * 1e-3,
+           envelope.climb * 1e-3, envelope.descent * 1e-3, float(stop_margin), low, high, gridmap.nearest,
+           gridmap.origin, gridmap.resolution, g.distance, g.parent,
            g.origin, g.resolution, max(1, round(LOOKAHEAD / g.resolution)), out, out_velocity, escaped, end)
     return LeaderPaths(out, out_velocity * 1e3, escaped, end)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import cached_property
 
 import numba
 import numpy as np
@@ -19,7 +20,7 @@ import torch
 from gcs.core.methods import METHODS, predictor_of
 from gcs.core.scenario import Scenario
 from gcs.core.vehicle_types import VehicleType
-from gcs.planning.apf import LeaderPaths, leader_paths
+from gcs.planning.apf import Envelope, LeaderPaths, leader_paths
 from gcs.planning.costs import costs
 from gcs.planning.gridmap import GridMap, build_map
 from gcs.planning.guide import Guide, build_guide
@@ -71,6 +72,10 @@ class Problem:
         """How far the leader keeps from obstacles: the formation's radius plus the safety distance."""
         return float(np.linalg.norm(scenario.formation.offsets, axis=1).max()) + scenario.safety_distance
 
+    @cached_property
+    def envelope(self) -> Envelope:
+        return Envelope.of(self.types)
+
     @property
     def offsets(self) -> np.ndarray:
         return self.scenario.formation.offsets
@@ -86,7 +91,8 @@ class Problem:
         return leader_paths(self.gridmap, leader_start, self.target, params[:, 0], params[:, 1], s.planner.apf,
                             HORIZON, escaping=memory.escaping, velocity=velocity,
                             max_acceleration=s.planner.max_acceleration, stop_margin=self.margin_of(s),
-                            guide=self.guide, inset=self.margin_of(s) - s.safety_distance)
+                            guide=self.guide, inset=self.margin_of(s) - s.safety_distance,
+                            envelope=self.envelope)
 
     def remaining(self, paths: LeaderPaths) -> np.ndarray:
         """Each vehicle's way still to go (C, N) after the horizon and ``PROGRESS_LOOKAHEAD``, along the guide.

@@ -29,6 +29,8 @@ position:
   max_acceleration: 5.0
   braking_acceleration: 3.0
   max_tilt_deg: 45.0                     # MPC_TILTMAX_AIR
+  max_climb_rate: 3.0                    # MPC_Z_VEL_MAX_UP
+  max_descent_rate: 1.5                  # MPC_Z_VEL_MAX_DN
 attitude:
   surface_slope: 12.0
   reaching_gain: 25.0
@@ -49,3 +51,7 @@ attitude_observer:
   leakage: 0.05
   centres: [-2.0, -1.0, 0.0, 1.0, 2.0]
   width: 1.0
+px4:  # PX4 flies it: its drag goes into the acceleration feed-forward, averaged over 0.2 s
+  drag_compensation: true
+  acceleration_window: 0.2
+  lead: 0.0  # s: over loopback; a telemetry radio's latency is worth leading by
