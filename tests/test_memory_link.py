@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4, wire
 from gcs.core.scenario import GeodeticOrigin
-from gcs.link.commands import CommandError
+from gcs.link.commands import ACK_QUIET, CommandError
 from gcs.link.station import GroundStation, Vehicle
 from gcs.link.streamer import SetpointStreamer
 from sim_bridge.fleet import FleetConfig, SimFleet
@@ -77,7 +77,8 @@ async def take_off_into_offboard(v: Vehicle, height: float) -> tuple[SetpointStr
     """Take off to ``height`` above home, then hold that point in OFFBOARD from a 50 Hz SetpointStreamer."""
     await v.arm()
     await v.takeoff(v.state.home[2] + height)
-    await until(lambda: v.state.mode == px4.HOLD and abs(here(v)[2] - height) < 0.1, 20.0)
+    await until(lambda: v.state.mode == px4.HOLD and abs(here(v)[2] - height) < 0.1  # arrived, and no longer
+                and abs(v.state.velocity_ned[2]) < 0.05, 20.0)  # climbing: the point it holds is where it stays
     point, zero = here(v).copy(), np.zeros(3)
     streamer = SetpointStreamer(v, v.state.frame(ORIGIN), lambda t: (point, zero, zero), 50.0).start()
     await asyncio.sleep(0.2)
@@ -133,7 +134,9 @@ def test_vehicles_appear_answer_commands_and_fly_offboard_with_the_tlog_tap_seei
     assert out["timeout_s"] == pytest.approx(3 * 0.3, abs=1e-9)  # virtual time: exactly 3 tries x 0.3 s
     assert out["offboard"]
     assert out["held_m"] < 0.1  # the simulated PX4 holds an offboard point within centimetres in calm air
-    assert out["sent"] == pytest.approx(50 * 10.2, abs=2)  # 50 Hz for the 0.2 s lead-in and 10 s held, +-1 tick
+    # 50 Hz for the 0.2 s lead-in, the mode change (ACK_QUIET after its ACK for a refusal, as PX4 may send one) and
+    # 10 s held, +-1 tick
+    assert out["sent"] == pytest.approx(50 * (10.2 + ACK_QUIET), abs=2)
     assert out["tlog_sources"] == {1, 2, 3, 255}  # the three vehicles' messages and the station's own
     # the tlog's wall stamps follow virtual time, to a chunk at either end
     assert out["tlog_monotone"] and out["tlog_span_s"] == pytest.approx(out["virtual_s"], abs=2 * CHUNK)

@@ -121,7 +121,7 @@ class GroundStation:
         vehicle.state.update(msg, now)
         vehicle.state.quality.corrupt = link.corrupt
         if msg.get_type() == "COMMAND_ACK" and msg.target_system in (0, 255):
-            vehicle.commands.on_ack(msg)
+            vehicle.commands.on_ack(msg, now)
 
     async def _introduce(self, vehicle: Vehicle) -> None:
         """Ask a new vehicle for its home and local origin (needed for the frame mapping), set its stream rates,
