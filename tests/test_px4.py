@@ -111,8 +111,9 @@ def test_statustext_round_trip_through_pymavlink(text, chunk_id):
     for c, i, seq in chunks:
         got = through_the_wire(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, c, i, seq), sender,
                                receiver)
-        done.append(joiner.add(got.text, got.id))
-    assert done[-1] == text and all(d is None for d in done[:-1])
+        done.append(joiner.add(got.text, got.id, got.chunk_seq, 0.0, "tag"))
+    assert done[-1] == [("tag", text)] and all(d == [] for d in done[:-1])
+    assert joiner.flush() == []
 
 
 def test_statustext_chunking_with_numbers():
@@ -122,6 +123,47 @@ def test_statustext_chunking_with_numbers():
     assert [(len(c), i, s) for c, i, s in long] == [(50, 7, 0), (50, 7, 1), (20, 7, 2)]
     exact = px4.split_statustext("z" * 100, 9)  # fills its chunks: an empty one ends it
     assert [(len(c), i, s) for c, i, s in exact] == [(50, 9, 0), (50, 9, 1), (0, 9, 2)]
-    joiner = px4.StatustextJoiner()  # two texts interleaved are told apart by their ids
-    assert joiner.add("a" * 50, 1) is None and joiner.add("b" * 50, 2) is None
-    assert joiner.add("A", 1) == "a" * 50 + "A" and joiner.add("B", 2) == "b" * 50 + "B"
+
+
+def _px4_says(joiner, chunks, now=0.0):
+    """Each (text, id, chunk_seq) through pymavlink's encoder and parser into ``joiner``; the texts completed."""
+    sender, receiver = mavlink.MAVLink(None, srcSystem=1, srcComponent=1), mavlink.MAVLink(None)
+    done = []
+    for text, i, seq in chunks:
+        got = through_the_wire(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_CRITICAL, text.encode(), i, seq),
+                               sender, receiver)
+        done += [t for _, t in joiner.add(got.text, got.id, got.chunk_seq, now)]
+    return done
+
+
+def test_statustext_joined_as_px4_sends_it():
+    """PX4 SITL's own chunks (observed): one id a text, counted from 0; no empty chunk after a full one; a tab
+    at the end of a text that is also an event."""
+    joiner = px4.StatustextJoiner()
+    assert _px4_says(joiner, [("[logger] ./log/2026-12-16/18_29_24.ulg\t", 0, 0)]) == [
+        "[logger] ./log/2026-12-16/18_29_24.ulg"]  # PX4's first text on a link has id 0
+    first = "Arming denied: Resolve system health failures firs"
+    assert len(first) == 50
+    assert _px4_says(joiner, [(first, 1, 0)]) == []  # a full chunk: more may follow
+    assert _px4_says(joiner, [("t\t", 1, 1)]) == ["Arming denied: Resolve system health failures first"]
+    rtl = "RTL: start return at 492 m (4 m above destination)"
+    assert _px4_says(joiner, [(rtl, 6, 0), ("\t", 6, 1), ("RTL: land at destination\t", 7, 0)]) == [
+        rtl, "RTL: land at destination"]  # the tab alone in a chunk of its own
+    # a text of exactly 50 bytes ends with its only chunk: the next text (another id) completes it ...
+    exact = "x" * 50
+    assert _px4_says(joiner, [(exact, 8, 0), ("Landing detected\t", 9, 0)]) == [exact, "Landing detected"]
+    # ... and so does a gap of CHUNK_WAIT (0.5 s) with nothing else from the vehicle
+    assert _px4_says(joiner, [(exact, 10, 0)], now=100.0) == []
+    assert joiner.flush(100.0 + 0.49) == [] and joiner.flush(100.0 + 0.5) == [(None, exact)]
+    # a continuation that does not follow (a lost chunk, a wrapped id) ends the held text and starts anew
+    assert _px4_says(joiner, [("a" * 50, 11, 0), ("c", 11, 2), ("d", 12, 1)]) == ["a" * 50, "c", "d"]
+    # the simulator's form: an empty chunk after full ones
+    assert _px4_says(joiner, [("b" * 50, 13, 0), ("b" * 50, 13, 1), ("", 13, 2)]) == ["b" * 100]
+    assert joiner.flush() == []
+
+
+def test_gcs_link_texts_are_recognised():
+    for text in ("Connection to ground station lost", "GCS connection regained", "Data link regained"):
+        assert px4.is_link_text(text)
+    for text in ("Failsafe activated", "RTL: start return at 492 m (4 m above destination)", "No offboard signal"):
+        assert not px4.is_link_text(text)

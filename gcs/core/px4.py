@@ -156,20 +156,60 @@ def split_statustext(text: str, chunk_id: int) -> list[tuple[bytes, int, int]]:
     return [(c, chunk_id, seq) for seq, c in enumerate(chunks)]
 
 
+# what PX4 says of its link to the ground station (its commander's words; the simulator's "Data link regained"):
+# events of the link, not failures. PX4 only sends texts while it hears a ground station, so "...lost" arrives
+# once the link is back, just before "...regained"
+GCS_LINK_TEXTS = ("Connection to ground station lost", "GCS connection regained", "Data link lost",
+                  "Data link regained")
+
+
+def is_link_text(text: str) -> bool:
+    """Whether ``text`` (joined, event mark off) reports the ground-station link lost or regained."""
+    return text.startswith(GCS_LINK_TEXTS)
+
+
+EVENT_MARK = "\t"  # PX4 ends a text it also sends as an event (libevents) with a tab: a ground station shows one
+CHUNK_WAIT = 0.5  # s a full chunk waits for the next of its text before it counts as the text's end
+
+
 class StatustextJoiner:
-    """Joins the chunks of long STATUSTEXTs back into one text per id, as :func:`split_statustext` cut them."""
+    """Joins STATUSTEXT chunks back into texts, as PX4 and :func:`split_statustext` send them.
+
+    PX4's mavlink module numbers every text it sends on a link, from 0 and wrapping at
+    65536 (so ``id`` 0 is not always a one-chunk text), and sends a long text's chunks back
+    to back, every one 50 bytes but the last; a text that fills its chunks exactly gets no
+    empty chunk after them (``split_statustext`` adds one, as the MAVLink definition asks).
+    So a chunk shorter than 50 bytes ends its text; a full one is held until the next chunk:
+    the next ``chunk_seq`` of the same ``id`` continues it, anything else (another text, or
+    :data:`CHUNK_WAIT` of silence, see :meth:`flush`) ends it. PX4's trailing event mark
+    (:data:`EVENT_MARK`) is taken off the whole text.
+    """
 
     def __init__(self):
-        self._partial: dict[int, str] = {}
+        self._held: tuple[int, int, str, float, object] | None = None  # id, chunk_seq, text so far, when, tag
 
-    def add(self, text: str, chunk_id: int) -> str | None:
-        """One STATUSTEXT's text (as pymavlink decodes it: one character a byte) and id; the whole text once it
-        is complete, else None."""
-        text = text.split("\x00", 1)[0]
-        if not chunk_id:
-            return text
-        whole = self._partial.pop(chunk_id, "") + text
-        if len(text) == STATUSTEXT_LENGTH:  # a full chunk: more follow
-            self._partial[chunk_id] = whole
-            return None
-        return whole
+    def add(self, text: str, chunk_id: int, chunk_seq: int, now: float, tag=None) -> list[tuple[object, str]]:
+        """One STATUSTEXT (its text as pymavlink decodes it, one character a byte) arriving at ``now``; ``tag`` is
+        kept with the text (its first chunk's). The texts this completes, oldest first, each with its tag."""
+        chunk = text.split("\x00", 1)[0]
+        text, done = chunk, []
+        held, self._held = self._held, None
+        if held is not None:
+            held_id, held_seq, so_far, at, held_tag = held
+            if chunk_id == held_id and chunk_seq == held_seq + 1:
+                text, tag, now = so_far + chunk, held_tag, at
+            else:
+                done.append((held_tag, so_far.removesuffix(EVENT_MARK)))
+        if len(chunk) == STATUSTEXT_LENGTH:  # a full chunk: more may follow
+            self._held = (chunk_id, chunk_seq, text, now, tag)
+        else:
+            done.append((tag, text.removesuffix(EVENT_MARK)))
+        return done
+
+    def flush(self, now: float | None = None) -> list[tuple[object, str]]:
+        """The held text, if it has waited :data:`CHUNK_WAIT` by ``now`` (None: at once, the end of a log)."""
+        held = self._held
+        if held is None or (now is not None and now - held[3] < CHUNK_WAIT):
+            return []
+        self._held = None
+        return [(held[4], held[2].removesuffix(EVENT_MARK))]

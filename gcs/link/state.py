@@ -17,6 +17,7 @@ from gcs.core import px4
 from gcs.core.frames import VehicleFrame, body_rates_to_euler_rates, euler_ned_to_enu, vector_ned_to_enu
 
 STATUSTEXT_HISTORY = 50
+LINK_EVENT_HISTORY = 20
 LANDED_NAMES = px4.enum_names("MAV_LANDED_STATE")
 STATE_NAMES = px4.enum_names("MAV_STATE")
 
@@ -26,6 +27,7 @@ class LinkQuality:
     received: int = 0
     dropped: int = 0  # sequence gaps
     corrupt: int = 0  # bytes pymavlink could not decode on the vehicle's link (shared by every vehicle on it)
+    unknown: int = 0  # frames of messages pymavlink's dialect lacks on that link (PX4 sends ids 8, 380, 410, ...)
 
 
 @dataclass
@@ -37,6 +39,8 @@ class VehicleState:
     armed: bool = False
     mode: tuple[int, int] = (0, 0)
     system_status: int = 0
+    booted: bool = False  # it has reported a state past UNINIT and BOOT (PX4 is UNINIT for ~5 s after boot)
+    changed_after: float = 0.0  # wall time of the last HEARTBEAT before its latest change of mode or system status
     landed_state: int = 0
     prearm_ok: bool = False
     position_ned: np.ndarray | None = None  # local NED, m
@@ -48,11 +52,13 @@ class VehicleState:
     local_origin: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN lat, lon, alt
     battery_remaining: int | None = None  # %
     battery_voltage: float | None = None  # V
-    statustexts: deque = field(default_factory=lambda: deque(maxlen=STATUSTEXT_HISTORY))
+    statustexts: deque = field(default_factory=lambda: deque(maxlen=STATUSTEXT_HISTORY))  # (wall, severity, text)
+    link_events: deque = field(default_factory=lambda: deque(maxlen=LINK_EVENT_HISTORY))  # (wall, text)
     params: dict = field(default_factory=dict)  # name -> (value, the ``now`` it arrived at), as PARAM_VALUE told
     quality: LinkQuality = field(default_factory=LinkQuality)
     _seq: dict = field(default_factory=dict)
-    _texts: px4.StatustextJoiner = field(default_factory=px4.StatustextJoiner)
+    _texts: dict = field(default_factory=dict)  # component -> its px4.StatustextJoiner
+    _heartbeat_wall: float | None = None
 
     def heartbeat_age(self, now: float) -> float:
         if self.last_heartbeat is None:
@@ -75,6 +81,9 @@ class VehicleState:
         if last is not None:
             q.dropped += (seq - last - 1) % 256
         self._seq[key] = seq
+        for joiner in self._texts.values():  # a text that filled its last chunk is complete after a wait
+            for tag, text in joiner.flush(now):
+                self._keep_text(tag, text)
         handler = getattr(self, "_on_" + msg.get_type().lower(), None)
         if handler is not None:
             handler(msg, now)
@@ -82,11 +91,14 @@ class VehicleState:
     def _on_heartbeat(self, m, now):
         if m.type == mavlink.MAV_TYPE_GCS or m.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1:
             return
-        self.last_heartbeat = now
+        mode = px4.decode_mode(m.custom_mode)
+        if self._heartbeat_wall is not None and (mode, m.system_status) != (self.mode, self.system_status):
+            self.changed_after = self._heartbeat_wall
+        self.last_heartbeat, self._heartbeat_wall = now, m._timestamp
         self.autopilot, self.vehicle_type = m.autopilot, m.type
         self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-        self.mode = px4.decode_mode(m.custom_mode)
-        self.system_status = m.system_status
+        self.mode, self.system_status = mode, m.system_status
+        self.booted = self.booted or m.system_status not in (mavlink.MAV_STATE_UNINIT, mavlink.MAV_STATE_BOOT)
 
     def _on_sys_status(self, m, now):
         self.prearm_ok = bool(m.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
@@ -120,10 +132,18 @@ class VehicleState:
         self.local_origin = (m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3)
 
     def _on_statustext(self, m, now):
-        text = self._texts.add(m.text if isinstance(m.text, str) else m.text.decode(errors="replace"),
-                               getattr(m, "id", 0))
-        if text is not None:
-            self.statustexts.append((m._timestamp, m.severity, text))  # the wall time it arrived
+        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
+        joiner = self._texts.setdefault(m.get_srcComponent(), px4.StatustextJoiner())
+        for tag, whole in joiner.add(text, m.id, m.chunk_seq, now, (m._timestamp, m.severity)):
+            self._keep_text(tag, whole)
+
+    def _keep_text(self, tag: tuple[float, int], text: str) -> None:
+        """A whole text, with the wall time its first chunk arrived and its severity: the link's events apart."""
+        wall, severity = tag
+        if px4.is_link_text(text):
+            self.link_events.append((wall, text))
+        else:
+            self.statustexts.append((wall, severity, text))
 
     def frame(self, world_origin) -> VehicleFrame | None:
         """The local frame in the world: from GPS_GLOBAL_ORIGIN, else from HOME_POSITION less its local xyz."""
@@ -159,7 +179,8 @@ class VehicleState:
             "global_position": self.global_position, "home": self.home,
             "battery": {"remaining_pct": self.battery_remaining, "voltage_v": self.battery_voltage},
             "statustexts": [{"time": t, "severity": s, "text": x} for t, s, x in list(self.statustexts)[-10:]],
+            "link_events": [{"time": t, "text": x} for t, x in list(self.link_events)[-10:]],
             "link": {"received": self.quality.received, "dropped": self.quality.dropped,
-                     "corrupt": self.quality.corrupt},
+                     "corrupt": self.quality.corrupt, "unknown": self.quality.unknown},
         }
 
