@@ -8,7 +8,10 @@ raw, 8N1, and ``memory:NAME`` attaches to the in-process hub of that name
 (:mod:`gcs.core.wire`), which behaves like ``udpin``. A stream link (TCP, serial) that drops
 or cannot open is retried every ``RECONNECT`` seconds, and it sheds what it cannot send: a
 radio slower than the stream must not queue seconds of stale setpoints. Every datagram is
-parsed on its own with a parser per peer; what cannot be decoded is counted, never raised.
+parsed on its own with a parser per peer; what cannot be decoded is counted, never raised. A
+frame of a message the dialect lacks (PX4 sends several) is counted and handed on with the
+sysid, component and sequence number of its header (pymavlink reports it from sysid 0), but
+its checksum cannot be checked, so it never tells where a vehicle is.
 Every message in either direction goes to the taps (the .tlog recorder) as its wire bytes.
 Several vehicles share a link, told apart by sysid.
 """
@@ -71,6 +74,15 @@ def open_serial(device: str, baud: int) -> int:
     return fd
 
 
+def _frame_header(frame: bytes) -> mavlink.MAVLink_header:
+    """The header of a MAVLink 1 or 2 frame, read from its bytes."""
+    if frame[0] == mavlink.PROTOCOL_MARKER_V1:
+        length, seq, sysid, compid, msg_id = frame[1:6]
+        return mavlink.MAVLink_header(msg_id, 0, 0, length, seq, sysid, compid)
+    length, incompat, compat, seq, sysid, compid = frame[1:7]
+    return mavlink.MAVLink_header(int.from_bytes(frame[7:10], "little"), incompat, compat, length, seq, sysid, compid)
+
+
 class _Encoder:
     """pymavlink's MAVLink object writes to a file: this one hands the bytes back."""
 
@@ -98,6 +110,7 @@ class Link:
         self.on_message = on_message
         self.taps = taps
         self.corrupt = 0
+        self.unknown = 0  # frames of messages this dialect lacks (their checksums unchecked)
         self.connected = True
         self._encoder = _Encoder()
         self._mav = mavlink.MAVLink(self._encoder, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
@@ -132,11 +145,14 @@ class Link:
             if msg.get_type() == "BAD_DATA":
                 self.corrupt += 1
                 continue
-            if peer is not None:
-                self._peers[msg.get_srcSystem()] = peer
-            msg._timestamp = wall  # pymavlink's receive-time attribute, as a .tlog reader sets it
             for tap in self.taps:
                 tap(msg.get_msgbuf(), wall)
+            if isinstance(msg, mavlink.MAVLink_unknown):  # no checksum to check: it never says where a vehicle is
+                self.unknown += 1
+                msg._header = _frame_header(msg.get_msgbuf())  # pymavlink leaves it all 0: "from sysid 0"
+            elif peer is not None:
+                self._peers[msg.get_srcSystem()] = peer
+            msg._timestamp = wall  # pymavlink's receive-time attribute, as a .tlog reader sets it
             self.on_message(self, msg, now)
 
     def _targets(self, sysid: int | None) -> list:

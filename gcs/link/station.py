@@ -1,6 +1,8 @@
 """The ground station's side of MAVLink: links, a state cache and commands per vehicle, its heartbeat.
 
-Vehicles appear when their first message arrives, on whichever link it came. The 1 Hz
+A vehicle appears with the first HEARTBEAT of its autopilot (component 1, not a ground
+station, sysid 1-255), on whichever link it came; until then nothing from that sysid is kept,
+so no message (PX4's undecodable ones come from "sysid 0") can make a vehicle up. The 1 Hz
 ground-station HEARTBEAT keeps PX4's data-link-loss failsafe (COM_DL_LOSS_T) quiet while
 this process lives; when it dies, the vehicles' own failsafes take over.
 """
@@ -20,13 +22,22 @@ from gcs.link.state import VehicleState
 from gcs.link.streamer import SetpointStreamer, Source
 
 HEARTBEAT_PERIOD = 1.0
-AIRFRAME_TRIES, AIRFRAME_RETRY = 12, 5.0  # reads of SYS_AUTOSTART (each itself retried), s between them
+# reads of SYS_AUTOSTART (each itself retried) and requests of GPS_GLOBAL_ORIGIN until both are in, s between them
+INTRODUCTION_TRIES, INTRODUCTION_RETRY = 12, 5.0
 # what a PX4 API link does not send unasked, or sends too rarely to wait for
 REQUESTED_MESSAGES = (mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
 # Hz: PX4's onboard link sends about 260 messages a second a vehicle, most of them unused here; these rates
 # (SET_MESSAGE_INTERVAL) halve the parsing a fleet costs the ground station and the encoding it costs the vehicles
 STREAM_RATES = {mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0,
                 mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0, mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 1.0}
+
+
+def announces_vehicle(msg) -> bool:
+    """Whether ``msg`` is the HEARTBEAT of a vehicle's autopilot: component 1, an autopilot and a vehicle type
+    other than none and a ground station's, from a sysid a vehicle may have (0 is MAVLink's broadcast address)."""
+    return (msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+            and msg.get_srcSystem() > 0 and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+            and msg.type != mavlink.MAV_TYPE_GCS)
 
 
 class ParamError(RuntimeError):
@@ -116,28 +127,35 @@ class GroundStation:
             return  # another ground station
         vehicle = self.vehicles.get(sysid)
         if vehicle is None:
+            if not announces_vehicle(msg):
+                return
             vehicle = self.vehicles[sysid] = Vehicle(sysid, link, self.command_timeout, self.command_retries)
             asyncio.get_running_loop().create_task(self._introduce(vehicle))
         vehicle.state.update(msg, now)
-        vehicle.state.quality.corrupt = link.corrupt
+        vehicle.state.quality.corrupt, vehicle.state.quality.unknown = link.corrupt, link.unknown
         if msg.get_type() == "COMMAND_ACK" and msg.target_system in (0, 255):
             vehicle.commands.on_ack(msg, now)
 
     async def _introduce(self, vehicle: Vehicle) -> None:
         """Ask a new vehicle for its home and local origin (needed for the frame mapping), set its stream rates,
-        read its airframe."""
+        read its airframe; ask again for the origin and the airframe until both are in."""
         for mid in REQUESTED_MESSAGES:
             with contextlib.suppress(CommandError):  # without a GPS origin yet: DENIED; HOME_POSITION streams too
                 await vehicle.request_message(mid)
         for mid, rate in STREAM_RATES.items():
             with contextlib.suppress(CommandError):  # a vehicle that refuses keeps its rates: more to parse
                 await vehicle.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / rate)
-        for _ in range(AIRFRAME_TRIES):  # the airframe, to check the vehicle is of the type a mission says
-            try:
-                await vehicle.read_param("SYS_AUTOSTART")
-                break
-            except ParamError:  # a lossy link: ask again later
-                await asyncio.sleep(AIRFRAME_RETRY)
+        state = vehicle.state
+        for _ in range(INTRODUCTION_TRIES):
+            if "SYS_AUTOSTART" not in state.params:  # the airframe, to check the vehicle is of the type a mission says
+                with contextlib.suppress(ParamError):  # a lossy link: ask again later
+                    await vehicle.read_param("SYS_AUTOSTART")
+            if state.local_origin is None:  # PX4 sends its EKF origin only when asked, or when it sets one
+                with contextlib.suppress(CommandError):
+                    await vehicle.request_message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+            if "SYS_AUTOSTART" in state.params and state.local_origin is not None:
+                return
+            await asyncio.sleep(INTRODUCTION_RETRY)
 
     async def _heartbeat(self) -> None:
         while True:
