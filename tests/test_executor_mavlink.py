@@ -103,8 +103,8 @@ def test_a_failsafe_on_one_vehicle_fails_the_mission_naming_it(tmp_path):
     # (COM_OBL_RC_ACT 0 without RC: Return); the link is back before the 3 s lost timeout, so the station sees it
     ex, _, states, _ = _fly(tmp_path, fleet={"vehicles": [_vehicle(1), _vehicle(2, faults={
         "cuts": [{"start": 8.0, "duration": 2.0}]})]})
-    # PX4 says so by its state (CRITICAL) and its mode (Return), not by a text: the reason names both
-    assert ex.state == State.FAILED and ex.reason == "vehicle 2 is failing safe: critical in Return"
+    # PX4 says so by its mode (Return, with CRITICAL), not by a text (what it said during the cut never came)
+    assert ex.state == State.FAILED and ex.reason == "vehicle 2 is failing safe: it switched to Return"
     assert states[1].mode == px4.HOLD
 
 

@@ -25,8 +25,10 @@ from enum import StrEnum
 import numpy as np
 from pymavlink.dialects.v20.common import (
     MAV_AUTOPILOT_PX4,
-    MAV_SEVERITY_WARNING,
+    MAV_SEVERITY_INFO,
+    MAV_STATE_BOOT,
     MAV_STATE_CRITICAL,
+    MAV_STATE_UNINIT,
     MAV_TYPE_QUADROTOR,
 )
 
@@ -176,6 +178,12 @@ class MissionExecutor:
                 problems.append(f"vehicle {sysid} is not connected")
                 continue
             st = v.state
+            if st.system_status in (MAV_STATE_UNINIT, MAV_STATE_BOOT):  # PX4 before its estimator and checks are up
+                state = STATE_NAMES[st.system_status].upper()
+                problems.append(f"vehicle {sysid} is not ready: it reports {state} while disarmed, as PX4 does "
+                                "while its pre-flight checks fail" if st.booted
+                                else f"vehicle {sysid} is still starting up ({state})")
+                continue  # what else it lacks (home, pre-arm, airframe) is the start-up's doing
             if st.autopilot != MAV_AUTOPILOT_PX4 or st.vehicle_type != MAV_TYPE_QUADROTOR:
                 problems.append(f"vehicle {sysid} is not a PX4 quadrotor (autopilot {st.autopilot}, "
                                 f"type {st.vehicle_type})")
@@ -362,17 +370,22 @@ class MissionExecutor:
         return np.array([v.state.world_state(f, now) for v, f in zip(self.vehicles, self.frames, strict=True)])
 
     def _check_vehicles(self) -> None:
-        """Lost vehicles and failsafes fail the mission (checked in every phase after preflight)."""
+        """Lost vehicles and failsafes fail the mission (checked in every phase after preflight).
+
+        A failsafe shows in the heartbeat: PX4 reports CRITICAL while one acts (armed) and switches to its
+        action's mode; Return is never the executor's, so it is one even where the state does not say so."""
         now = clock.now()
         for v in self.vehicles:
             st = v.state
             if st.heartbeat_age(now) > self.settings.lost_timeout:
                 raise MissionError(f"vehicle {v.sysid} lost: no heartbeat for {st.heartbeat_age(now):.1f} s")
-            if st.system_status >= MAV_STATE_CRITICAL:  # PX4 reports a failsafe by its state, and acts by its mode
-                texts = [t for at, severity, t in st.statustexts  # this mission's warnings and worse
-                         if at >= self._started_wall and severity <= MAV_SEVERITY_WARNING][-3:]
-                raise MissionError(f"vehicle {v.sysid} is failing safe: {STATE_NAMES[st.system_status]}"
-                                   f" in {st.mode_name}" + (f" ({'; '.join(texts)})" if texts else ""))
+            if st.system_status >= MAV_STATE_CRITICAL or st.mode == px4.RETURN:
+                did = (f"it reports {STATE_NAMES[st.system_status]} in {st.mode_name}"
+                       if st.mode == px4.OFFBOARD_MODE else f"it switched to {st.mode_name}")
+                texts = [t for at, severity, t in st.statustexts  # what it said since, in this mission
+                         if at > st.changed_after and at >= self._started_wall and severity <= MAV_SEVERITY_INFO][-3:]
+                raise MissionError(f"vehicle {v.sysid} is failing safe: {did}"
+                                   + (f" ({'; '.join(texts)})" if texts else ""))
 
     def _check_flight(self, here: np.ndarray) -> None:
         """Out of OFFBOARD, in an obstacle or off the formation (``here``: every vehicle's position now) fails it."""
