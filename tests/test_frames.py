@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from gcs.core import frames
+from gcs.core.scenario import GeodeticOrigin
 
 PROPERTY = settings(derandomize=True, max_examples=150, deadline=None)  # seeded: the same examples every run
 BATCH = st.tuples(st.integers(1, 3), st.integers(1, 4))  # two leading batch axes of any small size
@@ -202,3 +203,19 @@ def test_vehicle_frame_from_its_geodetic_origin(enu):
     lat, lon, alt = frames.enu_to_geodetic(enu, Origin.latitude, Origin.longitude, Origin.altitude)
     frame = frames.VehicleFrame.from_geodetic(lat, lon, alt, Origin)
     assert np.allclose(frame.origin_enu, enu, rtol=0, atol=1e-6)  # as test_geodetic_round_trip
+
+
+@PROPERTY
+@given(up=st.floats(-1.5, 1.5), east=st.floats(-300, 300), north=st.floats(-300, 300),
+       ned=hnp.arrays(np.float64, 3, elements=st.floats(-50, 50)))
+def test_a_vehicle_frame_keeps_px4s_altitude(up, east, north, ned):
+    """Whatever the local origin's offset (PX4's comes from GPS, up to ~0.7 m off the ground), a local point's world
+    z is the altitude PX4 gives it (origin altitude less local z) less the mission origin's: so the AMSL height a
+    NAV_TAKEOFF asks for is the world height the station reads once PX4 is there."""
+    origin = GeodeticOrigin(latitude=47.397742, longitude=8.545594, altitude=488.0)
+    lat, lon, alt = frames.enu_to_geodetic([east, north, up], origin.latitude, origin.longitude, origin.altitude)
+    frame = frames.VehicleFrame.from_geodetic(lat, lon, alt, origin)
+    world = frame.to_world(ned)
+    assert math.isclose(world[2], alt - ned[2] - origin.altitude, abs_tol=1e-9)
+    assert np.allclose(world[:2], [east + ned[1], north + ned[0]], atol=1e-6)  # 300 m out: 1 um of projection
+    assert np.allclose(frame.to_local(world), ned, atol=1e-9)
