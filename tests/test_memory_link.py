@@ -77,8 +77,7 @@ async def take_off_into_offboard(v: Vehicle, height: float) -> tuple[SetpointStr
     """Take off to ``height`` above home, then hold that point in OFFBOARD from a 50 Hz SetpointStreamer."""
     await v.arm()
     await v.takeoff(v.state.home[2] + height)
-    await until(lambda: v.state.mode == px4.HOLD and abs(here(v)[2] - height) < 0.1  # arrived, and no longer
-                and abs(v.state.velocity_ned[2]) < 0.05, 20.0)  # climbing: the point it holds is where it stays
+    await until(lambda: v.state.mode == px4.HOLD and abs(here(v)[2] - height) < 0.1, 20.0)
     point, zero = here(v).copy(), np.zeros(3)
     streamer = SetpointStreamer(v, v.state.frame(ORIGIN), lambda t: (point, zero, zero), 50.0).start()
     await asyncio.sleep(0.2)

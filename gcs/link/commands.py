@@ -4,8 +4,9 @@ As MAVSDK does with PX4 (docs/px4.md): unused parameters are NaN, a silent comma
 with ``confirmation`` counting up, and IN_PROGRESS keeps the wait open.
 
 PX4 answers every DO_SET_MODE twice: ACCEPTED at once (1-4 ms on SITL), then its commander's
-verdict 8 ms later, TEMPORARILY_REJECTED for a mode it cannot fly. So an ACCEPTED answer
-stands only if no refusal follows within :data:`ACK_QUIET`. A COMMAND_ACK names its command,
+verdict 8 ms later, TEMPORARILY_REJECTED for a mode it cannot fly (the other commands the
+station sends were answered once). So a DO_SET_MODE's ACCEPTED stands only if no refusal
+follows within :data:`ACK_QUIET`. A COMMAND_ACK names its command,
 not which sending of it it answers, so a command is sent only once
 the last one of its id can no longer be answered: :data:`ACK_QUIET` after the latest ACK of
 that id, and, after a command tried more than once or never answered (each try may still be
@@ -27,6 +28,7 @@ RESULT_NAMES = {k: v.name.removeprefix("MAV_RESULT_") for k, v in mavlink.enums[
 COMMAND_NAMES = {k: v.name.removeprefix("MAV_CMD_") for k, v in mavlink.enums["MAV_CMD"].items()}
 ACCEPTED, IN_PROGRESS = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS
 ACK_QUIET = 0.1  # s: how long a second ACK may follow the first (PX4's: 8 ms after it on SITL)
+ANSWERED_TWICE = frozenset({mavlink.MAV_CMD_DO_SET_MODE})  # PX4 ACKs these at once, then with its verdict
 
 
 class CommandError(RuntimeError):
@@ -68,8 +70,8 @@ class CommandTracker:
             answers.first.set_result(now)
 
     async def run(self, send, sysid: int, command: int, params, timeout: float, retries: int) -> None:
-        """``send(msg)`` sends; raises CommandError unless ACCEPTED within ``retries`` x ``timeout`` and refused by
-        no ACK within :data:`ACK_QUIET` after."""
+        """``send(msg)`` sends; raises CommandError unless ACCEPTED within ``retries`` x ``timeout`` (and, for a
+        command PX4 answers twice, refused by no ACK within :data:`ACK_QUIET` after)."""
         p = [math.nan if x is None else float(x) for x in params] + [math.nan] * (7 - len(params))
         while (wait := self._answerable_until.get(command, -math.inf) - clock.now()) > 0:
             await asyncio.sleep(wait)  # a late or second ACK of the last one of this id would be taken for this one's
@@ -84,8 +86,8 @@ class CommandTracker:
                     await asyncio.wait_for(asyncio.shield(answers.first), timeout)
                 except TimeoutError:
                     continue
-                if answers.results[0] == ACCEPTED:  # PX4 ACKs a DO_SET_MODE at once, then with its commander's verdict
-                    await asyncio.sleep(ACK_QUIET)
+                if command in ANSWERED_TWICE and answers.results[0] == ACCEPTED:
+                    await asyncio.sleep(ACK_QUIET)  # for the verdict that may follow
                 refused = [r for r in answers.results if r != ACCEPTED]
                 if refused:
                     raise CommandError(sysid, command, refused[0])
