@@ -6,13 +6,12 @@ with ``confirmation`` counting up, and IN_PROGRESS keeps the wait open.
 PX4 answers every DO_SET_MODE twice: ACCEPTED at once (1-4 ms on SITL), then its commander's
 verdict 8 ms later, TEMPORARILY_REJECTED for a mode it cannot fly (the other commands the
 station sends were answered once). So a DO_SET_MODE's ACCEPTED stands only if no refusal
-follows within :data:`ACK_QUIET`. A COMMAND_ACK names its command,
-not which sending of it it answers, so a command is sent only once
-the last one of its id can no longer be answered: :data:`ACK_QUIET` after the latest ACK of
-that id, and, after a command tried more than once or never answered (each try may still be
-answered), as long after its last try as its answer took after its first (or its timeout)
-and :data:`ACK_QUIET` more.
-An ACK of another command id never answers a command.
+follows within :data:`ACK_QUIET`. A COMMAND_ACK names its command, not which sending of it it
+answers, so a command is sent only once the last one of its id can no longer be answered:
+:data:`ACK_QUIET` after the latest ACK of that id, and, after a command tried more than once
+or never answered (each try may still be answered), as long after its last try as its answer
+took after its first (or its timeout) and :data:`ACK_QUIET` more. An ACK of another command
+id never answers a command.
 """
 
 from __future__ import annotations
