@@ -3,7 +3,8 @@
 Commands:
   fly             headless closed-loop formation flight behind a virtual leader (no MAVLink)
   demo            fly the paper mission through the ground station and its REST API against a
-                  simulated PX4-like fleet, live; print the Table 6 row, the .tlog and the plot
+                  simulated PX4-like fleet (or, with --px4, real PX4 SITL autopilots), live; print the
+                  Table 6 row, the .tlog and the plot
   serve           run the ground station (gcs/core/data/gcs.yaml): MAVLink links, missions, REST API
   vehicle-types   list and validate the vehicle types (the settings' folders, then the packaged ones)
   datagen         fly simulated training/test data for one vehicle type
@@ -29,8 +30,14 @@ from gcs.core.vehicle_types import VehicleConfigError, load_vehicle_type, load_v
 
 def demo(args: argparse.Namespace) -> int:
     from gcs.demo import run_demo
+    from gcs.px4_sitl import Px4SitlError, sitl_dir
 
-    return run_demo(args.out, args.base_port, args.api_port, args.speed)
+    try:
+        px4 = None if args.px4 is None else sitl_dir(args.px4 or None)  # --px4 alone: PX4_SITL_DIR
+    except Px4SitlError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return run_demo(args.out, args.base_port, args.api_port, args.speed, px4, args.px4_first_instance)
 
 
 def serve(args: argparse.Namespace) -> int:
@@ -75,6 +82,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--base-port", type=int, default=24540, help="vehicle i sends to this + i (default: 24540)")
     p.add_argument("--api-port", type=int, default=8601, help="API port on 127.0.0.1 (default: 8601)")
     p.add_argument("--speed", type=float, default=1.0, help="simulator speed factor (default: real time)")
+    p.add_argument("--px4", nargs="?", const="", metavar="DIR",
+                   help="fly real PX4 SITL autopilots (SIH) from the PX4 build DIR (default: $PX4_SITL_DIR; a "
+                   "`make px4_sitl` build's build/px4_sitl_default) instead of sim-bridge, the scenario paper_px4 "
+                   "(found in the scenario folders); instance k sends to UDP 14540 + k (--base-port is unused)")
+    p.add_argument("--px4-first-instance", type=int, default=0, metavar="K",
+                   help="with --px4: the first PX4 instance number (default 0: UDP 14540-14543)")
     p.set_defaults(func=demo)
     p = sub.add_parser("serve", help="run the ground station: MAVLink links, missions, REST API",
                        description="Run the ground station from a config file (links, API bind, database, "

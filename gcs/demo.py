@@ -5,6 +5,11 @@ station and its API run in this process; the demo uploads gcs/core/data/scenario
 over REST, starts it, shows progress live and prints the Table 6 row, the setpoint streams
 as the vehicles received them, and where the .tlog and the plot are. Ports are the demo's
 own (base 24540), not PX4's 14540.
+
+``gcs demo --px4 [DIR]`` flies real PX4 SITL autopilots instead (a PX4 build, default
+``PX4_SITL_DIR``; :class:`gcs.px4_sitl.Px4Fleet`): one SIH quadrotor per vehicle of the scenario
+PX4_SCENARIO, landed at its formation start, instance k sending to PX4's own port 14540 + k,
+and the same upload and flight through the API; it prints where PX4 wrote its flight logs.
 """
 
 from __future__ import annotations
@@ -16,28 +21,34 @@ from pathlib import Path
 
 import httpx
 
-from gcs.core.settings import PAPER_FLEET, PAPER_SCENARIO
+from gcs.core.scenario import load_scenario
+from gcs.core.settings import PAPER_FLEET, PAPER_SCENARIO, find_scenario
 from gcs.mission.executor import TERMINAL
 from gcs.mission.settings import MissionSettings
 from gcs.planning.cli import TABLE6
 from gcs.processes import sim_bridge_command, stop
+from gcs.px4_sitl import Px4Fleet
 from gcs.serve import ServeConfig, Server
 
 FLEET = PAPER_FLEET
 SCENARIO = PAPER_SCENARIO
 VEHICLES = 4
+# the scenario `gcs demo --px4` flies, by name: the first paper_px4.yaml of the settings' scenario folders (a
+# user's own first, then the packaged one)
+PX4_SCENARIO = "paper_px4"
 READY_TIMEOUT = 60.0  # s for the fleet to boot and pass its pre-arm checks (PX4 SITL: 4.5-7 s)
 
 
-def _wait_ready(client: httpx.Client, sim: subprocess.Popen) -> None:
+def _wait_ready(client: httpx.Client, processes: list[subprocess.Popen], what: str, vehicles: int) -> None:
     deadline = time.monotonic() + READY_TIMEOUT
     while time.monotonic() < deadline:
-        if sim.poll() is not None:
-            raise SystemExit(f"sim-bridge exited with {sim.returncode}")
-        vehicles = client.get("/vehicles").json()
-        ready = [v for v in vehicles if v["connected"] and v["prearm_ok"] and v["home"] and v["airframe"]]
-        print(f"\rwaiting for the fleet: {len(ready)}/{VEHICLES} vehicles ready", end="", flush=True)
-        if len(ready) == VEHICLES:
+        for k, p in enumerate(processes):
+            if p.poll() is not None:
+                raise SystemExit(f"{what}{f' {k}' if len(processes) > 1 else ''} exited with {p.returncode}")
+        heard = client.get("/vehicles").json()
+        ready = [v for v in heard if v["connected"] and v["prearm_ok"] and v["home"] and v["airframe"]]
+        print(f"\rwaiting for the fleet: {len(ready)}/{vehicles} vehicles ready", end="", flush=True)
+        if len(ready) == vehicles:
             print()
             return
         time.sleep(0.5)
@@ -52,7 +63,14 @@ def _show(mission: dict) -> None:
           f"{100 * p.get('fraction', 0.0):5.1f} %", end="", flush=True)
 
 
-def run_demo(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 1.0) -> int:
+def run_demo(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 1.0,
+             px4: Path | None = None, first_instance: int = 0) -> int:
+    if px4 is not None:
+        mission, logs = fly_px4(out, px4, api_port, speed, first_instance)
+        code = _report(mission, {})
+        if logs:
+            print(f"PX4 flight logs (ULog)   {', '.join(map(str, logs))}")
+        return code
     mission, streams = fly(out, base_port, api_port, speed)
     return _report(mission, streams)
 
@@ -62,36 +80,67 @@ def fly(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 
     out = out.resolve()
     stats = out / "sim_stats.json"
     stats.unlink(missing_ok=True)
-    config = ServeConfig(links=[f"udpin:127.0.0.1:{base_port + i}" for i in range(VEHICLES)],
-                         api={"host": "127.0.0.1", "port": api_port}, database=out / "gcs.sqlite",
-                         runs=out / "runs", mission=MissionSettings())
-    server = Server(config, token="").start_thread()
+    server = _server(out, [base_port + i for i in range(VEHICLES)], api_port)
     sim = subprocess.Popen([*sim_bridge_command(), "run", str(FLEET), "--base-port", str(base_port),
                             "--speed", str(speed), "--stats", str(stats)],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        with httpx.Client(base_url=server.url, timeout=30) as client:
-            print(f"ground station API: {server.url} (OpenAPI at {server.url}/docs)")
-            print(f"web console: {server.url.removesuffix('/api/v1')}/ (open it in a browser to watch the flight)")
-            _wait_ready(client, sim)
-            r = client.post("/missions", content=SCENARIO.read_bytes(), headers={"content-type": "application/yaml"})
-            r.raise_for_status()
-            mission_id = r.json()["id"]
-            print(f"uploaded {SCENARIO.name} as mission {mission_id}")
-            r = client.post(f"/missions/{mission_id}/start")
-            if r.status_code != 202:
-                raise SystemExit(f"start refused: {r.json()['detail']}")
-            while True:
-                mission = client.get(f"/missions/{mission_id}").json()
-                _show(mission)
-                if mission["state"] in TERMINAL and mission["recording"]:  # recorded: result and plot written
-                    break
-                time.sleep(0.5)
-            print()
+        mission = _fly_through_the_api(server, SCENARIO, [sim], "sim-bridge", VEHICLES)
     finally:
         stop(sim)  # the fleet stops and writes its statistics
         server.stop_thread()
     return mission, json.loads(stats.read_text())["setpoint_streams"] if stats.exists() else {}
+
+
+def fly_px4(out: Path, root: Path, api_port: int = 8601, speed: float = 1.0,
+            first_instance: int = 0) -> tuple[dict, list[Path]]:
+    """Fly PX4_SCENARIO on a PX4 SITL fleet from the build ``root``, instances from ``first_instance`` on:
+    (the mission as the API shows it, the ULogs PX4 wrote)."""
+    out = out.resolve()
+    path = find_scenario(PX4_SCENARIO)
+    scenario = load_scenario(path)
+    fleet = Px4Fleet.for_scenario(root, out / "px4", scenario, first_instance=first_instance, speed=speed)
+    server = _server(out, fleet.ports, api_port)
+    print(f"PX4 SITL {root}: instances {first_instance}..{first_instance + len(fleet.ports) - 1}, "
+          f"UDP {fleet.ports[0]}-{fleet.ports[-1]}, consoles and logs under {fleet.work}")
+    try:
+        fleet.start()
+        mission = _fly_through_the_api(server, path, fleet.processes, "PX4 instance", len(fleet.ports))
+    finally:
+        fleet.stop()  # SIGINT: each PX4 closes its log
+        server.stop_thread()
+    return mission, fleet.logs()
+
+
+def _server(out: Path, ports: list[int], api_port: int) -> Server:
+    config = ServeConfig(links=[f"udpin:127.0.0.1:{p}" for p in ports],
+                         api={"host": "127.0.0.1", "port": api_port}, database=out / "gcs.sqlite",
+                         runs=out / "runs", mission=MissionSettings())
+    return Server(config, token="").start_thread()
+
+
+def _fly_through_the_api(server: Server, scenario: Path, processes: list[subprocess.Popen], what: str,
+                         vehicles: int) -> dict:
+    """Wait for the fleet, upload ``scenario``, start it and show it live until it ends and is recorded."""
+    with httpx.Client(base_url=server.url, timeout=30) as client:
+        print(f"ground station API: {server.url} (OpenAPI at {server.url}/docs)")
+        print(f"web console: {server.url.removesuffix('/api/v1')}/ (open it in a browser to watch the flight)")
+        _wait_ready(client, processes, what, vehicles)
+        r = client.post("/missions", content=scenario.read_bytes(), headers={"content-type": "application/yaml"})
+        r.raise_for_status()
+        mission_id = r.json()["id"]
+        print(f"uploaded {scenario.name} as mission {mission_id}")
+        r = client.post(f"/missions/{mission_id}/start")
+        if r.status_code != 202:
+            raise SystemExit(f"start refused: {r.json()['detail']}")
+        while True:
+            mission = client.get(f"/missions/{mission_id}").json()
+            _show(mission)
+            if mission["state"] in TERMINAL and mission["recording"]:  # recorded: result and plot written
+                break
+            time.sleep(0.5)
+        print()
+    return mission
 
 
 def _report(mission: dict, streams: dict) -> int:

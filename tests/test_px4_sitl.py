@@ -1,0 +1,236 @@
+"""The ground station against real PX4 SITL autopilots: a real `gcs serve` (uvicorn, a child process) with its
+links on a PX4 fleet's API ports, driven over HTTP.
+
+What PX4 does that sim_bridge does not (docs/px4.md): 28+ message types, some that pymavlink cannot decode
+(ids 8, 380, 410, 411), system status UNINIT for about 5 s after boot, pre-arm passed 4.5-7 s after boot.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+import yaml
+
+from gcs.core.scenario import parse_scenario
+from gcs.core.settings import PAPER_SCENARIO
+from gcs.processes import stop
+from gcs.px4_sitl import SIH_QUADX
+from tests.conftest import free_port_block
+from tests.px4 import FIRST_INSTANCE, READY_TIMEOUT, px4_root
+
+BIN = Path(sys.executable).parent
+pytestmark = [pytest.mark.px4, pytest.mark.realtime, pytest.mark.subprocess]
+LOST_TIMEOUT = 2.0  # s: the station's lost_timeout in these tests
+
+# two PX4 SIH quadrotors 4 m apart, 30 m to a target 8 m up, one cylinder on the way; the mass-point method needs no
+# learned model of the type
+SHORT = {
+    "name": "px4-short", "description": "two PX4 SIH quadrotors 30 m past a cylinder",
+    "origin": yaml.safe_load(PAPER_SCENARIO.read_text())["origin"],
+    "map": {"min": [-10.0, -10.0, -5.0], "max": [40.0, 40.0, 30.0], "resolution": 1.0},
+    "obstacles": [{"kind": "cylinder", "center": [12.0, 12.0], "radius": 2.0, "top": 30.0}],
+    "formation": {"leader_start": [0.0, 0.0, 0.0], "vehicles": [
+        {"sysid": 1, "type": "px4_sih_quadx", "offset": [-2.0, 0.0, 0.0]},
+        {"sysid": 2, "type": "px4_sih_quadx", "offset": [2.0, 0.0, 0.0]}]},
+    "target": [25.0, 25.0, 8.0],
+    "planner": {"method": "mass-point"},
+}
+
+
+class Station:
+    """`gcs serve` listening on ``ports`` (one PX4 instance each), with an HTTP client on its API."""
+
+    def __init__(self, tmp: Path, ports: list[int]):
+        api_port = free_port_block(1)
+        config = {"links": [f"udpin:127.0.0.1:{p}" for p in ports], "api": {"host": "127.0.0.1", "port": api_port},
+                  "database": str(tmp / "gcs.sqlite"), "runs": str(tmp / "runs"),
+                  "mission": {"setpoint_rate": 50, "lost_timeout": LOST_TIMEOUT}}
+        (tmp / "gcs.yaml").write_text(yaml.safe_dump(config))
+        with open(tmp / "gcs.err", "ab") as err:
+            self.process = subprocess.Popen([str(BIN / "gcs"), "serve", "--config", str(tmp / "gcs.yaml")],
+                                            stdout=subprocess.DEVNULL, stderr=err,
+                                            env=os.environ | {"GCS_API_TOKEN": ""})
+        self.http = httpx.Client(base_url=f"http://127.0.0.1:{api_port}/api/v1", timeout=20)
+        until(self._answers, 60, "the API did not start")
+
+    def _answers(self) -> bool:
+        try:
+            return self.http.get("/health").status_code == 200
+        except httpx.TransportError:
+            return False
+
+    def vehicles(self) -> list[dict]:
+        return self.http.get("/vehicles").json()
+
+    def close(self) -> None:
+        self.http.close()
+        stop(self.process)
+
+
+@pytest.fixture
+def station(tmp_path):
+    made = []
+
+    def make(ports: list[int]) -> Station:
+        made.append(Station(tmp_path, ports))
+        return made[-1]
+
+    yield make
+    for s in made:
+        s.close()
+
+
+def until(ready, timeout: float, failure: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = ready()
+        if value:
+            return value
+        time.sleep(0.25)
+    raise AssertionError(f"{failure} within {timeout} s")
+
+
+def console_views(url: str) -> list[dict]:
+    """The vehicles of one frame of the web console's telemetry view."""
+    from websockets.sync.client import connect
+
+    with connect(url) as ws:
+        return json.loads(ws.recv(timeout=5))["views"]
+
+
+def stamp(at: str) -> float:
+    """A transition's time (ISO 8601; SQLite keeps it in UTC without its offset) in Unix seconds."""
+    t = datetime.fromisoformat(at)
+    return (t if t.tzinfo else t.replace(tzinfo=UTC)).timestamp()
+
+
+def ready(vehicles: list[dict], n: int) -> bool:
+    return sum(bool(v["connected"] and v["prearm_ok"] and v["home"] and v["airframe"]) for v in vehicles) == n
+
+
+def test_vehicles_lists_only_the_px4_vehicles_there_are(px4_fleet, station):
+    """Every list of GET /vehicles, from boot through pre-arm and 5 s beyond, holds sysids 1 and 2 and no other:
+    PX4's messages that pymavlink cannot decode must not make a vehicle of sysid 0 (or any other)."""
+    fleet = px4_fleet(parse_scenario(SHORT))
+    gcs = station(fleet.ports)
+    seen: set[int] = set()
+
+    def listed() -> list[dict]:
+        vehicles = gcs.vehicles()
+        seen.update(v["sysid"] for v in vehicles)
+        return vehicles
+
+    until(lambda: ready(listed(), 2), READY_TIMEOUT, "the two PX4 vehicles were not ready")
+    deadline = time.monotonic() + 5.0  # PX4 keeps sending its whole message set: long enough for every id to arrive
+    while time.monotonic() < deadline:
+        vehicles = listed()
+        time.sleep(0.25)
+    assert seen == {1, 2}, f"GET /vehicles listed sysids {sorted(seen)}: only 1 and 2 exist"
+    assert [(v["sysid"], v["airframe"], v["connected"], v["prearm_ok"]) for v in vehicles] == [
+        (1, SIH_QUADX, True, True), (2, SIH_QUADX, True, True)]
+
+
+def test_a_px4_killed_in_flight_fails_the_mission_and_the_other_holds(px4_fleet, station):
+    """Vehicle 2's PX4 is killed 2 s into the flight (a crashed autopilot): the station fails the mission within
+    its lost_timeout of the last heartbeat, naming vehicle 2, and vehicle 1 holds where it is, armed, in the air."""
+    fleet = px4_fleet(parse_scenario(SHORT))
+    gcs = station(fleet.ports)
+    until(lambda: ready(gcs.vehicles(), 2), READY_TIMEOUT, "the two PX4 vehicles were not ready")
+    r = gcs.http.post("/missions", json=SHORT)
+    assert r.status_code == 201, r.text
+    mission = r.json()["id"]
+    r = gcs.http.post(f"/missions/{mission}/start")
+    assert r.status_code == 202, r.text
+    until(lambda: gcs.http.get(f"/missions/{mission}").json()["state"] == "flying", 60, "not flying")
+    time.sleep(2.0)
+    killed = time.time()
+    fleet.kill(1)
+    m = until(lambda: (m := gcs.http.get(f"/missions/{mission}").json())["state"] != "flying" and m,
+              LOST_TIMEOUT + 5, "the mission went on")
+    failed = stamp(m["transitions"][-1]["at"])
+    print(m["state"], m["reason"], f"{failed - killed:.2f} s after the kill")
+    assert m["state"] == "failed" and m["reason"].startswith("vehicle 2 lost: no heartbeat for ")
+    # the last heartbeat came 0-1 s (PX4 sends them at 1 Hz) before the kill, and the executor checks every 100 ms
+    # cycle: the failure follows the kill by lost_timeout less up to 1 s, plus up to a cycle and its record
+    assert LOST_TIMEOUT - 1.0 <= failed - killed <= LOST_TIMEOUT + 0.3
+    # the hold command's ACK, then PX4's next 1 Hz heartbeat shows the mode: Hold within 1.5 s of the failure
+    until(lambda: gcs.http.get("/vehicles/1").json()["mode"] == "Hold", 1.5, "vehicle 1 did not hold")
+    # PX4's Hold brakes jerk-limited from the formation's 4-5 m/s (observed: at rest 4.5 s after Hold showed), then
+    # holds its point as it hovers, with SIH's hover wander (0.2-0.9 m about a setpoint, a swing of about 8 s:
+    # tests/test_sim_bridge_mavsdk.py): over 3 s from 6 s after the failure within 1.5 m of where it was, where a
+    # formation flying on at 4-5 m/s would be 12-15 m on; and in the air, armed, still in Hold
+    time.sleep(max(0.0, failed + 6.0 - time.time()))
+    trace = []
+    for _ in range(13):
+        trace.append(gcs.http.get("/vehicles/1").json())
+        time.sleep(0.25)
+    positions = np.array([v["position_ned"] for v in trace])
+    print("held within", np.ptp(positions, axis=0).round(3).tolist(), "m (north, east, down)")
+    assert all(v["mode"] == "Hold" and v["armed"] and v["landed_state"] == "in_air" for v in trace)
+    assert np.linalg.norm(positions - positions[0], axis=1).max() <= 1.5
+    assert positions[:, 2].max() < -3.0  # still up: the mission had climbed to 5 m and more
+    assert not gcs.http.get("/vehicles/2").json()["connected"]
+
+
+def test_gcs_demo_px4_flies_the_paper_map_on_four_px4_vehicles(tmp_path):
+    """`gcs demo --px4 DIR` as a user runs it, with the scenario paper_px4 from a scenario folder of the user's
+    (FORMATION_GCS_SCENARIOS): the paper's map and formation, four px4_sih_quadx, the mass-point method (no
+    learned model of the type). While it flies, what the web console reads shows the four PX4 vehicles."""
+    root = px4_root()
+    doc = yaml.safe_load(PAPER_SCENARIO.read_text())
+    doc["name"] = "paper_px4"
+    doc["planner"] = {"method": "mass-point"}
+    for v in doc["formation"]["vehicles"]:
+        v["type"] = "px4_sih_quadx"
+    (tmp_path / "scenarios").mkdir()
+    (tmp_path / "scenarios" / "paper_px4.yaml").write_text(yaml.safe_dump(doc))
+    api = free_port_block(1)
+    demo = subprocess.Popen([str(BIN / "gcs"), "demo", "--px4", str(root), "--px4-first-instance",
+                             str(FIRST_INSTANCE), "--out", str(tmp_path / "out"), "--api-port", str(api)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=os.environ | {"FORMATION_GCS_SCENARIOS": str(tmp_path / "scenarios")})
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{api}/api/v1", timeout=20) as http:
+            def flying():
+                try:
+                    missions = http.get("/missions").json()
+                except httpx.TransportError:
+                    return None
+                return next((m for m in missions if m["state"] == "flying"), None)
+
+            mission = until(flying, 120, "the demo's mission was not flying")
+            scene = http.get(f"/missions/{mission['id']}/scene").json()
+            views = console_views(f"ws://127.0.0.1:{api}/api/v1/telemetry?rate=15&view=console")
+        out, _ = demo.communicate(timeout=300)
+    finally:
+        stop(demo)
+    print(out[-3000:])
+    assert scene["name"] == "paper_px4" and [v["type"] for v in scene["vehicles"]] == ["px4_sih_quadx"] * 4
+    assert [(v["sysid"], v["type"], v["mission"], v["mode"], v["lost"]) for v in views] == [
+        (k, "px4_sih_quadx", mission["id"], "Offboard", False) for k in (1, 2, 3, 4)]
+    assert all(v["pos"] is not None and v["pos"][2] > 1.0 for v in views)  # placed on the map, in the air
+    assert f"PX4 SITL {root}: instances 4..7, UDP 14544-14547" in out
+    assert "uploaded paper_px4.yaml as mission" in out
+    assert demo.returncode == 0 and "mission completed" in out
+    runs = list((tmp_path / "out" / "runs").iterdir())
+    result = json.loads((runs[0] / "result.json").read_text())
+    print({k: result[k] for k in ("reached_target", "mean_speed_mps", "tracking_error_m", "formation_stability",
+                                  "flight_time_s")})
+    # floors under what PX4's stock controllers fly today, below the sim_bridge demo's bars (7.5 m/s, 0.5 m,
+    # 95 %): PX4 trails its setpoints by about 1 m in flight (1.25 m tracking, 5.3 m/s, 97.2 % measured with this
+    # method; 1.34 m, 5.0 m/s, 87.8 % with the proposed one), and is left 1.4-2 m past its final point, so the
+    # target's 1 m arrival is not asserted
+    assert result["state"] == "completed" and not result["collision"]
+    assert result["mean_speed_mps"] >= 4.0 and result["tracking_error_m"] <= 2.0
+    assert result["formation_stability"] >= 0.85
+    logs = sorted((tmp_path / "out" / "px4").glob("i*/log/*/*.ulg"))
+    assert len(logs) == 4 and "PX4 flight logs (ULog)" in out  # every PX4 logged its armed flight
