@@ -53,9 +53,11 @@ def vehicle_types(args: argparse.Namespace) -> int:
     except VehicleConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"{'name':<10} {'mass (kg)':>9} {'hover w (rad/s)':>15} {'hover throttle':>14} {'max T/W':>7}  description")
+    width = max([10, *(len(t.name) for t in types)])
+    print(f"{'name':<{width}} {'mass (kg)':>9} {'hover w (rad/s)':>15} {'hover throttle':>14} {'max T/W':>7}  "
+          "description")
     for t in types:
-        print(f"{t.name:<10} {t.airframe.mass:>9.3f} {t.hover_speed:>15.1f} {t.hover_throttle:>14.3f} "
+        print(f"{t.name:<{width}} {t.airframe.mass:>9.3f} {t.hover_speed:>15.1f} {t.hover_throttle:>14.3f} "
               f"{t.max_thrust_to_weight:>7.2f}  {t.description}")
     return 0
 

@@ -21,7 +21,7 @@ import pytest
 import yaml
 
 from gcs.core.scenario import parse_scenario
-from gcs.core.settings import PAPER_SCENARIO
+from gcs.core.settings import PACKAGED, PAPER_SCENARIO
 from gcs.processes import stop
 from gcs.px4_sitl import SIH_QUADX
 from tests.conftest import free_port_block
@@ -49,7 +49,7 @@ SHORT = {
 class Station:
     """`gcs serve` listening on ``ports`` (one PX4 instance each), with an HTTP client on its API."""
 
-    def __init__(self, tmp: Path, ports: list[int]):
+    def __init__(self, tmp: Path, ports: list[int], env: dict[str, str]):
         api_port = free_port_block(1)
         config = {"links": [f"udpin:127.0.0.1:{p}" for p in ports], "api": {"host": "127.0.0.1", "port": api_port},
                   "database": str(tmp / "gcs.sqlite"), "runs": str(tmp / "runs"),
@@ -58,7 +58,7 @@ class Station:
         with open(tmp / "gcs.err", "ab") as err:
             self.process = subprocess.Popen([str(BIN / "gcs"), "serve", "--config", str(tmp / "gcs.yaml")],
                                             stdout=subprocess.DEVNULL, stderr=err,
-                                            env=os.environ | {"GCS_API_TOKEN": ""})
+                                            env=os.environ | {"GCS_API_TOKEN": ""} | env)
         self.http = httpx.Client(base_url=f"http://127.0.0.1:{api_port}/api/v1", timeout=20)
         until(self._answers, 60, "the API did not start")
 
@@ -80,8 +80,8 @@ class Station:
 def station(tmp_path):
     made = []
 
-    def make(ports: list[int]) -> Station:
-        made.append(Station(tmp_path, ports))
+    def make(ports: list[int], **env: str) -> Station:
+        made.append(Station(tmp_path, ports, env))
         return made[-1]
 
     yield make
@@ -117,11 +117,17 @@ def ready(vehicles: list[dict], n: int) -> bool:
     return sum(bool(v["connected"] and v["prearm_ok"] and v["home"] and v["airframe"]) for v in vehicles) == n
 
 
-def test_vehicles_lists_only_the_px4_vehicles_there_are(px4_fleet, station):
+def test_vehicles_lists_only_the_px4_vehicles_there_are(px4_fleet, station, tmp_path):
     """Every list of GET /vehicles, from boot through pre-arm and 5 s beyond, holds sysids 1 and 2 and no other:
-    PX4's messages that pymavlink cannot decode must not make a vehicle of sysid 0 (or any other)."""
+    PX4's messages that pymavlink cannot decode must not make a vehicle of sysid 0 (or any other). Then a mission
+    of a user's own vehicle type (from FORMATION_GCS_VEHICLE_TYPES) for another airframe is refused by the
+    airframe check, with the reason and the fix."""
     fleet = px4_fleet(parse_scenario(SHORT))
-    gcs = station(fleet.ports)
+    mine = yaml.safe_load((PACKAGED / "vehicles" / "px4_sih_quadx.yaml").read_text())
+    mine |= {"name": "my_x500", "description": "a user's own PX4 airframe", "autostart": 4001}  # PX4's x500
+    (tmp_path / "types").mkdir()
+    (tmp_path / "types" / "my_x500.yaml").write_text(yaml.safe_dump(mine))
+    gcs = station(fleet.ports, FORMATION_GCS_VEHICLE_TYPES=str(tmp_path / "types"))
     seen: set[int] = set()
 
     def listed() -> list[dict]:
@@ -137,6 +143,15 @@ def test_vehicles_lists_only_the_px4_vehicles_there_are(px4_fleet, station):
     assert seen == {1, 2}, f"GET /vehicles listed sysids {sorted(seen)}: only 1 and 2 exist"
     assert [(v["sysid"], v["airframe"], v["connected"], v["prearm_ok"]) for v in vehicles] == [
         (1, SIH_QUADX, True, True), (2, SIH_QUADX, True, True)]
+    doc = SHORT | {"formation": SHORT["formation"] | {"vehicles": [
+        v | {"type": "my_x500"} for v in SHORT["formation"]["vehicles"]]}}
+    r = gcs.http.post("/missions", json=doc)
+    assert r.status_code == 201, r.text  # the station knows the user's type
+    r = gcs.http.post(f"/missions/{r.json()['id']}/start")
+    assert r.status_code == 409
+    for sysid in (1, 2):
+        assert (f"vehicle {sysid} is not a my_x500: its SYS_AUTOSTART is {SIH_QUADX}, my_x500's is 4001 (if it is "
+                "one, set the type's autostart to its airframe") in r.json()["detail"]
 
 
 def test_a_px4_killed_in_flight_fails_the_mission_and_the_other_holds(px4_fleet, station):
