@@ -32,11 +32,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/gcs demo
 
-FAST := not realtime and not subprocess and not browser and not slow
+FAST := not realtime and not subprocess and not browser and not slow and not px4
 CORES := $(shell nproc)
 
 # the tests off the wall clock run on every core; the real-time ones after them, alone, so that no other test's
-# load delays their flights
+# load delays their flights; last the PX4 SITL tier, alone and serially (its tests share PX4 instance numbers),
+# against the PX4 build named by PX4_SITL_DIR (each of its tests skips saying so when there is none)
 check: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/python -m pytest -n $(CORES) -m "$(FAST)"
@@ -44,8 +45,9 @@ check: $(STAMP)
 test: $(STAMP)
 	@$(CHROMIUM)
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/python -m pytest -n $(CORES) -m "not realtime"
-	$(VENV)/bin/python -m pytest -m realtime
+	$(VENV)/bin/python -m pytest -n $(CORES) -m "not realtime and not px4"
+	$(VENV)/bin/python -m pytest -m "realtime and not px4"
+	$(VENV)/bin/python -m pytest -m px4
 
 bench: $(STAMP)
 	$(VENV)/bin/python bench/bench_vehicle.py
