@@ -181,9 +181,10 @@ def test_a_px4_killed_in_flight_fails_the_mission_and_the_other_holds(px4_fleet,
     until(lambda: gcs.http.get("/vehicles/1").json()["mode"] == "Hold", 1.5, "vehicle 1 did not hold")
     # PX4's Hold brakes jerk-limited from the formation's 4-5 m/s (observed: at rest 4.5 s after Hold showed), then
     # holds its point as it hovers, with SIH's hover wander (0.2-0.9 m about a setpoint, a swing of about 8 s:
-    # tests/test_sim_bridge_mavsdk.py): over 3 s from 6 s after the failure within 1.5 m of where it was, where a
-    # formation flying on at 4-5 m/s would be 12-15 m on; and in the air, armed, still in Hold
-    time.sleep(max(0.0, failed + 6.0 - time.time()))
+    # tests/test_sim_bridge_mavsdk.py): over 3 s from 7 s after the failure within 2 m of where it was (measured
+    # 0.8-1.4 m from 6 s on), where a formation flying on at 4-5 m/s would be 12-15 m on; and in the air, armed,
+    # still in Hold
+    time.sleep(max(0.0, failed + 7.0 - time.time()))
     trace = []
     for _ in range(13):
         trace.append(gcs.http.get("/vehicles/1").json())
@@ -191,7 +192,7 @@ def test_a_px4_killed_in_flight_fails_the_mission_and_the_other_holds(px4_fleet,
     positions = np.array([v["position_ned"] for v in trace])
     print("held within", np.ptp(positions, axis=0).round(3).tolist(), "m (north, east, down)")
     assert all(v["mode"] == "Hold" and v["armed"] and v["landed_state"] == "in_air" for v in trace)
-    assert np.linalg.norm(positions - positions[0], axis=1).max() <= 1.5
+    assert np.linalg.norm(positions - positions[0], axis=1).max() <= 2.0
     assert positions[:, 2].max() < -3.0  # still up: the mission had climbed to 5 m and more
     assert not gcs.http.get("/vehicles/2").json()["connected"]
 
