@@ -65,3 +65,13 @@ def test_bad_scenario_is_a_clear_error(tmp_path):
     out = _run("gcs", "fly", "--vehicles", str(bad))
     assert out.returncode != 0
     assert "unknown vehicle type 'nope'" in out.stderr
+
+
+def test_gcs_demo_px4_without_a_px4_build_says_what_to_set(monkeypatch, tmp_path, capsys):
+    from gcs import cli
+
+    monkeypatch.delenv("PX4_SITL_DIR", raising=False)
+    assert cli.main(["demo", "--px4", "--out", str(tmp_path)]) == 2
+    assert "no PX4 SITL build named: set PX4_SITL_DIR to a folder with bin/px4 and etc/" in capsys.readouterr().err
+    assert cli.main(["demo", "--px4", str(tmp_path), "--out", str(tmp_path)]) == 2
+    assert f"PX4_SITL_DIR {tmp_path} is not a PX4 SITL build: it has no bin/px4" in capsys.readouterr().err
