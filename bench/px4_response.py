@@ -24,20 +24,21 @@ import numpy as np
 from gcs.core import clock, px4
 from gcs.core.scenario import load_scenario
 from gcs.core.settings import find_scenario
-from gcs.core.vehicle_types import load_vehicle_types
 from gcs.link.station import GroundStation
+from gcs.link.streamer import Shaping
 from gcs.mission.flight_paths import fly_offline
 from gcs.px4_sitl import Px4Fleet, sitl_dir
 from gcs.vehicle.dynamics import DT
 
 HOLD_S = 5.0
 HEIGHT = 5.0  # m the vehicle climbs to before the first leg
-WAYS = {  # name: (acceleration sent, drag added, acceleration window s, lead s); each flown forth and back
-    "pos+vel": (False, False, 0.0, 0.0),
-    "pos+vel+acc (the plan)": (True, False, 0.0, 0.0),
-    "+drag": (True, True, 0.0, 0.0),
-    "+drag+window 0.2": (True, True, 0.2, 0.0),
-    "+drag+window 0.2+lead 0.08": (True, True, 0.2, 0.08),
+DRAG = (1.0, 1.0, 1.0)  # 1/s: PX4 SIH's (SIH_KDV / SIH_MASS)
+WAYS = {  # name: (acceleration sent, shaping); each flown forth and back
+    "pos+vel": (False, Shaping()),
+    "pos+vel+acc (the plan)": (True, Shaping()),
+    "+drag": (True, Shaping(drag=DRAG)),
+    "+drag+window 0.2": (True, Shaping(0.2, DRAG)),
+    "+drag+window 0.2+lead 0.08": (True, Shaping(0.2, DRAG, 0.08)),
 }
 
 
@@ -93,7 +94,6 @@ async def measure(v, frame, leg: Leg) -> dict:
 
 async def fly(args, path: np.ndarray) -> dict:
     scenario = load_scenario(find_scenario("paper"))
-    vtype = load_vehicle_types()["px4_sih_quadx"]
     fleet = Px4Fleet(sitl_dir(), Path(args.work), scenario, np.zeros((1, 3)), first_instance=args.instance).start()
     station = await GroundStation(fleet.links).start()
     results = {}
@@ -111,14 +111,13 @@ async def fly(args, path: np.ndarray) -> dict:
         def source(t):
             return current["source"](t)
 
-        async def restream(acceleration, drag, window, lead):
+        async def restream(acceleration, shaping):
             nonlocal streamer
             if streamer is not None:
                 await streamer.stop()
-            streamer = v.stream(frame, source, 50.0, 0.0, acceleration, lead, vtype.drag if drag else [0, 0, 0],
-                                window).start()
+            streamer = v.stream(frame, source, 50.0, 0.0, acceleration, shaping).start()
 
-        await restream(True, False, 0.0, 0.0)
+        await restream(True, Shaping())
         await asyncio.sleep(0.5)
         await v.arm()
         await v.set_mode(px4.OFFBOARD_MODE)

@@ -19,7 +19,7 @@ from gcs.core.frames import VehicleFrame
 from gcs.link.commands import CommandError, CommandTracker
 from gcs.link.connection import Link, Tap, make_link
 from gcs.link.state import VehicleState
-from gcs.link.streamer import SetpointStreamer, Source
+from gcs.link.streamer import AS_PLANNED, SetpointStreamer, Shaping, Source
 
 HEARTBEAT_PERIOD = 1.0
 # reads of SYS_AUTOSTART (each itself retried) and requests of GPS_GLOBAL_ORIGIN until both are in, s between them
@@ -57,10 +57,9 @@ class Vehicle:
         self.link.send(self.sysid, msg)
 
     def stream(self, frame: VehicleFrame, source: Source, rate: float, yaw_enu: float,
-               acceleration: bool, lead: float = 0.0, drag=(0.0, 0.0, 0.0),
-               window: float = 0.0) -> SetpointStreamer:
+               acceleration: bool, shaping: Shaping = AS_PLANNED) -> SetpointStreamer:
         """An offboard setpoint stream to this vehicle (not yet started)."""
-        return SetpointStreamer(self, frame, source, rate, yaw_enu, acceleration, lead, drag, window)
+        return SetpointStreamer(self, frame, source, rate, yaw_enu, acceleration, shaping)
 
     async def command(self, command: int, *params, timeout: float | None = None) -> None:
         await self.commands.run(self.send, self.sysid, command, params, timeout or self.command_timeout,

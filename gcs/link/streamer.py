@@ -7,11 +7,11 @@ stale setpoint resent forever. Each setpoint is the plan half a period ahead: PX
 setpoint until the next, so this centres the hold on the plan. The heading is held (the
 planner plans positions only): a formation that turns its heads mid-flight only loses height.
 
-For PX4's own controllers (a vehicle type's ``px4`` section) the stream also leads the plan
-by the time PX4 takes to follow, sends the plan's mean acceleration over a window (the
-plan's own changes every millisecond, which PX4's attitude loop cannot follow and only
-shakes the vehicle), and adds the airframe's drag to the acceleration feed-forward, which
-PX4's controller otherwise leaves its velocity integrator to learn.
+For PX4's own controllers (a vehicle type's ``px4`` section, :class:`Shaping`) the stream
+also sends the plan's mean acceleration over a window (the plan's own changes every
+millisecond, which PX4's attitude loop cannot follow and only shakes the vehicle), adds the
+airframe's drag to the acceleration feed-forward (which PX4's controller otherwise leaves
+its velocity integrator to learn), and can lead the plan by a link's latency.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -26,6 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame, vector_enu_to_ned, yaw_enu_to_ned
+from gcs.core.vehicle_types import VehicleType
 
 if TYPE_CHECKING:
     from gcs.link.station import Vehicle
@@ -35,16 +37,34 @@ TYPE_MASK = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 Source = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray] | None]
 
 
+@dataclass(frozen=True)
+class Shaping:
+    """How the setpoints are shaped for the autopilot's controller; the defaults send the plan as it is."""
+
+    window: float = 0.0  # s: the acceleration sent is the plan's mean over this window, centred
+    drag: tuple[float, float, float] = (0.0, 0.0, 0.0)  # 1/s per axis: drag acceleration added per m/s
+    lead: float = 0.0  # s: each setpoint is the plan this far ahead
+
+    @classmethod
+    def of(cls, vtype: VehicleType) -> Shaping:
+        """A vehicle type's shaping: none unless PX4's controllers fly it."""
+        p = vtype.px4
+        if p is None:
+            return cls()
+        return cls(p.acceleration_window, tuple(vtype.drag) if p.drag_compensation else (0.0, 0.0, 0.0), p.lead)
+
+
+AS_PLANNED = Shaping()
+
+
 class SetpointStreamer:
     def __init__(self, vehicle: Vehicle, frame: VehicleFrame, source: Source, rate: float = 50.0,
-                 yaw_enu: float = 0.0, acceleration: bool = True, lead: float = 0.0, drag=(0.0, 0.0, 0.0),
-                 window: float = 0.0):
-        self.vehicle, self.frame, self.source = vehicle, frame, source
+                 yaw_enu: float = 0.0, acceleration: bool = True, shaping: Shaping = AS_PLANNED):
+        self.vehicle, self.frame, self.source, self.shaping = vehicle, frame, source, shaping
         self.type_mask = TYPE_MASK if acceleration else TYPE_MASK | px4.ACCELERATION_IGNORE
         self.period = 1.0 / rate
-        self.ahead = self.period / 2 + lead  # s: how far ahead of now each setpoint is sampled
-        self.drag = np.asarray(drag, dtype=np.float64)  # 1/s per axis (world ENU)
-        self.window = window  # s: the acceleration sent is the plan's mean over this window (0: the plan's own)
+        self.ahead = self.period / 2 + shaping.lead  # s: how far ahead of now each setpoint is sampled
+        self.drag = np.asarray(shaping.drag, dtype=np.float64)
         self.yaw_ned = float(yaw_enu_to_ned(yaw_enu))
         self.sent = 0
         self.skipped = 0  # periods with nothing current to send
@@ -66,11 +86,12 @@ class SetpointStreamer:
             self.skipped += 1
             return False
         pos, vel, acc = point
-        if self.window > 0:
+        sh = self.shaping
+        if sh.window > 0:
             at = now + self.ahead
-            before, after = self.source(at - self.window / 2), self.source(at + self.window / 2)
+            before, after = self.source(at - sh.window / 2), self.source(at + sh.window / 2)
             if before is not None and after is not None:
-                acc = (after[1] - before[1]) / self.window
+                acc = (after[1] - before[1]) / sh.window
         acc = acc + self.drag * vel
         p, v, a = self.frame.to_local(pos), vector_enu_to_ned(vel), vector_enu_to_ned(acc)
         boot_ms = int(now * 1e3) & 0xFFFFFFFF

@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame
 from gcs.core.vehicle_types import VehicleType
+from gcs.link.streamer import Shaping
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.simulation import Fleet
 
@@ -82,9 +83,9 @@ class DirectVehicle:
         self.climb: tuple[float, float] | None = None  # (target height, vertical speed) of a takeoff or landing
 
     def stream(self, frame: VehicleFrame, source, rate: float, yaw_enu: float, acceleration: bool,
-               lead: float = 0.0, drag=(0.0, 0.0, 0.0), window: float = 0.0) -> DirectStream:
+               shaping: Shaping | None = None) -> DirectStream:
         """The plan itself, every physics step: the model flies its own controller, so setpoints shaped for
-        PX4's (``lead``, ``drag``, ``window``) are not applied."""
+        PX4's (``shaping``) are not applied."""
         return DirectStream(self, source)
 
     async def arm(self) -> None:

@@ -35,6 +35,7 @@ from pymavlink.dialects.v20.common import (
 from gcs.core import clock, px4
 from gcs.core.scenario import Scenario
 from gcs.link.state import STATE_NAMES
+from gcs.link.streamer import Shaping
 from gcs.metrics import Mission, table6
 from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.settings import MissionSettings
@@ -51,15 +52,6 @@ SETTLE_SPEED = 1.0
 ARRIVED = 0.3  # m: a vehicle this close to its takeoff height has arrived (PX4's own takeoff ends within 0.3 m)
 POLL = 0.05  # s between checks while waiting on the vehicles
 LATE = 0.005  # s: a plan this late is not worth a later start (the streams carry it on for a setpoint or so)
-
-
-def _shaping(vtype) -> tuple[float, list[float], float]:
-    """(lead s, drag 1/s per axis, acceleration window s) of the setpoints for a vehicle of this type: nothing
-    unless PX4 flies it."""
-    if vtype.px4 is None:
-        return 0.0, [0.0, 0.0, 0.0], 0.0
-    p = vtype.px4
-    return p.lead, vtype.drag if p.drag_compensation else [0.0, 0.0, 0.0], p.acceleration_window
 
 
 class State(StrEnum):
@@ -235,7 +227,7 @@ class MissionExecutor:
         headings = now_states[:, 8]
         types = self.scenario.formation.vehicle_types()
         self.streamers = [v.stream(f, self.track.source(i), self.settings.setpoint_rate, yaw,
-                                   self.settings.acceleration_feed_forward, *_shaping(t)).start()
+                                   self.settings.acceleration_feed_forward, Shaping.of(t)).start()
                           for i, (v, f, yaw, t) in enumerate(zip(self.vehicles, self.frames, headings, types,
                                                                  strict=True))]
         self.progress.phase = "arming"
