@@ -281,7 +281,8 @@ class SimFleet:
             self.collisions[i] += 1
             ap = self.autopilots[i]
             p = pos[i]
-            ap.say(ma.MAV_SEVERITY_EMERGENCY, f"Collision with an obstacle at {p[0]:.1f} {p[1]:.1f} {p[2]:.1f}")
+            ap.say(ma.MAV_SEVERITY_EMERGENCY, f"Collision with an obstacle at {p[0]:.1f} {p[1]:.1f} {p[2]:.1f}",
+                   event=False)
             self.physics.state[i, 3:6] = 0.0  # an inelastic hit: the airframe stops at the obstacle ...
             if ap.armed:
                 ap.disarm("collision")  # ... its motors stop and it falls
@@ -383,13 +384,15 @@ class SimFleet:
                 schedule.set(mid, int(p[1]), self.time_ms * 1000)
                 result = ma.MAV_RESULT_ACCEPTED
             else:
-                result = ma.MAV_RESULT_DENIED
+                result = ma.MAV_RESULT_FAILED  # SITL's answer for a message it does not stream
         elif cmd == ma.MAV_CMD_GET_MESSAGE_INTERVAL:
             result = ma.MAV_RESULT_ACCEPTED
             reply = ep.mav.message_interval_encode(int(p[0]), schedule.get(int(p[0])))
         else:
             result = ap.command(cmd, p, now)
-        ep.send(ep.mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), now)
+        ack = ep.mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        for _ in range(2 if cmd == ma.MAV_CMD_DO_SET_MODE else 1):  # PX4 answers every DO_SET_MODE twice
+            ep.send(ack, now)
         if reply is not None:
             ep.send(reply, now)
 
@@ -404,8 +407,7 @@ class SimFleet:
             if kind == "PARAM_REQUEST_READ" and index >= 0:
                 name = px4.PARAM_NAMES[index] if index < len(px4.PARAM_NAMES) else None
             if name not in px4.PARAMETERS:
-                ap.say(ma.MAV_SEVERITY_INFO, f"unknown param: {name}")
-                return
+                return  # PX4 does not answer a name it does not have
             if kind == "PARAM_SET":
                 is_int = px4.PARAMETERS[name][1]
                 value = protocol.decode_param(msg.param_value, is_int)

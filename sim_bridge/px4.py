@@ -37,7 +37,11 @@ from gcs.core.px4 import (
 )
 
 FLOWN_MODES = {POSITION, TAKEOFF, HOLD, RETURN, LAND, OFFBOARD_MODE}  # no RC and no mission: the others are refused
+EVENT_END = "\t"  # PX4 ends the texts it also reports as events with a tab
+LAND_DETECT = 3.0  # s of ground contact before the land detector says "Landing detected" (SITL: 6.7 s after
+# NAV_LAND from 2.5 m, 3.6 s of it the descent at MPC_LAND_SPEED)
 TAKEOFF_DONE = 0.1  # m from the takeoff altitude at which PX4-like takeoff hands over to hold
+RTL_START, RTL_CLIMB, RTL_HOME, RTL_LAND = range(4)  # the phases of a return
 RTL_ARRIVED = 0.5  # m from home (horizontal) at which the return starts its descent
 LAND_PUSH = 0.3  # m below the ground that the landing reference reaches, so contact is certain
 
@@ -57,7 +61,23 @@ PARAMETERS: dict[str, tuple[float, bool]] = {
     "MPC_TKO_SPEED": (1.5, False),  # m/s climb in takeoff
     "MPC_LAND_SPEED": (0.7, False),  # m/s descent in land
     "MPC_XY_CRUISE": (5.0, False),  # m/s horizontal in return
-    "MPC_Z_VEL_MAX_UP": (3.0, False),  # m/s climb in return
+    # PX4's multicopter position controller (response.py), stock values: P on position, PID on velocity
+    "MPC_XY_P": (0.95, False),
+    "MPC_XY_VEL_P_ACC": (1.8, False),
+    "MPC_XY_VEL_I_ACC": (0.4, False),
+    "MPC_XY_VEL_D_ACC": (0.2, False),
+    "MPC_Z_P": (1.0, False),
+    "MPC_Z_VEL_P_ACC": (4.0, False),
+    "MPC_Z_VEL_I_ACC": (2.0, False),
+    "MPC_Z_VEL_D_ACC": (0.0, False),
+    "MPC_XY_VEL_MAX": (12.0, False),  # m/s
+    "MPC_Z_VEL_MAX_UP": (3.0, False),  # m/s, also the climb in return
+    "MPC_Z_VEL_MAX_DN": (1.5, False),  # m/s
+    "MPC_TILTMAX_AIR": (45.0, False),  # deg
+    "MPC_THR_HOVER": (0.5, False),  # the thrust PX4 takes to carry the vehicle's weight
+    "MPC_THR_MIN": (0.12, False),
+    "MPC_THR_MAX": (1.0, False),
+    "RTL_MIN_DIST": (10.0, False),  # m from home within which the return lands where it is, without climbing
     "RTL_RETURN_ALT": (30.0, False),  # m above home the return climbs to first
     "SIM_LOSS_PCT": (0.0, False),  # % of datagrams lost each way
     "SIM_LAT_MS": (0.0, False),  # ms added latency each way
@@ -110,6 +130,7 @@ class Autopilot:
     last_setpoint: float = -math.inf
     last_gcs_heartbeat: float | None = None
     datalink_lost: bool = False
+    hold_setpoints: bool = False  # fly an offboard position as received (PX4) instead of moving it along its velocity
 
     def __post_init__(self):
         self.params = {name: float(d) for name, (d, _) in PARAMETERS.items()} | self.params
@@ -119,8 +140,9 @@ class Autopilot:
         self._ground_since = 0.0
         self._target: np.ndarray | None = None  # the reference point the automatic modes move
         self._yaw: float = math.nan
-        self._rtl_phase = 0
+        self._rtl_phase = RTL_START
         self._takeoff_alt: float | None = None  # m AMSL from NAV_TAKEOFF param 7; None: MIS_TAKEOFF_ALT
+        self._contact_since: float | None = None  # when the airframe last touched the ground
 
     # ---------------------------------------------------------------- state seen from outside
     @property
@@ -133,10 +155,16 @@ class Autopilot:
 
     @property
     def base_mode(self) -> int:
-        return mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        """PX4's flags: custom mode, stabilised and guided, auto in the automatic modes and OFFBOARD (29 in all)."""
+        m = mavlink
+        flags = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m.MAV_MODE_FLAG_STABILIZE_ENABLED | m.MAV_MODE_FLAG_GUIDED_ENABLED
+        flags |= m.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED if self.mode == POSITION else m.MAV_MODE_FLAG_AUTO_ENABLED
+        return flags | (m.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
 
-    @property
-    def system_status(self) -> int:
+    def system_status(self, now: float) -> int:
+        """UNINIT until the estimator has converged and the pre-arm checks pass (SITL: both at once), then PX4's."""
+        if not self.prearm_ok(now):
+            return mavlink.MAV_STATE_UNINIT
         if self.failsafe_mode is not None:
             return mavlink.MAV_STATE_CRITICAL
         return mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
@@ -152,12 +180,13 @@ class Autopilot:
             return mavlink.MAV_LANDED_STATE_ON_GROUND
         if self.mode == TAKEOFF:
             return mavlink.MAV_LANDED_STATE_TAKEOFF
-        if self.mode == LAND or (self.mode == RETURN and self._rtl_phase == 2):
+        if self.mode == LAND or (self.mode == RETURN and self._rtl_phase == RTL_LAND):
             return mavlink.MAV_LANDED_STATE_LANDING
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
-    def say(self, severity: int, text: str) -> None:
-        self.outbox.append((severity, text))
+    def say(self, severity: int, text: str, event: bool = True) -> None:
+        """Queue a STATUSTEXT; ``event``: one of PX4's texts that are also events, which end in a tab."""
+        self.outbox.append((severity, text + EVENT_END if event else text))
 
     # ---------------------------------------------------------------- inputs
     def command(self, command: int, p: tuple[float, ...], now: float) -> int:
@@ -171,10 +200,15 @@ class Autopilot:
             return self.set_mode(key, now) if key in FLOWN_MODES else self._reject_mode(key)
         if command == mavlink.MAV_CMD_NAV_TAKEOFF:
             self._takeoff_alt = None if math.isnan(p[6]) else p[6]
+            if self._takeoff_alt is None:
+                alt = self.params["MIS_TAKEOFF_ALT"]
+                self.say(mavlink.MAV_SEVERITY_INFO, f"Using default takeoff altitude: {alt:.1f} m")
             return self.set_mode(TAKEOFF, now)
         if command == mavlink.MAV_CMD_NAV_LAND:
+            self.say(mavlink.MAV_SEVERITY_INFO, "Landing at current position")
             return self.set_mode(LAND, now)
         if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            self.say(mavlink.MAV_SEVERITY_INFO, "Returning to launch")
             return self.set_mode(RETURN, now)
         return mavlink.MAV_RESULT_UNSUPPORTED
 
@@ -196,7 +230,9 @@ class Autopilot:
         if arm == 1.0:
             if self.armed:
                 return mavlink.MAV_RESULT_ACCEPTED
-            if not forced and (not self.prearm_ok(now) or (self.mode == OFFBOARD_MODE and not self.stream_alive(now))):
+            if not forced and not self.prearm_ok(now):
+                return mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # SITL: no text while the estimator converges
+            if not forced and self.mode == OFFBOARD_MODE and not self.stream_alive(now):
                 self.say(mavlink.MAV_SEVERITY_CRITICAL, "Arming denied: Resolve system health failures first")
                 return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             self.armed, self._arm_time, self._flown = True, now, False
@@ -216,7 +252,9 @@ class Autopilot:
 
     def disarm(self, reason: str) -> None:
         self.armed = False
-        self.failsafe_mode = None  # after disarming the heartbeat shows the user's mode again
+        self.failsafe_mode = None  # after disarming the heartbeat shows the user's mode again ...
+        if self.user_mode in (LAND, RETURN, TAKEOFF):
+            self.user_mode = HOLD  # ... or hold, where the user's mode was an automatic one that has ended
         self.say(mavlink.MAV_SEVERITY_INFO, f"Disarmed by {reason}")
 
     def offer_setpoint(self, sp: Setpoint, now: float) -> bool:
@@ -229,9 +267,11 @@ class Autopilot:
         return True
 
     def gcs_heartbeat(self, now: float) -> None:
+        """A ground-station heartbeat; after a loss, both texts: PX4's "lost" was sent into the dead link."""
         if self.datalink_lost:
             self.datalink_lost = False
-            self.say(mavlink.MAV_SEVERITY_INFO, "Data link regained")
+            self.say(mavlink.MAV_SEVERITY_CRITICAL, "Connection to ground station lost")
+            self.say(mavlink.MAV_SEVERITY_INFO, "GCS connection regained")
         self.last_gcs_heartbeat = now
 
     # ---------------------------------------------------------------- the clock
@@ -239,6 +279,7 @@ class Autopilot:
                ) -> Reference:
         """Advance failsafes and auto-disarm to ``now``; the reference for the next ``dt`` seconds."""
         self._ground_contact(now, on_ground)
+        self._datalink(now)
         if self.armed:
             self._failsafes(now)
         if math.isnan(self._yaw):
@@ -260,14 +301,22 @@ class Autopilot:
         return Reference(self._target.copy(), np.zeros(3), np.zeros(3), self._yaw, True)
 
     def _ground_contact(self, now: float, on_ground: bool) -> None:
-        if on_ground and not self.landed:
+        """PX4's land detector: a landing counts after LAND_DETECT s of contact, a take-off at once."""
+        if not on_ground:
+            self._contact_since = None
+        elif self._contact_since is None:
+            self._contact_since = now
+        landed = on_ground and (not (self.armed and self._flown) or now - self._contact_since >= LAND_DETECT)
+        if landed and not self.landed:
             self._ground_since = now
-            if self._flown:
+            if self._flown and self.armed:
                 self.say(mavlink.MAV_SEVERITY_INFO, "Landing detected")
-        self.landed = on_ground
+        elif not on_ground and self.landed and self.armed:
+            self.say(mavlink.MAV_SEVERITY_INFO, "Takeoff detected")
+        self.landed = landed
         if not on_ground and self.armed:
             self._flown = True
-        if not (self.armed and on_ground):
+        if not (self.armed and landed):
             return
         grounded = now - self._ground_since
         if self._flown and 0 < self.params["COM_DISARM_LAND"] <= grounded:
@@ -275,17 +324,17 @@ class Autopilot:
         elif not self._flown and 0 < self.params["COM_DISARM_PRFLT"] <= now - self._arm_time:
             self.disarm("auto preflight disarming")
 
-    def _failsafes(self, now: float) -> None:
-        if self.failsafe_mode is None and self.mode == OFFBOARD_MODE and not self.stream_alive(now):
-            self.say(mavlink.MAV_SEVERITY_CRITICAL, "No offboard signal")
-            self._failsafe("offboard", int(self.params["COM_OBL_RC_ACT"]))
+    def _datalink(self, now: float) -> None:
         timeout = self.params["COM_DL_LOSS_T"]
-        if (self.last_gcs_heartbeat is not None and not self.datalink_lost
-                and now - self.last_gcs_heartbeat > timeout):
-            self.datalink_lost = True
-            self.say(mavlink.MAV_SEVERITY_CRITICAL, "Connection to ground station lost")
-            if self.params["NAV_DLL_ACT"] != 0:
+        if self.last_gcs_heartbeat is not None and not self.datalink_lost and now - self.last_gcs_heartbeat > timeout:
+            self.datalink_lost = True  # its text goes out when the link is back (gcs_heartbeat)
+            if self.armed and self.params["NAV_DLL_ACT"] != 0:
                 self._failsafe("datalink", int(self.params["NAV_DLL_ACT"]))
+
+    def _failsafes(self, now: float) -> None:
+        """The offboard-loss failsafe (SITL says "Failsafe activated" and the action's texts, no cause)."""
+        if self.failsafe_mode is None and self.mode == OFFBOARD_MODE and not self.stream_alive(now):
+            self._failsafe("offboard", int(self.params["COM_OBL_RC_ACT"]))
 
     def _failsafe(self, kind: str, action: int) -> None:
         if action in DISARM_ACTIONS[kind]:
@@ -302,7 +351,7 @@ class Autopilot:
     def _enter(self, mode: tuple[int, int]) -> None:
         """A new mode starts from the current position (taken on the next update)."""
         self._target = None
-        self._rtl_phase = 0
+        self._rtl_phase = RTL_START
 
     def _offboard(self, now: float, dt: float) -> Reference:
         sp = self.setpoint
@@ -316,7 +365,7 @@ class Autopilot:
             # a position with a velocity feed-forward is a point on a moving track: until the next setpoint the
             # reference moves on along it. Held still, the stiff sliding-mode loop chases the sawtooth of a 10 m/s
             # track streamed at 50 Hz (0.2 m a setpoint), and a quad_b saturates its rotors and overshoots a climb
-            ahead = vel * max(now - self.last_setpoint, 0.0)
+            ahead = 0.0 if self.hold_setpoints else vel * max(now - self.last_setpoint, 0.0)
             self._target = np.where(np.isnan(sp.pos), self._target, sp.pos + ahead)
         if not math.isnan(sp.yaw):
             self._yaw = sp.yaw
@@ -349,17 +398,28 @@ class Autopilot:
         return self._approach(goal, self.params["MPC_LAND_SPEED"], dt)
 
     def _return(self, pos: np.ndarray, dt: float) -> Reference:
-        """Climb to RTL_RETURN_ALT (if below), fly home at MPC_XY_CRUISE, land."""
-        z_return = min(self._target[2], -self.params["RTL_RETURN_ALT"])
-        if self._rtl_phase == 0:
+        """Within RTL_MIN_DIST of home land where it is; else climb to RTL_RETURN_ALT (if below), fly home at
+        MPC_XY_CRUISE and land. PX4's texts: where the return starts, and when it lands."""
+        if self._rtl_phase == RTL_START:
+            self.say(mavlink.MAV_SEVERITY_INFO, f"RTL: start return at {self.home_alt - pos[2]:.0f} m "
+                                                f"({-pos[2]:.0f} m above destination)")
+            self._rtl_phase = RTL_CLIMB
+            if np.hypot(pos[0], pos[1]) < self.params["RTL_MIN_DIST"]:
+                self._land_at_destination()
+        if self._rtl_phase == RTL_CLIMB:
+            z_return = min(self._target[2], -self.params["RTL_RETURN_ALT"])
             ref = self._approach(np.array([self._target[0], self._target[1], z_return]),
                                  self.params["MPC_Z_VEL_MAX_UP"], dt)
             if np.all(ref.vel == 0):
-                self._rtl_phase = 1
+                self._rtl_phase = RTL_HOME
             return ref
-        if self._rtl_phase == 1:
+        if self._rtl_phase == RTL_HOME:
             ref = self._approach(np.array([0.0, 0.0, self._target[2]]), self.params["MPC_XY_CRUISE"], dt)
             if np.hypot(pos[0], pos[1]) < RTL_ARRIVED and np.all(ref.vel == 0):
-                self._rtl_phase = 2
+                self._land_at_destination()
             return ref
         return self._descend(dt)
+
+    def _land_at_destination(self) -> None:
+        self._rtl_phase = RTL_LAND
+        self.say(mavlink.MAV_SEVERITY_INFO, "RTL: land at destination")

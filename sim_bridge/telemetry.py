@@ -93,7 +93,7 @@ class View:
 
 def heartbeat(mav, v: View):
     return mav.heartbeat_encode(ma.MAV_TYPE_QUADROTOR, ma.MAV_AUTOPILOT_PX4, v.ap.base_mode, v.ap.custom_mode,
-                                v.ap.system_status)
+                                v.ap.system_status(v.snap.time_ms / 1e3))
 
 
 def sys_status(mav, v: View):
@@ -162,9 +162,10 @@ def autopilot_version(mav, v: View):
 
 
 def statustexts(mav, severity: int, text: str, ids) -> list:
-    """STATUSTEXT as MAVLink 2 sends a long text: chunks sharing an id (the next of ``ids``), else id 0."""
+    """STATUSTEXT as PX4 sends a text: every one with the next of ``ids``, a long one in 50-byte chunks sharing it."""
+    chunk_id = next(ids) % 65535 + 1
     return [mav.statustext_encode(severity, chunk, chunk_id, seq)
-            for chunk, chunk_id, seq in px4.split_statustext(text, next(ids) % 65535 + 1)]
+            for chunk, _, seq in px4.split_statustext(text, chunk_id)]
 
 
 Builder = Callable[[object, View], object]

@@ -101,10 +101,11 @@ class _Station:
                 and (sysid is None or m.get_srcSystem() == sysid)]
 
     def statustexts(self, sysid: int, since: float = 0.0) -> list[str]:
-        """Texts in the order they were completed, MAVLink 2 chunks (same non-zero id) joined."""
+        """Texts in the order they were completed, MAVLink 2 chunks (same non-zero id) joined, as a station shows
+        them: without the tab that ends PX4's event texts."""
         joiner = StatustextJoiner()
         texts = (joiner.add(m.text, m.id) for m in self.every("STATUSTEXT", sysid, since))
-        return [t for t in texts if t is not None]
+        return [t.rstrip("\t") for t in texts if t is not None]
 
     def _command(self, sysid: int, command: int, params) -> None:
         """COMMAND_LONG with unused params NaN (as MAVSDK sends to PX4)."""

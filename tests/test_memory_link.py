@@ -137,7 +137,7 @@ def test_vehicles_appear_answer_commands_and_fly_offboard_with_the_tlog_tap_seei
     assert out["tlog_sources"] == {1, 2, 3, 255}  # the three vehicles' messages and the station's own
     # the tlog's wall stamps follow virtual time, to a chunk at either end
     assert out["tlog_monotone"] and out["tlog_span_s"] == pytest.approx(out["virtual_s"], abs=2 * CHUNK)
-    texts = dict((text, t) for t, text in out["texts"])  # stamped on the same virtual wall clock as the tlog
+    texts = {text.rstrip("\t"): t for t, text in out["texts"]}  # stamped on the same virtual wall clock as the tlog
     assert 0 < texts["Arming denied: Resolve system health failures first"] < texts["Armed by external command"]
     q = out["quality"]
     assert q.received > 1000 and q.dropped == 0 and q.corrupt == 0
@@ -209,7 +209,7 @@ def test_a_link_cut_grows_the_heartbeat_age_and_fires_the_offboard_loss_failsafe
     assert out["cut_at"] - 0.02 - CHUNK <= out["last_setpoint"] <= out["cut_at"] + CHUNK
     # ... and the station learns of the failsafe from the first heartbeat (1 Hz) after the 4 s cut
     assert out["cut_at"] + 4.0 <= out["seen"] <= out["cut_at"] + 4.0 + 1.0 + 2 * CHUNK
-    assert "No offboard signal" not in out["texts"]  # said during the cut: lost with everything else
+    assert "Failsafe activated\t" not in out["texts"]  # said during the cut: lost with everything else
 
 
 def test_the_hub_delivers_through_the_loop_and_loses_what_no_station_hears():

@@ -31,6 +31,7 @@ def test_commander_is_a_pure_clock_driven_object():
     assert ap.custom_mode == 6 << 16  # exactly COM_OF_LOSS_T after the last setpoint: still alive
     ap.update(2.01, 0.01, np.array([0.0, 0.0, -2.0]), np.zeros(3), 0.0, False)
     assert ap.custom_mode == 4 << 16 | 5 << 24 and ap.failsafe_mode == protocol.RETURN  # COM_OBL_RC_ACT 0: return
-    assert [t for _, t in ap.outbox][-2:] == ["No offboard signal", "Failsafe activated"]
+    assert [t for _, t in ap.outbox][-3:] == [  # near home it lands where it is
+        "Failsafe activated\t", "RTL: start return at 2 m (2 m above destination)\t", "RTL: land at destination\t"]
     assert ap.command(ma.MAV_CMD_DO_SET_MODE, (1.0, 4.0, 3.0, *nan[3:]), 2.1) == ma.MAV_RESULT_ACCEPTED
     assert ap.failsafe_mode is None and ap.mode == protocol.HOLD  # a mode command clears the failsafe

@@ -46,11 +46,11 @@ async def fly_up(gs, sysid: int, alt: float = 2.0) -> dict:
 def test_heartbeat_says_px4_quadrotor_in_hold():
     async def body(_, gs):
         hb = await gs.wait("HEARTBEAT", 1)
-        assert (hb.autopilot, hb.type, hb.base_mode, hb.custom_mode) == (12, 2, 1, HOLD)
+        assert (hb.autopilot, hb.type, hb.base_mode, hb.custom_mode) == (12, 2, 29, HOLD)  # custom, auto, guided...
         assert (hb.system_status, hb.mavlink_version) == (ma.MAV_STATE_STANDBY, 3)
         assert (await gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM)).result == ma.MAV_RESULT_ACCEPTED
         hb = await gs.wait("HEARTBEAT", 1, since=clock.now(), where=lambda m: m.base_mode & 128)
-        assert (hb.base_mode, hb.system_status) == (129, ma.MAV_STATE_ACTIVE)
+        assert (hb.base_mode, hb.system_status) == (29 | 128, ma.MAV_STATE_ACTIVE)
 
     on_virtual(body, 1, telemetry=LIGHT)
 
@@ -60,15 +60,15 @@ def test_arming_before_prearm_is_refused_unless_forced():
         status = await gs.wait("SYS_STATUS", 1)
         assert status.onboard_control_sensors_present & ma.MAV_SYS_STATUS_PREARM_CHECK
         assert not status.onboard_control_sensors_health & ma.MAV_SYS_STATUS_PREARM_CHECK
+        assert (await gs.wait("HEARTBEAT", 1)).system_status == ma.MAV_STATE_UNINIT  # the estimator converging
         t = clock.now()
         assert (await gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM)).result == ma.MAV_RESULT_TEMPORARILY_REJECTED
-        await gs.wait("STATUSTEXT", 1, since=t)
-        await asyncio.sleep(0.2)  # the second chunk of the 51-character text
-        assert gs.statustexts(1, t) == [DENIED_TEXT]
+        await asyncio.sleep(0.3)
+        assert gs.statustexts(1, t) == []  # as SITL: no text
         assert (await gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 21196.0)).result == ma.MAV_RESULT_ACCEPTED
         assert (await gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)).result == ma.MAV_RESULT_ACCEPTED
         await asyncio.sleep(0.3)
-        assert gs.statustexts(1, t)[1:] == ["Armed by external command", "Disarmed by external command"]
+        assert gs.statustexts(1, t) == ["Armed by external command", "Disarmed by external command"]
 
     on_virtual(body, 1, telemetry=LIGHT, prearm_delay=600.0)
 
@@ -83,6 +83,7 @@ def test_offboard_refusals_without_a_setpoint_stream():
         assert (await gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM)).result == ma.MAV_RESULT_TEMPORARILY_REJECTED
         await asyncio.sleep(0.3)
         assert gs.statustexts(1, t) == [DENIED_TEXT]
+        assert gs.every("STATUSTEXT", 1, t)[0].text == DENIED_TEXT[:50]  # with its tab, 52 bytes in two chunks
         # armed and flying in hold, the switch to offboard itself is refused
         assert (await gs.command(1, ma.MAV_CMD_NAV_TAKEOFF)).result == ma.MAV_RESULT_ACCEPTED
         assert (await gs.command(1, ma.MAV_CMD_COMPONENT_ARM_DISARM, *ARM)).result == ma.MAV_RESULT_ACCEPTED
@@ -166,11 +167,14 @@ def test_takeoff_hold_land_and_auto_disarm():
         assert order == [ma.MAV_LANDED_STATE_ON_GROUND, ma.MAV_LANDED_STATE_TAKEOFF, ma.MAV_LANDED_STATE_IN_AIR,
                          ma.MAV_LANDED_STATE_LANDING, ma.MAV_LANDED_STATE_ON_GROUND]
         assert max(m.z for m in gs.every("LOCAL_POSITION_NED", 1, t0)) == 0.0  # never below the ground
+        assert gs.statustexts(1, t0)[:3] == ["Using default takeoff altitude: 2.5 m", "Armed by external command",
+                                             "Takeoff detected"]
         texts = gs.statustexts(1, t1)
-        assert texts == ["Landing detected", "Disarmed by landing"]
+        assert texts == ["Landing at current position", "Landing detected", "Disarmed by landing"]
         touch = next(m.time_boot_ms for m in gs.every("LOCAL_POSITION_NED", 1, t1) if m.z == 0.0) / 1e3
-        # disarmed COM_DISARM_LAND = 2 s after touch-down: to within a 10 Hz SERVO_OUTPUT_RAW period and a chunk
-        assert abs(disarm_time(gs, t1) - touch - 2.0) < 0.15
+        # the land detector fires LAND_DETECT after touch-down, the disarm COM_DISARM_LAND = 2 s later: to within a
+        # 10 Hz SERVO_OUTPUT_RAW period and a chunk
+        assert abs(disarm_time(gs, t1) - touch - px4.LAND_DETECT - 2.0) < 0.15
         assert not fleet.autopilots[0].armed
 
     on_virtual(body, 1, telemetry=LIGHT)
@@ -244,16 +248,18 @@ def test_offboard_loss_triggers_the_configured_failsafe(action, mode):
         hb = gs.every("HEARTBEAT", 1, t)[-1]
         assert hb.system_status == ma.MAV_STATE_CRITICAL
         await asyncio.sleep(0.2)
-        assert gs.statustexts(1, t)[:2] == ["No offboard signal", "Failsafe activated"]
+        assert gs.statustexts(1, t)[0] == "Failsafe activated"  # no cause, as SITL says it
         if mode == RTL:  # climbs to RTL_RETURN_ALT, flies home, lands, disarms; then shows the user's OFFBOARD again
+            assert gs.statustexts(1, t)[1] == "RTL: start return at 490 m (2 m above destination)"
             await gs.wait("HEARTBEAT", 1, 30, since=t, where=lambda m: not m.base_mode & 128)
+            assert gs.statustexts(1, t)[2:] == ["RTL: land at destination", "Landing detected", "Disarmed by landing"]
             lp = await gs.wait("LOCAL_POSITION_NED", 1, since=clock.now())
             assert math.hypot(lp.x, lp.y) < 0.5 and lp.z == 0.0  # within RTL_ARRIVED of home, on the ground
             assert min(m.z for m in gs.every("LOCAL_POSITION_NED", 1, t)) < -2.9  # it climbed to 3 m first
             await gs.wait("HEARTBEAT", 1, 5, since=clock.now(), where=mode_is(OFFBOARD))
 
     on_virtual(body, 1, telemetry=LIGHT | {"HEARTBEAT": 20.0},
-               params={"COM_OBL_RC_ACT": action, "RTL_RETURN_ALT": 3.0})
+               params={"COM_OBL_RC_ACT": action, "RTL_RETURN_ALT": 3.0, "RTL_MIN_DIST": 3.0})  # 5 m out: far
 
 
 def test_datalink_loss_triggers_nav_dll_act():
@@ -268,10 +274,11 @@ def test_datalink_loss_triggers_nav_dll_act():
         # COM_DL_LOSS_T = 2 s, counted from the last beat (up to 0.5 s before t); seen within a 10 Hz heartbeat,
         # a 10 ms chunk and the wait's 10 ms poll
         assert 2.0 - 0.5 - 0.01 <= clock.now() - t <= 2.0 + 0.1 + 0.02
-        assert gs.statustexts(1, t)[:2] == ["Connection to ground station lost", "Failsafe activated"]
+        assert gs.statustexts(1, t)[:1] == ["Failsafe activated"]  # "lost" is sent into the dead link: not yet
         t = clock.now()
         gs.start_heartbeat(1, rate=2.0)
-        await gs.wait("STATUSTEXT", 1, 5, since=t, where=lambda m: m.text == "Data link regained")
+        await gs.wait("STATUSTEXT", 1, 5, since=t, where=lambda m: m.text == "GCS connection regained\t")
+        assert gs.statustexts(1, t) == ["Connection to ground station lost", "GCS connection regained"]
 
     on_virtual(body, 1, telemetry=LIGHT, params={"NAV_DLL_ACT": 3, "COM_DL_LOSS_T": 2})
 
@@ -302,8 +309,9 @@ def test_parameter_protocol():
         assert echo.param_id == "NAV_DLL_ACT" and protocol.decode_param(echo.param_value, True) == 2
         t = clock.now()
         gs.send(1, gs.mav.param_set_encode(1, 1, b"NO_SUCH_PARAM", 1.0, ma.MAV_PARAM_TYPE_REAL32))
-        await gs.wait("STATUSTEXT", 1, since=t, where=lambda m: m.text == "unknown param: NO_SUCH_PARAM")
-        assert gs.every("PARAM_VALUE", 1, t) == []
+        gs.send(1, gs.mav.param_request_read_encode(1, 1, b"NO_SUCH_PARAM", -1))
+        await asyncio.sleep(1.0)
+        assert gs.every("PARAM_VALUE", 1, t) == gs.every("STATUSTEXT", 1, t) == []  # PX4 stays silent
 
     on_virtual(body, 1, telemetry=LIGHT)
 

@@ -70,7 +70,7 @@ def test_default_rates_are_px4_onboard_rates_and_set_message_interval_changes_th
         t = clock.now()
         assert (await gs.command(1, ma.MAV_CMD_GET_MESSAGE_INTERVAL, lpn)).result == ma.MAV_RESULT_ACCEPTED
         assert (await gs.wait("MESSAGE_INTERVAL", 1, since=t)).interval_us == round(1e6 / 30)
-        assert (await gs.command(1, ma.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000)).result == ma.MAV_RESULT_DENIED
+        assert (await gs.command(1, ma.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000)).result == ma.MAV_RESULT_FAILED
 
     on_virtual(body, 1, telemetry=configured)
 
