@@ -13,7 +13,7 @@ from __future__ import annotations
 import itertools
 import math
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -23,7 +23,8 @@ from gcs.core import frames
 from gcs.core import px4 as protocol
 from gcs.core.configfile import load_model
 from gcs.core.scenario import GeodeticOrigin, Scenario, load_scenario
-from gcs.core.vehicle_types import load_vehicle_types
+from gcs.core.vehicle_types import GRAVITY, load_vehicle_types
+from gcs.px4_sitl import SIH_QUADX
 from gcs.vehicle.controller import ControllerState
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.params import P
@@ -31,6 +32,7 @@ from gcs.vehicle.simulation import Fleet
 from sim_bridge import px4, telemetry
 from sim_bridge.endpoint import Endpoint, MemoryTransport, UdpTransport
 from sim_bridge.faults import FaultConfig, LinkFaults
+from sim_bridge.response import GAINS, Px4Response
 
 ma = mavlink
 Port = Annotated[int, Field(ge=1024, le=65535)]
@@ -39,6 +41,8 @@ GROUND_CONTACT = 0.05  # m above the ground (and of reference above it) that cou
 LANDED_SPEED = 0.5  # m/s: faster than this at ground height is a touch-down still in progress
 IDLE_THROTTLE = 0.1  # armed on the ground the motors idle (PX4's MPC_THR_MIN is 0.12)
 BATTERY_HOVER_MINUTES = 20.0  # minutes of hover a full battery holds: the remaining share falls with throttle
+# how a vehicle follows its reference: the paper's sliding-mode tracker, or PX4's position controller (response.py)
+Response = Literal["sliding_mode", "px4"]
 MESSAGE_IDS = {build.__name__.upper(): mid for mid, (build, _) in telemetry.STREAMS.items()}  # name -> msg id
 
 
@@ -57,6 +61,7 @@ class FleetVehicle(_Strict):
     heading: Annotated[float, Field(ge=-360, le=360, allow_inf_nan=False)] = 0.0  # deg from north, clockwise
     gcs_port: Port | None = None  # default: base_port + index
     faults: FaultConfig | None = None  # replaces the fleet's faults for this vehicle
+    response: Response | None = None  # replaces the fleet's response for this vehicle
 
 
 class FleetConfig(_Strict):
@@ -75,6 +80,9 @@ class FleetConfig(_Strict):
     wind: Path | None = None  # disturbance file (gcs/core/data/wind/*.yaml)
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 0  # faults' random streams
     params: dict[str, float] = {}  # PX4 parameter defaults for every vehicle (e.g. COM_OBL_RC_ACT)
+    # default: px4 for a type PX4 flies as its SIH quadrotor (autostart 10040), else the sliding-mode tracker
+    response: Response | None = None
+    estimator_errors: bool = False  # PX4 SITL's estimator offsets and noise in what the vehicles report (docs/px4.md)
     vehicles: Annotated[list[FleetVehicle], Field(max_length=255)] | None = None
 
     @model_validator(mode="after")
@@ -144,6 +152,10 @@ class SimFleet:
         self.hover_throttle = np.array([t.hover_throttle for t in types])
         self.radius = self.physics.params[:, P.ARM]  # m: a vehicle touches what is closer than its arm
         self.homes = telemetry.home_of(self.spawn, self.origin)
+        self.estimator = (telemetry.EstimatorErrors(self.homes, config.seed, self.sysids) if config.estimator_errors
+                          else None)
+        if self.estimator is not None:
+            self.homes = self.estimator.homes
         rates = {mid: hz for mid, (_, hz) in telemetry.STREAMS.items()}
         rates |= {MESSAGE_IDS[name]: hz for name, hz in config.telemetry.items()}
         key = protocol.signing_key(config.signing_key) if config.signing_key else None
@@ -170,6 +182,16 @@ class SimFleet:
         self.collisions = [0] * n
         self.setpoint_arrivals: list[list[float]] = [[] for _ in range(n)]  # wall times of accepted setpoints
         self.refs = [px4.Reference(np.zeros(3), np.zeros(3), np.zeros(3), float(h), False) for h in heading]
+        responses = [v.response or config.response or ("px4" if t.autostart == SIH_QUADX else "sliding_mode")
+                     for v, t in zip(vehicles, types, strict=True)]
+        self.px4_rows = np.flatnonzero(np.array(responses) == "px4")
+        self.response = Px4Response(self.physics.params[self.px4_rows])
+        # PX4's command already holds the airframe's velocity, tilt and thrust limits: the tracker that flies it
+        # must not cut it again with the sliding-mode loop's own (tighter) limits
+        self.physics.params[self.px4_rows, P.A_MAX] = 2.0 * GRAVITY
+        self.physics.params[self.px4_rows, P.V_MAX] = 100.0
+        for i in self.px4_rows:
+            self.autopilots[i].hold_setpoints = True
         self.snap = self._snapshot()
 
     @property
@@ -229,7 +251,10 @@ class SimFleet:
 
     def _fly(self, steps: int) -> None:
         refs = self.refs
-        pos = frames.VehicleFrame(self.spawn).to_world(np.array([r.pos for r in refs]))
+        ref_pos = np.array([r.pos for r in refs])  # in the frame the vehicle estimates itself in
+        if self.estimator is not None:
+            ref_pos -= self.estimator.offset
+        pos = frames.VehicleFrame(self.spawn).to_world(ref_pos)
         vel = frames.vector_ned_to_enu(np.array([r.vel for r in refs]))
         acc = frames.vector_ned_to_enu(np.array([r.acc for r in refs]))
         yaw = frames.yaw_ned_to_enu(np.array([r.yaw for r in refs]))
@@ -240,9 +265,12 @@ class SimFleet:
         if np.any(~motors & ~self.on_ground):  # motors off in the air (a crash, a forced disarm): it falls
             offset = np.zeros((steps, self.size, 4))
             offset[:, ~motors] = -1.0
-        ahead = (np.arange(steps) * 1e-3)[:, None, None] * vel[None]  # the reference moves on within the chunk
-        chunk = self.physics.run(pos[None] + ahead, np.repeat(vel[None], steps, axis=0),
-                                 np.repeat(acc[None], steps, axis=0), np.repeat(yaw[None], steps, axis=0), offset)
+        t = (np.arange(steps) * 1e-3)[:, None, None]
+        track_pos = pos[None] + t * vel[None]  # the reference moves on within the chunk
+        track_vel, track_acc = np.repeat(vel[None], steps, axis=0), np.repeat(acc[None], steps, axis=0)
+        if self.px4_rows.size:
+            self._px4_track(ref_pos, t, track_pos, track_vel, track_acc, motors)
+        chunk = self.physics.run(track_pos, track_vel, track_acc, np.repeat(yaw[None], steps, axis=0), offset)
         self.throttle = np.where(motors[:, None], chunk.throttle.mean(axis=0), 0.0)
         state = self.physics.state
         ground = self.spawn[:, 2]
@@ -257,6 +285,27 @@ class SimFleet:
             self._rest(rest, motors)
         self.battery = np.maximum(0.0, self.battery - self.throttle.mean(axis=1) / self.hover_throttle
                                   * (steps / 1e3) / (BATTERY_HOVER_MINUTES * 60.0))
+
+    def _px4_track(self, ref_pos: np.ndarray, t: np.ndarray, track_pos: np.ndarray, track_vel: np.ndarray,
+                   track_acc: np.ndarray, motors: np.ndarray) -> None:
+        """For the vehicles PX4's position controller flies: the chunk's track is the acceleration it commands,
+        held from the measured state (a constant-acceleration arc that the tracker flies)."""
+        rows = self.px4_rows
+        state = self.physics.state[rows]
+        refs = [self.refs[i] for i in rows]
+        gains = {name: np.array([self.autopilots[i].params[name] for i in rows]) for name in GAINS}
+        idle = ~motors[rows] | self.on_ground[rows]
+        self.response.reset(idle, gains["MPC_THR_HOVER"])
+        acc = self.response.accelerate(gains, ref_pos[rows], np.array([r.vel for r in refs]),
+                                       np.array([r.acc for r in refs]), frames.VehicleFrame(self.spawn[rows])
+                                       .to_local(state[:, :3]), frames.vector_enu_to_ned(state[:, 3:6]),
+                                       self.config.chunk_ms / 1e3)
+        acc = frames.vector_ned_to_enu(acc)
+        fly = rows[~idle]  # on the ground the usual reference lifts it off; PX4's loop takes over in the air
+        a, p, v = acc[~idle][None], state[~idle, :3][None], state[~idle, 3:6][None]
+        track_pos[:, fly] = p + t * v + 0.5 * t * t * a
+        track_vel[:, fly] = v + t * a
+        track_acc[:, fly] = a
 
     def _rest(self, rest: np.ndarray, motors: np.ndarray) -> None:
         """Vehicles on the ground stand still, level, where they are; their controller restarts at rest."""
@@ -289,8 +338,11 @@ class SimFleet:
         self.colliding = hit
 
     def _snapshot(self) -> telemetry.Snapshot:
-        return telemetry.snapshot(self.time_ms, self.physics.state, self.spawn, self.origin, self.throttle,
+        snap = telemetry.snapshot(self.time_ms, self.physics.state, self.spawn, self.origin, self.throttle,
                                   self.battery)
+        if self.estimator is not None:
+            self.estimator.apply(snap)
+        return snap
 
     def _view(self, i: int) -> telemetry.View:
         return telemetry.View(self.snap, i, self.autopilots[i], self.refs[i], self.homes[i])

@@ -59,6 +59,7 @@ PARAMETERS: dict[str, tuple[float, bool]] = {
     "SYS_AUTOSTART": (0, True),  # the airframe: the vehicle type's ``autostart``
     "MIS_TAKEOFF_ALT": (2.5, False),  # m above home
     "MPC_TKO_SPEED": (1.5, False),  # m/s climb in takeoff
+    "MPC_TKO_RAMP_T": (3.0, False),  # s over which the take-off's climb speed ramps up from 0
     "MPC_LAND_SPEED": (0.7, False),  # m/s descent in land
     "MPC_XY_CRUISE": (5.0, False),  # m/s horizontal in return
     # PX4's multicopter position controller (response.py), stock values: P on position, PID on velocity
@@ -143,6 +144,7 @@ class Autopilot:
         self._rtl_phase = RTL_START
         self._takeoff_alt: float | None = None  # m AMSL from NAV_TAKEOFF param 7; None: MIS_TAKEOFF_ALT
         self._contact_since: float | None = None  # when the airframe last touched the ground
+        self._entered = 0.0  # when the current mode's reference started
 
     # ---------------------------------------------------------------- state seen from outside
     @property
@@ -153,13 +155,15 @@ class Autopilot:
     def custom_mode(self) -> int:
         return encode_mode(self.mode)
 
-    @property
-    def base_mode(self) -> int:
-        """PX4's flags: custom mode, stabilised and guided, auto in the automatic modes and OFFBOARD (29 in all)."""
+    def base_mode(self, now: float) -> int:
+        """PX4's flags: custom mode, plus stabilised, guided and auto in the automatic modes (29 in all), plus
+        stabilised only in OFFBOARD while a setpoint stream runs (SITL: 1 without, 17 with)."""
         m = mavlink
-        flags = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m.MAV_MODE_FLAG_STABILIZE_ENABLED | m.MAV_MODE_FLAG_GUIDED_ENABLED
-        flags |= m.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED if self.mode == POSITION else m.MAV_MODE_FLAG_AUTO_ENABLED
-        return flags | (m.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        flags = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        if self.mode == OFFBOARD_MODE:
+            return flags | (m.MAV_MODE_FLAG_STABILIZE_ENABLED if self.stream_alive(now) else 0)
+        flags |= m.MAV_MODE_FLAG_STABILIZE_ENABLED | m.MAV_MODE_FLAG_GUIDED_ENABLED
+        return flags | (m.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED if self.mode == POSITION else m.MAV_MODE_FLAG_AUTO_ENABLED)
 
     def system_status(self, now: float) -> int:
         """UNINIT until the estimator has converged and the pre-arm checks pass (SITL: both at once), then PX4's."""
@@ -288,12 +292,12 @@ class Autopilot:
             self._target, self._yaw = None, yaw
             return Reference(pos.copy(), np.zeros(3), np.zeros(3), yaw, False)
         if self._target is None:
-            self._target = pos.copy()
+            self._target, self._entered = pos.copy(), now
         mode = self.mode
         if mode == OFFBOARD_MODE:
             return self._offboard(now, dt)
         if mode == TAKEOFF:
-            return self._climb(pos, dt)
+            return self._climb(now, pos, dt)
         if mode == LAND:
             return self._descend(dt)
         if mode == RETURN:
@@ -384,14 +388,17 @@ class Autopilot:
         self._target = self._target + direction * speed * dt
         return Reference(self._target.copy(), direction * speed, np.zeros(3), self._yaw, True)
 
-    def _climb(self, pos: np.ndarray, dt: float) -> Reference:
+    def _climb(self, now: float, pos: np.ndarray, dt: float) -> Reference:
+        """Up to the take-off altitude at MPC_TKO_SPEED, reached over MPC_TKO_RAMP_T as PX4's smooth take-off."""
         alt = self.params["MIS_TAKEOFF_ALT"] if self._takeoff_alt is None else self._takeoff_alt - self.home_alt
         goal = np.array([self._target[0], self._target[1], -alt])
         if abs(pos[2] - goal[2]) < TAKEOFF_DONE:
             self.user_mode, self._takeoff_alt = HOLD, None  # PX4 hands a finished takeoff to hold
             self._target = goal
             return Reference(goal.copy(), np.zeros(3), np.zeros(3), self._yaw, True)
-        return self._approach(goal, self.params["MPC_TKO_SPEED"], dt)
+        ramp_t = self.params["MPC_TKO_RAMP_T"]
+        ramp = min(1.0, (now - self._entered) / ramp_t) if ramp_t > 0 else 1.0
+        return self._approach(goal, self.params["MPC_TKO_SPEED"] * ramp, dt)
 
     def _descend(self, dt: float) -> Reference:
         goal = np.array([self._target[0], self._target[1], LAND_PUSH])

@@ -60,6 +60,7 @@ class Home:
     lat: int  # degE7
     lon: int  # degE7
     alt: int  # mm AMSL
+    origin_alt: int  # mm AMSL of the estimator's origin (GPS_GLOBAL_ORIGIN): home's, unless the estimator errs
 
 
 def snapshot(time_ms: int, state: np.ndarray, spawn: np.ndarray, origin, throttle: np.ndarray,
@@ -77,7 +78,37 @@ def snapshot(time_ms: int, state: np.ndarray, spawn: np.ndarray, origin, throttl
 
 def home_of(spawn: np.ndarray, origin) -> list[Home]:
     lat, lon, alt = frames.enu_to_geodetic(spawn, origin.latitude, origin.longitude, origin.altitude)
-    return [Home(round(a * 1e7), round(b * 1e7), round(c * 1e3)) for a, b, c in zip(lat, lon, alt, strict=True)]
+    return [Home(round(a * 1e7), round(b * 1e7), round(c * 1e3), round(c * 1e3))
+            for a, b, c in zip(lat, lon, alt, strict=True)]
+
+
+class EstimatorErrors:
+    """What PX4 SITL's estimator reports wrong, for a fleet that asks for it (``estimator_errors``): SIH's home
+    is a float32 latitude and longitude (steps of about 0.4 m), the EKF origin's altitude comes from the
+    simulated GPS (SITL: 0.74 m off), the local z reads +0.2 to +1.5 m on the ground (a bias the vehicle also
+    flies by: setpoints are in its estimated frame), and every position has a little noise. Drawn per vehicle
+    from the fleet's seed."""
+
+    Z_BIAS = (0.2, 1.5)  # m, uniform: the spread SITL showed on the ground
+    ORIGIN_ALT = (0.5, 1.0)  # m, uniform, around SITL's 0.74
+    NOISE = 0.02  # m, standard deviation of the position noise (SIH's GPS and EKF at rest: centimetres)
+
+    def __init__(self, homes: list[Home], seed: int, sysids: list[int]):
+        rngs = [np.random.default_rng([seed, sysid]) for sysid in sysids]
+        self.offset = np.zeros((len(homes), 3))  # estimated minus true local NED position, m
+        self.offset[:, 2] = [r.uniform(*self.Z_BIAS) for r in rngs]
+        self.homes = []
+        for h, r in zip(homes, rngs, strict=True):
+            lat, lon = (round(float(np.float32(d / 1e7)) * 1e7) for d in (h.lat, h.lon))
+            self.homes.append(Home(lat, lon, h.alt, h.alt + round(r.uniform(*self.ORIGIN_ALT) * 1e3)))
+        self.shift = np.array([[q.lat - h.lat, q.lon - h.lon] for q, h in zip(self.homes, homes, strict=True)])
+        self.rng = np.random.default_rng([seed, 0])
+
+    def apply(self, snap: Snapshot) -> None:
+        """Turn the true state in ``snap`` into what the estimator reports."""
+        snap.pos += self.offset + self.rng.normal(0.0, self.NOISE, snap.pos.shape)
+        snap.lat += self.shift[:, 0]
+        snap.lon += self.shift[:, 1]
 
 
 @dataclass
@@ -92,7 +123,8 @@ class View:
 
 
 def heartbeat(mav, v: View):
-    return mav.heartbeat_encode(ma.MAV_TYPE_QUADROTOR, ma.MAV_AUTOPILOT_PX4, v.ap.base_mode, v.ap.custom_mode,
+    return mav.heartbeat_encode(ma.MAV_TYPE_QUADROTOR, ma.MAV_AUTOPILOT_PX4, v.ap.base_mode(v.snap.time_ms / 1e3),
+                                v.ap.custom_mode,
                                 v.ap.system_status(v.snap.time_ms / 1e3))
 
 
@@ -140,7 +172,7 @@ def home_position(mav, v: View):
 
 
 def gps_global_origin(mav, v: View):
-    return mav.gps_global_origin_encode(v.home.lat, v.home.lon, v.home.alt, v.snap.time_ms * 1000)
+    return mav.gps_global_origin_encode(v.home.lat, v.home.lon, v.home.origin_alt, v.snap.time_ms * 1000)
 
 
 def position_target_local_ned(mav, v: View):

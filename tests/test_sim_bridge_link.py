@@ -109,6 +109,30 @@ def test_each_vehicle_is_its_own_local_origin_and_home_is_geodetic():
     on_virtual(body, 2, telemetry=LIGHT, spawns=spawns, origin=origin)
 
 
+def test_estimator_errors_are_sitls_and_flown_by():
+    """With ``estimator_errors`` a vehicle reports what PX4 SITL's estimator did: a float32 home, an origin altitude
+    off by 0.5-1 m, a local z of +0.2..+1.5 m on the ground; and it flies its setpoints in that estimated frame."""
+    origin = {"latitude": 47.397742, "longitude": 8.545594, "altitude": 488.0}
+
+    async def body(fleet, gs):
+        t = clock.now()
+        assert (await gs.command(1, ma.MAV_CMD_REQUEST_MESSAGE, ma.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)).result \
+            == ma.MAV_RESULT_ACCEPTED
+        gps = await gs.wait("GPS_GLOBAL_ORIGIN", 1, since=t)
+        home = await gs.wait("HOME_POSITION", 1)
+        assert home.latitude == round(float(np.float32(origin["latitude"])) * 1e7) != round(origin["latitude"] * 1e7)
+        assert 500 <= gps.altitude - home.altitude <= 1000
+        await asyncio.sleep(1.0)
+        z = [m.z for m in gs.every("LOCAL_POSITION_NED", 1)]
+        assert 0.2 - 0.1 < np.mean(z) < 1.5 + 0.1 and 0.005 < np.std(z) < 0.05  # bias, and 2 cm of noise
+        await fly_up(gs, 1, 2.0)
+        await asyncio.sleep(3.0)
+        true_z = fleet.physics.state[0, 2] - fleet.spawn[0, 2]
+        assert true_z == pytest.approx(2.0 + fleet.estimator.offset[0, 2], abs=0.1)  # 2 m up in its own frame
+
+    on_virtual(body, 1, telemetry=LIGHT, origin=origin, estimator_errors=True, seed=3)
+
+
 def test_in_memory_setpoints_are_stamped_with_the_loops_wall_clock_as_they_arrive():
     async def body(fleet, gs):
         start = clock.wall()
@@ -264,3 +288,18 @@ def test_collision_with_an_obstacle_is_reported_and_the_vehicle_falls():
         assert "Disarmed by collision" in gs.statustexts(1, t)
 
     on_virtual(body, 1, telemetry=LIGHT, scenario=scenario)
+
+
+def test_px4_response_is_the_sih_types_unless_the_fleet_or_the_vehicle_says_otherwise():
+    from sim_bridge.fleet import FleetConfig, SimFleet
+
+    spec = [{"sysid": 1, "type": "px4_sih_quadx", "spawn": [0.0, 0.0, 0.0]},
+            {"sysid": 2, "type": "quad_a", "spawn": [3.0, 0.0, 0.0]},
+            {"sysid": 3, "type": "px4_sih_quadx", "spawn": [6.0, 0.0, 0.0], "response": "sliding_mode"},
+            {"sysid": 4, "type": "quad_b", "spawn": [9.0, 0.0, 0.0], "response": "px4"}]
+    fleet = SimFleet(FleetConfig.model_validate({"name": "t", "vehicles": spec}), memory="response-choice")
+    try:
+        assert fleet.px4_rows.tolist() == [0, 3]
+        assert [ap.hold_setpoints for ap in fleet.autopilots] == [True, False, False, True]
+    finally:
+        fleet.close()
