@@ -35,9 +35,12 @@ from gcs.core.px4 import (
     encode_mode,
     mode_name,
 )
+from gcs.core.vehicle_types import GRAVITY
 
 FLOWN_MODES = {POSITION, TAKEOFF, HOLD, RETURN, LAND, OFFBOARD_MODE}  # no RC and no mission: the others are refused
 EVENT_END = "\t"  # PX4 ends the texts it also reports as events with a tab
+DENIED = "Arming denied: Resolve system health failures first"
+PREARM_TEXTS_AFTER = 1.3  # s after an arm before pre-arm that SITL tells why (once its checks have run again)
 LAND_DETECT = 3.0  # s of ground contact before the land detector says "Landing detected" (SITL: 6.7 s after
 # NAV_LAND from 2.5 m, 3.6 s of it the descent at MPC_LAND_SPEED)
 TAKEOFF_DONE = 0.1  # m from the takeoff altitude at which PX4-like takeoff hands over to hold
@@ -145,6 +148,7 @@ class Autopilot:
         self._takeoff_alt: float | None = None  # m AMSL from NAV_TAKEOFF param 7; None: MIS_TAKEOFF_ALT
         self._contact_since: float | None = None  # when the airframe last touched the ground
         self._entered = 0.0  # when the current mode's reference started
+        self._later: list[tuple[float, int, str]] = []  # texts due at a time: (due, severity, text with its end)
 
     # ---------------------------------------------------------------- state seen from outside
     @property
@@ -235,9 +239,12 @@ class Autopilot:
             if self.armed:
                 return mavlink.MAV_RESULT_ACCEPTED
             if not forced and not self.prearm_ok(now):
-                return mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # SITL: no text while the estimator converges
+                self._later.append((now + PREARM_TEXTS_AFTER, mavlink.MAV_SEVERITY_CRITICAL, DENIED + EVENT_END))
+                self._later.append((now + PREARM_TEXTS_AFTER, mavlink.MAV_SEVERITY_CRITICAL,
+                                    "Preflight Fail: heading estimate not stable"))  # not an event: no tab
+                return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             if not forced and self.mode == OFFBOARD_MODE and not self.stream_alive(now):
-                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Arming denied: Resolve system health failures first")
+                self.say(mavlink.MAV_SEVERITY_CRITICAL, DENIED)
                 return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             self.armed, self._arm_time, self._flown = True, now, False
             self._ground_since = now
@@ -282,6 +289,9 @@ class Autopilot:
     def update(self, now: float, dt: float, pos: np.ndarray, vel: np.ndarray, yaw: float, on_ground: bool
                ) -> Reference:
         """Advance failsafes and auto-disarm to ``now``; the reference for the next ``dt`` seconds."""
+        due = [x for x in self._later if x[0] <= now]
+        self._later = [x for x in self._later if x[0] > now]
+        self.outbox.extend((severity, text) for _, severity, text in due)
         self._ground_contact(now, on_ground)
         self._datalink(now)
         if self.armed:
@@ -389,16 +399,21 @@ class Autopilot:
         return Reference(self._target.copy(), direction * speed, np.zeros(3), self._yaw, True)
 
     def _climb(self, now: float, pos: np.ndarray, dt: float) -> Reference:
-        """Up to the take-off altitude at MPC_TKO_SPEED, reached over MPC_TKO_RAMP_T as PX4's smooth take-off."""
+        """Up to the take-off altitude at MPC_TKO_SPEED, as PX4's smooth take-off: its climb-rate setpoint starts
+        below zero, at the sink rate its velocity loop turns into idle thrust, and ramps up to MPC_TKO_SPEED over
+        MPC_TKO_RAMP_T; the vehicle lifts off once it is positive."""
         alt = self.params["MIS_TAKEOFF_ALT"] if self._takeoff_alt is None else self._takeoff_alt - self.home_alt
         goal = np.array([self._target[0], self._target[1], -alt])
         if abs(pos[2] - goal[2]) < TAKEOFF_DONE:
             self.user_mode, self._takeoff_alt = HOLD, None  # PX4 hands a finished takeoff to hold
             self._target = goal
             return Reference(goal.copy(), np.zeros(3), np.zeros(3), self._yaw, True)
-        ramp_t = self.params["MPC_TKO_RAMP_T"]
+        prm, ramp_t = self.params, self.params["MPC_TKO_RAMP_T"]
+        idle = (prm["MPC_THR_HOVER"] - prm["MPC_THR_MIN"]) / prm["MPC_THR_HOVER"] * GRAVITY  # m/s^2 below hover
+        idle_sink = idle / prm["MPC_Z_VEL_P_ACC"]
         ramp = min(1.0, (now - self._entered) / ramp_t) if ramp_t > 0 else 1.0
-        return self._approach(goal, self.params["MPC_TKO_SPEED"] * ramp, dt)
+        speed = -idle_sink + (idle_sink + prm["MPC_TKO_SPEED"]) * ramp
+        return self._approach(goal, max(speed, 0.0), dt)
 
     def _descend(self, dt: float) -> Reference:
         goal = np.array([self._target[0], self._target[1], LAND_PUSH])
