@@ -39,6 +39,7 @@ TEXT_S = 1.5  # s on take-off detected: PX4's land detector calls it once the th
 # landings (NAV_LAND from 2.5 m: 6.4-8.0 s; RTL from 2.5 m: 8.9-16.2 s; from 7.5 m: 15.3-23.2 s); the
 # simulator's LAND_DETECT is PX4's quick case
 LAND_EARLY_S, LAND_LATE_S = 9.0, 1.5
+IN_FLIGHT_S = 0.1  # s: a heartbeat this soon after a timeline's start was on its way before it (shows the old mode)
 HOLD_S = 3.5  # s on the take-off's hand-over to hold: PX4's runs 6.0-8.0 s after the command, seen at 1 Hz; the
 # simulator's 5 s (it climbs at MPC_TKO_SPEED after lift-off, SITL at about 0.8 m/s: docs/px4.md)
 CLIMB_S = 0.5  # s on the 5 m climb's time to 95 %: PX4's runs 2.8-2.9 s; 10 Hz samples; no hover-thrust estimator
@@ -119,7 +120,8 @@ def compare(sim: dict, px4: dict) -> list[str]:
                 else:
                     close = abs(a - b) <= CAUSE_S
                 check(close, f"{name} time of {text!r}", a, b)
-        check([m for m, _ in s["modes"]] == [m for m, _ in p["modes"]], f"{name} modes", s["modes"], p["modes"])
+        got, want = ([m for m, t in x["modes"] if t >= IN_FLIGHT_S] for x in (s, p))
+        check(got == want, f"{name} modes", s["modes"], p["modes"])
         if name.endswith("takeoff"):
             hold = (next(t for m, t in s["modes"] if m == "Hold"), next(t for m, t in p["modes"] if m == "Hold"))
             check(abs(hold[0] - hold[1]) <= HOLD_S, f"{name} hand-over to hold", *hold)
