@@ -110,6 +110,7 @@ class Px4Response:
         thrust_z = acc_sp[:, 2] * hover / GRAVITY - hover
         collective = np.minimum(thrust_z / body_z[:, 2], -thr_min)
         thr = body_z * collective[:, None]
+        low, high = thr[:, 2] >= -thr_min, thr[:, 2] <= -thr_max  # the vertical anti-windup looks before saturation
         # saturation: vertical first, keeping a horizontal margin; the rest horizontal
         thr_xy_norm = _norm(thr[:, :2])[:, 0]
         margin = np.minimum(thr_xy_norm, THR_XY_MARGIN)
@@ -118,7 +119,6 @@ class Px4Response:
         cut = thr_xy_norm > xy_max
         thr[cut, :2] *= (xy_max[cut] / thr_xy_norm[cut])[:, None]
         # integrators with PX4's anti-windup: vertical stops at the thrust limits, horizontal tracks what was produced
-        low, high = thr[:, 2] >= -thr_min, thr[:, 2] <= -thr_max
         vel_err[:, 2] = np.where((low & (vel_err[:, 2] >= 0)) | (high & (vel_err[:, 2] <= 0)), 0.0, vel_err[:, 2])
         produced = thr[:, :2] * (GRAVITY / hover)[:, None]
         wanted = acc_sp[:, :2]
