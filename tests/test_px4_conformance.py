@@ -39,7 +39,7 @@ TEXT_S = 1.5  # s on take-off detected: PX4's land detector calls it once the th
 # landings (NAV_LAND from 2.5 m: 6.4-8.0 s; RTL from 2.5 m: 8.9-16.2 s; from 7.5 m: 15.3-23.2 s); the
 # simulator's LAND_DETECT is PX4's quick case
 LAND_EARLY_S, LAND_LATE_S = 9.0, 1.5
-IN_FLIGHT_S = 0.1  # s: a heartbeat this soon after a timeline's start was on its way before it (shows the old mode)
+MODE_BEFORE = {"offboard_loss": "Offboard"}  # the mode each timeline starts in (the others: hold)
 HOLD_S = 3.5  # s on the take-off's hand-over to hold: PX4's runs 6.0-8.0 s after the command, seen at 1 Hz; the
 # simulator's 5 s (it climbs at MPC_TKO_SPEED after lift-off, SITL at about 0.8 m/s: docs/px4.md)
 CLIMB_S = 0.5  # s on the 5 m climb's time to 95 %: PX4's runs 2.8-2.9 s; 10 Hz samples; no hover-thrust estimator
@@ -51,6 +51,14 @@ OVERSHOOT_M = 0.3  # m on the overshoot and the error left after the 3 s settle 
 def normal(text: str) -> str:
     """A text with the numbers that depend on the flight (altitudes) masked."""
     return re.sub(r"\d+", "#", text)
+
+
+def modes_after(modes: list, before: str) -> list[str]:
+    """The modes a timeline went through, without the heartbeats (1 Hz) that still showed the mode it began in."""
+    names = [m for m, _ in modes]
+    while names and names[0] == before and len(names) > 1:
+        names.pop(0)
+    return names
 
 
 def texts(items) -> list[str]:
@@ -120,10 +128,11 @@ def compare(sim: dict, px4: dict) -> list[str]:
                 else:
                     close = abs(a - b) <= CAUSE_S
                 check(close, f"{name} time of {text!r}", a, b)
-        got, want = ([m for m, t in x["modes"] if t >= IN_FLIGHT_S] for x in (s, p))
+        got, want = (modes_after(x["modes"], MODE_BEFORE.get(name, "Hold")) for x in (s, p))
         check(got == want, f"{name} modes", s["modes"], p["modes"])
         if name.endswith("takeoff"):
-            hold = (next(t for m, t in s["modes"] if m == "Hold"), next(t for m, t in p["modes"] if m == "Hold"))
+            hold = tuple(next(t for k, (m, t) in enumerate(x["modes"]) if m == "Hold" and k and
+                              x["modes"][k - 1][0] == "Takeoff") for x in (s, p))
             check(abs(hold[0] - hold[1]) <= HOLD_S, f"{name} hand-over to hold", *hold)
     return diffs
 
@@ -136,14 +145,16 @@ def sim_transcript() -> dict:
 
 @pytest.mark.parametrize("path", TRANSCRIPTS, ids=lambda p: p.stem)
 def test_sim_bridge_answers_the_script_as_recorded_px4_did(sim_transcript, path):
-    assert compare(sim_transcript, json.loads(path.read_text())) == []
+    diffs = compare(sim_transcript, json.loads(path.read_text()))
+    assert not diffs, "\n".join(diffs)
 
 
 def test_the_recorded_px4_runs_agree_with_each_other_within_the_tolerances():
     """The tolerances cover PX4's own variation: each recorded run passes against the other."""
     runs = [json.loads(p.read_text()) for p in TRANSCRIPTS]
     assert len(runs) >= 2
-    assert compare(runs[0], runs[1]) == []
+    diffs = compare(runs[0], runs[1])
+    assert not diffs, "\n".join(diffs)
 
 
 @pytest.mark.px4
@@ -152,4 +163,6 @@ def test_the_recorded_px4_runs_agree_with_each_other_within_the_tolerances():
 @pytest.mark.skipif(not os.environ.get("PX4_SITL_DIR"), reason="PX4_SITL_DIR names no PX4 SITL build")
 def test_sim_bridge_answers_the_script_as_live_px4_does(sim_transcript, tmp_path):
     live = record_px4(sitl_dir(), tmp_path)
-    assert compare(sim_transcript, live) == []
+    (tmp_path / "px4_live.json").write_text(json.dumps(live, indent=1))
+    diffs = compare(sim_transcript, live)
+    assert not diffs, "\n".join(diffs)
