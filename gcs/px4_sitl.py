@@ -24,7 +24,6 @@ import numpy as np
 from gcs.core.frames import enu_to_geodetic
 from gcs.core.scenario import Scenario
 
-SIH_QUADX = 10040  # PX4's SIH quadrotor airframe (sihsim_quadx)
 API_PORT = 14540  # instance k sends its onboard link to this + k
 MAX_INSTANCE = 9  # PX4 sends instances 10 and up all to 14549
 

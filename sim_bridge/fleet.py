@@ -24,7 +24,6 @@ from gcs.core import px4 as protocol
 from gcs.core.configfile import load_model
 from gcs.core.scenario import GeodeticOrigin, Scenario, load_scenario
 from gcs.core.vehicle_types import GRAVITY, load_vehicle_types
-from gcs.px4_sitl import SIH_QUADX
 from gcs.vehicle.controller import ControllerState
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.params import P
@@ -182,8 +181,8 @@ class SimFleet:
         self.collisions = [0] * n
         self.setpoint_arrivals: list[list[float]] = [[] for _ in range(n)]  # wall times of accepted setpoints
         self.refs = [px4.Reference(np.zeros(3), np.zeros(3), np.zeros(3), float(h), False) for h in heading]
-        responses = [v.response or config.response or ("px4" if t.autostart == SIH_QUADX else "sliding_mode")
-                     for v, t in zip(vehicles, types, strict=True)]
+        by_type = ["px4" if t.autostart == protocol.SIH_QUADX else "sliding_mode" for t in types]
+        responses = [v.response or config.response or d for v, d in zip(vehicles, by_type, strict=True)]
         self.px4_rows = np.flatnonzero(np.array(responses) == "px4")
         self.response = Px4Response(self.physics.params[self.px4_rows])
         # PX4's command already holds the airframe's velocity, tilt and thrust limits: the tracker that flies it

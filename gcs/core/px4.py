@@ -79,6 +79,7 @@ def mode_name(mode: Mode) -> str:
 
 
 FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: PX4 arms or disarms without its checks
+SIH_QUADX = 10040  # SYS_AUTOSTART of PX4's SIH quadrotor airframe (sihsim_quadx)
 
 # SET_POSITION_TARGET_LOCAL_NED type_mask: each of position, velocity, acceleration ignored as a whole
 POSITION_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
