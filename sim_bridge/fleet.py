@@ -181,7 +181,7 @@ class SimFleet:
         self.collisions = [0] * n
         self.setpoint_arrivals: list[list[float]] = [[] for _ in range(n)]  # wall times of accepted setpoints
         self.refs = [px4.Reference(np.zeros(3), np.zeros(3), np.zeros(3), float(h), False) for h in heading]
-        by_type = ["px4" if t.autostart == protocol.SIH_QUADX else "sliding_mode" for t in types]
+        by_type = ["px4" if t.px4 is not None else "sliding_mode" for t in types]
         responses = [v.response or config.response or d for v, d in zip(vehicles, by_type, strict=True)]
         self.px4_rows = np.flatnonzero(np.array(responses) == "px4")
         self.response = Px4Response(self.physics.params[self.px4_rows])

@@ -79,6 +79,9 @@ def mode_name(mode: Mode) -> str:
 
 
 FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: PX4 arms or disarms without its checks
+# PX4's limits on what its position controller flies, read from each vehicle and checked against its type's plan:
+# horizontal speed (m/s), climb and descent rates (m/s), tilt (degrees)
+LIMIT_PARAMS = ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_TILTMAX_AIR")
 SIH_QUADX = 10040  # SYS_AUTOSTART of PX4's SIH quadrotor airframe (sihsim_quadx)
 
 # SET_POSITION_TARGET_LOCAL_NED type_mask: each of position, velocity, acceleration ignored as a whole

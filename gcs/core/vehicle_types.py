@@ -124,6 +124,11 @@ class Px4Setpoints(_Strict):
                                     "times velocity) to the acceleration feed-forward")
     acceleration_window: Annotated[float, Field(ge=0, le=1)] = Field(
         0.2, description="s: the acceleration feed-forward is the plan's mean over this window, centred")
+    position_gain: Annotated[float, Field(ge=0, le=2)] = Field(
+        0.0, description="1/s: the station adds this times the vehicle's distance from the plan to the velocity "
+        "it sends (in OFFBOARD), on top of PX4's own position gain")
+    integral_gain: Annotated[float, Field(ge=0, le=2)] = Field(
+        0.0, description="1/s^2: ... and this times that distance integrated over time")
     lead: Annotated[float, Field(ge=0, le=0.5)] = Field(0.0, description="s: each setpoint is the plan this far "
                                                         "ahead, for a link with latency (a telemetry radio)")
 

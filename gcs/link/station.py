@@ -14,7 +14,7 @@ import contextlib
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.core import clock
+from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame
 from gcs.link.commands import CommandError, CommandTracker
 from gcs.link.connection import Link, Tap, make_link
@@ -150,6 +150,10 @@ class GroundStation:
             if "SYS_AUTOSTART" not in state.params:  # the airframe, to check the vehicle is of the type a mission says
                 with contextlib.suppress(ParamError):  # a lossy link: ask again later
                     await vehicle.read_param("SYS_AUTOSTART")
+                if "SYS_AUTOSTART" in state.params and state.autopilot == mavlink.MAV_AUTOPILOT_PX4:
+                    for name in px4.LIMIT_PARAMS:  # what its position controller flies, checked before a mission
+                        with contextlib.suppress(ParamError):
+                            await vehicle.read_param(name)
             if state.local_origin is None:  # PX4 sends its EKF origin only when asked, or when it sets one
                 with contextlib.suppress(CommandError):
                     await vehicle.request_message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)

@@ -11,7 +11,9 @@ For PX4's own controllers (a vehicle type's ``px4`` section, :class:`Shaping`) t
 also sends the plan's mean acceleration over a window (the plan's own changes every
 millisecond, which PX4's attitude loop cannot follow and only shakes the vehicle), adds the
 airframe's drag to the acceleration feed-forward (which PX4's controller otherwise leaves
-its velocity integrator to learn), and can lead the plan by a link's latency.
+its velocity integrator to learn), can close a loop of its own on the vehicle's distance from
+the plan in OFFBOARD (PX4's stock position gain, 0.95 /s, is soft), and can lead the plan by a
+link's latency.
 """
 
 from __future__ import annotations
@@ -44,6 +46,8 @@ class Shaping:
     window: float = 0.0  # s: the acceleration sent is the plan's mean over this window, centred
     drag: tuple[float, float, float] = (0.0, 0.0, 0.0)  # 1/s per axis: drag acceleration added per m/s
     lead: float = 0.0  # s: each setpoint is the plan this far ahead
+    position_gain: float = 0.0  # 1/s: velocity added per m of distance from the plan (in OFFBOARD)
+    integral_gain: float = 0.0  # 1/s^2: ... and per m s of it
 
     @classmethod
     def of(cls, vtype: VehicleType) -> Shaping:
@@ -51,10 +55,12 @@ class Shaping:
         p = vtype.px4
         if p is None:
             return cls()
-        return cls(p.acceleration_window, tuple(vtype.drag) if p.drag_compensation else (0.0, 0.0, 0.0), p.lead)
+        return cls(p.acceleration_window, tuple(vtype.drag) if p.drag_compensation else (0.0, 0.0, 0.0), p.lead,
+                   p.position_gain, p.integral_gain)
 
 
 AS_PLANNED = Shaping()
+CORRECTION_LIMIT = 3.0  # m/s: the most the station's own loop adds to the plan's velocity
 
 
 class SetpointStreamer:
@@ -65,6 +71,7 @@ class SetpointStreamer:
         self.period = 1.0 / rate
         self.ahead = self.period / 2 + shaping.lead  # s: how far ahead of now each setpoint is sampled
         self.drag = np.asarray(shaping.drag, dtype=np.float64)
+        self.integral = np.zeros(3)  # m s of distance from the plan, while in OFFBOARD
         self.yaw_ned = float(yaw_enu_to_ned(yaw_enu))
         self.sent = 0
         self.skipped = 0  # periods with nothing current to send
@@ -93,6 +100,8 @@ class SetpointStreamer:
             if before is not None and after is not None:
                 acc = (after[1] - before[1]) / sh.window
         acc = acc + self.drag * vel
+        if sh.position_gain > 0 or sh.integral_gain > 0:
+            vel = vel + self._correction(now)
         p, v, a = self.frame.to_local(pos), vector_enu_to_ned(vel), vector_enu_to_ned(acc)
         boot_ms = int(now * 1e3) & 0xFFFFFFFF
         self.vehicle.send(mavlink.MAVLink_set_position_target_local_ned_message(
@@ -100,6 +109,24 @@ class SetpointStreamer:
             *p, *v, *a, self.yaw_ned, 0.0))
         self.sent += 1
         return True
+
+    def _correction(self, now: float) -> np.ndarray:
+        """The station's own loop on the vehicle's distance from the plan now, in OFFBOARD only (else reset)."""
+        st = self.vehicle.state
+        here = st.world_state(self.frame, now) if st.mode == px4.OFFBOARD_MODE else None
+        planned = self.source(now)
+        if here is None or planned is None:
+            self.integral[:] = 0.0
+            return np.zeros(3)
+        error = planned[0] - here[:3]
+        self.integral += error * self.period
+        sh = self.shaping
+        out = sh.position_gain * error + sh.integral_gain * self.integral
+        norm = float(np.linalg.norm(out))
+        if norm > CORRECTION_LIMIT:
+            self.integral -= error * self.period  # saturated: no wind-up
+            out *= CORRECTION_LIMIT / norm
+        return out
 
     async def _run(self) -> None:
         start = clock.now()

@@ -193,8 +193,11 @@ class MissionExecutor:
                 if airframe != vtype.autostart:
                     problems.append(f"vehicle {sysid} is not a {vtype.name}: its SYS_AUTOSTART is "
                                     f"{'unknown' if airframe is None else airframe}, {vtype.name}'s is "
-                                    f"{vtype.autostart} (if it is one, set the type's autostart to its airframe, "
-                                    "or leave autostart out to fly without this check)")
+                                    f"{vtype.autostart} (if it is one, set the type's autostart to its airframe in "
+                                    "a type folder of your own (FORMATION_GCS_VEHICLE_TYPES), or leave autostart out "
+                                    "to fly without this check)")
+            if vtype.px4 is not None:
+                problems += self._beyond_limits(sysid, st, vtype)
             if not st.prearm_ok:
                 problems.append(f"vehicle {sysid} is not armable (pre-arm checks failing)")
             if st.armed:
@@ -208,6 +211,23 @@ class MissionExecutor:
             if gap > s.start_tolerance:
                 problems.append(f"vehicle {sysid} is {gap:.1f} m from its formation start "
                                 f"({start[0]:.1f}, {start[1]:.1f}), more than {s.start_tolerance} m")
+        return problems
+
+    def _beyond_limits(self, sysid: int, st, vtype) -> list[str]:
+        """Where this mission's plan for a type PX4 flies goes past the limits the vehicle reported (MPC_*)."""
+        plans = dict(zip(px4.LIMIT_PARAMS, (self.scenario.planner.step_range.high * 1e3, vtype.position.climb_rate,
+                                             vtype.position.descent_rate, vtype.position.max_tilt_deg), strict=True))
+        what = {"MPC_XY_VEL_MAX": ("flies", "m/s", "planner.step_range.high (m per ms)"),
+                "MPC_Z_VEL_MAX_UP": ("climbs", "m/s", "the type's position.max_climb_rate"),
+                "MPC_Z_VEL_MAX_DN": ("descends", "m/s", "the type's position.max_descent_rate"),
+                "MPC_TILTMAX_AIR": ("tilts", "deg", "the type's position.max_tilt_deg")}
+        problems = []
+        for name, planned in plans.items():
+            limit = st.params.get(name, (None,))[0]
+            if limit is not None and planned > limit + 1e-6:
+                verb, unit, setting = what[name]
+                problems.append(f"vehicle {sysid} {verb} at most {limit:g} {unit} ({name}), but this mission plans "
+                                f"its {vtype.name} for {planned:g} {unit}: lower {setting} or raise {name}")
         return problems
 
     async def _preflight(self) -> None:

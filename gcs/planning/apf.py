@@ -97,6 +97,9 @@ CREEP = 0.5e-3  # m per ms (0.5 m/s): how fast the point may still close on an o
 # it can pass a narrow gap the guide leads through instead of stopping at its mouth
 
 
+THRUST_SHARE = 0.95  # of the horizontal thrust a vehicle's tilt limit gives: the rest is its controller's to correct
+
+
 @dataclass(frozen=True)
 class Envelope:
     """What every vehicle of a formation can fly: drag (1/s), horizontal thrust (m/s^2), climb and descent (m/s)."""
@@ -110,7 +113,7 @@ class Envelope:
     def of(cls, types) -> Envelope:
         """The formation's envelope: the most drag, the least thrust and vertical speed of its vehicle types."""
         return cls(max(max(t.airframe.drag_translational[:2]) / t.airframe.mass for t in types),
-                   min(t.horizontal_thrust for t in types), min(t.position.climb_rate for t in types),
+                   THRUST_SHARE * min(t.horizontal_thrust for t in types), min(t.position.climb_rate for t in types),
                    min(t.position.descent_rate for t in types))
 
     def cruise(self, turn: float) -> float:
