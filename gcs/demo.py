@@ -46,7 +46,8 @@ def _wait_ready(client: httpx.Client, processes: list[subprocess.Popen], what: s
             if p.poll() is not None:
                 raise SystemExit(f"{what}{f' {k}' if len(processes) > 1 else ''} exited with {p.returncode}")
         heard = client.get("/vehicles").json()
-        ready = [v for v in heard if v["connected"] and v["prearm_ok"] and v["home"] and v["airframe"]]
+        ready = [v for v in heard if v["connected"] and v["prearm_ok"] and v["home"] and v["airframe"]
+                 and v["system_status"] == "standby"]  # what a start checks: PX4 is UNINIT till pre-arm passes
         print(f"\rwaiting for the fleet: {len(ready)}/{vehicles} vehicles ready", end="", flush=True)
         if len(ready) == vehicles:
             print()

@@ -44,6 +44,17 @@ from gcs.core.px4 import StatustextJoiner, signing_timestamp  # noqa: E402
 _ports = itertools.count(21000 + 200 * (os.getpid() % 100))  # per-process range, clear of PX4's 14540-14550
 
 
+def until(ready, timeout: float, failure: str):
+    """``ready()``'s first true value, polled on the wall clock; fails saying what did not happen in time."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = ready()
+        if value:
+            return value
+        time.sleep(0.25)
+    raise AssertionError(f"{failure} within {timeout} s")
+
+
 def free_port_block(size: int = 8) -> int:
     """First of ``size`` consecutive UDP ports no one here holds (tests never use 14540-14550)."""
     while True:

@@ -23,7 +23,7 @@ import yaml
 
 from gcs.core.settings import PAPER_SCENARIO
 from gcs.processes import stop
-from tests.conftest import free_port_block
+from tests.conftest import free_port_block, until
 
 BIN = Path(sys.executable).parent
 pytestmark = [pytest.mark.realtime, pytest.mark.subprocess]  # sim-bridge and gcs serve fly in real time
@@ -68,13 +68,7 @@ class Rig:
             return False
 
     def until(self, ready, timeout: float, failure: str):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            value = ready()
-            if value:
-                return value
-            time.sleep(0.25)
-        raise AssertionError(f"{failure} within {timeout} s")
+        return until(ready, timeout, failure)
 
     def fleet_ready(self) -> None:
         self.until(lambda: sum(bool(v["connected"] and v["prearm_ok"] and v["home"] and v["airframe"])

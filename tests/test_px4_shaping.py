@@ -16,9 +16,9 @@ from gcs.core.settings import find_scenario
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.link.station import GroundStation
 from gcs.link.streamer import Shaping
+from gcs.mission.manager import MissionConflictError
 from gcs.planning.apf import THRUST_SHARE, Envelope, leader_paths
 from gcs.planning.gridmap import build_map
-from gcs.mission.manager import MissionConflictError
 from gcs.vehicle.dynamics import DT
 from testbed.virtual import VirtualRig
 from tests.test_planning_pieces import _small

@@ -24,7 +24,7 @@ from gcs.core.scenario import parse_scenario
 from gcs.core.settings import PACKAGED, PAPER_SCENARIO
 from gcs.processes import stop
 from gcs.px4_sitl import SIH_QUADX
-from tests.conftest import free_port_block
+from tests.conftest import free_port_block, until
 from tests.px4 import FIRST_INSTANCE, READY_TIMEOUT, px4_root
 
 BIN = Path(sys.executable).parent
@@ -87,16 +87,6 @@ def station(tmp_path):
     yield make
     for s in made:
         s.close()
-
-
-def until(ready, timeout: float, failure: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = ready()
-        if value:
-            return value
-        time.sleep(0.25)
-    raise AssertionError(f"{failure} within {timeout} s")
 
 
 def console_views(url: str) -> list[dict]:
@@ -198,22 +188,14 @@ def test_a_px4_killed_in_flight_fails_the_mission_and_the_other_holds(px4_fleet,
 
 
 def test_gcs_demo_px4_flies_the_paper_map_on_four_px4_vehicles(tmp_path):
-    """`gcs demo --px4 DIR` as a user runs it, with the scenario paper_px4 from a scenario folder of the user's
-    (FORMATION_GCS_SCENARIOS): the paper's map and formation, four px4_sih_quadx, the mass-point method (no
-    learned model of the type). While it flies, what the web console reads shows the four PX4 vehicles."""
+    """`gcs demo --px4 DIR` as a user runs it: the packaged paper_px4 (the paper's map and formation, four
+    px4_sih_quadx, the proposed method with the physics predictor). While it flies, what the web console reads
+    shows the four PX4 vehicles."""
     root = px4_root()
-    doc = yaml.safe_load(PAPER_SCENARIO.read_text())
-    doc["name"] = "paper_px4"
-    doc["planner"] = {"method": "mass-point"}
-    for v in doc["formation"]["vehicles"]:
-        v["type"] = "px4_sih_quadx"
-    (tmp_path / "scenarios").mkdir()
-    (tmp_path / "scenarios" / "paper_px4.yaml").write_text(yaml.safe_dump(doc))
     api = free_port_block(1)
     demo = subprocess.Popen([str(BIN / "gcs"), "demo", "--px4", str(root), "--px4-first-instance",
                              str(FIRST_INSTANCE), "--out", str(tmp_path / "out"), "--api-port", str(api)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=os.environ | {"FORMATION_GCS_SCENARIOS": str(tmp_path / "scenarios")})
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{api}/api/v1", timeout=20) as http:
             def flying():
@@ -241,12 +223,11 @@ def test_gcs_demo_px4_flies_the_paper_map_on_four_px4_vehicles(tmp_path):
     result = json.loads((runs[0] / "result.json").read_text())
     print({k: result[k] for k in ("reached_target", "mean_speed_mps", "tracking_error_m", "formation_stability",
                                   "flight_time_s")})
-    # floors under what PX4's stock controllers fly today, below the sim_bridge demo's bars (7.5 m/s, 0.5 m,
-    # 95 %): PX4 trails its setpoints by about 1 m in flight (1.25 m tracking, 5.3 m/s, 97.2 % measured with this
-    # method; 1.34 m, 5.0 m/s, 87.8 % with the proposed one), and is left 1.4-2 m past its final point, so the
-    # target's 1 m arrival is not asserted
-    assert result["state"] == "completed" and not result["collision"]
-    assert result["mean_speed_mps"] >= 4.0 and result["tracking_error_m"] <= 2.0
+    # the issue's bars are 7.5 m/s, 0.5 m, 95 %: bench/px4_paper.py measured 7.66-7.81 m/s, 0.45-0.56 m and
+    # 92.6-100 % over its PX4 flights; one flight here asserts what every one of them met, not a single
+    # flight's chance of meeting all three (docs/px4.md)
+    assert result["state"] == "completed" and result["reached_target"] and not result["collision"]
+    assert result["mean_speed_mps"] >= 7.2 and result["tracking_error_m"] <= 0.7
     assert result["formation_stability"] >= 0.85
     logs = sorted((tmp_path / "out" / "px4").glob("i*/log/*/*.ulg"))
     assert len(logs) == 4 and "PX4 flight logs (ULog)" in out  # every PX4 logged its armed flight

@@ -1,0 +1,111 @@
+"""The paper mission on real PX4 SITL vehicles beside sim_bridge beside offline: Table 6, same machine.
+
+Each PX4 flight starts a fresh fleet of PX4 SIH autopilots at the formation's start
+(gcs.px4_sitl), serves the ground station's API in this process and flies the scenario
+through it as a user does (upload, start, poll), optionally landing (``--land``) and over a
+link that loses a share of the datagrams both ways (``--loss``, a seeded relay). Then the
+same scenario flies on the vehicle model (offline) and on sim_bridge over in-memory MAVLink
+(virtual time). Prints one row per flight and path, writes JSON (needs PX4_SITL_DIR).
+
+    PX4_SITL_DIR=... python bench/px4_paper.py --flights 3 --land --out out/bench/px4_paper.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import httpx
+
+from gcs.core.scenario import load_scenario
+from gcs.core.settings import find_scenario
+from gcs.mission.executor import TERMINAL
+from gcs.mission.flight_paths import flight_paths
+from gcs.mission.settings import MissionSettings
+from gcs.px4_sitl import Px4Fleet, sitl_dir
+from gcs.serve import ServeConfig, Server
+from testbed.lossy_relay import LossyRelay
+
+COLUMNS = (("reached_target", "reached", "{}"), ("collision", "collision", "{}"),
+           ("mean_speed_mps", "m/s", "{:.2f}"), ("tracking_error_m", "tracking m", "{:.3f}"),
+           ("formation_stability", "stability", "{:.1%}"), ("flight_time_s", "time s", "{:.1f}"))
+RELAY_SHIFT = 1000  # the station listens this far above PX4's ports when a lossy relay sits between
+
+
+def fly_px4(path: Path, work: Path, api_port: int, land: bool, loss: float, seed: int) -> dict:
+    scenario = load_scenario(path)
+    fleet = Px4Fleet.for_scenario(sitl_dir(), work / "px4", scenario).start()
+    relay = LossyRelay([int(u.rsplit(":", 1)[1]) for u in fleet.links], RELAY_SHIFT, loss, seed).start() \
+        if loss > 0 else None
+    settings = MissionSettings(lost_timeout=5.0) if loss > 0 else MissionSettings()  # 3 s misfires at 10 % loss
+    config = ServeConfig(links=relay.links if relay else fleet.links, api={"host": "127.0.0.1", "port": api_port},
+                         database=work / "gcs.sqlite", runs=work / "runs", mission=settings)
+    server = Server(config, token="").start_thread()
+    try:
+        with httpx.Client(base_url=server.url, timeout=30) as client:
+            while True:
+                vehicles = client.get("/vehicles").json()
+                if sum(v["connected"] and v["prearm_ok"] and v["home"] is not None and v["airframe"] is not None
+                       and v["system_status"] == "standby" for v in vehicles) == \
+                        len(scenario.formation.vehicles):
+                    break
+                time.sleep(0.5)
+            r = client.post("/missions", content=path.read_bytes(), headers={"content-type": "application/yaml"})
+            r.raise_for_status()
+            mission_id = r.json()["id"]
+            r = client.post(f"/missions/{mission_id}/start" + ("?land=true" if land else ""))
+            if r.status_code != 202:
+                raise SystemExit(f"start refused: {r.json()['detail']}")
+            while (mission := client.get(f"/missions/{mission_id}").json())["state"] not in TERMINAL \
+                    or not mission["recording"]:
+                time.sleep(0.5)
+            after = client.get("/vehicles").json()
+        row = dict(mission["result"] or {}) | {"state": mission["state"], "reason": mission["reason"],
+                                               "sysids": sorted(v["sysid"] for v in vehicles)}
+        if land:
+            row["landed_and_disarmed"] = all(not v["armed"] and v["landed_state"] == "on_ground" for v in after)
+        if relay is not None:
+            row["relay_lost_share"] = relay.lost / max(1, relay.lost + relay.passed)
+        return row
+    finally:
+        server.stop_thread()
+        if relay is not None:
+            relay.stop()
+        fleet.stop()
+
+
+def show(label: str, row: dict) -> None:
+    cells = "  ".join(f"{name} {fmt.format(row[key])}" for key, name, fmt in COLUMNS if key in row)
+    extra = "".join(f"  {k} {row[k]}" for k in ("landed_and_disarmed", "sysids") if k in row)
+    print(f"{label:<14} {row.get('state', 'completed'):<9} {cells}{extra}" +
+          (f"  ({row['reason']})" if row.get("reason") else ""), flush=True)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="paper_px4")
+    p.add_argument("--flights", type=int, default=3)
+    p.add_argument("--land", action="store_true", help="land at the end (?land=true): every vehicle must disarm")
+    p.add_argument("--loss", type=float, default=0.0, help="share of datagrams lost each way (0.1: 10 %%)")
+    p.add_argument("--api-port", type=int, default=8690)
+    p.add_argument("--work", type=Path, default=Path("out/px4_paper"))
+    p.add_argument("--out", type=Path, default=Path("out/bench/px4_paper.json"))
+    args = p.parse_args()
+    path = find_scenario(args.scenario)
+    rows = {}
+    for k in range(args.flights):
+        rows[f"px4 {k + 1}"] = row = fly_px4(path, (args.work / f"flight{k + 1}").resolve(), args.api_port,
+                                             args.land, args.loss, seed=k + 1)
+        show(f"px4 {k + 1}", row)
+    scenario = load_scenario(path)
+    for name, fly in flight_paths().items():
+        rows[name] = row = fly()(scenario).result
+        show(name, row)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(rows, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
