@@ -93,14 +93,13 @@ class Script:
         return mode_name(decode_mode(self._beats()[-1][1].custom_mode))
 
     def _texts(self, since: float, until: float) -> list[tuple[float, str]]:
-        """Joined texts completed in [since, until), with when their last chunk came."""
-        joiner, out = protocol.StatustextJoiner(), []
+        """Joined texts (as the station joins them: the tab of PX4's event texts off) whose first chunk came in
+        [since, until), with when it came."""
+        joiner, done = protocol.StatustextJoiner(), []
         for t, m in list(self.gs.log):
             if m.get_type() == "STATUSTEXT" and m.get_srcSystem() == self.sysid and t >= since:
-                whole = joiner.add(m.text, m.id)
-                if whole is not None and t < until:
-                    out.append((t, whole))
-        return out
+                done += joiner.add(m.text, m.id, m.chunk_seq, t, tag=t)
+        return [(t, whole) for t, whole in done + joiner.flush() if t < until]
 
     def _chunks(self, since: float) -> list[list]:
         return [[m.text.split("\x00", 1)[0], m.id, m.chunk_seq] for t, m in list(self.gs.log)

@@ -112,7 +112,8 @@ def test_vehicles_appear_answer_commands_and_fly_offboard_with_the_tlog_tap_seei
             await asyncio.sleep(0.1)
             errors.append(float(np.linalg.norm(here(v1) - point)))
         out["offboard"] = v1.state.mode == px4.OFFBOARD_MODE and v1.state.armed
-        out["held_m"], out["sent"] = max(errors), streamer.sent
+        # after 1 s: the point was taken in Hold, which the vehicle may still be settling into (0.15 m, decaying)
+        out["held_m"], out["sent"] = max(errors[10:]), streamer.sent
         await streamer.stop()
         out["tlog_sources"] = {mavlink.MAVLink(None).parse_char(buf).get_srcSystem() for buf, _ in tlog}
         walls = np.array([w for _, w in tlog])

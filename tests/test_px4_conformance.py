@@ -62,7 +62,8 @@ def modes_after(modes: list, before: str) -> list[str]:
 
 
 def texts(items) -> list[str]:
-    return [normal(t) for t in items if not PX4_ONLY.match(t)]
+    """Whole texts as the station shows them (the tab of an event text off: the pieces keep it, checked apart)."""
+    return [normal(t).removesuffix("\t") for t in items if not PX4_ONLY.match(t)]
 
 
 def compare(sim: dict, px4: dict) -> list[str]:
@@ -78,7 +79,8 @@ def compare(sim: dict, px4: dict) -> list[str]:
     for key in ("standby_s", "prearm_s"):
         check(abs(sim["boot"][key] - px4["boot"][key]) <= BOOT_S, f"boot {key}", sim["boot"][key], px4["boot"][key])
     # arming before the pre-arm checks pass: refused at once, told why 1.3 s later
-    got, want = ([(normal(t), round(a)) for t, a in x["boot"]["texts"] if not PX4_ONLY.match(t)] for x in (sim, px4))
+    got, want = ([(normal(t).removesuffix("\t"), round(a)) for t, a in x["boot"]["texts"] if not PX4_ONLY.match(t)]
+                 for x in (sim, px4))
     check(got == want, "boot texts (to the second)", got, want)
     # PX4 may show a few more flags for a moment (17, stabilised, in OFFBOARD just after a failsafe landing)
     check(all(set(f) <= set(px4["base_modes"].get(m, [])) for m, f in sim["base_modes"].items()), "base_mode by mode",
@@ -92,7 +94,7 @@ def compare(sim: dict, px4: dict) -> list[str]:
         if "mode" in p:
             check(s["mode"] == p["mode"], f"{name} mode after", s["mode"], p["mode"])
         # take-off detected comes 0.9-1.0 s after NAV_TAKEOFF, at the edge of the answer window: timed below
-        got, want = ([t for t in texts(x["texts"]) if t != "Takeoff detected\t"] for x in (s, p))
+        got, want = ([t for t in texts(x["texts"]) if t != "Takeoff detected"] for x in (s, p))
         check(got == want, f"{name} texts", got, want)
     check(sim["params"] == px4["params"], "parameters", sim["params"], px4["params"])
     check(sim["unknown_param"] == px4["unknown_param"], "unknown parameter", sim["unknown_param"], px4["unknown_param"])
