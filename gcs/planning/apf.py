@@ -97,7 +97,10 @@ CREEP = 0.5e-3  # m per ms (0.5 m/s): how fast the point may still close on an o
 # it can pass a narrow gap the guide leads through instead of stopping at its mouth
 
 
-THRUST_SHARE = 0.95  # of the horizontal thrust a vehicle's tilt limit gives: the rest is its controller's to correct
+# of the horizontal thrust a vehicle's tilt limit gives, the share a plan may use: the rest is its controller's
+# to correct with. The paper mission on PX4 SIH: all of it 7.8-8.1 m/s, 0.47-0.77 m; 95 % 7.6-7.7 m/s, 0.44-0.54 m;
+# 90 % 0.40-0.45 m but 7.29 m/s (bench/px4_paper.py)
+THRUST_SHARE = 0.95
 
 
 @dataclass(frozen=True)
