@@ -2,7 +2,7 @@
 
 Each PX4 flight starts a fresh fleet of PX4 SIH autopilots at the formation's start
 (gcs.px4_sitl), serves the ground station's API in this process and flies the scenario
-through it as a user does (upload, start, poll), optionally landing (``--land``) and over a
+through it as `gcs demo --px4` does (upload, start, poll), optionally landing (``--land``) and over a
 link that loses a share of the datagrams both ways (``--loss``, a seeded relay). Then the
 same scenario flies on the vehicle model (offline) and on sim_bridge over in-memory MAVLink
 (virtual time). Prints one row per flight and path, writes JSON (needs PX4_SITL_DIR).
@@ -14,18 +14,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import httpx
 
 from gcs.core.scenario import load_scenario
 from gcs.core.settings import find_scenario
-from gcs.mission.executor import TERMINAL
+from gcs.demo import fly_through_the_api, serve
 from gcs.mission.flight_paths import flight_paths
 from gcs.mission.settings import MissionSettings
 from gcs.px4_sitl import Px4Fleet, sitl_dir
-from gcs.serve import ServeConfig, Server
 from testbed.lossy_relay import LossyRelay
 
 COLUMNS = (("reached_target", "reached", "{}"), ("collision", "collision", "{}"),
@@ -35,45 +33,28 @@ RELAY_SHIFT = 1000  # the station listens this far above PX4's ports when a loss
 
 
 def fly_px4(path: Path, work: Path, api_port: int, land: bool, loss: float, seed: int) -> dict:
-    scenario = load_scenario(path)
-    fleet = Px4Fleet.for_scenario(sitl_dir(), work / "px4", scenario).start()
-    relay = LossyRelay([int(u.rsplit(":", 1)[1]) for u in fleet.links], RELAY_SHIFT, loss, seed).start() \
-        if loss > 0 else None
-    settings = MissionSettings(lost_timeout=5.0) if loss > 0 else MissionSettings()  # 3 s misfires at 10 % loss
-    config = ServeConfig(links=relay.links if relay else fleet.links, api={"host": "127.0.0.1", "port": api_port},
-                         database=work / "gcs.sqlite", runs=work / "runs", mission=settings)
-    server = Server(config, token="").start_thread()
+    fleet = Px4Fleet.for_scenario(sitl_dir(), work / "px4", load_scenario(path))
+    relay = LossyRelay(fleet.ports, RELAY_SHIFT, loss, seed) if loss > 0 else None
+    settings = MissionSettings(lost_timeout=5.0) if loss > 0 else None  # 3 s misfires at 10 % loss
+    server = serve(work, relay.links if relay else fleet.links, api_port, settings)
     try:
-        with httpx.Client(base_url=server.url, timeout=30) as client:
-            while True:
-                vehicles = client.get("/vehicles").json()
-                if sum(v["connected"] and v["prearm_ok"] and v["home"] is not None and v["airframe"] is not None
-                       and v["system_status"] == "standby" for v in vehicles) == \
-                        len(scenario.formation.vehicles):
-                    break
-                time.sleep(0.5)
-            r = client.post("/missions", content=path.read_bytes(), headers={"content-type": "application/yaml"})
-            r.raise_for_status()
-            mission_id = r.json()["id"]
-            r = client.post(f"/missions/{mission_id}/start" + ("?land=true" if land else ""))
-            if r.status_code != 202:
-                raise SystemExit(f"start refused: {r.json()['detail']}")
-            while (mission := client.get(f"/missions/{mission_id}").json())["state"] not in TERMINAL \
-                    or not mission["recording"]:
-                time.sleep(0.5)
-            after = client.get("/vehicles").json()
-        row = dict(mission["result"] or {}) | {"state": mission["state"], "reason": mission["reason"],
-                                               "sysids": sorted(v["sysid"] for v in vehicles)}
-        if land:
-            row["landed_and_disarmed"] = all(not v["armed"] and v["landed_state"] == "on_ground" for v in after)
         if relay is not None:
-            row["relay_lost_share"] = relay.lost / max(1, relay.lost + relay.passed)
-        return row
+            relay.start()
+        fleet.start()
+        mission = fly_through_the_api(server, path, fleet.processes, "PX4 instance", len(fleet.ports), land)
+        after = httpx.get(f"{server.url}/vehicles", timeout=30).json()
     finally:
         server.stop_thread()
         if relay is not None:
             relay.stop()
         fleet.stop()
+    row = dict(mission["result"] or {}) | {"state": mission["state"], "reason": mission["reason"],
+                                           "sysids": sorted(v["sysid"] for v in after)}
+    if land:
+        row["landed_and_disarmed"] = all(not v["armed"] and v["landed_state"] == "on_ground" for v in after)
+    if relay is not None:
+        row["relay_lost_share"] = relay.lost / max(1, relay.lost + relay.passed)
+    return row
 
 
 def show(label: str, row: dict) -> None:

@@ -81,12 +81,12 @@ def fly(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 
     out = out.resolve()
     stats = out / "sim_stats.json"
     stats.unlink(missing_ok=True)
-    server = _server(out, [base_port + i for i in range(VEHICLES)], api_port)
+    server = serve(out, [f"udpin:127.0.0.1:{base_port + i}" for i in range(VEHICLES)], api_port)
     sim = subprocess.Popen([*sim_bridge_command(), "run", str(FLEET), "--base-port", str(base_port),
                             "--speed", str(speed), "--stats", str(stats)],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        mission = _fly_through_the_api(server, SCENARIO, [sim], "sim-bridge", VEHICLES)
+        mission = fly_through_the_api(server, SCENARIO, [sim], "sim-bridge", VEHICLES)
     finally:
         stop(sim)  # the fleet stops and writes its statistics
         server.stop_thread()
@@ -101,28 +101,29 @@ def fly_px4(out: Path, root: Path, api_port: int = 8601, speed: float = 1.0,
     path = find_scenario(PX4_SCENARIO)
     scenario = load_scenario(path)
     fleet = Px4Fleet.for_scenario(root, out / "px4", scenario, first_instance=first_instance, speed=speed)
-    server = _server(out, fleet.ports, api_port)
+    server = serve(out, fleet.links, api_port)
     print(f"PX4 SITL {root}: instances {first_instance}..{first_instance + len(fleet.ports) - 1}, "
           f"UDP {fleet.ports[0]}-{fleet.ports[-1]}, consoles and logs under {fleet.work}")
     try:
         fleet.start()
-        mission = _fly_through_the_api(server, path, fleet.processes, "PX4 instance", len(fleet.ports))
+        mission = fly_through_the_api(server, path, fleet.processes, "PX4 instance", len(fleet.ports))
     finally:
         fleet.stop()  # SIGINT: each PX4 closes its log
         server.stop_thread()
     return mission, fleet.logs()
 
 
-def _server(out: Path, ports: list[int], api_port: int) -> Server:
-    config = ServeConfig(links=[f"udpin:127.0.0.1:{p}" for p in ports],
-                         api={"host": "127.0.0.1", "port": api_port}, database=out / "gcs.sqlite",
-                         runs=out / "runs", mission=MissionSettings())
+def serve(out: Path, links: list[str], api_port: int, settings: MissionSettings | None = None) -> Server:
+    """The ground station and its API on loopback, in a thread, its database and runs under ``out``."""
+    config = ServeConfig(links=links, api={"host": "127.0.0.1", "port": api_port}, database=out / "gcs.sqlite",
+                         runs=out / "runs", mission=settings or MissionSettings())
     return Server(config, token="").start_thread()
 
 
-def _fly_through_the_api(server: Server, scenario: Path, processes: list[subprocess.Popen], what: str,
-                         vehicles: int) -> dict:
-    """Wait for the fleet, upload ``scenario``, start it and show it live until it ends and is recorded."""
+def fly_through_the_api(server: Server, scenario: Path, processes: list[subprocess.Popen], what: str,
+                        vehicles: int, land: bool = False) -> dict:
+    """Wait for the fleet, upload ``scenario``, start it (landing at the end if ``land``) and show it live until
+    it ends and is recorded; the mission as the API shows it."""
     with httpx.Client(base_url=server.url, timeout=30) as client:
         print(f"ground station API: {server.url} (OpenAPI at {server.url}/docs)")
         print(f"web console: {server.url.removesuffix('/api/v1')}/ (open it in a browser to watch the flight)")
@@ -131,7 +132,7 @@ def _fly_through_the_api(server: Server, scenario: Path, processes: list[subproc
         r.raise_for_status()
         mission_id = r.json()["id"]
         print(f"uploaded {scenario.name} as mission {mission_id}")
-        r = client.post(f"/missions/{mission_id}/start")
+        r = client.post(f"/missions/{mission_id}/start", params={"land": "true"} if land else None)
         if r.status_code != 202:
             raise SystemExit(f"start refused: {r.json()['detail']}")
         while True:

@@ -79,7 +79,7 @@ class FleetConfig(_Strict):
     wind: Path | None = None  # disturbance file (gcs/core/data/wind/*.yaml)
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 0  # faults' random streams
     params: dict[str, float] = {}  # PX4 parameter defaults for every vehicle (e.g. COM_OBL_RC_ACT)
-    # default: px4 for a type PX4 flies as its SIH quadrotor (autostart 10040), else the sliding-mode tracker
+    # default: px4 for a type PX4 flies (its vehicle type has a px4 section), else the sliding-mode tracker
     response: Response | None = None
     estimator_errors: bool = False  # PX4 SITL's estimator offsets and noise in what the vehicles report (docs/px4.md)
     vehicles: Annotated[list[FleetVehicle], Field(max_length=255)] | None = None

@@ -357,6 +357,17 @@ from gcs.core import clock, wire  # noqa: E402
 _memory_hubs = itertools.count()
 
 
+async def on_clock_until(condition, timeout: float, step: float = 0.05) -> float:
+    """Seconds of the running loop's clock (virtual or wall) until ``condition()`` holds; fails after ``timeout``,
+    naming the condition by its docstring."""
+    start = clock.now()
+    while not condition():
+        if clock.now() - start > timeout:
+            raise AssertionError(f"{condition.__doc__ or 'condition'} not within {timeout} s")
+        await asyncio.sleep(step)
+    return clock.now() - start
+
+
 class MemoryStation(_Station):
     """A pymavlink ground station on an in-memory hub, on virtual time: records every message with the
     loop time it arrived (:func:`gcs.core.clock.now`, the fleet's simulated time)."""

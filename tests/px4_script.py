@@ -26,6 +26,7 @@ from gcs.core.vehicle_types import load_vehicle_types
 from gcs.px4_sitl import API_PORT, Px4Fleet
 
 from .conftest import MemoryStation, _Station
+from .conftest import on_clock_until as until
 
 SYSID = 1
 ANSWER_WINDOW = 0.5  # s after a command in which its ACKs and texts count as its answer (PX4's double ACK
@@ -118,15 +119,6 @@ class Script:
                 next_t += 1 / hz
         return np.array(out)
 
-    async def _until(self, test, timeout: float, poll: float = 0.05) -> float:
-        """Seconds until ``test()`` holds (polled), or raise after ``timeout``."""
-        t0 = clock.now()
-        while not test():
-            if clock.now() - t0 > timeout:
-                raise AssertionError(f"{test.__doc__ or 'condition'} not within {timeout} s")
-            await asyncio.sleep(poll)
-        return clock.now() - t0
-
     # ---------------------------------------------------------------- commands
     async def command(self, name: str, command: int, *params: float) -> dict:
         """Send a COMMAND_LONG; record every ACK of it and every text within the answer window."""
@@ -191,7 +183,7 @@ class Script:
             return (bool(sys_status) and sys_status[-1].onboard_control_sensors_health & ma.MAV_SYS_STATUS_PREARM_CHECK
                     and self._beats()[-1][1].system_status == ma.MAV_STATE_STANDBY)
 
-        await self._until(ready, 30)
+        await until(ready, 30)
         standby = next(t for t, m in self._beats() if m.system_status == ma.MAV_STATE_STANDBY)
         prearm = next(t for t, m in list(gs.log) if m.get_type() == "SYS_STATUS" and m.get_srcSystem() == self.sysid
                       and m.onboard_control_sensors_health & ma.MAV_SYS_STATUS_PREARM_CHECK)
@@ -232,7 +224,7 @@ class Script:
             """take-off finished"""
             return self.mode() == "Hold"
 
-        await self._until(held, 30)
+        await until(held, 30)
         await asyncio.sleep(2.0)
         self.out[name] = self._timeline(t0)
 
@@ -278,13 +270,7 @@ class Script:
         # the stream stops: the offboard-loss failsafe
         stream.cancel()
         t0 = clock.now()
-
-        def disarmed():
-            """disarmed after the failsafe's landing"""
-            return not self._beats()[-1][1].base_mode & ma.MAV_MODE_FLAG_SAFETY_ARMED
-
-        await self._until(disarmed, 60)
-        await asyncio.sleep(0.5)
+        await self._until_disarmed()
         out["offboard_loss"] = self._timeline(t0)
 
     def _timeline(self, t0: float) -> dict:
@@ -297,6 +283,15 @@ class Script:
         heights = -self._track(t0, TIMELINE_HZ)[:, 2]
         return {"texts": [[s, round(t - t0, 2)] for t, s in self._texts(t0, math.inf)], "modes": modes,
                 "height": [round(h - heights[0], 2) for h in heights]}
+
+    async def _until_disarmed(self) -> None:
+        """Until the heartbeat shows it disarmed (by landing), and half a second more for the texts after it."""
+        def disarmed():
+            """disarmed by landing"""
+            return not self._beats()[-1][1].base_mode & ma.MAV_MODE_FLAG_SAFETY_ARMED
+
+        await until(disarmed, 60)
+        await asyncio.sleep(0.5)
 
     async def _fly_up(self, name: str) -> None:
         await self.set_mode(f"{name}_hold", HOLD)
@@ -317,26 +312,14 @@ class Script:
         # NAV_LAND from the take-off height
         t0 = clock.now()
         await self.command("land", ma.MAV_CMD_NAV_LAND)
-
-        def disarmed():
-            """disarmed by landing"""
-            return not self._beats()[-1][1].base_mode & ma.MAV_MODE_FLAG_SAFETY_ARMED
-
-        await self._until(disarmed, 60)
-        await asyncio.sleep(0.5)
+        await self._until_disarmed()
         out["land"] = self._timeline(t0)
 
     async def _return(self) -> None:
         await self._fly_up("third")
         t0 = clock.now()
         await self.command("rtl", ma.MAV_CMD_NAV_RETURN_TO_LAUNCH)
-
-        def disarmed():
-            """disarmed after the return"""
-            return not self._beats()[-1][1].base_mode & ma.MAV_MODE_FLAG_SAFETY_ARMED
-
-        await self._until(disarmed, 60)
-        await asyncio.sleep(0.5)
+        await self._until_disarmed()
         self.out["rtl"] = self._timeline(t0)
 
 

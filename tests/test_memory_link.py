@@ -23,6 +23,7 @@ from gcs.link.station import GroundStation, Vehicle
 from gcs.link.streamer import SetpointStreamer
 from sim_bridge.fleet import FleetConfig, SimFleet
 from sim_bridge.run import run_on_clock
+from tests.conftest import on_clock_until as until
 
 ORIGIN = GeodeticOrigin(latitude=47.397742, longitude=8.545594, altitude=488.0)
 SPAWNS = [[3.0, 4.0, 0.0], [-5.0, 2.0, 0.0], [0.0, -6.0, 0.0]]
@@ -51,16 +52,6 @@ def fly(body, vehicles: int = 2, retries: int = 3, **config):
             fleet.close()
 
     return clock.run_virtual(main)
-
-
-async def until(condition, timeout: float, step: float = 0.05) -> float:
-    """Virtual seconds until ``condition()`` holds; fails after ``timeout``."""
-    start = clock.now()
-    while not condition():
-        if clock.now() - start > timeout:
-            raise AssertionError(f"not within {timeout} s")
-        await asyncio.sleep(step)
-    return clock.now() - start
 
 
 def introduced(station: GroundStation, n: int) -> bool:

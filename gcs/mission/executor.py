@@ -111,6 +111,7 @@ class MissionExecutor:
         self.scenario, self.station, self.settings, self.land = scenario, station, settings, land
         self.on_state, self.make_planner = on_state, planner
         self.sysids = [v.sysid for v in scenario.formation.vehicles]
+        self.types = scenario.formation.vehicle_types()  # read once: the files may change while it flies
         self.state = State.QUEUED
         self.reason: str | None = None
         self.progress = Progress()
@@ -172,8 +173,7 @@ class MissionExecutor:
         """Why these vehicles cannot fly this mission now (empty: they can)."""
         problems = []
         s, now = self.settings, clock.now()
-        types = self.scenario.formation.vehicle_types()
-        for sysid, start, vtype in zip(self.sysids, self.scenario.starts(), types, strict=True):
+        for sysid, start, vtype in zip(self.sysids, self.scenario.starts(), self.types, strict=True):
             v = self.station.vehicles.get(sysid)
             if v is None or v.state.heartbeat_age(now) > s.lost_timeout:
                 problems.append(f"vehicle {sysid} is not connected")
@@ -215,17 +215,18 @@ class MissionExecutor:
 
     def _beyond_limits(self, sysid: int, st, vtype) -> list[str]:
         """Where this mission's plan for a type PX4 flies goes past the limits the vehicle reported (MPC_*)."""
-        plans = dict(zip(px4.LIMIT_PARAMS, (self.scenario.planner.step_range.high * 1e3, vtype.position.climb_rate,
-                                             vtype.position.descent_rate, vtype.position.max_tilt_deg), strict=True))
-        what = {"MPC_XY_VEL_MAX": ("flies", "m/s", "planner.step_range.high (m per ms)"),
-                "MPC_Z_VEL_MAX_UP": ("climbs", "m/s", "the type's position.max_climb_rate"),
-                "MPC_Z_VEL_MAX_DN": ("descends", "m/s", "the type's position.max_descent_rate"),
-                "MPC_TILTMAX_AIR": ("tilts", "deg", "the type's position.max_tilt_deg")}
+        p = vtype.position
+        plans = {  # PX4's limit: (what the plan asks, its verb and unit, the setting that asks it)
+            "MPC_XY_VEL_MAX": (self.scenario.planner.step_range.high * 1e3, "flies", "m/s",
+                               "planner.step_range.high (m per ms)"),
+            "MPC_Z_VEL_MAX_UP": (p.climb_rate, "climbs", "m/s", "the type's position.max_climb_rate"),
+            "MPC_Z_VEL_MAX_DN": (p.descent_rate, "descends", "m/s", "the type's position.max_descent_rate"),
+            "MPC_TILTMAX_AIR": (p.max_tilt_deg, "tilts", "deg", "the type's position.max_tilt_deg")}
         problems = []
-        for name, planned in plans.items():
+        for name in px4.LIMIT_PARAMS:
+            planned, verb, unit, setting = plans[name]
             limit = st.params.get(name, (None,))[0]
             if limit is not None and planned > limit + 1e-6:
-                verb, unit, setting = what[name]
                 problems.append(f"vehicle {sysid} {verb} at most {limit:g} {unit} ({name}), but this mission plans "
                                 f"its {vtype.name} for {planned:g} {unit}: lower {setting} or raise {name}")
         return problems
@@ -245,10 +246,9 @@ class MissionExecutor:
         now_states = self._states(clock.now())
         self.track.hold(now_states[:, :3])
         headings = now_states[:, 8]
-        types = self.scenario.formation.vehicle_types()
         self.streamers = [v.stream(f, self.track.source(i), self.settings.setpoint_rate, yaw,
                                    self.settings.acceleration_feed_forward, Shaping.of(t)).start()
-                          for i, (v, f, yaw, t) in enumerate(zip(self.vehicles, self.frames, headings, types,
+                          for i, (v, f, yaw, t) in enumerate(zip(self.vehicles, self.frames, headings, self.types,
                                                                  strict=True))]
         self.progress.phase = "arming"
         await asyncio.gather(*(v.arm() for v in self.vehicles))

@@ -115,7 +115,7 @@ class Envelope:
     @classmethod
     def of(cls, types) -> Envelope:
         """The formation's envelope: the most drag, the least thrust and vertical speed of its vehicle types."""
-        return cls(max(max(t.airframe.drag_translational[:2]) / t.airframe.mass for t in types),
+        return cls(max(max(t.drag[:2]) for t in types),
                    THRUST_SHARE * min(t.horizontal_thrust for t in types), min(t.position.climb_rate for t in types),
                    min(t.position.descent_rate for t in types))
 
