@@ -51,6 +51,7 @@ def fly_px4(path: Path, work: Path, api_port: int, land: bool, loss: float, seed
     row = dict(mission["result"] or {}) | {"state": mission["state"], "reason": mission["reason"],
                                            "sysids": sorted(v["sysid"] for v in after)}
     if land:
+        row["after_landing"] = [(v["sysid"], "armed" if v["armed"] else "disarmed", v["landed_state"]) for v in after]
         row["landed_and_disarmed"] = all(not v["armed"] and v["landed_state"] == "on_ground" for v in after)
     if relay is not None:
         row["relay_lost_share"] = relay.lost / max(1, relay.lost + relay.passed)
@@ -59,7 +60,7 @@ def fly_px4(path: Path, work: Path, api_port: int, land: bool, loss: float, seed
 
 def show(label: str, row: dict) -> None:
     cells = "  ".join(f"{name} {fmt.format(row[key])}" for key, name, fmt in COLUMNS if key in row)
-    extra = "".join(f"  {k} {row[k]}" for k in ("landed_and_disarmed", "sysids") if k in row)
+    extra = "".join(f"  {k} {row[k]}" for k in ("after_landing", "sysids") if k in row)
     print(f"{label:<14} {row.get('state', 'completed'):<9} {cells}{extra}" +
           (f"  ({row['reason']})" if row.get("reason") else ""), flush=True)
 

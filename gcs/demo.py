@@ -122,17 +122,18 @@ def serve(out: Path, links: list[str], api_port: int, settings: MissionSettings 
 
 def fly_through_the_api(server: Server, scenario: Path, processes: list[subprocess.Popen], what: str,
                         vehicles: int, land: bool = False) -> dict:
-    """Wait for the fleet, upload ``scenario``, start it (landing at the end if ``land``) and show it live until
+    """Wait for the fleet, upload ``scenario`` (to land at the end if ``land``), start it and show it live until
     it ends and is recorded; the mission as the API shows it."""
     with httpx.Client(base_url=server.url, timeout=30) as client:
         print(f"ground station API: {server.url} (OpenAPI at {server.url}/docs)")
         print(f"web console: {server.url.removesuffix('/api/v1')}/ (open it in a browser to watch the flight)")
         _wait_ready(client, processes, what, vehicles)
-        r = client.post("/missions", content=scenario.read_bytes(), headers={"content-type": "application/yaml"})
+        r = client.post("/missions", content=scenario.read_bytes(), headers={"content-type": "application/yaml"},
+                        params={"land": "true"} if land else None)
         r.raise_for_status()
         mission_id = r.json()["id"]
         print(f"uploaded {scenario.name} as mission {mission_id}")
-        r = client.post(f"/missions/{mission_id}/start", params={"land": "true"} if land else None)
+        r = client.post(f"/missions/{mission_id}/start")
         if r.status_code != 202:
             raise SystemExit(f"start refused: {r.json()['detail']}")
         while True:
