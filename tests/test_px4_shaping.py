@@ -48,8 +48,9 @@ class ScriptedVehicle:
         self.send(mavlink.MAVLink_attitude_message(int(clock.now() * 1e3), 0, 0, 0, 0, 0, 0))
 
 
-def stream_for(shaping: Shaping, mode, behind: float) -> list:
-    """Setpoints sent for 1 s from a cubic plan (x = t^3 / 3 east) to a vehicle ``behind`` m west of it."""
+def stream_for(shaping: Shaping, mode, behind: float, hand_over_at: float | None = None) -> list:
+    """Setpoints sent for 1 s from a cubic plan (x = t^3 / 3 east) to a vehicle ``behind`` m west of it; the
+    stream hands over ``hand_over_at`` s in."""
     frame = VehicleFrame(np.zeros(3))
 
     def plan(t):
@@ -64,8 +65,10 @@ def stream_for(shaping: Shaping, mode, behind: float) -> list:
                 await asyncio.sleep(0.1)
             v = station.vehicles[1]
             streamer = v.stream(frame, plan, 50.0, 0.0, True, shaping).start()
-            end = clock.now() + 1.0
-            while clock.now() < end:
+            begin = clock.now()
+            while clock.now() < begin + 1.0:
+                if hand_over_at is not None and not streamer.handing_over and clock.now() >= begin + hand_over_at:
+                    streamer.hand_over()
                 p, vel, _ = plan(clock.now())
                 vehicle.tell(mode, frame.to_local(p - [behind, 0, 0]), [vel[1], vel[0], 0])
                 await asyncio.sleep(0.02)
@@ -101,6 +104,24 @@ def test_the_station_loop_acts_in_offboard_only():
     # the first setpoint may precede the first OFFBOARD telemetry; after it, P + I: 0.7 + 0.3 t
     assert extra[5:].min() > 0.65 and extra[5:].max() < 0.7 + 0.3 * 1.05 + 0.1
     assert extra[-1] - extra[5] == pytest.approx(0.3 * (len(extra) - 6) / 50, abs=0.05)
+
+
+def test_the_stream_hands_over_the_vehicles_own_state():
+    """After hand_over (before the station asks PX4 for Hold or Land, whose trajectories start from the last
+    setpoint) every setpoint is where the vehicle is and how fast it goes, acceleration ignored: no feed-forward
+    and no correction, 1 m behind the plan."""
+    sent = stream_for(Shaping(window=0.2, drag=(1.0, 1.0, 1.0), position_gain=0.7, integral_gain=0.3),
+                      px4.OFFBOARD_MODE, 1.0, hand_over_at=0.5)
+    handed = [(m.type_mask & px4.ACCELERATION_IGNORE) == px4.ACCELERATION_IGNORE for m in sent]
+    assert handed == sorted(handed) and handed.count(False) >= 20 and handed.count(True) >= 20  # 0.5 s each at 50 Hz
+    before, after = sent[:handed.count(False)], sent[handed.count(False):]
+    assert all(m.afy > 0 for m in before)  # the plan's acceleration (2 t) and drag
+    for m in after:
+        t = m.time_boot_ms / 1e3
+        # the vehicle told at 50 Hz, its position carried on at its velocity to the send: the 20 ms of the telling
+        assert m.y == pytest.approx(t**3 / 3 - 1.0, abs=t * t * 0.02 + 0.01)
+        assert m.vy == pytest.approx(t * t, abs=2 * t * 0.02 + 0.01)
+        assert (m.x, m.vx, m.z, m.vz) == pytest.approx((0.0, 0.0, -5.0, 0.0), abs=1e-6)
 
 
 def test_the_px4_type_shapes_and_the_paper_types_do_not():

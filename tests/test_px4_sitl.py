@@ -169,20 +169,25 @@ def test_a_px4_killed_in_flight_fails_the_mission_and_the_other_holds(px4_fleet,
     assert LOST_TIMEOUT - 1.0 <= failed - killed <= LOST_TIMEOUT + 0.3
     # the hold command's ACK, then PX4's next 1 Hz heartbeat shows the mode: Hold within 1.5 s of the failure
     until(lambda: gcs.http.get("/vehicles/1").json()["mode"] == "Hold", 1.5, "vehicle 1 did not hold")
-    # PX4's Hold brakes jerk-limited from the formation's 4-5 m/s (observed: at rest 4.5 s after Hold showed), then
-    # holds its point as it hovers, with SIH's hover wander (0.2-0.9 m about a setpoint, a swing of about 8 s:
-    # tests/test_sim_bridge_mavsdk.py): over 3 s from 7 s after the failure within 2 m of where it was (measured
-    # 0.8-1.4 m from 6 s on), where a formation flying on at 4-5 m/s would be 12-15 m on; and in the air, armed,
-    # still in Hold
-    time.sleep(max(0.0, failed + 7.0 - time.time()))
+    # PX4's Hold brakes jerk-limited from the formation's 4-5 m/s, then holds its point as it hovers, with SIH's
+    # hover wander (0.2-0.9 m about a setpoint, a swing of about 8 s: tests/test_sim_bridge_mavsdk.py). Judged over
+    # 20 s from the failure, sampled at 4 Hz: in Hold, armed and in the air throughout; at rest over the last 3 s
+    # (within 2 m: the wander and its swing); at rest within 15 m of where it was when Hold showed (measured 5-11.5 m
+    # from 5 m/s); and within 2 m of that height throughout (measured 0.3-1.1 m). Hold starts its trajectory from
+    # the last setpoint: from the plan's, PX4 climbed 2.5 m past it and came back 8 m; from the station's hand-over
+    # (what the vehicle does), it came back 0-3 m.
     trace = []
-    for _ in range(13):
-        trace.append(gcs.http.get("/vehicles/1").json())
+    while (t := time.time()) < failed + 20.0:
+        trace.append((t - failed, gcs.http.get("/vehicles/1").json()))
         time.sleep(0.25)
-    positions = np.array([v["position_ned"] for v in trace])
-    print("held within", np.ptp(positions, axis=0).round(3).tolist(), "m (north, east, down)")
-    assert all(v["mode"] == "Hold" and v["armed"] and v["landed_state"] == "in_air" for v in trace)
-    assert np.linalg.norm(positions - positions[0], axis=1).max() <= 2.0
+    positions = np.array([v["position_ned"] for _, v in trace])
+    for (t, v), p in zip(trace[::4], positions[::4], strict=True):
+        print(f"{t:5.1f} s {v['mode']} armed={v['armed']} {v['landed_state']} at {p.round(2).tolist()}")
+    assert all(v["mode"] == "Hold" and v["armed"] and v["landed_state"] == "in_air" for _, v in trace)
+    last = positions[[t >= 17.0 for t, _ in trace]]
+    assert np.linalg.norm(last - last[0], axis=1).max() <= 2.0
+    assert np.linalg.norm(last[-1] - positions[0]) <= 15.0
+    assert np.abs(positions[:, 2] - positions[0, 2]).max() <= 2.0
     assert positions[:, 2].max() < -3.0  # still up: the mission had climbed to 5 m and more
     assert not gcs.http.get("/vehicles/2").json()["connected"]
 

@@ -14,6 +14,11 @@ airframe's drag to the acceleration feed-forward (which PX4's controller otherwi
 its velocity integrator to learn), can close a loop of its own on the vehicle's distance from
 the plan in OFFBOARD (PX4's stock position gain, 0.95 /s, is soft), and can lead the plan by a
 link's latency.
+
+Before the station hands a flying vehicle to one of PX4's own modes (Hold, Land) the stream
+hands over: it sends where the vehicle is and how fast it goes, with no acceleration. PX4's
+automatic modes start their trajectory from the last setpoint, and from the plan's (its
+feed-forward, the station's correction) PX4 SIH flew on 12 m past a 5 m/s stop and came back.
 """
 
 from __future__ import annotations
@@ -73,6 +78,7 @@ class SetpointStreamer:
         self.drag = np.asarray(shaping.drag, dtype=np.float64)
         self.integral = np.zeros(3)  # m s of distance from the plan, while in OFFBOARD
         self.yaw_ned = float(yaw_enu_to_ned(yaw_enu))
+        self.handing_over = False
         self.sent = 0
         self.skipped = 0  # periods with nothing current to send
         self._task: asyncio.Task | None = None
@@ -87,7 +93,14 @@ class SetpointStreamer:
             await asyncio.gather(self._task, return_exceptions=True)
             self._task = None
 
+    def hand_over(self) -> None:
+        """From now on send the vehicle's own state (position, velocity, no acceleration), starting now."""
+        self.handing_over = True
+        self.send_once(clock.now())
+
     def send_once(self, now: float) -> bool:
+        if self.handing_over:
+            return self._send_state(now)
         point = self.source(now + self.ahead)
         if point is None:
             self.skipped += 1
@@ -102,13 +115,26 @@ class SetpointStreamer:
         acc = acc + self.drag * vel
         if sh.position_gain > 0 or sh.integral_gain > 0:
             vel = vel + self._correction(now)
-        p, v, a = self.frame.to_local(pos), vector_enu_to_ned(vel), vector_enu_to_ned(acc)
+        self._send(now, self.frame.to_local(pos), vector_enu_to_ned(vel), vector_enu_to_ned(acc), self.type_mask)
+        return True
+
+    def _send_state(self, now: float) -> bool:
+        st = self.vehicle.state
+        if st.position_ned is None:
+            self.skipped += 1
+            return False
+        vel = np.asarray(st.velocity_ned, dtype=np.float64)
+        pos = np.asarray(st.position_ned, dtype=np.float64) + vel * max(0.0, now - st.position_at)
+        self._send(now, pos, vel, np.zeros(3), self.type_mask | px4.ACCELERATION_IGNORE)
+        return True
+
+    def _send(self, now: float, p: np.ndarray, v: np.ndarray, a: np.ndarray, type_mask: int) -> None:
+        """One SET_POSITION_TARGET_LOCAL_NED in the vehicle's local NED frame."""
         boot_ms = int(now * 1e3) & 0xFFFFFFFF
         self.vehicle.send(mavlink.MAVLink_set_position_target_local_ned_message(
-            boot_ms, self.vehicle.sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, mavlink.MAV_FRAME_LOCAL_NED, self.type_mask,
+            boot_ms, self.vehicle.sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, mavlink.MAV_FRAME_LOCAL_NED, type_mask,
             *p, *v, *a, self.yaw_ned, 0.0))
         self.sent += 1
-        return True
 
     def _correction(self, now: float) -> np.ndarray:
         """The station's own loop on the vehicle's distance from the plan now, in OFFBOARD only (else reset)."""

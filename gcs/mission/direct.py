@@ -69,6 +69,9 @@ class DirectStream:
         self.vehicle.stream_source = self
         return self
 
+    def hand_over(self) -> None:
+        """Nothing to hand over: the model's Hold and Land start from the vehicle's state, not the last setpoint."""
+
     async def stop(self) -> None:
         if self.vehicle.stream_source is self:
             self.vehicle.stream_source = None
