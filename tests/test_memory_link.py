@@ -83,6 +83,8 @@ def test_vehicles_appear_answer_commands_and_fly_offboard_with_the_tlog_tap_seei
         out = {"introduced_s": await until(lambda: introduced(station, 3), 10.0)}
         out["airframes"] = [station.vehicles[k].state.params["SYS_AUTOSTART"][0] for k in (1, 2, 3)]
         out["ages"] = [v.state.heartbeat_age(clock.now()) for v in station.vehicles.values()]
+        # the station's 1 Hz heartbeat goes to pinned vehicles only: the first after they were heard
+        await until(lambda: all(ap.last_gcs_heartbeat is not None for ap in fleet.autopilots), 1.0 + CHUNK)
         out["gcs_beats"] = [clock.now() - ap.last_gcs_heartbeat for ap in fleet.autopilots]  # the station's, broadcast
         out["world"] = [here(station.vehicles[k]).tolist() for k in (1, 2, 3)]
         v1, v2 = station.vehicles[1], station.vehicles[2]

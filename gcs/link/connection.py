@@ -14,6 +14,11 @@ sysid, component and sequence number of its header (pymavlink reports it from sy
 its checksum cannot be checked, so it never tells where a vehicle is.
 Every message in either direction goes to the taps (the .tlog recorder) as its wire bytes.
 Several vehicles share a link, told apart by sysid.
+
+A vehicle's address is pinned when the station first hears it (:meth:`Link.pin`): what it is
+sent goes there only, and a message with its sysid from any other address is dropped before
+the taps and the station see it, counted on the vehicle and logged as spoofing. Otherwise
+whoever sent last as sysid 2 would get vehicle 2's setpoints and commands (a takeover).
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ Tap = Callable[[bytes, float], None]  # wire bytes, wall time (s)
 RECONNECT = 1.0  # s between attempts to (re)open a stream link
 # bytes a stream link may hold unsent before it drops new messages: at 57600 baud about 0.5 s of a radio's time
 SEND_BACKLOG = 3000
+SPOOF_LOG_PERIOD = 5.0  # s between spoofing warnings for one vehicle: an attacker at 50 Hz must not flood the log
 log = logging.getLogger(__name__)
 
 
@@ -74,6 +80,11 @@ def open_serial(device: str, baud: int) -> int:
     return fd
 
 
+def _address(peer) -> str:
+    """A peer as a log line or the API shows it: HOST:PORT, a hub's NAME:N, or 'the stream'."""
+    return "the stream" if peer is None else ":".join(map(str, peer))
+
+
 def _frame_header(frame: bytes) -> mavlink.MAVLink_header:
     """The header of a MAVLink 1 or 2 frame, read from its bytes."""
     if frame[0] == mavlink.PROTOCOL_MARKER_V1:
@@ -94,7 +105,7 @@ class _Encoder:
 
 
 class Link:
-    """A connection; ``on_message(link, msg, now)`` gets every decoded message.
+    """A connection; ``on_message(link, msg, now, peer)`` gets every decoded message not dropped as spoofed.
 
     A transport is a subclass with a ``scheme`` (its key in :data:`LINKS`), :meth:`parse`
     (the part of the URL after the scheme, checked, into ``address``), :meth:`open`,
@@ -115,7 +126,9 @@ class Link:
         self._encoder = _Encoder()
         self._mav = mavlink.MAVLink(self._encoder, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
         self._parsers: dict = {}
-        self._peers: dict[int, object] = {}  # sysid -> the peer it sends from
+        self._peers: dict[int, object] = {}  # sysid -> the peer it was pinned to
+        self._quality: dict[int, object] = {}  # sysid -> the LinkQuality its rejected messages are counted in
+        self._spoof_logged: dict[int, float] = {}  # sysid -> when its last spoofing warning was logged
 
     @staticmethod
     def parse(url: str, rest: str) -> tuple:
@@ -130,11 +143,32 @@ class Link:
     def _transmit(self, buf: bytes, sysid: int | None) -> None:
         raise NotImplementedError
 
+    def pin(self, sysid: int, peer, quality) -> None:
+        """From now on ``sysid`` is only heard from, and only sent to, ``peer``; ``quality`` (a
+        :class:`~gcs.link.state.LinkQuality`) counts what arrives as ``sysid`` from elsewhere."""
+        self._peers[sysid], self._quality[sysid] = peer, quality
+
+    def _spoofed(self, sysid: int, peer, msg, now: float) -> bool:
+        """Whether ``msg`` claims a pinned sysid from another peer; such a message is counted and logged."""
+        pinned = self._peers.get(sysid, peer)
+        if pinned == peer:
+            return False
+        q = self._quality[sysid]
+        q.spoofed += 1
+        q.spoofed_from = _address(peer)
+        if now - self._spoof_logged.get(sysid, -SPOOF_LOG_PERIOD) >= SPOOF_LOG_PERIOD:
+            self._spoof_logged[sysid] = now
+            log.warning("spoofing alert: link %s: %s as vehicle %d from %s, which is pinned to %s; dropped "
+                        "(%d so far)", self.url, msg.get_type(), sysid, _address(peer), _address(pinned), q.spoofed)
+        return True
+
     def _feed(self, data: bytes, peer) -> None:
         parser = self._parsers.get(peer)
         if parser is None:
             parser = self._parsers[peer] = mavlink.MAVLink(None)
             parser.robust_parsing = True
+        if peer is not None:  # a datagram is whole: what a bad one left half-parsed must not swallow the next
+            parser.buf, parser.buf_index, parser.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
         try:
             messages = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some malformed frames even when robust
@@ -145,18 +179,18 @@ class Link:
             if msg.get_type() == "BAD_DATA":
                 self.corrupt += 1
                 continue
-            for tap in self.taps:
-                tap(msg.get_msgbuf(), wall)
             if isinstance(msg, mavlink.MAVLink_unknown):  # no checksum to check: it never says where a vehicle is
                 self.unknown += 1
                 msg._header = _frame_header(msg.get_msgbuf())  # pymavlink leaves it all 0: "from sysid 0"
-            elif peer is not None:
-                self._peers[msg.get_srcSystem()] = peer
+            if self._spoofed(msg.get_srcSystem(), peer, msg, now):
+                continue
+            for tap in self.taps:
+                tap(msg.get_msgbuf(), wall)
             msg._timestamp = wall  # pymavlink's receive-time attribute, as a .tlog reader sets it
-            self.on_message(self, msg, now)
+            self.on_message(self, msg, now, peer)
 
     def _targets(self, sysid: int | None) -> list:
-        """The peers a message for ``sysid`` goes to (None: every vehicle heard on this link)."""
+        """The peers a message for ``sysid`` goes to (None: every vehicle pinned on this link)."""
         if sysid is None:
             return list(dict.fromkeys(self._peers.values()))  # once each: vehicles may share a peer
         peer = self._peers.get(sysid)
@@ -342,11 +376,8 @@ class MemoryLink(Link):
     def _transmit(self, buf: bytes, sysid: int | None) -> None:
         if self._hub is None:
             return
-        if sysid is None:
-            self._hub.to_vehicles(buf, None)
-        else:
-            for peer in self._targets(sysid):
-                self._hub.to_vehicles(buf, peer)
+        for peer in self._targets(sysid):  # a broadcast too goes to the pinned vehicles only, as on UDP
+            self._hub.to_vehicles(buf, peer)
 
 
 LINKS: dict[str, type[Link]] = {c.scheme: c for c in (UdpInLink, UdpOutLink, TcpLink, SerialLink, MemoryLink)}

@@ -28,6 +28,8 @@ class LinkQuality:
     dropped: int = 0  # sequence gaps
     corrupt: int = 0  # bytes pymavlink could not decode on the vehicle's link (shared by every vehicle on it)
     unknown: int = 0  # frames of messages pymavlink's dialect lacks on that link (PX4 sends ids 8, 380, 410, ...)
+    spoofed: int = 0  # messages with this sysid from an address other than the one it was pinned to, dropped
+    spoofed_from: str | None = None  # the last such address
 
 
 @dataclass
@@ -182,5 +184,6 @@ class VehicleState:
             "link_events": [{"time": t, "text": x} for t, x in list(self.link_events)[-10:]],
             "link": {"received": self.quality.received, "dropped": self.quality.dropped,
                      "corrupt": self.quality.corrupt, "unknown": self.quality.unknown},
+            "spoofed_messages": self.quality.spoofed, "spoofed_from": self.quality.spoofed_from,
         }
 

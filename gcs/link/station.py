@@ -1,8 +1,10 @@
 """The ground station's side of MAVLink: links, a state cache and commands per vehicle, its heartbeat.
 
 A vehicle appears with the first HEARTBEAT of its autopilot (component 1, not a ground
-station, sysid 1-255), on whichever link it came; until then nothing from that sysid is kept,
-so no message (PX4's undecodable ones come from "sysid 0") can make a vehicle up. The 1 Hz
+station, sysid 1-254: 0 is the broadcast address and 255 the station's own), on whichever link
+it came, and its address there is pinned (see :mod:`gcs.link.connection`); until then nothing
+from that sysid is kept, so no message (PX4's undecodable ones come from "sysid 0") can make a
+vehicle up. The 1 Hz
 ground-station HEARTBEAT keeps PX4's data-link-loss failsafe (COM_DL_LOSS_T) quiet while
 this process lives; when it dies, the vehicles' own failsafes take over.
 """
@@ -11,13 +13,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame
 from gcs.link.commands import CommandError, CommandTracker
-from gcs.link.connection import Link, Tap, make_link
+from gcs.link.connection import GCS_SYSID, Link, Tap, make_link
 from gcs.link.state import VehicleState
 from gcs.link.streamer import AS_PLANNED, SetpointStreamer, Shaping, Source
 
@@ -30,13 +33,15 @@ REQUESTED_MESSAGES = (mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_
 # (SET_MESSAGE_INTERVAL) halve the parsing a fleet costs the ground station and the encoding it costs the vehicles
 STREAM_RATES = {mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0,
                 mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0, mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 1.0}
+log = logging.getLogger(__name__)
 
 
 def announces_vehicle(msg) -> bool:
     """Whether ``msg`` is the HEARTBEAT of a vehicle's autopilot: component 1, an autopilot and a vehicle type
-    other than none and a ground station's, from a sysid a vehicle may have (0 is MAVLink's broadcast address)."""
+    other than none and a ground station's, from a sysid a vehicle may have (0 is MAVLink's broadcast address, 255
+    this station's)."""
     return (msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
-            and msg.get_srcSystem() > 0 and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+            and 0 < msg.get_srcSystem() < GCS_SYSID and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
             and msg.type != mavlink.MAV_TYPE_GCS)
 
 
@@ -121,7 +126,7 @@ class GroundStation:
         for link in self.links:
             link.close()
 
-    def _on_message(self, link: Link, msg, now: float) -> None:
+    def _on_message(self, link: Link, msg, now: float, peer) -> None:
         sysid = msg.get_srcSystem()
         if msg.get_type() == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS:
             return  # another ground station
@@ -130,6 +135,8 @@ class GroundStation:
             if not announces_vehicle(msg):
                 return
             vehicle = self.vehicles[sysid] = Vehicle(sysid, link, self.command_timeout, self.command_retries)
+            link.pin(sysid, peer, vehicle.state.quality)
+            log.info("vehicle %d found on %s", sysid, link.url)
             asyncio.get_running_loop().create_task(self._introduce(vehicle))
         vehicle.state.update(msg, now)
         vehicle.state.quality.corrupt, vehicle.state.quality.unknown = link.corrupt, link.unknown
