@@ -17,9 +17,10 @@ from pathlib import Path
 from typing import Annotated
 
 import uvicorn
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, FilePath, SecretStr, field_validator, model_validator
 
 from gcs.api.app import create_app
+from gcs.core import px4
 from gcs.core.configfile import load_model
 from gcs.link.connection import LinkError, parse_url
 from gcs.link.station import GroundStation
@@ -34,23 +35,78 @@ class ApiSettings(BaseModel):
     port: Annotated[int, Field(ge=0, le=65535)] = 8600
 
 
-class ServeConfig(BaseModel):
+class Signing(BaseModel):
+    """A MAVLink 2 signing key: ``signing_key`` (64 hex digits, 32 bytes in base64, or a passphrase, hashed) or
+    ``signing_key_file`` (a text file holding one); a secret, never shown (pydantic prints it as ``****``)."""
+
     model_config = ConfigDict(extra="forbid")
-    links: list[str] = []
+    signing_key: SecretStr | None = None
+    signing_key_file: FilePath | None = None
+
+    @model_validator(mode="after")
+    def _one(self):
+        if self.signing_key is not None and self.signing_key_file is not None:
+            raise ValueError("signing_key and signing_key_file: give one of them")
+        self.key()  # a key file that cannot be read, or an empty key, is an error of the config
+        return self
+
+    def key(self) -> bytes | None:
+        if self.signing_key_file is not None:
+            try:
+                secret = self.signing_key_file.read_text().strip()
+            except (OSError, UnicodeDecodeError) as exc:
+                raise ValueError(f"signing_key_file {self.signing_key_file}: cannot read a key from it ({exc})") \
+                    from None
+            where = f"signing_key_file {self.signing_key_file}"
+        elif self.signing_key is not None:
+            secret, where = self.signing_key.get_secret_value().strip(), "signing_key"
+        else:
+            return None
+        if not secret:
+            raise ValueError(f"{where}: empty")
+        return px4.signing_key(secret)
+
+
+class LinkConfig(Signing):
+    """A link (its URL, see gcs.link.connection) with its own signing key, if any: else the station's."""
+
+    url: str
+
+    @field_validator("url")
+    @classmethod
+    def _url(cls, url: str) -> str:
+        try:
+            parse_url(url)
+        except LinkError as exc:
+            raise ValueError(str(exc)) from None
+        return url
+
+
+class ServeConfig(Signing):
+    """gcs.yaml: ``signing_key`` or ``signing_key_file`` here signs every link that has none of its own."""
+
+    links: list[LinkConfig] = []
     api: ApiSettings = ApiSettings()
     database: Path = Path("runs/gcs.sqlite")
     runs: Path = Path("runs")
     mission: MissionSettings = MissionSettings()
 
-    @field_validator("links")
+    @field_validator("links", mode="before")
     @classmethod
-    def _urls(cls, links: list[str]) -> list[str]:
-        for url in links:
-            try:
-                parse_url(url)
-            except LinkError as exc:
-                raise ValueError(str(exc)) from None
-        return links
+    def _urls(cls, links):
+        """A link is its URL, or a mapping with its URL and its key."""
+        return [{"url": link} if isinstance(link, str) else link for link in links] if isinstance(links, list) \
+            else links
+
+    @property
+    def urls(self) -> list[str]:
+        return [link.url for link in self.links]
+
+    def keys(self) -> dict[str, bytes]:
+        """The signing key of each link that has one, by URL."""
+        default = self.key()
+        keys = {link.url: link.key() or default for link in self.links}
+        return {url: key for url, key in keys.items() if key is not None}
 
 
 def load_config(path: str | Path) -> ServeConfig:
@@ -74,7 +130,7 @@ class Server:
         self.config, self.token = config, token if token is not None else os.environ.get("GCS_API_TOKEN") or None
         check_bind(config.api.host, self.token)
         m = config.mission
-        self.station = GroundStation(config.links, m.command_timeout, m.command_retries)
+        self.station = GroundStation(config.urls, m.command_timeout, m.command_retries, config.keys())
         self.manager = MissionManager(self.station, Store(config.database), m, config.runs)
         self.app = create_app(self.manager, self.token)
         self.uvicorn = uvicorn.Server(uvicorn.Config(self.app, host=config.api.host, port=config.api.port,
@@ -119,7 +175,8 @@ def serve(config_path: Path, host: str | None = None) -> int:
     server = Server(config)
     base = f"http://{server.config.api.host}:{server.config.api.port}"
     print(f"gcs serve: console at {base}/, API at {base}/api/v1 (docs at {base}/api/v1/docs), "
-          f"links {', '.join(server.config.links) or 'none'}", flush=True)
+          f"links {', '.join(server.config.urls) or 'none'}"
+          + (f", MAVLink 2 signing on {len(server.config.keys())}" if server.config.keys() else ""), flush=True)
     with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C: uvicorn has stopped and the missions are recorded
         asyncio.run(server.run())
     return 0

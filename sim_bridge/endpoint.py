@@ -26,10 +26,9 @@ from typing import Protocol
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, wire
-from gcs.core.px4 import signing_timestamp
+from gcs.core.px4 import enable_signing
 from sim_bridge.faults import LinkFaults
 
-UNSIGNED_ALLOWED = {mavlink.MAVLINK_MSG_ID_RADIO_STATUS}
 RECEIVE_BUFFER = 1 << 20  # bytes: room for a burst of setpoints and commands between two chunks
 SO_TIMESTAMP = 29  # Linux's (asm-generic) SO_TIMESTAMP / SCM_TIMESTAMP: a struct timeval per datagram
 KERNEL_STAMPS = sys.platform == "linux"
@@ -132,10 +131,7 @@ class Endpoint:
         self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
         self.mav.robust_parsing = True
         if key is not None:
-            self.mav.signing.secret_key = key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = signing_timestamp(time.time())
-            self.mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_ALLOWED
+            enable_signing(self.mav, key)
         self.counts: Counter[str] = Counter()
         self._outgoing: list[tuple[float, int, bytes]] = []
         self._incoming: list[tuple[float, int, bytes, tuple, float]] = []  # due, order, data, from, arrival

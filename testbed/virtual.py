@@ -19,7 +19,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from gcs.core import clock
+from gcs.core import clock, px4
 from gcs.core.scenario import Scenario
 from gcs.link.station import GroundStation
 from gcs.mission.executor import TERMINAL, MissionExecutor, State
@@ -42,13 +42,14 @@ class VirtualRig:
     """``async with VirtualRig(scenario, work) as rig``: a fleet at the formation's start and a station heard by it.
 
     ``fleet``: fleet-file fields on top of the default (every vehicle landed at its formation start, ``loss`` of
-    datagrams lost each way, faults seeded by ``seed``, 1 s pre-arm), e.g. per-vehicle ``vehicles`` overrides.
+    datagrams lost each way, faults seeded by ``seed``, 1 s pre-arm), e.g. per-vehicle ``vehicles`` overrides or its
+    ``signing_key``; ``signing_key`` here is the station's (as gcs.yaml's, see gcs.core.px4.signing_key).
     ``charge(measured seconds)`` is what each planning cycle costs on the virtual clock.
     """
 
     def __init__(self, scenario: Scenario, work: Path, *, loss: float = 0.0, seed: int = 7, wind: Path | None = None,
                  settings: MissionSettings | None = None, charge: Callable[[float], float] | None = float,
-                 fleet: dict | None = None, plots: bool = True):
+                 fleet: dict | None = None, plots: bool = True, signing_key: str | None = None):
         self.scenario, self.work = scenario, Path(work)
         self.settings = settings or MissionSettings()
         starts = scenario.starts()
@@ -59,13 +60,16 @@ class VirtualRig:
                                  for k, v in enumerate(scenario.formation.vehicles)]}
         self.config = FleetConfig.model_validate(document | (fleet or {}))
         self.charge, self.plots = charge, plots
+        self.key = None if signing_key is None else px4.signing_key(signing_key)
         self.hub = f"rig-{next(_hubs)}"
 
     async def __aenter__(self) -> VirtualRig:
         s = self.settings
         self.work.mkdir(parents=True, exist_ok=True)
         self.fleet = SimFleet(self.config, self.scenario, memory=self.hub)
-        self.station = await GroundStation([f"memory:{self.hub}"], s.command_timeout, s.command_retries).start()
+        url = f"memory:{self.hub}"
+        self.station = await GroundStation([url], s.command_timeout, s.command_retries,
+                                           {url: self.key} if self.key else None).start()
         self.simulation = asyncio.get_running_loop().create_task(run_on_clock(self.fleet))
         self.manager = MissionManager(self.station, Store(self.work / "gcs.sqlite"), s, self.work / "runs",
                                       planner=lambda sc, leader: InlinePlanner(sc, leader, self.charge),
@@ -80,11 +84,13 @@ class VirtualRig:
         self.fleet.close()
 
     async def introduced(self, timeout: float = READY_TIMEOUT) -> None:
-        """Until every vehicle of the fleet is heard, has told its airframe and passes its pre-arm checks."""
+        """Until every vehicle of the fleet is heard, has told its airframe and passes its pre-arm checks, as
+        SYS_STATUS says and then its heartbeat (past UNINIT: 1 a second, which loss may delay past the other)."""
         deadline = clock.now() + timeout
         sysids = [v.sysid for v in self.config.vehicles]
         while not all(s in self.station.vehicles and "SYS_AUTOSTART" in self.station.vehicles[s].state.params
-                      and self.station.vehicles[s].state.prearm_ok for s in sysids):
+                      and self.station.vehicles[s].state.prearm_ok and self.station.vehicles[s].state.booted
+                      for s in sysids):
             if clock.now() > deadline:
                 raise TimeoutError(f"the fleet was not ready within {timeout:g} s: heard "
                                    f"{sorted(self.station.vehicles)} of {sysids}")

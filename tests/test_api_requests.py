@@ -97,7 +97,7 @@ def test_shipped_configs_load_and_the_containers_needs_a_token():
     assert len(configs) >= 2 and all(load_config(p).links for p in configs)
     cmd = next(line for line in (root / "Dockerfile").read_text().splitlines() if line.startswith("CMD"))
     docker = load_config(root / json.loads(cmd.removeprefix("CMD"))[-1])  # the image's default config
-    assert docker.api.host == "0.0.0.0" and all(url.startswith("udpin:0.0.0.0:") for url in docker.links)
+    assert docker.api.host == "0.0.0.0" and all(url.startswith("udpin:0.0.0.0:") for url in docker.urls)
     with pytest.raises(SystemExit, match="without GCS_API_TOKEN"):
         check_bind(docker.api.host, None)
 

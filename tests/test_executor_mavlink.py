@@ -104,7 +104,9 @@ def test_a_failsafe_on_one_vehicle_fails_the_mission_naming_it(tmp_path):
     ex, _, states, _ = _fly(tmp_path, fleet={"vehicles": [_vehicle(1), _vehicle(2, faults={
         "cuts": [{"start": 8.0, "duration": 2.0}]})]})
     # PX4 says so by its mode (Return, with CRITICAL), not by a text (what it said during the cut never came)
-    assert ex.state == State.FAILED and ex.reason == "vehicle 2 is failing safe: it switched to Return"
+    # one heartbeat is not evidence enough (executor.EVIDENCE): the second, or the flight home, which left the
+    # formation first here, confirms it
+    assert ex.state == State.FAILED and ex.reason.startswith("vehicle 2 is failing safe: it switched to Return, ")
     assert states[1].mode == px4.HOLD
 
 

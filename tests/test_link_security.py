@@ -8,17 +8,22 @@ SMALL mission; it records every datagram the station sends it.
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
+import math
 from collections import Counter
 
 import httpx
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.api.app import create_app
 from gcs.core import clock, px4, wire
 from gcs.link.station import GroundStation
 from gcs.mission.executor import State
+from gcs.mission.manager import MissionConflictError
+from gcs.serve import load_config
 from testbed.virtual import VirtualRig
 from tests.test_executor_mavlink import SMALL
 
@@ -44,7 +49,8 @@ class Attacker:
         self.hub.to_station(msg.pack(self.mav), self.address)
         self.sent += 1
 
-    def heartbeat(self, status: int = mavlink.MAV_STATE_ACTIVE, mode=px4.OFFBOARD_MODE):
+    @staticmethod
+    def heartbeat(status: int = mavlink.MAV_STATE_ACTIVE, mode=px4.OFFBOARD_MODE):
         flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, flags,
                                                  px4.encode_mode(mode), status, 3)
@@ -58,17 +64,21 @@ async def _during_flight(rig: VirtualRig, attack) -> None:
     await attack()
 
 
-def _fly_attacked(tmp_path, messages):
-    """Fly SMALL while an attacker sends ``messages(attacker)`` (a list) as sysid 2, cycling through it at
-    ATTACK_HZ for ATTACK_S; (executor, attacker, GET /vehicles's answer at the end, the rig)."""
+def _fly_attacked(tmp_path, forge, own_address: bool = False, **options):
+    """Fly SMALL on a VirtualRig(**options) while an attacker sends ``forge(rig, k)`` as sysid 2 (nothing for None),
+    k = 0, 1, ... at ATTACK_HZ for ATTACK_S, from an address of its own or from vehicle 2's; (executor, attacker,
+    GET /vehicles at the end, the rig)."""
     async def main():
-        async with VirtualRig(SMALL, tmp_path, charge=lambda _: 0.04) as rig:
+        async with VirtualRig(SMALL, tmp_path, charge=lambda _: 0.04, **options) as rig:
             attacker = Attacker(rig.hub)
+            if own_address:
+                attacker.address = rig.fleet.endpoints[1].transport.address
 
             async def attack():
-                batch = messages(attacker)
                 for k in range(round(ATTACK_S * ATTACK_HZ)):
-                    attacker.send(batch[k % len(batch)])
+                    msg = forge(rig, k)
+                    if msg is not None:
+                        attacker.send(msg)
                     await asyncio.sleep(1 / ATTACK_HZ)
 
             probe = asyncio.get_running_loop().create_task(_during_flight(rig, attack))
@@ -82,9 +92,17 @@ def _fly_attacked(tmp_path, messages):
     return clock.run_virtual(main)
 
 
+def _off(rig: VirtualRig, shift, **fields):
+    """A LOCAL_POSITION_NED of vehicle 2 where it is now moved by ``shift`` (m, NED), stamped a ms after its last."""
+    st = rig.station.vehicles[2].state
+    x, y, z = st.position_ned + shift
+    report = {"time_boot_ms": st._position_ms + 1, "x": x, "y": y, "z": z, "vx": 0.0, "vy": 0.0, "vz": 0.0} | fields
+    return mavlink.MAVLink_local_position_ned_message(**report)
+
+
 def test_takeover_probe_gets_nothing_and_the_flight_completes(tmp_path, caplog):
     caplog.set_level(logging.WARNING, logger="gcs.link.connection")
-    ex, attacker, vehicles, rig = _fly_attacked(tmp_path, lambda a: [a.heartbeat()])
+    ex, attacker, vehicles, rig = _fly_attacked(tmp_path, lambda rig, k: Attacker.heartbeat())
     assert ex.state == State.COMPLETED and ex.result["reached_target"], ex.reason
     assert attacker.sent == 30
     # the issue's probe got all 145 of vehicle 2's setpoints and a COMMAND_LONG: now nothing at all
@@ -112,7 +130,7 @@ def test_garbage_and_the_broadcast_or_station_sysid_never_make_a_vehicle():
                     junk = rng.integers(0, 256, rng.integers(1, 300), dtype=np.uint8).tobytes()
                     a.hub.to_station(bytes([mavlink.PROTOCOL_MARKER_V2]) + junk if rng.random() < 0.5 else junk,
                                      a.address)
-                a.send(a.heartbeat(mavlink.MAV_STATE_STANDBY, px4.HOLD))
+                a.send(Attacker.heartbeat(mavlink.MAV_STATE_STANDBY, px4.HOLD))
             await asyncio.sleep(0.5)
             return sorted(station.vehicles), station.links[0].corrupt
         finally:
@@ -120,3 +138,99 @@ def test_garbage_and_the_broadcast_or_station_sysid_never_make_a_vehicle():
     heard, corrupt = clock.run_virtual(main)
     assert heard == [3]  # a phantom sysid 0 and a vehicle 255 (issue 16, item 10) are gone
     assert corrupt > 0  # the garbage was seen, counted, and made nothing up
+
+
+def test_forged_failsafe_and_positions_from_another_address_change_nothing(tmp_path):
+    # the issue's: one CRITICAL heartbeat failed a flying mission in 0.29 s, a position 20 m off as "breached an
+    # obstacle"; here both, alternating, 15 of each over 3 s
+    ex, attacker, vehicles, _ = _fly_attacked(tmp_path, lambda rig, k: _off(rig, [20.0, 0.0, 0.0]) if k % 2 else
+                                              Attacker.heartbeat(mavlink.MAV_STATE_CRITICAL, px4.RETURN))
+    assert ex.state == State.COMPLETED and ex.result["reached_target"], ex.reason
+    two = next(v for v in vehicles if v["sysid"] == 2)
+    assert two["spoofed_messages"] == 30 and two["rejected"] == {}  # dropped at the link: never even checked
+    assert sum(attacker.got.values()) == 0
+
+
+def test_one_nan_one_jump_and_one_critical_heartbeat_from_the_vehicles_own_address_do_not_fail_it(tmp_path):
+    forged = {0: lambda rig: _off(rig, [0.0, 0.0, 0.0], x=math.nan),  # NaN compares False: it passed every check
+              10: lambda rig: _off(rig, [20.0, 0.0, 0.0]),  # 20 m in 1 ms: 20 km/s
+              20: lambda rig: Attacker.heartbeat(mavlink.MAV_STATE_CRITICAL, px4.RETURN)}
+    ex, _, vehicles, rig = _fly_attacked(tmp_path, lambda rig, k: forged[k](rig) if k in forged else None,
+                                         own_address=True)
+    assert ex.state == State.COMPLETED and ex.result["reached_target"], ex.reason
+    two = next(v for v in vehicles if v["sysid"] == 2)
+    # the NaN and the jump were not believed; the heartbeat was (one heartbeat is all a heartbeat can be checked
+    # for), but one alone is no failsafe (executor.EVIDENCE): the vehicle's next one said OFFBOARD and ACTIVE again
+    assert two["rejected"] == {"non_finite": 1, "jump": 1} and two["spoofed_messages"] == 0
+    assert ex.result["tracking_error_m"] <= 0.3  # as unattacked (test_executor_mavlink): the jump moved nothing
+
+    def no_constants(name):
+        raise ValueError(f"result.json holds a bare {name}")
+    json.loads((rig.run_folder / "result.json").read_text(), parse_constant=no_constants)
+
+
+# ---------------------------------------------------------------- MAVLink 2 signing
+KEY = "a3f1" * 16  # 64 hex digits: the key itself (anything else is a passphrase, hashed: px4.signing_key)
+OTHER_KEY = "0b7e" * 16
+
+
+def test_the_station_flies_a_signed_fleet_and_drops_unsigned_forgeries_from_the_vehicles_own_address(tmp_path):
+    forged = [Attacker.heartbeat(mavlink.MAV_STATE_CRITICAL, px4.RETURN), None]  # and a position 20 m off
+    ex, _, vehicles, rig = _fly_attacked(tmp_path, lambda rig, k: forged[k % 2] or _off(rig, [20.0, 0.0, 0.0]),
+                                         own_address=True, fleet={"signing_key": KEY}, signing_key=KEY)
+    assert ex.state == State.COMPLETED and ex.result["reached_target"], ex.reason
+    # the vehicles took every setpoint the station sent, signed (they drop unsigned and badly signed ones and count
+    # them: none here)
+    streams = rig.fleet.setpoint_streams()
+    for sysid, endpoint in zip((1, 2), rig.fleet.endpoints, strict=True):
+        assert streams[sysid]["setpoints"] == ex.result["setpoints_sent"][str(sysid)] > 500  # 10 s and more at 50 Hz
+        assert endpoint.counts["bad_signature"] == 0 and endpoint.counts["received"] > streams[sysid]["setpoints"]
+    two = next(v for v in vehicles if v["sysid"] == 2)
+    # the 30 forgeries came from vehicle 2's own address: pinning cannot tell them, signing does; none was believed
+    assert two["link"]["unsigned"] == 30 and two["link"]["bad_signature"] == 0
+    assert two["spoofed_messages"] == 0 and two["rejected"] == {}
+    assert rig.station.signing_problem(2, heard=True) is None  # vehicle 2 itself signs right: no key mismatch
+
+
+@pytest.mark.parametrize(("fleet_key", "station_key", "reason"), [
+    (OTHER_KEY, KEY, "vehicle {n}'s signatures do not match the signing key of link memory:{hub}"),
+    (None, KEY, "vehicle {n} sends unsigned messages but link memory:{hub} has a signing key"),
+    (KEY, None, "vehicle {n} signs its messages (MAVLink 2 signing) but link memory:{hub} has no signing key"),
+])
+def test_a_signing_mismatch_refuses_the_start_naming_it(tmp_path, fleet_key, station_key, reason):
+    async def main():
+        async with VirtualRig(SMALL, tmp_path, fleet={"signing_key": fleet_key}, signing_key=station_key) as rig:
+            await asyncio.sleep(3.0)  # past the 1 s pre-arm: what the vehicles say has come (or been dropped)
+            mission = rig.manager.upload(SMALL.model_dump(mode="json"))
+            with pytest.raises(MissionConflictError) as refused:
+                rig.manager.start(mission)
+            return str(refused.value), rig.hub, [e.counts["received"] for e in rig.fleet.endpoints]
+    why, hub, received = clock.run_virtual(main)
+    problems = why.split("; ")
+    assert [p[:len(reason.format(n=n, hub=hub))] for n, p in zip((1, 2), problems, strict=True)] == [
+        reason.format(n=n, hub=hub) for n in (1, 2)]
+    if fleet_key and station_key:
+        assert received == [0, 0]  # the station's heartbeats and requests, signed with the other key: all dropped
+
+
+def test_signing_keys_in_gcs_yaml_per_link_or_for_all_and_never_shown(tmp_path):
+    key_file = tmp_path / "link2.key"
+    key_file.write_text(OTHER_KEY + "\n")
+    config_file = tmp_path / "gcs.yaml"
+    config_file.write_text(f"signing_key: {KEY}\nlinks:\n  - udpin:127.0.0.1:14540\n"
+                           f"  - {{url: 'udpin:127.0.0.1:14541', signing_key_file: {key_file}}}\n")
+    config = load_config(config_file)
+    assert config.urls == ["udpin:127.0.0.1:14540", "udpin:127.0.0.1:14541"]
+    assert config.keys() == {"udpin:127.0.0.1:14540": bytes.fromhex(KEY), "udpin:127.0.0.1:14541": bytes.fromhex(
+        OTHER_KEY)}
+    assert KEY not in repr(config) and KEY not in str(config.model_dump())  # pydantic's SecretStr: '**********'
+    # what is wrong is named with the file and the field
+    bad = {"signing_key: x\nsigning_key_file: /nonexistent\n": "gcs.yaml: signing_key_file: Path does not point to "
+           "a file", f"links: [{{url: 'udpin:127.0.0.1:1', signing_key: x, signing_key_file: {key_file}}}]\n":
+           "gcs.yaml: links.0: Value error, signing_key and signing_key_file: give one of them",
+           "signing_key: '  '\n": "gcs.yaml: (document): Value error, signing_key: empty"}
+    for text, error in bad.items():
+        config_file.write_text(text)
+        with pytest.raises(ValueError) as refused:
+            load_config(config_file)
+        assert str(refused.value).startswith(f"{tmp_path}/{error}"), str(refused.value)

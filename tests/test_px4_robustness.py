@@ -435,7 +435,7 @@ def test_failsafe_is_recognised_from_mode_and_state_and_named(mode, critical, di
         ex._check_vehicles()  # link events are no failure
         out = {"events": [t for _, t in station.vehicles[1].state.link_events]}
         v.failsafe(mode, critical)
-        await asyncio.sleep(1.1)  # the next heartbeat
+        await asyncio.sleep(2.1)  # the next two heartbeats: one alone is no evidence (executor.EVIDENCE)
         with pytest.raises(MissionError) as failed:
             ex._check_vehicles()
         out["reason"] = str(failed.value)
@@ -443,7 +443,8 @@ def test_failsafe_is_recognised_from_mode_and_state_and_named(mode, critical, di
 
     out = fly_virtual(body)
     assert out["events"] == ["Connection to ground station lost", "GCS connection regained"]
-    assert out["reason"] == (f"vehicle 1 is failing safe: {did} (Failsafe activated; RTL: start return at 492 m "
+    assert out["reason"] == (f"vehicle 1 is failing safe: {did}, 2 heartbeats in a row "
+                             "(Failsafe activated; RTL: start return at 492 m "
                              "(4 m above destination); RTL: land at destination)")
 
 

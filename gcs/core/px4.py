@@ -8,9 +8,12 @@ in the tests instead of being shared silently by both ends.
 
 from __future__ import annotations
 
+import base64
+import binascii
 import enum
 import hashlib
 import struct
+import time
 from datetime import UTC, datetime
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -128,20 +131,34 @@ def decode_param(raw: float, is_int: bool) -> int | float:
 
 # ---------------------------------------------------------------------------------------------- signing
 SIGNING_EPOCH = datetime(2015, 1, 1, tzinfo=UTC).timestamp()  # MAVLink 2 signing timestamps count from here
+UNSIGNED_ALLOWED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})  # PX4's MAV_SIGN_CFG: a radio's own, unsigned
 
 
 def signing_key(secret: str) -> bytes:
-    """32-byte key: 64 hex digits as given, anything else hashed (MAVProxy's 'signing setup' passphrase)."""
-    try:
-        key = bytes.fromhex(secret)
-    except ValueError:
-        key = b""
-    return key if len(key) == 32 else hashlib.sha256(secret.encode()).digest()
+    """32-byte key: 64 hex digits or 32 bytes in base64 as given, anything else hashed (MAVProxy's 'signing setup'
+    passphrase)."""
+    for decode in (bytes.fromhex, lambda text: base64.b64decode(text, validate=True)):
+        try:
+            key = decode(secret)
+        except (ValueError, binascii.Error):
+            continue
+        if len(key) == 32:
+            return key
+    return hashlib.sha256(secret.encode()).digest()
 
 
 def signing_timestamp(unix_time: float) -> int:
     """The signing timestamp (10 us units since :data:`SIGNING_EPOCH`) a link starts from at ``unix_time``."""
     return int((unix_time - SIGNING_EPOCH) * 1e5)
+
+
+def enable_signing(mav: mavlink.MAVLink, key: bytes) -> None:
+    """Sign what ``mav`` sends with ``key`` and accept only what is signed with it (but UNSIGNED_ALLOWED), the
+    timestamps starting from the wall clock's: a peer takes a new stream only within a minute of its own time."""
+    mav.signing.secret_key = key
+    mav.signing.sign_outgoing = True
+    mav.signing.timestamp = signing_timestamp(time.time())
+    mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_ALLOWED
 
 
 # ---------------------------------------------------------------------------------------------- STATUSTEXT

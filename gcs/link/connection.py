@@ -19,6 +19,12 @@ A vehicle's address is pinned when the station first hears it (:meth:`Link.pin`)
 sent goes there only, and a message with its sysid from any other address is dropped before
 the taps and the station see it, counted on the vehicle and logged as spoofing. Otherwise
 whoever sent last as sysid 2 would get vehicle 2's setpoints and commands (a takeover).
+
+A link with a signing key (MAVLink 2 signing, :func:`gcs.core.px4.enable_signing`) signs what
+it sends, its timestamps never behind the wall clock, and drops what arrives unsigned or
+badly signed (undecodable frames included: their signatures are checked too), counting per
+sysid which (``signing_rejects``) so that the station can say why a vehicle is not heard. A
+link without a key notes the sysids that sign (``signed_by``): they ignore its commands.
 """
 
 from __future__ import annotations
@@ -28,12 +34,14 @@ import contextlib
 import logging
 import os
 import termios
+import time
+from collections import Counter
 from collections.abc import Callable
 from typing import ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.core import clock, wire
+from gcs.core import clock, px4, wire
 
 # QGroundControl's ids: what PX4 expects of a ground station
 GCS_SYSID, GCS_COMPID = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER
@@ -85,6 +93,11 @@ def _address(peer) -> str:
     return "the stream" if peer is None else ":".join(map(str, peer))
 
 
+def _signed(frame: bytes) -> bool:
+    """Whether a frame carries a MAVLink 2 signature."""
+    return frame[0] == mavlink.PROTOCOL_MARKER_V2 and bool(frame[2] & mavlink.MAVLINK_IFLAG_SIGNED)
+
+
 def _frame_header(frame: bytes) -> mavlink.MAVLink_header:
     """The header of a MAVLink 1 or 2 frame, read from its bytes."""
     if frame[0] == mavlink.PROTOCOL_MARKER_V1:
@@ -115,16 +128,21 @@ class Link:
 
     scheme: ClassVar[str]
 
-    def __init__(self, url: str, on_message: Callable, taps: list[Tap]):
+    def __init__(self, url: str, on_message: Callable, taps: list[Tap], key: bytes | None = None):
         self.url = url
         self.address = self.parse(url, url.partition(":")[2])
         self.on_message = on_message
         self.taps = taps
+        self.key = key
         self.corrupt = 0
         self.unknown = 0  # frames of messages this dialect lacks (their checksums unchecked)
+        self.signing_rejects: dict[int, Counter[str]] = {}  # sysid -> messages dropped: unsigned, bad_signature
+        self.signed_by: set[int] = set()  # sysids whose messages are signed, heard without a key
         self.connected = True
         self._encoder = _Encoder()
         self._mav = mavlink.MAVLink(self._encoder, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
+        if key is not None:
+            px4.enable_signing(self._mav, key)
         self._parsers: dict = {}
         self._peers: dict[int, object] = {}  # sysid -> the peer it was pinned to
         self._quality: dict[int, object] = {}  # sysid -> the LinkQuality its rejected messages are counted in
@@ -167,6 +185,8 @@ class Link:
         if parser is None:
             parser = self._parsers[peer] = mavlink.MAVLink(None)
             parser.robust_parsing = True
+            if self.key is not None:
+                px4.enable_signing(parser, self.key)
         if peer is not None:  # a datagram is whole: what a bad one left half-parsed must not swallow the next
             parser.buf, parser.buf_index, parser.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
         try:
@@ -177,17 +197,41 @@ class Link:
         now, wall = clock.now(), clock.wall()
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
-                self.corrupt += 1
+                if self.key is not None and msg.reason == "Invalid signature":
+                    self._signing_rejected(bytes(msg.data), now)
+                else:
+                    self.corrupt += 1
                 continue
             if isinstance(msg, mavlink.MAVLink_unknown):  # no checksum to check: it never says where a vehicle is
                 self.unknown += 1
                 msg._header = _frame_header(msg.get_msgbuf())  # pymavlink leaves it all 0: "from sysid 0"
+                if self.key is not None and (not _signed(msg.get_msgbuf()) or not parser.check_signature(
+                        bytearray(msg.get_msgbuf()), msg.get_srcSystem(), msg.get_srcComponent())):
+                    self._signing_rejected(msg.get_msgbuf(), now)  # pymavlink checks no signature on these
+                    continue
+            elif self.key is None and _signed(msg.get_msgbuf()):
+                self.signed_by.add(msg.get_srcSystem())
             if self._spoofed(msg.get_srcSystem(), peer, msg, now):
                 continue
             for tap in self.taps:
                 tap(msg.get_msgbuf(), wall)
             msg._timestamp = wall  # pymavlink's receive-time attribute, as a .tlog reader sets it
             self.on_message(self, msg, now, peer)
+
+    def _signing_rejected(self, frame: bytes, now: float) -> None:
+        """Count (and log, the first time per sysid and kind) a frame dropped as unsigned or badly signed."""
+        sysid = _frame_header(frame).srcSystem
+        kind = "bad_signature" if _signed(frame) else "unsigned"
+        counts = self.signing_rejects.setdefault(sysid, Counter())
+        counts[kind] += 1
+        quality = self._quality.get(sysid)
+        if quality is not None:
+            setattr(quality, kind, getattr(quality, kind) + 1)
+        if counts[kind] == 1:
+            log.warning("link %s: dropped a%s message as sysid %d: %s", self.url,
+                        "n unsigned" if kind == "unsigned" else " badly signed", sysid,
+                        "the link has a signing key" if kind == "unsigned" else "its signature does not match the "
+                        "link's key (or replays an old timestamp)")
 
     def _targets(self, sysid: int | None) -> list:
         """The peers a message for ``sysid`` goes to (None: every vehicle pinned on this link)."""
@@ -198,6 +242,9 @@ class Link:
 
     def send(self, sysid: int | None, msg) -> None:
         """Encode ``msg`` and send it to vehicle ``sysid`` (None: to every vehicle heard on this link)."""
+        if self.key is not None:  # a peer takes a new stream only within a minute of its own clock (a vehicle rebooted)
+            signing = self._mav.signing
+            signing.timestamp = max(signing.timestamp, px4.signing_timestamp(time.time()))
         self._mav.send(msg)
         buf = self._encoder.buf
         wall = clock.wall()
@@ -212,8 +259,8 @@ class Link:
 
 
 class _DatagramLink(Link, asyncio.DatagramProtocol):
-    def __init__(self, url: str, on_message: Callable, taps: list[Tap]):
-        super().__init__(url, on_message, taps)
+    def __init__(self, url: str, on_message: Callable, taps: list[Tap], key: bytes | None = None):
+        super().__init__(url, on_message, taps, key)
         self._transport: asyncio.DatagramTransport | None = None
 
     parse = staticmethod(_host_port)
@@ -261,8 +308,8 @@ class UdpOutLink(_DatagramLink):
 class _StreamLink(Link):
     """One byte stream to every vehicle behind it, reopened when it breaks; sheds what it cannot send."""
 
-    def __init__(self, url: str, on_message: Callable, taps: list[Tap]):
-        super().__init__(url, on_message, taps)
+    def __init__(self, url: str, on_message: Callable, taps: list[Tap], key: bytes | None = None):
+        super().__init__(url, on_message, taps, key)
         self.connected = False
         self.shed = 0  # messages dropped because they could not be sent in time
         self._writer: asyncio.StreamWriter | None = None
@@ -353,8 +400,8 @@ class MemoryLink(Link):
 
     scheme = "memory"
 
-    def __init__(self, url: str, on_message: Callable, taps: list[Tap]):
-        super().__init__(url, on_message, taps)
+    def __init__(self, url: str, on_message: Callable, taps: list[Tap], key: bytes | None = None):
+        super().__init__(url, on_message, taps, key)
         self._hub: wire.MemoryHub | None = None
 
     @staticmethod
@@ -392,6 +439,6 @@ def parse_url(url: str) -> tuple[str, tuple]:
     return scheme, cls.parse(url, rest)
 
 
-def make_link(url: str, on_message: Callable, taps: list[Tap]) -> Link:
-    """The link for ``url``, not yet open."""
-    return LINKS[parse_url(url)[0]](url, on_message, taps)
+def make_link(url: str, on_message: Callable, taps: list[Tap], key: bytes | None = None) -> Link:
+    """The link for ``url``, not yet open; ``key``: MAVLink 2 signing's."""
+    return LINKS[parse_url(url)[0]](url, on_message, taps, key)

@@ -2,6 +2,14 @@
 
 Positions stay in the vehicle's local NED as received; the world-frame view needs the
 vehicle's frame (its local origin against the mission origin), see :mod:`gcs.core.frames`.
+
+Telemetry is checked before it is believed, as a forged or broken message must not move a
+vehicle in the station's eyes: non-finite values, positions out of order (time_boot_ms going
+back without a reboot) and positions further from the last than the vehicle can fly are
+rejected and counted (``rejected`` in GET /vehicles). A jump that the next reports confirm
+(an estimator reset, or a vehicle that did fly there) is believed after JUMP_CONFIRM of them.
+A heartbeat's mode and state count as evidence once repeated (``alike``): one forged or
+corrupt heartbeat must not be taken for a failsafe.
 """
 
 from __future__ import annotations
@@ -20,6 +28,15 @@ STATUSTEXT_HISTORY = 50
 LINK_EVENT_HISTORY = 20
 LANDED_NAMES = px4.enum_names("MAV_LANDED_STATE")
 STATE_NAMES = px4.enum_names("MAV_STATE")
+# m/s a vehicle is taken to fly at most until a mission tells its type's: past the packaged types' 17.3 (10 per axis)
+DEFAULT_SPEED_LIMIT = 30.0
+# a position report further from the last than SPEED_MARGIN * the speed limit * the time between them, + LINK_JITTER
+# of that time and JUMP_SLACK, is a jump: PX4's velocity limits are its controller's targets, which gusts and the
+# estimator's velocity error overshoot by far less than double; a link delivers a report up to 0.2 s late (a burst
+# after a stall); an estimator correction (GPS fusion) steps the position by well under a metre
+SPEED_MARGIN, LINK_JITTER, JUMP_SLACK = 2.0, 0.2, 1.0
+JUMP_CONFIRM = 5  # reports in a row, each consistent with the one before, that make a jump believed (0.1 s at 50 Hz)
+REBOOT_BACK_MS = 10_000  # time_boot_ms this far back is a reboot (it restarts at 0); less is a report out of order
 
 
 @dataclass
@@ -30,6 +47,8 @@ class LinkQuality:
     unknown: int = 0  # frames of messages pymavlink's dialect lacks on that link (PX4 sends ids 8, 380, 410, ...)
     spoofed: int = 0  # messages with this sysid from an address other than the one it was pinned to, dropped
     spoofed_from: str | None = None  # the last such address
+    unsigned: int = 0  # messages with this sysid dropped as unsigned on a link with a signing key
+    bad_signature: int = 0  # ... dropped as signed with another key (or replayed)
 
 
 @dataclass
@@ -58,6 +77,11 @@ class VehicleState:
     link_events: deque = field(default_factory=lambda: deque(maxlen=LINK_EVENT_HISTORY))  # (wall, text)
     params: dict = field(default_factory=dict)  # name -> (value, the ``now`` it arrived at), as PARAM_VALUE told
     quality: LinkQuality = field(default_factory=LinkQuality)
+    alike: int = 0  # heartbeats in a row with the latest one's mode and system status
+    speed_limit: float = DEFAULT_SPEED_LIMIT  # m/s, 3D: faster than this it cannot fly (the mission sets its type's)
+    rejected: dict = field(default_factory=dict)  # reason (non_finite, out_of_order, jump) -> messages not believed
+    _position_ms: int | None = None  # time_boot_ms of the position believed
+    _jump: tuple | None = None  # a jumped report not yet confirmed: (position, ``now``, time_boot_ms, reports so far)
     _seq: dict = field(default_factory=dict)
     _texts: dict = field(default_factory=dict)  # component -> its px4.StatustextJoiner
     _heartbeat_wall: float | None = None
@@ -66,6 +90,10 @@ class VehicleState:
         if self.last_heartbeat is None:
             return math.inf
         return now - self.last_heartbeat
+
+    def position_age(self, now: float) -> float:
+        """s since the position believed arrived (inf before the first)."""
+        return math.inf if self.position_ned is None else now - self.position_at
 
     @property
     def mode_name(self) -> str:
@@ -96,6 +124,8 @@ class VehicleState:
         mode = px4.decode_mode(m.custom_mode)
         if self._heartbeat_wall is not None and (mode, m.system_status) != (self.mode, self.system_status):
             self.changed_after = self._heartbeat_wall
+            self.alike = 0
+        self.alike += 1
         self.last_heartbeat, self._heartbeat_wall = now, m._timestamp
         self.autopilot, self.vehicle_type = m.autopilot, m.type
         self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -111,24 +141,64 @@ class VehicleState:
         if m.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1:
             return
         name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode().rstrip("\x00")
-        self.params[name] = (px4.decode_param(m.param_value, m.param_type in px4.INT_PARAM_TYPES), now)
+        if self._finite(m.param_value):  # an integer's bytes never make a NaN of PARAM_VALUE's float: PX4's do not
+            self.params[name] = (px4.decode_param(m.param_value, m.param_type in px4.INT_PARAM_TYPES), now)
 
     def _on_extended_sys_state(self, m, now):
         self.landed_state = m.landed_state
 
+    def _reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def _finite(self, *values: float) -> bool:
+        """Whether every value is a number (NaN compares False with everything: it would pass every check)."""
+        if all(map(math.isfinite, values)):
+            return True
+        self._reject("non_finite")
+        return False
+
     def _on_local_position_ned(self, m, now):
-        self.position_ned = np.array([m.x, m.y, m.z])
-        self.velocity_ned = np.array([m.vx, m.vy, m.vz])
-        self.position_at = now
+        if not self._finite(m.x, m.y, m.z, m.vx, m.vy, m.vz):
+            return
+        position = np.array([m.x, m.y, m.z])
+        if self.position_ned is not None:
+            back = self._position_ms - m.time_boot_ms
+            if 0 < back <= REBOOT_BACK_MS:
+                self._reject("out_of_order")
+                return
+            if back <= 0 and not self._believable(position, now, m.time_boot_ms):
+                return
+        self.position_ned, self.velocity_ned = position, np.array([m.vx, m.vy, m.vz])
+        self.position_at, self._position_ms, self._jump = now, m.time_boot_ms, None
+
+    def _reach(self, elapsed: float) -> float:
+        """m a vehicle may have moved in ``elapsed`` s of the station's clock (see SPEED_MARGIN)."""
+        return SPEED_MARGIN * self.speed_limit * (elapsed + LINK_JITTER) + JUMP_SLACK
+
+    def _believable(self, position: np.ndarray, now: float, ms: int) -> bool:
+        """Whether a report is within reach of the position believed, or confirms a jump JUMP_CONFIRM times over."""
+        if np.linalg.norm(position - self.position_ned) <= self._reach(now - self.position_at):
+            return True
+        seen = self._jump
+        count = 1
+        if seen is not None and ms >= seen[2] and np.linalg.norm(position - seen[0]) <= self._reach(now - seen[1]):
+            count = seen[3] + 1
+        if count >= JUMP_CONFIRM:
+            return True
+        self._jump = (position, now, ms, count)
+        self._reject("jump")
+        return False
 
     def _on_attitude(self, m, now):
-        self.attitude = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
+        if self._finite(m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed):
+            self.attitude = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
 
     def _on_global_position_int(self, m, now):
         self.global_position = (m.lat / 1e7, m.lon / 1e7, m.alt / 1e3)
 
     def _on_home_position(self, m, now):
-        self.home = (m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3, m.x, m.y, m.z)
+        if self._finite(m.x, m.y, m.z):
+            self.home = (m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3, m.x, m.y, m.z)
 
     def _on_gps_global_origin(self, m, now):
         self.local_origin = (m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3)
@@ -183,7 +253,9 @@ class VehicleState:
             "statustexts": [{"time": t, "severity": s, "text": x} for t, s, x in list(self.statustexts)[-10:]],
             "link_events": [{"time": t, "text": x} for t, x in list(self.link_events)[-10:]],
             "link": {"received": self.quality.received, "dropped": self.quality.dropped,
-                     "corrupt": self.quality.corrupt, "unknown": self.quality.unknown},
+                     "corrupt": self.quality.corrupt, "unknown": self.quality.unknown,
+                     "unsigned": self.quality.unsigned, "bad_signature": self.quality.bad_signature},
             "spoofed_messages": self.quality.spoofed, "spoofed_from": self.quality.spoofed_from,
+            "rejected": dict(self.rejected),
         }
 

@@ -106,9 +106,11 @@ class Vehicle:
 class GroundStation:
     """Every link and every vehicle heard on them."""
 
-    def __init__(self, urls: list[str], command_timeout: float = 0.5, command_retries: int = 4):
+    def __init__(self, urls: list[str], command_timeout: float = 0.5, command_retries: int = 4,
+                 keys: dict[str, bytes] | None = None):
+        """``keys``: the MAVLink 2 signing key of each link (by URL) that has one."""
         self.taps: list[Tap] = []
-        self.links = [make_link(u, self._on_message, self.taps) for u in urls]
+        self.links = [make_link(u, self._on_message, self.taps, (keys or {}).get(u)) for u in urls]
         self.vehicles: dict[int, Vehicle] = {}
         self.command_timeout, self.command_retries = command_timeout, command_retries
         self._tasks: list[asyncio.Task] = []
@@ -174,6 +176,25 @@ class GroundStation:
                 link.send(None, link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
                                                           0, 0, mavlink.MAV_STATE_ACTIVE))
             await asyncio.sleep(HEARTBEAT_PERIOD)
+
+    def signing_problem(self, sysid: int, heard: bool) -> str | None:
+        """Why vehicle ``sysid`` and the station cannot talk, where MAVLink 2 signing is why (None where it is not).
+
+        ``heard``: the vehicle's heartbeats arrive; then what a keyed link drops as sysid ``sysid`` is a forgery's
+        (or a glitch's), not a mismatch of keys, and only a vehicle that signs on a link without a key is one."""
+        for link in self.links:
+            if link.key is None and sysid in link.signed_by:
+                return (f"vehicle {sysid} signs its messages (MAVLink 2 signing) but link {link.url} has no signing "
+                        "key, so it ignores the station's unsigned commands: give the link the vehicle's key")
+            rejects = link.signing_rejects.get(sysid)
+            if link.key is not None and rejects and not heard:
+                if rejects["bad_signature"] >= rejects["unsigned"]:
+                    return (f"vehicle {sysid}'s signatures do not match the signing key of link {link.url} "
+                            f"({rejects['bad_signature']} messages dropped): give both the same key")
+                return (f"vehicle {sysid} sends unsigned messages but link {link.url} has a signing key "
+                        f"({rejects['unsigned']} messages dropped): set the vehicle's key (PX4: MAV_SIGN_CFG and "
+                        "SETUP_SIGNING) or take the key off the link")
+        return None
 
     def snapshot(self, now: float) -> list[dict]:
         return [v.state.summary(now) for _, v in sorted(self.vehicles.items())]

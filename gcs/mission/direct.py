@@ -47,7 +47,12 @@ class DirectState:
     def mode_name(self) -> str:
         return px4.mode_name(self.mode)
 
+    alike = 1 << 31  # heartbeats in a row alike: its state is the physics' own, always evidence enough
+
     def heartbeat_age(self, now: float) -> float:
+        return 0.0
+
+    def position_age(self, now: float) -> float:
         return 0.0
 
     def frame(self, world_origin) -> VehicleFrame:
@@ -165,3 +170,6 @@ class DirectFleet:
 
     def start(self) -> asyncio.Task:
         return asyncio.get_running_loop().create_task(self.fly())
+
+    def signing_problem(self, sysid: int, heard: bool) -> None:
+        """No link, so no signing to disagree on (see GroundStation.signing_problem)."""

@@ -18,6 +18,7 @@ MAVLink on virtual time, and the vehicle model directly (``gcs plan``, the offli
 from __future__ import annotations
 
 import asyncio
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -52,6 +53,10 @@ SETTLE_SPEED = 1.0
 ARRIVED = 0.3  # m: a vehicle this close to its takeoff height has arrived (PX4's own takeoff ends within 0.3 m)
 POLL = 0.05  # s between checks while waiting on the vehicles
 LATE = 0.005  # s: a plan this late is not worth a later start (the streams carry it on for a setpoint or so)
+# s: a position report this old is no evidence of where a vehicle is now (PX4 reports 30-50 a second: 15 or more
+# lost in a row), so no obstacle or formation check judges it; a fleet gone silent is a lost link, not a breach
+FRESH = 0.5
+EVIDENCE = 2  # heartbeats in a row that must report a failsafe or a mode change before the mission believes it
 
 
 class State(StrEnum):
@@ -175,8 +180,10 @@ class MissionExecutor:
         s, now = self.settings, clock.now()
         for sysid, start, vtype in zip(self.sysids, self.scenario.starts(), self.types, strict=True):
             v = self.station.vehicles.get(sysid)
-            if v is None or v.state.heartbeat_age(now) > s.lost_timeout:
-                problems.append(f"vehicle {sysid} is not connected")
+            heard = v is not None and v.state.heartbeat_age(now) <= s.lost_timeout
+            signing = self.station.signing_problem(sysid, heard)
+            if signing is not None or not heard:
+                problems.append(signing or f"vehicle {sysid} is not connected")
                 continue
             st = v.state
             if st.system_status in (MAV_STATE_UNINIT, MAV_STATE_BOOT):  # PX4 before its estimator and checks are up
@@ -236,6 +243,8 @@ class MissionExecutor:
         if problems:
             raise MissionError("; ".join(problems))
         self.frames = [v.state.frame(self.scenario.origin) for v in self.vehicles]
+        for v, t in zip(self.vehicles, self.types, strict=True):  # no position report faster than the type flies
+            v.state.speed_limit = math.sqrt(3) * t.position.max_velocity  # its limit is per axis
         self.progress.phase = "warming up the planner"
         starts = self.scenario.starts()
         homes = np.array([f.origin_enu for f in self.frames])
@@ -396,38 +405,66 @@ class MissionExecutor:
         """Lost vehicles and failsafes fail the mission (checked in every phase after preflight).
 
         A failsafe shows in the heartbeat: PX4 reports CRITICAL while one acts (armed) and switches to its
-        action's mode; Return is never the executor's, so it is one even where the state does not say so."""
+        action's mode; Return is never the executor's, so it is one even where the state does not say so. Either
+        must come in EVIDENCE heartbeats in a row (or one and the vehicle's track, see _check_flight): one forged
+        or corrupt heartbeat is no failsafe."""
         now = clock.now()
         for v in self.vehicles:
             st = v.state
             if st.heartbeat_age(now) > self.settings.lost_timeout:
                 raise MissionError(f"vehicle {v.sysid} lost: no heartbeat for {st.heartbeat_age(now):.1f} s")
-            if st.system_status >= MAV_STATE_CRITICAL or st.mode == px4.RETURN:
-                did = (f"it reports {STATE_NAMES[st.system_status]} in {st.mode_name}"
-                       if st.mode == px4.OFFBOARD_MODE else f"it switched to {st.mode_name}")
-                texts = [t for at, severity, t in st.statustexts  # what it said since, in this mission
-                         if at > st.changed_after and at >= self._started_wall and severity <= MAV_SEVERITY_INFO][-3:]
-                raise MissionError(f"vehicle {v.sysid} is failing safe: {did}"
-                                   + (f" ({'; '.join(texts)})" if texts else ""))
+            if st.position_age(now) > self.settings.lost_timeout:
+                raise MissionError(f"vehicle {v.sysid} lost: no position report for {st.position_age(now):.1f} s")
+            failsafe = self._failsafe(v, f", {st.alike} heartbeats in a row")
+            if failsafe is not None and st.alike >= EVIDENCE:
+                raise MissionError(failsafe)
+
+    def _failsafe(self, v, evidence: str) -> str | None:
+        """The reason, with ``evidence``, if the vehicle's latest heartbeat reports a failsafe; else None."""
+        st = v.state
+        if st.system_status < MAV_STATE_CRITICAL and st.mode != px4.RETURN:
+            return None
+        did = (f"it reports {STATE_NAMES[st.system_status]} in {st.mode_name}"
+               if st.mode == px4.OFFBOARD_MODE else f"it switched to {st.mode_name}")
+        texts = [t for at, severity, t in st.statustexts  # what it said since, in this mission
+                 if at > st.changed_after and at >= self._started_wall and severity <= MAV_SEVERITY_INFO][-3:]
+        return f"vehicle {v.sysid} is failing safe: {did}{evidence}" + (f" ({'; '.join(texts)})" if texts else "")
 
     def _check_flight(self, here: np.ndarray) -> None:
-        """Out of OFFBOARD, in an obstacle or off the formation (``here``: every vehicle's position now) fails it."""
+        """Out of OFFBOARD (EVIDENCE heartbeats in a row), in an obstacle or off the formation (``here``: every
+        vehicle's position now, judged where its report is FRESH: a believed one, see gcs.link.state) fails it."""
         now = clock.now()
         for v in self.vehicles:
-            if v.state.mode != px4.OFFBOARD_MODE:
-                raise MissionError(f"vehicle {v.sysid} left OFFBOARD for {v.state.mode_name}")
-        clearance = self.scenario.clearance(here)
+            if v.state.mode != px4.OFFBOARD_MODE and v.state.alike >= EVIDENCE:
+                raise MissionError(f"vehicle {v.sysid} left OFFBOARD for {v.state.mode_name} "
+                                   f"({v.state.alike} heartbeats in a row)")
+        ages = np.array([v.state.position_age(now) for v in self.vehicles])
+        fresh = ages <= FRESH
+        evidence = "by a position report {:.2f} s old, consistent with its track"
+        clearance = np.where(fresh, self.scenario.clearance(here), np.inf)
         worst = int(np.argmin(clearance))
         if clearance[worst] <= self.settings.obstacle_margin:
-            raise MissionError(f"vehicle {self.sysids[worst]} breached an obstacle (clearance "
-                                 f"{clearance[worst]:.2f} m)")
+            self._breach(worst, f"breached an obstacle (clearance {clearance[worst]:.2f} m, "
+                                f"{evidence.format(ages[worst])})")
         point = self.track.sample(now)
         if point is not None:
-            off = np.linalg.norm(here - point[0], axis=1)
+            off = np.where(fresh, np.linalg.norm(here - point[0], axis=1), 0.0)
             worst = int(np.argmax(off))
             if off[worst] > self.settings.formation_limit:
-                raise MissionError(f"vehicle {self.sysids[worst]} left the formation: {off[worst]:.1f} m from "
-                                     f"its planned point (limit {self.settings.formation_limit} m)")
+                self._breach(worst, f"left the formation: {off[worst]:.1f} m from its planned point (limit "
+                                    f"{self.settings.formation_limit} m, {evidence.format(ages[worst])})")
+
+    def _breach(self, index: int, what: str) -> None:
+        """Fail for vehicle ``index``'s breach, named by what its one heartbeat said, if it agrees (a failsafe's
+        flight home, or a mode other than OFFBOARD, leaves the formation); else by the breach itself."""
+        v = self.vehicles[index]
+        failsafe = self._failsafe(v, f", as its heartbeat says and its track agrees: it {what}")
+        if failsafe is not None:
+            raise MissionError(failsafe)
+        if v.state.mode != px4.OFFBOARD_MODE:
+            raise MissionError(f"vehicle {v.sysid} left OFFBOARD for {v.state.mode_name}, as its heartbeat says and "
+                               f"its track agrees: it {what}")
+        raise MissionError(f"vehicle {v.sysid} {what}")
 
     # ------------------------------------------------------------------ the end
     async def _finish(self, landing: bool) -> None:
