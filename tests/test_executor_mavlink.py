@@ -98,6 +98,14 @@ def test_a_silent_vehicle_fails_the_mission_and_the_other_holds(tmp_path):
     assert states[1].mode == px4.HOLD and states[1].armed
 
 
+def test_a_vanished_fleet_is_a_lost_link_not_a_vehicle_off_the_formation(tmp_path):
+    # every vehicle hangs 8 s into the fleet's life (mid-flight): their last positions, extrapolated at their
+    # velocities, leave the formation's 5 m within a second or two, but they are not evidence (executor.FRESH)
+    hang = {"hang": {"start": 8.0, "duration": 60.0}}
+    ex, _, _, _ = _fly(tmp_path, fleet={"vehicles": [_vehicle(1, faults=hang), _vehicle(2, faults=hang)]})
+    assert ex.state == State.FAILED and ex.reason.startswith("vehicle 1 lost: no heartbeat for 3."), ex.reason
+
+
 def test_a_failsafe_on_one_vehicle_fails_the_mission_naming_it(tmp_path):
     # vehicle 2's link is cut for 2 s mid-flight: PX4's offboard-loss failsafe (COM_OF_LOSS_T 1 s) sends it home
     # (COM_OBL_RC_ACT 0 without RC: Return); the link is back before the 3 s lost timeout, so the station sees it

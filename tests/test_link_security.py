@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.api.app import create_app
 from gcs.core import clock, px4, wire
 from gcs.link.station import GroundStation
-from gcs.mission.executor import State
+from gcs.mission.executor import State, json_safe
 from gcs.mission.manager import MissionConflictError
 from gcs.serve import load_config
 from testbed.virtual import VirtualRig
@@ -234,3 +234,11 @@ def test_signing_keys_in_gcs_yaml_per_link_or_for_all_and_never_shown(tmp_path):
         with pytest.raises(ValueError) as refused:
             load_config(config_file)
         assert str(refused.value).startswith(f"{tmp_path}/{error}"), str(refused.value)
+
+
+def test_results_are_json_without_nan_whatever_a_metric_gives():
+    result = {"tracking_error_m": math.nan, "per_vehicle": {"1": [0.5, math.inf]}, "speed": np.float64(-math.inf),
+              "cycles": 3, "pair": (1.5, math.nan)}
+    assert json.dumps(json_safe(result), allow_nan=False) == (
+        '{"tracking_error_m": null, "per_vehicle": {"1": [0.5, null]}, "speed": null, "cycles": 3, '
+        '"pair": [1.5, null]}')

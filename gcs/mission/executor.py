@@ -501,11 +501,23 @@ class MissionExecutor:
         t = np.array(r.time)
         self.mission = Mission(t - t[0], np.array(r.state), np.array(r.targets), np.concatenate(r.leader),
                                np.array(r.costs), np.array(r.params), np.array(r.cycle_seconds), {}, r.step)
-        self.result = table6(self.mission, self.scenario, self._arrived) | {
+        self.result = json_safe(table6(self.mission, self.scenario, self._arrived) | {
             "late_cycles": self.progress.late_cycles,
             "tracking_error_per_vehicle_m": dict(zip(map(str, self.sysids), np.linalg.norm(
                 self.mission.state[:, :, :3] - self.mission.targets, axis=-1).mean(axis=0).round(3).tolist(),
                 strict=True)),
             "setpoints_sent": {str(s.vehicle.sysid): s.sent for s in self.streamers},
-        }
+        })
         self.mission.metrics = self.result
+
+
+def json_safe(value):
+    """``value`` with every non-finite float (a metric of no samples, say) as None: JSON has no NaN, and Python's
+    json writes one bare, which no other reader takes (result.json, the API's answers)."""
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, float | np.floating) and not math.isfinite(value):
+        return None
+    return value

@@ -2,6 +2,8 @@
 # PX4 instance i sends its API link to UDP 14540 + i, so the station listens there.
 # Other links: udpout:HOST:PORT (send first), tcp:HOST:PORT (connect; reconnects when dropped),
 # serial:/dev/ttyUSB0:57600 (a telemetry radio or a flight controller's USB port, raw 8N1).
+# MAVLink 2 signing (sim-bridge's signing_key; PX4's MAV_SIGN_CFG): signing_key: <64 hex digits, base64 or a
+# passphrase> or signing_key_file: PATH here for every link, or per link: - {url: udpin:..., signing_key_file: PATH}
 links:
   - udpin:127.0.0.1:14540
   - udpin:127.0.0.1:14541
