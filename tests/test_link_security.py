@@ -169,6 +169,23 @@ def test_one_nan_one_jump_and_one_critical_heartbeat_from_the_vehicles_own_addre
     json.loads((rig.run_folder / "result.json").read_text(), parse_constant=no_constants)
 
 
+def test_a_vehicle_pinned_on_one_link_cannot_be_spoken_for_on_another():
+    async def main():
+        station = await GroundStation(["memory:pin-a", "memory:pin-b"]).start()
+        try:
+            vehicle, impostor = Attacker("pin-a"), Attacker("pin-b")
+            vehicle.send(Attacker.heartbeat(mavlink.MAV_STATE_STANDBY, px4.HOLD))
+            await asyncio.sleep(0.1)
+            impostor.send(Attacker.heartbeat(mavlink.MAV_STATE_CRITICAL, px4.RETURN))
+            await asyncio.sleep(0.1)
+            return station.vehicles[2].state
+        finally:
+            await station.stop()
+    state = clock.run_virtual(main)
+    assert state.system_status == mavlink.MAV_STATE_STANDBY and state.mode == px4.HOLD  # the forgery changed nothing
+    assert state.quality.spoofed == 1 and state.quality.spoofed_from == "pin-b:1"
+
+
 # ---------------------------------------------------------------- MAVLink 2 signing
 KEY = "a3f1" * 16  # 64 hex digits: the key itself (anything else is a passphrase, hashed: px4.signing_key)
 OTHER_KEY = "0b7e" * 16

@@ -145,6 +145,7 @@ class Link:
             px4.enable_signing(self._mav, key)
         self._parsers: dict = {}
         self._peers: dict[int, object] = {}  # sysid -> the peer it was pinned to
+        self._elsewhere: dict[int, str] = {}  # sysid -> the other link it was pinned on
         self._quality: dict[int, object] = {}  # sysid -> the LinkQuality its rejected messages are counted in
         self._spoof_logged: dict[int, float] = {}  # sysid -> when its last spoofing warning was logged
 
@@ -166,18 +167,26 @@ class Link:
         :class:`~gcs.link.state.LinkQuality`) counts what arrives as ``sysid`` from elsewhere."""
         self._peers[sysid], self._quality[sysid] = peer, quality
 
+    def pin_elsewhere(self, sysid: int, url: str, quality) -> None:
+        """``sysid`` is pinned on link ``url``: whatever comes as ``sysid`` here is spoofed."""
+        self._elsewhere[sysid], self._quality[sysid] = url, quality
+
     def _spoofed(self, sysid: int, peer, msg, now: float) -> bool:
         """Whether ``msg`` claims a pinned sysid from another peer; such a message is counted and logged."""
-        pinned = self._peers.get(sysid, peer)
-        if pinned == peer:
-            return False
+        if sysid in self._elsewhere:
+            pinned = f"link {self._elsewhere[sysid]}"
+        else:
+            pinned = self._peers.get(sysid, peer)
+            if pinned == peer:
+                return False
+            pinned = _address(pinned)
         q = self._quality[sysid]
         q.spoofed += 1
         q.spoofed_from = _address(peer)
         if now - self._spoof_logged.get(sysid, -SPOOF_LOG_PERIOD) >= SPOOF_LOG_PERIOD:
             self._spoof_logged[sysid] = now
             log.warning("spoofing alert: link %s: %s as vehicle %d from %s, which is pinned to %s; dropped "
-                        "(%d so far)", self.url, msg.get_type(), sysid, _address(peer), _address(pinned), q.spoofed)
+                        "(%d so far)", self.url, msg.get_type(), sysid, _address(peer), pinned, q.spoofed)
         return True
 
     def _feed(self, data: bytes, peer) -> None:

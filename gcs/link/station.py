@@ -138,6 +138,9 @@ class GroundStation:
                 return
             vehicle = self.vehicles[sysid] = Vehicle(sysid, link, self.command_timeout, self.command_retries)
             link.pin(sysid, peer, vehicle.state.quality)
+            for other in self.links:  # nor may another link speak for it
+                if other is not link:
+                    other.pin_elsewhere(sysid, link.url, vehicle.state.quality)
             log.info("vehicle %d found on %s", sysid, link.url)
             asyncio.get_running_loop().create_task(self._introduce(vehicle))
         vehicle.state.update(msg, now)
