@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, FilePath, SecretStr, field_va
 from gcs.api.app import create_app
 from gcs.core import px4
 from gcs.core.configfile import load_model
-from gcs.link.connection import LinkError, parse_url
+from gcs.link.connection import GCS_SYSID, LinkError, host_port, parse_url
 from gcs.link.station import GroundStation
 from gcs.mission.manager import MissionManager
 from gcs.mission.settings import MissionSettings
@@ -68,18 +68,31 @@ class Signing(BaseModel):
 
 
 class LinkConfig(Signing):
-    """A link (its URL, see gcs.link.connection) with its own signing key, if any: else the station's."""
+    """A link (its URL, see gcs.link.connection) with its own signing key, if any (else the station's), and the
+    addresses its vehicles send from where they are known (``vehicles``: sysid -> HOST:PORT, NAME:N on a memory
+    hub), pinned before anyone is heard, so that no one can be heard as them first."""
 
     url: str
+    vehicles: dict[Annotated[int, Field(ge=1, lt=GCS_SYSID)], str] = {}
 
-    @field_validator("url")
-    @classmethod
-    def _url(cls, url: str) -> str:
+    @model_validator(mode="after")
+    def _checked(self):
         try:
-            parse_url(url)
+            scheme = parse_url(self.url)[0]
         except LinkError as exc:
             raise ValueError(str(exc)) from None
-        return url
+        for sysid, address in self.vehicles.items():
+            try:
+                host_port(self.url, address)
+            except LinkError:
+                raise ValueError(f"vehicles.{sysid}: {address!r} is not HOST:PORT (the address it sends from)") \
+                    from None
+        if self.vehicles and scheme not in ("udpin", "memory"):
+            raise ValueError(f"vehicles: link {self.url!r} has one peer (it is {scheme}): nothing to pin")
+        return self
+
+    def pins(self) -> dict[int, tuple[str, int]]:
+        return {sysid: host_port(self.url, address) for sysid, address in self.vehicles.items()}
 
 
 class ServeConfig(Signing):
@@ -101,6 +114,10 @@ class ServeConfig(Signing):
     @property
     def urls(self) -> list[str]:
         return [link.url for link in self.links]
+
+    def pins(self) -> dict[str, dict[int, tuple[str, int]]]:
+        """The configured vehicle addresses of each link that has any, by URL."""
+        return {link.url: link.pins() for link in self.links if link.vehicles}
 
     def keys(self) -> dict[str, bytes]:
         """The signing key of each link that has one, by URL."""
@@ -130,7 +147,8 @@ class Server:
         self.config, self.token = config, token if token is not None else os.environ.get("GCS_API_TOKEN") or None
         check_bind(config.api.host, self.token)
         m = config.mission
-        self.station = GroundStation(config.urls, m.command_timeout, m.command_retries, config.keys())
+        self.station = GroundStation(config.urls, m.command_timeout, m.command_retries, config.keys(),
+                                     config.pins())
         self.manager = MissionManager(self.station, Store(config.database), m, config.runs)
         self.app = create_app(self.manager, self.token)
         self.uvicorn = uvicorn.Server(uvicorn.Config(self.app, host=config.api.host, port=config.api.port,

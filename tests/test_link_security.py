@@ -186,6 +186,28 @@ def test_a_vehicle_pinned_on_one_link_cannot_be_spoken_for_on_another():
     assert state.quality.spoofed == 1 and state.quality.spoofed_from == "pin-b:1"
 
 
+def test_a_configured_address_is_pinned_before_anyone_is_heard():
+    async def main():
+        # the hub gives its parties addresses 1, 2, ... in the order they attach: the vehicle will be pin-c:2
+        station = await GroundStation(["memory:pin-c"], pins={"memory:pin-c": {2: ("pin-c", 2)}}).start()
+        try:
+            first = Attacker("pin-c")  # an impostor that speaks before the vehicle does
+            first.send(Attacker.heartbeat(mavlink.MAV_STATE_CRITICAL, px4.RETURN))
+            await asyncio.sleep(0.1)
+            heard_first = sorted(station.vehicles)
+            vehicle = Attacker("pin-c")
+            vehicle.send(Attacker.heartbeat(mavlink.MAV_STATE_STANDBY, px4.HOLD))
+            await asyncio.sleep(0.1)
+            return heard_first, station.vehicles[2].state, dict(first.got), dict(vehicle.got)
+        finally:
+            await station.stop()
+    heard_first, state, impostor_got, vehicle_got = clock.run_virtual(main)
+    assert heard_first == []  # at first contact it would have been pinned; configured, it is refused
+    assert state.system_status == mavlink.MAV_STATE_STANDBY and state.quality.spoofed == 1
+    assert state.quality.spoofed_from == "pin-c:1" and impostor_got == {}
+    assert vehicle_got["COMMAND_LONG"] >= 1  # the station's introduction went to the configured address
+
+
 # ---------------------------------------------------------------- MAVLink 2 signing
 KEY = "a3f1" * 16  # 64 hex digits: the key itself (anything else is a passphrase, hashed: px4.signing_key)
 OTHER_KEY = "0b7e" * 16
@@ -235,9 +257,11 @@ def test_signing_keys_in_gcs_yaml_per_link_or_for_all_and_never_shown(tmp_path):
     key_file.write_text(OTHER_KEY + "\n")
     config_file = tmp_path / "gcs.yaml"
     config_file.write_text(f"signing_key: {KEY}\nlinks:\n  - udpin:127.0.0.1:14540\n"
-                           f"  - {{url: 'udpin:127.0.0.1:14541', signing_key_file: {key_file}}}\n")
+                           f"  - {{url: 'udpin:127.0.0.1:14541', signing_key_file: {key_file}, "
+                           "vehicles: {2: '127.0.0.1:14581'}}\n")
     config = load_config(config_file)
     assert config.urls == ["udpin:127.0.0.1:14540", "udpin:127.0.0.1:14541"]
+    assert config.pins() == {"udpin:127.0.0.1:14541": {2: ("127.0.0.1", 14581)}}
     assert config.keys() == {"udpin:127.0.0.1:14540": bytes.fromhex(KEY), "udpin:127.0.0.1:14541": bytes.fromhex(
         OTHER_KEY)}
     assert KEY not in repr(config) and KEY not in str(config.model_dump())  # pydantic's SecretStr: '**********'
@@ -245,7 +269,13 @@ def test_signing_keys_in_gcs_yaml_per_link_or_for_all_and_never_shown(tmp_path):
     bad = {"signing_key: x\nsigning_key_file: /nonexistent\n": "gcs.yaml: signing_key_file: Path does not point to "
            "a file", f"links: [{{url: 'udpin:127.0.0.1:1', signing_key: x, signing_key_file: {key_file}}}]\n":
            "gcs.yaml: links.0: Value error, signing_key and signing_key_file: give one of them",
-           "signing_key: '  '\n": "gcs.yaml: (document): Value error, signing_key: empty"}
+           "signing_key: '  '\n": "gcs.yaml: (document): Value error, signing_key: empty",
+           "links: [{url: 'tcp:127.0.0.1:5760', vehicles: {1: '127.0.0.1:1'}}]\n": "gcs.yaml: links.0: Value error, "
+           "vehicles: link 'tcp:127.0.0.1:5760' has one peer (it is tcp): nothing to pin",
+           "links: [{url: 'udpin:127.0.0.1:1', vehicles: {255: '127.0.0.1:1'}}]\n": "gcs.yaml: links.0.vehicles.255."
+           "[key]: Input should be less than 255",
+           "links: [{url: 'udpin:127.0.0.1:1', vehicles: {3: '127.0.0.1'}}]\n": "gcs.yaml: links.0: Value error, "
+           "vehicles.3: '127.0.0.1' is not HOST:PORT"}
     for text, error in bad.items():
         config_file.write_text(text)
         with pytest.raises(ValueError) as refused:

@@ -58,7 +58,8 @@ class LinkError(ValueError):
     pass
 
 
-def _host_port(url: str, rest: str) -> tuple[str, int]:
+def host_port(url: str, rest: str) -> tuple[str, int]:
+    """(HOST, PORT) of ``rest``, a part of link ``url``; raises LinkError naming the link."""
     try:
         host, port = rest.split(":")
         port = int(port)
@@ -272,7 +273,7 @@ class _DatagramLink(Link, asyncio.DatagramProtocol):
         super().__init__(url, on_message, taps, key)
         self._transport: asyncio.DatagramTransport | None = None
 
-    parse = staticmethod(_host_port)
+    parse = staticmethod(host_port)
 
     def close(self) -> None:
         if self._transport is not None:
@@ -373,7 +374,7 @@ class _StreamLink(Link):
 
 class TcpLink(_StreamLink):
     scheme = "tcp"
-    parse = staticmethod(_host_port)
+    parse = staticmethod(host_port)
 
     async def _open_stream(self) -> asyncio.StreamReader:
         reader, self._writer = await asyncio.open_connection(*self.address)

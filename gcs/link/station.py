@@ -21,7 +21,7 @@ from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame
 from gcs.link.commands import CommandError, CommandTracker
 from gcs.link.connection import GCS_SYSID, Link, Tap, make_link
-from gcs.link.state import VehicleState
+from gcs.link.state import LinkQuality, VehicleState
 from gcs.link.streamer import AS_PLANNED, SetpointStreamer, Shaping, Source
 
 HEARTBEAT_PERIOD = 1.0
@@ -107,10 +107,15 @@ class GroundStation:
     """Every link and every vehicle heard on them."""
 
     def __init__(self, urls: list[str], command_timeout: float = 0.5, command_retries: int = 4,
-                 keys: dict[str, bytes] | None = None):
-        """``keys``: the MAVLink 2 signing key of each link (by URL) that has one."""
+                 keys: dict[str, bytes] | None = None, pins: dict[str, dict[int, tuple]] | None = None):
+        """``keys``: the MAVLink 2 signing key of each link (by URL) that has one; ``pins``: the address of each
+        vehicle (by sysid) that a link (by URL) knows beforehand, pinned before anyone is heard."""
         self.taps: list[Tap] = []
         self.links = [make_link(u, self._on_message, self.taps, (keys or {}).get(u)) for u in urls]
+        self._configured: dict[int, LinkQuality] = {}  # sysid -> its counts, for the vehicle once heard
+        for link in self.links:
+            for sysid, peer in (pins or {}).get(link.url, {}).items():
+                self._pin(link, sysid, peer, self._configured.setdefault(sysid, LinkQuality()))
         self.vehicles: dict[int, Vehicle] = {}
         self.command_timeout, self.command_retries = command_timeout, command_retries
         self._tasks: list[asyncio.Task] = []
@@ -137,16 +142,22 @@ class GroundStation:
             if not announces_vehicle(msg):
                 return
             vehicle = self.vehicles[sysid] = Vehicle(sysid, link, self.command_timeout, self.command_retries)
-            link.pin(sysid, peer, vehicle.state.quality)
-            for other in self.links:  # nor may another link speak for it
-                if other is not link:
-                    other.pin_elsewhere(sysid, link.url, vehicle.state.quality)
+            if sysid in self._configured:  # pinned already: it came from its configured address
+                vehicle.state.quality = self._configured[sysid]
+            else:
+                self._pin(link, sysid, peer, vehicle.state.quality)
             log.info("vehicle %d found on %s", sysid, link.url)
             asyncio.get_running_loop().create_task(self._introduce(vehicle))
         vehicle.state.update(msg, now)
         vehicle.state.quality.corrupt, vehicle.state.quality.unknown = link.corrupt, link.unknown
         if msg.get_type() == "COMMAND_ACK" and msg.target_system in (0, 255):
             vehicle.commands.on_ack(msg, now)
+
+    def _pin(self, link: Link, sysid: int, peer, quality: LinkQuality) -> None:
+        link.pin(sysid, peer, quality)
+        for other in self.links:  # nor may another link speak for it
+            if other is not link:
+                other.pin_elsewhere(sysid, link.url, quality)
 
     async def _introduce(self, vehicle: Vehicle) -> None:
         """Ask a new vehicle for its home and local origin (needed for the frame mapping), set its stream rates,

@@ -4,6 +4,7 @@
 # serial:/dev/ttyUSB0:57600 (a telemetry radio or a flight controller's USB port, raw 8N1).
 # MAVLink 2 signing (sim-bridge's signing_key; PX4's MAV_SIGN_CFG): signing_key: <64 hex digits, base64 or a
 # passphrase> or signing_key_file: PATH here for every link, or per link: - {url: udpin:..., signing_key_file: PATH}
+# A link's vehicles' addresses, pinned before anyone is heard (else at first contact): vehicles: {1: 127.0.0.1:14580}
 links:
   - udpin:127.0.0.1:14540
   - udpin:127.0.0.1:14541
