@@ -14,6 +14,17 @@ sysid, component and sequence number of its header (pymavlink reports it from sy
 its checksum cannot be checked, so it never tells where a vehicle is.
 Every message in either direction goes to the taps (the .tlog recorder) as its wire bytes.
 Several vehicles share a link, told apart by sysid.
+
+A vehicle's address is pinned when the station first hears it (:meth:`Link.pin`): what it is
+sent goes there only, and a message with its sysid from any other address is dropped before
+the taps and the station see it, counted on the vehicle and logged as spoofing. Otherwise
+whoever sent last as sysid 2 would get vehicle 2's setpoints and commands (a takeover).
+
+A link with a signing key (MAVLink 2 signing, :func:`gcs.core.px4.enable_signing`) signs what
+it sends, its timestamps never behind the wall clock, and drops what arrives unsigned or
+badly signed (undecodable frames included: their signatures are checked too), counting per
+sysid which (``signing_rejects``) so that the station can say why a vehicle is not heard. A
+link without a key notes the sysids that sign (``signed_by``): they ignore its commands.
 """
 
 from __future__ import annotations
@@ -23,12 +34,14 @@ import contextlib
 import logging
 import os
 import termios
+import time
+from collections import Counter
 from collections.abc import Callable
 from typing import ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.core import clock, wire
+from gcs.core import clock, px4, wire
 
 # QGroundControl's ids: what PX4 expects of a ground station
 GCS_SYSID, GCS_COMPID = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER
@@ -37,6 +50,7 @@ Tap = Callable[[bytes, float], None]  # wire bytes, wall time (s)
 RECONNECT = 1.0  # s between attempts to (re)open a stream link
 # bytes a stream link may hold unsent before it drops new messages: at 57600 baud about 0.5 s of a radio's time
 SEND_BACKLOG = 3000
+SPOOF_LOG_PERIOD = 5.0  # s between spoofing warnings for one vehicle: an attacker at 50 Hz must not flood the log
 log = logging.getLogger(__name__)
 
 
@@ -44,7 +58,8 @@ class LinkError(ValueError):
     pass
 
 
-def _host_port(url: str, rest: str) -> tuple[str, int]:
+def host_port(url: str, rest: str) -> tuple[str, int]:
+    """(HOST, PORT) of ``rest``, a part of link ``url``; raises LinkError naming the link."""
     try:
         host, port = rest.split(":")
         port = int(port)
@@ -74,6 +89,16 @@ def open_serial(device: str, baud: int) -> int:
     return fd
 
 
+def _address(peer) -> str:
+    """A peer as a log line or the API shows it: HOST:PORT, a hub's NAME:N, or 'the stream'."""
+    return "the stream" if peer is None else ":".join(map(str, peer))
+
+
+def _signed(frame: bytes) -> bool:
+    """Whether a frame carries a MAVLink 2 signature."""
+    return frame[0] == mavlink.PROTOCOL_MARKER_V2 and bool(frame[2] & mavlink.MAVLINK_IFLAG_SIGNED)
+
+
 def _frame_header(frame: bytes) -> mavlink.MAVLink_header:
     """The header of a MAVLink 1 or 2 frame, read from its bytes."""
     if frame[0] == mavlink.PROTOCOL_MARKER_V1:
@@ -94,7 +119,7 @@ class _Encoder:
 
 
 class Link:
-    """A connection; ``on_message(link, msg, now)`` gets every decoded message.
+    """A connection; ``on_message(link, msg, now, peer)`` gets every decoded message not dropped as spoofed.
 
     A transport is a subclass with a ``scheme`` (its key in :data:`LINKS`), :meth:`parse`
     (the part of the URL after the scheme, checked, into ``address``), :meth:`open`,
@@ -104,18 +129,26 @@ class Link:
 
     scheme: ClassVar[str]
 
-    def __init__(self, url: str, on_message: Callable, taps: list[Tap]):
+    def __init__(self, url: str, on_message: Callable, taps: list[Tap], key: bytes | None = None):
         self.url = url
         self.address = self.parse(url, url.partition(":")[2])
         self.on_message = on_message
         self.taps = taps
+        self.key = key
         self.corrupt = 0
         self.unknown = 0  # frames of messages this dialect lacks (their checksums unchecked)
+        self.signing_rejects: dict[int, Counter[str]] = {}  # sysid -> messages dropped: unsigned, bad_signature
+        self.signed_by: set[int] = set()  # sysids whose messages are signed, heard without a key
         self.connected = True
         self._encoder = _Encoder()
         self._mav = mavlink.MAVLink(self._encoder, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
+        if key is not None:
+            px4.enable_signing(self._mav, key)
         self._parsers: dict = {}
-        self._peers: dict[int, object] = {}  # sysid -> the peer it sends from
+        self._peers: dict[int, object] = {}  # sysid -> the peer it was pinned to
+        self._elsewhere: dict[int, str] = {}  # sysid -> the other link it was pinned on
+        self._quality: dict[int, object] = {}  # sysid -> the LinkQuality its rejected messages are counted in
+        self._spoof_logged: dict[int, float] = {}  # sysid -> when its last spoofing warning was logged
 
     @staticmethod
     def parse(url: str, rest: str) -> tuple:
@@ -130,11 +163,42 @@ class Link:
     def _transmit(self, buf: bytes, sysid: int | None) -> None:
         raise NotImplementedError
 
+    def pin(self, sysid: int, peer, quality) -> None:
+        """From now on ``sysid`` is only heard from, and only sent to, ``peer``; ``quality`` (a
+        :class:`~gcs.link.state.LinkQuality`) counts what arrives as ``sysid`` from elsewhere."""
+        self._peers[sysid], self._quality[sysid] = peer, quality
+
+    def pin_elsewhere(self, sysid: int, url: str, quality) -> None:
+        """``sysid`` is pinned on link ``url``: whatever comes as ``sysid`` here is spoofed."""
+        self._elsewhere[sysid], self._quality[sysid] = url, quality
+
+    def _spoofed(self, sysid: int, peer, msg, now: float) -> bool:
+        """Whether ``msg`` claims a pinned sysid from another peer; such a message is counted and logged."""
+        if sysid in self._elsewhere:
+            pinned = f"link {self._elsewhere[sysid]}"
+        else:
+            pinned = self._peers.get(sysid, peer)
+            if pinned == peer:
+                return False
+            pinned = _address(pinned)
+        q = self._quality[sysid]
+        q.spoofed += 1
+        q.spoofed_from = _address(peer)
+        if now - self._spoof_logged.get(sysid, -SPOOF_LOG_PERIOD) >= SPOOF_LOG_PERIOD:
+            self._spoof_logged[sysid] = now
+            log.warning("spoofing alert: link %s: %s as vehicle %d from %s, which is pinned to %s; dropped "
+                        "(%d so far)", self.url, msg.get_type(), sysid, _address(peer), pinned, q.spoofed)
+        return True
+
     def _feed(self, data: bytes, peer) -> None:
         parser = self._parsers.get(peer)
         if parser is None:
             parser = self._parsers[peer] = mavlink.MAVLink(None)
             parser.robust_parsing = True
+            if self.key is not None:
+                px4.enable_signing(parser, self.key)
+        if peer is not None:  # a datagram is whole: what a bad one left half-parsed must not swallow the next
+            parser.buf, parser.buf_index, parser.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
         try:
             messages = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some malformed frames even when robust
@@ -143,20 +207,44 @@ class Link:
         now, wall = clock.now(), clock.wall()
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
-                self.corrupt += 1
+                if self.key is not None and msg.reason == "Invalid signature":
+                    self._signing_rejected(bytes(msg.data), now)
+                else:
+                    self.corrupt += 1
                 continue
-            for tap in self.taps:
-                tap(msg.get_msgbuf(), wall)
             if isinstance(msg, mavlink.MAVLink_unknown):  # no checksum to check: it never says where a vehicle is
                 self.unknown += 1
                 msg._header = _frame_header(msg.get_msgbuf())  # pymavlink leaves it all 0: "from sysid 0"
-            elif peer is not None:
-                self._peers[msg.get_srcSystem()] = peer
+                if self.key is not None and (not _signed(msg.get_msgbuf()) or not parser.check_signature(
+                        bytearray(msg.get_msgbuf()), msg.get_srcSystem(), msg.get_srcComponent())):
+                    self._signing_rejected(msg.get_msgbuf(), now)  # pymavlink checks no signature on these
+                    continue
+            elif self.key is None and _signed(msg.get_msgbuf()):
+                self.signed_by.add(msg.get_srcSystem())
+            if self._spoofed(msg.get_srcSystem(), peer, msg, now):
+                continue
+            for tap in self.taps:
+                tap(msg.get_msgbuf(), wall)
             msg._timestamp = wall  # pymavlink's receive-time attribute, as a .tlog reader sets it
-            self.on_message(self, msg, now)
+            self.on_message(self, msg, now, peer)
+
+    def _signing_rejected(self, frame: bytes, now: float) -> None:
+        """Count (and log, the first time per sysid and kind) a frame dropped as unsigned or badly signed."""
+        sysid = _frame_header(frame).srcSystem
+        kind = "bad_signature" if _signed(frame) else "unsigned"
+        counts = self.signing_rejects.setdefault(sysid, Counter())
+        counts[kind] += 1
+        quality = self._quality.get(sysid)
+        if quality is not None:
+            setattr(quality, kind, getattr(quality, kind) + 1)
+        if counts[kind] == 1:
+            log.warning("link %s: dropped a%s message as sysid %d: %s", self.url,
+                        "n unsigned" if kind == "unsigned" else " badly signed", sysid,
+                        "the link has a signing key" if kind == "unsigned" else "its signature does not match the "
+                        "link's key (or replays an old timestamp)")
 
     def _targets(self, sysid: int | None) -> list:
-        """The peers a message for ``sysid`` goes to (None: every vehicle heard on this link)."""
+        """The peers a message for ``sysid`` goes to (None: every vehicle pinned on this link)."""
         if sysid is None:
             return list(dict.fromkeys(self._peers.values()))  # once each: vehicles may share a peer
         peer = self._peers.get(sysid)
@@ -164,6 +252,9 @@ class Link:
 
     def send(self, sysid: int | None, msg) -> None:
         """Encode ``msg`` and send it to vehicle ``sysid`` (None: to every vehicle heard on this link)."""
+        if self.key is not None:  # a peer takes a new stream only within a minute of its own clock (a vehicle rebooted)
+            signing = self._mav.signing
+            signing.timestamp = max(signing.timestamp, px4.signing_timestamp(time.time()))
         self._mav.send(msg)
         buf = self._encoder.buf
         wall = clock.wall()
@@ -178,11 +269,11 @@ class Link:
 
 
 class _DatagramLink(Link, asyncio.DatagramProtocol):
-    def __init__(self, url: str, on_message: Callable, taps: list[Tap]):
-        super().__init__(url, on_message, taps)
+    def __init__(self, url: str, on_message: Callable, taps: list[Tap], key: bytes | None = None):
+        super().__init__(url, on_message, taps, key)
         self._transport: asyncio.DatagramTransport | None = None
 
-    parse = staticmethod(_host_port)
+    parse = staticmethod(host_port)
 
     def close(self) -> None:
         if self._transport is not None:
@@ -227,8 +318,8 @@ class UdpOutLink(_DatagramLink):
 class _StreamLink(Link):
     """One byte stream to every vehicle behind it, reopened when it breaks; sheds what it cannot send."""
 
-    def __init__(self, url: str, on_message: Callable, taps: list[Tap]):
-        super().__init__(url, on_message, taps)
+    def __init__(self, url: str, on_message: Callable, taps: list[Tap], key: bytes | None = None):
+        super().__init__(url, on_message, taps, key)
         self.connected = False
         self.shed = 0  # messages dropped because they could not be sent in time
         self._writer: asyncio.StreamWriter | None = None
@@ -283,7 +374,7 @@ class _StreamLink(Link):
 
 class TcpLink(_StreamLink):
     scheme = "tcp"
-    parse = staticmethod(_host_port)
+    parse = staticmethod(host_port)
 
     async def _open_stream(self) -> asyncio.StreamReader:
         reader, self._writer = await asyncio.open_connection(*self.address)
@@ -319,8 +410,8 @@ class MemoryLink(Link):
 
     scheme = "memory"
 
-    def __init__(self, url: str, on_message: Callable, taps: list[Tap]):
-        super().__init__(url, on_message, taps)
+    def __init__(self, url: str, on_message: Callable, taps: list[Tap], key: bytes | None = None):
+        super().__init__(url, on_message, taps, key)
         self._hub: wire.MemoryHub | None = None
 
     @staticmethod
@@ -342,11 +433,8 @@ class MemoryLink(Link):
     def _transmit(self, buf: bytes, sysid: int | None) -> None:
         if self._hub is None:
             return
-        if sysid is None:
-            self._hub.to_vehicles(buf, None)
-        else:
-            for peer in self._targets(sysid):
-                self._hub.to_vehicles(buf, peer)
+        for peer in self._targets(sysid):  # a broadcast too goes to the pinned vehicles only, as on UDP
+            self._hub.to_vehicles(buf, peer)
 
 
 LINKS: dict[str, type[Link]] = {c.scheme: c for c in (UdpInLink, UdpOutLink, TcpLink, SerialLink, MemoryLink)}
@@ -361,6 +449,6 @@ def parse_url(url: str) -> tuple[str, tuple]:
     return scheme, cls.parse(url, rest)
 
 
-def make_link(url: str, on_message: Callable, taps: list[Tap]) -> Link:
-    """The link for ``url``, not yet open."""
-    return LINKS[parse_url(url)[0]](url, on_message, taps)
+def make_link(url: str, on_message: Callable, taps: list[Tap], key: bytes | None = None) -> Link:
+    """The link for ``url``, not yet open; ``key``: MAVLink 2 signing's."""
+    return LINKS[parse_url(url)[0]](url, on_message, taps, key)

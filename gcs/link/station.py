@@ -1,8 +1,10 @@
 """The ground station's side of MAVLink: links, a state cache and commands per vehicle, its heartbeat.
 
 A vehicle appears with the first HEARTBEAT of its autopilot (component 1, not a ground
-station, sysid 1-255), on whichever link it came; until then nothing from that sysid is kept,
-so no message (PX4's undecodable ones come from "sysid 0") can make a vehicle up. The 1 Hz
+station, sysid 1-254: 0 is the broadcast address and 255 the station's own), on whichever link
+it came, and its address there is pinned (see :mod:`gcs.link.connection`); until then nothing
+from that sysid is kept, so no message (PX4's undecodable ones come from "sysid 0") can make a
+vehicle up. The 1 Hz
 ground-station HEARTBEAT keeps PX4's data-link-loss failsafe (COM_DL_LOSS_T) quiet while
 this process lives; when it dies, the vehicles' own failsafes take over.
 """
@@ -11,14 +13,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame
 from gcs.link.commands import CommandError, CommandTracker
-from gcs.link.connection import Link, Tap, make_link
-from gcs.link.state import VehicleState
+from gcs.link.connection import GCS_SYSID, Link, Tap, make_link
+from gcs.link.state import LinkQuality, VehicleState
 from gcs.link.streamer import AS_PLANNED, SetpointStreamer, Shaping, Source
 
 HEARTBEAT_PERIOD = 1.0
@@ -30,13 +33,15 @@ REQUESTED_MESSAGES = (mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_
 # (SET_MESSAGE_INTERVAL) halve the parsing a fleet costs the ground station and the encoding it costs the vehicles
 STREAM_RATES = {mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0,
                 mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0, mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 1.0}
+log = logging.getLogger(__name__)
 
 
 def announces_vehicle(msg) -> bool:
     """Whether ``msg`` is the HEARTBEAT of a vehicle's autopilot: component 1, an autopilot and a vehicle type
-    other than none and a ground station's, from a sysid a vehicle may have (0 is MAVLink's broadcast address)."""
+    other than none and a ground station's, from a sysid a vehicle may have (0 is MAVLink's broadcast address, 255
+    this station's)."""
     return (msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
-            and msg.get_srcSystem() > 0 and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+            and 0 < msg.get_srcSystem() < GCS_SYSID and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
             and msg.type != mavlink.MAV_TYPE_GCS)
 
 
@@ -101,9 +106,16 @@ class Vehicle:
 class GroundStation:
     """Every link and every vehicle heard on them."""
 
-    def __init__(self, urls: list[str], command_timeout: float = 0.5, command_retries: int = 4):
+    def __init__(self, urls: list[str], command_timeout: float = 0.5, command_retries: int = 4,
+                 keys: dict[str, bytes] | None = None, pins: dict[str, dict[int, tuple]] | None = None):
+        """``keys``: the MAVLink 2 signing key of each link (by URL) that has one; ``pins``: the address of each
+        vehicle (by sysid) that a link (by URL) knows beforehand, pinned before anyone is heard."""
         self.taps: list[Tap] = []
-        self.links = [make_link(u, self._on_message, self.taps) for u in urls]
+        self.links = [make_link(u, self._on_message, self.taps, (keys or {}).get(u)) for u in urls]
+        self._configured: dict[int, LinkQuality] = {}  # sysid -> its counts, for the vehicle once heard
+        for link in self.links:
+            for sysid, peer in (pins or {}).get(link.url, {}).items():
+                self._pin(link, sysid, peer, self._configured.setdefault(sysid, LinkQuality()))
         self.vehicles: dict[int, Vehicle] = {}
         self.command_timeout, self.command_retries = command_timeout, command_retries
         self._tasks: list[asyncio.Task] = []
@@ -121,7 +133,7 @@ class GroundStation:
         for link in self.links:
             link.close()
 
-    def _on_message(self, link: Link, msg, now: float) -> None:
+    def _on_message(self, link: Link, msg, now: float, peer) -> None:
         sysid = msg.get_srcSystem()
         if msg.get_type() == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS:
             return  # another ground station
@@ -130,11 +142,22 @@ class GroundStation:
             if not announces_vehicle(msg):
                 return
             vehicle = self.vehicles[sysid] = Vehicle(sysid, link, self.command_timeout, self.command_retries)
+            if sysid in self._configured:  # pinned already: it came from its configured address
+                vehicle.state.quality = self._configured[sysid]
+            else:
+                self._pin(link, sysid, peer, vehicle.state.quality)
+            log.info("vehicle %d found on %s", sysid, link.url)
             asyncio.get_running_loop().create_task(self._introduce(vehicle))
         vehicle.state.update(msg, now)
         vehicle.state.quality.corrupt, vehicle.state.quality.unknown = link.corrupt, link.unknown
         if msg.get_type() == "COMMAND_ACK" and msg.target_system in (0, 255):
             vehicle.commands.on_ack(msg, now)
+
+    def _pin(self, link: Link, sysid: int, peer, quality: LinkQuality) -> None:
+        link.pin(sysid, peer, quality)
+        for other in self.links:  # nor may another link speak for it
+            if other is not link:
+                other.pin_elsewhere(sysid, link.url, quality)
 
     async def _introduce(self, vehicle: Vehicle) -> None:
         """Ask a new vehicle for its home and local origin (needed for the frame mapping), set its stream rates,
@@ -167,6 +190,25 @@ class GroundStation:
                 link.send(None, link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
                                                           0, 0, mavlink.MAV_STATE_ACTIVE))
             await asyncio.sleep(HEARTBEAT_PERIOD)
+
+    def signing_problem(self, sysid: int, heard: bool) -> str | None:
+        """Why vehicle ``sysid`` and the station cannot talk, where MAVLink 2 signing is why (None where it is not).
+
+        ``heard``: the vehicle's heartbeats arrive; then what a keyed link drops as sysid ``sysid`` is a forgery's
+        (or a glitch's), not a mismatch of keys, and only a vehicle that signs on a link without a key is one."""
+        for link in self.links:
+            if link.key is None and sysid in link.signed_by:
+                return (f"vehicle {sysid} signs its messages (MAVLink 2 signing) but link {link.url} has no signing "
+                        "key, so it ignores the station's unsigned commands: give the link the vehicle's key")
+            rejects = link.signing_rejects.get(sysid)
+            if link.key is not None and rejects and not heard:
+                if rejects["bad_signature"] >= rejects["unsigned"]:
+                    return (f"vehicle {sysid}'s signatures do not match the signing key of link {link.url} "
+                            f"({rejects['bad_signature']} messages dropped): give both the same key")
+                return (f"vehicle {sysid} sends unsigned messages but link {link.url} has a signing key "
+                        f"({rejects['unsigned']} messages dropped): set the vehicle's key (PX4: MAV_SIGN_CFG and "
+                        "SETUP_SIGNING) or take the key off the link")
+        return None
 
     def snapshot(self, now: float) -> list[dict]:
         return [v.state.summary(now) for _, v in sorted(self.vehicles.items())]
