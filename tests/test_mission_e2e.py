@@ -114,3 +114,51 @@ def test_killed_ground_station_leaves_vehicles_to_px4_and_restarts_interrupted(r
     modes = r.until(lambda: (vs := r.http.get("/vehicles").json()) and all(v["mode"] in ("Return", "Land")
                                                                              for v in vs) and vs, 15, "no failsafe")
     assert len(modes) == VEHICLES and all(v["armed"] or v["landed_state"] == "on_ground" for v in modes)
+
+
+def _stat(pid: int) -> tuple[int, str, int] | None:
+    """(parent pid, state, start time in clock ticks) from /proc/<pid>/stat; None once the process is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    return int(fields[1]), fields[0], int(fields[19])
+
+
+def _descendants(root: int) -> dict[int, int]:
+    """Every process below ``root`` (pid: start time), by a scan of /proc."""
+    stats = {int(p.name): s for p in Path("/proc").iterdir() if p.name.isdigit() and (s := _stat(int(p.name)))}
+    found, frontier = {}, [root]
+    while frontier:
+        parent = frontier.pop()
+        for pid, (ppid, _, started) in stats.items():
+            if ppid == parent and pid not in found:
+                found[pid] = started
+                frontier.append(pid)
+    return found
+
+
+def _alive(pid: int, started: int) -> bool:
+    """The same process (not a reused pid) still runs: a zombie has ended."""
+    s = _stat(pid)
+    return s is not None and s[2] == started and s[1] != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_killed_ground_station_leaves_no_process_behind(rig):
+    r = rig()
+    r.fleet_ready()
+    mission = r.fly()
+    m = r.until(lambda: (m := r.http.get(f"/missions/{mission}").json())["state"] not in ("queued", "preflight")
+                and m, 90, "not flying")  # 90 s: boot, warm-up and take-off take about 20 on a loaded 2-core machine
+    assert m["state"] == "flying", m["reason"]
+    children = _descendants(r.gcs.pid)
+    commands = {pid: Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:120]
+                for pid in children}
+    # the planner's worker and multiprocessing's resource tracker (the queues' locks start it)
+    assert len(children) >= 2 and any("resource_tracker" in c for c in commands.values()), commands
+    r.gcs.kill()  # SIGKILL: nothing of the ground station's runs to clean up
+    r.gcs.wait()
+    time.sleep(10.0)  # the bar: nothing of the station alive 10 s later
+    alive = {pid: commands[pid] for pid, started in children.items() if _alive(pid, started)}
+    assert alive == {}, f"{len(alive)} of {len(children)} child processes alive 10 s after SIGKILL: {alive}"

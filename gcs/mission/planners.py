@@ -16,9 +16,12 @@ from __future__ import annotations
 
 import asyncio
 import multiprocessing
+import os
+import signal
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -26,6 +29,7 @@ import numpy as np
 from gcs.core.scenario import Scenario, parse_scenario
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.planning.planner import build_problem, plan_cycle, single_threaded, warm_up
+from gcs.processes import die_with_parent
 
 
 class Plan(NamedTuple):
@@ -113,12 +117,11 @@ class InlinePlanner:
 _session: PlanningSession | None = None  # the worker process's
 
 
-def _init(scenario_doc: dict, leader: list[float]) -> None:
+def _start(scenario_doc: dict, leader: list[float]) -> tuple[int, int]:
+    """Build the session in the worker: a task, not the pool's initializer, so that its error comes back as it is
+    (an initializer's error only breaks the pool: "a process ... terminated abruptly")."""
     global _session
     _session = PlanningSession(parse_scenario(scenario_doc), leader)
-
-
-def _shape() -> tuple[int, int]:
     return _session.shape
 
 
@@ -126,22 +129,50 @@ def _plan(history: np.ndarray, skip: float) -> Plan:
     return _session.plan(history, skip)
 
 
+class PlannerDiedError(RuntimeError):
+    """The planner's process ended under the mission (killed, out of memory, crashed)."""
+
+
 class PlannerProcess:
-    """The session in a worker process of its own (spawned: no inherited threads or sockets)."""
+    """The session in a worker process of its own (spawned: no inherited threads or sockets), which dies with this
+    one (gcs.processes.die_with_parent)."""
 
     def __init__(self, scenario: Scenario, leader):
-        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
-                                        initargs=(scenario.model_dump(mode="json"), list(map(float, leader))))
+        self.scenario_doc, self.leader = scenario.model_dump(mode="json"), list(map(float, leader))
+        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=die_with_parent, initargs=(os.getpid(),))
+        self.workers: list[multiprocessing.Process] = []
+
+    async def _call(self, fn, *args):
+        future = self.pool.submit(fn, *args)
+        self.workers = self.workers or list(self.pool._processes.values())  # started by the first submit
+        try:
+            return await asyncio.wrap_future(future)
+        except BrokenProcessPool:
+            raise PlannerDiedError(await self._death()) from None
+
+    async def _death(self) -> str:
+        """How the worker ended, in words: its pid and exit code, or the signal that killed it."""
+        for w in self.workers:
+            # the pool reports itself broken once the worker's pipe closes, a moment before the kernel has its exit
+            # status: 1 s is more than enough, waited for off the event loop
+            await asyncio.to_thread(w.join, 1.0)
+            if w.exitcode is not None and w.exitcode < 0:
+                return (f"the planner process (pid {w.pid}) was killed by {signal.Signals(-w.exitcode).name}"
+                        + (" (the kernel's out-of-memory killer sends SIGKILL)" if w.exitcode == -signal.SIGKILL
+                           else ""))
+            if w.exitcode is not None:
+                return f"the planner process (pid {w.pid}) exited with code {w.exitcode}"
+        return "the planner process ended unexpectedly"
 
     async def start(self) -> tuple[int, int]:
-        return await asyncio.wrap_future(self.pool.submit(_shape))
+        return await self._call(_start, self.scenario_doc, self.leader)
 
     async def plan(self, history: np.ndarray, skip: float = 0.0) -> Plan:
-        return await asyncio.wrap_future(self.pool.submit(_plan, history, skip))
+        return await self._call(_plan, history, skip)
 
     def close(self) -> None:
         """Stop the worker now, even mid-build or mid-cycle: a mission that ends leaves no planner behind."""
-        workers = list((getattr(self.pool, "_processes", None) or {}).values())
         self.pool.shutdown(wait=False, cancel_futures=True)
-        for w in workers:  # shutdown alone lets a worker finish its warm-up, and outlive a stopped ground station
+        for w in self.workers:  # shutdown alone lets a worker finish its warm-up, and outlive a stopped ground station
             w.terminate()

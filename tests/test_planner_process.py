@@ -1,0 +1,49 @@
+"""The planner's worker process: its errors come back as they are, and its death is reported as one."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+
+import pytest
+
+from gcs.core.scenario import load_scenario
+from gcs.core.settings import PAPER_SCENARIO
+from gcs.mission.planners import PlannerDiedError, PlannerProcess
+
+pytestmark = pytest.mark.subprocess  # each test spawns a planner process
+
+
+def _planner(**planner) -> PlannerProcess:
+    scenario = load_scenario(PAPER_SCENARIO)
+    scenario = scenario.model_copy(update={"planner": scenario.planner.model_copy(update=planner)})
+    return PlannerProcess(scenario, scenario.formation.leader_start)
+
+
+def test_a_killed_planner_process_is_reported_with_its_pid_and_signal():
+    planner = _planner()
+
+    async def main():
+        start = asyncio.ensure_future(planner.start())
+        await asyncio.sleep(0.5)  # submitted: the worker runs (the warm-up takes seconds)
+        pid = planner.workers[0].pid
+        os.kill(pid, signal.SIGKILL)
+        with pytest.raises(PlannerDiedError) as died:
+            await start
+        return pid, str(died.value)
+
+    try:
+        pid, reason = asyncio.run(main())
+    finally:
+        planner.close()
+    assert reason.startswith(f"the planner process (pid {pid}) was killed by SIGKILL"), reason
+
+
+def test_the_planners_own_error_comes_back_not_a_broken_pool():
+    planner = _planner(predictor="no_such_predictor")  # past the schema, as a document stored before it refused one
+    try:
+        with pytest.raises(ValueError, match="unknown predictor 'no_such_predictor'; choose one of physics"):
+            asyncio.run(planner.start())
+    finally:
+        planner.close()
