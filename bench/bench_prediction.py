@@ -23,9 +23,10 @@ import numpy as np
 import torch
 from timing import best_of
 
+from gcs.core.methods import NETWORKS
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.prediction.modelfile import ModelFileError
-from gcs.prediction.predictors import ENGINES, NETWORKS, load_predictor
+from gcs.prediction.predictors import ENGINES, load_predictor
 from gcs.vehicle.simulation import Fleet
 
 BATCHES = (4, 80, 320, 1280)

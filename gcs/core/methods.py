@@ -1,7 +1,7 @@
 """The planner's methods, as data: what each predicts the vehicles with and how it picks its APF parameters.
 
-The scenario schema's ``planner.method`` choices and the CLI's ``--method`` come from
-:data:`METHODS`, so a new method is one entry here and, if it picks its parameters in a new
+The scenario schema's ``planner.method`` and ``planner.predictor`` choices and the CLI's ``--method`` come from
+:data:`METHODS` and :data:`PREDICTORS`, so a new method is one entry here and, if it picks its parameters in a new
 way, one branch where the planner reads ``picks``.
 """
 
@@ -25,6 +25,10 @@ METHODS: dict[str, PlannerMethod] = {m.name: m for m in (
     PlannerMethod("mass-point", "mopso", "mass_point", "MOPSO over a point-mass model: the paper's method 3"),
 )}
 METHOD_NAMES = tuple(METHODS)
+# the predictors by name (gcs.prediction.predictors builds them): here, so that the scenario schema refuses an unknown
+# one at upload, without importing torch
+NETWORKS = ("cnn_lstm", "cnn_lstm_stream", "lstm", "cnn", "fc")  # trained, one file per vehicle type
+PREDICTORS = ("physics", "mass_point", *NETWORKS)
 
 
 def predictor_of(method: str, predictor: str) -> str:

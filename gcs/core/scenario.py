@@ -17,7 +17,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from gcs.core.formation import Formation
-from gcs.core.methods import METHOD_NAMES
+from gcs.core.methods import METHOD_NAMES, NETWORKS, PREDICTORS, predictor_of
+from gcs.core.settings import settings
 from gcs.core.vehicle_types import VehicleType, load_vehicle_types
 
 Finite = Annotated[float, Field(allow_inf_nan=False, ge=-1e5, le=1e5)]
@@ -152,7 +153,7 @@ class Range(_Strict):
 
 class PlannerSettings(_Strict):
     method: Literal[METHOD_NAMES] = "proposed"
-    predictor: str = "cnn_lstm_stream"
+    predictor: Literal[PREDICTORS] = "cnn_lstm_stream"
     step_range: Range = Range(low=0.001, high=0.01)  # Delta_r, m per 1 ms (paper section 3.5)
     rp_range: Range = Range(low=10.0, high=100.0)  # k_rep
     fixed_step: Positive = 0.01  # apf-fixed: paper methods 1 (0.01) and 2 (0.005)
@@ -212,7 +213,25 @@ def semantic_errors(s: Scenario, known_types: dict[str, VehicleType]) -> list[tu
         if v.type not in known_types:
             errors.append((f"formation.vehicles.{k}.type",
                            f"unknown vehicle type {v.type!r} (known: {', '.join(sorted(known_types))})"))
+    errors += _missing_models(s)
     return errors
+
+
+def _missing_models(s: Scenario) -> list[tuple[str, str]]:
+    """A trained predictor needs a model file for every vehicle type it flies: missing, the planner could only fail
+    at start."""
+    predictor = predictor_of(s.planner.method, s.planner.predictor)
+    if predictor not in NETWORKS:
+        return []
+    found = settings()
+    missing = sorted({v.type for v in s.formation.vehicles
+                      if not found.find_model(f"{v.type}_{predictor}.pt").is_file()})
+    if not missing:
+        return []
+    return [("planner.predictor", f"no trained {predictor} model for vehicle type{'s' if len(missing) > 1 else ''} "
+             f"{', '.join(missing)} ({', '.join(f'{t}_{predictor}.pt' for t in missing)} in none of "
+             f"{', '.join(map(str, found.model_dirs))}): train one (gcs train), or choose another of "
+             f"{', '.join(PREDICTORS)}")]
 
 
 def _fmt(p) -> str:

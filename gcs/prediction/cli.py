@@ -6,11 +6,12 @@ import json
 import sys
 from pathlib import Path
 
+from gcs.core.methods import PREDICTORS
 from gcs.core.settings import GUSTY_WIND, settings
 from gcs.core.vehicle_types import VehicleConfigError, load_vehicle_types
 from gcs.prediction.datagen import DITHER, WIND_LEVELS, FlightData, FlightDataError, generate
 from gcs.prediction.modelfile import ModelFileError
-from gcs.prediction.predictors import PREDICTORS, load_predictor
+from gcs.prediction.predictors import load_predictor
 from gcs.prediction.training import TrainingSettings, train
 from gcs.vehicle.disturbance import Disturbances
 

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from numba import njit, prange
 
+from gcs.core.methods import NETWORKS, PREDICTORS
 from gcs.core.settings import settings
 from gcs.core.vehicle_types import VehicleType
 from gcs.prediction.features import from_layout, inputs_and_targets, nominal_change, to_layout, wrap
@@ -283,10 +284,6 @@ class _Step(torch.nn.Module):
 
 def _normalised(scaler, x) -> torch.Tensor:
     return torch.as_tensor(scaler.apply(x), dtype=torch.float32)
-
-
-NETWORKS = ("cnn_lstm", "cnn_lstm_stream", "lstm", "cnn", "fc")
-PREDICTORS = ("physics", "mass_point", *NETWORKS)
 
 
 def model_path(models_dir: Path | None, vehicle_type: str, architecture: str) -> Path:

@@ -1,0 +1,45 @@
+"""Planner settings that could only fail at a mission's start are refused at upload, with the field and the choices
+(a real uvicorn server and SQLite file, as tests/test_api_requests.py's)."""
+
+from __future__ import annotations
+
+import httpx
+import pytest
+
+from tests.test_api_requests import _server, paper_doc
+from tests.test_settings import _own_type
+
+
+@pytest.fixture
+def api(tmp_path):
+    server = _server(tmp_path)
+    with httpx.Client(base_url=server.url, timeout=10) as client:
+        yield client
+    server.stop_thread()
+
+
+def test_an_unknown_predictor_is_refused_at_upload_naming_the_field_and_the_choices(api):
+    doc = paper_doc()
+    doc["planner"]["predictor"] = "no_such_predictor"
+    r = api.post("/missions", json=doc)
+    assert r.status_code == 422, r.text
+    [error] = r.json()["detail"]
+    assert error["loc"] == "planner.predictor"
+    for choice in ("physics", "mass_point", "cnn_lstm_stream", "fc"):
+        assert f"'{choice}'" in error["msg"]
+    assert api.get("/missions").json() == []  # nothing stored
+
+
+def test_a_trained_predictor_without_a_model_for_a_vehicle_type_is_refused_at_upload(api, tmp_path, monkeypatch):
+    _own_type(tmp_path / "types")  # quad_c: a user's type, no network trained for it
+    monkeypatch.setenv("FORMATION_GCS_VEHICLE_TYPES", str(tmp_path / "types"))
+    doc = paper_doc()
+    doc["formation"]["vehicles"][1]["type"] = "quad_c"
+    r = api.post("/missions", json=doc)
+    assert r.status_code == 422, r.text
+    [error] = r.json()["detail"]
+    assert error["loc"] == "planner.predictor"
+    assert error["msg"].startswith("no trained cnn_lstm_stream model for vehicle type quad_c "
+                                   "(quad_c_cnn_lstm_stream.pt in none of")
+    doc["planner"]["predictor"] = "physics"  # needs no model: the same formation is accepted
+    assert api.post("/missions", json=doc).status_code == 201
