@@ -43,7 +43,7 @@ def demo(args: argparse.Namespace) -> int:
 def serve(args: argparse.Namespace) -> int:
     from gcs.serve import serve as run
 
-    return run(args.config, args.host)
+    return run(args.config, args.host, args.log_level)
 
 
 def vehicle_types(args: argparse.Namespace) -> int:
@@ -96,6 +96,9 @@ def main(argv: list[str] | None = None) -> int:
                        "mission settings). With GCS_API_TOKEN set, every request needs it as a bearer token.")
     p.add_argument("--config", type=Path, default=STATION_CONFIG, help="default: the packaged gcs.yaml")
     p.add_argument("--host", help="bind the API here instead of the config's api.host (not loopback: needs a token)")
+    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"),
+                   help="the operational log's level, on stderr and in each mission's runs/<id>/mission.log "
+                   "(default: the settings' log_level, else info)")
     p.set_defaults(func=serve)
     p = sub.add_parser("vehicle-types", help="list and validate vehicle-type files",
                        description="Validate vehicle-type YAML files and show hover rotor speed, hover "

@@ -19,8 +19,10 @@ from typing import Annotated
 import uvicorn
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from gcs import oplog
 from gcs.api.app import create_app
 from gcs.core.configfile import load_model
+from gcs.core.settings import settings
 from gcs.link.connection import LinkError, parse_url
 from gcs.link.station import GroundStation
 from gcs.mission.manager import MissionManager
@@ -70,9 +72,11 @@ def check_bind(host: str, token: str | None) -> None:
 class Server:
     """Everything `gcs serve` runs; ``started`` is set once the API answers."""
 
-    def __init__(self, config: ServeConfig, token: str | None = None):
+    def __init__(self, config: ServeConfig, token: str | None = None, log_level: oplog.LogLevel | None = None):
+        """``log_level``: the operational log's (default: the settings' ``log_level``)."""
         self.config, self.token = config, token if token is not None else os.environ.get("GCS_API_TOKEN") or None
         check_bind(config.api.host, self.token)
+        oplog.configure(log_level or settings().log_level)
         m = config.mission
         self.station = GroundStation(config.links, m.command_timeout, m.command_retries)
         self.manager = MissionManager(self.station, Store(config.database), m, config.runs)
@@ -105,18 +109,20 @@ class Server:
 
     async def run(self) -> None:
         await self.station.start()
+        watch = asyncio.get_running_loop().create_task(oplog.watch_vehicles(self.station))
         try:
             await self.uvicorn.serve()
         finally:
+            watch.cancel()
             await self.manager.shutdown()
             await self.station.stop()
 
 
-def serve(config_path: Path, host: str | None = None) -> int:
+def serve(config_path: Path, host: str | None = None, log_level: oplog.LogLevel | None = None) -> int:
     config = load_config(config_path)
     if host:
         config.api.host = host
-    server = Server(config)
+    server = Server(config, log_level=log_level)
     base = f"http://{server.config.api.host}:{server.config.api.port}"
     print(f"gcs serve: console at {base}/, API at {base}/api/v1 (docs at {base}/api/v1/docs), "
           f"links {', '.join(server.config.links) or 'none'}", flush=True)

@@ -86,11 +86,15 @@ class Store:
             self._transition(s, row, state, reason)
             s.commit()
 
-    def finish(self, mission_id: str, result: dict | None, recording: str | None) -> None:
+    def finish(self, mission_id: str, result: dict | None, recording: str | None, state: str,
+               reason: str | None) -> None:
+        """The mission's end: its result, recording and last transition in one transaction (never an end without
+        its result)."""
         with Session(self.engine) as s:
             row = s.get(MissionRow, mission_id)
             row.result = json.loads(json.dumps(result)) if result is not None else None
             row.recording = recording
+            self._transition(s, row, state, reason)
             s.commit()
 
     def get(self, mission_id: str) -> dict | None:

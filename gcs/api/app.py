@@ -19,6 +19,7 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel
 
 from gcs.api.auth import require_token, websocket_allowed
+from gcs.api.errors import LogErrors
 from gcs.core import clock
 from gcs.core.scenario import ScenarioError, parse_scenario
 from gcs.mission.executor import TERMINAL
@@ -244,6 +245,7 @@ def create_app(manager: MissionManager, token: str | None) -> FastAPI:
     app = FastAPI(title="Formation GCS", version="1", description=__doc__, openapi_url="/api/v1/openapi.json",
                   docs_url="/api/v1/docs", redoc_url=None)
     app.state.manager, app.state.token = manager, token
+    app.add_middleware(LogErrors)
     app.include_router(router)
     app.add_api_websocket_route("/api/v1/telemetry", telemetry)
     if STATIC.is_dir():  # the operator web console: static files, public; every call it makes needs the token

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from importlib.resources import files
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import DirectoryPath, field_validator
 from pydantic_settings import (
@@ -48,13 +48,15 @@ def settings_file() -> Path:
 
 
 class Settings(BaseSettings):
-    """The user's folders, each searched before the packaged defaults; a missing folder is an error."""
+    """The user's folders, each searched before the packaged defaults (a missing folder is an error), and the level
+    of the station's log."""
 
     model_config = SettingsConfigDict(env_prefix=ENV_PREFIX, extra="forbid", frozen=True)
 
     vehicle_types: Folders = []  # folders of vehicle-type files (*.yaml); a type shadows a packaged one by name
     scenarios: Folders = []  # folders of scenario files, found by file name without .yaml
     models: Folders = []  # folders of trained predictors (<type>_<architecture>.pt); `gcs train` writes to the first
+    log_level: Literal["debug", "info", "warning", "error"] = "info"  # the station's operational log (gcs.oplog)
 
     @field_validator("vehicle_types", "scenarios", "models", mode="before")
     @classmethod

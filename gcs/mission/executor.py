@@ -18,6 +18,7 @@ MAVLink on virtual time, and the vehicle model directly (``gcs plan``, the offli
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -43,6 +44,7 @@ from gcs.mission.track import Track
 from gcs.planning.planner import HORIZON
 from gcs.vehicle.dynamics import DT
 
+log = logging.getLogger(__name__)
 # the share of the arrival tolerance every vehicle must be within before the flight ends: the result judges the last
 # recorded sample against the whole tolerance, and a vehicle that only just crossed it may be back outside it by then
 SETTLED = 0.8
@@ -161,6 +163,8 @@ class MissionExecutor:
             self._enter(self._abort_state, "aborted by the operator" if self._abort_state == State.ABORTED
                         else "the ground station shut down; the vehicles were told to hold")
         except Exception as exc:  # any failure ends in hold with its reason, never in a running stream
+            if not isinstance(exc, MissionError):  # not one of the reasons to stop flying: where it came from
+                log.error("unexpected error", exc_info=exc)
             await self._safe(landing=False)
             self._enter(State.FAILED, str(exc) or type(exc).__name__)
         finally:
@@ -401,14 +405,21 @@ class MissionExecutor:
         for v in self.vehicles:
             st = v.state
             if st.heartbeat_age(now) > self.settings.lost_timeout:
-                raise MissionError(f"vehicle {v.sysid} lost: no heartbeat for {st.heartbeat_age(now):.1f} s")
+                raise self._vehicle_failure(v.sysid, f"vehicle {v.sysid} lost: no heartbeat for "
+                                            f"{st.heartbeat_age(now):.1f} s")
             if st.system_status >= MAV_STATE_CRITICAL or st.mode == px4.RETURN:
                 did = (f"it reports {STATE_NAMES[st.system_status]} in {st.mode_name}"
                        if st.mode == px4.OFFBOARD_MODE else f"it switched to {st.mode_name}")
                 texts = [t for at, severity, t in st.statustexts  # what it said since, in this mission
                          if at > st.changed_after and at >= self._started_wall and severity <= MAV_SEVERITY_INFO][-3:]
-                raise MissionError(f"vehicle {v.sysid} is failing safe: {did}"
-                                   + (f" ({'; '.join(texts)})" if texts else ""))
+                raise self._vehicle_failure(v.sysid, f"vehicle {v.sysid} is failing safe: {did}"
+                                            + (f" ({'; '.join(texts)})" if texts else ""))
+
+    @staticmethod
+    def _vehicle_failure(sysid: int, reason: str) -> MissionError:
+        """The reason one vehicle fails the mission, logged with its sysid (the mission's failure is logged too)."""
+        log.warning("%s", reason, extra={"sysid": sysid})
+        return MissionError(reason)
 
     def _check_flight(self, here: np.ndarray) -> None:
         """Out of OFFBOARD, in an obstacle or off the formation (``here``: every vehicle's position now) fails it."""
