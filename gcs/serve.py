@@ -27,7 +27,7 @@ from gcs.link.connection import LinkError, parse_url
 from gcs.link.station import GroundStation
 from gcs.mission.manager import MissionManager
 from gcs.mission.settings import MissionSettings
-from gcs.store import Store
+from gcs.store import Store, StoreError
 
 
 class ApiSettings(BaseModel):
@@ -122,7 +122,10 @@ def serve(config_path: Path, host: str | None = None, log_level: oplog.LogLevel 
     config = load_config(config_path)
     if host:
         config.api.host = host
-    server = Server(config, log_level=log_level)
+    try:
+        server = Server(config, log_level=log_level)
+    except StoreError as exc:
+        raise SystemExit(f"gcs serve: {exc}") from None
     base = f"http://{server.config.api.host}:{server.config.api.port}"
     print(f"gcs serve: console at {base}/, API at {base}/api/v1 (docs at {base}/api/v1/docs), "
           f"links {', '.join(server.config.links) or 'none'}", flush=True)

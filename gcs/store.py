@@ -3,19 +3,30 @@
 A mission row is written when it is uploaded and on every transition, so a ground station
 that stops at any moment leaves a truthful record: at start-up, every mission that was in
 preflight or flight is marked interrupted, with the time it was found so.
+
+The file is checked when it is opened: one that is not a sound SQLite database is refused with a
+:class:`StoreError` that names it and what to do. A zero-byte file is taken as a new database, with
+a warning: it holds nothing to lose, and SQLite reads it as an empty database anyway.
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import json
+import logging
 import uuid
 from pathlib import Path
 
-from sqlalchemy import JSON, DateTime, ForeignKey, String, Text, create_engine, select
+from sqlalchemy import JSON, DateTime, ForeignKey, String, Text, create_engine, select, text
+from sqlalchemy.exc import DatabaseError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
 
 LIVE_STATES = ("preflight", "flying")
+log = logging.getLogger(__name__)
+
+
+class StoreError(RuntimeError):
+    """The database file cannot be used; the message names it and what to do."""
 
 
 def _now() -> dt.datetime:
@@ -49,11 +60,25 @@ class TransitionRow(Base):
     reason: Mapped[str | None] = mapped_column(Text, nullable=True)
 
 
+def _refused(path: Path, why: str) -> StoreError:
+    return StoreError(f"database {path} {why}: move it aside to start with a new one, or restore a backup")
+
+
 class Store:
     def __init__(self, path: str | Path):
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.is_file() and path.stat().st_size == 0:
+            log.warning("database %s is an empty file (0 bytes): starting a new database in it", path)
         self.engine = create_engine(f"sqlite:///{path}")
-        Base.metadata.create_all(self.engine)
+        try:
+            with self.engine.connect() as c:
+                problems = [row[0] for row in c.execute(text("PRAGMA quick_check"))]
+            if problems != ["ok"]:
+                raise _refused(path, f"is damaged ({' '.join(problems[:3]).replace(chr(10), ' ')})")
+            Base.metadata.create_all(self.engine)
+        except DatabaseError as exc:
+            raise _refused(path, f"is not a usable SQLite database ({exc.orig})") from None
 
     def recover(self) -> list[str]:
         """Mark missions left in preflight or flight by a stopped ground station as interrupted."""
