@@ -1,4 +1,5 @@
-"""Where vehicle types, scenarios and trained models are found: the user's folders first, then the packaged ones.
+"""Where vehicle types, scenarios and trained models are found (the user's folders first, then the packaged ones),
+and the level of the station's operational log (``log_level``, ``FORMATION_GCS_LOG_LEVEL``).
 
 One settings object read from, highest priority first, the command line (``gcs --models DIR ...``),
 the environment (``FORMATION_GCS_VEHICLE_TYPES``, ``FORMATION_GCS_SCENARIOS``,
