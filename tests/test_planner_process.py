@@ -8,7 +8,7 @@ import signal
 
 import pytest
 
-from gcs.core.scenario import load_scenario
+from gcs.core.scenario import ScenarioError, load_scenario
 from gcs.core.settings import PAPER_SCENARIO
 from gcs.mission.planners import PlannerDiedError, PlannerProcess
 
@@ -43,7 +43,30 @@ def test_a_killed_planner_process_is_reported_with_its_pid_and_signal():
 def test_the_planners_own_error_comes_back_not_a_broken_pool():
     planner = _planner(predictor="no_such_predictor")  # past the schema, as a document stored before it refused one
     try:
-        with pytest.raises(ValueError, match="unknown predictor 'no_such_predictor'; choose one of physics"):
+        with pytest.raises(ScenarioError) as refused:
             asyncio.run(planner.start())
     finally:
         planner.close()
+    assert [loc for loc, _ in refused.value.errors] == ["planner.predictor"]  # whole, through the worker's pickle
+
+
+def test_an_answer_that_cannot_be_read_is_reported_as_such():
+    async def main():
+        planner = PlannerProcess(load_scenario(PAPER_SCENARIO), [0.0, 0.0, 0.0])
+        try:
+            with pytest.raises(PlannerDiedError) as died:
+                await planner._call(_unreadable)
+        finally:
+            planner.close()
+        return str(died.value)
+    reason = asyncio.run(main())
+    assert reason.startswith("the planner process's answer could not be read (TypeError: "), reason
+
+
+class _UnreadableError(Exception):
+    def __init__(self, a, b):  # pickled as its message only: unpickling calls it with one argument
+        super().__init__(f"{a} {b}")
+
+
+def _unreadable():
+    raise _UnreadableError(1, 2)

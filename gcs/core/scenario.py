@@ -33,9 +33,13 @@ class ScenarioError(ValueError):
     """An invalid scenario: ``errors`` lists (field path, message) pairs."""
 
     def __init__(self, errors: list[tuple[str, str]], source: str = ""):
-        self.errors = errors
+        self.errors, self.source = errors, source
         head = f"{source}: " if source else ""
         super().__init__(head + "; ".join(f"{loc or '(document)'}: {msg}" for loc, msg in errors))
+
+    def __reduce__(self):
+        """Pickled as its arguments: the planner's process sends it back whole."""
+        return ScenarioError, (self.errors, self.source)
 
 
 class _Strict(BaseModel):

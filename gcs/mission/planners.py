@@ -148,11 +148,15 @@ class PlannerProcess:
         self.workers = self.workers or list(self.pool._processes.values())  # started by the first submit
         try:
             return await asyncio.wrap_future(future)
-        except BrokenProcessPool:
-            raise PlannerDiedError(await self._death()) from None
+        except BrokenProcessPool as exc:
+            raise PlannerDiedError(await self._death(exc)) from None
 
-    async def _death(self) -> str:
-        """How the worker ended, in words: its pid and exit code, or the signal that killed it."""
+    async def _death(self, broken: BrokenProcessPool) -> str:
+        """How the worker ended, in words: its pid and exit code, or the signal that killed it; or, where the pool
+        broke on this side (its cause: a traceback as text), what it could not read from the worker."""
+        if broken.__cause__ is not None:
+            last = [line for line in str(broken.__cause__).splitlines() if line.strip("'\" ")][-1]
+            return f"the planner process's answer could not be read ({last.strip()}), so the pool stopped it"
         for w in self.workers:
             # the pool reports itself broken once the worker's pipe closes, a moment before the kernel has its exit
             # status: 1 s is more than enough, waited for off the event loop
