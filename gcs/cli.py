@@ -20,11 +20,12 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import get_args
 
 from pydantic import ValidationError
 
 from gcs.core.configfile import describe
-from gcs.core.settings import STATION_CONFIG, configure
+from gcs.core.settings import STATION_CONFIG, LogLevel, configure
 from gcs.core.vehicle_types import VehicleConfigError, load_vehicle_type, load_vehicle_types
 
 
@@ -96,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
                        "mission settings). With GCS_API_TOKEN set, every request needs it as a bearer token.")
     p.add_argument("--config", type=Path, default=STATION_CONFIG, help="default: the packaged gcs.yaml")
     p.add_argument("--host", help="bind the API here instead of the config's api.host (not loopback: needs a token)")
-    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"),
+    p.add_argument("--log-level", choices=get_args(LogLevel),
                    help="the operational log's level, on stderr and in each mission's runs/<id>/mission.log "
                    "(default: the settings' log_level, else info)")
     p.set_defaults(func=serve)

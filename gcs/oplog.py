@@ -19,12 +19,11 @@ import sys
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Literal
 
 from gcs.core import clock
+from gcs.core.settings import LogLevel
 from gcs.mission.live import LOST_AFTER
 
-LogLevel = Literal["debug", "info", "warning", "error"]
 NONE = "-"  # a record's mission or vehicle where it has none
 FORMAT = "%(asctime)s.%(msecs)03dZ %(levelname)s %(name)s mission=%(mission)s sysid=%(sysid)s %(message)s"
 WATCH_PERIOD = 0.5  # s between looks at the vehicles' heartbeats: a loss is logged within this of LOST_AFTER

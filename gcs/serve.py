@@ -2,7 +2,8 @@
 
 The server binds to 127.0.0.1 unless told otherwise, and refuses any other address
 without GCS_API_TOKEN. Ctrl-C / SIGTERM tell every flying vehicle to hold and record the
-missions as interrupted; a hard kill leaves that to PX4's failsafes and to the next start.
+missions as interrupted; a hard kill leaves that to PX4's failsafes and to the next start (the
+planner's process dies with this one: gcs.processes.die_with_parent).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from gcs import oplog
 from gcs.api.app import create_app
 from gcs.core.configfile import load_model
-from gcs.core.settings import settings
+from gcs.core.settings import LogLevel, settings
 from gcs.link.connection import LinkError, parse_url
 from gcs.link.station import GroundStation
 from gcs.mission.manager import MissionManager
@@ -72,7 +73,7 @@ def check_bind(host: str, token: str | None) -> None:
 class Server:
     """Everything `gcs serve` runs; ``started`` is set once the API answers."""
 
-    def __init__(self, config: ServeConfig, token: str | None = None, log_level: oplog.LogLevel | None = None):
+    def __init__(self, config: ServeConfig, token: str | None = None, log_level: LogLevel | None = None):
         """``log_level``: the operational log's (default: the settings' ``log_level``)."""
         self.config, self.token = config, token if token is not None else os.environ.get("GCS_API_TOKEN") or None
         check_bind(config.api.host, self.token)
@@ -118,7 +119,7 @@ class Server:
             await self.station.stop()
 
 
-def serve(config_path: Path, host: str | None = None, log_level: oplog.LogLevel | None = None) -> int:
+def serve(config_path: Path, host: str | None = None, log_level: LogLevel | None = None) -> int:
     config = load_config(config_path)
     if host:
         config.api.host = host

@@ -33,6 +33,7 @@ PAPER_FLEET = PACKAGED / "fleets" / "paper4.yaml"
 GUSTY_WIND = PACKAGED / "wind" / "gusty.yaml"
 STATION_CONFIG = PACKAGED / "gcs.yaml"
 
+LogLevel = Literal["debug", "info", "warning", "error"]  # of the station's operational log (gcs.oplog)
 Folders = Annotated[list[DirectoryPath], NoDecode]  # the environment gives them as a PATH-like string
 
 
@@ -57,7 +58,7 @@ class Settings(BaseSettings):
     vehicle_types: Folders = []  # folders of vehicle-type files (*.yaml); a type shadows a packaged one by name
     scenarios: Folders = []  # folders of scenario files, found by file name without .yaml
     models: Folders = []  # folders of trained predictors (<type>_<architecture>.pt); `gcs train` writes to the first
-    log_level: Literal["debug", "info", "warning", "error"] = "info"  # the station's operational log (gcs.oplog)
+    log_level: LogLevel = "info"
 
     @field_validator("vehicle_types", "scenarios", "models", mode="before")
     @classmethod
