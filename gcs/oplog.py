@@ -6,7 +6,8 @@ writes it to stderr. A record carries the mission of the task that logged it (th
 and every task it starts run in :func:`mission_context`), or ``extra={"mission": id}``, and a
 vehicle given as ``extra={"sysid": n}``; ``-`` where there is none. Each mission's lines, and those
 about its vehicles while it runs, also go to ``runs/<id>/mission.log`` (:class:`MissionLog`).
-:func:`watch_vehicles` logs each vehicle found, lost and back.
+:func:`watch_vehicles` logs each vehicle found, lost and back (`gcs serve` runs it; testbed's virtual rig
+does not: its wake-ups change the order of events on virtual time, and recorded flights must repeat).
 """
 
 from __future__ import annotations

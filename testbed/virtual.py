@@ -27,7 +27,6 @@ from gcs.mission.flight_paths import run_mission
 from gcs.mission.manager import MissionManager
 from gcs.mission.planners import InlinePlanner
 from gcs.mission.settings import MissionSettings
-from gcs.oplog import watch_vehicles
 from gcs.store import Store
 from sim_bridge.fleet import FleetConfig, SimFleet
 from sim_bridge.run import run_on_clock
@@ -68,7 +67,6 @@ class VirtualRig:
         self.fleet = SimFleet(self.config, self.scenario, memory=self.hub)
         self.station = await GroundStation([f"memory:{self.hub}"], s.command_timeout, s.command_retries).start()
         self.simulation = asyncio.get_running_loop().create_task(run_on_clock(self.fleet))
-        self.watch = asyncio.get_running_loop().create_task(watch_vehicles(self.station))
         self.manager = MissionManager(self.station, Store(self.work / "gcs.sqlite"), s, self.work / "runs",
                                       planner=lambda sc, leader: InlinePlanner(sc, leader, self.charge),
                                       plots=self.plots)
@@ -77,8 +75,7 @@ class VirtualRig:
     async def __aexit__(self, *exc) -> None:
         await self.manager.shutdown()
         self.simulation.cancel()
-        self.watch.cancel()
-        await asyncio.gather(self.simulation, self.watch, return_exceptions=True)
+        await asyncio.gather(self.simulation, return_exceptions=True)
         await self.station.stop()
         self.fleet.close()
 

@@ -3,18 +3,22 @@ the level option, and unhandled API errors with their request."""
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import re
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import httpx
 import pytest
 import yaml
 
 from gcs import oplog
+from gcs.core import clock
 from gcs.core.settings import PAPER_SCENARIO
+from gcs.link.state import VehicleState
 from gcs.mission.executor import State
 from tests.conftest import free_port_block, until
 from tests.test_api_requests import _server
@@ -59,10 +63,31 @@ def test_a_lost_vehicle_is_logged_with_its_sysid_and_warning_suppresses_info(tmp
     assert ex.state == State.FAILED and ex.reason.startswith("vehicle 2 lost")
     lines = _lines(rig.run_folder / "mission.log")
     assert [line["level"] for line in lines if line["level"] in ("DEBUG", "INFO")] == []  # 3 at info: see above
-    lost = [line for line in lines if line["message"].startswith("vehicle 2 lost")]
-    assert lost and {line["sysid"] for line in lost} == {"2"}, lines
+    lost = [line for line in lines if line["message"].startswith("vehicle 2 lost")]  # the executor's
+    assert [line["sysid"] for line in lost] == ["2"], lines
     failed = [line for line in lines if line["message"].startswith("mission failed: vehicle 2 lost")]
     assert [line["level"] for line in failed] == ["ERROR"]
+
+
+def test_vehicles_found_lost_and_heard_again_are_logged_with_their_sysid(caplog):
+    vehicle = SimpleNamespace(link=SimpleNamespace(url="udpin:127.0.0.1:14540"), state=VehicleState(3))
+    station = SimpleNamespace(vehicles={3: vehicle})
+
+    async def main():
+        watch = asyncio.get_running_loop().create_task(oplog.watch_vehicles(station))
+        vehicle.state.last_heartbeat = clock.now()  # heard at t = 0, then silent for 5 s, then heard again
+        await asyncio.sleep(5.0)
+        vehicle.state.last_heartbeat = clock.now()
+        await asyncio.sleep(1.0)
+        watch.cancel()
+    with caplog.at_level(logging.INFO, logger="gcs.oplog"):
+        clock.run_virtual(main)
+    records = [r for r in caplog.records if r.name == "gcs.oplog"]
+    assert [(r.levelname, r.getMessage(), r.sysid) for r in records] == [
+        ("INFO", "vehicle 3 found on udpin:127.0.0.1:14540", 3),
+        # lost at the first look past LOST_AFTER (3 s): 3.0 s with looks every WATCH_PERIOD (0.5 s) from t = 0
+        ("WARNING", f"vehicle 3 lost: no heartbeat for {oplog.LOST_AFTER:.1f} s", 3),
+        ("INFO", "vehicle 3 heard again", 3)]
 
 
 def test_an_unhandled_api_error_is_logged_with_method_path_and_client(tmp_path, caplog):
