@@ -2,7 +2,8 @@
 
 The server binds to 127.0.0.1 unless told otherwise, and refuses any other address
 without GCS_API_TOKEN. Ctrl-C / SIGTERM tell every flying vehicle to hold and record the
-missions as interrupted; a hard kill leaves that to PX4's failsafes and to the next start.
+missions as interrupted; a hard kill leaves that to PX4's failsafes and to the next start (the
+planner's process dies with this one: gcs.processes.die_with_parent).
 """
 
 from __future__ import annotations
@@ -19,14 +20,16 @@ from typing import Annotated
 import uvicorn
 from pydantic import BaseModel, ConfigDict, Field, FilePath, SecretStr, field_validator, model_validator
 
+from gcs import oplog
 from gcs.api.app import create_app
 from gcs.core import px4
 from gcs.core.configfile import load_model
+from gcs.core.settings import LogLevel, settings
 from gcs.link.connection import GCS_SYSID, LinkError, host_port, parse_url
 from gcs.link.station import GroundStation
 from gcs.mission.manager import MissionManager
 from gcs.mission.settings import MissionSettings
-from gcs.store import Store
+from gcs.store import Store, StoreError
 
 
 class ApiSettings(BaseModel):
@@ -143,9 +146,11 @@ def check_bind(host: str, token: str | None) -> None:
 class Server:
     """Everything `gcs serve` runs; ``started`` is set once the API answers."""
 
-    def __init__(self, config: ServeConfig, token: str | None = None):
+    def __init__(self, config: ServeConfig, token: str | None = None, log_level: LogLevel | None = None):
+        """``log_level``: the operational log's (default: the settings' ``log_level``)."""
         self.config, self.token = config, token if token is not None else os.environ.get("GCS_API_TOKEN") or None
         check_bind(config.api.host, self.token)
+        oplog.configure(log_level or settings().log_level)
         m = config.mission
         self.station = GroundStation(config.urls, m.command_timeout, m.command_retries, config.keys(),
                                      config.pins())
@@ -179,18 +184,23 @@ class Server:
 
     async def run(self) -> None:
         await self.station.start()
+        watch = asyncio.get_running_loop().create_task(oplog.watch_vehicles(self.station))
         try:
             await self.uvicorn.serve()
         finally:
+            watch.cancel()
             await self.manager.shutdown()
             await self.station.stop()
 
 
-def serve(config_path: Path, host: str | None = None) -> int:
+def serve(config_path: Path, host: str | None = None, log_level: LogLevel | None = None) -> int:
     config = load_config(config_path)
     if host:
         config.api.host = host
-    server = Server(config)
+    try:
+        server = Server(config, log_level=log_level)
+    except StoreError as exc:
+        raise SystemExit(f"gcs serve: {exc}") from None
     base = f"http://{server.config.api.host}:{server.config.api.port}"
     print(f"gcs serve: console at {base}/, API at {base}/api/v1 (docs at {base}/api/v1/docs), "
           f"links {', '.join(server.config.urls) or 'none'}"

@@ -1,4 +1,5 @@
-"""Where vehicle types, scenarios and trained models are found: the user's folders first, then the packaged ones.
+"""Where vehicle types, scenarios and trained models are found (the user's folders first, then the packaged ones),
+and the level of the station's operational log (``log_level``, ``FORMATION_GCS_LOG_LEVEL``).
 
 One settings object read from, highest priority first, the command line (``gcs --models DIR ...``),
 the environment (``FORMATION_GCS_VEHICLE_TYPES``, ``FORMATION_GCS_SCENARIOS``,
@@ -13,7 +14,7 @@ from __future__ import annotations
 import os
 from importlib.resources import files
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import DirectoryPath, field_validator
 from pydantic_settings import (
@@ -32,6 +33,7 @@ PAPER_FLEET = PACKAGED / "fleets" / "paper4.yaml"
 GUSTY_WIND = PACKAGED / "wind" / "gusty.yaml"
 STATION_CONFIG = PACKAGED / "gcs.yaml"
 
+LogLevel = Literal["debug", "info", "warning", "error"]  # of the station's operational log (gcs.oplog)
 Folders = Annotated[list[DirectoryPath], NoDecode]  # the environment gives them as a PATH-like string
 
 
@@ -48,13 +50,15 @@ def settings_file() -> Path:
 
 
 class Settings(BaseSettings):
-    """The user's folders, each searched before the packaged defaults; a missing folder is an error."""
+    """The user's folders, each searched before the packaged defaults (a missing folder is an error), and the level
+    of the station's log."""
 
     model_config = SettingsConfigDict(env_prefix=ENV_PREFIX, extra="forbid", frozen=True)
 
     vehicle_types: Folders = []  # folders of vehicle-type files (*.yaml); a type shadows a packaged one by name
     scenarios: Folders = []  # folders of scenario files, found by file name without .yaml
     models: Folders = []  # folders of trained predictors (<type>_<architecture>.pt); `gcs train` writes to the first
+    log_level: LogLevel = "info"
 
     @field_validator("vehicle_types", "scenarios", "models", mode="before")
     @classmethod

@@ -18,6 +18,7 @@ MAVLink on virtual time, and the vehicle model directly (``gcs plan``, the offli
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -44,6 +45,7 @@ from gcs.mission.track import Track
 from gcs.planning.planner import HORIZON
 from gcs.vehicle.dynamics import DT
 
+log = logging.getLogger(__name__)
 # the share of the arrival tolerance every vehicle must be within before the flight ends: the result judges the last
 # recorded sample against the whole tolerance, and a vehicle that only just crossed it may be back outside it by then
 SETTLED = 0.8
@@ -166,6 +168,8 @@ class MissionExecutor:
             self._enter(self._abort_state, "aborted by the operator" if self._abort_state == State.ABORTED
                         else "the ground station shut down; the vehicles were told to hold")
         except Exception as exc:  # any failure ends in hold with its reason, never in a running stream
+            if not isinstance(exc, MissionError):  # not one of the reasons to stop flying: where it came from
+                log.error("unexpected error", exc_info=exc)
             await self._safe(landing=False)
             self._enter(State.FAILED, str(exc) or type(exc).__name__)
         finally:
@@ -412,12 +416,14 @@ class MissionExecutor:
         for v in self.vehicles:
             st = v.state
             if st.heartbeat_age(now) > self.settings.lost_timeout:
-                raise MissionError(f"vehicle {v.sysid} lost: no heartbeat for {st.heartbeat_age(now):.1f} s")
+                raise self._vehicle_failure(v.sysid, f"vehicle {v.sysid} lost: no heartbeat for "
+                                            f"{st.heartbeat_age(now):.1f} s")
             if st.position_age(now) > self.settings.lost_timeout:
-                raise MissionError(f"vehicle {v.sysid} lost: no position report for {st.position_age(now):.1f} s")
+                raise self._vehicle_failure(v.sysid, f"vehicle {v.sysid} lost: no position report for "
+                                            f"{st.position_age(now):.1f} s")
             failsafe = self._failsafe(v, f", {st.alike} heartbeats in a row")
             if failsafe is not None and st.alike >= EVIDENCE:
-                raise MissionError(failsafe)
+                raise self._vehicle_failure(v.sysid, failsafe)
 
     def _failsafe(self, v, evidence: str) -> str | None:
         """The reason, with ``evidence``, if the vehicle's latest heartbeat reports a failsafe; else None."""
@@ -430,14 +436,20 @@ class MissionExecutor:
                  if at > st.changed_after and at >= self._started_wall and severity <= MAV_SEVERITY_INFO][-3:]
         return f"vehicle {v.sysid} is failing safe: {did}{evidence}" + (f" ({'; '.join(texts)})" if texts else "")
 
+    @staticmethod
+    def _vehicle_failure(sysid: int, reason: str) -> MissionError:
+        """The reason one vehicle fails the mission, logged with its sysid (the mission's failure is logged too)."""
+        log.warning("%s", reason, extra={"sysid": sysid})
+        return MissionError(reason)
+
     def _check_flight(self, here: np.ndarray) -> None:
         """Out of OFFBOARD (EVIDENCE heartbeats in a row), in an obstacle or off the formation (``here``: every
         vehicle's position now, judged where its report is FRESH: a believed one, see gcs.link.state) fails it."""
         now = clock.now()
         for v in self.vehicles:
             if v.state.mode != px4.OFFBOARD_MODE and v.state.alike >= EVIDENCE:
-                raise MissionError(f"vehicle {v.sysid} left OFFBOARD for {v.state.mode_name} "
-                                   f"({v.state.alike} heartbeats in a row)")
+                raise self._vehicle_failure(v.sysid, f"vehicle {v.sysid} left OFFBOARD for {v.state.mode_name} "
+                                            f"({v.state.alike} heartbeats in a row)")
         ages = np.array([v.state.position_age(now) for v in self.vehicles])
         fresh = ages <= FRESH
         evidence = "by a position report {:.2f} s old, consistent with its track"
@@ -460,11 +472,11 @@ class MissionExecutor:
         v = self.vehicles[index]
         failsafe = self._failsafe(v, f", as its heartbeat says and its track agrees: it {what}")
         if failsafe is not None:
-            raise MissionError(failsafe)
+            raise self._vehicle_failure(v.sysid, failsafe)
         if v.state.mode != px4.OFFBOARD_MODE:
-            raise MissionError(f"vehicle {v.sysid} left OFFBOARD for {v.state.mode_name}, as its heartbeat says and "
-                               f"its track agrees: it {what}")
-        raise MissionError(f"vehicle {v.sysid} {what}")
+            raise self._vehicle_failure(v.sysid, f"vehicle {v.sysid} left OFFBOARD for {v.state.mode_name}, as its "
+                                        f"heartbeat says and its track agrees: it {what}")
+        raise self._vehicle_failure(v.sysid, f"vehicle {v.sysid} {what}")
 
     # ------------------------------------------------------------------ the end
     async def _finish(self, landing: bool) -> None:
