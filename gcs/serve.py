@@ -1,7 +1,8 @@
 """`gcs serve`: the links, the store, the mission manager and the API on one event loop.
 
 The server binds to 127.0.0.1 unless told otherwise, and refuses any other address
-without GCS_API_TOKEN. Ctrl-C / SIGTERM tell every flying vehicle to hold and record the
+without a strong GCS_API_TOKEN; requests must name it (or ``api.allowed_hosts``) as their Host.
+Ctrl-C / SIGTERM tell every flying vehicle to hold and record the
 missions as interrupted; a hard kill leaves that to PX4's failsafes and to the next start.
 """
 
@@ -20,6 +21,7 @@ import uvicorn
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from gcs.api.app import create_app
+from gcs.api.auth import check_token
 from gcs.core.configfile import load_model
 from gcs.link.connection import LinkError, parse_url
 from gcs.link.station import GroundStation
@@ -32,6 +34,18 @@ class ApiSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
     host: str = "127.0.0.1"
     port: Annotated[int, Field(ge=0, le=65535)] = 8600
+    # Host names clients reach the station by, beyond the bind address (and localhost on loopback); a wildcard
+    # bind (0.0.0.0, ::) without any takes every Host (DNS rebinding needs a browser on loopback: docs/api.md)
+    allowed_hosts: list[str] = []
+    max_websockets: Annotated[int, Field(ge=1, le=1000)] = 16  # telemetry clients at once; more are refused
+
+    def hosts(self) -> list[str] | None:
+        """What the Host header may name (None: anything)."""
+        if _is_loopback(self.host):
+            return [self.host, "localhost", "127.0.0.1", "::1", *self.allowed_hosts]
+        if self.host in ("0.0.0.0", "::", "") and not self.allowed_hosts:
+            return None
+        return [self.host, *self.allowed_hosts]
 
 
 class ServeConfig(BaseModel):
@@ -58,25 +72,30 @@ def load_config(path: str | Path) -> ServeConfig:
     return load_model(Path(path), ServeConfig)
 
 
-def check_bind(host: str, token: str | None) -> None:
+def _is_loopback(host: str) -> bool:
     try:
-        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
+        return host == "localhost" or ipaddress.ip_address(host).is_loopback
     except ValueError:
-        loopback = False
-    if not loopback and not token:
+        return False
+
+
+def check_bind(host: str, token: str | None) -> None:
+    if not _is_loopback(host) and not token:
         raise SystemExit(f"refusing to serve on {host} without GCS_API_TOKEN (set it, or bind to 127.0.0.1)")
+    check_token(token, public=not _is_loopback(host))
 
 
 class Server:
     """Everything `gcs serve` runs; ``started`` is set once the API answers."""
 
     def __init__(self, config: ServeConfig, token: str | None = None):
-        self.config, self.token = config, token if token is not None else os.environ.get("GCS_API_TOKEN") or None
+        self.config = config
+        self.token = (token if token is not None else os.environ.get("GCS_API_TOKEN")) or None  # "": no token
         check_bind(config.api.host, self.token)
         m = config.mission
         self.station = GroundStation(config.links, m.command_timeout, m.command_retries)
         self.manager = MissionManager(self.station, Store(config.database), m, config.runs)
-        self.app = create_app(self.manager, self.token)
+        self.app = create_app(self.manager, self.token, config.api.hosts(), config.api.max_websockets)
         self.uvicorn = uvicorn.Server(uvicorn.Config(self.app, host=config.api.host, port=config.api.port,
                                                      log_level="warning", lifespan="off"))
 

@@ -2,7 +2,10 @@
 
 A mission row is written when it is uploaded and on every transition, so a ground station
 that stops at any moment leaves a truthful record: at start-up, every mission that was in
-preflight or flight is marked interrupted, with the time it was found so.
+preflight or flight is marked interrupted, with the time it was found so. A mission's end
+(completed, failed, aborted) is written with its result, in one transaction: a mission that
+reads completed has its result. Every call blocks on SQLite: the mission manager makes them on
+a thread of its own, never on the event loop.
 """
 
 from __future__ import annotations
@@ -12,10 +15,11 @@ import json
 import uuid
 from pathlib import Path
 
-from sqlalchemy import JSON, DateTime, ForeignKey, String, Text, create_engine, select
+from sqlalchemy import JSON, DateTime, ForeignKey, String, Text, create_engine, event, func, select
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
 
 LIVE_STATES = ("preflight", "flying")
+SUMMARY = ("id", "name", "state", "created_at", "reason", "recording", "options")  # what a list shows of each
 
 
 def _now() -> dt.datetime:
@@ -53,6 +57,7 @@ class Store:
     def __init__(self, path: str | Path):
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         self.engine = create_engine(f"sqlite:///{path}")
+        event.listen(self.engine, "connect", _wal)
         Base.metadata.create_all(self.engine)
 
     def recover(self) -> list[str]:
@@ -86,11 +91,14 @@ class Store:
             self._transition(s, row, state, reason)
             s.commit()
 
-    def finish(self, mission_id: str, result: dict | None, recording: str | None) -> None:
+    def finish(self, mission_id: str, state: str, reason: str | None, result: dict | None,
+               recording: str | None) -> None:
+        """The mission's end: its last transition, result and recording together."""
         with Session(self.engine) as s:
             row = s.get(MissionRow, mission_id)
             row.result = json.loads(json.dumps(result)) if result is not None else None
             row.recording = recording
+            self._transition(s, row, state, reason)
             s.commit()
 
     def get(self, mission_id: str) -> dict | None:
@@ -98,9 +106,14 @@ class Store:
             row = s.get(MissionRow, mission_id)
             return None if row is None else self._dict(row)
 
-    def all(self) -> list[dict]:
+    def summaries(self, limit: int, offset: int = 0) -> tuple[int, list[dict]]:
+        """(how many missions there are, the page of ``limit`` from ``offset``, newest first) without documents."""
+        columns = [getattr(MissionRow, c) for c in SUMMARY]
         with Session(self.engine) as s:
-            return [self._dict(r) for r in s.scalars(select(MissionRow).order_by(MissionRow.created_at))]
+            total = s.scalar(select(func.count()).select_from(MissionRow))
+            rows = s.execute(select(*columns).order_by(MissionRow.created_at.desc(), MissionRow.id)
+                             .limit(limit).offset(offset)).all()
+        return total, [dict(zip(SUMMARY, r, strict=True)) | {"created_at": r.created_at.isoformat()} for r in rows]
 
     @staticmethod
     def _dict(r: MissionRow) -> dict:
@@ -109,3 +122,10 @@ class Store:
                 "options": r.options,
                 "transitions": [{"state": t.state, "at": t.at.isoformat(), "reason": t.reason}
                                 for t in r.transitions]}
+
+
+def _wal(connection, _record) -> None:
+    """Write-ahead log: readers never wait for a writer, and a commit costs no fsync (a power cut may lose the
+    last transitions, never corrupt the file)."""
+    connection.execute("PRAGMA journal_mode=WAL")
+    connection.execute("PRAGMA synchronous=NORMAL")

@@ -96,8 +96,8 @@ class VirtualRig:
 
         ``abort_at``: the operator aborts that many seconds into the flying phase."""
         await self.introduced()
-        mission_id = self.manager.upload(self.scenario.model_dump(mode="json"), land=land)
-        self.manager.start(mission_id)
+        mission_id = await self.manager.upload(self.scenario.model_dump(mode="json"), land=land)
+        await self.manager.start(mission_id)
         executor = self.manager.live[mission_id]
         if abort_at is not None:
             asyncio.get_running_loop().create_task(self._abort(executor, mission_id, abort_at))

@@ -17,7 +17,7 @@ from gcs.serve import ServeConfig, Server, check_bind, load_config
 from gcs.store import Store
 from tests.conftest import free_port_block
 
-TOKEN = "s3cret-token"
+TOKEN = "s3cret-token-0123456789"  # a public bind needs 16 characters
 
 
 def _server(tmp_path: Path, token: str = "", database: Path | None = None, links: tuple[str, ...] = ()) -> Server:
@@ -51,7 +51,7 @@ def test_upload_list_get_and_health(api):
     mission = r.json()["id"]
     assert api.post("/missions", json=paper_doc()).status_code == 201  # JSON works as well as YAML
     listed = api.get("/missions").json()
-    assert [m["state"] for m in listed] == ["queued", "queued"]
+    assert [m["state"] for m in listed["missions"]] == ["queued", "queued"] and listed["total"] == 2
     got = api.get(f"/missions/{mission}").json()
     assert got["name"] == "paper" and got["transitions"][0]["state"] == "queued"
     assert api.get("/health").json() == {"status": "ok", "vehicles": 0, "live_missions": 0}
@@ -138,7 +138,7 @@ def test_restart_marks_flying_missions_interrupted(tmp_path):
     server = _server(tmp_path, database=db)
     try:
         with httpx.Client(base_url=server.url, timeout=10) as client:
-            states = {m["id"]: m["state"] for m in client.get("/missions").json()}
+            states = {m["id"]: m["state"] for m in client.get("/missions").json()["missions"]}
             assert states == {flying: "interrupted", done: "completed"}
             history = [t["state"] for t in client.get(f"/missions/{flying}").json()["transitions"]]
             assert history == ["queued", "preflight", "flying", "interrupted"]

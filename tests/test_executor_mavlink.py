@@ -41,7 +41,7 @@ def _fly(tmp_path, charge=CYCLE, land=False, abort_at=None, settings=None, **rig
         async with VirtualRig(SMALL, tmp_path, charge=lambda _: charge, settings=settings, **rig) as r:
             ex = await r.fly(land=land, abort_at=abort_at)
             await asyncio.sleep(1.5)  # a heartbeat or so after the end: the modes the vehicles were left in
-            return ex, r, {s: v.state for s, v in r.station.vehicles.items()}, r.manager.get(r.mission_id)
+            return ex, r, {s: v.state for s, v in r.station.vehicles.items()}, await r.manager.get(r.mission_id)
     return clock.run_virtual(main)
 
 
@@ -79,9 +79,9 @@ def test_preflight_refuses_another_airframe_and_a_vehicle_off_its_start(tmp_path
                                                                     float(SMALL.starts()[1, 1]), 0.0])]
         async with VirtualRig(SMALL, tmp_path, fleet={"vehicles": swapped}) as r:
             await r.introduced()
-            mission = r.manager.upload(SMALL.model_dump(mode="json"))
+            mission = await r.manager.upload(SMALL.model_dump(mode="json"))
             with pytest.raises(MissionConflictError) as refused:
-                r.manager.start(mission)
+                await r.manager.start(mission)
             await asyncio.sleep(1.0)
             return str(refused.value), {s: v.state.armed for s, v in r.station.vehicles.items()}
     why, armed = clock.run_virtual(main)
@@ -144,14 +144,14 @@ def test_a_flying_mission_cannot_start_again_nor_another_on_its_vehicles(tmp_pat
         async with VirtualRig(SMALL, tmp_path, charge=lambda _: CYCLE) as r:
             await r.introduced()
             doc = SMALL.model_dump(mode="json")
-            first = r.manager.upload(doc)
-            r.manager.start(first)
+            first = await r.manager.upload(doc)
+            await r.manager.start(first)
             while r.manager.live[first].state != State.FLYING:
                 await asyncio.sleep(0.1)
             refusals = []
-            for mission in (first, r.manager.upload(doc)):
+            for mission in (first, await r.manager.upload(doc)):
                 with pytest.raises(MissionConflictError) as refused:
-                    r.manager.start(mission)
+                    await r.manager.start(mission)
                 refusals.append(str(refused.value))
             ex = r.manager.live[first]
             await ex.start()

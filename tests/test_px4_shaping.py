@@ -183,9 +183,9 @@ def test_a_vehicle_whose_px4_limits_are_tighter_than_its_type_is_refused(tmp_pat
             await r.introduced()
             while any("MPC_TILTMAX_AIR" not in v.state.params for v in r.station.vehicles.values()):
                 await asyncio.sleep(0.1)
-            mission = r.manager.upload(small.model_dump(mode="json"))
+            mission = await r.manager.upload(small.model_dump(mode="json"))
             with pytest.raises(MissionConflictError) as refused:
-                r.manager.start(mission)
+                await r.manager.start(mission)
             return str(refused.value)
 
     why = clock.run_virtual(main)

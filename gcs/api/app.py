@@ -2,25 +2,34 @@
 
 Mission documents are the planner's scenario schema, as JSON or YAML; invalid ones answer
 422 with each field path. Requests that contradict what runs (starting twice, vehicles
-busy or missing) answer 409 with the reason. Nothing here blocks the event loop.
+busy or missing) answer 409 with the reason. Nothing here blocks the event loop that streams
+the setpoints: parsing, validating and the store run on threads (gcs.mission.manager), lists are
+pages of summaries, and telemetry clients are limited. Browser safety: gcs.api.browser.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
+import traceback
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
-from fastapi.responses import FileResponse
+from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.utils import get_openapi
+from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from gcs.api.auth import require_token, websocket_allowed
+from gcs.api.browser import BrowserGuard
+from gcs.api.documents import JSON_TYPES, YAML_TYPES, DocumentError, parse_document
 from gcs.core import clock
-from gcs.core.scenario import ScenarioError, parse_scenario
+from gcs.core.scenario import Scenario, ScenarioError, parse_scenario
 from gcs.mission.executor import TERMINAL
 from gcs.mission.live import LiveFeed, scene, vehicle_views
 from gcs.mission.manager import MissionConflictError, MissionManager, MissionNotFoundError
@@ -29,8 +38,13 @@ TELEMETRY_PERIOD = 0.2  # s between WebSocket frames unless the client asks for 
 MAX_TELEMETRY_RATE = 30.0  # Hz
 CONSOLE_RATE = 15.0  # Hz: the web console's own rate, above its bar of 10 updates a second
 MAX_DOCUMENT = 1 << 20  # bytes
+PAGE = 50  # missions a page of GET /missions unless ?limit= asks for fewer or more
+MAX_PAGE = 200
 STATIC = Path(__file__).resolve().parents[1] / "console" / "static"
 RECORDED_FILES = {"flight.tlog": "application/octet-stream", "result.json": "application/json"}
+TERMINAL_NAMES = {s.value for s in TERMINAL}
+TRACEBACK_FRAMES = 12  # the innermost frames a 500 logs: a recursion's thousands say nothing more
+log = logging.getLogger(__name__)
 
 
 class FieldError(BaseModel):
@@ -49,18 +63,28 @@ class Transition(BaseModel):
     reason: str | None
 
 
-class MissionView(BaseModel):
+class MissionSummary(BaseModel):
     id: str
     name: str
     state: str
     created_at: str
-    document: dict[str, Any]
     reason: str | None
-    result: dict[str, Any] | None
     recording: str | None
     options: dict[str, Any]
+
+
+class MissionView(MissionSummary):
+    document: dict[str, Any]
+    result: dict[str, Any] | None
     transitions: list[Transition]
     progress: dict[str, Any] | None = None
+
+
+class MissionPage(BaseModel):
+    total: int
+    limit: int
+    offset: int
+    missions: list[MissionSummary]
 
 
 class Health(BaseModel):
@@ -82,82 +106,99 @@ router = APIRouter(prefix="/api/v1", dependencies=[Depends(require_token)])
 MISSION_ERRORS = {404: {"description": "no such mission"}, 409: {"description": "conflicts with what runs"}}
 
 
-async def _document(request: Request) -> dict:
-    body = await request.body()
-    if len(body) > MAX_DOCUMENT:
+async def _body(request: Request) -> bytes:
+    """The request body, read no further than MAX_DOCUMENT bytes."""
+    if int(request.headers.get("content-length") or 0) > MAX_DOCUMENT:
         raise HTTPException(413, f"document larger than {MAX_DOCUMENT} bytes")
-    kind = request.headers.get("content-type", "application/json").split(";")[0].strip()
+    body = bytearray()
+    async for chunk in request.stream():
+        body += chunk
+        if len(body) > MAX_DOCUMENT:
+            raise HTTPException(413, f"document larger than {MAX_DOCUMENT} bytes")
+    return bytes(body)
+
+
+async def _json(manager: MissionManager, data) -> Response:
+    """``data`` as a JSON response, encoded on a worker thread (a mission's document may hold 2000 obstacles)."""
+    return Response(await manager.work(json.dumps, data), media_type="application/json")
+
+
+async def _mission(manager: MissionManager, mission_id: str) -> dict:
     try:
-        doc = json.loads(body) if kind == "application/json" else yaml.safe_load(body)
-    except (ValueError, yaml.YAMLError) as exc:
-        raise _unprocessable([("", f"not valid {'JSON' if kind == 'application/json' else 'YAML'}: {exc}")]) from exc
-    if not isinstance(doc, dict):
-        raise _unprocessable([("", f"expected a mapping of fields, got {type(doc).__name__}")])
-    return doc
+        return await manager.get(mission_id)
+    except MissionNotFoundError:
+        raise HTTPException(404, f"no mission {mission_id}") from None
+
+
+DOCUMENT_BODY = {"required": True, "content": {
+    **{t: {"schema": {"$ref": "#/components/schemas/Scenario"}} for t in JSON_TYPES},
+    **{t: {"schema": {"$ref": "#/components/schemas/Scenario"}} for t in YAML_TYPES[:1]}}}
 
 
 @router.post("/missions", status_code=201, response_model=Created,
-             responses={422: {"description": "invalid scenario: field paths and messages"}},
-             openapi_extra={"requestBody": {"required": True, "content": {
-                 "application/json": {"schema": {"type": "object"}},
-                 "application/yaml": {"schema": {"type": "string"}}}}})
+             responses={413: {"description": "larger than 1 MiB"},
+                        415: {"description": "not JSON or YAML"},
+                        422: {"description": "invalid scenario: field paths and messages"}},
+             openapi_extra={"requestBody": DOCUMENT_BODY})
 async def upload(request: Request, manager: Manager,
                  land: Annotated[bool, Query(description="land and disarm at the end (default: hold)")] = False):
     """Upload a mission: the scenario document of `gcs plan` (JSON, or YAML with a YAML content type)."""
-    doc = await _document(request)
+    body = await _body(request)
     try:
-        mission_id = manager.upload(doc, land)
+        doc = await manager.work(parse_document, body, request.headers.get("content-type"))
+        mission_id = await manager.upload(doc, land)
+    except DocumentError as exc:
+        raise HTTPException(exc.status, [{"loc": loc, "msg": msg} for loc, msg in exc.errors]) from None
     except ScenarioError as exc:
-        raise _unprocessable(exc.errors) from exc
+        raise _unprocessable(exc.errors) from None
     return Created(id=mission_id, state="queued")
 
 
-@router.get("/missions", response_model=list[MissionView])
-async def list_missions(manager: Manager):
-    return [manager.get(m["id"]) for m in manager.store.all()]
+@router.get("/missions", response_model=MissionPage)
+async def list_missions(manager: Manager, limit: Annotated[int, Query(ge=1, le=MAX_PAGE)] = PAGE,
+                        offset: Annotated[int, Query(ge=0, le=2**62)] = 0):
+    """A page of mission summaries, newest first; each mission's document and result: GET /missions/{id}."""
+    total, missions = await manager.summaries(limit, offset)
+    return MissionPage(total=total, limit=limit, offset=offset, missions=missions)
 
 
 @router.get("/missions/{mission_id}", response_model=MissionView, responses=MISSION_ERRORS)
 async def get_mission(mission_id: str, manager: Manager):
     """State, progress while live, the Table 6 result when done, and the failure reason."""
-    try:
-        return manager.get(mission_id)
-    except MissionNotFoundError:
-        raise HTTPException(404, f"no mission {mission_id}") from None
+    return await _json(manager, await _mission(manager, mission_id))
 
 
 @router.post("/missions/{mission_id}/start", response_model=MissionView, status_code=202, responses=MISSION_ERRORS)
 async def start_mission(mission_id: str, manager: Manager):
     try:
-        manager.start(mission_id)
-        return manager.get(mission_id)
+        await manager.start(mission_id)
     except MissionNotFoundError:
         raise HTTPException(404, f"no mission {mission_id}") from None
     except MissionConflictError as exc:
         raise HTTPException(409, str(exc)) from None
+    response = await _json(manager, await _mission(manager, mission_id))
+    response.status_code = 202
+    return response
 
 
 @router.post("/missions/{mission_id}/abort", response_model=MissionView, responses=MISSION_ERRORS)
 async def abort_mission(mission_id: str, manager: Manager):
-    """Every vehicle of the mission to hold (or land, if the mission lands)."""
+    """Every vehicle of the mission to hold (or land, if the mission lands); answers once its end is stored."""
     try:
         await manager.abort(mission_id)
-        return manager.get(mission_id)
     except MissionNotFoundError:
         raise HTTPException(404, f"no mission {mission_id}") from None
     except MissionConflictError as exc:
         raise HTTPException(409, str(exc)) from None
+    return await _json(manager, await _mission(manager, mission_id))
 
 
 @router.get("/missions/{mission_id}/scene", responses={404: {"description": "no such mission"}})
 async def get_scene(mission_id: str, manager: Manager) -> dict[str, Any]:
     """The mission's map, obstacles, target and formation in the world frame (what the console draws)."""
-    try:
-        row = manager.get(mission_id)
-    except MissionNotFoundError:
-        raise HTTPException(404, f"no mission {mission_id}") from None
-    ex = manager.live.get(mission_id)
-    return scene(parse_scenario(row["document"]), getattr(ex, "lift", 0.0))
+    row = await _mission(manager, mission_id)
+    lift = getattr(manager.live.get(mission_id), "lift", 0.0)
+    return await _json(manager, await manager.work(lambda: scene(parse_scenario(row["document"]), lift)))
 
 
 @router.get("/missions/{mission_id}/files/{name}", response_class=FileResponse,
@@ -166,17 +207,19 @@ async def get_scene(mission_id: str, manager: Manager) -> dict[str, Any]:
                        404: {"description": "no such mission, or nothing recorded yet"}})
 async def get_file(mission_id: str, name: Literal["flight.tlog", "result.json"], manager: Manager):
     """A mission's recording: the MAVLink telemetry log (flight.tlog) or its result (result.json)."""
-    try:
-        row = manager.get(mission_id)
-    except MissionNotFoundError:
-        raise HTTPException(404, f"no mission {mission_id}") from None
+    row = await _mission(manager, mission_id)
     folder = manager.runs / mission_id
     path = folder / name
-    if row["state"] == "queued" or not path.is_file():
-        raise HTTPException(404, f"mission {mission_id} has no {name} yet")
     live = manager.live.get(mission_id)
-    if live is not None and live.state not in TERMINAL:
-        raise HTTPException(404, f"mission {mission_id} is still {live.state.value}: {name} is written at its end")
+    if live is not None and (live.state not in TERMINAL or row["state"] not in TERMINAL_NAMES):
+        raise HTTPException(404, f"mission {mission_id} is still {row['state']}: {name} is written at its end")
+    if row["state"] == "queued":
+        raise HTTPException(404, f"mission {mission_id} is queued: nothing is recorded before it starts")
+    if folder.is_symlink() or path.is_symlink():
+        raise HTTPException(404, f"mission {mission_id}'s {name} is a symbolic link: only files it wrote are served")
+    if not path.is_file():
+        raise HTTPException(404, f"mission {mission_id} has no {name}: it ended {row['state']} "
+                            f"({row['reason'] or 'no reason recorded'}) without writing it")
     return FileResponse(path, media_type=RECORDED_FILES[name], filename=f"{mission_id}-{name}")
 
 
@@ -214,7 +257,19 @@ async def telemetry(ws: WebSocket):
     if not websocket_allowed(ws):
         await ws.close(code=1008)
         return
+    clients, limit = ws.app.state.telemetry_clients, ws.app.state.max_telemetry_clients
     await ws.accept()
+    if len(clients) >= limit:  # accepted first, so that the client reads why (a refusal before is a bare 403)
+        await ws.close(code=1013, reason=f"too many telemetry clients: {limit} are connected (api.max_websockets)")
+        return
+    clients.add(ws)
+    try:
+        await _stream(ws)
+    finally:
+        clients.discard(ws)
+
+
+async def _stream(ws: WebSocket) -> None:
     manager: MissionManager = ws.app.state.manager
     try:
         rate = float(ws.query_params.get("rate", 1.0 / TELEMETRY_PERIOD))
@@ -240,12 +295,80 @@ async def telemetry(ws: WebSocket):
         return
 
 
-def create_app(manager: MissionManager, token: str | None) -> FastAPI:
+def _allowed_methods(app: FastAPI, scope) -> list[str]:
+    """Every method some route takes at this path (Starlette's 405 names the first route's, or the console's)."""
+    scope = {**scope, "method": ""}
+    routes = [*router.routes, *app.router.routes]  # the API's own: FastAPI wraps an included router's
+    methods = {m for r in routes if getattr(r, "methods", None) and r.matches(scope)[0] != Match.NONE
+               for m in r.methods}
+    return sorted(methods or {"GET", "HEAD"})  # no API route: the console's static files
+
+
+async def _http_error(request: Request, exc: StarletteHTTPException) -> Response:
+    headers = dict(exc.headers or {})
+    if exc.status_code == 405:
+        headers["Allow"] = ", ".join(_allowed_methods(request.app, request.scope))
+    return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=headers)
+
+
+async def _invalid_request(_: Request, exc: RequestValidationError) -> Response:
+    """422 for query and path parameters, in the upload's shape: each field's path and message."""
+    return JSONResponse({"detail": [{"loc": ".".join(map(str, e["loc"])), "msg": e["msg"]} for e in exc.errors()]},
+                        status_code=422)
+
+
+class ContainErrors:
+    """ASGI middleware: an unexpected exception answers 500 and logs one line with the request and a short
+    traceback, never raised to uvicorn, which would log every frame (a 700-level recursion: 2,950 lines)."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        started = False
+
+        async def sending(message):
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, receive, sending)
+        except Exception as exc:
+            client = ":".join(map(str, scope.get("client") or ("?",)))
+            frames = "".join(traceback.format_exception(exc, limit=-TRACEBACK_FRAMES)).rstrip()
+            log.error("%s %s from %s failed: %s: %s\n%s", scope.get("method", "WEBSOCKET"), scope.get("path"), client,
+                      type(exc).__name__, exc, frames)
+            if scope["type"] == "http" and not started:
+                await JSONResponse({"detail": f"internal error ({type(exc).__name__}): the station's log has it"},
+                                   status_code=500)(scope, receive, send)
+
+
+def _openapi(app: FastAPI):
+    """FastAPI's schema, with the mission document's own (what POST /missions takes) among its components."""
+    if app.openapi_schema is None:
+        spec = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+        document = Scenario.model_json_schema(ref_template="#/components/schemas/{model}")
+        schemas = spec.setdefault("components", {}).setdefault("schemas", {})
+        schemas.update(document.pop("$defs", {}))
+        schemas["Scenario"] = document
+        app.openapi_schema = spec
+    return app.openapi_schema
+
+
+def create_app(manager: MissionManager, token: str | None, allowed_hosts: list[str] | None = None,
+               max_websockets: int = 16) -> FastAPI:
+    """``allowed_hosts``: the Host names requests may carry (None: any, see gcs.api.browser)."""
     app = FastAPI(title="Formation GCS", version="1", description=__doc__, openapi_url="/api/v1/openapi.json",
-                  docs_url="/api/v1/docs", redoc_url=None)
+                  docs_url="/api/v1/docs", redoc_url=None,
+                  exception_handlers={StarletteHTTPException: _http_error, RequestValidationError: _invalid_request})
     app.state.manager, app.state.token = manager, token
+    app.state.telemetry_clients, app.state.max_telemetry_clients = set(), max_websockets
     app.include_router(router)
     app.add_api_websocket_route("/api/v1/telemetry", telemetry)
     if STATIC.is_dir():  # the operator web console: static files, public; every call it makes needs the token
         app.mount("/", StaticFiles(directory=STATIC, html=True), name="console")  # after the API: it matches last
+    app.add_middleware(BrowserGuard, allowed_hosts=allowed_hosts)
+    app.add_middleware(ContainErrors)  # the outermost of ours: it sees every exception of the others
+    app.openapi = lambda: _openapi(app)
     return app

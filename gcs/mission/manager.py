@@ -4,16 +4,23 @@ One executor per started mission; a vehicle belongs to at most one live mission.
 mission writes its .tlog, result JSON and plot (paper Figures 8-9) under ``runs/<id>/``; the
 plot is drawn in a worker thread, one at a time (pyplot is not thread-safe), so that the
 second it takes does not stall the event loop that streams every other mission's setpoints.
+
+Nothing here blocks that loop: validating a document (2000 obstacles take a while) runs on a
+worker thread, and every call to the store on one thread of its own, in the order made, so that
+a read sees every write made before it. A mission's end is stored with its result, after the
+.tlog and result.json are written: what reads completed has its record.
 """
 
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from gcs.core.scenario import parse_scenario
+from gcs.core.scenario import Scenario, parse_scenario
 from gcs.link.station import GroundStation
 from gcs.mission.executor import TERMINAL, MissionExecutor, State
 from gcs.mission.planners import PlannerFactory, PlannerProcess
@@ -24,6 +31,7 @@ from gcs.store import Store
 
 log = logging.getLogger(__name__)
 _plotting = threading.Lock()
+VALIDATORS = 2  # threads validating documents: more would only take turns at the GIL with the event loop
 
 
 class MissionConflictError(RuntimeError):
@@ -41,36 +49,53 @@ class MissionManager:
         self.station, self.store, self.settings, self.runs = station, store, settings, Path(runs)
         self.planner, self.plots = planner, plots
         self.live: dict[str, MissionExecutor] = {}
-        self._closing: set[asyncio.Task] = set()  # finished missions whose plot and record are being written
+        self._records: dict[str, asyncio.Task] = {}  # finished missions' records being written
+        self._closing: set[asyncio.Task] = set()  # finished missions whose plot is being drawn
+        self._db = ThreadPoolExecutor(1, thread_name_prefix="gcs-store")
+        self._validators = ThreadPoolExecutor(VALIDATORS, thread_name_prefix="gcs-validate")
         store.recover()
 
-    def upload(self, document: dict, land: bool = False) -> str:
-        """Validate (raises ScenarioError with field paths) and store a queued mission."""
-        scenario = parse_scenario(document)
-        return self.store.add(scenario.name, document, {"land": land})
+    async def stored(self, method, *args):
+        """``method`` of the store called on the store's thread, after every call made before it."""
+        return await asyncio.get_running_loop().run_in_executor(self._db, functools.partial(method, *args))
 
-    def get(self, mission_id: str) -> dict:
-        row = self.store.get(mission_id)
+    async def work(self, fn, *args):
+        """``fn`` (a request's CPU work: parsing, validating) on a validator thread."""
+        return await asyncio.get_running_loop().run_in_executor(self._validators, functools.partial(fn, *args))
+
+    async def scenario(self, document: dict) -> Scenario:
+        """The validated scenario of a document (raises ScenarioError with field paths)."""
+        return await self.work(parse_scenario, document)
+
+    async def upload(self, document: dict, land: bool = False) -> str:
+        """Validate (raises ScenarioError with field paths) and store a queued mission."""
+        scenario = await self.scenario(document)
+        return await self.stored(self.store.add, scenario.name, document, {"land": land})
+
+    async def get(self, mission_id: str) -> dict:
+        row = await self.stored(self.store.get, mission_id)
         if row is None:
             raise MissionNotFoundError(mission_id)
         ex = self.live.get(mission_id)
         row["progress"] = ex.progress.as_dict() if ex is not None else None
         return row
 
+    async def summaries(self, limit: int, offset: int) -> tuple[int, list[dict]]:
+        return await self.stored(self.store.summaries, limit, offset)
+
     def busy_vehicles(self) -> dict[int, str]:
         return {sysid: mid for mid, ex in self.live.items() if ex.state not in TERMINAL for sysid in ex.sysids}
 
-    def start(self, mission_id: str) -> None:
-        row = self.get(mission_id)
-        if row["state"] != State.QUEUED or mission_id in self.live:
-            raise MissionConflictError(f"mission {mission_id} is {row['state']}: only a queued mission can start")
-        scenario = parse_scenario(row["document"])
+    async def start(self, mission_id: str) -> None:
+        row = await self.get(mission_id)
+        self._startable(mission_id, row)
+        scenario = await self.scenario(row["document"])
+        self._startable(mission_id, row)  # again: another start may have come while it was validated
         busy = self.busy_vehicles()
         taken = sorted({busy[v.sysid] for v in scenario.formation.vehicles if v.sysid in busy})
         if taken:
             raise MissionConflictError(f"vehicles of this mission fly mission {', '.join(taken)}")
-        ex = MissionExecutor(scenario, self.station, self.settings,
-                             lambda state, reason: self.store.transition(mission_id, state.value, reason),
+        ex = MissionExecutor(scenario, self.station, self.settings, functools.partial(self._transition, mission_id),
                              land=row["options"].get("land", False), planner=self.planner)
         problems = ex.check()
         if problems:
@@ -81,21 +106,39 @@ class MissionManager:
         task = ex.start()
         task.add_done_callback(lambda _: self._done(mission_id, ex, recorder))
 
+    def _startable(self, mission_id: str, row: dict) -> None:
+        if row["state"] != State.QUEUED or mission_id in self.live:
+            state = self.live[mission_id].state.value if mission_id in self.live else row["state"]
+            raise MissionConflictError(f"mission {mission_id} is {state}: only a queued mission can start")
+
+    def _transition(self, mission_id: str, state: State, reason: str | None) -> None:
+        """The executor's transitions, stored in order; its end waits for its result (``_record``)."""
+        if state not in TERMINAL:
+            self._db.submit(self.store.transition, mission_id, state.value, reason)
+
     def _done(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder) -> None:
         self.station.taps.remove(recorder.write)
+        record = asyncio.get_running_loop().create_task(self._record(mission_id, ex, recorder))
+        self._records[mission_id] = record
+        record.add_done_callback(lambda _: self._plot_later(mission_id, ex, recorder))
+
+    async def _record(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder) -> None:
         result = None if ex.result is None else ex.result | {"state": ex.state.value, "reason": ex.reason}
-        recorder.close(result)
+        await asyncio.to_thread(recorder.close, result)
+        await self.stored(self.store.finish, mission_id, ex.state.value, ex.reason, ex.result, str(recorder.path))
+
+    def _plot_later(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder) -> None:
+        if ex.mission is None or not self.plots:
+            return
         task = asyncio.get_running_loop().create_task(self._close(mission_id, ex, recorder))
         self._closing.add(task)
         task.add_done_callback(self._closing.discard)
 
     async def _close(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder) -> None:
-        if ex.mission is not None and self.plots:
-            try:
-                await asyncio.to_thread(self._plot, ex, recorder.folder / "flight.png")
-            except Exception:  # a plot is a convenience: the record must be stored whatever happens to it
-                log.exception("mission %s: the plot failed", mission_id)
-        self.store.finish(mission_id, ex.result, str(recorder.path))
+        try:
+            await asyncio.to_thread(self._plot, ex, recorder.folder / "flight.png")
+        except Exception:  # a plot is a convenience: the record is stored whatever happens to it
+            log.exception("mission %s: the plot failed", mission_id)
 
     @staticmethod
     def _plot(ex: MissionExecutor, path: Path) -> None:
@@ -103,16 +146,24 @@ class MissionManager:
             plot_mission(ex.scenario, ex.mission, path)
 
     async def abort(self, mission_id: str) -> None:
-        row = self.get(mission_id)
+        """Returns once the mission's end is stored."""
+        row = await self.get(mission_id)
         ex = self.live.get(mission_id)
-        if row["state"] in {s.value for s in TERMINAL}:
-            raise MissionConflictError(f"mission {mission_id} is already {row['state']}")
+        state = ex.state.value if ex is not None else row["state"]
+        if state in {s.value for s in TERMINAL}:
+            raise MissionConflictError(f"mission {mission_id} is already {state}")
         if ex is None:  # queued, never started
-            self.store.transition(mission_id, State.ABORTED.value, "aborted before it started")
+            await self.stored(self.store.transition, mission_id, State.ABORTED.value, "aborted before it started")
             return
         await ex.abort()
+        await asyncio.sleep(0)  # the task's done callback, which starts the record, has run
+        await asyncio.gather(*[r for m, r in self._records.items() if m == mission_id])
 
     async def shutdown(self) -> None:
         """Stopping the ground station: live missions end as interrupted, their vehicles told to hold."""
         await asyncio.gather(*(ex.abort(interrupted=True) for ex in self.live.values()), return_exceptions=True)
+        await asyncio.sleep(0)
+        await asyncio.gather(*self._records.values(), return_exceptions=True)
         await asyncio.gather(*self._closing, return_exceptions=True)
+        await self.stored(lambda: None)  # every write made
+        self._validators.shutdown()

@@ -8,13 +8,14 @@ const RATE = 15;            // Hz asked of the telemetry WebSocket (the console'
 const PLOT_PERIOD = 250;    // ms between plot redraws (plots change per planning cycle, 10 a second)
 const PANEL_PERIOD = 200;   // ms between vehicle-panel refreshes (the map and side view follow every update)
 const MISSION_POLL = 2000;  // ms between mission-list refreshes
+const MISSION_PAGE = 50;    // missions the list shows, newest first (GET /missions pages its summaries)
 const CLIENT_TRAIL = 1500;  // points kept per vehicle outside a mission
 const TRAIL_STEP = 0.2;     // m a vehicle moves before its trail outside a mission gets a point
 const TERMINAL = new Set(["completed", "failed", "aborted", "interrupted"]);
 const $ = (id) => document.getElementById(id);
 
 const state = {
-  views: [], texts: {}, missions: [], live: new Map(), selected: null, follow: true, clientTrails: {},
+  views: [], texts: {}, missions: [], detail: null, live: new Map(), selected: null, follow: true, clientTrails: {},
   dirty: true, plotsDirty: true, frames: [], rafDeltas: [], drawMs: [], lastRaf: null, connected: false,
 };
 window.gcsConsole = {  // for tests and the curious: measured rates, never needed by the page itself
@@ -145,15 +146,17 @@ function notice(text) {
   el.textContent = text || "";
 }
 
+// the newest page of summaries (cheap, polled); the selected mission's whole record (result, reason) only when it
+// is selected or its state changes
 async function refreshMissions() {
   try {
-    state.missions = await authorised(() => get("/missions"));
+    state.missions = (await authorised(() => get(`/missions?limit=${MISSION_PAGE}`))).missions;
   } catch (e) {
     notice(`could not list missions: ${e.message}`);
     return;
   }
   const body = $("mission-table").tBodies[0];
-  body.replaceChildren(...state.missions.slice().reverse().map((m) => {
+  body.replaceChildren(...state.missions.map((m) => {
     const tr = document.createElement("tr");
     tr.dataset.id = m.id;
     if (m.id === state.selected) tr.className = "selected";
@@ -175,13 +178,25 @@ async function refreshMissions() {
     tr.append(td);
     return tr;
   }));
-  if (!state.selected && state.missions.length) select(state.missions.at(-1).id, true);
+  if (!state.selected && state.missions.length) select(state.missions[0].id, true);
+  const row = state.missions.find((r) => r.id === state.selected);
+  if (row && state.detail?.id === row.id && (state.detail.state !== row.state || state.detail.recording !== row.recording)) {
+    await loadDetail(row.id);
+  }
   renderDetail();
+}
+
+async function loadDetail(id) {
+  try {
+    const m = await authorised(() => get(`/missions/${id}`));
+    if (state.selected === id) state.detail = m;
+  } catch (e) { notice(`could not read mission ${id}: ${e.message}`); }
 }
 
 async function select(id, auto = false) {
   state.selected = id;
   if (!auto) state.follow = false;
+  if (state.detail?.id !== id) { state.detail = null; await loadDetail(id); }
   for (const tr of $("mission-table").tBodies[0].rows) tr.className = tr.dataset.id === id ? "selected" : "";
   if (!state.live.get(id)?.scene) {
     try {
@@ -208,7 +223,9 @@ const RESULT_ROWS = [
 ];
 
 function renderDetail() {
-  const m = state.missions.find((r) => r.id === state.selected);
+  const summary = state.missions.find((r) => r.id === state.selected);
+  const detail = state.detail?.id === state.selected ? state.detail : null;
+  const m = summary || detail ? { ...detail, ...summary } : null;  // the summary's state is the newer
   $("detail").hidden = !m;
   if (!m) return;
   const L = state.live.get(m.id);
