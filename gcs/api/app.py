@@ -9,6 +9,7 @@ pages of summaries, and telemetry clients are limited. Browser safety: gcs.api.b
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import math
@@ -108,7 +109,8 @@ MISSION_ERRORS = {404: {"description": "no such mission"}, 409: {"description": 
 
 async def _body(request: Request) -> bytes:
     """The request body, read no further than MAX_DOCUMENT bytes."""
-    if int(request.headers.get("content-length") or 0) > MAX_DOCUMENT:
+    length = request.headers.get("content-length", "0")
+    if length.isdigit() and int(length) > MAX_DOCUMENT:  # uvicorn refuses a malformed length itself
         raise HTTPException(413, f"document larger than {MAX_DOCUMENT} bytes")
     body = bytearray()
     async for chunk in request.stream():
@@ -118,9 +120,9 @@ async def _body(request: Request) -> bytes:
     return bytes(body)
 
 
-async def _json(manager: MissionManager, data) -> Response:
-    """``data`` as a JSON response, encoded on a worker thread (a mission's document may hold 2000 obstacles)."""
-    return Response(await manager.work(json.dumps, data), media_type="application/json")
+async def _json(data) -> Response:
+    """``data`` as a JSON response, encoded on a thread (a mission's document may hold 2000 obstacles)."""
+    return Response(await asyncio.to_thread(json.dumps, data), media_type="application/json")
 
 
 async def _mission(manager: MissionManager, mission_id: str) -> dict:
@@ -165,7 +167,7 @@ async def list_missions(manager: Manager, limit: Annotated[int, Query(ge=1, le=M
 @router.get("/missions/{mission_id}", response_model=MissionView, responses=MISSION_ERRORS)
 async def get_mission(mission_id: str, manager: Manager):
     """State, progress while live, the Table 6 result when done, and the failure reason."""
-    return await _json(manager, await _mission(manager, mission_id))
+    return await _json(await _mission(manager, mission_id))
 
 
 @router.post("/missions/{mission_id}/start", response_model=MissionView, status_code=202, responses=MISSION_ERRORS)
@@ -176,7 +178,7 @@ async def start_mission(mission_id: str, manager: Manager):
         raise HTTPException(404, f"no mission {mission_id}") from None
     except MissionConflictError as exc:
         raise HTTPException(409, str(exc)) from None
-    response = await _json(manager, await _mission(manager, mission_id))
+    response = await _json(await _mission(manager, mission_id))
     response.status_code = 202
     return response
 
@@ -190,7 +192,7 @@ async def abort_mission(mission_id: str, manager: Manager):
         raise HTTPException(404, f"no mission {mission_id}") from None
     except MissionConflictError as exc:
         raise HTTPException(409, str(exc)) from None
-    return await _json(manager, await _mission(manager, mission_id))
+    return await _json(await _mission(manager, mission_id))
 
 
 @router.get("/missions/{mission_id}/scene", responses={404: {"description": "no such mission"}})
@@ -198,7 +200,7 @@ async def get_scene(mission_id: str, manager: Manager) -> dict[str, Any]:
     """The mission's map, obstacles, target and formation in the world frame (what the console draws)."""
     row = await _mission(manager, mission_id)
     lift = getattr(manager.live.get(mission_id), "lift", 0.0)
-    return await _json(manager, await manager.work(lambda: scene(parse_scenario(row["document"]), lift)))
+    return await _json(await manager.work(document_scene, row["document"], lift))
 
 
 @router.get("/missions/{mission_id}/files/{name}", response_class=FileResponse,
@@ -342,6 +344,11 @@ class ContainErrors:
             if scope["type"] == "http" and not started:
                 await JSONResponse({"detail": f"internal error ({type(exc).__name__}): the station's log has it"},
                                    status_code=500)(scope, receive, send)
+
+
+def document_scene(document: dict, lift: float) -> dict:
+    """What GET /missions/{id}/scene answers (in the request worker: it validates the document again)."""
+    return scene(parse_scenario(document), lift)
 
 
 def _openapi(app: FastAPI):

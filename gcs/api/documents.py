@@ -27,6 +27,9 @@ class DocumentError(ValueError):
         self.status, self.errors = status, errors
         super().__init__("; ".join(f"{loc or '(document)'}: {msg}" for loc, msg in errors))
 
+    def __reduce__(self):  # pickled whole: documents are parsed in a worker process
+        return type(self), (self.status, self.errors)
+
 
 def _too_deep(loc: str) -> DocumentError:
     return DocumentError(422, [(loc, f"nested deeper than {MAX_DEPTH} levels of mappings and lists")])

@@ -32,9 +32,12 @@ class ScenarioError(ValueError):
     """An invalid scenario: ``errors`` lists (field path, message) pairs."""
 
     def __init__(self, errors: list[tuple[str, str]], source: str = ""):
-        self.errors = errors
+        self.errors, self.source = errors, source
         head = f"{source}: " if source else ""
         super().__init__(head + "; ".join(f"{loc or '(document)'}: {msg}" for loc, msg in errors))
+
+    def __reduce__(self):  # pickled whole: the API validates in a worker process
+        return type(self), (self.errors, self.source)
 
 
 class _Strict(BaseModel):

@@ -5,9 +5,10 @@ mission writes its .tlog, result JSON and plot (paper Figures 8-9) under ``runs/
 plot is drawn in a worker thread, one at a time (pyplot is not thread-safe), so that the
 second it takes does not stall the event loop that streams every other mission's setpoints.
 
-Nothing here blocks that loop: validating a document (2000 obstacles take a while) runs on a
-worker thread, and every call to the store on one thread of its own, in the order made, so that
-a read sees every write made before it. A mission's end is stored with its result, after the
+Nothing here blocks that loop: parsing and validating a document (2000 obstacles take 100 ms
+of pydantic and numpy, which hold the GIL) run in a worker process below the streams' priority,
+and every call to the store on one thread of its own, in the order made, so that a read sees
+every write made before it. A mission's end is stored with its result, after the
 .tlog and result.json are written: what reads completed has its record.
 """
 
@@ -16,8 +17,11 @@ from __future__ import annotations
 import asyncio
 import functools
 import logging
+import multiprocessing
+import os
 import threading
-from concurrent.futures import ThreadPoolExecutor
+import time
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
 from gcs.core.scenario import Scenario, parse_scenario
@@ -31,7 +35,19 @@ from gcs.store import Store
 
 log = logging.getLogger(__name__)
 _plotting = threading.Lock()
-VALIDATORS = 2  # threads validating documents: more would only take turns at the GIL with the event loop
+WORKER_NICE = 10  # the request worker's niceness: on a busy machine the streams and the planner get the CPU first
+
+
+def _worker_start(parent: int) -> None:
+    """The request worker: low priority, and gone within a second of its ground station, even one SIGKILLed (its
+    queue's pipe stays open: the worker holds both ends)."""
+    os.nice(WORKER_NICE)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(0)
+    threading.Thread(target=watch, name="gcs-worker-watchdog", daemon=True).start()
 
 
 class MissionConflictError(RuntimeError):
@@ -52,7 +68,9 @@ class MissionManager:
         self._records: dict[str, asyncio.Task] = {}  # finished missions' records being written
         self._closing: set[asyncio.Task] = set()  # finished missions whose plot is being drawn
         self._db = ThreadPoolExecutor(1, thread_name_prefix="gcs-store")
-        self._validators = ThreadPoolExecutor(VALIDATORS, thread_name_prefix="gcs-validate")
+        # one worker, spawned at the first request (no inherited threads or sockets); requests queue for it
+        self._worker = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                           initializer=_worker_start, initargs=(os.getpid(),))
         store.recover()
 
     async def stored(self, method, *args):
@@ -60,8 +78,8 @@ class MissionManager:
         return await asyncio.get_running_loop().run_in_executor(self._db, functools.partial(method, *args))
 
     async def work(self, fn, *args):
-        """``fn`` (a request's CPU work: parsing, validating) on a validator thread."""
-        return await asyncio.get_running_loop().run_in_executor(self._validators, functools.partial(fn, *args))
+        """``fn(*args)`` (a request's CPU work: parsing, validating; a module's function) in the worker process."""
+        return await asyncio.wrap_future(self._worker.submit(fn, *args))
 
     async def scenario(self, document: dict) -> Scenario:
         """The validated scenario of a document (raises ScenarioError with field paths)."""
@@ -166,4 +184,4 @@ class MissionManager:
         await asyncio.gather(*self._records.values(), return_exceptions=True)
         await asyncio.gather(*self._closing, return_exceptions=True)
         await self.stored(lambda: None)  # every write made
-        self._validators.shutdown()
+        self._worker.shutdown(wait=False, cancel_futures=True)
