@@ -11,8 +11,9 @@ PX4 offboard failsafe sees. The bar (issue 16): the largest gap at any vehicle <
 mission completes.
 
 ``--code DIR`` runs `gcs serve` from another source tree (e.g. an export of main, for a before/after
-table in one run); each column is one flight. The machine's load average is printed with each: on a
-busy machine every column is slower.
+table in one run); each column is one flight. ``--control`` first flies once without any API traffic:
+what the machine alone gives. The machine's load average is printed with each: on a busy machine
+every column is slower.
 """
 
 from __future__ import annotations
@@ -92,7 +93,7 @@ class Load:
                 self.polls.append((r.status_code, time.monotonic() - t, len(r.content)))
 
 
-def flight(code: Path, port: int, api_port: int) -> dict:
+def flight(code: Path, port: int, api_port: int, traffic: bool = True) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         store = Store(tmp / "gcs.sqlite")
@@ -105,8 +106,9 @@ def flight(code: Path, port: int, api_port: int) -> dict:
                   "runs": str(tmp / "runs")}
         (tmp / "gcs.yaml").write_text(yaml.safe_dump(config))
         env = os.environ | {"PYTHONPATH": str(code.resolve()), "GCS_API_TOKEN": ""}
+        # cwd: `python -m` puts the working directory first on sys.path, before PYTHONPATH's tree
         gcs = subprocess.Popen([sys.executable, "-m", "gcs", "serve", "--config", str(tmp / "gcs.yaml")], env=env,
-                               stdout=subprocess.DEVNULL, stderr=open(tmp / "gcs.err", "wb"))  # noqa: SIM115
+                               cwd=tmp, stdout=subprocess.DEVNULL, stderr=open(tmp / "gcs.err", "wb"))  # noqa: SIM115
         sim = subprocess.Popen([*sim_bridge_command(), "run", str(PAPER_FLEET), "--base-port", str(port),
                                 "--stats", str(tmp / "stats.json")], stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
@@ -128,7 +130,7 @@ def flight(code: Path, port: int, api_port: int) -> dict:
                 r = c.post(f"/missions/{mid}/start")
                 if r.status_code != 202:
                     raise SystemExit(f"start refused: {r.text}")
-                for t in threads:
+                for t in threads if traffic else []:
                     t.start()
                 deadline = time.monotonic() + 300
                 while time.monotonic() < deadline:
@@ -145,7 +147,8 @@ def flight(code: Path, port: int, api_port: int) -> dict:
             stop(gcs)
         streams = json.loads((tmp / "stats.json").read_text())["setpoint_streams"]
     gaps = [s for s in streams.values() if s["setpoints"] > 1]
-    return {"code": str(code), "state": mission.get("state"), "reason": mission.get("reason"),
+    return {"code": str(code) + ("" if traffic else " (no API traffic)"), "state": mission.get("state"),
+            "reason": mission.get("reason"),
             "wall_s": round(time.monotonic() - started, 1), "load_average": os.getloadavg()[0],
             "setpoint_gap_max_ms": max(s["gap_max_ms"] for s in gaps),
             "setpoint_gap_p99_ms": max(s["gap_p99_ms"] for s in gaps),
@@ -175,13 +178,16 @@ ROWS = (("state", "mission", "{}"), ("setpoint_gap_max_ms", "setpoint gap max, w
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--code", type=Path, action="append", help="a source tree for gcs serve (default: this one)")
+    parser.add_argument("--control", action="store_true", help="first a flight without API traffic")
     parser.add_argument("--json", type=Path, default=Path("bench/results/api_load.json"))
     args = parser.parse_args()
     codes = args.code or [Path(__file__).resolve().parents[1]]
+    flights = [(codes[0], False)] * args.control + [(code, True) for code in codes]
     rows = []
-    for k, code in enumerate(codes):
-        print(f"flight {k + 1}/{len(codes)}: gcs serve from {code}, load average {os.getloadavg()[0]:.2f}", flush=True)
-        rows.append(flight(code, 26540 + 10 * k, 8620 + k))
+    for k, (code, traffic) in enumerate(flights):
+        print(f"flight {k + 1}/{len(flights)}: gcs serve from {code}{'' if traffic else ', no API traffic'}, "
+              f"load average {os.getloadavg()[0]:.2f}", flush=True)
+        rows.append(flight(code, 26540 + 10 * k, 8620 + k, traffic))
     print(f"\n{'':<32}" + "".join(f"{f'flight {k + 1}':>16}" for k in range(len(rows))))
     for key, label, fmt in ROWS:
         print(f"{label:<32}" + "".join(f"{fmt.format(r[key]):>16}" for r in rows))
