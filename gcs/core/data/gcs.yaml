@@ -7,7 +7,7 @@ links:
   - udpin:127.0.0.1:14541
   - udpin:127.0.0.1:14542
   - udpin:127.0.0.1:14543
-api: {host: 127.0.0.1, port: 8600}  # any other host needs GCS_API_TOKEN
+api: {host: 127.0.0.1, port: 8600}  # any other host needs GCS_API_TOKEN (16+ characters); more fields: docs/api.md
 database: runs/gcs.sqlite
 runs: runs  # one folder per mission: flight.tlog and result.json
 mission:  # gcs/mission/settings.py explains every field
