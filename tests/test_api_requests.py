@@ -36,7 +36,7 @@ def _server(tmp_path: Path, token: str = "", database: Path | None = None, links
 @pytest.fixture
 def api(tmp_path):
     server = _server(tmp_path)
-    with httpx.Client(base_url=server.url, timeout=10) as client:
+    with httpx.Client(base_url=server.url, timeout=30) as client:  # s: the first upload spawns the request worker
         yield client
     server.stop_thread()
 

@@ -40,7 +40,7 @@ def server(tmp_path):
 
 @pytest.fixture
 def api(server):
-    with httpx.Client(base_url=server.url, timeout=10) as client:
+    with httpx.Client(base_url=server.url, timeout=30) as client:  # s: the first upload spawns the request worker
         yield client
 
 
@@ -188,7 +188,7 @@ def test_missions_list_is_pages_of_summaries_newest_first(tmp_path):
     ids = [store.add(f"m{k}", paper_doc(), {}) for k in range(7)]
     s = _serve(tmp_path)
     try:
-        with httpx.Client(base_url=s.url, timeout=10) as api:
+        with httpx.Client(base_url=s.url, timeout=30) as api:
             page = api.get("/missions", params={"limit": 3}).json()
             assert page["total"] == 7 and page["limit"] == 3 and [m["id"] for m in page["missions"]] == ids[:-4:-1]
             assert "document" not in page["missions"][0] and "transitions" not in page["missions"][0]
@@ -215,7 +215,7 @@ def test_recorded_files_no_symlinks_and_an_interrupted_mission_says_so(tmp_path)
     os.symlink(secret, tmp_path / "runs" / done / "result.json")
     s = _serve(tmp_path)  # its start finds `flying` interrupted
     try:
-        with httpx.Client(base_url=s.url, timeout=10) as api:
+        with httpx.Client(base_url=s.url, timeout=30) as api:
             r = api.get(f"/missions/{done}/files/result.json")
             assert r.status_code == 404 and "symbolic link" in r.json()["detail"] and "not a recording" not in r.text
             r = api.get(f"/missions/{flying}/files/result.json")

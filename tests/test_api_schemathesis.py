@@ -7,7 +7,7 @@ created). A bounded budget, seeded: reproducible, and a minute or two of CPU.
 
 from __future__ import annotations
 
-import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -19,8 +19,9 @@ from tests.conftest import free_port_block
 from tests.test_api_requests import TOKEN
 
 ST = Path(sys.executable).with_name("st")
+CONFIG = Path(__file__).with_name("schemathesis.toml")
 pytestmark = [pytest.mark.subprocess, pytest.mark.slow]  # the `st` CLI; a minute or more of requests
-EXAMPLES = 25  # per operation and phase: 8 operations, 4 phases, ~1,000 cases, ~60 s on 2 cores
+EXAMPLES = 25  # per operation and phase: 10 operations, 3 phases and stateful links, 1,866 cases, 60 s on 2 cores
 
 
 def test_schemathesis_finds_no_failure(tmp_path):
@@ -28,14 +29,13 @@ def test_schemathesis_finds_no_failure(tmp_path):
                                 runs=tmp_path / "runs"), token=TOKEN).start_thread()
     report = tmp_path / "st.json"
     try:
-        run = subprocess.run([str(ST), "run", f"{server.url}/openapi.json", "--checks", "all", "--seed", "16",
-                              "--max-examples", str(EXAMPLES), "--workers", "1", "--request-timeout", "30",
-                              "-H", f"Authorization: Bearer {TOKEN}", "--report", "ndjson",
-                              "--report-ndjson-path", str(report)],
-                             capture_output=True, text=True, timeout=900)
+        command = [str(ST), "--config-file", str(CONFIG), "run", f"{server.url}/openapi.json", "--checks", "all",
+                   "--seed", "16", "--max-examples", str(EXAMPLES), "--workers", "1", "--request-timeout", "30",
+                   "-H", f"Authorization: Bearer {TOKEN}", "--report", "ndjson", "--report-ndjson-path", str(report)]
+        run = subprocess.run(command, capture_output=True, text=True, timeout=900)
     finally:
         server.stop_thread()
     assert run.returncode == 0, run.stdout[-6000:] + run.stderr[-2000:]
-    events = [json.loads(line) for line in report.read_text().splitlines()]
-    print(run.stdout[-1500:])
-    assert events, "schemathesis wrote no report"
+    generated, passed = map(int, re.search(r"(\d+) generated, (\d+) passed", run.stdout).groups())
+    assert generated == passed >= 1000, run.stdout[-3000:]  # 1,866 with this seed and budget
+    assert report.stat().st_size > 0  # the NDJSON events, for a failure's replay

@@ -31,7 +31,7 @@ def server(tmp_path):
 
 
 def client(server, token: str | None = TOKEN) -> httpx.Client:
-    return httpx.Client(base_url=server.url, timeout=10,
+    return httpx.Client(base_url=server.url, timeout=30,  # s: the first upload spawns the request worker
                         headers={"Authorization": f"Bearer {token}"} if token else {})
 
 

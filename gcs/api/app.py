@@ -103,7 +103,13 @@ def _manager(request: Request) -> MissionManager:
 
 
 Manager = Annotated[MissionManager, Depends(_manager)]
-router = APIRouter(prefix="/api/v1", dependencies=[Depends(require_token)])
+class Problems(BaseModel):
+    detail: list[FieldError]
+
+
+router = APIRouter(prefix="/api/v1", dependencies=[Depends(require_token)], responses={
+    401: {"description": "missing or wrong bearer token (GCS_API_TOKEN)"},
+    422: {"model": Problems, "description": "invalid parameters or document: each field's path and message"}})
 MISSION_ERRORS = {404: {"description": "no such mission"}, 409: {"description": "conflicts with what runs"}}
 
 
@@ -137,10 +143,14 @@ DOCUMENT_BODY = {"required": True, "content": {
     **{t: {"schema": {"$ref": "#/components/schemas/Scenario"}} for t in YAML_TYPES[:1]}}}
 
 
+MISSION_LINKS = {name: {"operationId": op, "parameters": {"mission_id": "$response.body#/id"}} for name, op in (
+    ("GetMission", "get_mission"), ("StartMission", "start_mission"), ("AbortMission", "abort_mission"),
+    ("GetScene", "get_scene"))}
+
+
 @router.post("/missions", status_code=201, response_model=Created,
-             responses={413: {"description": "larger than 1 MiB"},
-                        415: {"description": "not JSON or YAML"},
-                        422: {"description": "invalid scenario: field paths and messages"}},
+             responses={201: {"links": MISSION_LINKS}, 413: {"description": "larger than 1 MiB"},
+                        415: {"description": "not JSON or YAML"}},
              openapi_extra={"requestBody": DOCUMENT_BODY})
 async def upload(request: Request, manager: Manager,
                  land: Annotated[bool, Query(description="land and disarm at the end (default: hold)")] = False):
@@ -367,7 +377,7 @@ def create_app(manager: MissionManager, token: str | None, allowed_hosts: list[s
                max_websockets: int = 16) -> FastAPI:
     """``allowed_hosts``: the Host names requests may carry (None: any, see gcs.api.browser)."""
     app = FastAPI(title="Formation GCS", version="1", description=__doc__, openapi_url="/api/v1/openapi.json",
-                  docs_url="/api/v1/docs", redoc_url=None,
+                  docs_url="/api/v1/docs", redoc_url=None, generate_unique_id_function=lambda route: route.name,
                   exception_handlers={StarletteHTTPException: _http_error, RequestValidationError: _invalid_request})
     app.state.manager, app.state.token = manager, token
     app.state.telemetry_clients, app.state.max_telemetry_clients = set(), max_websockets
