@@ -72,14 +72,14 @@ class Load:
         self.paper = PAPER_SCENARIO.read_bytes()
         self.large = json.dumps(many_obstacles()).encode()
 
-    def _upload(self, _: int) -> int:
-        with httpx.Client(base_url=self.url, timeout=60) as c:
-            return c.post("/missions", content=self.paper, headers={"content-type": "application/yaml"}).status_code
-
     def bursts(self) -> None:
-        with ThreadPoolExecutor(UPLOADS) as pool, httpx.Client(base_url=self.url, timeout=60) as c:
+        # one client, 50 connections: a client each would cost this machine an SSL context (ms of CPU) per upload
+        with ThreadPoolExecutor(UPLOADS) as pool, httpx.Client(base_url=self.url, timeout=60,
+                                                               limits=httpx.Limits(max_connections=UPLOADS)) as c:
+            def upload(_: int) -> int:
+                return c.post("/missions", content=self.paper, headers={"content-type": "application/yaml"}).status_code
             while not self.stop.wait(BURST_PERIOD / 2):
-                self.uploads += list(pool.map(self._upload, range(UPLOADS)))
+                self.uploads += list(pool.map(upload, range(UPLOADS)))
                 t = time.monotonic()
                 r = c.post("/missions", content=self.large, headers={"content-type": "application/json"})
                 self.big.append((r.status_code, time.monotonic() - t))

@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import ipaddress
 import os
+import sys
 import threading
 import time
 from pathlib import Path
@@ -28,6 +29,8 @@ from gcs.link.station import GroundStation
 from gcs.mission.manager import MissionManager
 from gcs.mission.settings import MissionSettings
 from gcs.store import Store
+
+GIL_SWITCH = 0.001  # s
 
 
 class ApiSettings(BaseModel):
@@ -123,6 +126,8 @@ class Server:
         return f"http://{self.config.api.host}:{self.config.api.port}/api/v1"
 
     async def run(self) -> None:
+        # the GIL back to the event loop (the setpoint streams) within 1 ms of the store's thread taking it, not 5
+        sys.setswitchinterval(GIL_SWITCH)
         await self.station.start()
         try:
             await self.uvicorn.serve()

@@ -102,7 +102,7 @@ class VirtualRig:
         if abort_at is not None:
             asyncio.get_running_loop().create_task(self._abort(executor, mission_id, abort_at))
         await asyncio.wait_for(run_mission(executor, progress), timeout)
-        while not self.manager.store.get(mission_id)["recording"]:  # the plot and the result written
+        while not self.manager.store.get(mission_id)["recording"]:  # its end and record stored (the plot: at shutdown)
             await asyncio.sleep(0.1)
         self.mission_id = mission_id
         return executor
