@@ -68,9 +68,10 @@ class MissionManager:
         self._records: dict[str, asyncio.Task] = {}  # finished missions' records being written
         self._closing: set[asyncio.Task] = set()  # finished missions whose plot is being drawn
         self._db = ThreadPoolExecutor(1, thread_name_prefix="gcs-store")
-        # one worker, spawned at the first request (no inherited threads or sockets); requests queue for it
+        # one worker (spawned: no inherited threads or sockets); requests queue for it
         self._worker = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
                                            initializer=_worker_start, initargs=(os.getpid(),))
+        self._worker.submit(os.getpid)  # started now: its imports take seconds, which no first upload should wait
         store.recover()
 
     async def stored(self, method, *args):
