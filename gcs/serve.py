@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import ipaddress
 import os
 import sys
@@ -128,6 +129,9 @@ class Server:
     async def run(self) -> None:
         # the GIL back to the event loop (the setpoint streams) within 1 ms of the store's thread taking it, not 5
         sys.setswitchinterval(GIL_SWITCH)
+        # what is loaded now (numpy, torch, pydantic: 350k objects) stays: the collector never walks it again, where a
+        # full collection of it stopped the loop 165 ms, now and then, under the API's allocations
+        gc.freeze()
         await self.station.start()
         try:
             await self.uvicorn.serve()
