@@ -69,7 +69,7 @@ class VirtualRig:
         self.simulation = asyncio.get_running_loop().create_task(run_on_clock(self.fleet))
         self.manager = MissionManager(self.station, Store(self.work / "gcs.sqlite"), s, self.work / "runs",
                                       planner=lambda sc, leader: InlinePlanner(sc, leader, self.charge),
-                                      plots=self.plots)
+                                      plots=self.plots, inline=True)
         return self
 
     async def __aexit__(self, *exc) -> None:

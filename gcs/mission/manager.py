@@ -21,7 +21,7 @@ import multiprocessing
 import os
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
 from gcs.core.scenario import Scenario, parse_scenario
@@ -50,6 +50,18 @@ def _worker_start(parent: int) -> None:
     threading.Thread(target=watch, name="gcs-worker-watchdog", daemon=True).start()
 
 
+class _Inline(Executor):
+    """Runs what it is given at once, in the caller's thread."""
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        future = Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except Exception as exc:
+            future.set_exception(exc)
+        return future
+
+
 class MissionConflictError(RuntimeError):
     """The request contradicts what runs now (409)."""
 
@@ -60,17 +72,19 @@ class MissionNotFoundError(KeyError):
 
 class MissionManager:
     def __init__(self, station: GroundStation, store: Store, settings: MissionSettings, runs: Path,
-                 planner: PlannerFactory = PlannerProcess, plots: bool = True):
-        """``plots=False``: no flight.png per mission (a flight whose run folder nobody keeps)."""
+                 planner: PlannerFactory = PlannerProcess, plots: bool = True, inline: bool = False):
+        """``plots=False``: no flight.png per mission (a flight whose run folder nobody keeps). ``inline``: the store
+        and the request work on the loop itself, for virtual time (gcs.core.clock), where waiting for another
+        thread's wall time would jump the virtual clock by a different amount each run."""
         self.station, self.store, self.settings, self.runs = station, store, settings, Path(runs)
         self.planner, self.plots = planner, plots
         self.live: dict[str, MissionExecutor] = {}
         self._records: dict[str, asyncio.Task] = {}  # finished missions' records being written
         self._closing: set[asyncio.Task] = set()  # finished missions whose plot is being drawn
-        self._db = ThreadPoolExecutor(1, thread_name_prefix="gcs-store")
+        self._db = _Inline() if inline else ThreadPoolExecutor(1, thread_name_prefix="gcs-store")
         # one worker (spawned: no inherited threads or sockets); requests queue for it
-        self._worker = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                           initializer=_worker_start, initargs=(os.getpid(),))
+        self._worker = _Inline() if inline else ProcessPoolExecutor(
+            1, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_start, initargs=(os.getpid(),))
         self._worker.submit(os.getpid)  # started now: its imports take seconds, which no first upload should wait
         store.recover()
 
