@@ -1,17 +1,20 @@
 """`gcs serve`: the links, the store, the mission manager and the API on one event loop.
 
 The server binds to 127.0.0.1 unless told otherwise, and refuses any other address
-without GCS_API_TOKEN. Ctrl-C / SIGTERM tell every flying vehicle to hold and record the
+without a strong GCS_API_TOKEN; requests must name it (or ``api.allowed_hosts``) as their Host.
+Ctrl-C / SIGTERM tell every flying vehicle to hold and record the
 missions as interrupted; a hard kill leaves that to PX4's failsafes and to the next start (the
-planner's process dies with this one: gcs.processes.die_with_parent).
+planner's process and the request worker die with this one: gcs.processes.die_with_parent).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import ipaddress
 import os
+import sys
 import threading
 import time
 from pathlib import Path
@@ -22,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, FilePath, SecretStr, field_va
 
 from gcs import oplog
 from gcs.api.app import create_app
+from gcs.api.auth import check_token
 from gcs.core import px4
 from gcs.core.configfile import load_model
 from gcs.core.settings import LogLevel, settings
@@ -31,11 +35,25 @@ from gcs.mission.manager import MissionManager
 from gcs.mission.settings import MissionSettings
 from gcs.store import Store, StoreError
 
+GIL_SWITCH = 0.001  # s
+
 
 class ApiSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
     host: str = "127.0.0.1"
     port: Annotated[int, Field(ge=0, le=65535)] = 8600
+    # Host names clients reach the station by, beyond the bind address (and localhost on loopback); a wildcard
+    # bind (0.0.0.0, ::) without any takes every Host (DNS rebinding needs a browser on loopback: docs/api.md)
+    allowed_hosts: list[str] = []
+    max_websockets: Annotated[int, Field(ge=1, le=1000)] = 16  # telemetry clients at once; more are refused
+
+    def hosts(self) -> list[str] | None:
+        """What the Host header may name (None: anything)."""
+        if _is_loopback(self.host):
+            return [self.host, "localhost", "127.0.0.1", "::1", *self.allowed_hosts]
+        if self.host in ("0.0.0.0", "::", "") and not self.allowed_hosts:
+            return None
+        return [self.host, *self.allowed_hosts]
 
 
 class Signing(BaseModel):
@@ -134,13 +152,17 @@ def load_config(path: str | Path) -> ServeConfig:
     return load_model(Path(path), ServeConfig)
 
 
-def check_bind(host: str, token: str | None) -> None:
+def _is_loopback(host: str) -> bool:
     try:
-        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
+        return host == "localhost" or ipaddress.ip_address(host).is_loopback
     except ValueError:
-        loopback = False
-    if not loopback and not token:
+        return False
+
+
+def check_bind(host: str, token: str | None) -> None:
+    if not _is_loopback(host) and not token:
         raise SystemExit(f"refusing to serve on {host} without GCS_API_TOKEN (set it, or bind to 127.0.0.1)")
+    check_token(token, public=not _is_loopback(host))
 
 
 class Server:
@@ -148,14 +170,15 @@ class Server:
 
     def __init__(self, config: ServeConfig, token: str | None = None, log_level: LogLevel | None = None):
         """``log_level``: the operational log's (default: the settings' ``log_level``)."""
-        self.config, self.token = config, token if token is not None else os.environ.get("GCS_API_TOKEN") or None
+        self.config = config
+        self.token = (token if token is not None else os.environ.get("GCS_API_TOKEN")) or None  # "": no token
         check_bind(config.api.host, self.token)
         oplog.configure(log_level or settings().log_level)
         m = config.mission
         self.station = GroundStation(config.urls, m.command_timeout, m.command_retries, config.keys(),
                                      config.pins())
         self.manager = MissionManager(self.station, Store(config.database), m, config.runs)
-        self.app = create_app(self.manager, self.token)
+        self.app = create_app(self.manager, self.token, config.api.hosts(), config.api.max_websockets)
         self.uvicorn = uvicorn.Server(uvicorn.Config(self.app, host=config.api.host, port=config.api.port,
                                                      log_level="warning", lifespan="off"))
 
@@ -183,6 +206,11 @@ class Server:
         return f"http://{self.config.api.host}:{self.config.api.port}/api/v1"
 
     async def run(self) -> None:
+        # the GIL back to the event loop (the setpoint streams) within 1 ms of the store's thread taking it, not 5
+        sys.setswitchinterval(GIL_SWITCH)
+        # what is loaded now (numpy, torch, pydantic: 350k objects) stays: the collector never walks it again, where a
+        # full collection of it stopped the loop 165 ms, now and then, under the API's allocations
+        gc.freeze()
         await self.station.start()
         watch = asyncio.get_running_loop().create_task(oplog.watch_vehicles(self.station))
         try:

@@ -73,7 +73,7 @@ class VirtualRig:
         self.simulation = asyncio.get_running_loop().create_task(run_on_clock(self.fleet))
         self.manager = MissionManager(self.station, Store(self.work / "gcs.sqlite"), s, self.work / "runs",
                                       planner=lambda sc, leader: InlinePlanner(sc, leader, self.charge),
-                                      plots=self.plots)
+                                      plots=self.plots, inline=True)
         return self
 
     async def __aexit__(self, *exc) -> None:
@@ -102,13 +102,13 @@ class VirtualRig:
 
         ``abort_at``: the operator aborts that many seconds into the flying phase."""
         await self.introduced()
-        mission_id = self.manager.upload(self.scenario.model_dump(mode="json"), land=land)
-        self.manager.start(mission_id)
+        mission_id = await self.manager.upload(self.scenario.model_dump(mode="json"), land=land)
+        await self.manager.start(mission_id)
         executor = self.manager.live[mission_id]
         if abort_at is not None:
             asyncio.get_running_loop().create_task(self._abort(executor, mission_id, abort_at))
         await asyncio.wait_for(run_mission(executor, progress), timeout)
-        while not self.manager.store.get(mission_id)["recording"]:  # the plot and the result written
+        while not self.manager.store.get(mission_id)["recording"]:  # its end and record stored (the plot: at shutdown)
             await asyncio.sleep(0.1)
         self.mission_id = mission_id
         return executor

@@ -38,8 +38,8 @@ class ScenarioError(ValueError):
         super().__init__(head + "; ".join(f"{loc or '(document)'}: {msg}" for loc, msg in errors))
 
     def __reduce__(self):
-        """Pickled as its arguments: the planner's process sends it back whole."""
-        return ScenarioError, (self.errors, self.source)
+        """Pickled as its arguments: the planner's process and the API's request worker send it back whole."""
+        return type(self), (self.errors, self.source)
 
 
 class _Strict(BaseModel):

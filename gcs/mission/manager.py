@@ -4,28 +4,58 @@ One executor per started mission; a vehicle belongs to at most one live mission.
 mission writes its .tlog, result JSON, plot (paper Figures 8-9) and log (gcs.oplog) under ``runs/<id>/``; the
 plot is drawn in a worker thread, one at a time (pyplot is not thread-safe), so that the
 second it takes does not stall the event loop that streams every other mission's setpoints.
+
+Nothing here blocks that loop: parsing and validating a document (2000 obstacles take 100 ms
+of pydantic and numpy, which hold the GIL) run in a worker process below the streams' priority,
+and every call to the store on one thread of its own, in the order made, so that a read sees
+every write made before it. A mission's end is stored with its result, after the
+.tlog and result.json are written: what reads completed has its record.
 """
 
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
+import multiprocessing
+import os
 import threading
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
-from gcs.core.scenario import parse_scenario
+from gcs.core.scenario import Scenario, parse_scenario
 from gcs.link.station import GroundStation
 from gcs.mission.executor import TERMINAL, MissionExecutor, State
 from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.settings import MissionSettings
 from gcs.oplog import MissionLog, mission_context
 from gcs.plots import plot_mission
+from gcs.processes import die_with_parent
 from gcs.recording import TlogRecorder
 from gcs.store import Store
 
 log = logging.getLogger(__name__)
 _plotting = threading.Lock()
+WORKER_NICE = 10  # the request worker's niceness: on a busy machine the streams and the planner get the CPU first
 LOG_LEVELS = {"failed": logging.ERROR, "aborted": logging.WARNING, "interrupted": logging.WARNING}  # else info
+
+
+def _worker_start(parent: int) -> None:
+    """The request worker: low priority, and gone with its ground station, even one SIGKILLed."""
+    die_with_parent(parent)
+    os.nice(WORKER_NICE)
+
+
+class _Inline(Executor):
+    """Runs what it is given at once, in the caller's thread."""
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        future = Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except Exception as exc:
+            future.set_exception(exc)
+        return future
 
 
 class MissionConflictError(RuntimeError):
@@ -38,54 +68,72 @@ class MissionNotFoundError(KeyError):
 
 class MissionManager:
     def __init__(self, station: GroundStation, store: Store, settings: MissionSettings, runs: Path,
-                 planner: PlannerFactory = PlannerProcess, plots: bool = True):
-        """``plots=False``: no flight.png per mission (a flight whose run folder nobody keeps)."""
+                 planner: PlannerFactory = PlannerProcess, plots: bool = True, inline: bool = False):
+        """``plots=False``: no flight.png per mission (a flight whose run folder nobody keeps). ``inline``: the store
+        and the request work on the loop itself, for virtual time (gcs.core.clock), where waiting for another
+        thread's wall time would jump the virtual clock by a different amount each run."""
         self.station, self.store, self.settings, self.runs = station, store, settings, Path(runs)
         self.planner, self.plots = planner, plots
         self.live: dict[str, MissionExecutor] = {}
-        self._closing: set[asyncio.Task] = set()  # finished missions whose plot and record are being written
+        self._records: dict[str, asyncio.Task] = {}  # finished missions' records being written
+        self._closing: set[asyncio.Task] = set()  # finished missions whose plot is being drawn
+        self._db = _Inline() if inline else ThreadPoolExecutor(1, thread_name_prefix="gcs-store")
+        # one worker (spawned: no inherited threads or sockets); requests queue for it
+        self._worker = _Inline() if inline else ProcessPoolExecutor(
+            1, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_start, initargs=(os.getpid(),))
+        self._worker.submit(os.getpid)  # started now: its imports take seconds, which no first upload should wait
         for mission_id in store.recover():
             self._log_transition(mission_id, "interrupted", store.get(mission_id)["reason"])
 
-    def upload(self, document: dict, land: bool = False) -> str:
+    async def stored(self, method, *args):
+        """``method`` of the store called on the store's thread, after every call made before it."""
+        return await asyncio.get_running_loop().run_in_executor(self._db, functools.partial(method, *args))
+
+    async def work(self, fn, *args):
+        """``fn(*args)`` (a request's CPU work: parsing, validating; a module's function) in the worker process."""
+        return await asyncio.wrap_future(self._worker.submit(fn, *args))
+
+    async def scenario(self, document: dict) -> Scenario:
+        """The validated scenario of a document (raises ScenarioError with field paths)."""
+        return await self.work(parse_scenario, document)
+
+    async def upload(self, document: dict, land: bool = False) -> str:
         """Validate (raises ScenarioError with field paths) and store a queued mission."""
-        scenario = parse_scenario(document)
-        mission_id = self.store.add(scenario.name, document, {"land": land})
+        scenario = await self.scenario(document)
+        mission_id = await self.stored(self.store.add, scenario.name, document, {"land": land})
         log.info("mission uploaded: %s, %d vehicles", scenario.name, len(scenario.formation.vehicles),
                  extra={"mission": mission_id})
         return mission_id
-
-    def _transition(self, mission_id: str, state: str, reason: str | None = None) -> None:
-        self.store.transition(mission_id, state, reason)
-        self._log_transition(mission_id, state, reason)
 
     @staticmethod
     def _log_transition(mission_id: str, state: str, reason: str | None) -> None:
         log.log(LOG_LEVELS.get(state, logging.INFO), "mission %s%s", state, f": {reason}" if reason else "",
                 extra={"mission": mission_id})
 
-    def get(self, mission_id: str) -> dict:
-        row = self.store.get(mission_id)
+    async def get(self, mission_id: str) -> dict:
+        row = await self.stored(self.store.get, mission_id)
         if row is None:
             raise MissionNotFoundError(mission_id)
         ex = self.live.get(mission_id)
         row["progress"] = ex.progress.as_dict() if ex is not None else None
         return row
 
+    async def summaries(self, limit: int, offset: int) -> tuple[int, list[dict]]:
+        return await self.stored(self.store.summaries, limit, offset)
+
     def busy_vehicles(self) -> dict[int, str]:
         return {sysid: mid for mid, ex in self.live.items() if ex.state not in TERMINAL for sysid in ex.sysids}
 
-    def start(self, mission_id: str) -> None:
-        row = self.get(mission_id)
-        if row["state"] != State.QUEUED or mission_id in self.live:
-            raise MissionConflictError(f"mission {mission_id} is {row['state']}: only a queued mission can start")
-        scenario = parse_scenario(row["document"])
+    async def start(self, mission_id: str) -> None:
+        row = await self.get(mission_id)
+        self._startable(mission_id, row)
+        scenario = await self.scenario(row["document"])
+        self._startable(mission_id, row)  # again: another start may have come while it was validated
         busy = self.busy_vehicles()
         taken = sorted({busy[v.sysid] for v in scenario.formation.vehicles if v.sysid in busy})
         if taken:
             raise MissionConflictError(f"vehicles of this mission fly mission {', '.join(taken)}")
-        ex = MissionExecutor(scenario, self.station, self.settings,
-                             lambda state, reason: self._on_state(mission_id, state, reason),
+        ex = MissionExecutor(scenario, self.station, self.settings, functools.partial(self._transition, mission_id),
                              land=row["options"].get("land", False), planner=self.planner)
         problems = ex.check()
         if problems:
@@ -97,30 +145,43 @@ class MissionManager:
         with mission_context(mission_id):  # the mission's tasks, and every task they start, log with its id
             ex.start().add_done_callback(lambda _: self._done(mission_id, ex, recorder, mission_log))
 
-    def _on_state(self, mission_id: str, state: State, reason: str | None) -> None:
-        """A live mission's transition; the last is stored with the result (:meth:`_close`), so that a mission
-        never reads completed (or failed) without it."""
+    def _startable(self, mission_id: str, row: dict) -> None:
+        if row["state"] != State.QUEUED or mission_id in self.live:
+            state = self.live[mission_id].state.value if mission_id in self.live else row["state"]
+            raise MissionConflictError(f"mission {mission_id} is {state}: only a queued mission can start")
+
+    def _transition(self, mission_id: str, state: State, reason: str | None) -> None:
+        """The executor's transitions, stored in order; its end waits for its result (``_record``)."""
         if state not in TERMINAL:
-            self._transition(mission_id, state.value, reason)
+            self._db.submit(self.store.transition, mission_id, state.value, reason)
+            self._log_transition(mission_id, state.value, reason)
 
     def _done(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder, mission_log: MissionLog) -> None:
         self.station.taps.remove(recorder.write)
+        record = asyncio.get_running_loop().create_task(self._record(mission_id, ex, recorder, mission_log))
+        self._records[mission_id] = record
+        record.add_done_callback(lambda _: self._plot_later(mission_id, ex, recorder))
+
+    async def _record(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder,
+                      mission_log: MissionLog) -> None:
         result = None if ex.result is None else ex.result | {"state": ex.state.value, "reason": ex.reason}
-        recorder.close(result)
-        task = asyncio.get_running_loop().create_task(self._close(mission_id, ex, recorder, mission_log))
+        await asyncio.to_thread(recorder.close, result)
+        await self.stored(self.store.finish, mission_id, ex.state.value, ex.reason, ex.result, str(recorder.path))
+        self._log_transition(mission_id, ex.state.value, ex.reason)
+        mission_log.close()
+
+    def _plot_later(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder) -> None:
+        if ex.mission is None or not self.plots:
+            return
+        task = asyncio.get_running_loop().create_task(self._close(mission_id, ex, recorder))
         self._closing.add(task)
         task.add_done_callback(self._closing.discard)
 
-    async def _close(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder,
-                     mission_log: MissionLog) -> None:
-        if ex.mission is not None and self.plots:
-            try:
-                await asyncio.to_thread(self._plot, ex, recorder.folder / "flight.png")
-            except Exception:  # a plot is a convenience: the record must be stored whatever happens to it
-                log.exception("the plot failed")
-        self.store.finish(mission_id, ex.result, str(recorder.path), ex.state.value, ex.reason)
-        self._log_transition(mission_id, ex.state.value, ex.reason)
-        mission_log.close()
+    async def _close(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder) -> None:
+        try:
+            await asyncio.to_thread(self._plot, ex, recorder.folder / "flight.png")
+        except Exception:  # a plot is a convenience: the record is stored whatever happens to it
+            log.exception("mission %s: the plot failed", mission_id)
 
     @staticmethod
     def _plot(ex: MissionExecutor, path: Path) -> None:
@@ -128,16 +189,25 @@ class MissionManager:
             plot_mission(ex.scenario, ex.mission, path)
 
     async def abort(self, mission_id: str) -> None:
-        row = self.get(mission_id)
+        """Returns once the mission's end is stored."""
+        row = await self.get(mission_id)
         ex = self.live.get(mission_id)
-        if row["state"] in {s.value for s in TERMINAL} or (ex is not None and ex.state in TERMINAL):
-            raise MissionConflictError(f"mission {mission_id} is already {ex.state if ex else row['state']}")
+        state = ex.state.value if ex is not None else row["state"]
+        if state in {s.value for s in TERMINAL}:
+            raise MissionConflictError(f"mission {mission_id} is already {state}")
         if ex is None:  # queued, never started
-            self._transition(mission_id, State.ABORTED.value, "aborted before it started")
+            await self.stored(self.store.transition, mission_id, State.ABORTED.value, "aborted before it started")
+            self._log_transition(mission_id, State.ABORTED.value, "aborted before it started")
             return
         await ex.abort()
+        await asyncio.sleep(0)  # the task's done callback, which starts the record, has run
+        await asyncio.gather(*[r for m, r in self._records.items() if m == mission_id])
 
     async def shutdown(self) -> None:
         """Stopping the ground station: live missions end as interrupted, their vehicles told to hold."""
         await asyncio.gather(*(ex.abort(interrupted=True) for ex in self.live.values()), return_exceptions=True)
+        await asyncio.sleep(0)
+        await asyncio.gather(*self._records.values(), return_exceptions=True)
         await asyncio.gather(*self._closing, return_exceptions=True)
+        await self.stored(lambda: None)  # every write made
+        self._worker.shutdown(wait=False, cancel_futures=True)
