@@ -12,8 +12,8 @@ import httpx
 import pytest
 import yaml
 
-from gcs.api.app import TRACEBACK_FRAMES
 from gcs.api.documents import MAX_DEPTH
+from gcs.api.errors import TRACEBACK_FRAMES
 from gcs.core import clock
 from gcs.core.settings import PAPER_SCENARIO
 from gcs.mission.executor import TERMINAL

@@ -240,9 +240,9 @@ def test_a_signing_mismatch_refuses_the_start_naming_it(tmp_path, fleet_key, sta
     async def main():
         async with VirtualRig(SMALL, tmp_path, fleet={"signing_key": fleet_key}, signing_key=station_key) as rig:
             await asyncio.sleep(3.0)  # past the 1 s pre-arm: what the vehicles say has come (or been dropped)
-            mission = rig.manager.upload(SMALL.model_dump(mode="json"))
+            mission = await rig.manager.upload(SMALL.model_dump(mode="json"))
             with pytest.raises(MissionConflictError) as refused:
-                rig.manager.start(mission)
+                await rig.manager.start(mission)
             return str(refused.value), rig.hub, [e.counts["received"] for e in rig.fleet.endpoints]
     why, hub, received = clock.run_virtual(main)
     problems = why.split("; ")

@@ -93,9 +93,9 @@ def test_vehicles_found_lost_and_heard_again_are_logged_with_their_sysid(caplog)
 def test_an_unhandled_api_error_is_logged_with_method_path_and_client(tmp_path, caplog):
     server = _server(tmp_path)
     try:
-        def broken():
+        async def broken(limit, offset):
             raise RuntimeError("the store broke")
-        server.manager.store.all = broken
+        server.manager.summaries = broken
         with caplog.at_level(logging.ERROR, logger="gcs"), httpx.Client(base_url=server.url, timeout=10) as client:
             r = client.get("/missions")
             assert r.status_code == 500 and "log" in r.json()["detail"]
@@ -103,8 +103,10 @@ def test_an_unhandled_api_error_is_logged_with_method_path_and_client(tmp_path, 
     finally:
         server.stop_thread()
     [record] = [r for r in caplog.records if r.name == "gcs.api.errors"]
-    assert re.fullmatch(r"unhandled error in GET /api/v1/missions from 127\.0\.0\.1:\d+", record.getMessage())
-    assert record.exc_info[0] is RuntimeError
+    head, *frames = record.getMessage().splitlines()
+    assert re.fullmatch(r"unhandled error in GET /api/v1/missions from 127\.0\.0\.1:\d+: RuntimeError: the store "
+                        r"broke", head)
+    assert frames[-1] == "RuntimeError: the store broke"  # the traceback's innermost frames follow
 
 
 @pytest.mark.subprocess

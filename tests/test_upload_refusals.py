@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import httpx
 import pytest
 
@@ -10,12 +12,20 @@ from tests.test_api_requests import _server, paper_doc
 from tests.test_settings import _own_type
 
 
+@contextmanager
+def _api(tmp_path):
+    server = _server(tmp_path)
+    try:
+        with httpx.Client(base_url=server.url, timeout=30) as client:  # s: the first upload may wait for the worker
+            yield client
+    finally:
+        server.stop_thread()
+
+
 @pytest.fixture
 def api(tmp_path):
-    server = _server(tmp_path)
-    with httpx.Client(base_url=server.url, timeout=10) as client:
+    with _api(tmp_path) as client:
         yield client
-    server.stop_thread()
 
 
 def test_an_unknown_predictor_is_refused_at_upload_naming_the_field_and_the_choices(api):
@@ -27,12 +37,17 @@ def test_an_unknown_predictor_is_refused_at_upload_naming_the_field_and_the_choi
     assert error["loc"] == "planner.predictor"
     for choice in ("physics", "mass_point", "cnn_lstm_stream", "fc"):
         assert f"'{choice}'" in error["msg"]
-    assert api.get("/missions").json() == []  # nothing stored
+    assert api.get("/missions").json()["total"] == 0  # nothing stored
 
 
-def test_a_trained_predictor_without_a_model_for_a_vehicle_type_is_refused_at_upload(api, tmp_path, monkeypatch):
+def test_a_trained_predictor_without_a_model_for_a_vehicle_type_is_refused_at_upload(tmp_path, monkeypatch):
     _own_type(tmp_path / "types")  # quad_c: a user's type, no network trained for it
-    monkeypatch.setenv("FORMATION_GCS_VEHICLE_TYPES", str(tmp_path / "types"))
+    monkeypatch.setenv("FORMATION_GCS_VEHICLE_TYPES", str(tmp_path / "types"))  # before the server and its worker
+    with _api(tmp_path) as api:
+        _refused_without_a_model(api)
+
+
+def _refused_without_a_model(api: httpx.Client) -> None:
     doc = paper_doc()
     doc["formation"]["vehicles"][1]["type"] = "quad_c"
     r = api.post("/missions", json=doc)

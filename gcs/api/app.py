@@ -13,7 +13,6 @@ import asyncio
 import json
 import logging
 import math
-import traceback
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -45,7 +44,6 @@ MAX_PAGE = 200
 STATIC = Path(__file__).resolve().parents[1] / "console" / "static"
 RECORDED_FILES = {"flight.tlog": "application/octet-stream", "result.json": "application/json"}
 TERMINAL_NAMES = {s.value for s in TERMINAL}
-TRACEBACK_FRAMES = 12  # the innermost frames a 500 logs: a recursion's thousands say nothing more
 log = logging.getLogger(__name__)
 
 
@@ -330,33 +328,6 @@ async def _invalid_request(_: Request, exc: RequestValidationError) -> Response:
                         status_code=422)
 
 
-class ContainErrors:
-    """ASGI middleware: an unexpected exception answers 500 and logs one line with the request and a short
-    traceback, never raised to uvicorn, which would log every frame (a 700-level recursion: 2,950 lines)."""
-
-    def __init__(self, app):
-        self.app = app
-
-    async def __call__(self, scope, receive, send):
-        started = False
-
-        async def sending(message):
-            nonlocal started
-            started = started or message["type"] == "http.response.start"
-            await send(message)
-
-        try:
-            await self.app(scope, receive, sending)
-        except Exception as exc:
-            client = ":".join(map(str, scope.get("client") or ("?",)))
-            frames = "".join(traceback.format_exception(exc, limit=-TRACEBACK_FRAMES)).rstrip()
-            log.error("%s %s from %s failed: %s: %s\n%s", scope.get("method", "WEBSOCKET"), scope.get("path"), client,
-                      type(exc).__name__, exc, frames)
-            if scope["type"] == "http" and not started:
-                await JSONResponse({"detail": f"internal error ({type(exc).__name__}): the station's log has it"},
-                                   status_code=500)(scope, receive, send)
-
-
 def document_scene(document: dict, lift: float) -> dict:
     """What GET /missions/{id}/scene answers (in the request worker: it validates the document again)."""
     return scene(parse_scenario(document), lift)
@@ -382,12 +353,11 @@ def create_app(manager: MissionManager, token: str | None, allowed_hosts: list[s
                   exception_handlers={StarletteHTTPException: _http_error, RequestValidationError: _invalid_request})
     app.state.manager, app.state.token = manager, token
     app.state.telemetry_clients, app.state.max_telemetry_clients = set(), max_websockets
-    app.add_middleware(LogErrors)
     app.include_router(router)
     app.add_api_websocket_route("/api/v1/telemetry", telemetry)
     if STATIC.is_dir():  # the operator web console: static files, public; every call it makes needs the token
         app.mount("/", StaticFiles(directory=STATIC, html=True), name="console")  # after the API: it matches last
     app.add_middleware(BrowserGuard, allowed_hosts=allowed_hosts)
-    app.add_middleware(ContainErrors)  # the outermost of ours: it sees every exception of the others
+    app.add_middleware(LogErrors)  # the outermost of ours: it sees every exception of the others
     app.openapi = lambda: _openapi(app)
     return app

@@ -1,19 +1,22 @@
 """Unhandled errors of the API logged with the request they broke: method, path and client.
 
-An ASGI middleware around the application: what no route or exception handler answered is
-logged once, with its traceback, under ``gcs.api.errors`` (the operational log, gcs.oplog), and
-answered 500 with a body that says where to look; uvicorn's own traceback, which names no
-request, is not printed.
+An ASGI middleware, the outermost of the application's own: what no route or exception handler
+answered is logged once under ``gcs.api.errors`` (the operational log, gcs.oplog) with its
+innermost frames, and answered 500 with a body that says where to look. It is never raised on to
+uvicorn, whose traceback names no request and prints every frame (a 700-deep recursion: 2,950
+lines).
 """
 
 from __future__ import annotations
 
 import logging
+import traceback
 
 from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 log = logging.getLogger(__name__)
+TRACEBACK_FRAMES = 12  # the innermost frames a 500 logs: a recursion's thousands say nothing more
 
 
 class LogErrors:
@@ -33,11 +36,11 @@ class LogErrors:
 
         try:
             await self.app(scope, receive, sending)
-        except Exception:
-            host, port = scope.get("client") or ("?", 0)
-            log.exception("unhandled error in %s %s from %s:%s", scope.get("method", "WEBSOCKET"), scope["path"],
-                          host, port)
-            if started or scope["type"] != "http":
-                raise  # too late for a 500 of our own: the server closes the connection
-            await JSONResponse({"detail": "internal error: the ground station's log has its cause"}, 500)(
-                scope, receive, send)
+        except Exception as exc:
+            client = ":".join(map(str, scope.get("client") or ("?",)))
+            frames = "".join(traceback.format_exception(exc, limit=-TRACEBACK_FRAMES)).rstrip()
+            log.error("unhandled error in %s %s from %s: %s: %s\n%s", scope.get("method", "WEBSOCKET"),
+                      scope["path"], client, type(exc).__name__, exc, frames)
+            if scope["type"] == "http" and not started:
+                await JSONResponse({"detail": f"internal error ({type(exc).__name__}): the ground station's log "
+                                              "has its cause"}, 500)(scope, receive, send)
