@@ -25,6 +25,7 @@ from gcs.mission.executor import State, json_safe
 from gcs.mission.manager import MissionConflictError
 from gcs.serve import load_config
 from testbed.virtual import VirtualRig
+from tests.conftest import free_port_block
 from tests.test_executor_mavlink import SMALL
 
 ATTACK_S, ATTACK_HZ = 3.0, 10.0  # the issue's probe: 3 s of messages as sysid 2, here 10 a second
@@ -289,3 +290,59 @@ def test_results_are_json_without_nan_whatever_a_metric_gives():
     assert json.dumps(json_safe(result), allow_nan=False) == (
         '{"tracking_error_m": null, "per_vehicle": {"1": [0.5, null]}, "speed": null, "cycles": 3, '
         '"pair": [1.5, null]}')
+
+
+def test_on_udp_a_second_port_speaking_as_a_pinned_vehicle_gets_nothing():
+    """The issue's probe on real UDP sockets: vehicle 2 heard from one port is pinned there; another local port
+    sending heartbeats as sysid 2 gets none of what the station sends vehicle 2 (a setpoint, a command, the
+    station's heartbeat) and is counted as spoofing, while the vehicle's own port gets them all."""
+    port = free_port_block(1)
+
+    async def main():
+        station = await GroundStation([f"udpin:127.0.0.1:{port}"]).start()
+        loop = asyncio.get_running_loop()
+        vehicle, attacker = [await loop.create_datagram_endpoint(_Counting, local_addr=("127.0.0.1", 0))
+                             for _ in range(2)]
+        try:
+            mav = mavlink.MAVLink(None, srcSystem=2, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
+            hb = Attacker.heartbeat(mavlink.MAV_STATE_STANDBY, px4.HOLD).pack(mav)
+            vehicle[0].sendto(hb, ("127.0.0.1", port))
+            await until_async(lambda: 2 in station.vehicles, 5.0)
+            for _ in range(10):  # 10 heartbeats as sysid 2 from the second port, 0.1 s apart, each answered
+                attacker[0].sendto(hb, ("127.0.0.1", port))
+                station.vehicles[2].send(mavlink.MAVLink_set_position_target_local_ned_message(
+                    0, 2, 1, mavlink.MAV_FRAME_LOCAL_NED, 0, 0, 0, -5, 0, 0, 0, 0, 0, 0, 0, 0))
+                await asyncio.sleep(0.1)
+            asyncio.get_running_loop().create_task(station.vehicles[2].request_message(
+                mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION))  # a COMMAND_LONG, left unanswered
+            await asyncio.sleep(1.2)  # past the station's 1 Hz heartbeat, and the command's first try
+            return station.vehicles[2].state.summary(clock.now()), vehicle[1].got, attacker[1].got
+        finally:
+            for transport, _ in (vehicle, attacker):
+                transport.close()
+            await station.stop()
+
+    summary, to_vehicle, to_attacker = asyncio.run(main())
+    assert to_attacker == Counter()  # not one datagram
+    assert to_vehicle["SET_POSITION_TARGET_LOCAL_NED"] == 10 and to_vehicle["COMMAND_LONG"] >= 1
+    assert to_vehicle["HEARTBEAT"] >= 1
+    assert summary["spoofed_messages"] == 10
+
+
+class _Counting(asyncio.DatagramProtocol):
+    """A UDP socket that counts the MAVLink it receives, by type."""
+
+    def __init__(self):
+        self.parser = mavlink.MAVLink(None)
+        self.got: Counter[str] = Counter()
+
+    def datagram_received(self, data: bytes, _addr) -> None:
+        for m in self.parser.parse_buffer(data) or []:
+            self.got[m.get_type()] += 1
+
+
+async def until_async(condition, timeout: float) -> None:
+    deadline = asyncio.get_running_loop().time() + timeout
+    while not condition():
+        assert asyncio.get_running_loop().time() < deadline, "not within the timeout"
+        await asyncio.sleep(0.02)
