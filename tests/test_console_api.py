@@ -49,12 +49,12 @@ def test_console_is_served_at_the_root_without_the_token(server):
     assert httpx.get(server.url + "/health").status_code == 401  # the data is not public
 
 
-def test_recorded_files_endpoint_is_in_openapi_protected_and_limited_to_two_files(server, tmp_path):
+def test_recorded_files_endpoint_is_in_openapi_protected_and_limited_to_three_files(server, tmp_path):
     with client(server) as api:
         spec = api.get("/openapi.json").json()
         op = spec["paths"]["/api/v1/missions/{mission_id}/files/{name}"]["get"]
         name = next(p for p in op["parameters"] if p["name"] == "name")
-        assert name["schema"]["enum"] == ["flight.tlog", "result.json"]
+        assert name["schema"]["enum"] == ["flight.tlog", "result.json", "mission.log"]
         assert "/api/v1/missions/{mission_id}/scene" in spec["paths"]
         mission = api.post("/missions", content=PAPER_SCENARIO.read_bytes(), headers=YAML).json()["id"]
         assert api.get(f"/missions/{mission}/files/flight.tlog").status_code == 404  # queued: nothing recorded
@@ -70,6 +70,10 @@ def test_recorded_files_endpoint_is_in_openapi_protected_and_limited_to_two_file
         assert r.status_code == 200 and r.content == b"\x00\x01tlog bytes"
         assert f'filename="{mission}-flight.tlog"' in r.headers["content-disposition"]
         assert api.get(f"/missions/{mission}/files/result.json").json() == {"state": "aborted"}
+        (folder / "mission.log").write_text("a line of the mission's log\n")
+        r = api.get(f"/missions/{mission}/files/mission.log")
+        assert r.status_code == 200 and r.text == "a line of the mission's log\n"
+        assert r.headers["content-type"].startswith("text/plain")
         scene = api.get(f"/missions/{mission}/scene").json()
         assert scene["name"] == "paper" and len(scene["obstacles"]) == 9 and scene["target"] == [175.0, 175.0, 50.0]
         assert [v["type"] for v in scene["vehicles"]] == ["quad_a", "quad_b", "quad_a", "quad_b"]

@@ -32,7 +32,10 @@ def test_demo_flies_the_paper_mission(tmp_path):
     assert "collision                False" in text
     runs = list((tmp_path / "runs").iterdir())
     assert len(runs) == 1
-    assert {p.name for p in runs[0].iterdir()} == {"flight.tlog", "result.json", "flight.png"}
+    assert {p.name for p in runs[0].iterdir()} == {"flight.tlog", "result.json", "flight.png", "mission.log"}
+    log = (runs[0] / "mission.log").read_text()  # the operational log of the flight (gcs.oplog's format)
+    stages = ("preflight", "flying", "completed")
+    assert [t for t in stages if f"mission={runs[0].name} sysid=- mission {t}" in log] == list(stages)
     assert (runs[0] / "flight.tlog").stat().st_size > 500_000  # 40 s of four vehicles: 1.3 MB in the README run
     # the planner issue's bars, within what the MAVLink path measurably costs in real time (telemetry latency, 50 Hz
     # setpoints): the same plan flew 8.06-8.71 m/s live against 8.56 m/s offline, so speed gets 0.5 m/s of the 8 m/s

@@ -42,7 +42,8 @@ MAX_DOCUMENT = 1 << 20  # bytes
 PAGE = 50  # missions a page of GET /missions unless ?limit= asks for fewer or more
 MAX_PAGE = 200
 STATIC = Path(__file__).resolve().parents[1] / "console" / "static"
-RECORDED_FILES = {"flight.tlog": "application/octet-stream", "result.json": "application/json"}
+RECORDED_FILES = {"flight.tlog": "application/octet-stream", "result.json": "application/json",
+                  "mission.log": "text/plain"}
 TERMINAL_NAMES = {s.value for s in TERMINAL}
 log = logging.getLogger(__name__)
 
@@ -216,8 +217,9 @@ async def get_scene(mission_id: str, manager: Manager) -> dict[str, Any]:
             responses={200: {"content": {t: {} for t in RECORDED_FILES.values()},
                              "description": "the recorded file"},
                        404: {"description": "no such mission, or nothing recorded yet"}})
-async def get_file(mission_id: str, name: Literal["flight.tlog", "result.json"], manager: Manager):
-    """A mission's recording: the MAVLink telemetry log (flight.tlog) or its result (result.json)."""
+async def get_file(mission_id: str, name: Literal["flight.tlog", "result.json", "mission.log"], manager: Manager):
+    """A mission's recording: the MAVLink telemetry log (flight.tlog), its result (result.json) or its operational
+    log (mission.log)."""
     row = await _mission(manager, mission_id)
     folder = manager.runs / mission_id
     path = folder / name
