@@ -205,7 +205,7 @@ def test_gcs_demo_px4_flies_the_paper_map_on_four_px4_vehicles(tmp_path):
         with httpx.Client(base_url=f"http://127.0.0.1:{api}/api/v1", timeout=20) as http:
             def flying():
                 try:
-                    missions = http.get("/missions").json()
+                    missions = http.get("/missions").json()["missions"]
                 except httpx.TransportError:
                     return None
                 return next((m for m in missions if m["state"] == "flying"), None)
