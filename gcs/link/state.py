@@ -227,12 +227,17 @@ class VehicleState:
         home = VehicleFrame.from_geodetic(lat, lon, alt, world_origin)
         return VehicleFrame(home.origin_enu - vector_ned_to_enu([x, y, z]))
 
+    def position_now_ned(self, now: float) -> np.ndarray:
+        """The local NED position carried on at its velocity from its report to ``now``."""
+        return (np.asarray(self.position_ned, dtype=np.float64)
+                + np.asarray(self.velocity_ned, dtype=np.float64) * max(0.0, now - self.position_at))
+
     def world_state(self, frame: VehicleFrame, now: float) -> np.ndarray | None:
         """The 12-state row (world ENU position, velocity, Euler angles, Euler rates), position extrapolated to now."""
         if self.position_ned is None or self.attitude is None:
             return None
         vel = vector_ned_to_enu(self.velocity_ned)
-        pos = frame.to_world(self.position_ned) + vel * max(0.0, now - self.position_at)
+        pos = frame.to_world(self.position_now_ned(now))
         roll, pitch, yaw, p, q, r = self.attitude
         euler = euler_ned_to_enu(roll, pitch, yaw)
         return np.concatenate([pos, vel, euler, body_rates_to_euler_rates(euler[0], euler[1], p, q, r)])

@@ -123,9 +123,8 @@ class SetpointStreamer:
         if st.position_ned is None:
             self.skipped += 1
             return False
-        vel = np.asarray(st.velocity_ned, dtype=np.float64)
-        pos = np.asarray(st.position_ned, dtype=np.float64) + vel * max(0.0, now - st.position_at)
-        self._send(now, pos, vel, np.zeros(3), self.type_mask | px4.ACCELERATION_IGNORE)
+        self._send(now, st.position_now_ned(now), np.asarray(st.velocity_ned), np.zeros(3),
+                   self.type_mask | px4.ACCELERATION_IGNORE)
         return True
 
     def _send(self, now: float, p: np.ndarray, v: np.ndarray, a: np.ndarray, type_mask: int) -> None:

@@ -481,8 +481,7 @@ class MissionExecutor:
     # ------------------------------------------------------------------ the end
     async def _finish(self, landing: bool) -> None:
         """Hold where the mission ended (or land and wait for PX4's auto-disarm), then stop the streams."""
-        for s in self.streamers:
-            s.hand_over()
+        self._hand_over()
         await asyncio.gather(*(v.set_mode(px4.HOLD) for v in self.vehicles))
         await self._stop_streams()
         if landing:
@@ -496,11 +495,15 @@ class MissionExecutor:
         connected = [v for v in self.vehicles if v.state.heartbeat_age(now) <= self.settings.lost_timeout]
         if self.state == State.FLYING or any(v.state.armed for v in connected):
             action = (lambda v: v.land()) if landing else (lambda v: v.set_mode(px4.HOLD))
-            for s in self.streamers:
-                s.hand_over()
+            self._hand_over()
             await asyncio.gather(*(action(v) for v in connected), return_exceptions=True)
         self.track.stop()
         await self._stop_streams()
+
+    def _hand_over(self) -> None:
+        """Every stream sends its vehicle's own state: PX4's Hold and Land start from the last setpoint."""
+        for s in self.streamers:
+            s.hand_over()
 
     async def _stop_streams(self) -> None:
         self.track.stop()
