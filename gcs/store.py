@@ -71,6 +71,7 @@ def _refused(path: Path, why: str) -> StoreError:
 class Store:
     def __init__(self, path: str | Path):
         path = Path(path)
+        self.path = str(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.is_file() and path.stat().st_size == 0:
             log.warning("database %s is an empty file (0 bytes): starting a new database in it", path)

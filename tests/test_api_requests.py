@@ -120,6 +120,20 @@ def test_token_required_everywhere(tmp_path):
         server.stop_thread()
 
 
+def test_concurrent_uploads_are_all_stored_by_the_worker(api):
+    """Uploads are stored by the request worker, beside the station's own writes to the same file: none lost."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    doc = paper_doc()
+    with ThreadPoolExecutor(12) as pool:
+        replies = list(pool.map(lambda k: api.post("/missions", json=doc | {"name": f"upload-{k}"}), range(24)))
+    assert [r.status_code for r in replies] == [201] * 24, [r.text for r in replies if r.status_code != 201]
+    ids = [r.json()["id"] for r in replies]
+    page = api.get("/missions", params={"limit": 50}).json()
+    assert page["total"] == 24 and sorted(m["id"] for m in page["missions"]) == sorted(ids)
+    assert [api.get(f"/missions/{i}").json()["name"] for i in ids] == [f"upload-{k}" for k in range(24)]
+
+
 def test_refuses_other_hosts_without_token():
     with pytest.raises(SystemExit, match="GCS_API_TOKEN"):
         check_bind("0.0.0.0", None)

@@ -27,7 +27,7 @@ from starlette.routing import Match
 
 from gcs.api.auth import require_token, websocket_allowed
 from gcs.api.browser import BrowserGuard
-from gcs.api.documents import JSON_TYPES, YAML_TYPES, DocumentError, parse_document
+from gcs.api.documents import JSON_TYPES, YAML_TYPES, DocumentError
 from gcs.api.errors import LogErrors
 from gcs.core import clock
 from gcs.core.scenario import Scenario, ScenarioError, parse_scenario
@@ -98,7 +98,9 @@ def _unprocessable(errors: list[tuple[str, str]]) -> HTTPException:
     return HTTPException(422, [{"loc": loc, "msg": msg} for loc, msg in errors])
 
 
-def _manager(request: Request) -> MissionManager:
+async def _manager(request: Request) -> MissionManager:
+    """Async, as every dependency here: FastAPI runs a plain function on a worker thread, and 50 concurrent
+    requests' thread starts and GIL hand-offs stalled the event loop that streams the setpoints."""
     return request.app.state.manager
 
 
@@ -157,8 +159,7 @@ async def upload(request: Request, manager: Manager,
     """Upload a mission: the scenario document of `gcs plan` (JSON, or YAML with a YAML content type)."""
     body = await _body(request)
     try:
-        doc = await manager.work(parse_document, body, request.headers.get("content-type"))
-        mission_id = await manager.upload(doc, land)
+        mission_id = await manager.upload(body, land, request.headers.get("content-type"))
     except DocumentError as exc:
         raise HTTPException(exc.status, [{"loc": loc, "msg": msg} for loc, msg in exc.errors]) from None
     except ScenarioError as exc:

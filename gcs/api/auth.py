@@ -34,8 +34,8 @@ def _same(given: str | None, token: str) -> bool:
     return given is not None and hmac.compare_digest(given.encode(), token.encode())
 
 
-def require_token(request: Request,
-                  credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> None:
+async def require_token(request: Request,
+                        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> None:
     token = request.app.state.token
     if token and not _same(credentials.credentials if credentials else None, token):
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing or wrong bearer token",

@@ -5,9 +5,11 @@ mission writes its .tlog, result JSON, plot (paper Figures 8-9) and log (gcs.opl
 plot is drawn in a worker thread, one at a time (pyplot is not thread-safe), so that the
 second it takes does not stall the event loop that streams every other mission's setpoints.
 
-Nothing here blocks that loop: parsing and validating a document (2000 obstacles take 100 ms
-of pydantic and numpy, which hold the GIL) run in a worker process below the streams' priority,
-and every call to the store on one thread of its own, in the order made, so that a read sees
+Nothing here blocks that loop: an upload is parsed, validated (2000 obstacles take 100 ms of
+pydantic and numpy, which hold the GIL) and stored in a worker process below the streams' priority,
+in one step, so that neither the document nor the ORM's work for it comes back to hold this
+process's GIL (50 concurrent uploads did that: the setpoint streams stalled 106-142 ms); every
+other call to the store runs on one thread of its own, in the order made, so that a read sees
 every write made before it. A mission's end is stored with its result, after the
 .tlog and result.json are written: what reads completed has its record.
 """
@@ -23,6 +25,7 @@ import threading
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
+from gcs.api.documents import parse_document
 from gcs.core.scenario import Scenario, parse_scenario
 from gcs.link.station import GroundStation
 from gcs.mission.executor import TERMINAL, MissionExecutor, State
@@ -44,6 +47,19 @@ def _worker_start(parent: int) -> None:
     """The request worker: low priority, and gone with its ground station, even one SIGKILLed."""
     die_with_parent(parent)
     os.nice(WORKER_NICE)
+
+
+_stores: dict[str, Store] = {}  # the worker's connections to the station's database, one per file
+
+
+def _validate_and_store(database: str, document: dict | bytes, content_type: str | None,
+                        options: dict) -> tuple[str, str, int]:
+    """An upload, in the worker: parsed (a request body), validated and stored; its id, name and vehicle count."""
+    if isinstance(document, bytes):
+        document = parse_document(document, content_type)
+    scenario = parse_scenario(document)
+    store = _stores.get(database) or _stores.setdefault(database, Store(database))
+    return store.add(scenario.name, document, options), scenario.name, len(scenario.formation.vehicles)
 
 
 class _Inline(Executor):
@@ -97,12 +113,12 @@ class MissionManager:
         """The validated scenario of a document (raises ScenarioError with field paths)."""
         return await self.work(parse_scenario, document)
 
-    async def upload(self, document: dict, land: bool = False) -> str:
-        """Validate (raises ScenarioError with field paths) and store a queued mission."""
-        scenario = await self.scenario(document)
-        mission_id = await self.stored(self.store.add, scenario.name, document, {"land": land})
-        log.info("mission uploaded: %s, %d vehicles", scenario.name, len(scenario.formation.vehicles),
-                 extra={"mission": mission_id})
+    async def upload(self, document: dict | bytes, land: bool = False, content_type: str | None = None) -> str:
+        """Validate and store a queued mission: a document, or a request body of ``content_type`` (raises
+        DocumentError or ScenarioError with field paths)."""
+        mission_id, name, vehicles = await self.work(_validate_and_store, self.store.path, document, content_type,
+                                                     {"land": land})
+        log.info("mission uploaded: %s, %d vehicles", name, vehicles, extra={"mission": mission_id})
         return mission_id
 
     @staticmethod
