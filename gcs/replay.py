@@ -10,8 +10,9 @@ vehicle's origin when no scenario is given.
 
 The executor's way of recording a flight is reproduced (:meth:`MissionExecutor._sample` and
 ``_finalise_result``): every vehicle's world state is sampled on one clock every ``step`` (the
-predictor step, 10 ms) over the offboard flight (from the moment every vehicle reports
-OFFBOARD to the ground station's first command after it: hold, land or a mode change), each
+predictor step, 10 ms) over the offboard flight (from the plan's first setpoint after every vehicle
+reports OFFBOARD: the station holds them until the plan begins, maybe gathering the formation at its
+start points, to the ground station's first command after it: hold, land or a mode change), each
 position extrapolated at its velocity from its last LOCAL_POSITION_NED; the targets are the
 SET_POSITION_TARGET_LOCAL_NED setpoints the ground station sent, each the plan half a setpoint
 period after it was sent, carried along its velocity (and acceleration) feed-forward. Table 6
@@ -296,15 +297,25 @@ def _sample(vehicles: dict[int, _Vehicle], now: float):
 
 
 def flight_window(records: list, sysids: list[int]) -> tuple[str, float, float]:
-    """(how, start, end) in log time: the offboard flight if there is one (from the heartbeat that shows every
-    vehicle in OFFBOARD to the station's next command to one of them, or to the first heartbeat out of OFFBOARD),
-    else while any vehicle is armed, else the whole log."""
+    """(how, start, end) in log time: the offboard flight if there is one (from the plan's first setpoint after the
+    heartbeat that shows every vehicle in OFFBOARD, which holds before it, maybe at the formation's start points,
+    to the station's next command to one of them, or to the first heartbeat out of OFFBOARD; from that heartbeat
+    in a log without a moving setpoint), else while any vehicle is armed, else the whole log."""
     modes = dict.fromkeys(sysids)
     armed = dict.fromkeys(sysids, False)
     offboard_start = armed_start = armed_end = None
+    setpoints: dict[int, tuple] = {}  # per vehicle after OFFBOARD: its last setpoint's position, when it moved there
+    plan_start = None
     for t, m in records:
         src = m.get_srcSystem()
         kind = m.get_type()
+        if (offboard_start is not None and plan_start is None and m.get_msgId() == POSITION_TARGET_LOCAL_NED
+                and m.target_system in modes):
+            here = (m.x, m.y, m.z)
+            before, moved_at = setpoints.get(m.target_system, (here, None))
+            if here != before and moved_at is not None:  # moving twice in a row: the plan (a hold moves once)
+                plan_start = moved_at
+            setpoints[m.target_system] = (here, t if here != before else None)
         if (kind == "HEARTBEAT" and src in modes and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
                 and m.type != mavlink.MAV_TYPE_GCS):
             modes[src] = px4.decode_mode(m.custom_mode)
@@ -312,7 +323,7 @@ def flight_window(records: list, sysids: list[int]) -> tuple[str, float, float]:
             if offboard_start is None and all(md == px4.OFFBOARD_MODE for md in modes.values()):
                 offboard_start = t
             elif offboard_start is not None and modes[src] != px4.OFFBOARD_MODE:
-                return "offboard", offboard_start, t  # a vehicle left OFFBOARD (no station command in the log)
+                return "offboard", plan_start or offboard_start, t  # a vehicle left OFFBOARD (no station command)
             if any(armed.values()):
                 armed_start = t if armed_start is None else armed_start
                 armed_end = None
@@ -320,10 +331,10 @@ def flight_window(records: list, sysids: list[int]) -> tuple[str, float, float]:
                 armed_end = t
         elif (offboard_start is not None and kind == "COMMAND_LONG" and src == GCS_SYSID
               and m.target_system in modes and _ends_flight(m)):
-            return "offboard", offboard_start, t  # the station's first command after OFFBOARD ends the flight
+            return "offboard", plan_start or offboard_start, t  # the station's first command after OFFBOARD ends it
     last = records[-1][0] if records else 0.0
     if offboard_start is not None:
-        return "offboard", offboard_start, last
+        return "offboard", plan_start or offboard_start, last
     if armed_start is not None:
         return "armed", armed_start, armed_end if armed_end is not None else last
     return "whole log", records[0][0] if records else 0.0, last

@@ -17,7 +17,7 @@ import pytest
 
 from gcs.core import clock, px4
 from gcs.core.scenario import parse_scenario
-from gcs.mission.executor import State
+from gcs.mission.executor import ASSEMBLED, ASSEMBLED_SPEED, State
 from gcs.mission.manager import MissionConflictError
 from gcs.mission.settings import MissionSettings
 from testbed.virtual import VirtualRig
@@ -88,6 +88,18 @@ def test_preflight_refuses_another_airframe_and_a_vehicle_off_its_start(tmp_path
     assert "vehicle 1 is not a quad_a: its SYS_AUTOSTART is 4902, quad_a's is 4901" in why
     assert "vehicle 2 is 3.0 m from its formation start" in why
     assert armed == {1: False, 2: False}  # nothing was armed
+
+
+def test_a_vehicle_beside_its_start_is_brought_to_it_before_the_plan_begins(tmp_path):
+    # 0.8 m east of its start: inside the start tolerance (1.5 m), as PX4's GPS origin and take-off drift leave one
+    start = SMALL.starts()[1]
+    fleet = {"vehicles": [_vehicle(1), _vehicle(2, spawn=[float(start[0]) + 0.8, float(start[1]), 0.0])]}
+    ex, _, _, _ = _fly(tmp_path, fleet=fleet)
+    assert ex.state == State.COMPLETED, ex.reason
+    first = ex.mission.state[0]  # the flight's first sample: every vehicle assembled (0.80 m off without), at rest
+    assert np.linalg.norm(first[:, :2] - SMALL.starts()[:, :2], axis=1).max() <= ASSEMBLED
+    assert np.linalg.norm(first[:, 3:6], axis=1).max() <= ASSEMBLED_SPEED
+    assert ex.result["tracking_error_m"] <= 0.3  # m: as the small mission from its start points
 
 
 def test_a_silent_vehicle_fails_the_mission_and_the_other_holds(tmp_path):

@@ -53,6 +53,10 @@ SETTLED = 0.8
 # (the last segment flown out after the check lasts at most 0.1 s: 0.1 m at this speed, inside the other 0.2)
 SETTLE_SPEED = 1.0
 ARRIVED = 0.3  # m: a vehicle this close to its takeoff height has arrived (PX4's own takeoff ends within 0.3 m)
+# m: every vehicle this close to its formation start point (and slower than ASSEMBLED_SPEED m/s) before the plan
+# begins, so that no pair starts more than 0.4 m out of shape, inside the formation stability's 0.5 m band
+ASSEMBLED = 0.2
+ASSEMBLED_SPEED = 0.5
 POLL = 0.05  # s between checks while waiting on the vehicles
 LATE = 0.005  # s: a plan this late is not worth a later start (the streams carry it on for a setpoint or so)
 # s: a position report this old is no evidence of where a vehicle is now (PX4 reports 30-50 a second: 15 or more
@@ -275,17 +279,44 @@ class MissionExecutor:
         await asyncio.gather(*(v.set_mode(px4.OFFBOARD_MODE) for v in self.vehicles))
         await self._wait(lambda: all(v.state.mode == px4.OFFBOARD_MODE for v in self.vehicles), 5.0,
                          "a vehicle did not enter OFFBOARD")
+        await self._assemble(np.column_stack([starts[:, :2], heights]))
+
+    async def _assemble(self, points: np.ndarray) -> None:
+        """Hold every vehicle at its formation start point until it is there. PX4's take-off drifts sideways and its
+        GPS origin puts a vehicle 0.1-0.4 m off where it stood: on PX4 SIH two vehicles began 0.5 m out of shape and
+        closed it at speed over the first 8 s, a tenth of the paper mission's formation stability. Horizontally: the
+        take-off has judged the heights. A formation that does not settle within ``assembly_timeout`` flies as it
+        is, and the log says so."""
+        def off() -> np.ndarray:
+            return np.linalg.norm(self._states(clock.now())[:, :2] - points[:, :2], axis=1)
+
+        def assembled() -> bool:
+            slow = np.linalg.norm(self._states(clock.now())[:, 3:6], axis=1).max() <= ASSEMBLED_SPEED
+            return bool(off().max() <= ASSEMBLED and slow)
+
+        if off().max() <= ASSEMBLED:
+            return  # already in shape (sim_bridge takes off straight up): nothing to wait for
+        self.progress.phase = "assembling the formation"
+        self.track.hold(points)
+        if not await self._wait(assembled, self.settings.assembly_timeout, None):
+            worst = int(np.argmax(off()))
+            log.warning("the formation did not assemble within %g s (vehicle %d %.2f m from its start point): flying "
+                        "from where it is", self.settings.assembly_timeout, self.sysids[worst], off()[worst])
 
     def _amsl(self, height_world: float) -> float:
         return self.scenario.origin.altitude + height_world
 
-    async def _wait(self, ready: Callable[[], bool], timeout: float, failure: str) -> None:
+    async def _wait(self, ready: Callable[[], bool], timeout: float, failure: str | None) -> bool:
+        """Wait for ``ready``; past ``timeout`` the mission fails with ``failure``, or without one, False."""
         deadline = clock.now() + timeout
         while not ready():
             self._check_vehicles()
             if clock.now() > deadline:
+                if failure is None:
+                    return False
                 raise MissionError(f"{failure} within {timeout:g} s")
             await asyncio.sleep(POLL)
+        return True
 
     # ------------------------------------------------------------------ flight
     async def _fly(self) -> None:

@@ -17,6 +17,7 @@ class MissionSettings(BaseModel):
     start_tolerance: Positive = 1.5  # m: a vehicle this far from its formation start (horizontally) cannot start
     takeoff_altitude: Positive = 3.0  # m above home: the least height the formation starts at
     takeoff_timeout: Positive = 30.0  # s for every vehicle to reach it
+    assembly_timeout: Positive = 15.0  # s for the formation to gather at its start points after the take-off
     lost_timeout: Positive = 3.0  # s without a HEARTBEAT (MAVSDK's disconnect time): lost, the mission fails
     formation_limit: Positive = 5.0  # m from its planned point: the vehicle has left the formation
     obstacle_margin: Annotated[float, Field(ge=0)] = 0.0  # m: closer to an obstacle than this is a breach
