@@ -55,5 +55,5 @@ px4:  # PX4 flies it: its drag goes into the acceleration feed-forward, averaged
   drag_compensation: true
   acceleration_window: 0.2
   lead: 0.0  # s: over loopback; a telemetry radio's latency is worth leading by
-  position_gain: 0.7
+  position_gain: 1.0
   integral_gain: 0.3
