@@ -47,6 +47,9 @@ CLIMB_S = 0.5  # s on the 5 m climb's time to 95 %: PX4's runs 2.8-2.9 s; 10 Hz 
 CLIMB_RMS = 0.3  # m between the two climbs' height traces (PX4's runs differ by 0.1 m)
 LAG_M = 0.6  # m on a ramp's lag: PX4's first leg lags 1.5 m, its second 1.1 m; the simulator's 0.9 and 1.1
 OVERSHOOT_M = 0.3  # m on the overshoot and the error left after the 3 s settle (PX4: 0.44-0.54, 0.35-0.42)
+# m on the same against live PX4: its return leg's overshoot was 0.71 and 0.73 m in the recorded runs and 1.02 m in a
+# live run in CI (its velocity integrator's state varies from run to run): the recorded tolerance plus that 0.31 m
+OVERSHOOT_LIVE_M = 0.6
 
 
 def normal(text: str) -> str:
@@ -67,8 +70,9 @@ def texts(items) -> list[str]:
     return [normal(t).removesuffix("\t") for t in items if not PX4_ONLY.match(t)]
 
 
-def compare(sim: dict, px4: dict) -> list[str]:
-    """Every difference that matters to a ground station between two transcripts, in words."""
+def compare(sim: dict, px4: dict, overshoot: float = OVERSHOOT_M) -> list[str]:
+    """Every difference that matters to a ground station between two transcripts, in words (``overshoot``: the
+    tolerance on a ramp's overshoot and settled error)."""
     diffs = []
 
     def check(ok: bool, what: str, a, b):
@@ -114,7 +118,7 @@ def compare(sim: dict, px4: dict) -> list[str]:
     for k, (sl, pl) in enumerate(zip(sim["legs"], px4["legs"], strict=True)):
         check(abs(sl["lag_mean_m"] - pl["lag_mean_m"]) <= LAG_M, f"leg {k} lag", sl["lag_mean_m"], pl["lag_mean_m"])
         for key in ("overshoot_m", "error_end_m"):
-            check(abs(sl[key] - pl[key]) <= OVERSHOOT_M, f"leg {k} {key}", sl[key], pl[key])
+            check(abs(sl[key] - pl[key]) <= overshoot, f"leg {k} {key}", sl[key], pl[key])
     # timelines: the texts in order, each at about PX4's time; the modes in order
     for name in TIMELINES:
         s, p = sim[name], px4[name]
@@ -167,5 +171,5 @@ def test_the_recorded_px4_runs_agree_with_each_other_within_the_tolerances():
 def test_sim_bridge_answers_the_script_as_live_px4_does(sim_transcript, tmp_path):
     live = record_px4(sitl_dir(), tmp_path)
     (tmp_path / "px4_live.json").write_text(json.dumps(live, indent=1))
-    diffs = compare(sim_transcript, live)
+    diffs = compare(sim_transcript, live, overshoot=OVERSHOOT_LIVE_M)
     assert not diffs, "\n".join(diffs)
