@@ -287,21 +287,23 @@ class MissionExecutor:
         closed it at speed over the first 8 s, a tenth of the paper mission's formation stability. Horizontally: the
         take-off has judged the heights. A formation that does not settle within ``assembly_timeout`` flies as it
         is, and the log says so."""
-        def off() -> np.ndarray:
-            return np.linalg.norm(self._states(clock.now())[:, :2] - points[:, :2], axis=1)
+        def off(states: np.ndarray) -> np.ndarray:
+            return np.linalg.norm(states[:, :2] - points[:, :2], axis=1)
 
         def assembled() -> bool:
-            slow = np.linalg.norm(self._states(clock.now())[:, 3:6], axis=1).max() <= ASSEMBLED_SPEED
-            return bool(off().max() <= ASSEMBLED and slow)
+            states = self._states(clock.now())  # once a poll: both checks judge the same reports
+            return bool(off(states).max() <= ASSEMBLED and
+                        np.linalg.norm(states[:, 3:6], axis=1).max() <= ASSEMBLED_SPEED)
 
-        if off().max() <= ASSEMBLED:
+        if off(self._states(clock.now())).max() <= ASSEMBLED:
             return  # already in shape (sim_bridge takes off straight up): nothing to wait for
         self.progress.phase = "assembling the formation"
         self.track.hold(points)
         if not await self._wait(assembled, self.settings.assembly_timeout, None):
-            worst = int(np.argmax(off()))
+            distances = off(self._states(clock.now()))
+            worst = int(np.argmax(distances))
             log.warning("the formation did not assemble within %g s (vehicle %d %.2f m from its start point): flying "
-                        "from where it is", self.settings.assembly_timeout, self.sysids[worst], off()[worst])
+                        "from where it is", self.settings.assembly_timeout, self.sysids[worst], distances[worst])
 
     def _amsl(self, height_world: float) -> float:
         return self.scenario.origin.altitude + height_world
