@@ -40,6 +40,7 @@ import time  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from gcs.core.px4 import StatustextJoiner, signing_timestamp  # noqa: E402
+from sim_bridge.endpoint import RECEIVE_BUFFER  # noqa: E402
 
 _ports = itertools.count(21000 + 200 * (os.getpid() % 100))  # per-process range, clear of PX4's 14540-14550
 
@@ -256,6 +257,9 @@ class StreamRelay:
 
         self.kind = kind
         self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # the default buffer holds ~200 small datagrams, a second of two vehicles' telemetry: a relay thread that waits
+        # that long for the GIL (the station's loop is in this process) on a loaded machine lost one in a run
+        self.udp.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
         self.udp.bind(("127.0.0.1", udp_port))
         self.vehicles: set[tuple] = set()
         self.bytes_down = self.bytes_up = 0

@@ -17,8 +17,9 @@ import pytest
 
 from gcs.core import clock, px4
 from gcs.core.scenario import parse_scenario
-from gcs.mission.executor import ASSEMBLED, ASSEMBLED_SPEED, State
+from gcs.mission.executor import AFTER_SEARCH, ASSEMBLED, ASSEMBLED_SPEED, State
 from gcs.mission.manager import MissionConflictError
+from gcs.mission.planners import InlinePlanner
 from gcs.mission.settings import MissionSettings
 from testbed.virtual import VirtualRig
 from tests.test_planning_pieces import _small
@@ -143,6 +144,24 @@ def test_a_planner_slower_than_the_cycle_still_completes_over_mavlink(tmp_path):
     ex, _, _, _ = _fly(tmp_path, charge=0.13)  # 130 ms a cycle: every segment planned for a later start
     assert ex.state == State.COMPLETED, ex.reason
     assert ex.result["reached_target"] and ex.progress.late_cycles >= ex.progress.cycles // 2
+
+
+def test_each_cycle_but_the_first_searches_until_its_segment_boundary_less_the_hand_over(tmp_path, monkeypatch):
+    """The budget the executor gives each cycle (InlinePlanner runs the full search whatever it is, so here the
+    planner reports every budgeted cycle cut short): on time, a cycle starts plan_lead before its boundary."""
+    budgets, plan = [], InlinePlanner.plan
+
+    async def recorded(self, history, skip=0.0, budget=None):
+        budgets.append(budget)
+        return (await plan(self, history, skip, budget))._replace(cut_short=budget is not None)
+
+    monkeypatch.setattr(InlinePlanner, "plan", recorded)
+    ex, _, _, _ = _fly(tmp_path)
+    assert ex.state == State.COMPLETED, ex.reason
+    assert budgets[0] is None  # the first segment starts when it is ready
+    lead = MissionSettings().plan_lead
+    assert budgets[1:] == pytest.approx([lead - AFTER_SEARCH] * (len(budgets) - 1), abs=1e-9)
+    assert ex.result["short_searches"] == ex.progress.short_searches == len(budgets) - 1
 
 
 def test_a_stalled_planner_fails_the_mission_before_px4s_offboard_loss(tmp_path):

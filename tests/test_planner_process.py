@@ -6,6 +6,7 @@ import asyncio
 import os
 import signal
 
+import numpy as np
 import pytest
 
 from gcs.core.scenario import ScenarioError, load_scenario
@@ -38,6 +39,25 @@ def test_a_killed_planner_process_is_reported_with_its_pid_and_signal():
     finally:
         planner.close()
     assert reason.startswith(f"the planner process (pid {pid}) was killed by SIGKILL"), reason
+
+
+def test_a_cycle_searches_within_its_budget_in_the_worker():
+    """The paper mission's first cycles from its start: with no budget the swarm runs its iterations; with none left
+    the worker still answers, with the plan of the swarm's first evaluation, and says that it cut the search."""
+    planner, starts = _planner(), load_scenario(PAPER_SCENARIO).starts()
+
+    async def main():
+        _, length = await planner.start()
+        history = np.zeros((len(starts), length, 12))
+        history[:, :, :3] = starts[:, None]
+        return [await planner.plan(history, 0.0, budget) for budget in (None, 0.0)]
+
+    try:
+        full, cut = asyncio.run(main())
+    finally:
+        planner.close()
+    assert not full.cut_short and cut.cut_short
+    assert cut.targets.shape == full.targets.shape == (100, 4, 3) and np.isfinite(cut.targets).all()
 
 
 def test_the_planners_own_error_comes_back_not_a_broken_pool():

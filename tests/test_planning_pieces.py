@@ -206,6 +206,26 @@ def test_mopso_finds_the_schaffer_front_and_is_deterministic():
     assert a.x.max() - a.x.min() > 1.5 and len(a.x) >= 15  # and spread along it
 
 
+def test_mopso_with_a_deadline_stops_before_an_iteration_that_would_end_past_it(monkeypatch):
+    """Each evaluation takes 10 ms on a clock of the test's: a deadline 35 ms out leaves time for two iterations
+    after the swarm's first evaluation (at 30 ms the next would end at 40), one already past for none."""
+    now = [0.0]
+    monkeypatch.setattr("gcs.planning.mopso.time.perf_counter", lambda: now[0])
+
+    def schaffer(x):
+        now[0] += 0.010
+        return np.stack([x[:, 0] ** 2, (x[:, 0] - 2) ** 2], axis=1)
+
+    settings = MopsoSettings(particles=10, iterations=5, seed=1)
+    full = mopso(schaffer, [-5.0], [5.0], settings, np.random.default_rng(1))
+    assert full.iterations == 5 and now[0] == pytest.approx(0.060)
+    for deadline, iterations in ((0.035, 2), (0.0, 0)):
+        now[0] = 0.0
+        cut = mopso(schaffer, [-5.0], [5.0], settings, np.random.default_rng(1), deadline=deadline)
+        assert cut.iterations == iterations and now[0] == pytest.approx(0.010 * (iterations + 1))
+        assert len(cut.x) and non_dominated(cut.f).all()  # the front found so far, usable as it is
+
+
 def test_final_pick_follows_eq_28():
     archive = Archive(np.zeros((3, 2)), np.array([[0, 9, 0, 0], [0, 0, 0, 9], [5, 5, 5, 5]], dtype=float))
     assert final_pick(archive, speed=3.0, deviation=2.0) == 0  # slow: J1 + J3 + J4, ignores tracking

@@ -4,7 +4,8 @@ queued -> preflight (live vehicles checked, planner built and warmed up, streams
 current positions, arm, take off to the start height, OFFBOARD) -> flying (plan cycle by
 cycle in a planner process, each cycle started ``plan_lead`` before the current segment
 ends, or as long before as recent cycles took, from the latest telemetry extrapolated to
-that boundary; a cycle that cannot be ready in time is planned for a later start, the
+that boundary, its swarm search stopped in time for it on a machine too slow for all of
+it; a cycle that cannot be ready in time is planned for a later start, the
 streams and the planner's leader carrying the last segment on at its velocity till then)
 -> completed, or failed / aborted with every vehicle left in hold (or landing). Every
 failure has a reason.
@@ -59,6 +60,9 @@ ASSEMBLED = 0.2
 ASSEMBLED_SPEED = 0.5
 POLL = 0.05  # s between checks while waiting on the vehicles
 LATE = 0.005  # s: a plan this late is not worth a later start (the streams carry it on for a setpoint or so)
+# s of a cycle's budget kept for what follows the search: the chosen plan's paths and the round trip to the planner's
+# process (3-6 ms measured on a 2-core machine at load 1-2)
+AFTER_SEARCH = 0.015
 # s: a position report this old is no evidence of where a vehicle is now (PX4 reports 30-50 a second: 15 or more
 # lost in a row), so no obstacle or formation check judges it; a fleet gone silent is a lost link, not a breach
 FRESH = 0.5
@@ -90,6 +94,7 @@ class Progress:
     fraction: float = 0.0
     elapsed_s: float = 0.0
     late_cycles: int = 0  # cycles planned for a later start because the planner could not keep up
+    short_searches: int = 0  # cycles whose swarm search stopped at the budget (a machine too slow for all of it)
 
     def as_dict(self) -> dict:
         return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
@@ -348,9 +353,12 @@ class MissionExecutor:
                         self.progress.late_cycles += 1
                 history = self._history(samples, length, boundary, step)
                 asked = clock.now()
-                leader, targets, velocity, acceleration, costs, params, seconds = await self.planner.plan(
-                    history, skip)
+                # the search must be done by the boundary (the first segment starts whenever it is ready)
+                budget = None if k == 0 else max(0.0, min(self.settings.plan_lead, boundary - asked) - AFTER_SEARCH)
+                leader, targets, velocity, acceleration, costs, params, seconds, cut_short = await self.planner.plan(
+                    history, skip, budget)
                 waits.append(clock.now() - asked)
+                self.progress.short_searches += cut_short
                 self.record.cycle_seconds.append(seconds)
                 self.record.costs.append(costs)
                 self.record.params.append(params)
@@ -551,6 +559,7 @@ class MissionExecutor:
                                np.array(r.costs), np.array(r.params), np.array(r.cycle_seconds), {}, r.step)
         self.result = json_safe(table6(self.mission, self.scenario, self._arrived) | {
             "late_cycles": self.progress.late_cycles,
+            "short_searches": self.progress.short_searches,
             "tracking_error_per_vehicle_m": dict(zip(map(str, self.sysids), np.linalg.norm(
                 self.mission.state[:, :, :3] - self.mission.targets, axis=-1).mean(axis=0).round(3).tolist(),
                 strict=True)),

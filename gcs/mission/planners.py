@@ -40,17 +40,19 @@ class Plan(NamedTuple):
     costs: np.ndarray  # (4,) J1..J4 as predicted
     params: tuple[float, float]  # chosen (Delta_r, k_rep)
     seconds: float  # the cycle's compute time, as measured where it ran
+    cut_short: bool  # the budget stopped the swarm's search before its iterations were done
 
 
 class Planner(Protocol):
     async def start(self) -> tuple[int, int]:
         """Build and warm up; (predictor stride in ms, history length)."""
 
-    async def plan(self, history: np.ndarray, skip: float = 0.0) -> Plan:
+    async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None) -> Plan:
         """The next cycle from the vehicles' histories (N, L, 12).
 
         ``skip`` s: the segment starts that long after the previous one ended, the leader
-        carried on at its end velocity meanwhile (a planner that cannot keep up)."""
+        carried on at its end velocity meanwhile (a planner that cannot keep up). ``budget`` s:
+        the search stops with the best plans found by then (None: the full search)."""
 
     def close(self) -> None:
         """Stop now, even mid-build or mid-cycle."""
@@ -78,14 +80,15 @@ class PlanningSession:
         p = self.problem.predictor
         return p.stride, p.history_length
 
-    def plan(self, history: np.ndarray, skip: float) -> Plan:
+    def plan(self, history: np.ndarray, skip: float, budget: float | None = None) -> Plan:
         started = time.perf_counter()
+        deadline = None if budget is None else started + budget
         if skip > 0 and self.memory is not None and self.memory.velocity is not None:
             self.leader = self.leader + self.memory.velocity * skip  # as the streams extrapolate the last segment
-        cycle = plan_cycle(self.problem, self.leader, history, self.rng, self.memory)
+        cycle = plan_cycle(self.problem, self.leader, history, self.rng, self.memory, deadline)
         self.memory, self.leader = cycle.memory, cycle.leader[-1]
         return Plan(cycle.leader, cycle.targets, cycle.velocity, cycle.acceleration, cycle.costs,
-                    (cycle.step, cycle.rp), time.perf_counter() - started)
+                    (cycle.step, cycle.rp), time.perf_counter() - started, cycle.cut_short)
 
 
 class InlinePlanner:
@@ -93,7 +96,8 @@ class InlinePlanner:
 
     For virtual time only: on the wall clock a cycle here would stall the setpoint streams.
     ``charge=None`` charges nothing (the offline path: plans are ready the moment they are
-    asked for, and a flight is reproducible bit for bit).
+    asked for, and a flight is reproducible bit for bit). Every cycle runs the full search,
+    whatever its budget, so that what is planned does not depend on the machine's speed.
     """
 
     def __init__(self, scenario: Scenario, leader, charge: Callable[[float], float] | None = float):
@@ -104,7 +108,7 @@ class InlinePlanner:
         self.session = PlanningSession(self.scenario, self.leader)
         return self.session.shape
 
-    async def plan(self, history: np.ndarray, skip: float = 0.0) -> Plan:
+    async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None) -> Plan:
         plan = self.session.plan(history, skip)
         if self.charge is not None:
             await asyncio.sleep(self.charge(plan.seconds))
@@ -125,8 +129,8 @@ def _start(scenario_doc: dict, leader: list[float]) -> tuple[int, int]:
     return _session.shape
 
 
-def _plan(history: np.ndarray, skip: float) -> Plan:
-    return _session.plan(history, skip)
+def _plan(history: np.ndarray, skip: float, budget: float | None) -> Plan:
+    return _session.plan(history, skip, budget)
 
 
 class PlannerDiedError(RuntimeError):
@@ -172,8 +176,8 @@ class PlannerProcess:
     async def start(self) -> tuple[int, int]:
         return await self._call(_start, self.scenario_doc, self.leader)
 
-    async def plan(self, history: np.ndarray, skip: float = 0.0) -> Plan:
-        return await self._call(_plan, history, skip)
+    async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None) -> Plan:
+        return await self._call(_plan, history, skip, budget)
 
     def close(self) -> None:
         """Stop the worker now, even mid-build or mid-cycle: a mission that ends leaves no planner behind."""

@@ -7,11 +7,14 @@ normalised by their ranges); each particle's global guide is the archive member 
 largest crowding distance (ties, such as the two ends of the front, broken at random).
 The whole swarm is evaluated in one call per iteration. ``warm_start`` seeds the swarm
 with the previous cycle's archive, so consecutive planning cycles continue the search.
-Positions move in the unit cube and are mapped onto the box for evaluation.
+Positions move in the unit cube and are mapped onto the box for evaluation. A ``deadline``
+makes the search anytime: it stops before an iteration that would end past it (judged by
+the last evaluation's time), with the archive found so far.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -51,6 +54,7 @@ class Archive:
 
     x: np.ndarray
     f: np.ndarray
+    iterations: int = 0  # swarm updates run: fewer than asked where a deadline stopped the search
 
 
 def _trim(x: np.ndarray, f: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -65,8 +69,9 @@ def _trim(x: np.ndarray, f: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarr
 
 
 def mopso(evaluate: Callable[[np.ndarray], np.ndarray], low, high, settings: MopsoSettings,
-          rng: np.random.Generator, warm_start: Archive | None = None) -> Archive:
-    """Run the swarm; ``evaluate`` maps positions (P, D) to objectives (P, M)."""
+          rng: np.random.Generator, warm_start: Archive | None = None, deadline: float | None = None) -> Archive:
+    """Run the swarm; ``evaluate`` maps positions (P, D) to objectives (P, M); ``deadline`` on
+    :func:`time.perf_counter`'s clock, None for the full search."""
     low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
     span = high - low
     p, d = settings.particles, len(low)
@@ -80,10 +85,15 @@ def mopso(evaluate: Callable[[np.ndarray], np.ndarray], low, high, settings: Mop
         take = min(len(seeds), p // 2)
         u[:take] = np.clip(seeds[rng.permutation(len(seeds))[:take]], 0.0, 1.0)
     velocity = np.zeros((p, d))
+    began = time.perf_counter()
     f = evaluate(to_box(u))
+    spent = time.perf_counter() - began
     best_u, best_f = u.copy(), f.copy()
     arch_u, arch_f = _trim(u, f, settings.archive)
+    done = 0
     for _ in range(settings.iterations):
+        if deadline is not None and time.perf_counter() + spent > deadline:
+            break
         crowd = crowding_distance(arch_f)
         top = np.flatnonzero(crowd == crowd.max())
         guide = arch_u[rng.choice(top, size=p)]
@@ -94,14 +104,17 @@ def mopso(evaluate: Callable[[np.ndarray], np.ndarray], low, high, settings: Mop
         outside = (u < 0) | (u > 1)
         velocity[outside] *= -0.5  # bounce off the walls of the box
         u = np.clip(u, 0.0, 1.0)
+        began = time.perf_counter()
         f = evaluate(to_box(u))
+        spent = time.perf_counter() - began
         new_wins = dominates(f, best_f)
         old_wins = dominates(best_f, f)
         coin = rng.random(p) < 0.5
         replace = new_wins | (~old_wins & coin)
         best_u[replace], best_f[replace] = u[replace], f[replace]
         arch_u, arch_f = _trim(np.concatenate([arch_u, u]), np.concatenate([arch_f, f]), settings.archive)
-    return Archive(to_box(arch_u), arch_f)
+        done += 1
+    return Archive(to_box(arch_u), arch_f, done)
 
 
 def final_pick(archive: Archive, speed: float, deviation: float) -> int:

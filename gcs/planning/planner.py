@@ -146,6 +146,7 @@ class Cycle:
     rp: float  # chosen k_rep
     costs: np.ndarray  # (4,) J1..J4 of the chosen candidate, as predicted
     memory: Memory  # for the next cycle
+    cut_short: bool = False  # a deadline stopped the swarm before the iterations its settings ask for
 
 
 def formation_targets(paths: LeaderPaths, offsets: np.ndarray, previous_velocity=None):
@@ -185,11 +186,12 @@ def evaluate(problem: Problem, leader_start, history: np.ndarray, params: np.nda
 
 
 def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.random.Generator,
-               memory: Memory | None = None) -> Cycle:
+               memory: Memory | None = None, deadline: float | None = None) -> Cycle:
     """Plan one cycle from the leader's current point and the vehicles' state histories (N, L, 12).
 
     ``memory`` comes from the previous cycle (None at the start): the leader continues its
-    flight, the archive seeds the swarm.
+    flight, the archive seeds the swarm. ``deadline`` (:func:`time.perf_counter`'s clock)
+    cuts the swarm's search short where the machine cannot run all of it in a cycle.
     """
     memory = memory or Memory()
     s = problem.scenario.planner
@@ -203,7 +205,7 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
         chosen_costs = objectives(chosen[None])[0]
     else:
         archive = mopso(objectives, [s.step_range.low, s.rp_range.low], [s.step_range.high, s.rp_range.high],
-                        s.mopso, rng, memory.archive)
+                        s.mopso, rng, memory.archive, deadline)
         current = history[:, -1]
         speed = float(np.linalg.norm(current[:, 3:6], axis=1).mean())
         deviation = float(np.linalg.norm(current[:, :3] - (np.asarray(leader_start) + problem.offsets),
@@ -213,4 +215,5 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
     paths = problem.paths(leader_start, chosen[None], memory)
     targets, velocity, acceleration = formation_targets(paths, problem.offsets, memory.velocity)
     return Cycle(paths.position[0], targets[0], velocity[0], acceleration[0], float(chosen[0]), float(chosen[1]),
-                 np.asarray(chosen_costs), Memory(archive, bool(paths.end_escaping[0]), paths.velocity[0, -1]))
+                 np.asarray(chosen_costs), Memory(archive, bool(paths.end_escaping[0]), paths.velocity[0, -1]),
+                 archive is not None and archive.iterations < s.mopso.iterations)
