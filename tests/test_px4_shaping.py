@@ -15,7 +15,7 @@ from gcs.core.scenario import ApfSettings, load_scenario, parse_scenario
 from gcs.core.settings import find_scenario
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.link.station import GroundStation
-from gcs.link.streamer import Shaping
+from gcs.link.streamer import FormationErrors, Shaping
 from gcs.mission.manager import MissionConflictError
 from gcs.planning.apf import THRUST_SHARE, Envelope, leader_paths
 from gcs.planning.gridmap import build_map
@@ -104,6 +104,19 @@ def test_the_station_loop_acts_in_offboard_only():
     # the first setpoint may precede the first OFFBOARD telemetry; after it, P + I: 0.7 + 0.3 t
     assert extra[5:].min() > 0.65 and extra[5:].max() < 0.7 + 0.3 * 1.05 + 0.1
     assert extra[-1] - extra[5] == pytest.approx(0.3 * (len(extra) - 6) / 50, abs=0.05)
+
+
+def test_a_vehicle_corrects_the_part_of_its_distance_the_formation_does_not_share():
+    """Two vehicles 1 m and 0.2 m behind their plans (east) and one 0.3 m north of its: the formation's mean is
+    (0.4, -0.1, 0) m, each vehicle's own part its distance less that; a vehicle out of OFFBOARD is left out."""
+    formation = FormationErrors()
+    parts = [formation.own_part(sysid, np.array(e)) for sysid, e in ((1, [1.0, 0, 0]), (2, [0.2, 0, 0]))]
+    assert parts[1] == pytest.approx([-0.4, 0, 0])  # the mean of both so far: 0.6 m east
+    third = formation.own_part(3, np.array([0.0, -0.3, 0]))
+    assert third == pytest.approx([-0.4, -0.2, 0])
+    assert formation.own_part(1, np.array([1.0, 0, 0])) == pytest.approx([0.6, 0.1, 0])
+    formation.forget(3)
+    assert formation.own_part(1, np.array([1.0, 0, 0])) == pytest.approx([0.4, 0, 0])
 
 
 def test_the_stream_hands_over_the_vehicles_own_state():

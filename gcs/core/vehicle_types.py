@@ -130,6 +130,9 @@ class Px4Setpoints(_Strict):
         "it sends (in OFFBOARD), on top of PX4's own position gain")
     integral_gain: Annotated[float, Field(ge=0, le=2)] = Field(
         0.0, description="1/s^2: ... and this times that distance integrated over time")
+    formation_gain: Annotated[float, Field(ge=0, le=2)] = Field(
+        0.0, description="1/s: ... and this times the part of that distance beyond the formation's mean (what the "
+        "formation's shape suffers from)")
     lead: Annotated[float, Field(ge=0, le=0.5)] = Field(0.0, description="s: each setpoint is the plan this far "
                                                         "ahead, for a link with latency (a telemetry radio)")
 

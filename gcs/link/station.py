@@ -22,7 +22,7 @@ from gcs.core.frames import VehicleFrame
 from gcs.link.commands import CommandError, CommandTracker
 from gcs.link.connection import GCS_SYSID, Link, Tap, make_link
 from gcs.link.state import LinkQuality, VehicleState
-from gcs.link.streamer import AS_PLANNED, SetpointStreamer, Shaping, Source
+from gcs.link.streamer import AS_PLANNED, FormationErrors, SetpointStreamer, Shaping, Source
 
 HEARTBEAT_PERIOD = 1.0
 # reads of SYS_AUTOSTART (each itself retried) and requests of GPS_GLOBAL_ORIGIN until both are in, s between them
@@ -62,9 +62,10 @@ class Vehicle:
         self.link.send(self.sysid, msg)
 
     def stream(self, frame: VehicleFrame, source: Source, rate: float, yaw_enu: float,
-               acceleration: bool, shaping: Shaping = AS_PLANNED) -> SetpointStreamer:
-        """An offboard setpoint stream to this vehicle (not yet started)."""
-        return SetpointStreamer(self, frame, source, rate, yaw_enu, acceleration, shaping)
+               acceleration: bool, shaping: Shaping = AS_PLANNED,
+               formation: FormationErrors | None = None) -> SetpointStreamer:
+        """An offboard setpoint stream to this vehicle (not yet started), one of ``formation``'s."""
+        return SetpointStreamer(self, frame, source, rate, yaw_enu, acceleration, shaping, formation)
 
     async def command(self, command: int, *params, timeout: float | None = None) -> None:
         await self.commands.run(self.send, self.sysid, command, params, timeout or self.command_timeout,

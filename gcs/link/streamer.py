@@ -12,7 +12,9 @@ also sends the plan's mean acceleration over a window (the plan's own changes ev
 millisecond, which PX4's attitude loop cannot follow and only shakes the vehicle), adds the
 airframe's drag to the acceleration feed-forward (which PX4's controller otherwise leaves
 its velocity integrator to learn), can close a loop of its own on the vehicle's distance from
-the plan in OFFBOARD (PX4's stock position gain, 0.95 /s, is soft), and can lead the plan by a
+the plan in OFFBOARD (PX4's stock position gain, 0.95 /s, is soft), harder on the part of that
+distance which the formation's other vehicles do not share (:class:`FormationErrors`: the
+formation's shape suffers from it, not from a lag they all have), and can lead the plan by a
 link's latency.
 
 Before the station hands a flying vehicle to one of PX4's own modes (Hold, Land) the stream
@@ -53,6 +55,7 @@ class Shaping:
     lead: float = 0.0  # s: each setpoint is the plan this far ahead
     position_gain: float = 0.0  # 1/s: velocity added per m of distance from the plan (in OFFBOARD)
     integral_gain: float = 0.0  # 1/s^2: ... and per m s of it
+    formation_gain: float = 0.0  # 1/s: ... and per m of it beyond the formation's mean distance from the plan
 
     @classmethod
     def of(cls, vtype: VehicleType) -> Shaping:
@@ -61,17 +64,36 @@ class Shaping:
         if p is None:
             return cls()
         return cls(p.acceleration_window, tuple(vtype.drag) if p.drag_compensation else (0.0, 0.0, 0.0), p.lead,
-                   p.position_gain, p.integral_gain)
+                   p.position_gain, p.integral_gain, p.formation_gain)
 
 
 AS_PLANNED = Shaping()
 CORRECTION_LIMIT = 3.0  # m/s: the most the station's own loop adds to the plan's velocity
 
 
+class FormationErrors:
+    """Each vehicle's latest distance from the plan (world ENU, m), shared by a formation's streams, so that each
+    can tell its own part of it from the part the whole formation shares."""
+
+    def __init__(self):
+        self.latest: dict[int, np.ndarray] = {}
+
+    def own_part(self, sysid: int, error: np.ndarray) -> np.ndarray:
+        """Record ``error`` for vehicle ``sysid``; what of it is beyond the mean of every vehicle's latest."""
+        self.latest[sysid] = error
+        return error - np.mean(list(self.latest.values()), axis=0)
+
+    def forget(self, sysid: int) -> None:
+        """The vehicle is out of OFFBOARD (or has no position): its distance is no part of the formation's."""
+        self.latest.pop(sysid, None)
+
+
 class SetpointStreamer:
     def __init__(self, vehicle: Vehicle, frame: VehicleFrame, source: Source, rate: float = 50.0,
-                 yaw_enu: float = 0.0, acceleration: bool = True, shaping: Shaping = AS_PLANNED):
+                 yaw_enu: float = 0.0, acceleration: bool = True, shaping: Shaping = AS_PLANNED,
+                 formation: FormationErrors | None = None):
         self.vehicle, self.frame, self.source, self.shaping = vehicle, frame, source, shaping
+        self.formation = formation if formation is not None else FormationErrors()
         self.type_mask = TYPE_MASK if acceleration else TYPE_MASK | px4.ACCELERATION_IGNORE
         self.period = 1.0 / rate
         self.ahead = self.period / 2 + shaping.lead  # s: how far ahead of now each setpoint is sampled
@@ -113,7 +135,7 @@ class SetpointStreamer:
             if before is not None and after is not None:
                 acc = (after[1] - before[1]) / sh.window
         acc = acc + self.drag * vel
-        if sh.position_gain > 0 or sh.integral_gain > 0:
+        if sh.position_gain > 0 or sh.integral_gain > 0 or sh.formation_gain > 0:
             vel = vel + self._correction(now)
         self._send(now, self.frame.to_local(pos), vector_enu_to_ned(vel), vector_enu_to_ned(acc), self.type_mask)
         return True
@@ -142,11 +164,13 @@ class SetpointStreamer:
         planned = self.source(now)
         if here is None or planned is None:
             self.integral[:] = 0.0
+            self.formation.forget(self.vehicle.sysid)
             return np.zeros(3)
         error = planned[0] - here[:3]
         self.integral += error * self.period
         sh = self.shaping
-        out = sh.position_gain * error + sh.integral_gain * self.integral
+        out = (sh.position_gain * error + sh.integral_gain * self.integral
+               + sh.formation_gain * self.formation.own_part(self.vehicle.sysid, error))
         norm = float(np.linalg.norm(out))
         if norm > CORRECTION_LIMIT:
             self.integral -= error * self.period  # saturated: no wind-up

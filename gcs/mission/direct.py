@@ -91,9 +91,9 @@ class DirectVehicle:
         self.climb: tuple[float, float] | None = None  # (target height, vertical speed) of a takeoff or landing
 
     def stream(self, frame: VehicleFrame, source, rate: float, yaw_enu: float, acceleration: bool,
-               shaping: Shaping | None = None) -> DirectStream:
+               shaping: Shaping | None = None, formation=None) -> DirectStream:
         """The plan itself, every physics step: the model flies its own controller, so setpoints shaped for
-        PX4's (``shaping``) are not applied."""
+        PX4's (``shaping``, and with it the ``formation``'s share) are not applied."""
         return DirectStream(self, source)
 
     async def arm(self) -> None:

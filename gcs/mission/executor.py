@@ -38,7 +38,7 @@ from pymavlink.dialects.v20.common import (
 from gcs.core import clock, px4
 from gcs.core.scenario import Scenario
 from gcs.link.state import STATE_NAMES
-from gcs.link.streamer import Shaping
+from gcs.link.streamer import FormationErrors, Shaping
 from gcs.metrics import Mission, table6
 from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.settings import MissionSettings
@@ -267,9 +267,9 @@ class MissionExecutor:
         self.stride, self.history_length = await self.planner.start()
         now_states = self._states(clock.now())
         self.track.hold(now_states[:, :3])
-        headings = now_states[:, 8]
+        headings, formation = now_states[:, 8], FormationErrors()
         self.streamers = [v.stream(f, self.track.source(i), self.settings.setpoint_rate, yaw,
-                                   self.settings.acceleration_feed_forward, Shaping.of(t)).start()
+                                   self.settings.acceleration_feed_forward, Shaping.of(t), formation).start()
                           for i, (v, f, yaw, t) in enumerate(zip(self.vehicles, self.frames, headings, self.types,
                                                                  strict=True))]
         self.progress.phase = "arming"

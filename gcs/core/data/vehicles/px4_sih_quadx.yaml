@@ -57,3 +57,4 @@ px4:  # PX4 flies it: its drag goes into the acceleration feed-forward, averaged
   lead: 0.0  # s: over loopback; a telemetry radio's latency is worth leading by
   position_gain: 1.0
   integral_gain: 0.3
+  formation_gain: 1.0  # /s on the part of its distance from the plan the other vehicles do not share
