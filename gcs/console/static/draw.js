@@ -29,11 +29,12 @@ function bounds(scene, points) {
     max: [Math.max(...xs) + pad, Math.max(...ys) + pad, Math.max(10, ...zs) + 5] };
 }
 
-// world (x, y) -> canvas pixels, aspect kept, north up
+// world (x, y) -> canvas pixels, aspect kept, north up; a canvas no wider than its margins (mid-layout, a CI run
+// caught one) gets scale 0, as a negative one makes a cylinder's radius negative and arc() throw
 function transform(b, w, h, margin = 16, left = false) {
   const sx = (w - 2 * margin) / (b.max[0] - b.min[0]);
   const sy = (h - 2 * margin) / (b.max[1] - b.min[1]);
-  const s = Math.min(sx, sy);
+  const s = Math.max(0, Math.min(sx, sy));
   const ox = margin + (left ? 0 : (w - 2 * margin - s * (b.max[0] - b.min[0])) / 2);
   const oy = margin + (h - 2 * margin - s * (b.max[1] - b.min[1])) / 2;
   return { s, x: (x) => ox + (x - b.min[0]) * s, y: (y) => h - oy - (y - b.min[1]) * s };
