@@ -100,7 +100,9 @@ class Console:
         self.page.click("#upload-btn")
 
     def uploaded_id(self) -> str:
-        self.page.wait_for_selector("#errors [role=status]", timeout=10_000)
+        # a fresh station's request worker parses the first upload once its imports are done: 4 s at load 3 on a fast
+        # day of this machine, past 10 s in a CI run on a day it planned at half speed
+        self.page.wait_for_selector("#errors [role=status]", timeout=30_000)
         return re.search(r"mission (\S+) \(", self.page.inner_text("#errors [role=status]")).group(1)
 
     def frame_times(self, seconds: float) -> np.ndarray:
