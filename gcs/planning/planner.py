@@ -146,7 +146,7 @@ class Cycle:
     rp: float  # chosen k_rep
     costs: np.ndarray  # (4,) J1..J4 of the chosen candidate, as predicted
     memory: Memory  # for the next cycle
-    cut_short: bool = False  # a deadline stopped the swarm before the iterations its settings ask for
+    cut_short: bool  # a deadline stopped the swarm before the iterations its settings ask for
 
 
 def formation_targets(paths: LeaderPaths, offsets: np.ndarray, previous_velocity=None):
