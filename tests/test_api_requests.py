@@ -134,6 +134,28 @@ def test_concurrent_uploads_are_all_stored_by_the_worker(api):
     assert [api.get(f"/missions/{i}").json()["name"] for i in ids] == [f"upload-{k}" for k in range(24)]
 
 
+def test_the_request_worker_runs_below_the_streams_without_the_planners_imports(tmp_path):
+    """Niced (the streams and the planner first), yet quick to answer a fresh station's first upload: its imports
+    (torch is the planner's, 4 s of them) and the store's first use come before it lowers its priority."""
+    import os
+
+    from gcs.mission.request_worker import NICE, start_request_worker, validate_and_store
+
+    database = str(tmp_path / "gcs.sqlite")
+    Store(database)
+    worker = start_request_worker(database)
+    try:
+        pid = worker.submit(os.getpid).result(60)
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        assert int(stat[stat.rindex(")") + 2:].split()[16]) == os.nice(0) + NICE  # field 19: nice
+        mission, name, vehicles = worker.submit(validate_and_store, database, PAPER_SCENARIO.read_bytes(),
+                                                "application/yaml", {"land": False}).result(60)
+        assert "libtorch" not in Path(f"/proc/{pid}/maps").read_text()
+    finally:
+        worker.shutdown()
+    assert (name, vehicles) == ("paper", 4) and Store(database).get(mission)["name"] == "paper"
+
+
 def test_refuses_other_hosts_without_token():
     with pytest.raises(SystemExit, match="GCS_API_TOKEN"):
         check_bind("0.0.0.0", None)

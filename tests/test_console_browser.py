@@ -100,8 +100,8 @@ class Console:
         self.page.click("#upload-btn")
 
     def uploaded_id(self) -> str:
-        # a fresh station's request worker parses the first upload once its imports are done: 4 s at load 3 on a fast
-        # day of this machine, past 10 s in a CI run on a day it planned at half speed
+        # a fresh station answers its first upload in 0.5 s on a quiet machine; 30 s leaves room for a CI machine
+        # at half speed with both cores busy (the request worker once took past 10 s there)
         self.page.wait_for_selector("#errors [role=status]", timeout=30_000)
         return re.search(r"mission (\S+) \(", self.page.inner_text("#errors [role=status]")).group(1)
 

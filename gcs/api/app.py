@@ -30,10 +30,11 @@ from gcs.api.browser import BrowserGuard
 from gcs.api.documents import JSON_TYPES, YAML_TYPES, DocumentError
 from gcs.api.errors import LogErrors
 from gcs.core import clock
-from gcs.core.scenario import Scenario, ScenarioError, parse_scenario
+from gcs.core.scenario import Scenario, ScenarioError
 from gcs.mission.executor import TERMINAL
-from gcs.mission.live import LiveFeed, scene, vehicle_views
+from gcs.mission.live import LiveFeed, vehicle_views
 from gcs.mission.manager import MissionConflictError, MissionManager, MissionNotFoundError
+from gcs.mission.request_worker import document_scene
 
 TELEMETRY_PERIOD = 0.2  # s between WebSocket frames unless the client asks for another ?rate=
 MAX_TELEMETRY_RATE = 30.0  # Hz
@@ -329,11 +330,6 @@ async def _invalid_request(_: Request, exc: RequestValidationError) -> Response:
     """422 for query and path parameters, in the upload's shape: each field's path and message."""
     return JSONResponse({"detail": [{"loc": ".".join(map(str, e["loc"])), "msg": e["msg"]} for e in exc.errors()]},
                         status_code=422)
-
-
-def document_scene(document: dict, lift: float) -> dict:
-    """What GET /missions/{id}/scene answers (in the request worker: it validates the document again)."""
-    return scene(parse_scenario(document), lift)
 
 
 def _openapi(app: FastAPI):

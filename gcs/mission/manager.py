@@ -6,8 +6,8 @@ plot is drawn in a worker thread, one at a time (pyplot is not thread-safe), so 
 second it takes does not stall the event loop that streams every other mission's setpoints.
 
 Nothing here blocks that loop: an upload is parsed, validated (2000 obstacles take 100 ms of
-pydantic and numpy, which hold the GIL) and stored in a worker process below the streams' priority,
-in one step, so that neither the document nor the ORM's work for it comes back to hold this
+pydantic and numpy, which hold the GIL) and stored in the request worker (gcs.mission.request_worker),
+a process below the streams' priority, in one step, so that neither the document nor the ORM's work for it comes back to hold this
 process's GIL (50 concurrent uploads did that: the setpoint streams stalled 106-142 ms); every
 other call to the store runs on one thread of its own, in the order made, so that a read sees
 every write made before it. A mission's end is stored with its result, after the
@@ -19,47 +19,24 @@ from __future__ import annotations
 import asyncio
 import functools
 import logging
-import multiprocessing
-import os
 import threading
-from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from pathlib import Path
 
-from gcs.api.documents import parse_document
 from gcs.core.scenario import Scenario, parse_scenario
 from gcs.link.station import GroundStation
 from gcs.mission.executor import TERMINAL, MissionExecutor, State
 from gcs.mission.planners import PlannerFactory, PlannerProcess
+from gcs.mission.request_worker import start_request_worker, validate_and_store
 from gcs.mission.settings import MissionSettings
 from gcs.oplog import MissionLog, mission_context
 from gcs.plots import plot_mission
-from gcs.processes import die_with_parent
 from gcs.recording import TlogRecorder
 from gcs.store import Store
 
 log = logging.getLogger(__name__)
 _plotting = threading.Lock()
-WORKER_NICE = 10  # the request worker's niceness: on a busy machine the streams and the planner get the CPU first
 LOG_LEVELS = {"failed": logging.ERROR, "aborted": logging.WARNING, "interrupted": logging.WARNING}  # else info
-
-
-def _worker_start(parent: int) -> None:
-    """The request worker: low priority, and gone with its ground station, even one SIGKILLed."""
-    die_with_parent(parent)
-    os.nice(WORKER_NICE)
-
-
-_stores: dict[str, Store] = {}  # the worker's connections to the station's database, one per file
-
-
-def _validate_and_store(database: str, document: dict | bytes, content_type: str | None,
-                        options: dict) -> tuple[str, str, int]:
-    """An upload, in the worker: parsed (a request body), validated and stored; its id, name and vehicle count."""
-    if isinstance(document, bytes):
-        document = parse_document(document, content_type)
-    scenario = parse_scenario(document)
-    store = _stores.get(database) or _stores.setdefault(database, Store(database))
-    return store.add(scenario.name, document, options), scenario.name, len(scenario.formation.vehicles)
 
 
 class _Inline(Executor):
@@ -94,10 +71,7 @@ class MissionManager:
         self._records: dict[str, asyncio.Task] = {}  # finished missions' records being written
         self._closing: set[asyncio.Task] = set()  # finished missions whose plot is being drawn
         self._db = _Inline() if inline else ThreadPoolExecutor(1, thread_name_prefix="gcs-store")
-        # one worker (spawned: no inherited threads or sockets); requests queue for it
-        self._worker = _Inline() if inline else ProcessPoolExecutor(
-            1, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_start, initargs=(os.getpid(),))
-        self._worker.submit(os.getpid)  # started now: its imports take seconds, which no first upload should wait
+        self._worker = _Inline() if inline else start_request_worker(store.path)
         for mission_id in store.recover():
             self._log_transition(mission_id, "interrupted", store.get(mission_id)["reason"])
 
@@ -116,7 +90,7 @@ class MissionManager:
     async def upload(self, document: dict | bytes, land: bool = False, content_type: str | None = None) -> str:
         """Validate and store a queued mission: a document, or a request body of ``content_type`` (raises
         DocumentError or ScenarioError with field paths)."""
-        mission_id, name, vehicles = await self.work(_validate_and_store, self.store.path, document, content_type,
+        mission_id, name, vehicles = await self.work(validate_and_store, self.store.path, document, content_type,
                                                      {"land": land})
         log.info("mission uploaded: %s, %d vehicles", name, vehicles, extra={"mission": mission_id})
         return mission_id
