@@ -67,9 +67,12 @@ class LossyRelay:
             self._vehicle_side[port].transport.sendto(data, self._px4_address[port])
 
     def stop(self) -> None:
+        """Sockets closed before the loop stops (a transport closes its socket a callback later), so that the
+        next relay can take the same ports."""
         def close():
             for side in (*self._vehicle_side.values(), *self._station_side.values()):
                 side.transport.close()
-            self._loop.stop()
+            self._loop.call_soon(self._loop.stop)
         self._loop.call_soon_threadsafe(close)
         self._thread.join(5)
+        self._loop.close()
