@@ -7,8 +7,9 @@ second it takes does not stall the event loop that streams every other mission's
 
 Nothing here blocks that loop: an upload is parsed, validated (2000 obstacles take 100 ms of
 pydantic and numpy, which hold the GIL) and stored in the request worker (gcs.mission.request_worker),
-a process below the streams' priority, in one step, so that neither the document nor the ORM's work for it comes back to hold this
-process's GIL (50 concurrent uploads did that: the setpoint streams stalled 106-142 ms); every
+a process below the streams' priority, in one step, so that neither the document nor the ORM's work
+for it comes back to hold this process's GIL (50 concurrent uploads did that: the setpoint streams
+stalled 106-142 ms); every
 other call to the store runs on one thread of its own, in the order made, so that a read sees
 every write made before it. A mission's end is stored with its result, after the
 .tlog and result.json are written: what reads completed has its record.
