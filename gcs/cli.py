@@ -13,6 +13,7 @@ Commands:
   plan            fly a scenario offline with the receding-horizon planner (Table 6)
   record          fly a scenario (offline, or over MAVLink) and keep it as a regression recording
   replay          read a recorded .tlog back: paths, Table 6 metrics, damage
+  logs            what flight logs (PX4 .ulg, MAVLink .tlog) hold for learning a vehicle
 """
 
 from __future__ import annotations
@@ -108,12 +109,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dir", type=Path, help="folder of types (default: the settings' folders, then the packaged one)")
     p.set_defaults(func=vehicle_types)
     from gcs.fly import add_commands as add_fly
+    from gcs.logs.cli import add_commands as add_logs
     from gcs.planning.cli import add_commands as add_planning
     from gcs.prediction.cli import add_commands, run
     from gcs.recordings import add_commands as add_recording
     from gcs.replay import add_commands as add_replay
 
     add_fly(sub)
+    add_logs(sub)
     add_commands(sub)
     add_planning(sub)
     add_recording(sub)

@@ -1,0 +1,29 @@
+"""Real flights read from their logs, for learning how a vehicle flies: PX4's ULog and MAVLink's .tlog.
+
+:func:`read_log` gives one :class:`~gcs.logs.flight.Streams` per vehicle in the file; its
+``segments(dt)`` are the offboard flying on the predictor's grid.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from gcs.logs.flight import LogError, Segment, Streams
+
+__all__ = ["LogError", "Segment", "Streams", "read_log"]
+
+
+def read_log(path: str | Path) -> list[Streams]:
+    """Each vehicle of a .ulg (one) or a .tlog / .tlog.gz (every vehicle that sent a heartbeat)."""
+    path = Path(path)
+    if not path.is_file():
+        raise LogError(f"{path}: no such file")
+    if path.suffix == ".ulg":
+        from gcs.logs.ulog import read_ulog
+
+        return [read_ulog(path)]
+    if path.name.endswith((".tlog", ".tlog.gz")):
+        from gcs.logs.tlog import read_tlog_vehicles
+
+        return read_tlog_vehicles(path)
+    raise LogError(f"{path}: not a flight log this reads (.ulg, .tlog or .tlog.gz)")
