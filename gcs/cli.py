@@ -10,6 +10,7 @@ Commands:
   datagen         fly simulated training/test data for one vehicle type
   train           train a trajectory-predictor network
   evaluate-predictors  the paper's Tables 3-5 for every predictor
+  learn           learn a vehicle's closed-loop response from its flight logs (.ulg, .tlog)
   plan            fly a scenario offline with the receding-horizon planner (Table 6)
   record          fly a scenario (offline, or over MAVLink) and keep it as a regression recording
   replay          read a recorded .tlog back: paths, Table 6 metrics, damage

@@ -27,8 +27,14 @@ METHODS: dict[str, PlannerMethod] = {m.name: m for m in (
 METHOD_NAMES = tuple(METHODS)
 # the predictors by name (gcs.prediction.predictors builds them): here, so that the scenario schema refuses an unknown
 # one at upload, without importing torch
-NETWORKS = ("cnn_lstm", "cnn_lstm_stream", "lstm", "cnn", "fc")  # trained, one file per vehicle type
-PREDICTORS = ("physics", "mass_point", *NETWORKS)
+NETWORKS = ("cnn_lstm", "cnn_lstm_stream", "lstm", "cnn", "fc")  # trained on simulated flights (gcs train)
+LEARNED = (*NETWORKS, "response")  # one model file per vehicle type; response: fitted to its logs (gcs learn)
+PREDICTORS = ("physics", "mass_point", *LEARNED)
+
+
+def model_file(predictor: str, vehicle_type: str) -> str:
+    """The name of a learned predictor's model file for a vehicle type."""
+    return f"{vehicle_type}_{predictor}.{'json' if predictor == 'response' else 'pt'}"
 
 
 def predictor_of(method: str, predictor: str) -> str:

@@ -17,7 +17,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from gcs.core.formation import Formation
-from gcs.core.methods import METHOD_NAMES, NETWORKS, PREDICTORS, predictor_of
+from gcs.core.methods import LEARNED, METHOD_NAMES, PREDICTORS, model_file, predictor_of
 from gcs.core.settings import settings
 from gcs.core.vehicle_types import VehicleType, load_vehicle_types
 
@@ -225,17 +225,17 @@ def _missing_models(s: Scenario) -> list[tuple[str, str]]:
     """A trained predictor needs a model file for every vehicle type it flies: missing, the planner could only fail
     at start."""
     predictor = predictor_of(s.planner.method, s.planner.predictor)
-    if predictor not in NETWORKS:
+    if predictor not in LEARNED:
         return []
     found = settings()
     missing = sorted({v.type for v in s.formation.vehicles
-                      if not found.find_model(f"{v.type}_{predictor}.pt").is_file()})
+                      if not found.find_model(model_file(predictor, v.type)).is_file()})
     if not missing:
         return []
+    how = "learn one from its logs (gcs learn)" if predictor == "response" else "train one (gcs train)"
     return [("planner.predictor", f"no trained {predictor} model for vehicle type{'s' if len(missing) > 1 else ''} "
-             f"{', '.join(missing)} ({', '.join(f'{t}_{predictor}.pt' for t in missing)} in none of "
-             f"{', '.join(map(str, found.model_dirs))}): train one (gcs train), or choose another of "
-             f"{', '.join(PREDICTORS)}")]
+             f"{', '.join(missing)} ({', '.join(model_file(predictor, t) for t in missing)} in none of "
+             f"{', '.join(map(str, found.model_dirs))}): {how}, or choose another of {', '.join(PREDICTORS)}")]
 
 
 def _fmt(p) -> str:

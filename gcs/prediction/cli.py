@@ -1,4 +1,4 @@
-"""The ``gcs`` subcommands of trajectory prediction: datagen, train, evaluate-predictors."""
+"""The ``gcs`` subcommands of trajectory prediction: datagen, train, evaluate-predictors, learn."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from gcs.core.methods import PREDICTORS
+from gcs.core.methods import NETWORKS, PREDICTORS
 from gcs.core.settings import GUSTY_WIND, settings
 from gcs.core.vehicle_types import VehicleConfigError, load_vehicle_types
 from gcs.prediction.datagen import DITHER, WIND_LEVELS, FlightData, FlightDataError, generate
@@ -53,6 +53,52 @@ def train_command(args) -> int:
     t = model.training
     print(f"wrote {out}: {args.model} for {vehicle_type.name}, {t['parameters']} parameters, "
           f"{t['epochs_run']} epochs in {t['seconds']:.0f} s, best validation loss {t['best_validation_loss']:.3e}")
+    return 0
+
+
+def learn_command(args) -> int:
+    """Fit a response model to a vehicle's logs; test it on other logs (``--test``), else on each segment's held-out
+    end, beside the point mass and the physics model of the type (when the type is known here)."""
+    from tqdm import tqdm
+
+    from gcs.logs import read_log
+    from gcs.prediction.response import ResponseModelError, Windows, fit, split
+
+    def segments(paths: list[Path]) -> list:
+        found = [s for path in paths for streams in read_log(path) for s in streams.segments(args.step)]
+        if not found:
+            raise FlightDataError(f"no offboard segment of {args.step * 1e3:g} ms steps in {len(paths)} log(s)")
+        return found
+
+    train, test = (segments(args.logs), segments(args.test)) if args.test else split(segments(args.logs),
+                                                                                      args.hold_out)
+    with tqdm(desc=f"fitting {args.type_name}'s response", unit=" iteration", file=sys.stderr) as bar:
+        model = fit(train, args.type_name, lambda k, cost: (bar.update(), bar.set_postfix(cost=f"{cost:.1f}")))
+    known = load_vehicle_types(args.vehicles_dir)
+    baselines = {"mass_point": known.get(args.type_name), "physics": known.get(args.baseline_type)}
+    held_out = {}
+    for seconds in (0.1, 1.0, 10.0):
+        try:
+            windows = Windows.cut(test, round(seconds / args.step), max(1, round(0.1 / args.step)))
+        except ResponseModelError:
+            continue  # no held-out piece that long
+        row = {"rollouts": len(windows.p), "response": float(windows.errors(model).mean())}
+        for name, vtype in baselines.items():
+            if vtype is not None:
+                row[f"{name} ({vtype.name})"] = float(windows.predictor_errors(load_predictor(name, [vtype]), vtype,
+                                                                               args.step).mean())
+        held_out[f"{seconds:g} s"] = row
+    model.record["held_out"] = held_out
+    out = args.out or settings().model_output / f"{args.type_name}_response.json"
+    model.save(out)
+    print(f"wrote {out}: {args.type_name}'s response from {model.record['seconds']:.0f} s of flight in "
+          f"{len(model.record['sources'])} log(s), {model.record['rollouts']} fitting rollouts")
+    tested = f"{len(args.test)} other log(s)" if args.test else f"the last {args.hold_out:.0%} of each segment"
+    model.record["tested_on"] = [str(p) for p in args.test] if args.test else tested
+    print(f"held-out rollout error (m, mean), on {tested}:")
+    for horizon, row in held_out.items():
+        print(f"  {horizon:>5}  " + "  ".join(f"{k} {v:.3f}" if k != "rollouts" else f"{v} rollouts"
+                                             for k, v in row.items()))
     return 0
 
 
@@ -118,7 +164,7 @@ def add_commands(sub) -> None:
     p = sub.add_parser("train", help="train one predictor network on flight data",
                        description="Train a predictor on `gcs datagen` data. Defaults fit a 2-core CPU; "
                        "the paper's settings are --epochs 200 --batch 64 --lr 1e-3 --samples-per-epoch 1800000.")
-    p.add_argument("--model", required=True, choices=[n for n in PREDICTORS if n not in ("physics", "mass_point")])
+    p.add_argument("--model", required=True, choices=NETWORKS)
     p.add_argument("--data", type=Path, required=True)
     p.add_argument("--out", type=Path, help="model file (default: <type>_<model>.pt in the first model folder)")
     for name, kind in (("step", float), ("window", int), ("epochs", int), ("batch", int), ("lr", float),
@@ -133,7 +179,8 @@ def add_commands(sub) -> None:
                        description="Compare predictors on held-out flights (generated with unseen seeds unless "
                        "--data is given): one-step MSE, multi-step error and 10 s closed-loop MAE.")
     p.add_argument("--vehicle-types", nargs="+", default=["quad_a", "quad_b"])
-    p.add_argument("--predictors", nargs="+", default=list(PREDICTORS), choices=PREDICTORS)
+    p.add_argument("--predictors", nargs="+", default=["physics", "mass_point", *NETWORKS], choices=PREDICTORS,
+                   help="(default: all but response, which is learned from a vehicle's logs: gcs learn)")
     p.add_argument("--data", type=Path, nargs="+", help="test data, one file per vehicle type, in the same order")
     p.add_argument("--trajectories", type=int, default=16, help="generated test flights per type")
     p.add_argument("--duration", type=float, default=40.0)
@@ -146,7 +193,23 @@ def add_commands(sub) -> None:
     p.add_argument("--json", type=Path)
     p.add_argument("--plot", type=Path)
     p.set_defaults(func=evaluate_command)
-    for p in (sub.choices["datagen"], sub.choices["train"], sub.choices["evaluate-predictors"]):
+    p = sub.add_parser("learn", help="learn a vehicle's closed-loop response from its flight logs (.ulg, .tlog)",
+                       description="Fit the response model (gcs.prediction.response: PX4's controller shape, numbers "
+                       "learned) to the OFFBOARD flying in the logs, testing it on each segment's held-out end "
+                       "beside the point mass and the physics model. Writes <type>_response.json with its record.")
+    p.add_argument("logs", nargs="+", type=Path)
+    p.add_argument("--type", required=True, dest="type_name", help="the vehicle type the model is for")
+    p.add_argument("--out", type=Path, help="model file (default: <type>_response.json in the first model folder)")
+    p.add_argument("--step", type=float, default=0.01, help="s (default: %(default)s, the planner's predictors')")
+    p.add_argument("--test", type=Path, nargs="+", help="logs of other flights to test on (then every logged "
+                   "segment is fitted)")
+    p.add_argument("--hold-out", type=float, default=0.25,
+                   help="without --test: the share of each segment's end kept out of the fit to test on "
+                   "(default: %(default)s)")
+    p.add_argument("--baseline-type", default="quad_a",
+                   help="the type whose physics model is compared (default: %(default)s)")
+    p.set_defaults(func=learn_command)
+    for p in (sub.choices["datagen"], sub.choices["train"], sub.choices["evaluate-predictors"], sub.choices["learn"]):
         p.add_argument("--vehicles-dir", type=Path, help="default: the settings' vehicle-type folders")
 
 

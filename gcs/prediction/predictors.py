@@ -12,6 +12,8 @@ candidate parameter set of every cycle, so each predictor runs its whole batch a
 - ``PhysicsPredictor``: the vehicle model itself at 1 kHz, without wind.
 - ``MassPointPredictor``: the paper's method 3, a point mass with |a| <= 5, |v| <= 10 per
   axis driven by the position loop of the controller.
+- ``ResponsePredictor``: each type's closed-loop response to its setpoints, learned from its
+  flight logs (:mod:`gcs.prediction.response`): for vehicles the station does not model.
 
 States are simulator states (..., 12) = [p, v, roll, pitch, yaw, Euler rates], world ENU.
 ``history`` is (B, ``history_length``, 12), oldest first, spaced ``step``; its last row is
@@ -22,6 +24,7 @@ feed-forward) are (B, S, 3) per 1 ms step starting now (yaw (B, S)); the result 
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -30,11 +33,12 @@ import numpy as np
 import torch
 from numba import njit, prange
 
-from gcs.core.methods import NETWORKS, PREDICTORS
+from gcs.core.methods import NETWORKS, PREDICTORS, model_file
 from gcs.core.settings import settings
 from gcs.core.vehicle_types import VehicleType
 from gcs.prediction.features import from_layout, inputs_and_targets, nominal_change, to_layout, wrap
 from gcs.prediction.modelfile import PredictorModel, load_model
+from gcs.prediction.response import ACCELERATION_SPAN, ResponseModel, ResponseModelError
 from gcs.vehicle.controller import ControllerState, _position_axis, control
 from gcs.vehicle.dynamics import DT
 from gcs.vehicle.params import P, pack_parameters, pack_rbf_centres
@@ -142,6 +146,36 @@ class MassPointPredictor(_ModelPredictor):
         now = history[:, -1]
         _mass_points(params, np.ascontiguousarray(now[:, :3]), np.ascontiguousarray(now[:, 3:6]),
                      refs.pos, refs.vel, refs.acc, DT, self.stride, out)
+        out[:, :, 8] = now[:, None, 8]  # heading held
+        return out
+
+
+class ResponsePredictor(Predictor):
+    """Each vehicle type's learned response to its setpoints; the heading held, the tilt that gives the acceleration."""
+
+    name = "response"
+
+    def __init__(self, models: dict[str, ResponseModel], step: float = DEFAULT_STEP):
+        for name, m in models.items():
+            if m.vehicle_type != name:
+                raise ResponseModelError(f"the response model for {m.vehicle_type!r} cannot predict {name!r}")
+            if not math.isclose(m.step, step):
+                raise ResponseModelError(f"the response model for {name!r} steps {m.step * 1e3:g} ms, "
+                                         f"the planner predicts every {step * 1e3:g} ms")
+        self.models, self.step = models, step
+        self.history_length = round(ACCELERATION_SPAN / step) + 1
+
+    def _rollout(self, history, types, refs):
+        now = history[:, -1]
+        acceleration = (now[:, 3:6] - history[:, 0, 3:6]) / ACCELERATION_SPAN
+        out = np.zeros((len(types), refs.steps // self.stride, 12))
+        sampled = (r[:, ::self.stride] for r in (refs.pos, refs.vel, refs.acc))  # held over each step
+        ref_pos, ref_vel, ref_acc = sampled
+        for name in {t.name for t in types}:
+            rows = np.array([k for k, t in enumerate(types) if t.name == name])
+            p, v = self.models[name].rollout(now[rows, :3], now[rows, 3:6], acceleration[rows], ref_pos[rows],
+                                             ref_vel[rows], ref_acc[rows])
+            out[rows, :, :3], out[rows, :, 3:6] = p, v
         out[:, :, 8] = now[:, None, 8]  # heading held
         return out
 
@@ -286,9 +320,9 @@ def _normalised(scaler, x) -> torch.Tensor:
     return torch.as_tensor(scaler.apply(x), dtype=torch.float32)
 
 
-def model_path(models_dir: Path | None, vehicle_type: str, architecture: str) -> Path:
-    """``models_dir``/<type>_<architecture>.pt, or that file in the settings' model folders."""
-    name = f"{vehicle_type}_{architecture}.pt"
+def model_path(models_dir: Path | None, vehicle_type: str, predictor: str) -> Path:
+    """``models_dir``/<type>_<predictor>.pt (.json for a response), or that file in the settings' model folders."""
+    name = model_file(predictor, vehicle_type)
     return Path(models_dir) / name if models_dir is not None else settings().find_model(name)
 
 
@@ -299,7 +333,9 @@ def load_predictor(name: str, types: Sequence[VehicleType], models_dir: Path | N
         return PhysicsPredictor(step)
     if name == "mass_point":
         return MassPointPredictor(step)
+    unique = {t.name: t for t in types}
+    if name == "response":
+        return ResponsePredictor({n: ResponseModel.load(model_path(models_dir, n, name)) for n in unique}, step)
     if name not in NETWORKS:
         raise ValueError(f"unknown predictor {name!r}; choose one of {', '.join(PREDICTORS)}")
-    unique = {t.name: t for t in types}
     return NetworkPredictor({n: load_model(model_path(models_dir, n, name), t) for n, t in unique.items()}, engine)

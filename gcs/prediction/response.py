@@ -1,0 +1,200 @@
+"""A vehicle's closed-loop response to its setpoints, learned from its own flight logs.
+
+For a vehicle whose controller the station does not model (PX4's cascade on an airframe it
+does not know) the predictor must not assume our sliding-mode vehicle: it learns how the
+vehicle answers the setpoints it is sent. The model has PX4's shape, one set of numbers for
+the horizontal axes and one for the vertical, integrated every ``step``:
+
+    v_cmd = r_v + k_p (r_p - p)                     the position loop, with the velocity feed-forward
+    a_cmd = k_a r_a + k_v (v_cmd - v) + b           the velocity loop, with the acceleration feed-forward
+                                                    (horizontally at most a_max: the tilt limit)
+    da/dt = (a_cmd - c_d v - a) / tau               the attitude's lag, less the airframe's drag
+
+Fitted by least squares on the positions of many short rollouts from the logged flights
+(:func:`fit`): what the planner asks of it. A one-step fit of the same data (each step's
+acceleration from the step before) is a better fit of one step and diverged by 15 m in 10 s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from gcs.logs.flight import Segment
+from gcs.vehicle.dynamics import DT
+
+FORMAT = "formation-gcs-response/1"
+WINDOW = 2.0  # s per fitting rollout: long enough for the lag and the drag to show, short enough to stay on track
+WINDOW_EVERY = 0.25  # s between the starts of fitting rollouts
+ACCELERATION_SPAN = 0.1  # s: a rollout starts at the mean acceleration over this long (one step's is noise live)
+PARAMETERS = ("k_p", "k_v", "k_a", "tau", "drag", "bias")
+# (lower, upper, start) per parameter; gains in 1/s, tau in s, drag in 1/s, bias in m/s^2
+BOUNDS = {"k_p": (0.0, 10.0, 1.0), "k_v": (0.0, 20.0, 3.0), "k_a": (0.0, 2.0, 0.5), "tau": (0.0, 2.0, 0.1),
+          "drag": (0.0, 2.0, 0.1), "bias": (-3.0, 3.0, 0.0)}
+A_MAX = (1.0, 20.0, 6.0)  # m/s^2: the horizontal acceleration limit's bounds and start
+
+
+class ResponseModelError(ValueError):
+    """A response model file that cannot be read, or flight data too short to fit one."""
+
+
+@dataclass(frozen=True)
+class AxisResponse:
+    k_p: float
+    k_v: float
+    k_a: float
+    tau: float
+    drag: float
+    bias: float
+
+
+@dataclass(frozen=True)
+class ResponseModel:
+    vehicle_type: str
+    step: float
+    horizontal: AxisResponse
+    vertical: AxisResponse
+    a_max: float  # m/s^2, horizontal
+    record: dict = field(default_factory=dict)  # what it was fitted on and how well
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps({"format": FORMAT, **asdict(self)}, indent=1))
+
+    @classmethod
+    def load(cls, path: str | Path) -> ResponseModel:
+        try:
+            doc = json.loads(Path(path).read_text())
+            if doc.get("format") != FORMAT:
+                raise ResponseModelError(f"{path}: not a response model ({FORMAT})")
+            return cls(doc["vehicle_type"], float(doc["step"]), AxisResponse(**doc["horizontal"]),
+                       AxisResponse(**doc["vertical"]), float(doc["a_max"]), doc.get("record", {}))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            if isinstance(exc, ResponseModelError):
+                raise
+            raise ResponseModelError(f"{path}: not a readable response model ({exc})") from exc
+
+    def _vectors(self) -> dict[str, np.ndarray]:
+        """Each parameter per axis (x, y, z)."""
+        return {name: np.array([getattr(self.horizontal, name)] * 2 + [getattr(self.vertical, name)])
+                for name in PARAMETERS}
+
+    def rollout(self, p, v, a, ref_pos, ref_vel, ref_acc) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and velocities (B, S, 3) after each of S steps from (B, 3) p, v, a under per-step references
+        (B, S, 3); a NaN feed-forward counts as none."""
+        return _rollout(self._vectors(), self.a_max, self.step, p, v, a, ref_pos, np.nan_to_num(ref_vel),
+                        np.nan_to_num(ref_acc))
+
+
+def _rollout(c: dict[str, np.ndarray], a_max: float, dt: float, p, v, a, ref_pos, ref_vel, ref_acc):
+    p, v, a = (np.array(x, dtype=np.float64) for x in (p, v, a))
+    positions, velocities = np.empty(ref_pos.shape), np.empty(ref_pos.shape)
+    gain = dt / np.maximum(c["tau"], dt)  # a lag shorter than a step is no lag
+    bias = np.array([0.0, 0.0, 1.0]) * c["bias"]
+    for k in range(ref_pos.shape[1]):
+        command = c["k_a"] * ref_acc[:, k] + c["k_v"] * (ref_vel[:, k] + c["k_p"] * (ref_pos[:, k] - p) - v) + bias
+        horizontal = np.linalg.norm(command[:, :2], axis=1, keepdims=True)
+        command[:, :2] *= np.minimum(1.0, a_max / np.maximum(horizontal, 1e-9))
+        a = a + gain * (command - c["drag"] * v - a)
+        p = p + dt * v + 0.5 * dt * dt * a
+        v = v + dt * a
+        positions[:, k], velocities[:, k] = p, v
+    return positions, velocities
+
+
+@dataclass
+class Windows:
+    """Rollouts cut from logged segments: start states (B, 3) and references and true positions (B, S, 3)."""
+
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    ref_pos: np.ndarray
+    ref_vel: np.ndarray
+    ref_acc: np.ndarray
+    true_pos: np.ndarray
+
+    @classmethod
+    def cut(cls, segments: list[Segment], steps: int, every: int) -> Windows:
+        rows = [(s, k) for s in segments for k in range(round(ACCELERATION_SPAN / s.dt), len(s.t) - steps, every)]
+        if not rows:
+            raise ResponseModelError(f"no segment is longer than {steps} steps: too little flight to fit or test")
+
+        def take(name: str, offset: int = 0) -> np.ndarray:
+            return np.array([getattr(s, name)[k + offset:k + offset + steps] for s, k in rows])
+
+        return cls(np.array([s.position[k] for s, k in rows]), np.array([s.velocity[k] for s, k in rows]),
+                   np.array([(s.velocity[k] - s.velocity[k - round(ACCELERATION_SPAN / s.dt)]) / ACCELERATION_SPAN
+                             for s, k in rows]),
+                   take("ref_position"), np.nan_to_num(take("ref_velocity")), np.nan_to_num(take("ref_acceleration")),
+                   take("position", 1))
+
+    def errors(self, model: ResponseModel) -> np.ndarray:
+        """Distance (B,) between each rollout's last position and the logged one."""
+        positions, _ = model.rollout(self.p, self.v, self.a, self.ref_pos, self.ref_vel, self.ref_acc)
+        return np.linalg.norm(positions[:, -1] - self.true_pos[:, -1], axis=1)
+
+    def predictor_errors(self, predictor, vehicle_type, step: float) -> np.ndarray:
+        """The same distances for one of the planner's predictors (gcs.prediction.predictors), flying this type
+        from each start state (attitude level) under the same references, held per millisecond."""
+        history = np.zeros((len(self.p), 1, 12))
+        history[:, 0, :3], history[:, 0, 3:6] = self.p, self.v
+        per_ms = (np.repeat(r, round(step / DT), axis=1) for r in (self.ref_pos, self.ref_vel, self.ref_acc))
+        ref_pos, ref_vel, ref_acc = per_ms
+        out = predictor.rollout(history, [vehicle_type] * len(self.p), ref_pos, ref_vel, None, ref_acc)
+        return np.linalg.norm(out[:, -1, :3] - self.true_pos[:, -1], axis=1)
+
+
+def split(segments: list[Segment], held_out: float) -> tuple[list[Segment], list[Segment]]:
+    """Each segment's first part to fit and its last ``held_out`` share to test on."""
+    first, last = [], []
+    for s in segments:
+        cut = round(len(s.t) * (1 - held_out))
+        parts = [{f: getattr(s, f)[part] for f in ("t", "position", "velocity", "attitude", "ref_position",
+                                                     "ref_velocity", "ref_acceleration")}
+                 for part in (slice(0, cut), slice(cut, None))]
+        first.append(dataclasses.replace(s, **parts[0]))
+        last.append(dataclasses.replace(s, **parts[1]))
+    return first, last
+
+
+def fit(segments: list[Segment], vehicle_type: str, progress=None) -> ResponseModel:
+    """The response model whose 2 s rollouts from the segments' states land nearest their logged positions;
+    ``progress(iteration, cost)`` after each iteration of the least-squares search."""
+    if not segments:
+        raise ResponseModelError("no flight to fit a response model to")
+    dt = segments[0].dt
+    windows = Windows.cut(segments, round(WINDOW / dt), max(1, round(WINDOW_EVERY / dt)))
+    every = max(1, round(0.1 / dt))  # compared every 100 ms along each rollout
+
+    n = len(PARAMETERS) - 1  # the horizontal axes have no bias
+
+    def model(theta: np.ndarray) -> ResponseModel:
+        theta = [float(x) for x in theta]
+        return ResponseModel(vehicle_type, dt, AxisResponse(*theta[:n], 0.0), AxisResponse(*theta[n:-1]), theta[-1])
+
+    def residuals(theta: np.ndarray) -> np.ndarray:
+        m = model(theta)
+        positions, _ = m.rollout(windows.p, windows.v, windows.a, windows.ref_pos, windows.ref_vel, windows.ref_acc)
+        return (positions - windows.true_pos)[:, every - 1::every].ravel()
+
+    lower, upper, start = (np.array([BOUNDS[p][i] for p in PARAMETERS[:n]] + [BOUNDS[p][i] for p in PARAMETERS]
+                                    + [A_MAX[i]]) for i in range(3))
+    iterations = 0
+
+    def report(intermediate_result) -> None:
+        nonlocal iterations
+        iterations += 1
+        if progress is not None:
+            progress(iterations, float(intermediate_result.cost))
+
+    result = least_squares(residuals, start, bounds=(lower, upper), x_scale="jac", callback=report)
+    fitted = model(result.x)
+    record = {"segments": len(segments), "seconds": round(sum(s.duration for s in segments), 1),
+              "sources": sorted({s.source for s in segments}), "rollouts": len(windows.p),
+              "rms_position_error_m": round(float(np.sqrt(np.mean(result.fun ** 2))), 4)}
+    return ResponseModel(fitted.vehicle_type, dt, fitted.horizontal, fitted.vertical, fitted.a_max, record)

@@ -1,0 +1,108 @@
+"""The closed-loop response model (gcs.prediction.response): fitted, it recovers a known response, and on a
+PX4 SIH vehicle's own flight it predicts held-out seconds far better than the point mass and the physics model."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.core.vehicle_types import load_vehicle_types
+from gcs.logs import read_log
+from gcs.logs.flight import Segment
+from gcs.prediction.predictors import load_predictor
+from gcs.prediction.response import AxisResponse, ResponseModel, ResponseModelError, Windows, fit, split
+from gcs.vehicle.dynamics import DT
+
+TLOG = Path(__file__).parent / "logs" / "px4_sih_paper.tlog.gz"
+STEP = 0.01
+TRUTH = ResponseModel("synthetic", STEP, AxisResponse(1.2, 2.5, 0.8, 0.15, 0.2, 0.0),
+                      AxisResponse(1.5, 4.0, 0.5, 0.08, 0.3, 0.4), a_max=4.0)
+
+
+def _synthetic_flight(seed: int, seconds: float = 60.0) -> Segment:
+    """The TRUTH model flown along a smooth random path (sums of sines, up to ~6 m/s and ~4 m/s^2)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(round(seconds / STEP) + 1) * STEP
+    w, phase, amp = rng.uniform(0.1, 0.6, (3, 3)), rng.uniform(0, 2 * np.pi, (3, 3)), rng.uniform(2, 8, (3, 3))
+    amp[2] /= 3
+    arg = w[None] * t[:, None, None] + phase[None]
+    ref_p = (amp * np.sin(arg)).sum(-1)
+    ref_v = (amp * w * np.cos(arg)).sum(-1)
+    ref_a = -(amp * w ** 2 * np.sin(arg)).sum(-1)
+    p, v = TRUTH.rollout(ref_p[:1], ref_v[:1], np.zeros((1, 3)), ref_p[None], ref_v[None], ref_a[None])
+    p = np.concatenate([ref_p[:1], p[0, :-1]])
+    v = np.concatenate([ref_v[:1], v[0, :-1]])
+    zero = np.zeros_like(p)
+    return Segment("synthetic", 1, None, STEP, t, p, v, zero, ref_p, ref_v, ref_a)
+
+
+def test_a_fit_recovers_a_known_response():
+    model = fit([_synthetic_flight(1), _synthetic_flight(2)], "synthetic")
+    # each rollout starts at the 0.1 s mean acceleration (what a live vehicle gives), not the model's own: that
+    # moves the parameters by up to 9 % (measured), along directions the positions hardly see
+    for axis in ("horizontal", "vertical"):
+        got, want = getattr(model, axis), getattr(TRUTH, axis)
+        for name in ("k_p", "k_v", "k_a", "tau", "drag", "bias"):
+            assert getattr(got, name) == pytest.approx(getattr(want, name), rel=0.12, abs=0.01), (axis, name)
+    held_out = Windows.cut([_synthetic_flight(3)], round(10 / STEP), 100)
+    assert held_out.errors(model).max() < 0.005  # m after 10 s on a flight it was not fitted to (measured 0.6 mm)
+    assert model.record["rollouts"] > 400 and model.record["rms_position_error_m"] < 0.002
+
+
+def test_on_px4_the_response_beats_the_point_mass_and_the_physics_model_on_held_out_seconds():
+    """Fitted on the first 24 s of the vehicle's offboard flight, tested on 1 s rollouts from the rest."""
+    [first], [rest] = split(read_log(TLOG)[0].segments(STEP), held_out=0.37)
+    assert 23 < first.duration < 25 and rest.t[0] > first.t[-1]
+    model = fit([first], "px4_sih_quadx")
+    w = Windows.cut([rest], round(1.0 / STEP), 10)
+    response = w.errors(model).mean()
+    types = load_vehicle_types()
+    others = {name: w.predictor_errors(load_predictor(name, [types[vtype]]), types[vtype], STEP).mean()
+              for name, vtype in (("mass_point", "px4_sih_quadx"), ("physics", "quad_a"))}
+    # measured: response 0.27 m, point mass 0.84 m, physics 0.93 m (means over 130 rollouts); the bar is half
+    assert response <= 0.5 * min(others.values()), (response, others)
+
+
+def test_the_planners_response_predictor_flies_each_type_by_its_own_model(tmp_path):
+    """load_predictor("response") reads <type>_response.json per type; a model of another type or step is refused."""
+    other = dataclasses.replace(TRUTH, vehicle_type="quad_b", horizontal=AxisResponse(0.5, 1.0, 0.0, 0.5, 0.0, 0.0))
+    types = load_vehicle_types()
+    for m in (dataclasses.replace(TRUTH, vehicle_type="quad_a"), other):
+        m.save(tmp_path / f"{m.vehicle_type}_response.json")
+    predictor = load_predictor("response", [types["quad_a"], types["quad_b"]], models_dir=tmp_path)
+    assert predictor.history_length == 11  # 0.1 s of history: the start's acceleration
+    flight = _synthetic_flight(4, seconds=5.0)
+    history = np.zeros((2, 11, 12))
+    history[:, :, :3], history[:, :, 3:6] = flight.position[:11], flight.velocity[:11]
+    refs = [np.repeat(r[None, 10:20], 2, axis=0).repeat(round(STEP / DT), axis=1)
+            for r in (flight.ref_position, flight.ref_velocity, flight.ref_acceleration)]
+    out = predictor.rollout(history, [types["quad_a"], types["quad_b"]], refs[0], refs[1], None, refs[2])
+    assert out.shape == (2, 10, 12)
+    a0 = (flight.velocity[10] - flight.velocity[0]) / 0.1
+    for row, m in enumerate((TRUTH, other)):
+        want, _ = m.rollout(flight.position[10:11], flight.velocity[10:11], a0[None], flight.ref_position[None, 10:20],
+                            flight.ref_velocity[None, 10:20], flight.ref_acceleration[None, 10:20])
+        assert np.allclose(out[row, :, :3], want[0])  # each vehicle by its own type's model
+    assert not np.allclose(out[0, :, :3], out[1, :, :3])
+    (tmp_path / "quad_a_response.json").write_text((tmp_path / "quad_b_response.json").read_text())
+    with pytest.raises(ResponseModelError, match="the response model for 'quad_b' cannot predict 'quad_a'"):
+        load_predictor("response", [types["quad_a"]], models_dir=tmp_path)
+    with pytest.raises(ResponseModelError, match="steps 10 ms, the planner predicts every 20 ms"):
+        load_predictor("response", [types["quad_b"]], models_dir=tmp_path, step=0.02)
+
+
+def test_a_response_model_file_round_trips_and_a_wrong_one_is_refused(tmp_path):
+    path = tmp_path / "synthetic_response.json"
+    TRUTH.save(path)
+    assert ResponseModel.load(path) == TRUTH
+    path.write_text('{"format": "formation-gcs-predictor/1"}')
+    with pytest.raises(ResponseModelError, match="not a response model"):
+        ResponseModel.load(path)
+    path.write_text('{"format": "formation-gcs-response/1", "step": 0.01}')
+    with pytest.raises(ResponseModelError, match="not a readable response model"):
+        ResponseModel.load(path)
+    with pytest.raises(ResponseModelError, match="no segment is longer than 1000 steps"):
+        Windows.cut([_synthetic_flight(1, seconds=5.0)], 1000, 1)
