@@ -107,6 +107,19 @@ def test_a_tlog_without_setpoints_names_what_it_needs(tmp_path):
         streams.segments(STEP)
 
 
+def test_a_cut_short_tlog_is_read_up_to_the_cut_and_says_so(tmp_path, capsys):
+    from gcs.cli import main
+
+    data = gzip.decompress(TLOG.read_bytes())
+    (tmp_path / "cut.tlog").write_bytes(data[:len(data) // 2 + 7])  # inside a record
+    [streams] = read_log(tmp_path / "cut.tlog")
+    assert "the log ends inside a record (truncated)" in streams.damage
+    [whole], [half] = read_log(TLOG)[0].segments(STEP), streams.segments(STEP)
+    assert half.t[0] == whole.t[0] and 15 < half.duration < whole.duration - 10  # the part before the cut
+    assert main(["logs", str(tmp_path / "cut.tlog")]) == 0
+    assert "cut.tlog (vehicle 2) read up to its damage: damaged at byte" in capsys.readouterr().err
+
+
 def test_what_is_no_flight_log_is_refused_clearly(tmp_path):
     (tmp_path / "noise.ulg").write_bytes(b"ULog\x01" + bytes(range(256)) * 4)
     with pytest.raises(LogError, match=r"noise\.ulg: not a readable ULog"):

@@ -83,9 +83,10 @@ def test_the_installed_package_holds_its_data(installed, tmp_path):
     where = _run(installed / "python", "-c", "import gcs.core.settings as s; print(s.PACKAGED)", cwd=tmp_path)
     packaged = Path(where.strip())
     assert packaged.is_relative_to(installed.parent), packaged  # the venv's copy, not the checkout's
-    names = sorted(p.relative_to(packaged).as_posix() for p in packaged.rglob("*") if p.suffix in (".yaml", ".pt"))
+    kept = (".yaml", ".pt", ".json")
+    names = sorted(p.relative_to(packaged).as_posix() for p in packaged.rglob("*") if p.suffix in kept)
     assert names == sorted(p.relative_to(ROOT / "gcs/core/data").as_posix()
-                           for p in (ROOT / "gcs/core/data").rglob("*") if p.suffix in (".yaml", ".pt"))
+                           for p in (ROOT / "gcs/core/data").rglob("*") if p.suffix in kept)
     listed = _run(installed / "gcs", "vehicle-types", cwd=tmp_path)
     assert [line.split()[0] for line in listed.splitlines()[1:]] == ["px4_sih_quadx", "quad_a", "quad_b"]
 

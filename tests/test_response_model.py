@@ -82,9 +82,10 @@ def test_the_planners_response_predictor_flies_each_type_by_its_own_model(tmp_pa
     out = predictor.rollout(history, [types["quad_a"], types["quad_b"]], refs[0], refs[1], None, refs[2])
     assert out.shape == (2, 10, 12)
     a0 = (flight.velocity[10] - flight.velocity[0]) / 0.1
+    sent = 10 + np.minimum(np.arange(10) + 1, 9)  # each setpoint the plan half a 50 Hz period ahead: 10 ms later
     for row, m in enumerate((TRUTH, other)):
-        want, _ = m.rollout(flight.position[10:11], flight.velocity[10:11], a0[None], flight.ref_position[None, 10:20],
-                            flight.ref_velocity[None, 10:20], flight.ref_acceleration[None, 10:20])
+        want, _ = m.rollout(flight.position[10:11], flight.velocity[10:11], a0[None], flight.ref_position[None, sent],
+                            flight.ref_velocity[None, sent], flight.ref_acceleration[None, sent])
         assert np.allclose(out[row, :, :3], want[0])  # each vehicle by its own type's model
     assert not np.allclose(out[0, :, :3], out[1, :, :3])
     (tmp_path / "quad_a_response.json").write_text((tmp_path / "quad_b_response.json").read_text())
@@ -92,6 +93,33 @@ def test_the_planners_response_predictor_flies_each_type_by_its_own_model(tmp_pa
         load_predictor("response", [types["quad_a"]], models_dir=tmp_path)
     with pytest.raises(ResponseModelError, match="steps 10 ms, the planner predicts every 20 ms"):
         load_predictor("response", [types["quad_b"]], models_dir=tmp_path, step=0.02)
+
+
+def test_a_px4_vehicles_plan_is_shaped_as_its_stream_will_send_it(tmp_path):
+    """px4_sih_quadx's stream adds its drag to the acceleration and its own loop to the velocity: its response model
+    is asked about those setpoints, since those are what it was learned from."""
+    from gcs.link.streamer import CORRECTION_LIMIT, Shaping
+
+    vtype = load_vehicle_types()["px4_sih_quadx"]
+    dataclasses.replace(TRUTH, vehicle_type=vtype.name).save(tmp_path / f"{vtype.name}_response.json")
+    predictor = load_predictor("response", [vtype], models_dir=tmp_path)
+    flight = _synthetic_flight(5, seconds=5.0)
+    history = np.zeros((1, 11, 12))
+    history[0, :, :3], history[0, :, 3:6] = flight.position[:11] + [0.5, 0, 0], flight.velocity[:11]  # off the plan
+    refs = [r[None, 10:20].repeat(round(STEP / DT), axis=1)
+            for r in (flight.ref_position, flight.ref_velocity, flight.ref_acceleration)]
+    out = predictor.rollout(history, [vtype], refs[0], refs[1], None, refs[2])
+    shaping, sent = Shaping.of(vtype), 10 + np.minimum(np.arange(10) + 1, 9)
+    assert shaping.position_gain == 1.0 and max(shaping.drag) > 0
+    a0 = (history[0, -1, 3:6] - history[0, 0, 3:6]) / 0.1
+    args = (history[0, -1:, :3], history[0, -1:, 3:6], a0[None], flight.ref_position[None, sent],
+            flight.ref_velocity[None, sent])
+    shaped, _ = TRUTH.rollout(*args, flight.ref_acceleration[None, sent] + np.array(shaping.drag)
+                              * flight.ref_velocity[None, sent], plan=flight.ref_position[None, 10:20],
+                              correction=(shaping.position_gain, CORRECTION_LIMIT))
+    raw, _ = TRUTH.rollout(*args, flight.ref_acceleration[None, sent])
+    # (0.8 mm apart after 100 ms: the lag holds most of the difference back; allclose resolves 0.04 mm here)
+    assert np.allclose(out[0, :, :3], shaped[0]) and np.abs(shaped - raw).max() > 5e-4
 
 
 def test_a_response_model_file_round_trips_and_a_wrong_one_is_refused(tmp_path):

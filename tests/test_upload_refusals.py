@@ -56,5 +56,9 @@ def _refused_without_a_model(api: httpx.Client) -> None:
     assert error["loc"] == "planner.predictor"
     assert error["msg"].startswith("no trained cnn_lstm_stream model for vehicle type quad_c "
                                    "(quad_c_cnn_lstm_stream.pt in none of")
+    doc["planner"]["predictor"] = "response"  # learned from logs: its own file, and its own way to make one
+    [error] = api.post("/missions", json=doc).json()["detail"]
+    assert "no trained response model for vehicle types quad_a, quad_b, quad_c (quad_a_response.json" in error["msg"]
+    assert "learn one from its logs (gcs learn)" in error["msg"]
     doc["planner"]["predictor"] = "physics"  # needs no model: the same formation is accepted
     assert api.post("/missions", json=doc).status_code == 201

@@ -69,6 +69,7 @@ class Shaping:
 
 AS_PLANNED = Shaping()
 CORRECTION_LIMIT = 3.0  # m/s: the most the station's own loop adds to the plan's velocity
+SETPOINT_RATE = 50.0  # Hz, the streams' default (MissionSettings.setpoint_rate)
 
 
 class FormationErrors:
@@ -89,7 +90,7 @@ class FormationErrors:
 
 
 class SetpointStreamer:
-    def __init__(self, vehicle: Vehicle, frame: VehicleFrame, source: Source, rate: float = 50.0,
+    def __init__(self, vehicle: Vehicle, frame: VehicleFrame, source: Source, rate: float = SETPOINT_RATE,
                  yaw_enu: float = 0.0, acceleration: bool = True, shaping: Shaping = AS_PLANNED,
                  formation: FormationErrors | None = None):
         self.vehicle, self.frame, self.source, self.shaping = vehicle, frame, source, shaping

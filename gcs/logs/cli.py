@@ -20,7 +20,7 @@ def summary(streams: Streams, step: float, max_gap: float) -> dict:
     segments = streams.segments(step, max_gap)
     distance = np.concatenate([np.linalg.norm(s.position - s.ref_position, axis=1) for s in segments] or [[np.nan]])
     speed = np.concatenate([np.linalg.norm(s.velocity, axis=1) for s in segments] or [[np.nan]])
-    return {"log": streams.source, "sysid": streams.sysid, "airframe": streams.airframe,
+    return {"log": streams.source, "sysid": streams.sysid, "airframe": streams.airframe, "damage": streams.damage,
             "offboard_s": round(sum(b - a for a, b in streams.offboard), 2),
             "segments": [round(s.duration, 2) for s in segments],
             "rates_hz": {q: _rate(getattr(streams, q)) for q in ("position", "attitude", "ref_position")},
@@ -47,6 +47,9 @@ def logs_command(args) -> int:
             failed += 1
             continue
         for streams in vehicles:
+            if streams.damage:
+                print(f"warning: {path} (vehicle {streams.sysid}) read up to its damage: {streams.damage}",
+                      file=sys.stderr)
             try:
                 rows.append(row := summary(streams, args.step, args.max_gap))
             except LogError as exc:

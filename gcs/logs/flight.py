@@ -94,6 +94,7 @@ class Streams:
     ref_acceleration: Series | None = None
     offboard: list[tuple[float, float]] = field(default_factory=list)  # (start, end) s in OFFBOARD
     every_setpoint: bool = True  # False: the log kept some of the setpoints the vehicle was sent
+    damage: str | None = None  # where a damaged or cut-short log stopped being read
     names: dict[str, str] = field(default_factory=dict)  # each quantity's name in the log's own terms
 
     REQUIRED = ("position", "attitude", "ref_position")

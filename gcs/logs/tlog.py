@@ -60,7 +60,10 @@ def read_tlog_vehicles(path: str | Path) -> list[Streams]:
     if not vehicles:
         damage = f" (read up to its damage: {log.damage})" if log.damage else ""
         raise LogError(f"{path}: no vehicle's HEARTBEAT in {len(log.records)} messages{damage}")
-    return [_streams(str(path), sysid, own[sysid], sent.get(sysid, [])) for sysid in sorted(vehicles)]
+    streams = [_streams(str(path), sysid, own[sysid], sent.get(sysid, [])) for sysid in sorted(vehicles)]
+    for s in streams:
+        s.damage = None if log.damage is None else str(log.damage)
+    return streams
 
 
 def _is_vehicle(hb) -> bool:

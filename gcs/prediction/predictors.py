@@ -36,6 +36,7 @@ from numba import njit, prange
 from gcs.core.methods import NETWORKS, PREDICTORS, model_file
 from gcs.core.settings import settings
 from gcs.core.vehicle_types import VehicleType
+from gcs.link.streamer import CORRECTION_LIMIT, SETPOINT_RATE, Shaping
 from gcs.prediction.features import from_layout, inputs_and_targets, nominal_change, to_layout, wrap
 from gcs.prediction.modelfile import PredictorModel, load_model
 from gcs.prediction.response import ACCELERATION_SPAN, ResponseModel, ResponseModelError
@@ -151,7 +152,14 @@ class MassPointPredictor(_ModelPredictor):
 
 
 class ResponsePredictor(Predictor):
-    """Each vehicle type's learned response to its setpoints; the heading held, the tilt that gives the acceleration."""
+    """Each vehicle type's learned response to the setpoints it is sent; the heading held.
+
+    A response is learned from the setpoints a vehicle was sent, so the plan is shaped here as the
+    station's stream shapes it for the type (:class:`gcs.link.streamer.Shaping`): each setpoint
+    the plan half a setpoint period (and the type's lead) ahead, the airframe's drag added to the
+    acceleration, the station's own position loop added to the velocity. The stream's acceleration
+    is the plan's mean over a window longer than the horizon; the plan's own stands in for it.
+    """
 
     name = "response"
 
@@ -169,12 +177,16 @@ class ResponsePredictor(Predictor):
         now = history[:, -1]
         acceleration = (now[:, 3:6] - history[:, 0, 3:6]) / ACCELERATION_SPAN
         out = np.zeros((len(types), refs.steps // self.stride, 12))
-        sampled = (r[:, ::self.stride] for r in (refs.pos, refs.vel, refs.acc))  # held over each step
-        ref_pos, ref_vel, ref_acc = sampled
+        starts = np.arange(0, refs.steps, self.stride)
         for name in {t.name for t in types}:
             rows = np.array([k for k, t in enumerate(types) if t.name == name])
-            p, v = self.models[name].rollout(now[rows, :3], now[rows, 3:6], acceleration[rows], ref_pos[rows],
-                                             ref_vel[rows], ref_acc[rows])
+            shaping = Shaping.of(types[rows[0]])
+            at = np.minimum(starts + round((0.5 / SETPOINT_RATE + shaping.lead) / DT), refs.steps - 1)
+            ref_vel = refs.vel[rows][:, at]
+            ref_acc = refs.acc[rows][:, at] + np.asarray(shaping.drag) * ref_vel
+            p, v = self.models[name].rollout(now[rows, :3], now[rows, 3:6], acceleration[rows], refs.pos[rows][:, at],
+                                             ref_vel, ref_acc, plan=refs.pos[rows][:, starts],
+                                             correction=(shaping.position_gain, CORRECTION_LIMIT))
             out[rows, :, :3], out[rows, :, 3:6] = p, v
         out[:, :, 8] = now[:, None, 8]  # heading held
         return out

@@ -83,20 +83,28 @@ class ResponseModel:
         return {name: np.array([getattr(self.horizontal, name)] * 2 + [getattr(self.vertical, name)])
                 for name in PARAMETERS}
 
-    def rollout(self, p, v, a, ref_pos, ref_vel, ref_acc) -> tuple[np.ndarray, np.ndarray]:
-        """Positions and velocities (B, S, 3) after each of S steps from (B, 3) p, v, a under per-step references
-        (B, S, 3); a NaN feed-forward counts as none."""
+    def rollout(self, p, v, a, ref_pos, ref_vel, ref_acc, plan=None, correction: tuple[float, float] = (0.0, 0.0)
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and velocities (B, S, 3) after each of S steps from (B, 3) p, v, a under per-step setpoints
+        (B, S, 3); a NaN feed-forward counts as none. ``plan`` (B, S, 3) and ``correction`` (gain 1/s, limit m/s):
+        the velocity setpoint also carries the station's own loop on the distance from the plan, as sent."""
         return _rollout(self._vectors(), self.a_max, self.step, p, v, a, ref_pos, np.nan_to_num(ref_vel),
-                        np.nan_to_num(ref_acc))
+                        np.nan_to_num(ref_acc), plan, correction)
 
 
-def _rollout(c: dict[str, np.ndarray], a_max: float, dt: float, p, v, a, ref_pos, ref_vel, ref_acc):
+def _rollout(c: dict[str, np.ndarray], a_max: float, dt: float, p, v, a, ref_pos, ref_vel, ref_acc, plan=None,
+             correction: tuple[float, float] = (0.0, 0.0)):
     p, v, a = (np.array(x, dtype=np.float64) for x in (p, v, a))
     positions, velocities = np.empty(ref_pos.shape), np.empty(ref_pos.shape)
     gain = dt / np.maximum(c["tau"], dt)  # a lag shorter than a step is no lag
     bias = np.array([0.0, 0.0, 1.0]) * c["bias"]
+    station_gain, limit = correction
     for k in range(ref_pos.shape[1]):
-        command = c["k_a"] * ref_acc[:, k] + c["k_v"] * (ref_vel[:, k] + c["k_p"] * (ref_pos[:, k] - p) - v) + bias
+        r_v = ref_vel[:, k]
+        if plan is not None and station_gain > 0:
+            own = station_gain * (plan[:, k] - p)
+            r_v = r_v + own * np.minimum(1.0, limit / np.maximum(np.linalg.norm(own, axis=1, keepdims=True), 1e-9))
+        command = c["k_a"] * ref_acc[:, k] + c["k_v"] * (r_v + c["k_p"] * (ref_pos[:, k] - p) - v) + bias
         horizontal = np.linalg.norm(command[:, :2], axis=1, keepdims=True)
         command[:, :2] *= np.minimum(1.0, a_max / np.maximum(horizontal, 1e-9))
         a = a + gain * (command - c["drag"] * v - a)
