@@ -39,7 +39,7 @@ SCENARIO = parse_scenario({
     "obstacles": [{"kind": "cylinder", "center": [30, 20], "radius": 3, "top": 20}],
     "formation": {"leader_start": [10, 20, 5], "vehicles": [{"sysid": 1, "type": "px4_sih_quadx",
                                                              "offset": [0, 0, 0]}]},
-    "target": [50, 20, 5], "planner": {"method": "mass-point"}})  # no network has learned PX4 SIH: see paper_px4
+    "target": [50, 20, 5], "planner": {"method": "mass-point"}})
 ORIGIN = SCENARIO.origin
 UNDECODABLE = (8, 380, 410, 411, 436)  # what PX4 SITL sent that pymavlink 2.4.50 has no definition of
 _hubs = itertools.count()

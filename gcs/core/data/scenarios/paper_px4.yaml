@@ -1,6 +1,6 @@
 # The scenario of Qian et al., Drones 2025, section 4.2 (paper.yaml), flown by four stock PX4 SIH
-# quadrotors (gcs demo --px4). No network has learned PX4's vehicles yet, so the proposed method
-# predicts them with the physics model of their airframe.
+# quadrotors (gcs demo --px4). The proposed method predicts them with their learned response
+# (px4_sih_quadx_response.json, fitted to PX4 SIH flights by gcs learn: docs/flight-logs.md).
 name: paper_px4
 description: The paper's mission for four PX4 SIH quadrotors (px4_sih_quadx) from (0, 0, 0) to (175, 175, 50) through nine cylinders
 origin: {latitude: 47.397742, longitude: 8.545594, altitude: 488.0}
@@ -29,4 +29,4 @@ formation:
 target: [175.0, 175.0, 50.0]
 planner:
   method: proposed
-  predictor: physics
+  predictor: response
