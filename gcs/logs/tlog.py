@@ -29,12 +29,6 @@ from gcs.core import px4
 from gcs.logs.flight import LogError, Series, Streams, ned_attitude, ned_vector
 from gcs.replay import read_tlog
 
-IGNORE_POSITION = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
-                   | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
-IGNORE_VELOCITY = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
-                   | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
-IGNORE_ACCELERATION = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
-                       | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
 NAMES = {"position": "LOCAL_POSITION_NED", "attitude": "ATTITUDE",
          "ref_position": "SET_POSITION_TARGET_LOCAL_NED or POSITION_TARGET_LOCAL_NED with a position",
          "offboard": "HEARTBEAT in OFFBOARD"}
@@ -86,8 +80,8 @@ def _streams(source: str, sysid: int, own: dict[str, list], sent: list) -> Strea
     if targets:
         t = np.array([t for t, _ in targets])
         streams.ref_position = ned_vector(t, *np.array([(m.x, m.y, m.z) for _, m in targets]).T)
-        streams.ref_velocity = _feed_forward(t, targets, IGNORE_VELOCITY, ("vx", "vy", "vz"))
-        streams.ref_acceleration = _feed_forward(t, targets, IGNORE_ACCELERATION, ("afx", "afy", "afz"))
+        streams.ref_velocity = _feed_forward(t, targets, px4.VELOCITY_IGNORE, ("vx", "vy", "vz"))
+        streams.ref_acceleration = _feed_forward(t, targets, px4.ACCELERATION_IGNORE, ("afx", "afy", "afz"))
     beats = [(to_boot(t), m) for t, m in own["HEARTBEAT"] if _is_vehicle(m)]
     streams.offboard = _offboard(beats)
     autostart = [m.param_value for _, m in own["PARAM_VALUE"] if m.param_id == "SYS_AUTOSTART"]
@@ -108,7 +102,7 @@ def _boot_clock(own: dict[str, list]):
 
 
 def _usable(m) -> bool:
-    return m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and not m.type_mask & IGNORE_POSITION
+    return m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and not m.type_mask & px4.POSITION_IGNORE
 
 
 def _feed_forward(t: np.ndarray, targets: list, ignore: int, fields: tuple[str, ...]) -> Series | None:
