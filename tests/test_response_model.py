@@ -22,17 +22,18 @@ TRUTH = ResponseModel("synthetic", STEP, AxisResponse(1.2, 2.5, 0.8, 0.15, 0.2, 
                       AxisResponse(1.5, 4.0, 0.5, 0.08, 0.3, 0.4), a_max=4.0)
 
 
-def _synthetic_flight(seed: int, seconds: float = 60.0) -> Segment:
-    """The TRUTH model flown along a smooth random path (sums of sines, up to ~6 m/s and ~4 m/s^2)."""
+def _synthetic_flight(seed: int, seconds: float = 60.0, truth: ResponseModel = TRUTH, climbs: bool = True) -> Segment:
+    """A model (TRUTH) flown along a smooth random path (sums of sines, up to ~6 m/s and ~4 m/s^2); level flight
+    with ``climbs=False``."""
     rng = np.random.default_rng(seed)
     t = np.arange(round(seconds / STEP) + 1) * STEP
     w, phase, amp = rng.uniform(0.1, 0.6, (3, 3)), rng.uniform(0, 2 * np.pi, (3, 3)), rng.uniform(2, 8, (3, 3))
-    amp[2] /= 3
+    amp[2] *= 1 / 3 if climbs else 0
     arg = w[None] * t[:, None, None] + phase[None]
     ref_p = (amp * np.sin(arg)).sum(-1)
     ref_v = (amp * w * np.cos(arg)).sum(-1)
     ref_a = -(amp * w ** 2 * np.sin(arg)).sum(-1)
-    p, v = TRUTH.rollout(ref_p[:1], ref_v[:1], np.zeros((1, 3)), ref_p[None], ref_v[None], ref_a[None])
+    p, v = truth.rollout(ref_p[:1], ref_v[:1], np.zeros((1, 3)), ref_p[None], ref_v[None], ref_a[None])
     p = np.concatenate([ref_p[:1], p[0, :-1]])
     v = np.concatenate([ref_v[:1], v[0, :-1]])
     zero = np.zeros_like(p)
@@ -50,6 +51,23 @@ def test_a_fit_recovers_a_known_response():
     held_out = Windows.cut([_synthetic_flight(3)], round(10 / STEP), 100)
     assert held_out.errors(model).max() < 0.005  # m after 10 s on a flight it was not fitted to (measured 0.6 mm)
     assert model.record["rollouts"] > 400 and model.record["rms_position_error_m"] < 0.002
+
+
+def test_fine_tuning_learns_what_a_few_seconds_of_a_changed_vehicle_say_and_keeps_the_rest():
+    """A vehicle like TRUTH with half again its drag and a slower climb: 20 s of level flight fine-tune TRUTH's
+    fitted model. They say nothing of the vertical axis, which a fit from scratch must guess and the fine-tune
+    keeps from the earlier flights; a held-out flight that climbs tells them apart."""
+    prior = fit([_synthetic_flight(1), _synthetic_flight(2)], "synthetic")
+    changed = dataclasses.replace(TRUTH, horizontal=dataclasses.replace(TRUTH.horizontal, drag=0.3))
+    level = [_synthetic_flight(6, 20.0, changed, climbs=False)]
+    tuned, scratch = fit(level, "changed", prior=prior), fit(level, "changed")
+    held_out = Windows.cut([_synthetic_flight(7, 30.0, changed)], round(10 / STEP), 100)
+    error = {name: held_out.errors(m).mean() for name, m in (("prior", prior), ("tuned", tuned),
+                                                             ("scratch", scratch))}
+    assert error["tuned"] < 0.5 * min(error["prior"], error["scratch"]), error
+    assert tuned.record["fine_tuned_from"]["seconds"] == 120.0 and len(tuned.information) == 12
+    with pytest.raises(ResponseModelError, match="no fitting information to fine-tune from"):
+        fit(level, "changed", prior=TRUTH)
 
 
 def test_on_px4_the_response_beats_the_point_mass_and_the_physics_model_on_held_out_seconds():
@@ -134,3 +152,17 @@ def test_a_response_model_file_round_trips_and_a_wrong_one_is_refused(tmp_path):
         ResponseModel.load(path)
     with pytest.raises(ResponseModelError, match="no segment is longer than 1000 steps"):
         Windows.cut([_synthetic_flight(1, seconds=5.0)], 1000, 1)
+
+
+def test_gcs_learn_writes_a_model_with_its_held_out_record(tmp_path, capsys):
+    from gcs.cli import main
+
+    out = tmp_path / "px4_sih_quadx_response.json"
+    assert main(["learn", str(TLOG), "--type", "px4_sih_quadx", "--hold-out", "0.37", "--out", str(out)]) == 0
+    model = ResponseModel.load(out)
+    assert model.vehicle_type == "px4_sih_quadx" and model.record["sources"] == [str(TLOG)]
+    one = model.record["held_out"]["1 s"]
+    assert one["response"] <= 0.5 * min(one["mass_point (px4_sih_quadx)"], one["physics (quad_a)"])
+    assert list(model.record["held_out"]) == ["0.1 s", "1 s", "10 s"]  # the held-out 14 s hold 10 s rollouts
+    printed = capsys.readouterr().out
+    assert f"wrote {out}" in printed and "on the last 37% of each segment" in printed

@@ -62,7 +62,7 @@ def learn_command(args) -> int:
     from tqdm import tqdm
 
     from gcs.logs import read_log
-    from gcs.prediction.response import ResponseModelError, Windows, fit, split
+    from gcs.prediction.response import ResponseModel, ResponseModelError, Windows, fit, split
 
     def segments(paths: list[Path]) -> list:
         vehicles = [streams for path in paths for streams in read_log(path)]
@@ -76,8 +76,10 @@ def learn_command(args) -> int:
 
     train, test = (segments(args.logs), segments(args.test)) if args.test else split(segments(args.logs),
                                                                                       args.hold_out)
+    prior = None if args.from_model is None else ResponseModel.load(args.from_model)
     with tqdm(desc=f"fitting {args.type_name}'s response", unit=" iteration", file=sys.stderr) as bar:
-        model = fit(train, args.type_name, lambda k, cost: (bar.update(), bar.set_postfix(cost=f"{cost:.1f}")))
+        model = fit(train, args.type_name, lambda k, cost: (bar.update(), bar.set_postfix(cost=f"{cost:.1f}")),
+                    prior)
     known = load_vehicle_types(args.vehicles_dir)
     baselines = {"mass_point": known.get(args.type_name), "physics": known.get(args.baseline_type)}
     held_out = {}
@@ -204,6 +206,8 @@ def add_commands(sub) -> None:
     p.add_argument("logs", nargs="+", type=Path)
     p.add_argument("--type", required=True, dest="type_name", help="the vehicle type the model is for")
     p.add_argument("--out", type=Path, help="model file (default: <type>_response.json in the first model folder)")
+    p.add_argument("--from", type=Path, dest="from_model", metavar="MODEL",
+                   help="fine-tune this response model (its own flights kept in the fit, to second order)")
     p.add_argument("--step", type=float, default=0.01, help="s (default: %(default)s, the planner's predictors')")
     p.add_argument("--test", type=Path, nargs="+", help="logs of other flights to test on (then every logged "
                    "segment is fitted)")

@@ -37,6 +37,7 @@ PARAMETERS = ("k_p", "k_v", "k_a", "tau", "drag", "bias")
 BOUNDS = {"k_p": (0.0, 10.0, 1.0), "k_v": (0.0, 20.0, 3.0), "k_a": (0.0, 2.0, 0.5), "tau": (0.0, 2.0, 0.1),
           "drag": (0.0, 2.0, 0.1), "bias": (-3.0, 3.0, 0.0)}
 A_MAX = (1.0, 20.0, 6.0)  # m/s^2: the horizontal acceleration limit's bounds and start
+FITTED = len(PARAMETERS) * 2  # the horizontal numbers but its bias, the vertical ones, a_max
 
 
 class ResponseModelError(ValueError):
@@ -61,6 +62,14 @@ class ResponseModel:
     vertical: AxisResponse
     a_max: float  # m/s^2, horizontal
     record: dict = field(default_factory=dict)  # what it was fitted on and how well
+    # J^T J of the fit at its numbers (FITTED order): what its flights said about each, for fine-tuning (fit)
+    information: list[list[float]] | None = None
+
+    @property
+    def fitted(self) -> np.ndarray:
+        """The numbers a fit searches, in FITTED order."""
+        return np.array([getattr(self.horizontal, p) for p in PARAMETERS[:-1]]
+                        + [getattr(self.vertical, p) for p in PARAMETERS] + [self.a_max])
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps({"format": FORMAT, **asdict(self)}, indent=1))
@@ -72,7 +81,8 @@ class ResponseModel:
             if doc.get("format") != FORMAT:
                 raise ResponseModelError(f"{path}: not a response model ({FORMAT})")
             return cls(doc["vehicle_type"], float(doc["step"]), AxisResponse(**doc["horizontal"]),
-                       AxisResponse(**doc["vertical"]), float(doc["a_max"]), doc.get("record", {}))
+                       AxisResponse(**doc["vertical"]), float(doc["a_max"]), doc.get("record", {}),
+                       doc.get("information"))
         except (OSError, ValueError, KeyError, TypeError) as exc:
             if isinstance(exc, ResponseModelError):
                 raise
@@ -170,11 +180,20 @@ def split(segments: list[Segment], held_out: float) -> tuple[list[Segment], list
     return first, last
 
 
-def fit(segments: list[Segment], vehicle_type: str, progress=None) -> ResponseModel:
+def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: ResponseModel | None = None
+        ) -> ResponseModel:
     """The response model whose 2 s rollouts from the segments' states land nearest their logged positions;
-    ``progress(iteration, cost)`` after each iteration of the least-squares search."""
+    ``progress(iteration, cost)`` after each iteration of the least-squares search.
+
+    ``prior``: fine-tune that model. Its flights count as in its own fit, to second order, but never more
+    than the new ones (scaled by the ratio of rollouts): the residuals gain R (theta - theta_prior) with
+    R^T R its fit's J^T J so scaled. The new flights are the truth about the vehicle; the old fill in what
+    they do not say."""
     if not segments:
         raise ResponseModelError("no flight to fit a response model to")
+    if prior is not None and prior.information is None:
+        raise ResponseModelError(f"the {prior.vehicle_type} response model has no fitting information to "
+                                 "fine-tune from: fit it again from its logs")
     dt = segments[0].dt
     windows = Windows.cut(segments, round(WINDOW / dt), max(1, round(WINDOW_EVERY / dt)))
     every = max(1, round(0.1 / dt))  # compared every 100 ms along each rollout
@@ -185,13 +204,19 @@ def fit(segments: list[Segment], vehicle_type: str, progress=None) -> ResponseMo
         theta = [float(x) for x in theta]
         return ResponseModel(vehicle_type, dt, AxisResponse(*theta[:n], 0.0), AxisResponse(*theta[n:-1]), theta[-1])
 
+    lower, upper, start = (np.array([BOUNDS[p][i] for p in PARAMETERS[:n]] + [BOUNDS[p][i] for p in PARAMETERS]
+                                    + [A_MAX[i]]) for i in range(3))
+    pull = None
+    if prior is not None:
+        start = np.clip(prior.fitted, lower, upper)
+        information = np.array(prior.information) * min(1.0, len(windows.p) / max(1, prior.record.get("rollouts", 1)))
+        pull = np.linalg.cholesky(information + 1e-9 * np.trace(information) * np.eye(FITTED)).T
+
     def residuals(theta: np.ndarray) -> np.ndarray:
         m = model(theta)
         positions, _ = m.rollout(windows.p, windows.v, windows.a, windows.ref_pos, windows.ref_vel, windows.ref_acc)
-        return (positions - windows.true_pos)[:, every - 1::every].ravel()
-
-    lower, upper, start = (np.array([BOUNDS[p][i] for p in PARAMETERS[:n]] + [BOUNDS[p][i] for p in PARAMETERS]
-                                    + [A_MAX[i]]) for i in range(3))
+        flown = (positions - windows.true_pos)[:, every - 1::every].ravel()
+        return flown if pull is None else np.concatenate([flown, pull @ (theta - start)])
     iterations = 0
 
     def report(intermediate_result) -> None:
@@ -202,7 +227,11 @@ def fit(segments: list[Segment], vehicle_type: str, progress=None) -> ResponseMo
 
     result = least_squares(residuals, start, bounds=(lower, upper), x_scale="jac", callback=report)
     fitted = model(result.x)
+    flown = result.fun[:windows.true_pos[:, every - 1::every].size]
     record = {"segments": len(segments), "seconds": round(sum(s.duration for s in segments), 1),
               "sources": sorted({s.source for s in segments}), "rollouts": len(windows.p),
-              "rms_position_error_m": round(float(np.sqrt(np.mean(result.fun ** 2))), 4)}
-    return ResponseModel(fitted.vehicle_type, dt, fitted.horizontal, fitted.vertical, fitted.a_max, record)
+              "rms_position_error_m": round(float(np.sqrt(np.mean(flown ** 2))), 4)}
+    if prior is not None:
+        record["fine_tuned_from"] = {k: prior.record.get(k) for k in ("seconds", "rollouts", "sources")}
+    return ResponseModel(fitted.vehicle_type, dt, fitted.horizontal, fitted.vertical, fitted.a_max, record,
+                         (result.jac.T @ result.jac).tolist())
