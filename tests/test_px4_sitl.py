@@ -172,10 +172,11 @@ def test_a_px4_killed_in_flight_fails_the_mission_and_the_other_holds(px4_fleet,
     # PX4's Hold brakes jerk-limited from the formation's 4-5 m/s, then holds its point as it hovers, with SIH's
     # hover wander (0.2-0.9 m about a setpoint, a swing of about 8 s: tests/test_sim_bridge_mavsdk.py). Judged over
     # 20 s from the failure, sampled at 4 Hz: in Hold, armed and in the air throughout; at rest over the last 3 s
-    # (within 2 m: the wander and its swing); at rest within 15 m of where it was when Hold showed (measured 5-11.5 m
-    # from 5 m/s); and within 2 m of that height throughout (measured 0.3-1.1 m). Hold starts its trajectory from
-    # the last setpoint: from the plan's, PX4 climbed 2.5 m past it and came back 8 m; from the station's hand-over
-    # (what the vehicle does), it came back 0-3 m.
+    # (within 2 m: the wander and its swing); at rest within 15 m, or 2.5 s of flight at the speed it had when Hold
+    # showed, of where it was then (braking at 3 m/s^2, jerk-limited, after the hand-over: measured 5-11.5 m from
+    # 5 m/s, 15.5 m from 6.8 m/s); and within 2 m of that height throughout (measured 0.3-1.1 m). Hold starts its
+    # trajectory from the last setpoint: from the plan's, PX4 climbed 2.5 m past it and came back 8 m; from the
+    # station's hand-over (what the vehicle does), it came back 0-3 m.
     trace = []
     while (t := time.time()) < failed + 20.0:
         trace.append((t - failed, gcs.http.get("/vehicles/1").json()))
@@ -186,7 +187,8 @@ def test_a_px4_killed_in_flight_fails_the_mission_and_the_other_holds(px4_fleet,
     assert all(v["mode"] == "Hold" and v["armed"] and v["landed_state"] == "in_air" for _, v in trace)
     last = positions[[t >= 17.0 for t, _ in trace]]
     assert np.linalg.norm(last - last[0], axis=1).max() <= 2.0
-    assert np.linalg.norm(last[-1] - positions[0]) <= 15.0
+    speed = np.linalg.norm(positions[1, :2] - positions[0, :2]) / (trace[1][0] - trace[0][0])
+    assert np.linalg.norm(last[-1] - positions[0]) <= max(15.0, 2.5 * speed), speed
     assert np.abs(positions[:, 2] - positions[0, 2]).max() <= 2.0
     assert positions[:, 2].max() < -3.0  # still up: the mission had climbed to 5 m and more
     assert not gcs.http.get("/vehicles/2").json()["connected"]
