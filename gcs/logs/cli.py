@@ -47,9 +47,7 @@ def logs_command(args) -> int:
             failed += 1
             continue
         for streams in vehicles:
-            if streams.damage:
-                print(f"warning: {path} (vehicle {streams.sysid}) read up to its damage: {streams.damage}",
-                      file=sys.stderr)
+            streams.warn_if_damaged()
             try:
                 rows.append(row := summary(streams, args.step, args.max_gap))
             except LogError as exc:

@@ -18,6 +18,7 @@ origin, Euler angles as the paper's state has them (roll, pitch, yaw in ENU, yaw
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -98,6 +99,12 @@ class Streams:
     names: dict[str, str] = field(default_factory=dict)  # each quantity's name in the log's own terms
 
     REQUIRED = ("position", "attitude", "ref_position")
+
+    def warn_if_damaged(self) -> None:
+        """Say on stderr where a damaged log stopped being read (what came before it is still used)."""
+        if self.damage:
+            print(f"warning: {self.source} (vehicle {self.sysid}) read up to its damage: {self.damage}",
+                  file=sys.stderr)
 
     def check(self) -> None:
         """Raises LogError naming every quantity this log lacks, in its own terms."""

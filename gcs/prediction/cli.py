@@ -67,8 +67,7 @@ def learn_command(args) -> int:
     def segments(paths: list[Path]) -> list:
         vehicles = [streams for path in paths for streams in read_log(path)]
         for v in vehicles:
-            if v.damage:
-                print(f"warning: {v.source} (vehicle {v.sysid}) read up to its damage: {v.damage}", file=sys.stderr)
+            v.warn_if_damaged()
         found = [s for streams in vehicles for s in streams.segments(args.step)]
         if not found:
             raise FlightDataError(f"no offboard segment of {args.step * 1e3:g} ms steps in {len(paths)} log(s)")

@@ -182,10 +182,11 @@ class ResponsePredictor(Predictor):
             rows = np.array([k for k, t in enumerate(types) if t.name == name])
             shaping = Shaping.of(types[rows[0]])
             at = np.minimum(starts + round((0.5 / SETPOINT_RATE + shaping.lead) / DT), refs.steps - 1)
+            plan = refs.pos[rows]
             ref_vel = refs.vel[rows][:, at]
             ref_acc = refs.acc[rows][:, at] + np.asarray(shaping.drag) * ref_vel
-            p, v = self.models[name].rollout(now[rows, :3], now[rows, 3:6], acceleration[rows], refs.pos[rows][:, at],
-                                             ref_vel, ref_acc, plan=refs.pos[rows][:, starts],
+            p, v = self.models[name].rollout(now[rows, :3], now[rows, 3:6], acceleration[rows], plan[:, at],
+                                             ref_vel, ref_acc, plan=plan[:, starts],
                                              correction=(shaping.position_gain, CORRECTION_LIMIT))
             out[rows, :, :3], out[rows, :, 3:6] = p, v
         out[:, :, 8] = now[:, None, 8]  # heading held
