@@ -82,8 +82,9 @@ def plot_mission(scenario, mission, path: str | Path) -> None:
     ax3.set_zlabel("z up (m)")
     ax3.legend(loc="upper left", fontsize=8)
     m = mission.metrics
+    clearance = m["min_obstacle_clearance_m"]  # None without obstacles
     ax3.set_title(f"{scenario.name} ({scenario.planner.method}): {m['flight_time_s']:.1f} s, "
-                  f"{m['mean_speed_mps']:.1f} m/s, clearance {m['min_obstacle_clearance_m']:.1f} m")
+                  f"{m['mean_speed_mps']:.1f} m/s" + ("" if clearance is None else f", clearance {clearance:.1f} m"))
     for row, axis in enumerate("xyz"):
         ax = fig.add_subplot(grid[row, 1])
         for k, v in enumerate(scenario.formation.vehicles):

@@ -25,7 +25,7 @@ from gcs.link.station import GroundStation
 from gcs.mission.executor import TERMINAL, MissionExecutor, State
 from gcs.mission.flight_paths import run_mission
 from gcs.mission.manager import MissionManager
-from gcs.mission.planners import InlinePlanner
+from gcs.mission.planners import InlinePlanner, PlannerFactory
 from gcs.mission.settings import MissionSettings
 from gcs.store import Store
 from sim_bridge.fleet import FleetConfig, SimFleet
@@ -44,12 +44,14 @@ class VirtualRig:
     ``fleet``: fleet-file fields on top of the default (every vehicle landed at its formation start, ``loss`` of
     datagrams lost each way, faults seeded by ``seed``, 1 s pre-arm), e.g. per-vehicle ``vehicles`` overrides or its
     ``signing_key``; ``signing_key`` here is the station's (as gcs.yaml's, see gcs.core.px4.signing_key).
-    ``charge(measured seconds)`` is what each planning cycle costs on the virtual clock.
+    ``charge(measured seconds)`` is what each planning cycle costs on the virtual clock; ``planner`` builds another
+    planner than the mission's own (a calibration's).
     """
 
     def __init__(self, scenario: Scenario, work: Path, *, loss: float = 0.0, seed: int = 7, wind: Path | None = None,
                  settings: MissionSettings | None = None, charge: Callable[[float], float] | None = float,
-                 fleet: dict | None = None, plots: bool = True, signing_key: str | None = None):
+                 fleet: dict | None = None, plots: bool = True, signing_key: str | None = None,
+                 planner: PlannerFactory | None = None):
         self.scenario, self.work = scenario, Path(work)
         self.settings = settings or MissionSettings()
         starts = scenario.starts()
@@ -60,6 +62,7 @@ class VirtualRig:
                                  for k, v in enumerate(scenario.formation.vehicles)]}
         self.config = FleetConfig.model_validate(document | (fleet or {}))
         self.charge, self.plots = charge, plots
+        self.planner = planner or (lambda sc, leader: InlinePlanner(sc, leader, self.charge))
         self.key = None if signing_key is None else px4.signing_key(signing_key)
         self.hub = f"rig-{next(_hubs)}"
 
@@ -72,7 +75,7 @@ class VirtualRig:
                                            {url: self.key} if self.key else None).start()
         self.simulation = asyncio.get_running_loop().create_task(run_on_clock(self.fleet))
         self.manager = MissionManager(self.station, Store(self.work / "gcs.sqlite"), s, self.work / "runs",
-                                      planner=lambda sc, leader: InlinePlanner(sc, leader, self.charge),
+                                      planner=self.planner,
                                       plots=self.plots, inline=True)
         return self
 
@@ -84,17 +87,7 @@ class VirtualRig:
         self.fleet.close()
 
     async def introduced(self, timeout: float = READY_TIMEOUT) -> None:
-        """Until every vehicle of the fleet is heard, has told its airframe and passes its pre-arm checks, as
-        SYS_STATUS says and then its heartbeat (past UNINIT: 1 a second, which loss may delay past the other)."""
-        deadline = clock.now() + timeout
-        sysids = [v.sysid for v in self.config.vehicles]
-        while not all(s in self.station.vehicles and "SYS_AUTOSTART" in self.station.vehicles[s].state.params
-                      and self.station.vehicles[s].state.prearm_ok and self.station.vehicles[s].state.booted
-                      for s in sysids):
-            if clock.now() > deadline:
-                raise TimeoutError(f"the fleet was not ready within {timeout:g} s: heard "
-                                   f"{sorted(self.station.vehicles)} of {sysids}")
-            await asyncio.sleep(0.1)
+        await self.station.until_ready([v.sysid for v in self.config.vehicles], timeout)
 
     async def fly(self, land: bool = False, abort_at: float | None = None, progress: bool = False,
                   timeout: float = 600.0) -> MissionExecutor:

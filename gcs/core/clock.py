@@ -5,7 +5,10 @@ Every schedule in the station and the simulator reads :func:`now` and waits with
 time is ``time.monotonic()``) or on virtual time (:class:`VirtualTimeLoop`), where hours of
 schedule pass in seconds and a test of a 30 s flight is decided by its events, not by how
 busy the machine is. :func:`wall` is the Unix time that goes with :func:`now` (for .tlog
-stamps and MAVLink signing), virtual too on a virtual loop.
+stamps and MAVLink signing), virtual too on a virtual loop. :class:`ScaledTimeLoop` runs a
+fixed number of times faster than the wall clock, for a simulator that does (PX4 SIH's
+speed factor): every timeout and rate of the station then keeps its meaning in the
+simulator's time.
 """
 
 from __future__ import annotations
@@ -74,6 +77,42 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
 
     def _jump(self, seconds: float) -> None:
         self._virtual_time += seconds
+
+
+class _ScaledSelector(selectors.DefaultSelector):
+    """Waits the loop's timeouts on the wall clock, ``speed`` times shorter."""
+
+    def __init__(self, speed: float):
+        super().__init__()
+        self._speed = speed
+
+    def select(self, timeout: float | None = None):
+        return super().select(None if timeout is None else timeout / self._speed)
+
+
+class ScaledTimeLoop(asyncio.SelectorEventLoop):
+    """An event loop whose clock runs ``speed`` times as fast as the wall clock (from 0 at its start)."""
+
+    def __init__(self, speed: float):
+        if not speed > 0:
+            raise ValueError(f"a clock's speed must be positive, not {speed}")
+        self._speed, self._started = float(speed), time.monotonic()
+        super().__init__(_ScaledSelector(self._speed))
+
+    def time(self) -> float:
+        return (time.monotonic() - self._started) * self._speed
+
+
+def run_scaled(main: Callable[[], Awaitable[T]], speed: float) -> T:
+    """Run the coroutine ``main()`` to its end on a fresh :class:`ScaledTimeLoop` (on the usual loop at speed 1)."""
+    if speed == 1:
+        return asyncio.run(main())
+    loop = ScaledTimeLoop(speed)
+    try:
+        return loop.run_until_complete(main())
+    finally:
+        loop.run_until_complete(loop.shutdown_asyncgens())
+        loop.close()
 
 
 def run_virtual(main: Callable[[], Awaitable[T]], start: float = 0.0) -> T:

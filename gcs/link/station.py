@@ -192,6 +192,17 @@ class GroundStation:
                                                           0, 0, mavlink.MAV_STATE_ACTIVE))
             await asyncio.sleep(HEARTBEAT_PERIOD)
 
+    async def until_ready(self, sysids: list[int], timeout: float) -> None:
+        """Until every vehicle of ``sysids`` is heard, has told its airframe and passes its pre-arm checks, as
+        SYS_STATUS says and then its heartbeat (past PX4's UNINIT: 1 a second, which loss may delay past the other)."""
+        deadline = clock.now() + timeout
+        while not all(s in self.vehicles and "SYS_AUTOSTART" in self.vehicles[s].state.params
+                      and self.vehicles[s].state.prearm_ok and self.vehicles[s].state.booted for s in sysids):
+            if clock.now() > deadline:
+                raise TimeoutError(f"the vehicles were not ready within {timeout:g} s: heard {sorted(self.vehicles)} "
+                                   f"of {sysids}")
+            await asyncio.sleep(0.1)
+
     def signing_problem(self, sysid: int, heard: bool) -> str | None:
         """Why vehicle ``sysid`` and the station cannot talk, where MAVLink 2 signing is why (None where it is not).
 

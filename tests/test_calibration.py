@@ -1,0 +1,122 @@
+"""Calibration flights: the excitation's bounds, its flight through the whole station, `gcs calibrate`'s refusals."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+import pytest
+
+from gcs.calibration.excitation import ExcitationError, Limits, Settings, draw
+from gcs.calibration.flight import ExcitationPlanner, calibration_scenario, free_box, paper_layout
+from gcs.cli import main
+from gcs.core import clock
+from gcs.core.scenario import GeodeticOrigin
+from gcs.logs import read_log
+from gcs.mission.executor import State
+from gcs.prediction.predictors import load_predictor
+from gcs.prediction.response import Windows, fit, split
+from testbed.virtual import VirtualRig
+
+LIMITS = Limits(speed=8.0, climb=2.4, descent=1.2, acceleration=4.0)
+BOXES = {"flat": ([-40.0, -25.0, 2.0], [40.0, 25.0, 14.0]), "tall": ([-6.0, -6.0, 2.0], [6.0, 6.0, 30.0])}
+
+
+@pytest.mark.parametrize("box", BOXES)
+@pytest.mark.parametrize("seed", range(6))
+def test_an_excitation_stays_in_its_box_within_its_limits_and_asks_for_everything(box, seed):
+    low, high = (np.array(c) for c in BOXES[box])
+    rng = np.random.default_rng(seed)
+    start, end = rng.uniform(low, high), rng.uniform(low, high)
+    e = draw(start, end, low, high, LIMITS, Settings(duration=90.0, seed=seed), keep_off=1.0)
+    p, v, a = e.position, e.velocity, e.acceleration
+    assert np.all(p >= low - 1e-9) and np.all(p <= high + 1e-9)  # a convex combination of points in the box
+    horizontal = np.linalg.norm(v[:, :2], axis=1)
+    assert horizontal.max() <= LIMITS.speed + 1e-6
+    assert v[:, 2].max() <= LIMITS.climb + 1e-6 and v[:, 2].min() >= -LIMITS.descent - 1e-6
+    # half the budget on the legs, the smoothed corners' change of velocity at most the other half; 2 %: the
+    # finite differences of a 1 ms path at the ends of a moving average (measured: 1.000 of the budget at most)
+    assert np.linalg.norm(a, axis=1).max() <= 1.02 * LIMITS.acceleration
+    assert np.allclose(p[0], start) and np.allclose(p[-1], end) and horizontal[[0, -1]].max() < 1e-6
+    assert 0.8 * 90.0 <= e.duration <= 2 * 90.0  # the legs' time is estimated as they are drawn
+    # what the planner asks: fast legs (where the box has room to reach them), stops, climbs, descents, turns at speed
+    assert horizontal.max() >= (0.5 * LIMITS.speed if box == "flat" else 2.0)
+    middle = slice(round(2 / 1e-3), -round(2 / 1e-3))
+    assert np.count_nonzero(np.diff((np.linalg.norm(v[middle], axis=1) < 0.3).astype(int)) == 1) >= 2
+    assert v[:, 2].max() >= 0.5 * LIMITS.climb and v[:, 2].min() <= -0.5 * LIMITS.descent
+    heading = np.unwrap(np.arctan2(v[:, 1], v[:, 0]))
+    turning = np.abs(np.gradient(heading, 1e-3)) * horizontal  # centripetal acceleration, m/s^2
+    if box == "flat":  # a 12 m box has no room to turn at speed
+        assert turning[horizontal > 1.5].max() >= 0.5  # m/s^2 (a corner may take at most half the budget)
+
+
+def test_an_excitation_refuses_what_it_cannot_fly():
+    low, high = np.array([0.0, 0.0, 2.0]), np.array([20.0, 20.0, 10.0])
+    with pytest.raises(ExcitationError, match=r"start \[0.0, 0.0, 0.0\] lies outside its box"):
+        draw([0, 0, 0], [10, 10, 5], low, high, LIMITS)
+    with pytest.raises(ExcitationError, match="less than 2 x 2 m"):
+        draw([0, 0, 3], [1, 1, 3], [0, 0, 2], [1, 1, 10], LIMITS)
+
+
+SIM_BOX = (np.array([-20.0, -20.0, 2.0]), np.array([20.0, 20.0, 12.0]))
+
+
+def test_a_calibration_flies_its_box_on_sim_bridge_and_its_log_learns_the_vehicle(tmp_path, types):
+    """Two quad_a over in-memory MAVLink on virtual time: preflight, take-off, the excitation, landing; then the
+    response fitted to the .tlog's first 75 % of each vehicle's flying beats the point mass on the rest."""
+    low, high = SIM_BOX
+    scenario = calibration_scenario(paper_layout(["quad_a", "quad_a"]), GeodeticOrigin(), low, high, 3.0, 30.0)
+    limits = Limits.of([types["quad_a"]])
+    settings = Settings(duration=30.0, seed=3)
+
+    async def fly():
+        async with VirtualRig(scenario, tmp_path, charge=None, plots=False,
+                              planner=lambda sc, leader: ExcitationPlanner(sc, leader, low, high, limits, settings)) \
+                as rig:
+            executor = await rig.fly(land=True)
+            return executor, rig.run_folder, {s: v.state.armed for s, v in rig.station.vehicles.items()}
+
+    executor, folder, armed = clock.run_virtual(fly)
+    assert executor.state == State.COMPLETED, executor.reason
+    assert executor.result["reached_target"] and not any(armed.values())
+    flown = executor.mission.state[:, :, :3]
+    # every vehicle in the box; 0.3 m: the 1 m margin the plan keeps, less sim_bridge's tracking (0.03 m mean)
+    assert np.all(flown >= low + 0.3) and np.all(flown <= high - 0.3)
+    assert executor.result["mean_speed_mps"] >= 2.0 and executor.result["tracking_error_m"] <= 0.1
+
+    segments = [s for streams in read_log(folder / "flight.tlog") for s in streams.segments(0.01)]
+    assert sum(len(s.t) for s in segments) * 0.01 >= 2 * 30.0  # both vehicles' whole excitation, at least
+    train, test = split(segments, 0.25)
+    model = fit(train, "quad_a")
+    windows = Windows.cut(test, 100, 10)
+    learned = windows.errors(model).mean()
+    point_mass = windows.predictor_errors(load_predictor("mass_point", [types["quad_a"]]), types["quad_a"], 0.01).mean()
+    assert learned <= 0.5 * point_mass, (learned, point_mass)  # measured: 0.003 m against 0.042 m at 1 s
+
+
+def test_gcs_calibrate_refuses_a_box_that_does_not_hold_the_take_off(capsys):
+    code = main(["calibrate", "--types", "quad_a", "--box=-20,-20,5,20,20,12", "--link", "udpin:127.0.0.1:1"])
+    assert code == 2
+    assert ("the box [-20.0, -20.0, 5.0]..[20.0, 20.0, 12.0] does not hold the formation at its take-off points "
+            "[[-2.0, 0.0, 3.0]] with 1 m to spare" in capsys.readouterr().err)
+    code = main(["calibrate", "--types", "quad_a", "--box=-20,-20,5,20,20", "--link", "udpin:127.0.0.1:1"])
+    assert code == 2 and "--box: expected 6 comma-separated numbers" in capsys.readouterr().err
+
+
+def test_the_free_box_keeps_every_vehicle_a_margin_inside():
+    offsets = paper_layout(["quad_a"] * 4).offsets
+    low, high = free_box([-10, -10, 2], [10, 10, 12], offsets)
+    assert low.tolist() == [-7.0, -7.0, 3.0] and high.tolist() == [7.0, 9.0, 11.0]
+
+
+def test_a_scaled_clock_runs_its_timers_faster_than_the_wall():
+    async def main_():
+        started = clock.now()
+        await asyncio.sleep(4.0)
+        return clock.now() - started
+
+    wall = time.monotonic()
+    elapsed = clock.run_scaled(main_, 8.0)
+    assert elapsed >= 4.0
+    assert time.monotonic() - wall < 4.0  # 0.5 s at 8x: a stall of 3.5 s would be needed to fail it
