@@ -89,6 +89,7 @@ def test_a_calibration_flies_its_box_on_sim_bridge_and_its_log_learns_the_vehicl
     assert sum(len(s.t) for s in segments) * 0.01 >= 2 * 30.0  # both vehicles' whole excitation, at least
     train, test = split(segments, 0.25)
     model = fit(train, "quad_a")
+    assert model.record["airframe"] == types["quad_a"].autostart  # asked again once the .tlog recorded
     windows = Windows.cut(test, 100, 10)
     learned = windows.errors(model).mean()
     point_mass = windows.predictor_errors(load_predictor("mass_point", [types["quad_a"]]), types["quad_a"], 0.01).mean()

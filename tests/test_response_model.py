@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.core.vehicle_types import load_vehicle_types
+from gcs.core.vehicle_types import load_vehicle_type, load_vehicle_types
 from gcs.logs import read_log
 from gcs.logs.flight import Segment
-from gcs.prediction.predictors import load_predictor
+from gcs.prediction.predictors import load_predictor, model_path
 from gcs.prediction.response import AxisResponse, ResponseModel, ResponseModelError, Windows, fit, split
 from gcs.vehicle.dynamics import DT
 
@@ -157,12 +157,38 @@ def test_a_response_model_file_round_trips_and_a_wrong_one_is_refused(tmp_path):
 def test_gcs_learn_writes_a_model_with_its_held_out_record(tmp_path, capsys):
     from gcs.cli import main
 
-    out = tmp_path / "px4_sih_quadx_response.json"
-    assert main(["learn", str(TLOG), "--type", "px4_sih_quadx", "--hold-out", "0.37", "--out", str(out)]) == 0
+    out, type_out = tmp_path / "px4_sih_quadx_response.json", tmp_path / "px4_sih_quadx.yaml"
+    assert main(["learn", str(TLOG), "--type", "px4_sih_quadx", "--hold-out", "0.37", "--out", str(out),
+                 "--type-out", str(type_out)]) == 0
     model = ResponseModel.load(out)
     assert model.vehicle_type == "px4_sih_quadx" and model.record["sources"] == [str(TLOG)]
+    assert model.record["airframe"] is None  # this log has no SYS_AUTOSTART (the station asks for it since)
+    # the type file: the template's airframe, the learned drag (times the template's 1 kg), the template's limits
+    # where PX4 flew what it was asked (the paper mission asks 7.7 m/s of a 12 m/s PX4: nowhere near saturation)
+    learned, stock = load_vehicle_type(type_out), load_vehicle_types()["px4_sih_quadx"]
+    assert learned.autostart == 10040
+    assert learned.airframe.drag_translational == pytest.approx(
+        [model.horizontal.drag, model.horizontal.drag, model.vertical.drag], abs=1e-4)
+    assert learned.position == stock.position and learned.px4 == stock.px4
     one = model.record["held_out"]["1 s"]
     assert one["response"] <= 0.5 * min(one["mass_point (px4_sih_quadx)"], one["physics (quad_a)"])
     assert list(model.record["held_out"]) == ["0.1 s", "1 s", "10 s"]  # the held-out 14 s hold 10 s rollouts
     printed = capsys.readouterr().out
-    assert f"wrote {out}" in printed and "on the last 37% of each segment" in printed
+    assert f"wrote {out}" in printed and "on the last 37% of each segment" in printed and f"wrote {type_out}" in printed
+
+
+def test_a_response_model_of_another_airframe_is_refused(tmp_path, types):
+    """A model learned from airframe 10040's logs, asked to predict a type that flies airframe 4001."""
+    model = ResponseModel.load(model_path(None, "px4_sih_quadx", "response"))
+    other = types["px4_sih_quadx"].model_copy(update={"name": "x500", "autostart": 4001})
+    dataclasses.replace(model, vehicle_type="x500", record=model.record | {"airframe": 10040}).save(
+        tmp_path / "x500_response.json")
+    with pytest.raises(ResponseModelError, match=r"learned from the logs of airframe 10040 \(SYS_AUTOSTART\), but "
+                       "vehicle type x500 is airframe 4001"):
+        load_predictor("response", [other], tmp_path)
+
+
+def test_a_fit_refuses_logs_of_two_airframes():
+    a, b = _synthetic_flight(1, seconds=10.0), _synthetic_flight(2, seconds=10.0)
+    with pytest.raises(ResponseModelError, match=r"airframes \(SYS_AUTOSTART 4001 in b.tlog, SYS_AUTOSTART 10040"):
+        fit([dataclasses.replace(a, airframe=10040), dataclasses.replace(b, airframe=4001, source="b.tlog")], "x")

@@ -18,14 +18,16 @@ every write made before it. A mission's end is stored with its result, after the
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import functools
 import logging
 import threading
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from pathlib import Path
 
+from gcs.core import px4
 from gcs.core.scenario import Scenario, parse_scenario
-from gcs.link.station import GroundStation
+from gcs.link.station import GroundStation, ParamError
 from gcs.mission.executor import TERMINAL, MissionExecutor, State
 from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.request_worker import start_request_worker, validate_and_store
@@ -71,6 +73,7 @@ class MissionManager:
         self.live: dict[str, MissionExecutor] = {}
         self._records: dict[str, asyncio.Task] = {}  # finished missions' records being written
         self._closing: set[asyncio.Task] = set()  # finished missions whose plot is being drawn
+        self._asking: set[asyncio.Task] = set()  # started missions' vehicles asked for their airframes
         self._db = _Inline() if inline else ThreadPoolExecutor(1, thread_name_prefix="gcs-store")
         self._worker = _Inline() if inline else start_request_worker(store.path)
         for mission_id in store.recover():
@@ -135,6 +138,18 @@ class MissionManager:
         mission_log = MissionLog(recorder.folder / "mission.log", mission_id, ex.sysids)
         with mission_context(mission_id):  # the mission's tasks, and every task they start, log with its id
             ex.start().add_done_callback(lambda _: self._done(mission_id, ex, recorder, mission_log))
+            asking = asyncio.get_running_loop().create_task(self._airframes_into_the_log(ex))
+        self._asking.add(asking)
+        asking.add_done_callback(self._asking.discard)
+
+    @staticmethod
+    async def _airframes_into_the_log(ex: MissionExecutor) -> None:
+        """Ask every vehicle for its airframe and PX4's limits again, now that its .tlog records: the log then says
+        what flew (gcs learn reads SYS_AUTOSTART from it), as a QGroundControl log does with its parameter download."""
+        for v in ex.vehicles:
+            for name in ("SYS_AUTOSTART", *px4.LIMIT_PARAMS):
+                with contextlib.suppress(ParamError):
+                    await v.read_param(name)
 
     def _startable(self, mission_id: str, row: dict) -> None:
         if row["state"] != State.QUEUED or mission_id in self.live:
@@ -196,6 +211,8 @@ class MissionManager:
 
     async def shutdown(self) -> None:
         """Stopping the ground station: live missions end as interrupted, their vehicles told to hold."""
+        for task in self._asking:
+            task.cancel()
         await asyncio.gather(*(ex.abort(interrupted=True) for ex in self.live.values()), return_exceptions=True)
         await asyncio.sleep(0)
         await asyncio.gather(*self._records.values(), return_exceptions=True)

@@ -62,15 +62,18 @@ def learn_command(args) -> int:
     from tqdm import tqdm
 
     from gcs.logs import read_log
+    from gcs.prediction.learned_type import learned_type, measured, write_type
     from gcs.prediction.response import ResponseModel, ResponseModelError, Windows, fit, split
 
     def segments(paths: list[Path]) -> list:
-        vehicles = [streams for path in paths for streams in read_log(path)]
+        vehicles = [streams for path in paths for streams in read_log(path)
+                    if not args.sysid or streams.sysid in args.sysid]
         for v in vehicles:
             v.warn_if_damaged()
         found = [s for streams in vehicles for s in streams.segments(args.step)]
         if not found:
-            raise FlightDataError(f"no offboard segment of {args.step * 1e3:g} ms steps in {len(paths)} log(s)")
+            which = f" of vehicle(s) {', '.join(map(str, args.sysid))}" if args.sysid else ""
+            raise FlightDataError(f"no offboard segment{which} of {args.step * 1e3:g} ms steps in {len(paths)} log(s)")
         return found
 
     train, test = (segments(args.logs), segments(args.test)) if args.test else split(segments(args.logs),
@@ -80,7 +83,10 @@ def learn_command(args) -> int:
         model = fit(train, args.type_name, lambda k, cost: (bar.update(), bar.set_postfix(cost=f"{cost:.1f}")),
                     prior)
     known = load_vehicle_types(args.vehicles_dir)
-    baselines = {"mass_point": known.get(args.type_name), "physics": known.get(args.baseline_type)}
+    template_name = args.template or (args.type_name if args.type_name in known else "px4_sih_quadx")
+    template, = _types(args.vehicles_dir, [template_name])
+    learned = learned_type(args.type_name, template, model, train)
+    baselines = {"mass_point": learned, "physics": known.get(args.baseline_type)}
     held_out = {}
     for seconds in (0.1, 1.0, 10.0):
         try:
@@ -94,12 +100,16 @@ def learn_command(args) -> int:
                                                                                args.step).mean())
         held_out[f"{seconds:g} s"] = row
     model.record["held_out"] = held_out
+    tested = f"{len(args.test)} other log(s)" if args.test else f"the last {args.hold_out:.0%} of each segment"
+    model.record["tested_on"] = [str(p) for p in args.test] if args.test else tested
     out = args.out or settings().model_output / f"{args.type_name}_response.json"
     model.save(out)
     print(f"wrote {out}: {args.type_name}'s response from {model.record['seconds']:.0f} s of flight in "
           f"{len(model.record['sources'])} log(s), {model.record['rollouts']} fitting rollouts")
-    tested = f"{len(args.test)} other log(s)" if args.test else f"the last {args.hold_out:.0%} of each segment"
-    model.record["tested_on"] = [str(p) for p in args.test] if args.test else tested
+    type_out = args.type_out or settings().vehicle_type_dirs[0] / f"{args.type_name}.yaml"
+    write_type(learned, template, measured(train), type_out)
+    print(f"wrote {type_out}: vehicle type {learned.name} (airframe {learned.autostart}; what the logs do not show: "
+          f"{template.name}'s)")
     print(f"held-out rollout error (m, mean), on {tested}:")
     for horizon, row in held_out.items():
         print(f"  {horizon:>5}  " + "  ".join(f"{k} {v:.3f}" if k != "rollouts" else f"{v} rollouts"
@@ -201,7 +211,8 @@ def add_commands(sub) -> None:
     p = sub.add_parser("learn", help="learn a vehicle's closed-loop response from its flight logs (.ulg, .tlog)",
                        description="Fit the response model (gcs.prediction.response: PX4's controller shape, numbers "
                        "learned) to the OFFBOARD flying in the logs, testing it on each segment's held-out end "
-                       "beside the point mass and the physics model. Writes <type>_response.json with its record.")
+                       "beside the point mass and the physics model. Writes <type>_response.json with its record, and "
+                       "the vehicle type <type>.yaml (the logs' airframe, drag and limits; the rest from --template).")
     p.add_argument("logs", nargs="+", type=Path)
     p.add_argument("--type", required=True, dest="type_name", help="the vehicle type the model is for")
     p.add_argument("--out", type=Path, help="model file (default: <type>_response.json in the first model folder)")
@@ -213,6 +224,11 @@ def add_commands(sub) -> None:
     p.add_argument("--hold-out", type=float, default=0.25,
                    help="without --test: the share of each segment's end kept out of the fit to test on "
                    "(default: %(default)s)")
+    p.add_argument("--sysid", type=int, nargs="+", help="learn from these vehicles of the logs only (default: all)")
+    p.add_argument("--template", metavar="TYPE", help="the vehicle type whose fields the logs do not show the type "
+                   "file takes (default: the type itself where it is known, else px4_sih_quadx)")
+    p.add_argument("--type-out", type=Path, metavar="FILE",
+                   help="vehicle-type file to write (default: <type>.yaml in the first vehicle-type folder)")
     p.add_argument("--baseline-type", default="quad_a",
                    help="the type whose physics model is compared (default: %(default)s)")
     p.set_defaults(func=learn_command)

@@ -348,7 +348,14 @@ def load_predictor(name: str, types: Sequence[VehicleType], models_dir: Path | N
         return MassPointPredictor(step)
     unique = {t.name: t for t in types}
     if name == "response":
-        return ResponsePredictor({n: ResponseModel.load(model_path(models_dir, n, name)) for n in unique}, step)
+        models = {n: ResponseModel.load(model_path(models_dir, n, name)) for n in unique}
+        for n, m in models.items():
+            airframe = m.record.get("airframe")
+            if None not in (airframe, unique[n].autostart) and airframe != unique[n].autostart:
+                raise ResponseModelError(f"{model_path(models_dir, n, name)} was learned from the logs of airframe "
+                                         f"{airframe} (SYS_AUTOSTART), but vehicle type {n} is airframe "
+                                         f"{unique[n].autostart}: learn its response from its own logs (gcs learn)")
+        return ResponsePredictor(models, step)
     if name not in NETWORKS:
         raise ValueError(f"unknown predictor {name!r}; choose one of {', '.join(PREDICTORS)}")
     return NetworkPredictor({n: load_model(model_path(models_dir, n, name), t) for n, t in unique.items()}, engine)

@@ -194,6 +194,11 @@ def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: Respon
     if prior is not None and prior.information is None:
         raise ResponseModelError(f"the {prior.vehicle_type} response model has no fitting information to "
                                  "fine-tune from: fit it again from its logs")
+    airframes = {s.airframe: s.source for s in segments if s.airframe is not None}
+    if len(airframes) > 1:
+        raise ResponseModelError("the logs are of different airframes (" + ", ".join(
+            f"SYS_AUTOSTART {a} in {src}" for a, src in sorted(airframes.items())) + "): learn each type from its own "
+            "vehicles' logs (gcs learn --sysid)")
     dt = segments[0].dt
     windows = Windows.cut(segments, round(WINDOW / dt), max(1, round(WINDOW_EVERY / dt)))
     every = max(1, round(0.1 / dt))  # compared every 100 ms along each rollout
@@ -230,6 +235,7 @@ def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: Respon
     flown = result.fun[:windows.true_pos[:, every - 1::every].size]
     record = {"segments": len(segments), "seconds": round(sum(s.duration for s in segments), 1),
               "sources": sorted({s.source for s in segments}), "rollouts": len(windows.p),
+              "airframe": next(iter(airframes), None),
               "rms_position_error_m": round(float(np.sqrt(np.mean(flown ** 2))), 4)}
     if prior is not None:
         record["fine_tuned_from"] = {k: prior.record.get(k) for k in ("seconds", "rollouts", "sources")}
