@@ -55,6 +55,8 @@ def test_an_excitation_refuses_what_it_cannot_fly():
     low, high = np.array([0.0, 0.0, 2.0]), np.array([20.0, 20.0, 10.0])
     with pytest.raises(ExcitationError, match=r"start \[0.0, 0.0, 0.0\] lies outside its box"):
         draw([0, 0, 0], [10, 10, 5], low, high, LIMITS)
+    e = draw([1, 1, 1.5], [10, 10, 5], low, high, LIMITS, entry=1.0)  # half a metre under the box: flown into it first
+    assert np.all(e.position[:, 2] >= 1.5) and np.all(e.position[round(10 / 1e-3):] >= low - 1e-9)
     with pytest.raises(ExcitationError, match="less than 2 x 2 m"):
         draw([0, 0, 3], [1, 1, 3], [0, 0, 2], [1, 1, 10], LIMITS)
 

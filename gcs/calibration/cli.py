@@ -57,7 +57,9 @@ async def _fly(scenario, links: list[str], keys: dict, mission, out: Path, plann
     from gcs.store import Store
 
     station = await GroundStation(links, mission.command_timeout, mission.command_retries, keys).start()
-    manager = MissionManager(station, Store(out / "gcs.sqlite"), mission, out / "runs", planner=planner)
+    # without the station's own position loop: the log is to show how the vehicle itself answers its setpoints
+    manager = MissionManager(station, Store(out / "gcs.sqlite"), mission, out / "runs", planner=planner,
+                             station_loop=False)
     loop, main = asyncio.get_running_loop(), asyncio.current_task()
     loop.add_signal_handler(signal.SIGINT, main.cancel)
     try:
@@ -146,8 +148,11 @@ def calibrate_command(args) -> int:
         print(f"PX4 logs   {', '.join(record['ulogs'])}")
     if row["state"] != "completed":
         return 1
-    for name in sorted({t.name for t in types}):
-        print(f"next: gcs learn {tlog} --type {name}")
+    names = sorted({t.name for t in types})
+    for name in names:
+        sysids = [str(v.sysid) for v in formation.vehicles if v.type == name]
+        which = f" --sysid {' '.join(sysids)}" if len(names) > 1 else ""
+        print(f"next: gcs learn {tlog} --type {name} --window 8{which}")
     return 0
 
 

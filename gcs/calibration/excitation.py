@@ -70,12 +70,14 @@ class Settings:
     smoothing: float = 1.0  # s
 
 
-def draw(start, end, low, high, limits: Limits, settings: Settings = Settings(), keep_off: float = 0.0) -> Excitation:
+def draw(start, end, low, high, limits: Limits, settings: Settings = Settings(), keep_off: float = 0.0,
+         entry: float = 0.0) -> Excitation:
     """From ``start`` to ``end`` (both in the box ``low``..``high``, m, world ENU), stopping at ``end``; the path stays
-    ``keep_off`` m from ``end`` until its last leg (the mission's arrival is judged there)."""
+    ``keep_off`` m from ``end`` until its last leg (the mission's arrival is judged there). The start may lie up to
+    ``entry`` m outside the box on each axis (a take-off lower than planned): the path then flies into it first."""
     start, end, low, high = (np.asarray(x, dtype=np.float64) for x in (start, end, low, high))
-    for name, point in (("start", start), ("end", end)):
-        if np.any(point < low - 1e-9) or np.any(point > high + 1e-9):
+    for name, point, slack in (("start", start, entry), ("end", end, 0.0)):
+        if np.any(point < low - slack - 1e-9) or np.any(point > high + slack + 1e-9):
             raise ExcitationError(f"the excitation's {name} {np.round(point, 2).tolist()} lies outside its box "
                                   f"{low.tolist()}..{high.tolist()}")
     if np.any(high - low < 0) or np.prod(np.maximum(high - low, 0)[:2]) < 4.0:
@@ -101,6 +103,11 @@ def _legs(rng, start, end, low, high, limits: Limits, s: Settings):
     their estimated time passes ``s.duration``, then one more to ``end``. Kinds of leg and stops come in shuffled
     blocks, as do their speeds, so that even a short excitation has each of them."""
     points, speeds, elapsed, flown = [start], [], 0.0, []
+    inside = np.clip(start, low, high)
+    if np.any(inside != start):  # into the box first, at half the speed that leg allows
+        points.append(inside)
+        flown.append("entry")
+        speeds.append(0.5 * _leg_speed(limits.speed, inside - start, limits))
     kinds, fractions = iter(()), iter(())
     while elapsed < s.duration:
         kind = next(kinds, None)

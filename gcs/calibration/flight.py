@@ -95,7 +95,7 @@ class ExcitationPlanner:
         free_low, free_high = free_box(self.low, self.high, self.offsets)
         keep_off = 2.0 * self.scenario.planner.arrival_tolerance
         self.excitation = draw(self.leader, self.scenario.target, free_low, free_high, self.limits, self.settings,
-                               keep_off)
+                               keep_off, entry=BOX_MARGIN)  # a take-off lower than planned (PX4's height is off)
         return STRIDE, 1
 
     async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None) -> Plan:

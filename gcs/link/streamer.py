@@ -58,13 +58,15 @@ class Shaping:
     formation_gain: float = 0.0  # 1/s: ... and per m of it beyond the formation's mean distance from the plan
 
     @classmethod
-    def of(cls, vtype: VehicleType) -> Shaping:
-        """A vehicle type's shaping: none unless PX4's controllers fly it."""
+    def of(cls, vtype: VehicleType, station_loop: bool = True) -> Shaping:
+        """A vehicle type's shaping: none unless PX4's controllers fly it; without the station's own position loop
+        where ``station_loop`` is False (a calibration, whose log must show the vehicle's own response)."""
         p = vtype.px4
         if p is None:
             return cls()
+        gains = (p.position_gain, p.integral_gain, p.formation_gain) if station_loop else (0.0, 0.0, 0.0)
         return cls(p.acceleration_window, tuple(vtype.drag) if p.drag_compensation else (0.0, 0.0, 0.0), p.lead,
-                   p.position_gain, p.integral_gain, p.formation_gain)
+                   *gains)
 
 
 AS_PLANNED = Shaping()

@@ -123,8 +123,9 @@ class MissionExecutor:
 
     def __init__(self, scenario: Scenario, station, settings: MissionSettings,
                  on_state: Callable[[State, str | None], None], land: bool = False,
-                 planner: PlannerFactory = PlannerProcess):
+                 planner: PlannerFactory = PlannerProcess, station_loop: bool = True):
         self.scenario, self.station, self.settings, self.land = scenario, station, settings, land
+        self.station_loop = station_loop  # False: the setpoints carry no loop of the station's own (gcs.link.streamer)
         self.on_state, self.make_planner = on_state, planner
         self.sysids = [v.sysid for v in scenario.formation.vehicles]
         self.types = scenario.formation.vehicle_types()  # read once: the files may change while it flies
@@ -269,7 +270,8 @@ class MissionExecutor:
         self.track.hold(now_states[:, :3])
         headings, formation = now_states[:, 8], FormationErrors()
         self.streamers = [v.stream(f, self.track.source(i), self.settings.setpoint_rate, yaw,
-                                   self.settings.acceleration_feed_forward, Shaping.of(t), formation).start()
+                                   self.settings.acceleration_feed_forward, Shaping.of(t, self.station_loop),
+                                   formation).start()
                           for i, (v, f, yaw, t) in enumerate(zip(self.vehicles, self.frames, headings, self.types,
                                                                  strict=True))]
         self.progress.phase = "arming"

@@ -64,12 +64,14 @@ class MissionNotFoundError(KeyError):
 
 class MissionManager:
     def __init__(self, station: GroundStation, store: Store, settings: MissionSettings, runs: Path,
-                 planner: PlannerFactory = PlannerProcess, plots: bool = True, inline: bool = False):
-        """``plots=False``: no flight.png per mission (a flight whose run folder nobody keeps). ``inline``: the store
+                 planner: PlannerFactory = PlannerProcess, plots: bool = True, inline: bool = False,
+                 station_loop: bool = True):
+        """``plots=False``: no flight.png per mission (a flight whose run folder nobody keeps). ``station_loop``: see
+        MissionExecutor. ``inline``: the store
         and the request work on the loop itself, for virtual time (gcs.core.clock), where waiting for another
         thread's wall time would jump the virtual clock by a different amount each run."""
         self.station, self.store, self.settings, self.runs = station, store, settings, Path(runs)
-        self.planner, self.plots = planner, plots
+        self.planner, self.plots, self.station_loop = planner, plots, station_loop
         self.live: dict[str, MissionExecutor] = {}
         self._records: dict[str, asyncio.Task] = {}  # finished missions' records being written
         self._closing: set[asyncio.Task] = set()  # finished missions whose plot is being drawn
@@ -128,7 +130,8 @@ class MissionManager:
         if taken:
             raise MissionConflictError(f"vehicles of this mission fly mission {', '.join(taken)}")
         ex = MissionExecutor(scenario, self.station, self.settings, functools.partial(self._transition, mission_id),
-                             land=row["options"].get("land", False), planner=self.planner)
+                             land=row["options"].get("land", False), planner=self.planner,
+                             station_loop=self.station_loop)
         problems = ex.check()
         if problems:
             raise MissionConflictError("; ".join(problems))

@@ -180,10 +180,12 @@ def split(segments: list[Segment], held_out: float) -> tuple[list[Segment], list
     return first, last
 
 
-def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: ResponseModel | None = None
-        ) -> ResponseModel:
-    """The response model whose 2 s rollouts from the segments' states land nearest their logged positions;
-    ``progress(iteration, cost)`` after each iteration of the least-squares search.
+def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: ResponseModel | None = None,
+        window: float = WINDOW) -> ResponseModel:
+    """The response model whose ``window`` s rollouts from the segments' states land nearest their logged positions;
+    ``progress(iteration, cost)`` after each iteration of the least-squares search. Longer windows weigh the
+    position loop, which a vehicle that tracks well shows only slowly (a calibration flown without the station's
+    loop: 8 s rollouts learned PX4 SIH to 0.72 m at 10 s on held-out missions, 2 s rollouts to 4.9 m).
 
     ``prior``: fine-tune that model. Its flights count as in its own fit, to second order, but never more
     than the new ones (scaled by the ratio of rollouts): the residuals gain R (theta - theta_prior) with
@@ -200,7 +202,7 @@ def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: Respon
             f"SYS_AUTOSTART {a} in {src}" for a, src in sorted(airframes.items())) + "): learn each type from its own "
             "vehicles' logs (gcs learn --sysid)")
     dt = segments[0].dt
-    windows = Windows.cut(segments, round(WINDOW / dt), max(1, round(WINDOW_EVERY / dt)))
+    windows = Windows.cut(segments, round(window / dt), max(1, round(WINDOW_EVERY / dt)))
     every = max(1, round(0.1 / dt))  # compared every 100 ms along each rollout
 
     n = len(PARAMETERS) - 1  # the horizontal axes have no bias
@@ -235,7 +237,7 @@ def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: Respon
     flown = result.fun[:windows.true_pos[:, every - 1::every].size]
     record = {"segments": len(segments), "seconds": round(sum(s.duration for s in segments), 1),
               "sources": sorted({s.source for s in segments}), "rollouts": len(windows.p),
-              "airframe": next(iter(airframes), None),
+              "airframe": next(iter(airframes), None), "window_s": window,
               "rms_position_error_m": round(float(np.sqrt(np.mean(flown ** 2))), 4)}
     if prior is not None:
         record["fine_tuned_from"] = {k: prior.record.get(k) for k in ("seconds", "rollouts", "sources")}
