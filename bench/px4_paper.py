@@ -32,8 +32,9 @@ COLUMNS = (("reached_target", "reached", "{}"), ("collision", "collision", "{}")
 RELAY_SHIFT = 1000  # the station listens this far above PX4's ports when a lossy relay sits between
 
 
-def fly_px4(path: Path, work: Path, api_port: int, land: bool, loss: float, seed: int) -> dict:
-    fleet = Px4Fleet.for_scenario(sitl_dir(), work / "px4", load_scenario(path))
+def fly_px4(path: Path, work: Path, api_port: int, land: bool, loss: float, seed: int,
+            vehicle_params: dict[int, dict[str, float]]) -> dict:
+    fleet = Px4Fleet.for_scenario(sitl_dir(), work / "px4", load_scenario(path), vehicle_params=vehicle_params)
     relay = LossyRelay(fleet.ports, RELAY_SHIFT, loss, seed) if loss > 0 else None
     settings = MissionSettings(lost_timeout=5.0) if loss > 0 else None  # 3 s misfires at 10 % loss
     server = serve(work, relay.links if relay else fleet.links, api_port, settings)
@@ -71,15 +72,22 @@ def main() -> None:
     p.add_argument("--flights", type=int, default=3)
     p.add_argument("--land", action="store_true", help="land at the end (?land=true): every vehicle must disarm")
     p.add_argument("--loss", type=float, default=0.0, help="share of datagrams lost each way (0.1: 10 %%)")
+    p.add_argument("--vehicle-param", action="append", default=[], metavar="SYSID:NAME=VALUE",
+                   help="a PX4 parameter of one vehicle (repeatable), e.g. 2:SIH_MASS=1.5: different airframes")
     p.add_argument("--api-port", type=int, default=8690)
     p.add_argument("--work", type=Path, default=Path("out/px4_paper"))
     p.add_argument("--out", type=Path, default=Path("out/bench/px4_paper.json"))
     args = p.parse_args()
     path = find_scenario(args.scenario)
+    vehicle_params: dict[int, dict[str, float]] = {}
+    for item in args.vehicle_param:
+        sysid, _, setting = item.partition(":")
+        name, _, value = setting.partition("=")
+        vehicle_params.setdefault(int(sysid), {})[name] = float(value)
     rows = {}
     for k in range(args.flights):
         rows[f"px4 {k + 1}"] = row = fly_px4(path, (args.work / f"flight{k + 1}").resolve(), args.api_port,
-                                             args.land, args.loss, seed=k + 1)
+                                             args.land, args.loss, seed=k + 1, vehicle_params=vehicle_params)
         show(f"px4 {k + 1}", row)
     scenario = load_scenario(path)
     for name, fly in flight_paths().items():

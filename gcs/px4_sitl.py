@@ -6,7 +6,8 @@ sends its onboard (API) link to UDP 127.0.0.1:14540 + k (PX4's own rule, fixed b
 instance number, at most 10 instances apart), so a fleet that must not meet another takes
 other instance numbers; its sysids are set by parameter, 1..N by default, as in the scenario.
 Each start is from the airframe's defaults (the instance's folder is wiped), PX4's parameters
-applied as PX4_PARAM_* environment variables after the airframe's, as PX4's rcS allows.
+applied as PX4_PARAM_* environment variables after the airframe's, as PX4's rcS allows (the same for
+every vehicle, and each vehicle's own on top: a fleet of different airframes).
 """
 
 from __future__ import annotations
@@ -74,6 +75,7 @@ class Px4Fleet:
     first_instance: int = 0
     sysids: list[int] | None = None
     params: dict[str, float | int] = field(default_factory=dict)
+    vehicle_params: dict[int, dict[str, float | int]] = field(default_factory=dict)  # by sysid, over ``params``
     speed: float = 1.0  # PX4_SIM_SPEED_FACTOR
     processes: list[subprocess.Popen] = field(default_factory=list)
 
@@ -128,7 +130,8 @@ class Px4Fleet:
                                 "PX4_SIM_SPEED_FACTOR": f"{self.speed:g}", "PX4_HOME_LAT": f"{float(lat):.9f}",
                                 "PX4_HOME_LON": f"{float(lon):.9f}", "PX4_HOME_ALT": f"{float(alt):.3f}",
                                 "PX4_PARAM_MAV_SYS_ID": str(sysid)} | {
-                f"PX4_PARAM_{name}": f"{value:g}" for name, value in self.params.items()}
+                f"PX4_PARAM_{name}": f"{value:g}"
+                for name, value in (self.params | self.vehicle_params.get(sysid, {})).items()}
             with open(folder / "console.log", "wb") as console:
                 self.processes.append(subprocess.Popen(
                     [str(root / "bin/px4"), "-d", "-i", str(instance), "-w", str(folder), str(root / "etc")],

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import json
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -13,6 +16,7 @@ from gcs.calibration.flight import ExcitationPlanner, calibration_scenario, free
 from gcs.cli import main
 from gcs.core import clock
 from gcs.core.scenario import GeodeticOrigin
+from gcs.core.vehicle_types import load_vehicle_type
 from gcs.logs import read_log
 from gcs.mission.executor import State
 from gcs.prediction.predictors import load_predictor
@@ -123,3 +127,48 @@ def test_a_scaled_clock_runs_its_timers_faster_than_the_wall():
     elapsed = clock.run_scaled(main_, 8.0)
     assert elapsed >= 4.0
     assert time.monotonic() - wall < 4.0  # 0.5 s at 8x: a stall of 3.5 s would be needed to fail it
+
+
+@pytest.mark.px4
+@pytest.mark.realtime
+@pytest.mark.subprocess
+def test_gcs_calibrate_flies_a_heavier_px4_airframe_faster_than_real_time_and_learns_it(tmp_path):
+    """`gcs calibrate --px4` as a user runs it: a PX4 SIH vehicle made heavier and draggier by parameters, at PX4's
+    speed factor 2 with the station on the same clock; the .tlog and PX4's ULog say what flew, and gcs learn finds
+    the airframe's drag (SIH_KDV / SIH_MASS = 1.33 /s)."""
+    from pyulog import ULog
+
+    from tests.px4 import FIRST_INSTANCE, px4_root
+
+    root, out = px4_root(), tmp_path / "cal"
+    started = time.monotonic()
+    done = subprocess.run([sys.executable, "-m", "gcs", "calibrate", "--px4", str(root), "--px4-first-instance",
+                           str(FIRST_INSTANCE), "--types", "px4_sih_quadx", "--box=-15,-15,2,15,15,10",
+                           "--duration", "30", "--speed", "2", "--out", str(out),
+                           *[f"--px4-param={p}" for p in ("SIH_MASS=1.5", "SIH_T_MAX=7", "SIH_KDV=2")]],
+                          capture_output=True, text=True, timeout=400)
+    wall = time.monotonic() - started
+    print(done.stdout[-2000:], done.stderr[-3000:])
+    assert done.returncode == 0
+    record = json.loads((out / "calibration.json").read_text())
+    assert record["state"] == "completed" and record["result"]["reached_target"]
+    streams, = read_log(record["tlog"])
+    assert streams.airframe == 10040 and streams.sysid == 1
+    segment, = streams.segments(0.01)
+    assert segment.duration >= 30.0
+    # the vehicle's own clock (the .tlog's LOCAL_POSITION_NED boot times) ran faster than the wall: PX4 kept about
+    # 1.6 of the 2 asked for on this machine; the whole command, start-up and landing included, is the wall here
+    flown = streams.position.t[-1] - streams.position.t[0]
+    assert flown / wall > 1.0, (flown, wall)
+    home = np.array([-2.0, 0.0])  # vehicle 1's home in the world: the tlog's positions are from its local origin
+    horizontal = segment.position[:, :2] + home
+    assert np.all(np.abs(horizontal) <= 15.0 - 0.3)  # 1 m planned margin, less PX4's tracking (0.25-0.46 m mean)
+    ulog, = record["ulogs"]
+    assert ULog(ulog, ["vehicle_local_position"]).initial_parameters["SIH_MASS"] == pytest.approx(1.5)
+    type_out, model_out = tmp_path / "heavy.yaml", tmp_path / "heavy_response.json"
+    assert main(["learn", record["tlog"], "--type", "heavy", "--template", "px4_sih_quadx", "--window", "8",
+                 "--out", str(model_out), "--type-out", str(type_out)]) == 0
+    learned = load_vehicle_type(type_out)
+    # SIH_KDV / SIH_MASS times the template's 1 kg; 1.285 from a 96 s calibration; 10 %: a 30 s one sees fewer legs
+    assert learned.airframe.drag_translational[0] == pytest.approx(2.0 / 1.5 * 1.0, rel=0.1)
+    assert learned.autostart == 10040

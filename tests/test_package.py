@@ -88,7 +88,8 @@ def test_the_installed_package_holds_its_data(installed, tmp_path):
     assert names == sorted(p.relative_to(ROOT / "gcs/core/data").as_posix()
                            for p in (ROOT / "gcs/core/data").rglob("*") if p.suffix in kept)
     listed = _run(installed / "gcs", "vehicle-types", cwd=tmp_path)
-    assert [line.split()[0] for line in listed.splitlines()[1:]] == ["px4_sih_quadx", "quad_a", "quad_b"]
+    names = [line.split()[0] for line in listed.splitlines()[1:]]
+    assert names == ["px4_sih_heavy", "px4_sih_quadx", "quad_a", "quad_b"]
 
 
 def test_gcs_plan_of_the_packaged_paper_scenario_from_outside_the_checkout(installed, tmp_path):

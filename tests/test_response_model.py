@@ -163,12 +163,12 @@ def test_gcs_learn_writes_a_model_with_its_held_out_record(tmp_path, capsys):
     model = ResponseModel.load(out)
     assert model.vehicle_type == "px4_sih_quadx" and model.record["sources"] == [str(TLOG)]
     assert model.record["airframe"] is None  # this log has no SYS_AUTOSTART (the station asks for it since)
-    # the type file: the template's airframe, the learned drag (times the template's 1 kg), the template's limits
-    # where PX4 flew what it was asked (the paper mission asks 7.7 m/s of a 12 m/s PX4: nowhere near saturation)
+    # the type file: the template's airframe, the drag the log's tilt shows (PX4 SIH's SIH_KDV / SIH_MASS is 1 /s;
+    # 0.99-1.01 from three whole flights: 5 % for this 38 s piece), the template's limits where PX4 flew what it was
+    # asked (the paper mission asks 7.7 m/s of a 12 m/s PX4: nowhere near saturation)
     learned, stock = load_vehicle_type(type_out), load_vehicle_types()["px4_sih_quadx"]
     assert learned.autostart == 10040
-    assert learned.airframe.drag_translational == pytest.approx(
-        [model.horizontal.drag, model.horizontal.drag, model.vertical.drag], abs=1e-4)
+    assert learned.airframe.drag_translational == pytest.approx([1.0] * 3, abs=0.05)
     assert learned.position == stock.position and learned.px4 == stock.px4
     one = model.record["held_out"]["1 s"]
     assert one["response"] <= 0.5 * min(one["mass_point (px4_sih_quadx)"], one["physics (quad_a)"])

@@ -41,7 +41,7 @@ def _own_type(folder, name="quad_c", mass=None):
 def test_packaged_defaults_alone():
     s = settings()
     assert s.vehicle_type_dirs == [PACKAGED / "vehicles"]
-    assert sorted(load_vehicle_types()) == ["px4_sih_quadx", "quad_a", "quad_b"]
+    assert sorted(load_vehicle_types()) == ["px4_sih_heavy", "px4_sih_quadx", "quad_a", "quad_b"]
     assert s.find_scenario("paper") == PAPER_SCENARIO
     assert model_path(None, "quad_a", "cnn_lstm_stream") == PACKAGED / "models" / "quad_a_cnn_lstm_stream.pt"
 
@@ -53,7 +53,8 @@ def test_a_users_vehicle_type_is_added_and_shadows_a_packaged_one_by_name(monkey
     _own_type(mine, "quad_a", mass=packaged_mass + 0.25)
     monkeypatch.setenv("FORMATION_GCS_VEHICLE_TYPES", str(mine))
     types = load_vehicle_types()
-    assert sorted(types) == ["px4_sih_quadx", "quad_a", "quad_b", "quad_c"]  # the packaged ones were not copied
+    # the packaged ones were not copied
+    assert sorted(types) == ["px4_sih_heavy", "px4_sih_quadx", "quad_a", "quad_b", "quad_c"]
     assert types["quad_a"].airframe.mass == packaged_mass + 0.25  # exact: the value written, read back
 
 
@@ -134,7 +135,7 @@ def test_cli_vehicle_types_lists_the_users_type(tmp_path, capsys):
     _own_type(tmp_path / "types")
     assert cli.main(["--vehicle-types", str(tmp_path / "types"), "vehicle-types"]) == 0
     names = [line.split()[0] for line in capsys.readouterr().out.splitlines()[1:]]
-    assert names == ["quad_c", "px4_sih_quadx", "quad_a", "quad_b"]  # the user's folder first
+    assert names == ["quad_c", "px4_sih_heavy", "px4_sih_quadx", "quad_a", "quad_b"]  # the user's folder first
 
 
 @pytest.mark.parametrize(("value", "message"), [
