@@ -153,16 +153,17 @@ def test_gcs_calibrate_flies_a_heavier_px4_airframe_faster_than_real_time_and_le
     record = json.loads((out / "calibration.json").read_text())
     assert record["state"] == "completed" and record["result"]["reached_target"]
     streams, = read_log(record["tlog"])
-    assert streams.airframe == 10040 and streams.sysid == 1
+    assert (streams.airframe, streams.sysid) == (10040, 1)
     segment, = streams.segments(0.01)
-    assert segment.duration >= 30.0
+    assert segment.duration >= 30.0, segment.duration
     # the vehicle's own clock (the .tlog's LOCAL_POSITION_NED boot times) ran faster than the wall: PX4 kept about
     # 1.6 of the 2 asked for on this machine; the whole command, start-up and landing included, is the wall here
     flown = streams.position.t[-1] - streams.position.t[0]
     assert flown / wall > 1.0, (flown, wall)
     home = np.array([-2.0, 0.0])  # vehicle 1's home in the world: the tlog's positions are from its local origin
     horizontal = segment.position[:, :2] + home
-    assert np.all(np.abs(horizontal) <= 15.0 - 0.3)  # 1 m planned margin, less PX4's tracking (0.25-0.46 m mean)
+    # 1 m planned margin, less PX4's tracking (0.25-0.46 m mean)
+    assert np.abs(horizontal).max() <= 15.0 - 0.3, np.abs(horizontal).max(axis=0)
     ulog, = record["ulogs"]
     assert ULog(ulog, ["vehicle_local_position"]).initial_parameters["SIH_MASS"] == pytest.approx(1.5)
     type_out, model_out = tmp_path / "heavy.yaml", tmp_path / "heavy_response.json"
