@@ -117,6 +117,7 @@ def calibrate_command(args) -> int:
           f"{planned.duration:.0f} s of excitation in the box {low.tolist()}..{high.tolist()}, at most "
           f"{limits.speed:.1f} m/s, climbing {limits.climb:.1f} and descending {limits.descent:.1f} m/s, "
           f"{limits.acceleration:.1f} m/s^2; records in {out}")
+
     def planner(sc, leader):
         return ExcitationPlanner(sc, leader, low, high, limits, settings)
 
@@ -134,6 +135,9 @@ def calibrate_command(args) -> int:
     except (Px4SitlError, TimeoutError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except asyncio.CancelledError:  # Ctrl-C before the flight began (once it has, the mission is aborted)
+        print("interrupted before the calibration flew", file=sys.stderr)
+        return 130
     finally:
         if fleet is not None:
             fleet.stop()

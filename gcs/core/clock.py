@@ -105,19 +105,15 @@ class ScaledTimeLoop(asyncio.SelectorEventLoop):
 
 def run_scaled(main: Callable[[], Awaitable[T]], speed: float) -> T:
     """Run the coroutine ``main()`` to its end on a fresh :class:`ScaledTimeLoop` (on the usual loop at speed 1)."""
-    if speed == 1:
-        return asyncio.run(main())
-    loop = ScaledTimeLoop(speed)
-    try:
-        return loop.run_until_complete(main())
-    finally:
-        loop.run_until_complete(loop.shutdown_asyncgens())
-        loop.close()
+    return asyncio.run(main()) if speed == 1 else _run_on(ScaledTimeLoop(speed), main)
 
 
 def run_virtual(main: Callable[[], Awaitable[T]], start: float = 0.0) -> T:
     """Run the coroutine ``main()`` to its end on a fresh :class:`VirtualTimeLoop`."""
-    loop = VirtualTimeLoop(start)
+    return _run_on(VirtualTimeLoop(start), main)
+
+
+def _run_on(loop: asyncio.AbstractEventLoop, main: Callable[[], Awaitable[T]]) -> T:
     try:
         return loop.run_until_complete(main())
     finally:
