@@ -87,7 +87,7 @@ def test_a_calibration_flies_its_box_on_sim_bridge_and_its_log_learns_the_vehicl
     assert executor.state == State.COMPLETED, executor.reason
     assert executor.result["reached_target"] and not any(armed.values())
     flown = executor.mission.state[:, :, :3]
-    # every vehicle in the box; 0.3 m: the 1 m margin the plan keeps, less sim_bridge's tracking (0.03 m mean)
+    # every vehicle in the box; 0.3 m: the 1-2 m margin the plan keeps, less sim_bridge's tracking (0.03 m mean)
     assert np.all(flown >= low + 0.3) and np.all(flown <= high - 0.3)
     assert executor.result["mean_speed_mps"] >= 2.0 and executor.result["tracking_error_m"] <= 0.1
 
@@ -106,7 +106,7 @@ def test_gcs_calibrate_refuses_a_box_that_does_not_hold_the_take_off(capsys):
     code = main(["calibrate", "--types", "quad_a", "--box=-20,-20,5,20,20,12", "--link", "udpin:127.0.0.1:1"])
     assert code == 2
     assert ("the box [-20.0, -20.0, 5.0]..[20.0, 20.0, 12.0] does not hold the formation at its take-off points "
-            "[[-2.0, 0.0, 3.0]] with 1 m to spare" in capsys.readouterr().err)
+            "[[-2.0, 0.0, 3.0]] with [2.0, 2.0, 1.0] m to spare" in capsys.readouterr().err)
     code = main(["calibrate", "--types", "quad_a", "--box=-20,-20,5,20,20", "--link", "udpin:127.0.0.1:1"])
     assert code == 2 and "--box: expected 6 comma-separated numbers" in capsys.readouterr().err
 
@@ -114,7 +114,7 @@ def test_gcs_calibrate_refuses_a_box_that_does_not_hold_the_take_off(capsys):
 def test_the_free_box_keeps_every_vehicle_a_margin_inside():
     offsets = paper_layout(["quad_a"] * 4).offsets
     low, high = free_box([-10, -10, 2], [10, 10, 12], offsets)
-    assert low.tolist() == [-7.0, -7.0, 3.0] and high.tolist() == [7.0, 9.0, 11.0]
+    assert low.tolist() == [-6.0, -6.0, 3.0] and high.tolist() == [6.0, 8.0, 11.0]
 
 
 def test_a_scaled_clock_runs_its_timers_faster_than_the_wall():
@@ -162,8 +162,8 @@ def test_gcs_calibrate_flies_a_heavier_px4_airframe_faster_than_real_time_and_le
     assert flown / wall > 1.0, (flown, wall)
     home = np.array([-2.0, 0.0])  # vehicle 1's home in the world: the tlog's positions are from its local origin
     horizontal = segment.position[:, :2] + home
-    # 1 m planned margin, less PX4's tracking (0.25-0.46 m mean)
-    assert np.abs(horizontal).max() <= 15.0 - 0.3, np.abs(horizontal).max(axis=0)
+    # in the box: 2 m planned margin, less PX4's overshoot (up to 0.5 m) and its frame's offset from its home (0.4 m)
+    assert np.abs(horizontal).max() <= 15.0 - 0.5, np.abs(horizontal).max(axis=0)  # in it, 0.5 m to spare
     ulog, = record["ulogs"]
     assert ULog(ulog, ["vehicle_local_position"]).initial_parameters["SIH_MASS"] == pytest.approx(1.5)
     type_out, model_out = tmp_path / "heavy.yaml", tmp_path / "heavy_response.json"

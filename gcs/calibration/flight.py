@@ -23,7 +23,9 @@ from .excitation import DT, Excitation, ExcitationError, Limits, Settings, draw
 
 HORIZON = 100  # ms a cycle, as the planner's
 STRIDE = 10  # ms: the step of the histories the executor samples (unused here)
-BOX_MARGIN = 1.0  # m: every vehicle's planned point keeps this far inside the box (its tracking error's room)
+# m (x, y, z): every vehicle's planned point keeps this far inside the box, its tracking's and its frame's room (PX4
+# SIH overshot a stop by up to 0.5 m, and its local frame sits up to 0.4 m off its home horizontally, 0.7 m vertically)
+BOX_MARGIN = np.array([2.0, 2.0, 1.0])
 TIME_MARGIN = 120.0  # s beyond the excitation's legs that the mission may take (the last leg, settling)
 MAP_CELLS = 2_000_000  # grid cells of the scenario's map: its resolution is chosen to stay under them
 
@@ -48,7 +50,8 @@ def check_fits(formation: Formation, low, high, takeoff_altitude: float) -> None
     if np.any(start < free_low - 1e-9) or np.any(start > free_high + 1e-9):
         points = (start + formation.offsets).round(2).tolist()
         raise ExcitationError(f"the box {list(map(float, low))}..{list(map(float, high))} does not hold the formation "
-                              f"at its take-off points {points} with {BOX_MARGIN:g} m to spare: give a box that does "
+                              f"at its take-off points {points} with {BOX_MARGIN.tolist()} m to spare: give a box that "
+                              "does "
                               f"(the take-off height is {takeoff_altitude:g} m above the start)")
 
 
@@ -95,7 +98,7 @@ class ExcitationPlanner:
         free_low, free_high = free_box(self.low, self.high, self.offsets)
         keep_off = 2.0 * self.scenario.planner.arrival_tolerance
         self.excitation = draw(self.leader, self.scenario.target, free_low, free_high, self.limits, self.settings,
-                               keep_off, entry=BOX_MARGIN)  # a take-off lower than planned (PX4's height is off)
+                               keep_off, entry=BOX_MARGIN[2])  # a take-off lower than planned (PX4's height is off)
         return STRIDE, 1
 
     async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None) -> Plan:
