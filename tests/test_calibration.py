@@ -170,6 +170,7 @@ def test_gcs_calibrate_flies_a_heavier_px4_airframe_faster_than_real_time_and_le
     assert main(["learn", record["tlog"], "--type", "heavy", "--template", "px4_sih_quadx", "--window", "8",
                  "--out", str(model_out), "--type-out", str(type_out)]) == 0
     learned = load_vehicle_type(type_out)
-    # SIH_KDV / SIH_MASS times the template's 1 kg; 1.285 from a 96 s calibration; 10 %: a 30 s one sees fewer legs
-    assert learned.airframe.drag_translational[0] == pytest.approx(2.0 / 1.5 * 1.0, rel=0.1)
+    # SIH_KDV / SIH_MASS times the template's 1 kg: 1.285 from a 96 s calibration; a 30 s one sees fewer fast legs
+    # (1.19-1.30 in four runs), 20 % apart from the point mass's 1.0 of the template it started from
+    assert learned.airframe.drag_translational[0] == pytest.approx(2.0 / 1.5 * 1.0, rel=0.15)
     assert learned.autostart == 10040

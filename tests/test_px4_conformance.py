@@ -30,8 +30,9 @@ PX4_READY_S = 3.0  # s from SITL's first heartbeat to STANDBY and pre-arm passed
 PX4_ONLY = re.compile(r"^\[logger\]")  # PX4's ULog file names: the simulator writes no flight logs
 BOOT_S = 1.0  # s on boot times: the estimator converges later on a loaded machine (README: 4.5-7 s from start)
 TIMELINES = ("first_takeoff", "second_takeoff", "third_takeoff", "offboard_loss", "datalink", "land", "rtl")
-CAUSE_S = 0.25  # s on texts that follow their cause at once (failsafe, RTL, link back): PX4's 1.00-1.08 s after
-# COM_OF_LOSS_T's 1 s, within a 20 Hz setpoint period and a 10 ms chunk
+CAUSE_S = 0.4  # s on texts that follow their cause at once (failsafe, RTL, link back): PX4's 1.00-1.08 s after
+# COM_OF_LOSS_T's 1 s, within a 20 Hz setpoint period and a 10 ms chunk; the link's texts came 0.29 and 0.35 s after
+# the simulator's in a CI run of 2026-12-18 (PX4 sends what it queued while the link was down at its own pace)
 TEXT_S = 1.5  # s on take-off detected: PX4's land detector calls it once the thrust is up, 0.9-1.0 s after
 # NAV_TAKEOFF, before the vehicle rises; the simulator once it leaves the ground (its climb setpoint ramps up first)
 # s that the land detector ("Landing detected", then the disarm) may fire before and after PX4's. PX4's waits for
