@@ -23,7 +23,15 @@ from gcs.core.settings import STATION_CONFIG
 from gcs.px4_sitl import Px4Fleet, Px4SitlError, sitl_dir
 
 from .excitation import Limits, Settings, draw
-from .flight import ExcitationPlanner, calibration_scenario, check_fits, excitation_end, free_box, paper_layout
+from .flight import (
+    ExcitationPlanner,
+    calibration_scenario,
+    check_fits,
+    excitation_end,
+    free_box,
+    paper_layout,
+    takeoff_point,
+)
 
 READY_TIMEOUT = 60.0  # s (on the vehicles' clock) for every vehicle to be heard and pass its pre-arm checks
 
@@ -106,8 +114,8 @@ def calibrate_command(args) -> int:
     limits = Limits.of(types, args.share, args.max_speed)
     settings = Settings(duration=args.duration, seed=args.seed)
     check_fits(formation, low, high, mission.takeoff_altitude)
-    nominal = np.asarray(formation.leader_start) + [0.0, 0.0, mission.takeoff_altitude]
-    planned = draw(nominal, excitation_end(formation, low, high, mission.takeoff_altitude),
+    takeoff = mission.takeoff_altitude
+    planned = draw(takeoff_point(formation, takeoff), excitation_end(formation, low, high, takeoff),
                    *free_box(low, high, formation.offsets), limits, settings)  # refused here, not in the air
     scenario = calibration_scenario(formation, origin, low, high, mission.takeoff_altitude, args.duration)
     out = args.out or Path("out/calibration") / f"{'-'.join(sorted({t.name for t in types}))}-seed{args.seed}"
@@ -121,10 +129,10 @@ def calibrate_command(args) -> int:
     def planner(sc, leader):
         return ExcitationPlanner(sc, leader, low, high, limits, settings)
 
-    fleet = None
+    fleet, params = None, _params(args.px4_param)
     if args.px4 is not None:
         fleet = Px4Fleet.for_scenario(sitl_dir(args.px4 or None), out / "px4", scenario,
-                                      first_instance=args.px4_first_instance, params=_params(args.px4_param),
+                                      first_instance=args.px4_first_instance, params=params,
                                       speed=args.speed)
     links = fleet.links if fleet else (args.link or config.urls)
     try:
@@ -145,7 +153,7 @@ def calibrate_command(args) -> int:
     record = {"mission": row["id"], "state": row["state"], "reason": row["reason"], "tlog": str(tlog),
               "ulogs": [str(p) for p in fleet.logs()] if fleet else [], "types": [t.name for t in types],
               "box": box, "limits": limits.__dict__, "settings": settings.__dict__, "speed": args.speed,
-              "px4_params": _params(args.px4_param) if fleet else {}, "result": row["result"]}
+              "px4_params": params if fleet else {}, "result": row["result"]}
     (out / "calibration.json").write_text(json.dumps(record, indent=1))
     print(f"\n{row['state']}{': ' + row['reason'] if row['reason'] else ''}\nflight log {tlog}")
     if record["ulogs"]:

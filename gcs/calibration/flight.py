@@ -18,10 +18,10 @@ import numpy as np
 from gcs.core.formation import Formation
 from gcs.core.scenario import GeodeticOrigin, Scenario, parse_scenario
 from gcs.mission.planners import Plan
+from gcs.planning.planner import HORIZON
 
 from .excitation import DT, Excitation, ExcitationError, Limits, Settings, draw
 
-HORIZON = 100  # ms a cycle, as the planner's
 STRIDE = 10  # ms: the step of the histories the executor samples (unused here)
 # m (x, y, z): every vehicle's planned point keeps this far inside the box, its tracking's and its frame's room (PX4
 # SIH overshot a stop by up to 0.5 m, and its local frame sits up to 0.4 m off its home horizontally, 0.7 m vertically)
@@ -43,9 +43,14 @@ def free_box(low, high, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             np.asarray(high) - BOX_MARGIN - offsets.max(axis=0))
 
 
+def takeoff_point(formation: Formation, takeoff_altitude: float) -> np.ndarray:
+    """The leader's point once the formation has taken off as planned."""
+    return np.asarray(formation.leader_start) + [0.0, 0.0, takeoff_altitude]
+
+
 def check_fits(formation: Formation, low, high, takeoff_altitude: float) -> None:
     """Refuse a box that does not hold every vehicle, BOX_MARGIN to spare, at its take-off point."""
-    start = np.asarray(formation.leader_start) + [0.0, 0.0, takeoff_altitude]
+    start = takeoff_point(formation, takeoff_altitude)
     free_low, free_high = free_box(low, high, formation.offsets)
     if np.any(start < free_low - 1e-9) or np.any(start > free_high + 1e-9):
         points = (start + formation.offsets).round(2).tolist()
@@ -57,7 +62,7 @@ def check_fits(formation: Formation, low, high, takeoff_altitude: float) -> None
 
 def excitation_end(formation: Formation, low, high, takeoff_altitude: float) -> list[float]:
     """Where a calibration's excitation ends: the free box's corner farthest from the start, at the start's height."""
-    start = np.asarray(formation.leader_start) + [0.0, 0.0, takeoff_altitude]
+    start = takeoff_point(formation, takeoff_altitude)
     free_low, free_high = free_box(low, high, formation.offsets)
     corners = np.array(list(itertools.product(*zip(free_low[:2], free_high[:2], strict=True))))
     far = corners[np.argmax(np.linalg.norm(corners - start[:2], axis=1))]
