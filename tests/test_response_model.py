@@ -4,6 +4,7 @@ PX4 SIH vehicle's own flight it predicts held-out seconds far better than the po
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -170,9 +171,10 @@ def test_gcs_learn_writes_a_model_with_its_held_out_record(tmp_path, capsys):
     assert learned.autostart == 10040
     assert learned.airframe.drag_translational == pytest.approx([1.0] * 3, abs=0.05)
     assert learned.position == stock.position and learned.px4 == stock.px4
-    one = model.record["held_out"]["1 s"]
-    assert one["response"] <= 0.5 * min(one["mass_point (px4_sih_quadx)"], one["physics (quad_a)"])
-    assert list(model.record["held_out"]) == ["0.1 s", "1 s", "10 s"]  # the held-out 14 s hold 10 s rollouts
+    held_out = model.record["held_out"]
+    assert held_out["response (px4_sih_quadx)"]["1"] <= 0.5 * min(held_out["mass_point (px4_sih_quadx)"]["1"],
+                                                                   held_out["physics (quad_a)"]["1"])
+    assert all(list(row) == ["0.1", "1", "10"] for row in held_out.values())  # the held-out 14 s hold 10 s rollouts
     printed = capsys.readouterr().out
     assert f"wrote {out}" in printed and "on the last 37% of each segment" in printed and f"wrote {type_out}" in printed
 
@@ -192,3 +194,39 @@ def test_a_fit_refuses_logs_of_two_airframes():
     a, b = _synthetic_flight(1, seconds=10.0), _synthetic_flight(2, seconds=10.0)
     with pytest.raises(ResponseModelError, match=r"airframes \(SYS_AUTOSTART 4001 in b.tlog, SYS_AUTOSTART 10040"):
         fit([dataclasses.replace(a, airframe=10040), dataclasses.replace(b, airframe=4001, source="b.tlog")], "x")
+
+
+def test_evaluate_predictors_on_a_logged_flight_prints_tables_4_and_5_and_plots_them(tmp_path, capsys):
+    """The shipped PX4 SIH response model against the point mass and quad_a's physics on a logged PX4 flight it was
+    not fitted to: Table 4's horizons up to 10 s, Table 5's 10 s rollouts, the JSON and the plot."""
+    from gcs.cli import main
+
+    out, plot = tmp_path / "logs.json", tmp_path / "logs.png"
+    assert main(["evaluate-predictors", "--data", str(TLOG), "--vehicle-types", "px4_sih_quadx", "--predictors",
+                 "response", "mass_point", "physics", "--rollouts", "24", "--json", str(out), "--plot", str(plot)]) == 0
+    rows = json.loads(out.read_text())["px4_sih_quadx"]
+    assert list(rows) == ["response (px4_sih_quadx)", "mass_point (px4_sih_quadx)", "physics (quad_a)"]
+    for name, row in rows.items():
+        assert list(row["horizons"]) == ["0.1", "0.5", "1", "5", "10"]
+        assert all(h["rollouts"] == 24 and h["diverged"] == 0 for h in row["horizons"].values()), name
+        errors = [h["mae_m"] for h in row["horizons"].values()]
+        assert errors == sorted(errors), name  # further ahead, further off (measured 0.03 -> 1.6 m)
+    response, others = rows["response (px4_sih_quadx)"], [rows["mass_point (px4_sih_quadx)"], rows["physics (quad_a)"]]
+    for h in ("1", "10"):  # the issue's bar: at most half of either model's error (measured 0.23 vs 0.86-0.91 m at 1 s)
+        assert response["horizons"][h]["mae_m"] <= 0.5 * min(o["horizons"][h]["mae_m"] for o in others), h
+    assert response["closed_loop"]["mae_m"] <= 0.5 * min(o["closed_loop"]["mae_m"] for o in others)
+    assert plot.stat().st_size > 20_000
+    printed = capsys.readouterr().out
+    assert "Table 4: mean error (m) after each horizon" in printed and "response (px4_sih_quadx)" in printed
+
+
+def test_evaluate_predictors_refuses_logs_without_one_type_or_mixed_with_simulated_data(tmp_path, capsys):
+    from gcs.cli import main
+
+    assert main(["evaluate-predictors", "--data", str(TLOG)]) == 2
+    assert "logged flights are of one vehicle type: name it, --vehicle-types TYPE" in capsys.readouterr().err
+    assert main(["evaluate-predictors", "--data", str(TLOG), str(tmp_path / "a.npz"), "--vehicle-types",
+                 "px4_sih_quadx"]) == 2
+    assert f"--data mixes flight logs with other files ({tmp_path / 'a.npz'})" in capsys.readouterr().err
+    assert main(["evaluate-predictors", "--data", str(TLOG), "--vehicle-types", "px4_sih_quadx", "--sysid", "9"]) == 2
+    assert "no offboard segment of vehicle(s) 9 of 10 ms steps in 1 log(s)" in capsys.readouterr().err

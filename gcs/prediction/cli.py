@@ -17,6 +17,8 @@ from gcs.vehicle.disturbance import Disturbances
 
 TEST_SEED = 1_000_003  # evaluation flights use seeds no training command defaults to
 TEST_WIND_LEVELS = (*WIND_LEVELS, 1.0)
+SIMULATED_PREDICTORS = ("physics", "mass_point", *NETWORKS)  # response is learned from a vehicle's logs
+HELD_OUT_HORIZONS = (0.1, 1.0, 10.0)  # s: gcs learn's test
 
 
 def _types(directory: Path | None, names: list[str]):
@@ -56,28 +58,34 @@ def train_command(args) -> int:
     return 0
 
 
+LOG_SUFFIXES = (".ulg", ".tlog", ".tlog.gz")
+
+
+def log_segments(paths: list[Path], step: float, sysids: list[int] | None = None) -> list:
+    """The offboard segments of the logs (of these vehicles only, where given), resampled every ``step`` s."""
+    from gcs.logs import read_log
+
+    vehicles = [streams for path in paths for streams in read_log(path) if not sysids or streams.sysid in sysids]
+    for v in vehicles:
+        v.warn_if_damaged()
+    found = [s for streams in vehicles for s in streams.segments(step)]
+    if not found:
+        which = f" of vehicle(s) {', '.join(map(str, sysids))}" if sysids else ""
+        raise FlightDataError(f"no offboard segment{which} of {step * 1e3:g} ms steps in {len(paths)} log(s)")
+    return found
+
+
 def learn_command(args) -> int:
     """Fit a response model to a vehicle's logs; test it on other logs (``--test``), else on each segment's held-out
     end, beside the point mass and the physics model of the type (when the type is known here)."""
     from tqdm import tqdm
 
-    from gcs.logs import read_log
     from gcs.prediction.learned_type import learned_type, measured, write_type
-    from gcs.prediction.response import ResponseModel, ResponseModelError, Windows, fit, split
+    from gcs.prediction.log_evaluation import contenders, evaluate_on_logs, print_log_tables, response_contender
+    from gcs.prediction.response import ResponseModel, fit, split
 
-    def segments(paths: list[Path]) -> list:
-        vehicles = [streams for path in paths for streams in read_log(path)
-                    if not args.sysid or streams.sysid in args.sysid]
-        for v in vehicles:
-            v.warn_if_damaged()
-        found = [s for streams in vehicles for s in streams.segments(args.step)]
-        if not found:
-            which = f" of vehicle(s) {', '.join(map(str, args.sysid))}" if args.sysid else ""
-            raise FlightDataError(f"no offboard segment{which} of {args.step * 1e3:g} ms steps in {len(paths)} log(s)")
-        return found
-
-    train, test = (segments(args.logs), segments(args.test)) if args.test else split(segments(args.logs),
-                                                                                      args.hold_out)
+    train, test = ((log_segments(args.logs, args.step, args.sysid), log_segments(args.test, args.step, args.sysid))
+                   if args.test else split(log_segments(args.logs, args.step, args.sysid), args.hold_out))
     prior = None if args.from_model is None else ResponseModel.load(args.from_model)
     with tqdm(desc=f"fitting {args.type_name}'s response", unit=" iteration", file=sys.stderr) as bar:
         model = fit(train, args.type_name, lambda k, cost: (bar.update(), bar.set_postfix(cost=f"{cost:.1f}")),
@@ -86,20 +94,10 @@ def learn_command(args) -> int:
     template_name = args.template or (args.type_name if args.type_name in known else "px4_sih_quadx")
     template, = _types(args.vehicles_dir, [template_name])
     learned = learned_type(args.type_name, template, model, train)
-    baselines = {"mass_point": learned, "physics": known.get(args.baseline_type)}
-    held_out = {}
-    for seconds in (0.1, 1.0, 10.0):
-        try:
-            windows = Windows.cut(test, round(seconds / args.step), max(1, round(0.1 / args.step)))
-        except ResponseModelError:
-            continue  # no held-out piece that long
-        row = {"rollouts": len(windows.p), "response": float(windows.errors(model).mean())}
-        for name, vtype in baselines.items():
-            if vtype is not None:
-                row[f"{name} ({vtype.name})"] = float(windows.predictor_errors(load_predictor(name, [vtype]), vtype,
-                                                                               args.step).mean())
-        held_out[f"{seconds:g} s"] = row
-    model.record["held_out"] = held_out
+    baselines, _ = contenders(["mass_point", "physics"], learned, known.get(args.baseline_type), args.step)
+    held_out = evaluate_on_logs(test, [response_contender(model), *baselines], horizons=HELD_OUT_HORIZONS)
+    model.record["held_out"] = {name: {h: r["mae_m"] for h, r in row["horizons"].items()}
+                                for name, row in held_out.items()}
     tested = f"{len(args.test)} other log(s)" if args.test else f"the last {args.hold_out:.0%} of each segment"
     model.record["tested_on"] = [str(p) for p in args.test] if args.test else tested
     out = args.out or settings().model_output / f"{args.type_name}_response.json"
@@ -110,35 +108,69 @@ def learn_command(args) -> int:
     write_type(learned, template, measured(train), type_out)
     print(f"wrote {type_out}: vehicle type {learned.name} (airframe {learned.autostart}; what the logs do not show: "
           f"{template.name}'s)")
-    print(f"held-out rollout error (m, mean), on {tested}:")
-    for horizon, row in held_out.items():
-        print(f"  {horizon:>5}  " + "  ".join(f"{k} {v:.3f}" if k != "rollouts" else f"{v} rollouts"
-                                             for k, v in row.items()))
+    print_log_tables(held_out, f"held-out rollout error (m, mean after each horizon), on {tested}:")
     return 0
 
 
 def evaluate_command(args) -> int:
+    if args.data and any(p.name.endswith(LOG_SUFFIXES) for p in args.data):
+        return evaluate_logs_command(args)
     from gcs.prediction.evaluation import evaluate, plot_comparison
 
-    types = _types(args.vehicles_dir, args.vehicle_types)
+    types = _types(args.vehicles_dir, args.vehicle_types or ["quad_a", "quad_b"])
     results = {}
     for k, vehicle_type in enumerate(types):
         data = (FlightData.load(args.data[k]) if args.data else
                 generate(vehicle_type, args.trajectories, args.duration, TEST_SEED + k, Disturbances.load(args.wind),
                          tuple(args.wind_levels), dither=0.0))
-        predictors = {name: load_predictor(name, [vehicle_type], args.models_dir) for name in args.predictors}
+        predictors = {name: load_predictor(name, [vehicle_type], args.models_dir)
+                      for name in args.predictors or SIMULATED_PREDICTORS}
         results[vehicle_type.name] = evaluate(predictors, vehicle_type, data, seed=args.seed,
                                               rollout_count=args.rollouts)
     print_tables(results)
+    _write_results(args, results, plot_comparison)
+    return 0
+
+
+def evaluate_logs_command(args) -> int:
+    """The predictors on logged flights of one vehicle type (gcs.prediction.log_evaluation)."""
+    from gcs.prediction.evaluation import plot_comparison
+    from gcs.prediction.log_evaluation import contenders, evaluate_on_logs, print_log_tables
+
+    not_logs = [str(p) for p in args.data if not p.name.endswith(LOG_SUFFIXES)]
+    if not_logs:
+        raise FlightDataError(f"--data mixes flight logs with other files ({', '.join(not_logs)}): give logs "
+                              f"({', '.join(LOG_SUFFIXES)}) of one vehicle type, or `gcs datagen` files")
+    if not args.vehicle_types or len(args.vehicle_types) != 1:
+        raise VehicleConfigError("logged flights are of one vehicle type: name it, --vehicle-types TYPE")
+    vehicle_type, = _types(args.vehicles_dir, args.vehicle_types)
+    baseline = load_vehicle_types(args.vehicles_dir).get(args.baseline_type)
+    rows, missing = contenders(args.predictors or list(PREDICTORS), vehicle_type, baseline, args.step,
+                               args.models_dir)
+    for line in missing:
+        print(f"not compared: {line}", file=sys.stderr)
+    if not rows:
+        raise FlightDataError("none of the predictors can be compared on these logs (see above)")
+    segments = log_segments(args.data, args.step, args.sysid)
+    results = {vehicle_type.name: evaluate_on_logs(segments, rows, args.rollouts, args.seed)}
+    seconds = sum(s.duration for s in segments)
+    print_log_tables(results[vehicle_type.name],
+                     f"\n{vehicle_type.name}: {len(segments)} offboard segment(s), {seconds:.0f} s of flight in "
+                     f"{len(args.data)} log(s). Table 4: mean error (m) after each horizon; Table 5: mean and largest "
+                     "error (m) along the 10 s rollouts")
+    _write_results(args, results, plot_comparison)
+    return 0
+
+
+def _write_results(args, results: dict, plot) -> None:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=1))
         print(f"wrote {args.json}")
     if args.plot:
         args.plot.parent.mkdir(parents=True, exist_ok=True)
-        plot_comparison(results, args.plot)
+        plot(results, args.plot)
         print(f"wrote {args.plot}")
-    return 0
 
 
 def print_tables(results: dict) -> None:
@@ -190,23 +222,31 @@ def add_commands(sub) -> None:
                    help="predict the whole state change, as the paper does, not the nominal model's residual")
     p.set_defaults(func=train_command)
 
-    p = sub.add_parser("evaluate-predictors", help="the paper's Tables 3-5 on held-out flights",
-                       description="Compare predictors on held-out flights (generated with unseen seeds unless "
-                       "--data is given): one-step MSE, multi-step error and 10 s closed-loop MAE.")
-    p.add_argument("--vehicle-types", nargs="+", default=["quad_a", "quad_b"])
-    p.add_argument("--predictors", nargs="+", default=["physics", "mass_point", *NETWORKS], choices=PREDICTORS,
-                   help="(default: all but response, which is learned from a vehicle's logs: gcs learn)")
-    p.add_argument("--data", type=Path, nargs="+", help="test data, one file per vehicle type, in the same order")
+    p = sub.add_parser("evaluate-predictors", help="the paper's Tables 3-5 on held-out flights, simulated or logged",
+                       description="Compare predictors on held-out flights: generated with unseen seeds (one-step "
+                       "MSE, multi-step error and 10 s closed-loop MAE), or the flight logs (.ulg, .tlog) of one "
+                       "vehicle type given with --data (the error after 0.1-10 s and along 10 s rollouts).")
+    p.add_argument("--vehicle-types", nargs="+", help="(default: quad_a quad_b; with logs: the one type they are of)")
+    p.add_argument("--predictors", nargs="+", choices=PREDICTORS,
+                   help="(default: all; on simulated flights all but response, which is learned from logs)")
+    p.add_argument("--data", type=Path, nargs="+", help="test data: `gcs datagen` files, one per vehicle type in the "
+                   "same order, or flight logs (.ulg, .tlog, .tlog.gz) of one type")
     p.add_argument("--trajectories", type=int, default=16, help="generated test flights per type")
     p.add_argument("--duration", type=float, default=40.0)
     p.add_argument("--wind", type=Path, default=GUSTY_WIND)
     p.add_argument("--wind-levels", type=float, nargs="+", default=list(TEST_WIND_LEVELS),
                    help="wind multiples of the generated test flights (default: the training levels and full gusty)")
-    p.add_argument("--rollouts", type=int, default=64, help="10 s rollouts per type for Table 5")
+    p.add_argument("--rollouts", type=int, default=64, help="10 s rollouts per type for Table 5 (on logs: at most "
+                   "this many per horizon, seeded)")
     p.add_argument("--seed", type=int, default=0, help="seed of the start points")
     p.add_argument("--models-dir", type=Path, help="default: the settings' model folders")
     p.add_argument("--json", type=Path)
     p.add_argument("--plot", type=Path)
+    p.add_argument("--sysid", type=int, nargs="+", help="with logs: these vehicles of the logs only (default: all)")
+    p.add_argument("--step", type=float, default=0.01, help="with logs: s between resampled points (default: "
+                   "%(default)s, the planner's predictors')")
+    p.add_argument("--baseline-type", default="quad_a", help="with logs: the type whose physics model (and networks, "
+                   "where the logged type has none) is compared (default: %(default)s)")
     p.set_defaults(func=evaluate_command)
     p = sub.add_parser("learn", help="learn a vehicle's closed-loop response from its flight logs (.ulg, .tlog)",
                        description="Fit the response model (gcs.prediction.response: PX4's controller shape, numbers "

@@ -126,38 +126,55 @@ def evaluate(predictors: dict[str, Predictor], vehicle_type: VehicleType, data: 
 
 
 def plot_comparison(results: dict[str, dict], path) -> None:
-    """Figure 5/6 style: per vehicle type, one 10 s rollout in 3-D and per axis, truth vs every predictor."""
+    """Figure 5/6 style: per vehicle type, one 10 s rollout in 3-D and per axis, truth vs every predictor; for logged
+    flights also each predictor's mean error against the horizon."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     types = list(results)
-    fig = plt.figure(figsize=(16, 4.2 * len(types)))
+    columns = 5 if any("horizons" in r for rows in results.values() for r in rows.values()) else 4
+    fig = plt.figure(figsize=(4 * columns, 4.2 * len(types)))
     for row, vtype in enumerate(types):
         predictors = results[vtype]
-        truth = np.array(next(iter(predictors.values()))["closed_loop"]["example"]["truth"])
-        time = np.arange(1, len(truth) + 1) * ROLLOUT_SECONDS / len(truth)
-        ax3 = fig.add_subplot(len(types), 4, 4 * row + 1, projection="3d")
-        ax3.plot(*truth.T, "k", lw=2.5, label="flown")
-        axes = [fig.add_subplot(len(types), 4, 4 * row + k) for k in (2, 3, 4)]
-        for k, ax in enumerate(axes):
-            ax.plot(time, truth[:, k], "k", lw=2.5, label="flown")
-        for name, r in predictors.items():
-            pred = np.array(r["closed_loop"]["example"]["predicted"])
-            label = f"{name} (MAE {r['closed_loop']['mae_m']:.2f} m)"
-            ax3.plot(*pred.T, lw=1, label=label)
+        rolled = {name: r["closed_loop"] for name, r in predictors.items() if "closed_loop" in r}
+        if rolled:
+            example = next(iter(rolled.values()))["example"]
+            truth = np.array(example["truth"])
+            time = np.arange(1, len(truth) + 1) * example.get("seconds", ROLLOUT_SECONDS) / len(truth)
+            ax3 = fig.add_subplot(len(types), columns, columns * row + 1, projection="3d")
+            ax3.plot(*truth.T, "k", lw=2.5, label="flown")
+            axes = [fig.add_subplot(len(types), columns, columns * row + k) for k in (2, 3, 4)]
             for k, ax in enumerate(axes):
-                ax.plot(time, pred[:, k], lw=1, label=label)
-        ax3.set_title(f"{vtype}: 10 s closed-loop rollout")
-        ax3.set_xlabel("x (m)")
-        ax3.set_ylabel("y (m)")
-        ax3.set_zlabel("z (m)")
-        for k, ax in enumerate(axes):
-            ax.set_xlabel("time (s)")
-            ax.set_ylabel(f"{'xyz'[k]} (m)")
-            ax.grid(alpha=0.3)
-        axes[-1].legend(fontsize=7, loc="best")
+                ax.plot(time, truth[:, k], "k", lw=2.5, label="flown")
+            for name, cl in rolled.items():
+                pred = np.array(cl["example"]["predicted"])
+                label = f"{name} (MAE {cl['mae_m']:.2f} m)"
+                ax3.plot(*pred.T, lw=1, label=label)
+                for k, ax in enumerate(axes):
+                    ax.plot(time, pred[:, k], lw=1, label=label)
+            ax3.set_title(f"{vtype}: 10 s closed-loop rollout")
+            ax3.set_xlabel("x (m)")
+            ax3.set_ylabel("y (m)")
+            ax3.set_zlabel("z (m)")
+            for k, ax in enumerate(axes):
+                ax.set_xlabel("time (s)")
+                ax.set_ylabel(f"{'xyz'[k]} (m)")
+                ax.grid(alpha=0.3)
+            axes[-1].legend(fontsize=7, loc="best")
+        if columns == 5:
+            ax = fig.add_subplot(len(types), columns, columns * row + 5)
+            for name, r in predictors.items():
+                horizons = r["horizons"]
+                ax.plot([float(h) for h in horizons], [v["mae_m"] for v in horizons.values()], "o-", label=name)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_xlabel("horizon (s)")
+            ax.set_ylabel("mean position error (m)")
+            ax.set_title(f"{vtype}: error against horizon")
+            ax.grid(alpha=0.3, which="both")
+            ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

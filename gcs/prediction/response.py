@@ -126,7 +126,9 @@ def _rollout(c: dict[str, np.ndarray], a_max: float, dt: float, p, v, a, ref_pos
 
 @dataclass
 class Windows:
-    """Rollouts cut from logged segments: start states (B, 3) and references and true positions (B, S, 3)."""
+    """Rollouts cut from logged segments: start states (B, 3), the ``history`` s of states before each as the
+    planner's predictors take them (B, H, 12: p, v, roll, pitch, yaw, Euler rates, oldest first), and references
+    and true positions (B, S, 3)."""
 
     p: np.ndarray
     v: np.ndarray
@@ -135,12 +137,21 @@ class Windows:
     ref_vel: np.ndarray
     ref_acc: np.ndarray
     true_pos: np.ndarray
+    history: np.ndarray
 
     @classmethod
-    def cut(cls, segments: list[Segment], steps: int, every: int) -> Windows:
-        rows = [(s, k) for s in segments for k in range(round(ACCELERATION_SPAN / s.dt), len(s.t) - steps, every)]
+    def cut(cls, segments: list[Segment], steps: int, every: int, history: int = 1,
+            at_most: int | None = None, seed: int = 0) -> Windows:
+        """Every ``every`` steps a rollout of ``steps`` with ``history`` states before it; ``at_most`` of them
+        (a seeded sample) where there are more."""
+        rows = [(s, k) for s in segments
+                for k in range(max(round(ACCELERATION_SPAN / s.dt), history - 1), len(s.t) - steps, every)]
         if not rows:
             raise ResponseModelError(f"no segment is longer than {steps} steps: too little flight to fit or test")
+        if at_most is not None and len(rows) > at_most:
+            rows = [rows[i] for i in sorted(np.random.default_rng(seed).choice(len(rows), at_most, replace=False))]
+        states = {id(s): np.concatenate([s.position, s.velocity, s.attitude, np.gradient(s.attitude, s.dt, axis=0)],
+                                        axis=1) for s in segments}
 
         def take(name: str, offset: int = 0) -> np.ndarray:
             return np.array([getattr(s, name)[k + offset:k + offset + steps] for s, k in rows])
@@ -149,22 +160,28 @@ class Windows:
                    np.array([(s.velocity[k] - s.velocity[k - round(ACCELERATION_SPAN / s.dt)]) / ACCELERATION_SPAN
                              for s, k in rows]),
                    take("ref_position"), np.nan_to_num(take("ref_velocity")), np.nan_to_num(take("ref_acceleration")),
-                   take("position", 1))
+                   take("position", 1), np.array([states[id(s)][k + 1 - history:k + 1] for s, k in rows]))
+
+    def paths(self, model: ResponseModel) -> np.ndarray:
+        """The model's positions (B, S, 3) along each rollout."""
+        return model.rollout(self.p, self.v, self.a, self.ref_pos, self.ref_vel, self.ref_acc)[0]
 
     def errors(self, model: ResponseModel) -> np.ndarray:
         """Distance (B,) between each rollout's last position and the logged one."""
-        positions, _ = model.rollout(self.p, self.v, self.a, self.ref_pos, self.ref_vel, self.ref_acc)
-        return np.linalg.norm(positions[:, -1] - self.true_pos[:, -1], axis=1)
+        return np.linalg.norm(self.paths(model)[:, -1] - self.true_pos[:, -1], axis=1)
+
+    def predictor_paths(self, predictor, vehicle_type, step: float) -> np.ndarray:
+        """The positions (B, S, 3) of one of the planner's predictors (gcs.prediction.predictors) flying this type
+        from each logged history (cut at least as long as the predictor's) under the same references, held per
+        millisecond."""
+        ref_pos, ref_vel, ref_acc = (np.repeat(r, round(step / DT), axis=1)
+                                     for r in (self.ref_pos, self.ref_vel, self.ref_acc))
+        return predictor.rollout(self.history, [vehicle_type] * len(self.p), ref_pos, ref_vel, None, ref_acc)[..., :3]
 
     def predictor_errors(self, predictor, vehicle_type, step: float) -> np.ndarray:
-        """The same distances for one of the planner's predictors (gcs.prediction.predictors), flying this type
-        from each start state (attitude level) under the same references, held per millisecond."""
-        history = np.zeros((len(self.p), 1, 12))
-        history[:, 0, :3], history[:, 0, 3:6] = self.p, self.v
-        per_ms = (np.repeat(r, round(step / DT), axis=1) for r in (self.ref_pos, self.ref_vel, self.ref_acc))
-        ref_pos, ref_vel, ref_acc = per_ms
-        out = predictor.rollout(history, [vehicle_type] * len(self.p), ref_pos, ref_vel, None, ref_acc)
-        return np.linalg.norm(out[:, -1, :3] - self.true_pos[:, -1], axis=1)
+        """The same distances as :meth:`errors` for one of the planner's predictors."""
+        return np.linalg.norm(self.predictor_paths(predictor, vehicle_type, step)[:, -1] - self.true_pos[:, -1],
+                              axis=1)
 
 
 def split(segments: list[Segment], held_out: float) -> tuple[list[Segment], list[Segment]]:
