@@ -9,6 +9,13 @@ acceleration budget), and the path is then smoothed twice by a moving average on
 the box its waypoints were drawn in, and its speed, climb and descent rates stay under the
 legs' limits; its acceleration is the legs' plus what smoothing a corner's change of velocity
 adds (at most that change over ``smoothing``).
+
+At every stop on the way the reference also steps: it jumps ``step`` m (horizontally; half
+that vertically) towards the inside of the box, is held, and jumps back, with no feed-forward.
+A vehicle that tracks smooth references well shows its feedback only slowly; the step is how
+a response fit tells the position and velocity loops apart from the feed-forward (without steps
+a calibration of PX4 SIH fitted its velocity loop at 0.04 /s, and its 10 s rollouts on missions
+drifted by metres).
 """
 
 from __future__ import annotations
@@ -68,6 +75,8 @@ class Settings:
     seed: int = 0
     hover: tuple[float, float] = (0.5, 2.0)  # s of hover at a stop, drawn uniformly
     smoothing: float = 1.0  # s
+    step: float = 2.0  # m of the reference's step at a stop on the way (half that vertically); 0: none
+    step_hold: float = 2.0  # s the stepped reference is held, and then the stop's point again
 
 
 def draw(start, end, low, high, limits: Limits, settings: Settings = Settings(), keep_off: float = 0.0,
@@ -86,16 +95,33 @@ def draw(start, end, low, high, limits: Limits, settings: Settings = Settings(),
     rng = np.random.default_rng(settings.seed)
     for _ in range(100):  # a path whose leg happens to pass the end point is drawn again
         points, speeds, stops = _legs(rng, start, end, low, high, limits, settings)
-        raw, last_leg = _sample(points, speeds, stops, limits, settings, rng)
+        raw, last_leg, rests = _sample(points, speeds, stops, limits, settings, rng)
         path = _smooth(raw, settings.smoothing)
-        before = path[:max(1, last_leg - round(settings.smoothing / DT))]  # smoothing blends legs that far
+        steps = [_step(path[k], low, high, settings.step, rng) for k in rests] if settings.step > 0 else []
+        before = np.concatenate([path[:max(1, last_leg - round(settings.smoothing / DT))],  # smoothing blends legs
+                                 np.reshape(steps, (-1, 3))])  # that far
         if keep_off <= 0 or np.linalg.norm(before - end, axis=1).min() > keep_off:
             break
     else:
         raise ExcitationError(f"no path in the box keeps {keep_off:g} m from the end point until its last leg: give a "
                               "larger box")
     velocity = np.gradient(path, DT, axis=0)
-    return Excitation(path, velocity, np.gradient(velocity, DT, axis=0))
+    acceleration = np.gradient(velocity, DT, axis=0)
+    hold = round(settings.step_hold / DT)
+    for k, stepped in reversed(list(zip(rests, steps, strict=True))):  # from the end: the indices stay valid
+        block = np.concatenate([np.repeat(stepped[None], hold, axis=0), np.repeat(path[k][None], hold, axis=0)])
+        path, velocity, acceleration = (np.concatenate([x[:k], values, x[k:]]) for x, values in
+                                        ((path, block), (velocity, 0 * block), (acceleration, 0 * block)))
+    return Excitation(path, velocity, acceleration)
+
+
+def _step(point: np.ndarray, low: np.ndarray, high: np.ndarray, length: float, rng) -> np.ndarray:
+    """Where the reference steps to from ``point``: ``length`` m at a random heading and half that up or down, each
+    axis turned towards the inside of the box where it would leave it, and kept in it."""
+    heading = rng.uniform(0, 2 * np.pi)
+    d = np.array([length * np.cos(heading), length * np.sin(heading), rng.choice([-0.5, 0.5]) * length])
+    d = np.where((point + d < low) | (point + d > high), -d, d)
+    return np.clip(point + d, low, high)
 
 
 def _legs(rng, start, end, low, high, limits: Limits, s: Settings):
@@ -109,6 +135,7 @@ def _legs(rng, start, end, low, high, limits: Limits, s: Settings):
         flown.append("entry")
         speeds.append(0.5 * _leg_speed(limits.speed, inside - start, limits))
     kinds, fractions = iter(()), iter(())
+    stop = (np.mean(s.hover) + (2 * s.step_hold if s.step > 0 else 0.0)) / STOP_EVERY
     while elapsed < s.duration:
         kind = next(kinds, None)
         if kind is None:
@@ -123,9 +150,10 @@ def _legs(rng, start, end, low, high, limits: Limits, s: Settings):
             heading = np.arctan2(last[1], last[0]) + rng.choice([-1, 1]) * np.radians(rng.uniform(20, 60))
             reach = rng.uniform(10.0, 30.0)
             there = np.clip(here + reach * np.array([np.cos(heading), np.sin(heading), 0.0]), low, high)
-        elif kind in ("climb", "descent"):  # on the spot, into the top or bottom quarter of the box's height
+        elif kind in ("climb", "descent"):  # on the spot, into the quarter of the box's height furthest away
             there[:2] = here[:2]
             quarter = (high[2] - low[2]) / 4
+            kind = "climb" if here[2] < (low[2] + high[2]) / 2 else "descent"
             there[2] = rng.uniform(high[2] - quarter, high[2]) if kind == "climb" else \
                 rng.uniform(low[2], low[2] + quarter)
         length = float(np.linalg.norm(there - here))
@@ -139,7 +167,8 @@ def _legs(rng, start, end, low, high, limits: Limits, s: Settings):
         flown.append(kind)
         speeds.append((max(fraction, 0.8) if kind in ("climb", "descent") else fraction) *
                       _leg_speed(limits.speed, there - here, limits))
-        elapsed += length / speeds[-1] + speeds[-1] / (0.5 * limits.acceleration)  # cruise, and some ramps
+        elapsed += length / speeds[-1] + speeds[-1] / (0.5 * limits.acceleration) + stop  # cruise, some ramps, and
+        # a share of a stop
     points.append(end)
     speeds.append(0.5 * _leg_speed(limits.speed, end - points[-2], limits))
     blocks = -(-len(points) // STOP_EVERY)
@@ -156,9 +185,10 @@ def _leg_speed(speed: float, leg: np.ndarray, limits: Limits) -> float:
     return min(speed, rate / share) if share > 1e-9 else speed
 
 
-def _sample(points, speeds, stops, limits: Limits, s: Settings, rng) -> tuple[np.ndarray, int]:
+def _sample(points, speeds, stops, limits: Limits, s: Settings, rng) -> tuple[np.ndarray, int, list[int]]:
     """The unsmoothed path every ms: each leg's speed profile (half the acceleration budget; the corners' smoothing
-    may add the other half), a hover at each stop; and where in it the last leg begins."""
+    may add the other half), a hover at each stop; where in it the last leg begins; and the middle of each stop on
+    the way, a hover long enough that the smoothed path rests there (where its reference steps)."""
     legs = np.diff(points, axis=0)
     lengths = np.linalg.norm(legs, axis=1)
     directions = legs / lengths[:, None]
@@ -173,14 +203,19 @@ def _sample(points, speeds, stops, limits: Limits, s: Settings, rng) -> tuple[np
     for k in range(len(points) - 2, -1, -1):
         corner[k] = min(corner[k], np.sqrt(corner[k + 1] ** 2 + 2 * accel * lengths[k]))
     pieces = [np.repeat(points[:1], round(s.smoothing / DT), axis=0)]  # at rest at the start once smoothed
+    rests = []
     for k, (d, length) in enumerate(zip(directions, lengths, strict=True)):
         last_leg = sum(map(len, pieces))
         along = _profile(corner[k], speeds[k], corner[k + 1], length, accel)
         pieces.append(points[k] + along[1:, None] * d)
         if stops[k + 1]:
-            pieces.append(np.repeat(points[k + 1][None], round(rng.uniform(*s.hover) / DT), axis=0))
+            hover = rng.uniform(*s.hover)
+            if s.step > 0 and k + 1 < len(points) - 1:  # two smoothing widths blend into the hover: rest beyond
+                hover = max(hover, 2 * s.smoothing + 0.2)
+                rests.append(sum(map(len, pieces)) + round(hover / DT) // 2)
+            pieces.append(np.repeat(points[k + 1][None], round(hover / DT), axis=0))
     pieces.append(np.repeat(points[-1][None], round(s.smoothing / DT), axis=0))  # at rest once smoothed
-    return np.concatenate(pieces), last_leg
+    return np.concatenate(pieces), last_leg, rests
 
 
 def _profile(v0: float, cruise: float, v1: float, length: float, accel: float) -> np.ndarray:
