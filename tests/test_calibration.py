@@ -33,7 +33,7 @@ def test_an_excitation_stays_in_its_box_within_its_limits_and_asks_for_everythin
     low, high = (np.array(c) for c in BOXES[box])
     rng = np.random.default_rng(seed)
     start, end = rng.uniform(low, high), rng.uniform(low, high)
-    e = draw(start, end, low, high, LIMITS, Settings(duration=90.0, seed=seed), keep_off=1.0)
+    e = draw(start, end, low, high, LIMITS, Settings(duration=120.0, seed=seed), keep_off=1.0)
     p, v, a = e.position, e.velocity, e.acceleration
     assert np.all(p >= low - 1e-9) and np.all(p <= high + 1e-9)  # a convex combination of points in the box
     horizontal = np.linalg.norm(v[:, :2], axis=1)
@@ -43,7 +43,12 @@ def test_an_excitation_stays_in_its_box_within_its_limits_and_asks_for_everythin
     # finite differences of a 1 ms path at the ends of a moving average (measured: 1.000 of the budget at most)
     assert np.linalg.norm(a, axis=1).max() <= 1.02 * LIMITS.acceleration
     assert np.allclose(p[0], start) and np.allclose(p[-1], end) and horizontal[[0, -1]].max() < 1e-6
-    assert 0.8 * 90.0 <= e.duration <= 2 * 90.0  # the legs' time is estimated as they are drawn
+    # the reference's steps at stops: out and back, at most 2 m and 1 m up or down, held with no feed-forward
+    jumps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    stepped = np.flatnonzero(jumps > 0.1)  # a smooth path at 8 m/s moves 8 mm a ms
+    assert len(stepped) >= 2 and len(stepped) % 2 == 0 and jumps[stepped].max() <= np.hypot(2.0, 1.0) + 1e-9
+    assert np.all(v[stepped + 1] == 0) and np.all(a[stepped + 1] == 0)
+    assert 0.8 * 120.0 <= e.duration <= 2 * 120.0  # the legs' time is estimated as they are drawn
     # what the planner asks: fast legs (where the box has room to reach them), stops, climbs, descents, turns at speed
     assert horizontal.max() >= (0.5 * LIMITS.speed if box == "flat" else 2.0)
     middle = slice(round(2 / 1e-3), -round(2 / 1e-3))
@@ -69,11 +74,12 @@ SIM_BOX = (np.array([-20.0, -20.0, 2.0]), np.array([20.0, 20.0, 12.0]))
 
 
 def test_a_calibration_flies_its_box_on_sim_bridge_and_its_log_learns_the_vehicle(tmp_path, types):
-    """Two quad_a over in-memory MAVLink on virtual time: preflight, take-off, the excitation, landing; then the
-    response fitted to the .tlog's first 75 % of each vehicle's flying beats the point mass on the rest."""
+    """Two px4_sih_quadx (sim_bridge flies PX4's position controller for them) over in-memory MAVLink on virtual
+    time: preflight, take-off, the excitation, landing; then the response fitted to the .tlog's first 75 % of each
+    vehicle's flying beats the point mass on the rest."""
     low, high = SIM_BOX
-    scenario = calibration_scenario(paper_layout(["quad_a", "quad_a"]), GeodeticOrigin(), low, high, 3.0, 30.0)
-    limits = Limits.of([types["quad_a"]])
+    scenario = calibration_scenario(paper_layout(["px4_sih_quadx"] * 2), GeodeticOrigin(), low, high, 3.0, 30.0)
+    limits = Limits.of([types["px4_sih_quadx"]])
     settings = Settings(duration=30.0, seed=3)
 
     async def fly():
@@ -89,17 +95,26 @@ def test_a_calibration_flies_its_box_on_sim_bridge_and_its_log_learns_the_vehicl
     flown = executor.mission.state[:, :, :3]
     # every vehicle in the box; 0.3 m: the 1-2 m margin the plan keeps, less sim_bridge's tracking (0.03 m mean)
     assert np.all(flown >= low + 0.3) and np.all(flown <= high - 0.3)
-    assert executor.result["mean_speed_mps"] >= 2.0 and executor.result["tracking_error_m"] <= 0.1
+    # tracking: PX4's loop lags its smooth references (no station loop in a calibration), and each of the reference's
+    # steps (2.2 m, out and back) leaves the vehicle metres behind for about a second: 0.21 m over the flight measured;
+    # 0.5 m is the PX4 fleet's tracking bar
+    assert executor.result["mean_speed_mps"] >= 2.0 and executor.result["tracking_error_m"] <= 0.5
 
     segments = [s for streams in read_log(folder / "flight.tlog") for s in streams.segments(0.01)]
     assert sum(len(s.t) for s in segments) * 0.01 >= 2 * 30.0  # both vehicles' whole excitation, at least
     train, test = split(segments, 0.25)
-    model = fit(train, "quad_a")
-    assert model.record["airframe"] == types["quad_a"].autostart  # asked again once the .tlog recorded
+    model = fit(train, "px4_sih_quadx", window=8.0)
+    assert model.record["airframe"] == types["px4_sih_quadx"].autostart  # asked again once the .tlog recorded
+    # so were PX4's position-controller gains (sim_bridge's stock values), which the fit then keeps
+    assert model.record["gains_from_logs"] == pytest.approx(
+        {"MPC_XY_P": 0.95, "MPC_XY_VEL_P_ACC": 1.8, "MPC_Z_P": 1.0, "MPC_Z_VEL_P_ACC": 4.0})
+    assert (model.horizontal.k_p, model.horizontal.k_v, model.vertical.k_p, model.vertical.k_v) == pytest.approx(
+        (0.95, 1.8, 1.0, 4.0))
     windows = Windows.cut(test, 100, 10)
     learned = windows.errors(model).mean()
-    point_mass = windows.predictor_errors(load_predictor("mass_point", [types["quad_a"]]), types["quad_a"], 0.01).mean()
-    assert learned <= 0.5 * point_mass, (learned, point_mass)  # measured: 0.003 m against 0.042 m at 1 s
+    px4_type = types["px4_sih_quadx"]
+    point_mass = windows.predictor_errors(load_predictor("mass_point", [px4_type]), px4_type, 0.01).mean()
+    assert learned <= 0.5 * point_mass, (learned, point_mass)  # measured: 0.038 m against 0.349 m at 1 s
 
 
 def test_gcs_calibrate_refuses_a_box_that_does_not_hold_the_take_off(capsys):

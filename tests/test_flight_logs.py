@@ -33,9 +33,13 @@ def _on_one_clock(a, b, name: str) -> np.ndarray:
     return np.linalg.norm(np.array(va) - np.array(vb), axis=0)
 
 
+PX4_STOCK_GAINS = {"MPC_XY_P": 0.95, "MPC_XY_VEL_P_ACC": 1.8, "MPC_Z_P": 1.0, "MPC_Z_VEL_P_ACC": 4.0}
+
+
 def test_the_ulog_and_the_tlog_of_one_px4_flight_give_the_same_flight():
     [ulog], [tlog] = read_log(ULOG), read_log(TLOG)
     assert (ulog.sysid, tlog.sysid, ulog.airframe) == (2, 2, SIH_QUADX)
+    assert ulog.gains == pytest.approx(PX4_STOCK_GAINS) and tlog.gains == {}  # this .tlog predates the station asking
     [a], [b] = ulog.segments(STEP), tlog.segments(STEP)
     for s in (a, b):
         assert np.allclose(np.diff(s.t), STEP) and s.duration > 35  # the paper mission flies 35 s in OFFBOARD

@@ -85,6 +85,9 @@ FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: PX4 arms or disarms without 
 # PX4's limits on what its position controller flies, read from each vehicle and checked against its type's plan:
 # horizontal speed (m/s), climb and descent rates (m/s), tilt (degrees)
 LIMIT_PARAMS = ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_TILTMAX_AIR")
+# PX4's position-controller gains (1/s): the position loop and the velocity loop's P, horizontal then vertical; in a
+# log they give a learned response its feedback, which smooth references hardly show (gcs.prediction.response)
+GAIN_PARAMS = ("MPC_XY_P", "MPC_XY_VEL_P_ACC", "MPC_Z_P", "MPC_Z_VEL_P_ACC")
 SIH_QUADX = 10040  # SYS_AUTOSTART of PX4's SIH quadrotor airframe (sihsim_quadx)
 
 # SET_POSITION_TARGET_LOCAL_NED type_mask: each of position, velocity, acceleration ignored as a whole

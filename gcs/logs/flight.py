@@ -74,6 +74,7 @@ class Segment:
     ref_position: np.ndarray  # (T, 3) the setpoint in force
     ref_velocity: np.ndarray  # (T, 3) its velocity feed-forward, NaN where it had none
     ref_acceleration: np.ndarray  # (T, 3) its acceleration feed-forward, NaN where it had none
+    gains: dict[str, float] = field(default_factory=dict)  # PX4's position-controller gains, where the log says
 
     @property
     def duration(self) -> float:
@@ -97,6 +98,7 @@ class Streams:
     every_setpoint: bool = True  # False: the log kept some of the setpoints the vehicle was sent
     damage: str | None = None  # where a damaged or cut-short log stopped being read
     names: dict[str, str] = field(default_factory=dict)  # each quantity's name in the log's own terms
+    gains: dict[str, float] = field(default_factory=dict)  # gcs.core.px4.GAIN_PARAMS the log holds
 
     REQUIRED = ("position", "attitude", "ref_position")
 
@@ -138,7 +140,7 @@ class Streams:
         return Segment(self.source, self.sysid, self.airframe, dt, t, position, velocity, attitude,
                        setpoint(self.ref_position, t),
                        nan if self.ref_velocity is None else setpoint(self.ref_velocity, t),
-                       nan if self.ref_acceleration is None else setpoint(self.ref_acceleration, t))
+                       nan if self.ref_acceleration is None else setpoint(self.ref_acceleration, t), self.gains)
 
 
 def _heard(series: list[Series], start: float, end: float, max_gap: float) -> list[tuple[float, float]]:

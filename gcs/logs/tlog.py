@@ -84,9 +84,10 @@ def _streams(source: str, sysid: int, own: dict[str, list], sent: list) -> Strea
         streams.ref_acceleration = _feed_forward(t, targets, px4.ACCELERATION_IGNORE, ("afx", "afy", "afz"))
     beats = [(to_boot(t), m) for t, m in own["HEARTBEAT"] if _is_vehicle(m)]
     streams.offboard = _offboard(beats)
-    autostart = [m.param_value for _, m in own["PARAM_VALUE"] if m.param_id == "SYS_AUTOSTART"]
-    if autostart:
-        streams.airframe = int(px4.decode_param(autostart[-1], is_int=True))
+    params = {m.param_id: m.param_value for _, m in own["PARAM_VALUE"]}  # the last value of each
+    if "SYS_AUTOSTART" in params:
+        streams.airframe = int(px4.decode_param(params["SYS_AUTOSTART"], is_int=True))
+    streams.gains = {name: float(params[name]) for name in px4.GAIN_PARAMS if name in params}
     return streams
 
 

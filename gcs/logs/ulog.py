@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from pyulog import ULog
 
+from gcs.core import px4
 from gcs.core.frames import quaternion_to_euler
 from gcs.logs.flight import LogError, Series, Streams, ned_attitude, ned_vector
 
@@ -33,7 +34,8 @@ def read_ulog(path: str | Path) -> Streams:
     topics = {d.name: d.data for d in log.data_list if d.multi_id == 0}
     params = log.initial_parameters
     streams = Streams(str(path), sysid=_int(params.get("MAV_SYS_ID")), airframe=_int(params.get("SYS_AUTOSTART")),
-                      names=NAMES, every_setpoint=False)
+                      names=NAMES, every_setpoint=False,
+                      gains={name: float(params[name]) for name in px4.GAIN_PARAMS if name in params})
     if (lp := topics.get("vehicle_local_position")) is not None:
         t = lp["timestamp"] / 1e6
         streams.position = ned_vector(t, lp["x"], lp["y"], lp["z"])

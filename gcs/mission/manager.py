@@ -147,10 +147,11 @@ class MissionManager:
 
     @staticmethod
     async def _airframes_into_the_log(ex: MissionExecutor) -> None:
-        """Ask every vehicle for its airframe and PX4's limits again, now that its .tlog records: the log then says
-        what flew (gcs learn reads SYS_AUTOSTART from it), as a QGroundControl log does with its parameter download."""
+        """Ask every vehicle for its airframe, PX4's limits and its position-controller gains again, now that its .tlog
+        records: the log then says what flew (gcs learn reads SYS_AUTOSTART and the gains from it), as a QGroundControl
+        log does with its parameter download."""
         for v in ex.vehicles:
-            for name in ("SYS_AUTOSTART", *px4.LIMIT_PARAMS):
+            for name in ("SYS_AUTOSTART", *px4.LIMIT_PARAMS, *px4.GAIN_PARAMS):
                 with contextlib.suppress(ParamError):
                     await v.read_param(name)
 

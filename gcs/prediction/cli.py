@@ -89,7 +89,7 @@ def learn_command(args) -> int:
     prior = None if args.from_model is None else ResponseModel.load(args.from_model)
     with tqdm(desc=f"fitting {args.type_name}'s response", unit=" iteration", file=sys.stderr) as bar:
         model = fit(train, args.type_name, lambda k, cost: (bar.update(), bar.set_postfix(cost=f"{cost:.1f}")),
-                    prior, args.window)
+                    prior, args.window, args.fit_gains)
     known = load_vehicle_types(args.vehicles_dir)
     template_name = args.template or (args.type_name if args.type_name in known else "px4_sih_quadx")
     template, = _types(args.vehicles_dir, [template_name])
@@ -267,6 +267,8 @@ def add_commands(sub) -> None:
     p.add_argument("--window", type=float, default=2.0, help="s of each fitting rollout (default: %(default)s; 8 for "
                    "a calibration flight, whose vehicle tracks well: longer rollouts show its position loop)")
     p.add_argument("--sysid", type=int, nargs="+", help="learn from these vehicles of the logs only (default: all)")
+    p.add_argument("--fit-gains", action="store_true", help="fit the position and velocity gains even where the logs "
+                   "give PX4's (MPC_XY_P, MPC_XY_VEL_P_ACC, MPC_Z_P, MPC_Z_VEL_P_ACC; by default those are used)")
     p.add_argument("--template", metavar="TYPE", help="the vehicle type whose fields the logs do not show the type "
                    "file takes (default: the type itself where it is known, else px4_sih_quadx)")
     p.add_argument("--type-out", type=Path, metavar="FILE",

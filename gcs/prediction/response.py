@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
+from gcs.core import px4
 from gcs.logs.flight import Segment
 from gcs.vehicle.dynamics import DT
 
@@ -197,8 +198,17 @@ def split(segments: list[Segment], held_out: float) -> tuple[list[Segment], list
     return first, last
 
 
+def logged_gains(segments: list[Segment]) -> dict[str, float] | None:
+    """PX4's position and velocity gains (GAIN_PARAMS) where every segment's log gives them all, and the same."""
+    found = {tuple(sorted(s.gains.items())) for s in segments}
+    if len(found) != 1:
+        return None
+    gains = dict(found.pop())
+    return gains if set(gains) == set(px4.GAIN_PARAMS) else None
+
+
 def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: ResponseModel | None = None,
-        window: float = WINDOW) -> ResponseModel:
+        window: float = WINDOW, fit_gains: bool = False) -> ResponseModel:
     """The response model whose ``window`` s rollouts from the segments' states land nearest their logged positions;
     ``progress(iteration, cost)`` after each iteration of the least-squares search. Longer windows weigh the
     position loop, which a vehicle that tracks well shows only slowly (a calibration flown without the station's
@@ -207,7 +217,12 @@ def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: Respon
     ``prior``: fine-tune that model. Its flights count as in its own fit, to second order, but never more
     than the new ones (scaled by the ratio of rollouts): the residuals gain R (theta - theta_prior) with
     R^T R its fit's J^T J so scaled. The new flights are the truth about the vehicle; the old fill in what
-    they do not say."""
+    they do not say.
+
+    Where the logs give PX4's position-controller gains (:func:`logged_gains`), k_p and k_v are those, and the rest is
+    fitted, unless ``fit_gains``. Smooth references that a vehicle tracks well hardly show its feedback: fitted from
+    calibration flights the gains came out anywhere between 0.04 and 2 /s and the 10 s rollouts on missions drifted
+    0.75-5.4 m; PX4's own gains kept them at 0.53-0.61 m on the same flights."""
     if not segments:
         raise ResponseModelError("no flight to fit a response model to")
     if prior is not None and prior.information is None:
@@ -224,23 +239,34 @@ def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: Respon
 
     n = len(PARAMETERS) - 1  # the horizontal axes have no bias
 
-    def model(theta: np.ndarray) -> ResponseModel:
+    lower, upper, start = (np.array([BOUNDS[p][i] for p in PARAMETERS[:n]] + [BOUNDS[p][i] for p in PARAMETERS]
+                                    + [A_MAX[i]]) for i in range(3))
+    if prior is not None:
+        start = np.clip(prior.fitted, lower, upper)
+    gains = None if fit_gains else logged_gains(segments)
+    free = np.ones(FITTED, dtype=bool)
+    if gains is not None:  # FITTED order: horizontal k_p, k_v first, the vertical's after the horizontal's five
+        fixed = dict(zip((0, 1, n, n + 1), (gains[name] for name in px4.GAIN_PARAMS), strict=True))
+        start[list(fixed)] = list(fixed.values())
+        free[list(fixed)] = False
+
+    def model(searched: np.ndarray) -> ResponseModel:
+        theta = start.copy()
+        theta[free] = searched
         theta = [float(x) for x in theta]
         return ResponseModel(vehicle_type, dt, AxisResponse(*theta[:n], 0.0), AxisResponse(*theta[n:-1]), theta[-1])
 
-    lower, upper, start = (np.array([BOUNDS[p][i] for p in PARAMETERS[:n]] + [BOUNDS[p][i] for p in PARAMETERS]
-                                    + [A_MAX[i]]) for i in range(3))
     pull = None
     if prior is not None:
-        start = np.clip(prior.fitted, lower, upper)
-        information = np.array(prior.information) * min(1.0, len(windows.p) / max(1, prior.record.get("rollouts", 1)))
-        pull = np.linalg.cholesky(information + 1e-9 * np.trace(information) * np.eye(FITTED)).T
+        information = np.array(prior.information)[np.ix_(free, free)]
+        information *= min(1.0, len(windows.p) / max(1, prior.record.get("rollouts", 1)))
+        pull = np.linalg.cholesky(information + 1e-9 * np.trace(information) * np.eye(free.sum())).T
 
-    def residuals(theta: np.ndarray) -> np.ndarray:
-        m = model(theta)
+    def residuals(searched: np.ndarray) -> np.ndarray:
+        m = model(searched)
         positions, _ = m.rollout(windows.p, windows.v, windows.a, windows.ref_pos, windows.ref_vel, windows.ref_acc)
         flown = (positions - windows.true_pos)[:, every - 1::every].ravel()
-        return flown if pull is None else np.concatenate([flown, pull @ (theta - start)])
+        return flown if pull is None else np.concatenate([flown, pull @ (searched - start[free])])
     iterations = 0
 
     def report(intermediate_result) -> None:
@@ -249,14 +275,18 @@ def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: Respon
         if progress is not None:
             progress(iterations, float(intermediate_result.cost))
 
-    result = least_squares(residuals, start, bounds=(lower, upper), x_scale="jac", callback=report)
+    result = least_squares(residuals, start[free], bounds=(lower[free], upper[free]), x_scale="jac", callback=report)
     fitted = model(result.x)
     flown = result.fun[:windows.true_pos[:, every - 1::every].size]
     record = {"segments": len(segments), "seconds": round(sum(s.duration for s in segments), 1),
               "sources": sorted({s.source for s in segments}), "rollouts": len(windows.p),
               "airframe": next(iter(airframes), None), "window_s": window,
               "rms_position_error_m": round(float(np.sqrt(np.mean(flown ** 2))), 4)}
+    if gains is not None:
+        record["gains_from_logs"] = gains
     if prior is not None:
         record["fine_tuned_from"] = {k: prior.record.get(k) for k in ("seconds", "rollouts", "sources")}
+    information = np.zeros((FITTED, FITTED))  # what these flights said of the fixed gains: nothing
+    information[np.ix_(free, free)] = result.jac.T @ result.jac
     return ResponseModel(fitted.vehicle_type, dt, fitted.horizontal, fitted.vertical, fitted.a_max, record,
-                         (result.jac.T @ result.jac).tolist())
+                         information.tolist())
