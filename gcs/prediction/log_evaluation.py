@@ -39,11 +39,8 @@ class Contender:
 
 
 def response_contender(model: ResponseModel) -> Contender:
-    return Contender(f"response ({model.vehicle_type})", 1, model_paths(model))
-
-
-def model_paths(model: ResponseModel) -> Callable[[Windows], np.ndarray]:
-    return lambda windows: windows.paths(model)
+    """A response model flying the logged setpoints as they were sent (they are shaped already)."""
+    return Contender(f"response ({model.vehicle_type})", 1, lambda windows: windows.paths(model))
 
 
 def contenders(names: list[str], vehicle_type: VehicleType, baseline: VehicleType | None, step: float,

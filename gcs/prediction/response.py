@@ -39,6 +39,9 @@ BOUNDS = {"k_p": (0.0, 10.0, 1.0), "k_v": (0.0, 20.0, 3.0), "k_a": (0.0, 2.0, 0.
           "drag": (0.0, 2.0, 0.1), "bias": (-3.0, 3.0, 0.0)}
 A_MAX = (1.0, 20.0, 6.0)  # m/s^2: the horizontal acceleration limit's bounds and start
 FITTED = len(PARAMETERS) * 2  # the horizontal numbers but its bias, the vertical ones, a_max
+# the fit stops once an iteration improves the cost by less than this share: a 280 s calibration's cost fell by 4e-4
+# of itself over its last 100 iterations at the default 1e-8 (3 minutes)
+COST_TOLERANCE = 1e-5
 
 
 class ResponseModelError(ValueError):
@@ -275,7 +278,8 @@ def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: Respon
         if progress is not None:
             progress(iterations, float(intermediate_result.cost))
 
-    result = least_squares(residuals, start[free], bounds=(lower[free], upper[free]), x_scale="jac", callback=report)
+    result = least_squares(residuals, start[free], bounds=(lower[free], upper[free]), x_scale="jac", callback=report,
+                           ftol=COST_TOLERANCE)
     fitted = model(result.x)
     flown = result.fun[:windows.true_pos[:, every - 1::every].size]
     record = {"segments": len(segments), "seconds": round(sum(s.duration for s in segments), 1),

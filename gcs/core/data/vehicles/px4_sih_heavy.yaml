@@ -1,11 +1,11 @@
 # px4_sih_heavy: written by gcs learn. From the logs: autostart (SYS_AUTOSTART, where they have it),
 # airframe.drag_translational (the drag its tilt shows, times the template's mass) and the position
 # limits where the vehicle saturated; the rest is px4_sih_quadx's.
-# measured (p99.5): speed asked 6.74/flown 7.24, climb asked 1.92/flown 2.00, descent asked 0.98/flown 1.03, tilt flown 34.87
-# drag 0.773 /s (explains 97.2% of the horizontal force)
+# measured (p99.5): speed asked 7.74/flown 7.95, climb asked 1.92/flown 1.95, descent asked 1.06/flown 1.14, tilt flown 35.64
+# drag 0.782 /s (explains 96.4% of the horizontal force)
 name: px4_sih_heavy
-description: learned by gcs learn from 94 s of flight in 1 log(s); what the logs do
-  not show is px4_sih_quadx's
+description: learned by gcs learn from 208 s of flight in 1 log(s); what the logs
+  do not show is px4_sih_quadx's
 autostart: 10040
 airframe:
   mass: 1.0
@@ -16,9 +16,9 @@ airframe:
   - 0.03
   rotor_inertia: 1.0e-05
   drag_translational:
-  - 0.7734
-  - 0.7734
-  - 0.7734
+  - 0.7823
+  - 0.7823
+  - 0.7823
   drag_rotational:
   - 0.025
   - 0.025
