@@ -110,8 +110,9 @@ def draw(start, end, low, high, limits: Limits, settings: Settings = Settings(),
     hold = round(settings.step_hold / DT)
     for k, stepped in reversed(list(zip(rests, steps, strict=True))):  # from the end: the indices stay valid
         block = np.concatenate([np.repeat(stepped[None], hold, axis=0), np.repeat(path[k][None], hold, axis=0)])
+        still = np.zeros_like(block)  # no feed-forward while stepped
         path, velocity, acceleration = (np.concatenate([x[:k], values, x[k:]]) for x, values in
-                                        ((path, block), (velocity, 0 * block), (acceleration, 0 * block)))
+                                        ((path, block), (velocity, still), (acceleration, still)))
     return Excitation(path, velocity, acceleration)
 
 

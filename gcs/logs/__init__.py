@@ -10,7 +10,14 @@ from pathlib import Path
 
 from gcs.logs.flight import LogError, Segment, Streams
 
-__all__ = ["LogError", "Segment", "Streams", "read_log"]
+__all__ = ["LOG_SUFFIXES", "LogError", "Segment", "Streams", "is_log", "read_log"]
+
+LOG_SUFFIXES = (".ulg", ".tlog", ".tlog.gz")
+
+
+def is_log(path: str | Path) -> bool:
+    """Whether ``path`` names a flight log :func:`read_log` reads, by its suffix."""
+    return Path(path).name.endswith(LOG_SUFFIXES)
 
 
 def read_log(path: str | Path) -> list[Streams]:
@@ -22,7 +29,7 @@ def read_log(path: str | Path) -> list[Streams]:
         from gcs.logs.ulog import read_ulog
 
         return [read_ulog(path)]
-    if path.name.endswith((".tlog", ".tlog.gz")):
+    if is_log(path):  # a .tlog or .tlog.gz
         from gcs.logs.tlog import read_tlog_vehicles
 
         return read_tlog_vehicles(path)

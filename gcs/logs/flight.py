@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gcs.core import px4
 from gcs.core.frames import euler_ned_to_enu, vector_ned_to_enu
 
 MAX_GAP = 0.5  # s: longer silence of any quantity ends a segment (the 5 Hz ULog setpoint is 0.2 s apart)
@@ -48,6 +49,11 @@ class Series:
         t, values = t[order], values[order]
         keep = np.concatenate([[True], np.diff(t) > 0])  # a repeated stamp: the first one counts
         return cls(t[keep], values[keep])
+
+
+def gains_of(params: dict) -> dict[str, float]:
+    """PX4's position-controller gains (gcs.core.px4.GAIN_PARAMS) among a log's parameters."""
+    return {name: float(params[name]) for name in px4.GAIN_PARAMS if name in params}
 
 
 def ned_vector(t, x, y, z) -> Series:

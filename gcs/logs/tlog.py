@@ -26,7 +26,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import px4
-from gcs.logs.flight import LogError, Series, Streams, ned_attitude, ned_vector
+from gcs.logs.flight import LogError, Series, Streams, gains_of, ned_attitude, ned_vector
 from gcs.replay import read_tlog
 
 NAMES = {"position": "LOCAL_POSITION_NED", "attitude": "ATTITUDE",
@@ -87,7 +87,7 @@ def _streams(source: str, sysid: int, own: dict[str, list], sent: list) -> Strea
     params = {m.param_id: m.param_value for _, m in own["PARAM_VALUE"]}  # the last value of each
     if "SYS_AUTOSTART" in params:
         streams.airframe = int(px4.decode_param(params["SYS_AUTOSTART"], is_int=True))
-    streams.gains = {name: float(params[name]) for name in px4.GAIN_PARAMS if name in params}
+    streams.gains = gains_of(params)
     return streams
 
 

@@ -15,9 +15,8 @@ from pathlib import Path
 import numpy as np
 from pyulog import ULog
 
-from gcs.core import px4
 from gcs.core.frames import quaternion_to_euler
-from gcs.logs.flight import LogError, Series, Streams, ned_attitude, ned_vector
+from gcs.logs.flight import LogError, Series, Streams, gains_of, ned_attitude, ned_vector
 
 NAV_STATE_OFFBOARD = 14  # vehicle_status.nav_state (PX4's NAVIGATION_STATE_OFFBOARD)
 TOPICS = ("vehicle_local_position", "vehicle_attitude", "trajectory_setpoint", "vehicle_status")
@@ -35,7 +34,7 @@ def read_ulog(path: str | Path) -> Streams:
     params = log.initial_parameters
     streams = Streams(str(path), sysid=_int(params.get("MAV_SYS_ID")), airframe=_int(params.get("SYS_AUTOSTART")),
                       names=NAMES, every_setpoint=False,
-                      gains={name: float(params[name]) for name in px4.GAIN_PARAMS if name in params})
+                      gains=gains_of(params))
     if (lp := topics.get("vehicle_local_position")) is not None:
         t = lp["timestamp"] / 1e6
         streams.position = ned_vector(t, lp["x"], lp["y"], lp["z"])

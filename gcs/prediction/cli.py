@@ -58,9 +58,6 @@ def train_command(args) -> int:
     return 0
 
 
-LOG_SUFFIXES = (".ulg", ".tlog", ".tlog.gz")
-
-
 def log_segments(paths: list[Path], step: float, sysids: list[int] | None = None) -> list:
     """The offboard segments of the logs (of these vehicles only, where given), resampled every ``step`` s."""
     from gcs.logs import read_log
@@ -113,7 +110,9 @@ def learn_command(args) -> int:
 
 
 def evaluate_command(args) -> int:
-    if args.data and any(p.name.endswith(LOG_SUFFIXES) for p in args.data):
+    from gcs.logs import is_log
+
+    if args.data and any(map(is_log, args.data)):
         return evaluate_logs_command(args)
     from gcs.prediction.evaluation import evaluate, plot_comparison
 
@@ -134,10 +133,11 @@ def evaluate_command(args) -> int:
 
 def evaluate_logs_command(args) -> int:
     """The predictors on logged flights of one vehicle type (gcs.prediction.log_evaluation)."""
+    from gcs.logs import LOG_SUFFIXES, is_log
     from gcs.prediction.evaluation import plot_comparison
     from gcs.prediction.log_evaluation import contenders, evaluate_on_logs, print_log_tables
 
-    not_logs = [str(p) for p in args.data if not p.name.endswith(LOG_SUFFIXES)]
+    not_logs = [str(p) for p in args.data if not is_log(p)]
     if not_logs:
         raise FlightDataError(f"--data mixes flight logs with other files ({', '.join(not_logs)}): give logs "
                               f"({', '.join(LOG_SUFFIXES)}) of one vehicle type, or `gcs datagen` files")

@@ -126,13 +126,12 @@ def _mean(x: np.ndarray) -> float:
 
 def print_log_tables(results: dict[str, dict], heading: str) -> None:
     """Table 4 (error after each horizon, m) and Table 5 (10 s rollout: mean and largest error, m)."""
-    horizons = list(next(iter(results.values()))["horizons"])
-    rollouts = next(iter(results.values()))["horizons"]
+    first = next(iter(results.values()))["horizons"]  # every row has the same horizons and starts
     print(heading)
-    print(f"{'predictor':<26} " + " ".join(f"{f'{h} s':>8}" for h in horizons)
+    print(f"{'predictor':<26} " + " ".join(f"{f'{h} s':>8}" for h in first)
           + f" {'T5 MAE':>8} {'T5 max':>8}")
-    print(f"{'(rollouts)':<26} " + " ".join(f"{rollouts[h]['rollouts']:>8}" for h in horizons))
+    print(f"{'(rollouts)':<26} " + " ".join(f"{first[h]['rollouts']:>8}" for h in first))
     for name, r in results.items():
         cl = r.get("closed_loop")
-        print(f"{name:<26} " + " ".join(f"{r['horizons'][h]['mae_m']:>8.3f}" for h in horizons)
+        print(f"{name:<26} " + " ".join(f"{r['horizons'][h]['mae_m']:>8.3f}" for h in first)
               + (f" {cl['mae_m']:>8.3f} {cl['max_error_m']:>8.2f}" if cl else f" {'-':>8} {'-':>8}"))
