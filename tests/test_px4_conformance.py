@@ -68,9 +68,17 @@ def modes_after(modes: list, before: str) -> list[str]:
     return names
 
 
-def texts(items) -> list[str]:
-    """Whole texts as the station shows them (the tab of an event text off: the pieces keep it, checked apart)."""
-    return [normal(t).removesuffix("\t") for t in items if not PX4_ONLY.match(t)]
+def timed_texts(items: list, name: str) -> list[tuple[str, float | None]]:
+    """(text, time) as the station shows them (the tab of an event text off: the pieces keep it, checked apart).
+
+    In a take-off, without a landing called before the take-off was: PX4's land detector, armed again 1.5 s after it
+    had landed, once called "Landing detected" at NAV_TAKEOFF and "Takeoff detected" 1 s later (third take-off, live
+    run in CI, 2026-12-22); the simulator's detector has no such state."""
+    shown = [(normal(t).removesuffix("\t"), a) for t, a in items if not PX4_ONLY.match(t)]
+    if name.endswith("takeoff"):
+        up = next((k for k, (t, _) in enumerate(shown) if t == "Takeoff detected"), len(shown))
+        shown = [x for k, x in enumerate(shown) if not (k < up and x[0] == "Landing detected")]
+    return shown
 
 
 def compare(sim: dict, px4: dict, overshoot: float = OVERSHOOT_M) -> list[str]:
@@ -102,7 +110,8 @@ def compare(sim: dict, px4: dict, overshoot: float = OVERSHOOT_M) -> list[str]:
         if "mode" in p:
             check(s["mode"] == p["mode"], f"{name} mode after", s["mode"], p["mode"])
         # take-off detected comes 0.9-1.0 s after NAV_TAKEOFF, at the edge of the answer window: timed below
-        got, want = ([t for t in texts(x["texts"]) if t != "Takeoff detected"] for x in (s, p))
+        got, want = ([t for t, _ in timed_texts([(t, None) for t in x["texts"]], name) if t != "Takeoff detected"]
+                     for x in (s, p))
         check(got == want, f"{name} texts", got, want)
     check(sim["params"] == px4["params"], "parameters", sim["params"], px4["params"])
     check(sim["unknown_param"] == px4["unknown_param"], "unknown parameter", sim["unknown_param"], px4["unknown_param"])
@@ -125,12 +134,11 @@ def compare(sim: dict, px4: dict, overshoot: float = OVERSHOOT_M) -> list[str]:
     # timelines: the texts in order, each at about PX4's time; the modes in order
     for name in TIMELINES:
         s, p = sim[name], px4[name]
-        got, want = texts(t for t, _ in s["texts"]), texts(t for t, _ in p["texts"])
+        timed = timed_texts(s["texts"], name), timed_texts(p["texts"], name)
+        got, want = ([t for t, _ in x] for x in timed)
         check(got == want, f"{name} texts", got, want)
         if got == want:
-            pairs = zip((x for x in s["texts"] if not PX4_ONLY.match(x[0])),
-                        (x for x in p["texts"] if not PX4_ONLY.match(x[0])), strict=True)
-            for (text, a), (_, b) in pairs:
+            for (text, a), (_, b) in zip(*timed, strict=True):
                 if text.startswith(("Landing detected", "Disarmed by landing")):
                     close = -LAND_EARLY_S <= a - b <= LAND_LATE_S
                 elif text.startswith("Takeoff detected"):
@@ -176,3 +184,15 @@ def test_sim_bridge_answers_the_script_as_live_px4_does(sim_transcript, tmp_path
     (tmp_path / "px4_live.json").write_text(json.dumps(live, indent=1))
     diffs = compare(sim_transcript, live, overshoot=OVERSHOOT_LIVE_M)
     assert not diffs, "\n".join(diffs)
+
+
+def test_a_landing_called_before_a_take_off_is_px4s_own_but_one_after_it_is_a_difference():
+    """The one text PX4's land detector may add at a take-off is tolerated; the same text after the take-off is not."""
+    run = json.loads(TRANSCRIPTS[0].read_text())
+    settling = json.loads(json.dumps(run))
+    settling["third_takeoff"]["texts"].insert(1, ["Landing detected\t", 0.05])
+    settling["steps"]["third_takeoff"]["texts"].insert(1, "Landing detected\t")
+    assert not compare(run, settling)
+    late = json.loads(json.dumps(run))
+    late["third_takeoff"]["texts"].append(["Landing detected\t", 3.0])
+    assert [d for d in compare(run, late) if d.startswith("third_takeoff texts")]
