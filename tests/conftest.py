@@ -42,7 +42,9 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from gcs.core.px4 import StatustextJoiner, signing_timestamp  # noqa: E402
 from sim_bridge.endpoint import RECEIVE_BUFFER  # noqa: E402
 
-_ports = itertools.count(21000 + 200 * (os.getpid() % 100))  # per-process range, clear of PX4's 14540-14550
+# a per-process range, clear of PX4's 14540-14550 and below Linux's ephemeral ports (32768-60999), which any TCP
+# client may be given: an API test once found its port taken by one (CI, 2026-12-22)
+_ports = itertools.count(20000 + 120 * (os.getpid() % 100))
 
 
 def until(ready, timeout: float, failure: str):
@@ -57,7 +59,7 @@ def until(ready, timeout: float, failure: str):
 
 
 def free_port_block(size: int = 8) -> int:
-    """First of ``size`` consecutive UDP ports no one here holds (tests never use 14540-14550)."""
+    """First of ``size`` consecutive ports no one here holds, for UDP and TCP (tests never use 14540-14550)."""
     while True:
         base = next(_ports)
         for _ in range(size - 1):
@@ -65,9 +67,10 @@ def free_port_block(size: int = 8) -> int:
         socks = []
         try:
             for p in range(base, base + size):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
+                for kind in (socket.SOCK_DGRAM, socket.SOCK_STREAM):
+                    s = socket.socket(socket.AF_INET, kind)
+                    socks.append(s)
+                    s.bind(("127.0.0.1", p))
             return base
         except OSError:
             continue
