@@ -207,6 +207,39 @@ def test_a_vehicle_whose_px4_limits_are_tighter_than_its_type_is_refused(tmp_pat
     assert "vehicle 2 tilts at most 35 deg" in why
 
 
+def test_a_vehicle_flying_other_gains_than_its_learned_response_is_refused_before_it_takes_off(tmp_path):
+    """px4_sih_heavy's shipped response was learned with PX4's stock position gains (from its calibration's log); a
+    vehicle whose MPC_XY_P is 1.2 flies another response: the preflight reads the gains and says which differ."""
+    doc = _small(planner={"method": "proposed", "predictor": "response"})
+    for v in doc["formation"]["vehicles"]:
+        v["type"] = "px4_sih_heavy"
+    doc["formation"]["vehicles"][1]["offset"] = [0, -2, 0]
+    small = parse_scenario(doc)
+
+    async def fly(params: dict):
+        vehicles = [{"sysid": k + 1, "type": "px4_sih_heavy", "spawn": [float(p[0]), float(p[1]), 0.0]}
+                    for k, p in enumerate(small.starts())]
+        async with VirtualRig(small, tmp_path / str(len(params)), fleet={"vehicles": vehicles, "params": params}) as r:
+            await r.introduced()
+            mission = await r.manager.upload(small.model_dump(mode="json"))
+            await r.manager.start(mission)
+            executor = r.manager.live[mission]
+            while executor.state.value in ("queued", "preflight"):
+                await asyncio.sleep(0.05)
+            state, reason = executor.state.value, executor.reason
+            if state != "failed":
+                await r.manager.abort(mission)
+            return state, reason
+
+    state, why = clock.run_virtual(lambda: fly({"MPC_XY_P": 1.2}))
+    assert state == "failed"
+    assert ("vehicle 1 flies MPC_XY_P 1.2 (learned with 0.95): the px4_sih_heavy response model was learned from logs "
+            "flown with other position-controller gains; learn it again from logs flown with these (gcs learn)") in why
+    assert "vehicle 2 flies MPC_XY_P 1.2" in why and "MPC_Z_P" not in why
+    state, why = clock.run_virtual(lambda: fly({}))  # the stock gains: past the preflight
+    assert state not in ("failed", "queued", "preflight"), why
+
+
 def test_px4_like_vehicles_fly_a_mission_on_virtual_time(tmp_path):
     """The whole station against sim_bridge's PX4-like response (PX4's gains, drag, tilt limit): the shaping
     keeps the vehicles on the plan. Measured: 0.40 m here (PX4 SIH itself flew the paper mission at 0.48-0.56 m);

@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame
 from gcs.core.vehicle_types import VehicleType
+from gcs.link.station import ParamError
 from gcs.link.streamer import Shaping
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.simulation import Fleet
@@ -95,6 +96,12 @@ class DirectVehicle:
         """The plan itself, every physics step: the model flies its own controller, so setpoints shaped for
         PX4's (``shaping``, and with it the ``formation``'s share) are not applied."""
         return DirectStream(self, source)
+
+    async def read_param(self, name: str) -> float:
+        """Of PX4's parameters a vehicle of the physics has its airframe only."""
+        if name not in self.state.params:
+            raise ParamError(f"vehicle {self.sysid} has no parameter {name}: it is flown offline, by the physics")
+        return self.state.params[name][0]
 
     async def arm(self) -> None:
         self.state.armed = True

@@ -19,6 +19,7 @@ MAVLink on virtual time, and the vehicle model directly (``gcs plan``, the offli
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 from collections.abc import Callable
@@ -36,14 +37,18 @@ from pymavlink.dialects.v20.common import (
 )
 
 from gcs.core import clock, px4
+from gcs.core.methods import model_file, predictor_of
 from gcs.core.scenario import Scenario
+from gcs.core.settings import settings
 from gcs.link.state import STATE_NAMES
+from gcs.link.station import ParamError
 from gcs.link.streamer import FormationErrors, Shaping
 from gcs.metrics import Mission, table6
 from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.settings import MissionSettings
 from gcs.mission.track import Track
 from gcs.planning.planner import HORIZON
+from gcs.prediction.response import ResponseModel, ResponseModelError
 from gcs.vehicle.dynamics import DT
 
 log = logging.getLogger(__name__)
@@ -66,6 +71,7 @@ AFTER_SEARCH = 0.015
 # s: a position report this old is no evidence of where a vehicle is now (PX4 reports 30-50 a second: 15 or more
 # lost in a row), so no obstacle or formation check judges it; a fleet gone silent is a lost link, not a breach
 FRESH = 0.5
+GAIN_TOLERANCE = 1e-3  # relative: PX4 keeps its gains as float32 (0.95 reads 0.949999988)
 EVIDENCE = 2  # heartbeats in a row that must report a failsafe or a mode change before the mission believes it
 
 
@@ -129,6 +135,7 @@ class MissionExecutor:
         self.on_state, self.make_planner = on_state, planner
         self.sysids = [v.sysid for v in scenario.formation.vehicles]
         self.types = scenario.formation.vehicle_types()  # read once: the files may change while it flies
+        self.learned_gains = _learned_gains(scenario, self.types)
         self.state = State.QUEUED
         self.reason: str | None = None
         self.progress = Progress()
@@ -219,6 +226,7 @@ class MissionExecutor:
                                     "to fly without this check)")
             if vtype.px4 is not None:
                 problems += self._beyond_limits(sysid, st, vtype)
+            problems += self._stale_response(sysid, st, vtype)
             if not st.prearm_ok:
                 problems.append(f"vehicle {sysid} is not armable (pre-arm checks failing)")
             if st.armed:
@@ -252,7 +260,28 @@ class MissionExecutor:
                                 f"its {vtype.name} for {planned:g} {unit}: lower {setting} or raise {name}")
         return problems
 
+    def _stale_response(self, sysid: int, st, vtype) -> list[str]:
+        """Where the vehicle flies other position-controller gains than its type's response model was learned with:
+        that model predicts another vehicle."""
+        learned = self.learned_gains.get(vtype.name, {})
+        flown = {name: st.params[name][0] for name in learned if name in st.params}
+        off = [f"{name} {flown[name]:g} (learned with {learned[name]:g})" for name in flown
+               if not math.isclose(flown[name], learned[name], rel_tol=GAIN_TOLERANCE)]
+        if not off:
+            return []
+        return [f"vehicle {sysid} flies {', '.join(off)}: the {vtype.name} response model was learned from logs "
+                "flown with other position-controller gains; learn it again from logs flown with these (gcs learn)"]
+
+    async def _read_gains(self) -> None:
+        """PX4's position-controller gains of each vehicle whose type's response model was learned with the gains its
+        logs gave (checked by :meth:`check`); a vehicle that does not answer goes unchecked."""
+        for v, vtype in zip(self.vehicles, self.types, strict=True):
+            for name in self.learned_gains.get(vtype.name, {}):
+                with contextlib.suppress(ParamError):
+                    await v.read_param(name)
+
     async def _preflight(self) -> None:
+        await self._read_gains()
         problems = self.check()
         if problems:
             raise MissionError("; ".join(problems))
@@ -580,3 +609,18 @@ def json_safe(value):
     if isinstance(value, float | np.floating) and not math.isfinite(value):
         return None
     return value
+
+
+def _learned_gains(scenario: Scenario, types) -> dict[str, dict[str, float]]:
+    """Per vehicle type the mission predicts with a learned response, the PX4 gains that response was learned with
+    (where it was: gcs.prediction.response.fit); a model that cannot be read is the planner's to refuse."""
+    if predictor_of(scenario.planner.method, scenario.planner.predictor) != "response":
+        return {}
+    found = {}
+    for vtype in types:
+        with contextlib.suppress(OSError, ResponseModelError):
+            gains = ResponseModel.load(settings().find_model(model_file("response", vtype.name))).record.get(
+                "gains_from_logs")
+            if gains:
+                found[vtype.name] = gains
+    return found
