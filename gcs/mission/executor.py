@@ -275,8 +275,9 @@ class MissionExecutor:
     async def _read_gains(self) -> None:
         """PX4's position-controller gains of each vehicle whose type's response model was learned with the gains its
         logs gave (checked by :meth:`check`); a vehicle that does not answer goes unchecked."""
-        for v, vtype in zip(self.vehicles, self.types, strict=True):
-            for name in self.learned_gains.get(vtype.name, {}):
+        for sysid, vtype in zip(self.sysids, self.types, strict=True):
+            v = self.station.vehicles.get(sysid)  # one not heard is check's to report
+            for name in self.learned_gains.get(vtype.name, {}) if v is not None else ():
                 with contextlib.suppress(ParamError):
                     await v.read_param(name)
 
