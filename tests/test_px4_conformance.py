@@ -37,12 +37,13 @@ TEXT_S = 1.5  # s on take-off detected: PX4's land detector calls it once the th
 # NAV_TAKEOFF, before the vehicle rises; the simulator once it leaves the ground (its climb setpoint ramps up first)
 # s that the land detector ("Landing detected", then the disarm) may fire before and after PX4's. PX4's waits for
 # its estimator's vertical speed to settle on the ground, which took 2-11 s after touch-down over six recorded
-# landings (NAV_LAND from 2.5 m: 6.4-8.0 s; RTL from 2.5 m: 8.9-16.2 s; from 7.5 m: 15.3-23.2 s) and, in a live
-# run of the CI suite, 28.3 s for the RTL from 2.5 m; the simulator's LAND_DETECT is PX4's quick case, so only
-# the order of the texts and a detector no quicker than PX4's are checked closely: no more than 2.5 s later than
-# PX4's quickest (PX4's offboard-loss landing has been called 1.54 s before the simulator's, in a CI run of
-# 2026-12-18 with the machine loaded by another test run)
-LAND_EARLY_S, LAND_LATE_S = 25.0, 2.5
+# landings (NAV_LAND from 2.5 m: 6.4-8.0 s; RTL from 2.5 m: 8.9-16.2 s; from 7.5 m: 15.3-23.2 s) and, in live
+# runs of the CI suite, 28.3 s and 44.2 s for the RTL from 2.5 m; the simulator's LAND_DETECT is PX4's quick case,
+# so only the order of the texts and a detector no quicker than PX4's are checked closely: no more than 2.5 s later
+# than PX4's quickest (PX4's offboard-loss landing has been called 1.54 s before the simulator's, in a CI run of
+# 2026-12-18 with the machine loaded by another test run); earlier by as much as the script's wait allows (60 s for
+# the disarm, which comes 2 s after PX4's call; the simulator calls it 6.7 s into the RTL: 51 s at most)
+LAND_EARLY_S, LAND_LATE_S = 52.0, 2.5
 MODE_BEFORE = {"offboard_loss": "Offboard"}  # the mode each timeline starts in (the others: hold)
 HOLD_S = 3.5  # s on the take-off's hand-over to hold: PX4's runs 6.0-8.0 s after the command, seen at 1 Hz; the
 # simulator's 5 s (it climbs at MPC_TKO_SPEED after lift-off, SITL at about 0.8 m/s: docs/px4.md)
