@@ -69,16 +69,26 @@ def modes_after(modes: list, before: str) -> list[str]:
     return names
 
 
-def timed_texts(items: list, name: str) -> list[tuple[str, float | None]]:
+def timed_texts(items: list, name: str, px4: bool = False) -> list[tuple[str, float | None]]:
     """(text, time) as the station shows them (the tab of an event text off: the pieces keep it, checked apart).
 
-    In a take-off, without a landing called before the take-off was: PX4's land detector, armed again 1.5 s after it
-    had landed, once called "Landing detected" at NAV_TAKEOFF and "Takeoff detected" 1 s later (third take-off, live
-    run in CI, 2026-12-22); the simulator's detector has no such state."""
+    ``px4``: without what PX4's land detector says while it settles, which the simulator's has no state for. Armed
+    again 1.5 s after a landing, it once called "Landing detected" at NAV_TAKEOFF and "Takeoff detected" 1 s later
+    (third take-off); on the ground after a NAV_LAND it once called "Takeoff detected" and "Landing detected" again
+    between its first call and the disarm (both in live runs in CI, 2026-12-22)."""
     shown = [(normal(t).removesuffix("\t"), a) for t, a in items if not PX4_ONLY.match(t)]
+    if not px4:
+        return shown
     if name.endswith("takeoff"):
         up = next((k for k, (t, _) in enumerate(shown) if t == "Takeoff detected"), len(shown))
         shown = [x for k, x in enumerate(shown) if not (k < up and x[0] == "Landing detected")]
+    flap = ("Landing detected", "Takeoff detected", "Landing detected")
+    k = 0
+    while k + 3 <= len(shown):
+        if tuple(t for t, _ in shown[k:k + 3]) == flap:
+            del shown[k + 1:k + 3]  # the first call stands
+        else:
+            k += 1
     return shown
 
 
@@ -111,8 +121,8 @@ def compare(sim: dict, px4: dict, overshoot: float = OVERSHOOT_M) -> list[str]:
         if "mode" in p:
             check(s["mode"] == p["mode"], f"{name} mode after", s["mode"], p["mode"])
         # take-off detected comes 0.9-1.0 s after NAV_TAKEOFF, at the edge of the answer window: timed below
-        got, want = ([t for t, _ in timed_texts([(t, None) for t in x["texts"]], name) if t != "Takeoff detected"]
-                     for x in (s, p))
+        got, want = ([t for t, _ in timed_texts([(t, None) for t in x["texts"]], name, x is p)
+                      if t != "Takeoff detected"] for x in (s, p))
         check(got == want, f"{name} texts", got, want)
     check(sim["params"] == px4["params"], "parameters", sim["params"], px4["params"])
     check(sim["unknown_param"] == px4["unknown_param"], "unknown parameter", sim["unknown_param"], px4["unknown_param"])
@@ -135,7 +145,7 @@ def compare(sim: dict, px4: dict, overshoot: float = OVERSHOOT_M) -> list[str]:
     # timelines: the texts in order, each at about PX4's time; the modes in order
     for name in TIMELINES:
         s, p = sim[name], px4[name]
-        timed = timed_texts(s["texts"], name), timed_texts(p["texts"], name)
+        timed = timed_texts(s["texts"], name), timed_texts(p["texts"], name, px4=True)
         got, want = ([t for t, _ in x] for x in timed)
         check(got == want, f"{name} texts", got, want)
         if got == want:
@@ -187,8 +197,9 @@ def test_sim_bridge_answers_the_script_as_live_px4_does(sim_transcript, tmp_path
     assert not diffs, "\n".join(diffs)
 
 
-def test_a_landing_called_before_a_take_off_is_px4s_own_but_one_after_it_is_a_difference():
-    """The one text PX4's land detector may add at a take-off is tolerated; the same text after the take-off is not."""
+def test_what_px4s_land_detector_says_while_it_settles_is_its_own_but_not_the_simulators():
+    """The texts PX4's land detector may add at a take-off or on the ground are tolerated from PX4; a landing called
+    after the take-off, or the same texts from the simulator, are differences."""
     run = json.loads(TRANSCRIPTS[0].read_text())
     settling = json.loads(json.dumps(run))
     settling["third_takeoff"]["texts"].insert(1, ["Landing detected\t", 0.05])
@@ -197,3 +208,8 @@ def test_a_landing_called_before_a_take_off_is_px4s_own_but_one_after_it_is_a_di
     late = json.loads(json.dumps(run))
     late["third_takeoff"]["texts"].append(["Landing detected\t", 3.0])
     assert [d for d in compare(run, late) if d.startswith("third_takeoff texts")]
+    # on the ground after NAV_LAND, PX4's detector flapped once; the same from the simulator is a difference
+    flapping = json.loads(json.dumps(run))
+    flapping["land"]["texts"][2:2] = [["Takeoff detected\t", 7.6], ["Landing detected\t", 8.1]]
+    assert not compare(run, flapping)
+    assert [d for d in compare(flapping, run) if d.startswith("land texts")]
