@@ -121,7 +121,7 @@ def compare(sim: dict, px4: dict, overshoot: float = OVERSHOOT_M) -> list[str]:
         if "mode" in p:
             check(s["mode"] == p["mode"], f"{name} mode after", s["mode"], p["mode"])
         # take-off detected comes 0.9-1.0 s after NAV_TAKEOFF, at the edge of the answer window: timed below
-        got, want = ([t for t, _ in timed_texts([(t, None) for t in x["texts"]], name, x is p)
+        got, want = ([t for t, _ in timed_texts([(t, None) for t in x["texts"]], name, px4=x is p)
                       if t != "Takeoff detected"] for x in (s, p))
         check(got == want, f"{name} texts", got, want)
     check(sim["params"] == px4["params"], "parameters", sim["params"], px4["params"])

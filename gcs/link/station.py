@@ -104,6 +104,14 @@ class Vehicle:
                          f"({self.command_retries} tries of {self.command_timeout:g} s)")
 
 
+async def read_params(vehicle, names) -> None:
+    """Ask ``vehicle`` (anything with ``read_param``) for each of ``names``, one after another, into its state; one
+    it does not report (a lossy link, a vehicle without it) is left out."""
+    for name in names:
+        with contextlib.suppress(ParamError):
+            await vehicle.read_param(name)
+
+
 class GroundStation:
     """Every link and every vehicle heard on them."""
 
@@ -172,12 +180,10 @@ class GroundStation:
         state = vehicle.state
         for _ in range(INTRODUCTION_TRIES):
             if "SYS_AUTOSTART" not in state.params:  # the airframe, to check the vehicle is of the type a mission says
-                with contextlib.suppress(ParamError):  # a lossy link: ask again later
-                    await vehicle.read_param("SYS_AUTOSTART")
+                await read_params(vehicle, ["SYS_AUTOSTART"])  # a lossy link: asked again later
                 if "SYS_AUTOSTART" in state.params and state.autopilot == mavlink.MAV_AUTOPILOT_PX4:
-                    for name in px4.LIMIT_PARAMS:  # what its position controller flies, checked before a mission
-                        with contextlib.suppress(ParamError):
-                            await vehicle.read_param(name)
+                    # what its position controller flies, checked before a mission
+                    await read_params(vehicle, px4.LIMIT_PARAMS)
             if state.local_origin is None:  # PX4 sends its EKF origin only when asked, or when it sets one
                 with contextlib.suppress(CommandError):
                     await vehicle.request_message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)

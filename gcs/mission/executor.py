@@ -41,7 +41,7 @@ from gcs.core.methods import model_file, predictor_of
 from gcs.core.scenario import Scenario
 from gcs.core.settings import settings
 from gcs.link.state import STATE_NAMES
-from gcs.link.station import ParamError
+from gcs.link.station import read_params
 from gcs.link.streamer import FormationErrors, Shaping
 from gcs.metrics import Mission, table6
 from gcs.mission.planners import PlannerFactory, PlannerProcess
@@ -277,9 +277,8 @@ class MissionExecutor:
         logs gave (checked by :meth:`check`); a vehicle that does not answer goes unchecked."""
         for sysid, vtype in zip(self.sysids, self.types, strict=True):
             v = self.station.vehicles.get(sysid)  # one not heard is check's to report
-            for name in self.learned_gains.get(vtype.name, {}) if v is not None else ():
-                with contextlib.suppress(ParamError):
-                    await v.read_param(name)
+            if v is not None:
+                await read_params(v, self.learned_gains.get(vtype.name, {}))
 
     async def _preflight(self) -> None:
         await self._read_gains()

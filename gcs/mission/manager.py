@@ -18,7 +18,6 @@ every write made before it. A mission's end is stored with its result, after the
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import functools
 import logging
 import threading
@@ -27,7 +26,7 @@ from pathlib import Path
 
 from gcs.core import px4
 from gcs.core.scenario import Scenario, parse_scenario
-from gcs.link.station import GroundStation, ParamError
+from gcs.link.station import GroundStation, read_params
 from gcs.mission.executor import TERMINAL, MissionExecutor, State
 from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.request_worker import start_request_worker, validate_and_store
@@ -151,9 +150,7 @@ class MissionManager:
         records: the log then says what flew (gcs learn reads SYS_AUTOSTART and the gains from it), as a QGroundControl
         log does with its parameter download."""
         for v in ex.vehicles:
-            for name in ("SYS_AUTOSTART", *px4.LIMIT_PARAMS, *px4.GAIN_PARAMS):
-                with contextlib.suppress(ParamError):
-                    await v.read_param(name)
+            await read_params(v, ("SYS_AUTOSTART", *px4.LIMIT_PARAMS, *px4.GAIN_PARAMS))
 
     def _startable(self, mission_id: str, row: dict) -> None:
         if row["state"] != State.QUEUED or mission_id in self.live:
