@@ -183,7 +183,7 @@ def test_gcs_calibrate_flies_a_heavier_px4_airframe_faster_than_real_time_and_le
     assert ULog(ulog, ["vehicle_local_position"]).initial_parameters["SIH_MASS"] == pytest.approx(1.5)
     type_out, model_out = tmp_path / "heavy.yaml", tmp_path / "heavy_response.json"
     assert main(["learn", record["tlog"], "--type", "heavy", "--template", "px4_sih_quadx", "--window", "8",
-                 "--out", str(model_out), "--type-out", str(type_out)]) == 0
+                 "--network", "none", "--out", str(model_out), "--type-out", str(type_out)]) == 0
     learned = load_vehicle_type(type_out)
     # SIH_KDV / SIH_MASS times the template's 1 kg: 1.285 from a 96 s calibration; a 30 s one sees fewer fast legs
     # (1.19-1.30 in four runs), 20 % apart from the point mass's 1.0 of the template it started from

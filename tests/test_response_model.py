@@ -159,8 +159,8 @@ def test_gcs_learn_writes_a_model_with_its_held_out_record(tmp_path, capsys):
     from gcs.cli import main
 
     out, type_out = tmp_path / "px4_sih_quadx_response.json", tmp_path / "px4_sih_quadx.yaml"
-    assert main(["learn", str(TLOG), "--type", "px4_sih_quadx", "--hold-out", "0.37", "--out", str(out),
-                 "--type-out", str(type_out)]) == 0
+    assert main(["learn", f"{TLOG}@2", "--type", "px4_sih_quadx", "--hold-out", "0.37", "--out", str(out),
+                 "--type-out", str(type_out), "--epochs", "1", "1"]) == 0  # LOG@2: vehicle 2 of the log
     model = ResponseModel.load(out)
     assert model.vehicle_type == "px4_sih_quadx" and model.record["sources"] == [str(TLOG)]
     assert model.record["airframe"] is None  # this log has no SYS_AUTOSTART (the station asks for it since)
@@ -177,6 +177,11 @@ def test_gcs_learn_writes_a_model_with_its_held_out_record(tmp_path, capsys):
     assert all(list(row) == ["0.1", "1", "10"] for row in held_out.values())  # the held-out 14 s hold 10 s rollouts
     printed = capsys.readouterr().out
     assert f"wrote {out}" in printed and "on the last 37% of each segment" in printed and f"wrote {type_out}" in printed
+    # the streaming CNN-LSTM was trained on top and kept only where it is clearly better, and then it flies too
+    kept = out.with_suffix(".pt").exists()
+    assert kept == (model.network == out.with_suffix(".pt").name) == ("network on top of the response" in printed)
+    assert kept or "is not clearly better than the response model" in printed
+    assert ("response+cnn_lstm_stream (px4_sih_quadx)" in held_out) == kept
 
 
 def test_a_response_model_of_another_airframe_is_refused(tmp_path, types):
@@ -230,3 +235,6 @@ def test_evaluate_predictors_refuses_logs_without_one_type_or_mixed_with_simulat
     assert f"--data mixes flight logs with other files ({tmp_path / 'a.npz'})" in capsys.readouterr().err
     assert main(["evaluate-predictors", "--data", str(TLOG), "--vehicle-types", "px4_sih_quadx", "--sysid", "9"]) == 2
     assert "no offboard segment of vehicle(s) 9 of 10 ms steps in 1 log(s)" in capsys.readouterr().err
+    assert main(["learn", f"{TLOG}@7,9", "--type", "px4_sih_quadx", "--out", str(tmp_path / "x.json")]) == 2
+    assert "no offboard segment of vehicle(s) 7, 9 of 10 ms steps in 1 log(s)" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()

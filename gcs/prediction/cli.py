@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from gcs.core.vehicle_types import VehicleConfigError, load_vehicle_types
 from gcs.prediction.datagen import DITHER, WIND_LEVELS, FlightData, FlightDataError, generate
 from gcs.prediction.modelfile import ModelFileError
 from gcs.prediction.predictors import load_predictor
+from gcs.prediction.response_network import SCHEDULE
 from gcs.prediction.training import TrainingSettings, train
 from gcs.vehicle.disturbance import Disturbances
 
@@ -19,6 +21,9 @@ TEST_SEED = 1_000_003  # evaluation flights use seeds no training command defaul
 TEST_WIND_LEVELS = (*WIND_LEVELS, 1.0)
 SIMULATED_PREDICTORS = ("physics", "mass_point", *NETWORKS)  # response is learned from a vehicle's logs
 HELD_OUT_HORIZONS = (0.1, 1.0, 10.0)  # s: gcs learn's test
+NETWORK_CHOICE_SHARE = 0.2  # of each fitted segment's end: the flights a network's training epoch is chosen on
+KEEP_SIGMAS = 2.0  # a network is kept where its gain there is this many standard errors (an epoch picked on 15
+# rollouts of a 38 s PX4 log gained 0.020 m there and lost 0.09 m at 10 s on the log's held-out end)
 
 
 def _types(directory: Path | None, names: list[str]):
@@ -59,52 +64,88 @@ def train_command(args) -> int:
 
 
 def log_segments(paths: list[Path], step: float, sysids: list[int] | None = None) -> list:
-    """The offboard segments of the logs (of these vehicles only, where given), resampled every ``step`` s."""
+    """The offboard segments of the logs (of these vehicles only, where given), resampled every ``step`` s.
+
+    A log named ``PATH@2,4`` gives vehicles 2 and 4 of that log only: one airframe's calibration flown as
+    vehicle 1 and its missions flown as 2 and 4 of a fleet learn it together."""
     from gcs.logs import read_log
 
-    vehicles = [streams for path in paths for streams in read_log(path) if not sysids or streams.sysid in sysids]
+    chosen = [_chosen(path, sysids) for path in paths]
+    vehicles = [streams for path, only in chosen for streams in read_log(path) if not only or streams.sysid in only]
     for v in vehicles:
         v.warn_if_damaged()
     found = [s for streams in vehicles for s in streams.segments(step)]
     if not found:
-        which = f" of vehicle(s) {', '.join(map(str, sysids))}" if sysids else ""
+        named = sorted({sysid for _, only in chosen for sysid in only or ()})
+        which = f" of vehicle(s) {', '.join(map(str, named))}" if named else ""
         raise FlightDataError(f"no offboard segment{which} of {step * 1e3:g} ms steps in {len(paths)} log(s)")
     return found
 
 
+def _chosen(path: Path, sysids: list[int] | None) -> tuple[Path, list[int] | None]:
+    """A log argument, PATH or PATH@SYSID[,SYSID...], as the file and the vehicles to take from it."""
+    name, at, chosen = str(path).rpartition("@")
+    if at and not path.exists() and re.fullmatch(r"\d+(,\d+)*", chosen):
+        return Path(name), [int(x) for x in chosen.split(",")]
+    return path, sysids
+
+
 def learn_command(args) -> int:
-    """Fit a response model to a vehicle's logs; test it on other logs (``--test``), else on each segment's held-out
-    end, beside the point mass and the physics model of the type (when the type is known here)."""
+    """Fit a response model to a vehicle's logs and train a network on top of it (``--network``); test them on other
+    logs (``--test``), else on each segment's held-out end, beside the point mass and the physics model of the type
+    (when the type is known here)."""
+    import dataclasses
+
     from tqdm import tqdm
 
     from gcs.prediction.learned_type import learned_type, measured, write_type
-    from gcs.prediction.log_evaluation import contenders, evaluate_on_logs, print_log_tables, response_contender
-    from gcs.prediction.response import ResponseModel, fit, split
+    from gcs.prediction.log_evaluation import contenders, evaluate_on_logs, print_log_tables, response_contenders
+    from gcs.prediction.response import fit, split
+    from gcs.prediction.response_network import LearnedResponse, train_network
 
     train, test = ((log_segments(args.logs, args.step, args.sysid), log_segments(args.test, args.step, args.sysid))
                    if args.test else split(log_segments(args.logs, args.step, args.sysid), args.hold_out))
-    prior = None if args.from_model is None else ResponseModel.load(args.from_model)
+    prior = None if args.from_model is None else LearnedResponse.load(args.from_model)
     with tqdm(desc=f"fitting {args.type_name}'s response", unit=" iteration", file=sys.stderr) as bar:
         model = fit(train, args.type_name, lambda k, cost: (bar.update(), bar.set_postfix(cost=f"{cost:.1f}")),
-                    prior, args.window, args.fit_gains)
+                    None if prior is None else prior.model, args.window, args.fit_gains)
+    out = args.out or settings().model_output / f"{args.type_name}_response.json"
+    learned = LearnedResponse(model)
+    if args.network != "none":
+        fitting, choosing = split(train, NETWORK_CHOICE_SHARE)  # the epoch kept is chosen on flights not trained on
+        start = prior.network if prior is not None and prior.network is not None \
+            and prior.network.architecture == args.network else None
+        stages = tuple(dataclasses.replace(s, epochs=e) for s, e in zip(SCHEDULE, args.epochs, strict=True))
+        network = train_network(model, fitting, choosing, args.network, stages, start, args.seed)
+        r = network.record
+        verdict = (f"{r['held_out_m']:.3f} m vs {r['response_only_held_out_m']:.3f} m after {r['window_s']:g} s "
+                   f"on the {r['held_out_rollouts']} rollouts its epoch was chosen on, a gain of {r['gain_m']:.3f} "
+                   f"+- {r['gain_se_m']:.3f} m")
+        if r["gain_m"] > KEEP_SIGMAS * r["gain_se_m"]:
+            network_out = network.save(out.with_suffix(".pt"))
+            learned = LearnedResponse(dataclasses.replace(model, network=network_out.name), network)
+            print(f"the {args.network} network on top of the response: {verdict}")
+        else:
+            print(f"the {args.network} network is not clearly better than the response model ({verdict}, under "
+                  f"{KEEP_SIGMAS:g} standard errors): the response model is written alone")
     known = load_vehicle_types(args.vehicles_dir)
     template_name = args.template or (args.type_name if args.type_name in known else "px4_sih_quadx")
     template, = _types(args.vehicles_dir, [template_name])
-    learned = learned_type(args.type_name, template, model, train)
-    baselines, _ = contenders(["mass_point", "physics"], learned, known.get(args.baseline_type), args.step)
-    held_out = evaluate_on_logs(test, [response_contender(model), *baselines], horizons=HELD_OUT_HORIZONS)
-    model.record["held_out"] = {name: {h: r["mae_m"] for h, r in row["horizons"].items()}
-                                for name, row in held_out.items()}
+    vehicle_type = learned_type(args.type_name, template, model, train)
+    baselines, _ = contenders(["mass_point", "physics"], vehicle_type, known.get(args.baseline_type), args.step)
+    held_out = evaluate_on_logs(test, [*response_contenders(learned), *baselines], horizons=HELD_OUT_HORIZONS)
+    learned.record["held_out"] = {name: {h: r["mae_m"] for h, r in row["horizons"].items()}
+                                  for name, row in held_out.items()}
     tested = f"{len(args.test)} other log(s)" if args.test else f"the last {args.hold_out:.0%} of each segment"
-    model.record["tested_on"] = [str(p) for p in args.test] if args.test else tested
-    out = args.out or settings().model_output / f"{args.type_name}_response.json"
-    model.save(out)
+    learned.record["tested_on"] = [str(p) for p in args.test] if args.test else tested
+    learned.model.save(out)
     print(f"wrote {out}: {args.type_name}'s response from {model.record['seconds']:.0f} s of flight in "
-          f"{len(model.record['sources'])} log(s), {model.record['rollouts']} fitting rollouts")
+          f"{len(model.record['sources'])} log(s), {model.record['rollouts']} fitting rollouts"
+          + (f", and {learned.model.network}: {args.network} on top" if learned.network is not None else ""))
     type_out = args.type_out or settings().vehicle_type_dirs[0] / f"{args.type_name}.yaml"
-    write_type(learned, template, measured(train), type_out)
-    print(f"wrote {type_out}: vehicle type {learned.name} (airframe {learned.autostart}; what the logs do not show: "
-          f"{template.name}'s)")
+    write_type(vehicle_type, template, measured(train), type_out)
+    print(f"wrote {type_out}: vehicle type {vehicle_type.name} (airframe {vehicle_type.autostart}; what the logs do "
+          f"not show: {template.name}'s)")
     print_log_tables(held_out, f"held-out rollout error (m, mean after each horizon), on {tested}:")
     return 0
 
@@ -112,7 +153,7 @@ def learn_command(args) -> int:
 def evaluate_command(args) -> int:
     from gcs.logs import is_log
 
-    if args.data and any(map(is_log, args.data)):
+    if args.data and any(is_log(_chosen(p, None)[0]) for p in args.data):
         return evaluate_logs_command(args)
     from gcs.prediction.evaluation import evaluate, plot_comparison
 
@@ -137,7 +178,7 @@ def evaluate_logs_command(args) -> int:
     from gcs.prediction.evaluation import plot_comparison
     from gcs.prediction.log_evaluation import contenders, evaluate_on_logs, print_log_tables
 
-    not_logs = [str(p) for p in args.data if not is_log(p)]
+    not_logs = [str(p) for p in args.data if not is_log(_chosen(p, None)[0])]
     if not_logs:
         raise FlightDataError(f"--data mixes flight logs with other files ({', '.join(not_logs)}): give logs "
                               f"({', '.join(LOG_SUFFIXES)}) of one vehicle type, or `gcs datagen` files")
@@ -250,9 +291,11 @@ def add_commands(sub) -> None:
     p.set_defaults(func=evaluate_command)
     p = sub.add_parser("learn", help="learn a vehicle's closed-loop response from its flight logs (.ulg, .tlog)",
                        description="Fit the response model (gcs.prediction.response: PX4's controller shape, numbers "
-                       "learned) to the OFFBOARD flying in the logs, testing it on each segment's held-out end "
-                       "beside the point mass and the physics model. Writes <type>_response.json with its record, and "
-                       "the vehicle type <type>.yaml (the logs' airframe, drag and limits; the rest from --template).")
+                       "learned) to the OFFBOARD flying in the logs and train a network on top of it (the streaming "
+                       "CNN-LSTM by default: what the model misses), testing both on each segment's held-out end "
+                       "beside the point mass and the physics model. Writes <type>_response.json with its record, "
+                       "<type>_response.pt (the network) and the vehicle type <type>.yaml (the logs' airframe, drag "
+                       "and limits; the rest from --template).")
     p.add_argument("logs", nargs="+", type=Path)
     p.add_argument("--type", required=True, dest="type_name", help="the vehicle type the model is for")
     p.add_argument("--out", type=Path, help="model file (default: <type>_response.json in the first model folder)")
@@ -266,7 +309,15 @@ def add_commands(sub) -> None:
                    "(default: %(default)s)")
     p.add_argument("--window", type=float, default=2.0, help="s of each fitting rollout (default: %(default)s; 8 for "
                    "a calibration flight, whose vehicle tracks well: longer rollouts show its position loop)")
-    p.add_argument("--sysid", type=int, nargs="+", help="learn from these vehicles of the logs only (default: all)")
+    p.add_argument("--sysid", type=int, nargs="+", help="learn from these vehicles of the logs only (default: all; "
+                   "LOG@2,4 takes vehicles 2 and 4 of that log alone)")
+    p.add_argument("--network", choices=(*NETWORKS, "none"), default="cnn_lstm_stream",
+                   help="the network trained on top of the response model, kept where it clearly beats the model on "
+                   "the last 20%% of the fitted flights (default: %(default)s; none: the response model alone)")
+    p.add_argument("--epochs", type=int, nargs=len(SCHEDULE), default=[s.epochs for s in SCHEDULE],
+                   help="the network's at most, per stage of its training: on " + " then ".join(
+                       f"{s.window:g} s rollouts" for s in SCHEDULE) + " (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="the network's initial weights and batches")
     p.add_argument("--fit-gains", action="store_true", help="fit the position and velocity gains even where the logs "
                    "give PX4's (MPC_XY_P, MPC_XY_VEL_P_ACC, MPC_Z_P, MPC_Z_VEL_P_ACC; by default those are used)")
     p.add_argument("--template", metavar="TYPE", help="the vehicle type whose fields the logs do not show the type "

@@ -21,7 +21,8 @@ from gcs.core.methods import NETWORKS
 from gcs.core.vehicle_types import VehicleType
 from gcs.logs.flight import Segment
 from gcs.prediction.predictors import load_predictor, model_path
-from gcs.prediction.response import ResponseModel, ResponseModelError, Windows
+from gcs.prediction.response import ResponseModelError, Windows
+from gcs.prediction.response_network import LearnedResponse
 from gcs.vehicle.dynamics import DT
 
 HORIZONS_S = (0.1, 0.5, 1.0, 5.0, 10.0)
@@ -38,9 +39,11 @@ class Contender:
     paths: Callable[[Windows], np.ndarray]  # positions (B, S, 3) along each rollout
 
 
-def response_contender(model: ResponseModel) -> Contender:
-    """A response model flying the logged setpoints as they were sent (they are shaped already)."""
-    return Contender(f"response ({model.vehicle_type})", 1, lambda windows: windows.paths(model))
+def response_contenders(learned: LearnedResponse) -> list[Contender]:
+    """A learned response flying the logged setpoints as they were sent (they are shaped already); where it has a
+    network on top, the response model without it too."""
+    flown = [learned] if learned.network is None else [learned, LearnedResponse(learned.model)]
+    return [Contender(f"{r.name} ({r.vehicle_type})", 1, lambda windows, r=r: windows.paths(r)) for r in flown]
 
 
 def contenders(names: list[str], vehicle_type: VehicleType, baseline: VehicleType | None, step: float,
@@ -52,7 +55,7 @@ def contenders(names: list[str], vehicle_type: VehicleType, baseline: VehicleTyp
     for name in names:
         if name == "response":
             try:
-                found.append(response_contender(ResponseModel.load(model_path(models_dir, vehicle_type.name, name))))
+                found += response_contenders(LearnedResponse.load(model_path(models_dir, vehicle_type.name, name)))
             except (FileNotFoundError, ResponseModelError) as exc:
                 missing.append(f"response: {exc} (gcs learn writes one)")
             continue
@@ -128,10 +131,11 @@ def print_log_tables(results: dict[str, dict], heading: str) -> None:
     """Table 4 (error after each horizon, m) and Table 5 (10 s rollout: mean and largest error, m)."""
     first = next(iter(results.values()))["horizons"]  # every row has the same horizons and starts
     print(heading)
-    print(f"{'predictor':<26} " + " ".join(f"{f'{h} s':>8}" for h in first)
+    width = max(26, *(len(name) for name in results))
+    print(f"{'predictor':<{width}} " + " ".join(f"{f'{h} s':>8}" for h in first)
           + f" {'T5 MAE':>8} {'T5 max':>8}")
-    print(f"{'(rollouts)':<26} " + " ".join(f"{first[h]['rollouts']:>8}" for h in first))
+    print(f"{'(rollouts)':<{width}} " + " ".join(f"{first[h]['rollouts']:>8}" for h in first))
     for name, r in results.items():
         cl = r.get("closed_loop")
-        print(f"{name:<26} " + " ".join(f"{r['horizons'][h]['mae_m']:>8.3f}" for h in first)
+        print(f"{name:<{width}} " + " ".join(f"{r['horizons'][h]['mae_m']:>8.3f}" for h in first)
               + (f" {cl['mae_m']:>8.3f} {cl['max_error_m']:>8.2f}" if cl else f" {'-':>8} {'-':>8}"))

@@ -2,7 +2,9 @@
 
 All work on normalised features (:mod:`gcs.prediction.features`): a window of W samples
 (B, W, 12) and the throttle at the newest sample (B, 4) -> the change to the next sample
-(B, 12). Convolutions are 'valid' (no padding), so the CNN-LSTM's LSTMs run over W - 4
+(B, 12). Those are the defaults of ``features``, ``controls`` and ``outputs``: on top of a
+learned response (:mod:`gcs.prediction.response_network`) the same architectures see other
+quantities. Convolutions are 'valid' (no padding), so the CNN-LSTM's LSTMs run over W - 4
 samples.
 
 ``cnn_lstm_stream`` is the CNN-LSTM made causal for multi-step rollout: its convolutions
@@ -59,12 +61,12 @@ class WindowModel(nn.Module):
 class CnnLstm(WindowModel):
     """Conv1d 50 k3, Conv1d 50 k3, LSTM 50, LSTM 50, dropout, concat throttle, FC 50, FC 50, out."""
 
-    def __init__(self, window: int):
+    def __init__(self, window: int, features: int = FEATURES, controls: int = THROTTLES, outputs: int = FEATURES):
         super().__init__()
-        self.convs = _convs(FEATURES)
+        self.convs = _convs(features)
         self.lstm = nn.LSTM(HIDDEN, HIDDEN, num_layers=2, batch_first=True)
         self.dropout = nn.Dropout(DROPOUT)
-        self.head = _mlp(HIDDEN + THROTTLES, 2)
+        self.head = _mlp(HIDDEN + controls, 2, outputs)
 
     def forward(self, x: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
         z = self.convs(x.transpose(1, 2)).transpose(1, 2)
@@ -75,10 +77,10 @@ class CnnLstm(WindowModel):
 class Lstm(WindowModel):
     """LSTM 50, LSTM 50, concat throttle, FC 50 x 3, out."""
 
-    def __init__(self, window: int):
+    def __init__(self, window: int, features: int = FEATURES, controls: int = THROTTLES, outputs: int = FEATURES):
         super().__init__()
-        self.lstm = nn.LSTM(FEATURES, HIDDEN, num_layers=2, batch_first=True)
-        self.head = _mlp(HIDDEN + THROTTLES, 3)
+        self.lstm = nn.LSTM(features, HIDDEN, num_layers=2, batch_first=True)
+        self.head = _mlp(HIDDEN + controls, 3, outputs)
 
     def forward(self, x: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
         out, _ = self.lstm(x)
@@ -88,10 +90,10 @@ class Lstm(WindowModel):
 class Cnn(WindowModel):
     """Conv1d 50 k3, Conv1d 50 k3, flatten, concat throttle, FC 50 x 3, out."""
 
-    def __init__(self, window: int):
+    def __init__(self, window: int, features: int = FEATURES, controls: int = THROTTLES, outputs: int = FEATURES):
         super().__init__()
-        self.convs = _convs(FEATURES)
-        self.head = _mlp(HIDDEN * (window - 2 * (KERNEL - 1)) + THROTTLES, 3)
+        self.convs = _convs(features)
+        self.head = _mlp(HIDDEN * (window - 2 * (KERNEL - 1)) + controls, 3, outputs)
 
     def forward(self, x: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
         z = self.convs(x.transpose(1, 2)).flatten(1)
@@ -101,9 +103,9 @@ class Cnn(WindowModel):
 class Fc(WindowModel):
     """Flattened window and throttle, FC 50 x 5, out."""
 
-    def __init__(self, window: int):
+    def __init__(self, window: int, features: int = FEATURES, controls: int = THROTTLES, outputs: int = FEATURES):
         super().__init__()
-        self.head = _mlp(window * FEATURES + THROTTLES, 5)
+        self.head = _mlp(window * features + controls, 5, outputs)
 
     def forward(self, x: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
         return self.head(torch.cat([x.flatten(1), sigma], dim=1))
@@ -116,13 +118,13 @@ class StreamingCnnLstm(nn.Module):
     every sample (B, L, 12), starting from zero memory (the same zeros ``start`` begins from).
     """
 
-    def __init__(self, window: int):
+    def __init__(self, window: int, features: int = FEATURES, controls: int = THROTTLES, outputs: int = FEATURES):
         super().__init__()
-        self.conv1 = nn.Conv1d(FEATURES, HIDDEN, KERNEL)
+        self.conv1 = nn.Conv1d(features, HIDDEN, KERNEL)
         self.conv2 = nn.Conv1d(HIDDEN, HIDDEN, KERNEL)
         self.lstm = nn.LSTM(HIDDEN, HIDDEN, num_layers=2, batch_first=True)
         self.dropout = nn.Dropout(DROPOUT)
-        self.head = _mlp(HIDDEN + THROTTLES, 2)
+        self.head = _mlp(HIDDEN + controls, 2, outputs)
 
     def forward(self, x: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
         pad = KERNEL - 1
@@ -170,17 +172,22 @@ class StreamingCnnLstm(nn.Module):
         return change, (col1[:, :, 1:], col2[:, :, 1:], torch.stack(hs), torch.stack(cs))
 
     def _step_weights(self) -> list[torch.Tensor]:
-        """Biases and transposed weights in the shapes ``step`` multiplies by, made once per parameter version."""
+        """Biases and transposed weights in the shapes ``step`` multiplies by, made once per parameter version (with
+        gradients on, every time: a network trained through its own rollouts needs them differentiable)."""
+        if torch.is_grad_enabled():
+            return self._arranged_weights()
         version = tuple(p._version for p in self.parameters())
         if getattr(self, "_weights_version", None) != version:
-            weights = [self.conv1.bias, self.conv1.weight.flatten(1).t(), self.conv2.bias,
-                       self.conv2.weight.flatten(1).t()]
-            for layer in range(2):
-                lstm = [getattr(self.lstm, f"{k}_l{layer}") for k in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")]
-                weights += [lstm[2] + lstm[3], torch.cat([lstm[0], lstm[1]], dim=1).t()]
-            self._weights = [t.detach().contiguous() for t in weights]
+            self._weights = [t.detach().contiguous() for t in self._arranged_weights()]
             self._weights_version = version
         return self._weights
+
+    def _arranged_weights(self) -> list[torch.Tensor]:
+        weights = [self.conv1.bias, self.conv1.weight.flatten(1).t(), self.conv2.bias, self.conv2.weight.flatten(1).t()]
+        for layer in range(2):
+            lstm = [getattr(self.lstm, f"{k}_l{layer}") for k in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")]
+            weights += [lstm[2] + lstm[3], torch.cat([lstm[0], lstm[1]], dim=1).t()]
+        return weights
 
 
 ARCHITECTURES: dict[str, type[nn.Module]] = {
@@ -193,9 +200,16 @@ ARCHITECTURES: dict[str, type[nn.Module]] = {
 SEQUENCE_MODELS = {"cnn_lstm_stream"}
 
 
-def build(architecture: str, window: int) -> nn.Module:
+def build(architecture: str, window: int, features: int = FEATURES, controls: int = THROTTLES,
+          outputs: int = FEATURES, zero_start: bool = False) -> nn.Module:
+    """An architecture by name; ``zero_start``: its output layer zero, so that it starts predicting nothing (a
+    residual network then begins exactly where its nominal model is)."""
     try:
         cls = ARCHITECTURES[architecture]
     except KeyError:
         raise ValueError(f"unknown model {architecture!r}; choose one of {', '.join(ARCHITECTURES)}") from None
-    return cls(window)
+    network = cls(window, features, controls, outputs)
+    if zero_start:
+        nn.init.zeros_(network.head[-1].weight)
+        nn.init.zeros_(network.head[-1].bias)
+    return network

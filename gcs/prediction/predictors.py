@@ -13,7 +13,8 @@ candidate parameter set of every cycle, so each predictor runs its whole batch a
 - ``MassPointPredictor``: the paper's method 3, a point mass with |a| <= 5, |v| <= 10 per
   axis driven by the position loop of the controller.
 - ``ResponsePredictor``: each type's closed-loop response to its setpoints, learned from its
-  flight logs (:mod:`gcs.prediction.response`): for vehicles the station does not model.
+  flight logs (:mod:`gcs.prediction.response`, with the network trained on top of it where the
+  type has one: :mod:`gcs.prediction.response_network`): for vehicles the station does not model.
 
 States are simulator states (..., 12) = [p, v, roll, pitch, yaw, Euler rates], world ENU.
 ``history`` is (B, ``history_length``, 12), oldest first, spaced ``step``; its last row is
@@ -39,7 +40,8 @@ from gcs.core.vehicle_types import VehicleType
 from gcs.link.streamer import CORRECTION_LIMIT, SETPOINT_RATE, Shaping
 from gcs.prediction.features import from_layout, inputs_and_targets, nominal_change, to_layout, wrap
 from gcs.prediction.modelfile import PredictorModel, load_model
-from gcs.prediction.response import ACCELERATION_SPAN, ResponseModel, ResponseModelError
+from gcs.prediction.response import ACCELERATION_SPAN, ResponseModelError
+from gcs.prediction.response_network import LearnedResponse
 from gcs.vehicle.controller import ControllerState, _position_axis, control
 from gcs.vehicle.dynamics import DT
 from gcs.vehicle.params import P, pack_parameters, pack_rbf_centres
@@ -163,7 +165,7 @@ class ResponsePredictor(Predictor):
 
     name = "response"
 
-    def __init__(self, models: dict[str, ResponseModel], step: float = DEFAULT_STEP):
+    def __init__(self, models: dict[str, LearnedResponse], step: float = DEFAULT_STEP):
         for name, m in models.items():
             if m.vehicle_type != name:
                 raise ResponseModelError(f"the response model for {m.vehicle_type!r} cannot predict {name!r}")
@@ -348,7 +350,7 @@ def load_predictor(name: str, types: Sequence[VehicleType], models_dir: Path | N
         return MassPointPredictor(step)
     unique = {t.name: t for t in types}
     if name == "response":
-        models = {n: ResponseModel.load(model_path(models_dir, n, name)) for n in unique}
+        models = {n: LearnedResponse.load(model_path(models_dir, n, name)) for n in unique}
         for n, m in models.items():
             airframe = m.record.get("airframe")
             if None not in (airframe, unique[n].autostart) and airframe != unique[n].autostart:

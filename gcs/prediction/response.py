@@ -68,6 +68,7 @@ class ResponseModel:
     record: dict = field(default_factory=dict)  # what it was fitted on and how well
     # J^T J of the fit at its numbers (FITTED order): what its flights said about each, for fine-tuning (fit)
     information: list[list[float]] | None = None
+    network: str | None = None  # the file, beside this one, of a network trained on top (response_network)
 
     @property
     def fitted(self) -> np.ndarray:
@@ -76,6 +77,7 @@ class ResponseModel:
                         + [getattr(self.vertical, p) for p in PARAMETERS] + [self.a_max])
 
     def save(self, path: str | Path) -> None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_text(json.dumps({"format": FORMAT, **asdict(self)}, indent=1))
 
     @classmethod
@@ -86,46 +88,72 @@ class ResponseModel:
                 raise ResponseModelError(f"{path}: not a response model ({FORMAT})")
             return cls(doc["vehicle_type"], float(doc["step"]), AxisResponse(**doc["horizontal"]),
                        AxisResponse(**doc["vertical"]), float(doc["a_max"]), doc.get("record", {}),
-                       doc.get("information"))
+                       doc.get("information"), doc.get("network"))
         except (OSError, ValueError, KeyError, TypeError) as exc:
             if isinstance(exc, ResponseModelError):
                 raise
             raise ResponseModelError(f"{path}: not a readable response model ({exc})") from exc
 
-    def _vectors(self) -> dict[str, np.ndarray]:
-        """Each parameter per axis (x, y, z)."""
-        return {name: np.array([getattr(self.horizontal, name)] * 2 + [getattr(self.vertical, name)])
-                for name in PARAMETERS}
+    def loop(self, tensor=np.asarray) -> Loop:
+        """Its numbers as per-axis vectors made by ``tensor`` (numpy's, or torch's to train a network on top)."""
+        c = {name: np.array([getattr(self.horizontal, name)] * 2 + [getattr(self.vertical, name)])
+             for name in PARAMETERS}
+        return Loop(*(tensor(x) for x in (c["k_p"], c["k_v"], c["k_a"], self.step / np.maximum(c["tau"], self.step),
+                                          c["drag"], np.array([0.0, 0.0, 1.0]) * c["bias"], np.array([1.0, 1.0, 0.0]))),
+                    self.a_max, self.step)
 
     def rollout(self, p, v, a, ref_pos, ref_vel, ref_acc, plan=None, correction: tuple[float, float] = (0.0, 0.0)
                 ) -> tuple[np.ndarray, np.ndarray]:
         """Positions and velocities (B, S, 3) after each of S steps from (B, 3) p, v, a under per-step setpoints
         (B, S, 3); a NaN feed-forward counts as none. ``plan`` (B, S, 3) and ``correction`` (gain 1/s, limit m/s):
         the velocity setpoint also carries the station's own loop on the distance from the plan, as sent."""
-        return _rollout(self._vectors(), self.a_max, self.step, p, v, a, ref_pos, np.nan_to_num(ref_vel),
-                        np.nan_to_num(ref_acc), plan, correction)
+        loop = self.loop()
+        p, v, a = (np.array(x, dtype=np.float64) for x in (p, v, a))
+        ref_vel, ref_acc = np.nan_to_num(ref_vel), np.nan_to_num(ref_acc)
+        positions, velocities = np.empty(ref_pos.shape), np.empty(ref_pos.shape)
+        for k in range(ref_pos.shape[1]):
+            r_v = ref_vel[:, k] if plan is None else ref_vel[:, k] + loop.station(plan[:, k] - p, *correction)
+            p, v, a = loop.step(p, v, a, ref_pos[:, k], r_v, ref_acc[:, k])
+            positions[:, k], velocities[:, k] = p, v
+        return positions, velocities
 
 
-def _rollout(c: dict[str, np.ndarray], a_max: float, dt: float, p, v, a, ref_pos, ref_vel, ref_acc, plan=None,
-             correction: tuple[float, float] = (0.0, 0.0)):
-    p, v, a = (np.array(x, dtype=np.float64) for x in (p, v, a))
-    positions, velocities = np.empty(ref_pos.shape), np.empty(ref_pos.shape)
-    gain = dt / np.maximum(c["tau"], dt)  # a lag shorter than a step is no lag
-    bias = np.array([0.0, 0.0, 1.0]) * c["bias"]
-    station_gain, limit = correction
-    for k in range(ref_pos.shape[1]):
-        r_v = ref_vel[:, k]
-        if plan is not None and station_gain > 0:
-            own = station_gain * (plan[:, k] - p)
-            r_v = r_v + own * np.minimum(1.0, limit / np.maximum(np.linalg.norm(own, axis=1, keepdims=True), 1e-9))
-        command = c["k_a"] * ref_acc[:, k] + c["k_v"] * (r_v + c["k_p"] * (ref_pos[:, k] - p) - v) + bias
-        horizontal = np.linalg.norm(command[:, :2], axis=1, keepdims=True)
-        command[:, :2] *= np.minimum(1.0, a_max / np.maximum(horizontal, 1e-9))
-        a = a + gain * (command - c["drag"] * v - a)
-        p = p + dt * v + 0.5 * dt * dt * a
-        v = v + dt * a
-        positions[:, k], velocities[:, k] = p, v
-    return positions, velocities
+def limited(x, limit):
+    """Rows of ``x`` (B, 3) scaled down to a norm of at most ``limit`` (numpy or torch)."""
+    norm = ((x ** 2).sum(-1) ** 0.5)[:, None]
+    return x * (limit / norm.clip(min=1e-9)).clip(max=1.0)
+
+
+@dataclass(frozen=True)
+class Loop:
+    """A response model's step, written once for numpy (the fit, the planner) and torch (a network trained on top,
+    :mod:`gcs.prediction.response_network`): per-axis vectors (x, y, z) of either."""
+
+    k_p: object
+    k_v: object
+    k_a: object
+    gain: object  # step / tau: a lag shorter than a step is no lag
+    drag: object
+    bias: object  # vertical only
+    horizontal: object  # (1, 1, 0)
+    a_max: float
+    dt: float
+
+    def station(self, off_plan, gain: float, limit: float):
+        """The velocity the station's own loop adds to a setpoint ``off_plan`` (B, 3) from its plan."""
+        return limited(gain * off_plan, limit) if gain > 0 else 0.0 * off_plan
+
+    def command(self, p, v, ref_pos, ref_vel, ref_acc):
+        """The acceleration the cascade asks for, horizontally at most a_max."""
+        command = self.k_a * ref_acc + self.k_v * (ref_vel + self.k_p * (ref_pos - p) - v) + self.bias
+        return command - self.horizontal * command + limited(self.horizontal * command, self.a_max)
+
+    def step(self, p, v, a, ref_pos, ref_vel, ref_acc, correction=0.0):
+        """Position, velocity and the lag's acceleration one step later; ``correction`` (m/s^2): flown on top of that
+        acceleration for the step."""
+        a = a + self.gain * (self.command(p, v, ref_pos, ref_vel, ref_acc) - self.drag * v - a)
+        flown = a + correction
+        return p + self.dt * v + 0.5 * self.dt * self.dt * flown, v + self.dt * flown, a
 
 
 @dataclass
@@ -166,8 +194,8 @@ class Windows:
                    take("ref_position"), np.nan_to_num(take("ref_velocity")), np.nan_to_num(take("ref_acceleration")),
                    take("position", 1), np.array([states[id(s)][k + 1 - history:k + 1] for s, k in rows]))
 
-    def paths(self, model: ResponseModel) -> np.ndarray:
-        """The model's positions (B, S, 3) along each rollout."""
+    def paths(self, model) -> np.ndarray:
+        """The positions (B, S, 3) along each rollout of a response model (or a LearnedResponse)."""
         return model.rollout(self.p, self.v, self.a, self.ref_pos, self.ref_vel, self.ref_acc)[0]
 
     def errors(self, model: ResponseModel) -> np.ndarray:
