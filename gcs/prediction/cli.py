@@ -313,7 +313,8 @@ def add_commands(sub) -> None:
                    "LOG@2,4 takes vehicles 2 and 4 of that log alone)")
     p.add_argument("--network", choices=(*NETWORKS, "none"), default="cnn_lstm_stream",
                    help="the network trained on top of the response model, kept where it clearly beats the model on "
-                   "the last 20%% of the fitted flights (default: %(default)s; none: the response model alone)")
+                   "the last 20%% of the fitted flights (default: %(default)s; none: the response model alone). On 2 "
+                   "cores it takes 9 minutes for 506 s of flight, 32 for 1,190 s")
     p.add_argument("--epochs", type=int, nargs=len(SCHEDULE), default=[s.epochs for s in SCHEDULE],
                    help="the network's at most, per stage of its training: on " + " then ".join(
                        f"{s.window:g} s rollouts" for s in SCHEDULE) + " (default: %(default)s)")
