@@ -32,7 +32,7 @@ def main() -> None:
         rows.append({"seed": seed, **{c: m[c] for c in COLUMNS}})
         print(f"{seed:>4} " + " ".join(f"{m[c]:>14.2f}" if isinstance(m[c], float) else f"{m[c]!s:>14}"
                                        for c in COLUMNS), flush=True)
-    safe = sum(r["reached_target"] and not r["collision"] for r in rows)
+    safe = sum(r["reached_target"] for r in rows)  # never with a collision (gcs.metrics.table6)
     print(f"reached the target without collision in {safe} of {len(rows)} fields")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"safe_arrivals": safe, "fields": rows}, indent=1))

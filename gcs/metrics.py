@@ -39,9 +39,12 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) ->
     Distance, flight time and speed run to the first sample with every vehicle within the
     arrival tolerance of its final point (the executor then flies on until the formation has
     settled there, which only confirms the arrival); tracking error and formation stability
-    count every sample. Reached means settled at the last sample. Without a scenario (a log
-    of unknown origin) what needs one is left out: whether the target was reached, collisions,
-    and the nominal formation (the one the flight started in).
+    count every sample. Reached means settled at the last sample without a collision on the
+    way: a flight that hit an obstacle reached nothing, whatever it did after. Passing nearer an
+    obstacle than the safety distance is flagged on its own (``under_safety_distance``). The
+    executor (offline and live) and ``gcs replay`` take their outcome from here alike. Without a
+    scenario (a log of unknown origin) what needs one is left out: whether the target was
+    reached, collisions, the clearance, and the nominal formation (the one the flight started in).
     """
     positions = mission.state[:, :, :3]
     offsets = None if scenario is None else scenario.formation.offsets
@@ -64,7 +67,9 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) ->
         final = np.asarray(scenario.target) + offsets
         gaps = scenario.clearance(positions[:: max(1, round(0.01 / mission.step))])  # 10 ms apart sees every hit
         settled = np.linalg.norm(positions[-1] - final, axis=1).max() <= scenario.planner.arrival_tolerance
-        row = {"reached_target": bool(leader_arrived and settled), "collision": bool((gaps <= 0).any()),
+        collision = bool((gaps <= 0).any())
+        row = {"reached_target": bool(leader_arrived and settled and not collision), "collision": collision,
+               "under_safety_distance": bool(gaps.min() < scenario.safety_distance),
                "min_obstacle_clearance_m": float(gaps.min())} | row
     if len(mission.cycle_seconds):
         cycle_ms = 1e3 * mission.cycle_seconds

@@ -80,3 +80,34 @@ def test_gcs_plan_reports_an_invalid_scenario(tmp_path, capsys):
     path.write_text(yaml.safe_dump(_small(target=[30, 20, 5])))
     assert main(["plan", str(path)]) == 2
     assert "target" in capsys.readouterr().err
+
+
+def _straight_flight(scenario, through: np.ndarray, seconds: float = 10.0):
+    """A Mission of every vehicle flying its start -> ``through`` (offset per vehicle) -> its final point at 100 Hz."""
+    from gcs.metrics import Mission
+
+    offsets = scenario.formation.offsets
+    legs = [np.asarray(scenario.formation.leader_start), through, np.asarray(scenario.target)]
+    t = np.arange(0.0, seconds, 0.01)
+    s = np.clip(t / seconds * 2, 0, 2)  # 0..1 first leg, 1..2 second
+    leader = np.where((s < 1)[:, None], legs[0] + np.minimum(s, 1)[:, None] * (legs[1] - legs[0]),
+                      legs[1] + (s - 1)[:, None] * (legs[2] - legs[1]))
+    state = np.zeros((len(t), len(offsets), 12))
+    state[:, :, :3] = leader[:, None] + offsets
+    return Mission(t, state, state[:, :, :3].copy(), leader, np.zeros((0, 4)), np.zeros((0, 2)), np.zeros(0), {})
+
+
+def test_a_flight_that_hits_an_obstacle_reached_nothing_and_one_too_close_is_flagged():
+    """Offline, live and replayed flights take their outcome from gcs.metrics.table6: a collision is never a reached
+    target, and a pass nearer than the safety distance (2 m here) is its own flag."""
+    from gcs.metrics import table6
+
+    s = parse_scenario(_small(obstacles=[{"kind": "cylinder", "center": [30, 20], "radius": 3, "top": 20}]))
+    # vehicles at y = 20 +- 1: through the cylinder's middle; past it (at x = 30) 1 m and 5 m from its side
+    hit, near, clear = (table6(_straight_flight(s, np.array([30.0, y, 5.0])), s, leader_arrived=True)
+                        for y in (20.0, 25.0, 29.0))
+    assert hit["collision"] and not hit["reached_target"] and hit["under_safety_distance"]
+    assert not near["collision"] and near["reached_target"] and near["under_safety_distance"]
+    assert 0.0 < near["min_obstacle_clearance_m"] <= 1.0 < s.safety_distance  # the legs are not level: 0.92 m
+    assert clear["reached_target"] and not clear["under_safety_distance"] and not clear["collision"]
+    assert s.safety_distance < clear["min_obstacle_clearance_m"] <= 5.0

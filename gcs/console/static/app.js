@@ -213,6 +213,7 @@ async function select(id, auto = false) {
 const RESULT_ROWS = [
   ["reached_target", "reached target", (v) => (v ? "yes" : "no")],
   ["collision", "collision", (v) => (v ? "yes" : "no")],
+  ["under_safety_distance", "under safety distance", (v) => (v ? "yes" : "no")],
   ["mean_speed_mps", "mean speed (m/s)", (v) => v.toFixed(2)],
   ["tracking_error_m", "tracking error (m)", (v) => v.toFixed(3)],
   ["formation_stability", "formation stability", (v) => `${(100 * v).toFixed(1)} %`],
