@@ -21,10 +21,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs.core.scenario import Scenario, ScenarioError, parse_scenario
+from gcs.core.scenario import Scenario
+from gcs.planning.random_fields import PAPER_OFFSETS, generated, paper_vehicles
 
 CLASSES = ("door", "window", "forest", "trap", "start_near", "climb", "overhang", "corridor")
-PAPER_OFFSETS = [[-2.0, 0.0, 0.0], [2.0, 0.0, 0.0], [-2.0, -2.0, 0.0], [2.0, -2.0, 0.0]]
 SAFETY = 2.0  # m: the paper's safety distance
 LENGTH, WIDTH, HEIGHT = 140.0, 60.0, 40.0  # m: the map
 
@@ -47,12 +47,12 @@ def opening() -> tuple[float, float]:
 
 def _wall_with_hole(x: float, y0: float, y1: float, z0: float, z1: float, thickness: float = 2.0) -> list[dict]:
     """A wall across the map at ``x`` with a rectangular hole between y0..y1 and z0..z1."""
-    lo, hi = (x, 0.0, 0.0), (x + thickness, WIDTH, HEIGHT)
-    parts = [_box(lo, (hi[0], y0, HEIGHT)), _box((x, y1, 0.0), hi)]
+    end = x + thickness
+    parts = [_box((x, 0.0, 0.0), (end, y0, HEIGHT)), _box((x, y1, 0.0), (end, WIDTH, HEIGHT))]
     if z0 > 0.0:
-        parts.append(_box((x, y0, 0.0), (hi[0], y1, z0)))
+        parts.append(_box((x, y0, 0.0), (end, y1, z0)))
     if z1 < HEIGHT:
-        parts.append(_box((x, y0, z1), (hi[0], y1, HEIGHT)))
+        parts.append(_box((x, y0, z1), (end, y1, HEIGHT)))
     return parts
 
 
@@ -108,19 +108,14 @@ def obstacles_of(kind: str, rng: np.random.Generator, start: np.ndarray) -> tupl
 
 
 def suite_map(kind: str, seed: int) -> Scenario:
-    """Map ``seed`` of class ``kind``: a validated scenario (a drawn map that breaks a rule is this module's bug)."""
+    """Map ``seed`` of class ``kind``, validated."""
     rng = np.random.default_rng([CLASSES.index(kind), seed])
     start = np.array([10.0, rng.uniform(15, WIDTH - 15), rng.uniform(3, 10)])
     obstacles, target = obstacles_of(kind, rng, start)
     doc = {
         "name": f"{kind}-{seed}", "map": {"min": [0, 0, 0], "max": [LENGTH, WIDTH, HEIGHT]},
         "safety_distance": SAFETY, "obstacles": obstacles,
-        "formation": {"leader_start": start.tolist(), "vehicles": [
-            {"sysid": k + 1, "type": "quad_a" if k % 2 == 0 else "quad_b", "offset": o}
-            for k, o in enumerate(PAPER_OFFSETS)]},
+        "formation": {"leader_start": start.tolist(), "vehicles": paper_vehicles()},
         "target": [float(x) for x in target], "planner": {"time_limit": 120.0},
     }
-    try:
-        return parse_scenario(doc)
-    except ScenarioError as exc:
-        raise AssertionError(f"map {kind}-{seed} is invalid: {exc}") from exc
+    return generated(doc)

@@ -33,12 +33,21 @@ def random_field(seed: int, size: float = 120.0, cylinders: int = 10) -> Scenari
     doc = {
         "name": f"random-{seed}", "map": {"min": [-10, -10, 0], "max": [size + 10, size + 10, 45]},
         "obstacles": obstacles,
-        "formation": {"leader_start": start, "vehicles": [
-            {"sysid": k + 1, "type": "quad_a" if k % 2 == 0 else "quad_b", "offset": o}
-            for k, o in enumerate(PAPER_OFFSETS)]},
+        "formation": {"leader_start": start, "vehicles": paper_vehicles()},
         "target": target, "planner": {"time_limit": 90.0},
     }
+    return generated(doc)
+
+
+def paper_vehicles() -> list[dict]:
+    """The paper's four-vehicle formation, types A and B alternating, as a scenario document lists it."""
+    return [{"sysid": k + 1, "type": "quad_a" if k % 2 == 0 else "quad_b", "offset": o}
+            for k, o in enumerate(PAPER_OFFSETS)]
+
+
+def generated(doc: dict) -> Scenario:
+    """A drawn scenario document, validated: one that violates a rule is a bug of the generator that drew it."""
     try:
         return parse_scenario(doc)
-    except ScenarioError as exc:  # a drawn field that violates a rule is a bug of this generator
-        raise AssertionError(f"random field {seed} is invalid: {exc}") from exc
+    except ScenarioError as exc:
+        raise AssertionError(f"{doc['name']} is invalid: {exc}") from exc

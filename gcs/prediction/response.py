@@ -198,7 +198,7 @@ class Windows:
         """The positions (B, S, 3) along each rollout of a response model (or a LearnedResponse)."""
         return model.rollout(self.p, self.v, self.a, self.ref_pos, self.ref_vel, self.ref_acc)[0]
 
-    def errors(self, model: ResponseModel) -> np.ndarray:
+    def errors(self, model) -> np.ndarray:
         """Distance (B,) between each rollout's last position and the logged one."""
         return np.linalg.norm(self.paths(model)[:, -1] - self.true_pos[:, -1], axis=1)
 

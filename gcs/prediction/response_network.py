@@ -173,13 +173,16 @@ def _rollout(net: ResponseNetwork, loop: Loop, p, v, a, ref_pos, ref_vel, ref_ac
     """Positions and velocities (B, S / compared_every, 3) of the response with the network's correction, in torch
     (differentiable: the training runs through it)."""
     s_lo, s_span, c_lo, c_span = net._normalisers()
-    state = torch.cat([v, a], dim=1)
-    memory = net.network.start(((state - s_lo) / s_span)[:, None].expand(-1, WINDOW_SAMPLES - 1, -1).contiguous())
+
+    def state(v, a):
+        return (torch.cat([v, a], dim=1) - s_lo) / s_span
+
+    memory = net.network.start(state(v, a)[:, None].expand(-1, WINDOW_SAMPLES - 1, -1).contiguous())
     positions, velocities = [], []
     for k in range(ref_pos.shape[1]):
         r_v = ref_vel[:, k] if plan is None else ref_vel[:, k] + loop.station(plan[:, k] - p, *correction)
         controls = torch.cat([ref_pos[:, k] - p, r_v - v, ref_acc[:, k]], dim=1)
-        out, memory = net.network.step(memory, (torch.cat([v, a], dim=1) - s_lo) / s_span, (controls - c_lo) / c_span)
+        out, memory = net.network.step(memory, state(v, a), (controls - c_lo) / c_span)
         p, v, a = loop.step(p, v, a, ref_pos[:, k], r_v, ref_acc[:, k], out)
         if (k + 1) % compared_every == 0:
             positions.append(p)
@@ -237,15 +240,10 @@ def _train_stage(net: ResponseNetwork, model: ResponseModel, train: list[Segment
     data = {name: _tensor(getattr(fitting, name)) for name in ("p", "v", "a", "ref_pos", "ref_vel", "ref_acc")}
     truth = _tensor(fitting.true_pos[:, every - 1::every])
 
-    def held_out_errors() -> np.ndarray:
-        """Distance (m) from the logs at the end of each held-out rollout."""
-        end = net.paths(model, held_out.p, held_out.v, held_out.a, held_out.ref_pos, held_out.ref_vel,
-                        held_out.ref_acc)[0][:, -1]
-        return np.linalg.norm(end - held_out.true_pos[:, -1], axis=1)
-
+    trained = LearnedResponse(model, net)  # flies the network as it is trained
     optimiser = torch.optim.Adam(network.parameters(), lr=settings.lr)
     alone = held_out.errors(model)  # the response model alone
-    best_errors = held_out_errors()
+    best_errors = held_out.errors(trained)
     history = [{"epoch": 0, "held_out_m": float(best_errors.mean())}]
     best, best_state, stale = history[0]["held_out_m"], {k: t.clone() for k, t in network.state_dict().items()}, 0
     batches = range(0, len(fitting.p), settings.batch)
@@ -267,7 +265,7 @@ def _train_stage(net: ResponseNetwork, model: ResponseModel, train: list[Segment
                 losses.append(loss.item())
                 bar.update()
                 bar.set_postfix(epoch=epoch, loss=f"{loss.item():.4f}", best=f"{best:.3f} m")
-            errors = held_out_errors()
+            errors = held_out.errors(trained)
             history.append({"epoch": epoch, "loss_m2": float(np.mean(losses)), "held_out_m": float(errors.mean())})
             if errors.mean() < best:
                 best, best_errors, stale = float(errors.mean()), errors, 0
