@@ -24,13 +24,13 @@ def test_every_class_draws_valid_missions_with_a_way_to_the_target(kind):
 
 
 def test_the_door_is_as_wide_as_the_formation_plus_twice_the_safety_distance():
-    width, height = opening()
-    assert (width, height) == (2.0 + 2 * SAFETY, 0.0 + 2 * SAFETY)  # the paper formation: 4 m by 2 m by 0 m
+    width = opening()
+    assert width == 2.0 + 2 * SAFETY  # the paper formation: 4 m along the way, 2 m across it
     for seed in SEEDS:
         s = suite_map("door", seed)
         x = s.obstacles[0].min[0] + 1.0  # in the wall
         ys = np.arange(0.0, 60.0, 0.05)
-        free = s.clearance(np.stack([np.full_like(ys, x), ys, np.full_like(ys, 1.0 + height / 2)], axis=1)) > 0
+        free = s.clearance(np.stack([np.full_like(ys, x), ys, np.full_like(ys, 2.0 + width / 2)], axis=1)) > 0
         assert free.sum() * 0.05 == pytest.approx(width, abs=0.1)  # one hole, of the door's width
 
 

@@ -5,14 +5,16 @@ formation is the paper's four vehicles (types A and B alternating), flying along
 start at x = 10 to a target near the far end; the map is the ground the obstacles stand on.
 
 - ``door``: a wall across the way with one door exactly as wide as the formation plus twice the
-  safety distance (and as high as the formation plus twice the safety distance above 2 m);
-- ``window``: the same opening with wall below and above it, off the straight line;
+  safety distance, and as high above 2 m;
+- ``window``: the same opening, square, with wall below and above it, off the straight line (an
+  opening as high as the flat formation plus twice the safety distance, 4 m, no vehicle could pass
+  without touching the safety distance: it is as high as it is wide);
 - ``forest``: 25-35 cylinders (radius 1-3 m) between start and target;
 - ``trap``: a U of walls facing the start, as deep as it is wide, the target behind it;
 - ``start_near``: a cylinder whose side is 0.1-1.5 m beyond the safety distance from the formation's
   nearest vehicle at the start (nearer, a mission is refused);
 - ``climb``: a box across the whole way, lower than the map's top: over it or nowhere;
-- ``overhang``: a box across the whole way from a height down to 4-6 m above the floor: under it;
+- ``overhang``: a box across the whole way from the top down to 8-10 m above the floor: under it;
 - ``corridor``: two long walls with a gap of the door's width plus 2-6 m, and a second pair after a
   12 m open stretch, offset sideways: the corridor bends once.
 """
@@ -38,11 +40,10 @@ def _cylinder(x, y, radius, top=HEIGHT, bottom=0.0) -> dict:
             "top": float(top)}
 
 
-def opening() -> tuple[float, float]:
-    """The door's width (across the way, y) and height (z): the formation's extent plus twice the safety distance."""
+def opening() -> float:
+    """The door's and the window's width (across the way, y): the formation's width plus twice the safety distance."""
     offsets = np.asarray(PAPER_OFFSETS)
-    extent = offsets.max(axis=0) - offsets.min(axis=0)
-    return float(extent[1] + 2 * SAFETY), float(extent[2] + 2 * SAFETY)
+    return float(offsets[:, 1].max() - offsets[:, 1].min() + 2 * SAFETY)
 
 
 def _wall_with_hole(x: float, y0: float, y1: float, z0: float, z1: float, thickness: float = 2.0) -> list[dict]:
@@ -58,7 +59,7 @@ def _wall_with_hole(x: float, y0: float, y1: float, z0: float, z1: float, thickn
 
 def obstacles_of(kind: str, rng: np.random.Generator, start: np.ndarray) -> tuple[list[dict], list[float]]:
     """The obstacles of one map of class ``kind`` and its target."""
-    door_width, door_height = opening()
+    door_width = door_height = opening()
     target = [LENGTH - rng.uniform(10, 20), rng.uniform(15, WIDTH - 15), rng.uniform(5, 20)]
     if kind == "door":
         y = rng.uniform(10, WIDTH - 10 - door_width)
@@ -93,7 +94,7 @@ def obstacles_of(kind: str, rng: np.random.Generator, start: np.ndarray) -> tupl
         return [_box((x, 0.0, 0.0), (x + rng.uniform(4, 15), WIDTH, top))], [target[0], target[1],
                                                                               rng.uniform(3, 10)]
     if kind == "overhang":
-        x, bottom = rng.uniform(50, 80), rng.uniform(4, 6) + door_height
+        x, bottom = rng.uniform(50, 80), rng.uniform(4, 6) + 2 * SAFETY
         return [_box((x, 0.0, bottom), (x + rng.uniform(4, 15), WIDTH, HEIGHT))], [target[0], target[1],
                                                                                     rng.uniform(3, 6)]
     if kind == "corridor":
