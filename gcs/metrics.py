@@ -16,6 +16,8 @@ if TYPE_CHECKING:
     from gcs.core.scenario import Scenario
 
 FORMATION_TOLERANCE = 0.5  # m, the paper's formation-stability band on d(UAV1, UAV2) (paper section 4, Table 6)
+RESHAPED = 0.01  # m: a pair's intended distance this far from the nominal is a reshaped formation (MAVLink's float32
+# positions are good to a micrometre here)
 
 
 @dataclass
@@ -39,10 +41,13 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) ->
     Distance, flight time and speed run to the first sample with every vehicle within the
     arrival tolerance of its final point (the executor then flies on until the formation has
     settled there, which only confirms the arrival); tracking error and formation stability
-    count every sample. Reached means settled at the last sample without a collision on the
-    way: a flight that hit an obstacle reached nothing, whatever it did after. Passing nearer an
-    obstacle than the safety distance is flagged on its own (``under_safety_distance``). The
-    executor (offline and live) and ``gcs replay`` take their outcome from here alike. Without a
+    count every sample, formation stability against the shape the formation was meant to hold
+    (reshaped where the way was narrow: the targets' own distances, :func:`intended`), and
+    ``reshaped_share`` says how much of the flight that shape differed from the nominal one.
+    Reached means settled at the last sample without a collision on the way: a flight that hit
+    an obstacle reached nothing, whatever it did after. Passing nearer an obstacle than the
+    safety distance is flagged on its own (``under_safety_distance``). The executor (offline and
+    live) and ``gcs replay`` take their outcome from here alike. Without a
     scenario (a log of unknown origin) what needs one is left out: whether the target was
     reached, collisions, the clearance, and the nominal formation (the one the flight started in).
     """
@@ -61,8 +66,12 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) ->
         "flight_time_s": flight_time,
         "mean_speed_mps": distance / flight_time,
         "tracking_error_m": float(tracking_error(positions, mission.targets).mean()),
-        "formation_stability": paper_stability(positions, positions[0] if offsets is None else offsets),
     }
+    nominal = positions[0] if offsets is None else offsets
+    reference = intended(mission.targets, nominal)
+    row |= {"formation_stability": paper_stability(positions, reference),
+            "reshaped_share": float(np.mean(pairwise_distance_error(reference, nominal).max(axis=1, initial=0.0)
+                                            > RESHAPED))}
     if scenario is not None:
         final = np.asarray(scenario.target) + offsets
         gaps = scenario.clearance(positions[:: max(1, round(0.01 / mission.step))])  # 10 ms apart sees every hit
@@ -84,11 +93,19 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) ->
     return row
 
 
-def paper_stability(pos: np.ndarray, offsets: np.ndarray, tolerance: float = FORMATION_TOLERANCE) -> float:
-    """The paper's formation stability: the share of samples with d(vehicle 0, vehicle 1) in the band."""
+def intended(targets: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """The shape (T, N, 3) the formation was meant to hold: its target points where it had them (NaN where a log
+    has none), else the nominal offsets (N, 3)."""
+    planned = np.isfinite(targets).all(axis=(1, 2))[:, None, None]
+    return np.where(planned, targets, offsets)
+
+
+def paper_stability(pos: np.ndarray, reference: np.ndarray, tolerance: float = FORMATION_TOLERANCE) -> float:
+    """The paper's formation stability: the share of samples with d(vehicle 0, vehicle 1) within the band of its
+    distance in ``reference``: offsets (N, 3) or the intended shape at each sample (T, N, 3)."""
     if pos.shape[1] < 2:
         return 1.0
-    return float(np.mean(pairwise_distance_error(pos[:, :2], offsets[:2])[:, 0] <= tolerance))
+    return float(np.mean(pairwise_distance_error(pos[:, :2], reference[..., :2, :])[:, 0] <= tolerance))
 
 
 def tracking_error(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -101,11 +118,12 @@ def pair_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(n, k=1)
 
 
-def pairwise_distance_error(pos: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """(T, n_pairs) |d_ij(t) - d_ij nominal| for every pair i < j (pair_indices order)."""
+def pairwise_distance_error(pos: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(T, n_pairs) |d_ij(t) - d_ij of the reference| for every pair i < j (pair_indices order); the reference is
+    offsets (N, 3) or a shape per sample (T, N, 3)."""
     i, j = pair_indices(pos.shape[1])
     actual = np.linalg.norm(pos[:, i] - pos[:, j], axis=-1)
-    nominal = np.linalg.norm(offsets[i] - offsets[j], axis=-1)
+    nominal = np.linalg.norm(reference[..., i, :] - reference[..., j, :], axis=-1)
     return np.abs(actual - nominal)
 
 

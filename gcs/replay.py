@@ -368,8 +368,8 @@ def _metrics(scenario: Scenario | None, t: np.ndarray, pos: np.ndarray, targets:
     n = pos.shape[1]
     state = np.zeros((len(t), n, 12))
     state[:, :, :3] = pos
-    mission = Mission(t - t[0], state, targets if targets is not None else pos, pos[:, 0], np.zeros((0, 4)),
-                      np.zeros((0, 2)), np.zeros(0), {}, step)
+    planned = targets if targets is not None else np.full_like(pos, np.nan)  # NaN: no setpoints in the log
+    mission = Mission(t - t[0], state, planned, pos[:, 0], np.zeros((0, 4)), np.zeros((0, 2)), np.zeros(0), {}, step)
     # a log knows where the formation ended, not whether the planner's leader arrived: reached is settled
     m = table6(mission, scenario, True)
     if targets is None:

@@ -158,8 +158,7 @@ class LiveFeed:
             if picks:
                 pos = np.array([r.state[k][:, :3] for k in picks])
                 tgt = np.array([r.targets[k] for k in picks])
-                offsets = ex.scenario.formation.offsets
-                pair = pairwise_distance_error(pos, offsets).max(axis=1) if pos.shape[1] > 1 else np.zeros(len(picks))
+                pair = pairwise_distance_error(pos, tgt).max(axis=1) if pos.shape[1] > 1 else np.zeros(len(picks))
                 out["samples"] = {"t": _r([r.time[k] - t0 for k in picks], 2), "pos": _r(pos),
                                   "formation_error_m": _r(pair, 3),
                                   "tracking_error_m": _r(np.linalg.norm(pos - tgt, axis=-1).max(axis=1), 3)}

@@ -20,7 +20,11 @@ an acceleration limit, the point's velocity instead moves towards Delta_r along 
 by at most that limit per step, and the desired velocity never closes on an obstacle (or
 runs at the target) faster than the formation could stop before it: sqrt(2 a (d - margin))
 with margin the formation's radius plus its safety distance. Motion along an obstacle is
-not slowed. Without a limit (the default) the point moves as the paper's does.
+not slowed. And where the way it flies now (its velocity, which it cannot turn at once)
+comes nearer an obstacle than that margin within its stopping distance, it brakes at its
+limit before it turns with what the limit leaves: following the guide round one tree at
+8 m/s, the point had flown into the next. Without a limit (the default) the point moves as
+the paper's does.
 
 The flight envelope (:class:`Envelope`) bounds the point by what the slowest vehicle of the
 formation can fly: its climb and descent rates, and the horizontal thrust its tilt limit
@@ -93,6 +97,7 @@ def apf_force(qx, qy, qz, ux, uy, uz, rho_t, k_rep, k_att, rho0, n, eps1, eps2, 
 # share of the acceleration limit the point plans to brake for the target with: braking at the whole limit leaves
 # nothing for the turns the guide still asks for on the way in, and the point then overshot the target by 4 m
 TARGET_BRAKING = 0.8
+MAX_TRACE_STEPS = 16  # of the look along the way ahead: each advances by the clearance, at least half a cell
 CREEP = 0.5e-3  # m per ms (0.5 m/s): how fast the point may still close on an obstacle inside the margin, so that
 # it can pass a narrow gap the guide leads through instead of stopping at its mouth
 
@@ -147,6 +152,24 @@ def _capped(speed, accel, distance):
     return min(speed, np.sqrt(2.0 * accel * distance)) if np.isfinite(accel) else speed
 
 
+@njit(cache=True, inline="always")
+def _free_ahead(nearest, origin, res, qx, qy, qz, ux, uy, uz, keep, reach):
+    """How far (m, up to ``reach``) the point can fly along u before it comes nearer than ``keep`` to an obstacle
+    (sphere tracing on the distance to the nearest obstacle cell)."""
+    s = 0.0
+    for _ in range(MAX_TRACE_STEPS):
+        if s >= reach:
+            return reach
+        ox, oy, oz, found = nearest_obstacle(nearest, origin, res, qx + s * ux, qy + s * uy, qz + s * uz)
+        if not found:
+            return reach
+        d = np.sqrt((qx + s * ux - ox) ** 2 + (qy + s * uy - oy) ** 2 + (qz + s * uz - oz) ** 2)
+        if d < keep:
+            return s
+        s += max(d - keep, 0.5 * res)
+    return min(s, reach)
+
+
 @njit(cache=True, parallel=True)
 def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, eps1, eps2, mu, escape,
            start_escaping, accel, drag, thrust, cruise, climb, descent, stop_margin, low, high, nearest, origin, res,
@@ -172,6 +195,7 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
             count += esc
             f = np.sqrt(fx * fx + fy * fy + fz * fz)
             wx, wy, wz = 0.0, 0.0, 0.0  # desired velocity, m per ms
+            need, hx, hy, hz = 0.0, 0.0, 0.0, 0.0  # braking an obstacle on the way demands (m per ms^2), along h
             if f > 1e-12:
                 speed = _capped(min(steps[c], remaining, cruise), TARGET_BRAKING * accel, remaining)
                 wx, wy, wz = speed * fx / f, speed * fy / f, min(max(speed * fz / f, -descent), climb)
@@ -183,12 +207,30 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
                     excess = closing - max(_capped(closing, accel, d - stop_margin), min(closing, CREEP))
                     if excess > 0.0:  # remove only the part of the velocity that closes too fast
                         wx, wy, wz = wx - excess * bx, wy - excess * by, wz - excess * bz
+                    # an obstacle on the way it flies now within its stopping distance (not the nearest one: that
+                    # one is passed by) demands braking before anything else: at speed it cannot turn at once the
+                    # way it wants, and in a forest it had turned into the next tree
+                    u = np.sqrt(vx * vx + vy * vy + vz * vz)
+                    if u > CREEP:
+                        hx, hy, hz = vx / u, vy / u, vz / u
+                        reach = u * u / (2.0 * accel) + res
+                        free = _free_ahead(nearest, origin, res, qx, qy, qz, hx, hy, hz, min(stop_margin, d - res),
+                                           reach)
+                        if free < reach:
+                            need = min(u * u / (2.0 * max(free, 1e-6)), accel)
                 # and stop before the edges of the map
                 wx = min(wx, _capped(wx, accel, high[0] - qx)) if wx > 0 else max(wx, -_capped(-wx, accel, qx - low[0]))
                 wy = min(wy, _capped(wy, accel, high[1] - qy)) if wy > 0 else max(wy, -_capped(-wy, accel, qy - low[1]))
                 wz = min(wz, _capped(wz, accel, high[2] - qz)) if wz > 0 else max(wz, -_capped(-wz, accel, qz - low[2]))
             if np.isfinite(accel):
                 ax, ay, az = wx - vx, wy - vy, wz - vz
+                if need > 0.0:  # brake by at least ``need``, turn with what the limit leaves
+                    along = ax * hx + ay * hy + az * hz
+                    lx, ly, lz = ax - along * hx, ay - along * hy, az - along * hz
+                    along = max(min(along, -need), -accel)
+                    lateral = np.sqrt(lx * lx + ly * ly + lz * lz)
+                    keep = min(1.0, np.sqrt(max(accel * accel - along * along, 0.0)) / lateral) if lateral > 0 else 1.0
+                    ax, ay, az = along * hx + keep * lx, along * hy + keep * ly, along * hz + keep * lz
                 change = np.sqrt(ax * ax + ay * ay + az * az)
                 scale = min(1.0, accel / change) if change > 0.0 else 1.0
                 if np.isfinite(thrust):

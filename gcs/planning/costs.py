@@ -32,9 +32,11 @@ def nominal_distances(offsets: np.ndarray) -> np.ndarray:
 
 
 def costs(predicted: np.ndarray, targets: np.ndarray, remaining: np.ndarray, offsets: np.ndarray,
-          gridmap: GridMap, ms_per_sample: float) -> np.ndarray:
-    """[J1, J2, J3, J4] per candidate, (C, 4); ``remaining`` (C, N) is each vehicle's way to go from its last target."""
-    d = nominal_distances(offsets)
+          gridmap: GridMap, ms_per_sample: float, shaped: bool = False) -> np.ndarray:
+    """[J1, J2, J3, J4] per candidate, (C, 4); ``remaining`` (C, N) is each vehicle's way to go from its last target.
+
+    A ``shaped`` formation (reshaping where the way is narrow) keeps the distances d_j its target points have."""
+    d = np.linalg.norm(targets - np.roll(targets, -1, axis=2), axis=-1) if shaped else nominal_distances(offsets)
     pair = np.linalg.norm(predicted - np.roll(predicted, -1, axis=2), axis=-1)  # (C, H, N)
     j1 = np.abs(pair - d).sum(axis=(1, 2)) if len(offsets) > 1 else np.zeros(len(predicted))
     j2 = np.linalg.norm(predicted - targets, axis=-1).sum(axis=(1, 2))

@@ -44,9 +44,27 @@ class Guide:
         flat = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         return _distances(self.distance, self.origin, self.resolution, flat).reshape(points.shape[:-1])
 
+    def path_from(self, point, length: float, every: float) -> np.ndarray:
+        """Points (P, 3) ``every`` m apart along the shortest path from ``point`` for ``length`` m (or to its end)."""
+        shape = np.array(self.distance.shape)
+        cell = np.clip(np.floor((np.asarray(point) - self.origin) / self.resolution + 0.5).astype(np.int64), 0,
+                       shape - 1)
+        points = [np.asarray(point, dtype=np.float64)]
+        flat = int(np.ravel_multi_index(tuple(cell), self.distance.shape))
+        walked = 0.0
+        while walked < length and np.isfinite(self.distance.flat[flat]) and self.parent.flat[flat] >= 0:
+            flat = int(self.parent.flat[flat])
+            points.append(self.origin + self.resolution * np.array(np.unravel_index(flat, self.distance.shape)))
+            walked += float(np.linalg.norm(points[-1] - points[-2]))
+        points = np.array(points)
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+        at = np.arange(0.0, min(length, arc[-1]) + 1e-9, every)
+        return np.stack([np.interp(at, arc, points[:, k]) for k in range(3)], axis=-1)
 
-def build_guide(gridmap: GridMap, target, margin: float) -> Guide:
-    """The navigation function to ``target`` for a formation that keeps ``margin`` (m) from obstacles."""
+
+def build_guide(gridmap: GridMap, target, margin: float, inset: float = 0.0) -> Guide:
+    """The navigation function to ``target`` for a formation that keeps ``margin`` (m) from obstacles and whose
+    leader stays ``inset`` (m) inside the map: a way along the map's edge that the leader cannot fly is no way."""
     stride = max(1, int(np.ceil((np.prod(gridmap.shape) / MAX_GUIDE_CELLS) ** (1 / 3))))
     clearance = gridmap.distance[::stride, ::stride, ::stride].astype(np.float64)
     resolution = gridmap.resolution * stride
@@ -55,6 +73,14 @@ def build_guide(gridmap: GridMap, target, margin: float) -> Guide:
     origin = gridmap.origin
     target = np.asarray(target, dtype=np.float64)
     corner = np.clip(np.floor((target - origin) / resolution).astype(np.int64), 0, np.array(clearance.shape) - 2)
+    edge = np.zeros_like(blocked)
+    top = origin + gridmap.resolution * (np.array(gridmap.shape) - 1)
+    for axis, n in enumerate(blocked.shape):
+        centres = origin[axis] + resolution * np.arange(n)
+        outside = (centres < origin[axis] + inset - 1e-9) | (centres > top[axis] - inset + 1e-9)
+        edge[(slice(None),) * axis + (outside,)] = True
+    edge[tuple(slice(c, c + 2) for c in corner)] = False  # a target near the edge is still reached
+    blocked |= edge
     distance, parent = _dijkstra(cost, blocked, corner, target - origin, resolution)
     return Guide(origin, resolution, distance, parent, target)
 

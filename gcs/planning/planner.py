@@ -10,7 +10,7 @@ call the same function with the latest states.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numba
@@ -20,11 +20,13 @@ import torch
 from gcs.core.methods import METHODS, predictor_of
 from gcs.core.scenario import Scenario
 from gcs.core.vehicle_types import VehicleType
+from gcs.planning import reshaping
 from gcs.planning.apf import Envelope, LeaderPaths, leader_paths
 from gcs.planning.costs import costs
 from gcs.planning.gridmap import GridMap, build_map
 from gcs.planning.guide import Guide, build_guide
 from gcs.planning.mopso import Archive, final_pick, mopso
+from gcs.planning.reshaping import BUFFER, Shape, column_points
 from gcs.prediction.predictors import Predictor, load_predictor
 from gcs.vehicle.dynamics import DT
 
@@ -64,13 +66,20 @@ class Problem:
     def build(cls, scenario: Scenario, types: list[VehicleType], predictor: Predictor) -> Problem:
         """Precompute the map's fields and the guide to the target (once per mission)."""
         gridmap = build_map(scenario)
-        guide = build_guide(gridmap, scenario.target, cls.margin_of(scenario))
+        margin = cls.margin_of(scenario)
+        guide = build_guide(gridmap, scenario.target, margin, margin - scenario.safety_distance)
         return cls(scenario, gridmap, guide, types, predictor)
 
     @staticmethod
     def margin_of(scenario: Scenario) -> float:
         """How far the leader keeps from obstacles: the formation's radius plus the safety distance."""
         return float(np.linalg.norm(scenario.formation.offsets, axis=1).max()) + scenario.safety_distance
+
+    def stop_margin(self, share: float) -> float:
+        """How far the leader keeps from obstacles it closes on: the formation's margin, and where the formation
+        is a column (``share`` 1) only the safety distance and the reshaping buffer: the column flies its path."""
+        s = self.scenario
+        return s.safety_distance + (1.0 - share) * (self.margin_of(s) - s.safety_distance) + share * BUFFER
 
     @cached_property
     def envelope(self) -> Envelope:
@@ -88,9 +97,10 @@ class Problem:
         """APF leader paths over the horizon for (Delta_r, k_rep) pairs (C, 2), continuing the last cycle's flight."""
         s = self.scenario
         velocity = np.zeros(3) if memory.velocity is None else memory.velocity
+        share = 0.0 if memory.shape is None else memory.shape.share
         return leader_paths(self.gridmap, leader_start, self.target, params[:, 0], params[:, 1], s.planner.apf,
                             HORIZON, escaping=memory.escaping, velocity=velocity,
-                            max_acceleration=s.planner.max_acceleration, stop_margin=self.margin_of(s),
+                            max_acceleration=s.planner.max_acceleration, stop_margin=self.stop_margin(share),
                             guide=self.guide, inset=self.margin_of(s) - s.safety_distance,
                             envelope=self.envelope)
 
@@ -127,11 +137,55 @@ def warm_up(problem: Problem, leader, history: np.ndarray) -> float:
 
 @dataclass
 class Memory:
-    """What one cycle hands to the next: the MOPSO archive (warm start), the escape mode, the leader's velocity."""
+    """What one cycle hands to the next: the MOPSO archive (warm start), the escape mode, the leader's velocity,
+    the formation's shape and the vehicles' last target points and velocities (where a reshaped plan goes on)."""
 
     archive: Archive | None = None
     escaping: bool = False
     velocity: np.ndarray | None = None  # (3,) m/s at the end of the cycle; None at rest
+    shape: Shape | None = None
+    targets: np.ndarray | None = None  # (N, 3)
+    target_velocity: np.ndarray | None = None  # (N, 3)
+
+
+@dataclass
+class Reshaping:
+    """One cycle's reshaping: the progress into the column at each step (H,) and each vehicle's distance (N,)
+    behind the leader in the column."""
+
+    progress: np.ndarray
+    distances: np.ndarray
+    max_acceleration: float  # m/s^2: the leader's limit, which bounds the column's feed-forward too
+
+    @property
+    def shares(self) -> np.ndarray:
+        return reshaping.smoothstep(self.progress)
+
+
+def plan_shape(problem: Problem, leader_start: np.ndarray, memory: Memory) -> tuple[Shape, Reshaping | None]:
+    """The formation's shape as this cycle finds it, and how it changes over the cycle (None: it stays nominal)."""
+    offsets = problem.offsets
+    if memory.shape is None:
+        ahead = problem.guide.path_from(leader_start, 1.0, 1.0)[-1] - leader_start
+        direction = ahead if np.linalg.norm(ahead) > 1e-9 else problem.target - leader_start
+        shape = reshaping.start_shape(leader_start, direction / max(np.linalg.norm(direction), 1e-9), offsets)
+    else:
+        shape = memory.shape.moved_to(leader_start)
+    scenario = problem.scenario
+    narrow = not reshaping.fits_ahead(scenario, problem.guide, leader_start, offsets) or (
+        shape.progress > 0.0 and not reshaping.fits_behind(scenario, shape, offsets))
+    if shape.progress == 0.0 and not narrow:
+        return shape, None
+    distances = reshaping.spacing(offsets) * shape.places
+    if shape.progress == 0.0:  # forming a column: places by the offsets along the way the leader flies now, and
+        # the pace at which the vehicle that moves most keeps to the reshaping speed
+        heading = shape.trail[-1] - shape.trail[-2] if memory.velocity is None else memory.velocity
+        shape.places = reshaping.places(offsets, heading / max(np.linalg.norm(heading), 1e-9))
+        distances = reshaping.spacing(offsets) * shape.places
+        column = column_points(shape, leader_start[None, None], distances)[0, 0]
+        shape.rate = reshaping.rate_for(float(np.linalg.norm(column - (leader_start + offsets), axis=1).max()))
+    return shape, Reshaping(reshaping.progress_over(shape, narrow, HORIZON), distances,
+                            scenario.planner.max_acceleration)
 
 
 @dataclass
@@ -149,15 +203,30 @@ class Cycle:
     cut_short: bool  # a deadline stopped the swarm before the iterations its settings ask for
 
 
-def formation_targets(paths: LeaderPaths, offsets: np.ndarray, previous_velocity=None):
+def formation_targets(paths: LeaderPaths, offsets: np.ndarray, memory: Memory, reshaped: Reshaping | None = None):
     """Target points (C, H, N, 3) and feed-forward velocities and accelerations from leader paths.
 
-    The leader's velocity is the feed-forward velocity of every vehicle (a translating
-    formation); its acceleration, the change of that velocity per step from
-    ``previous_velocity`` (3,) (the last cycle's final one) on, is bounded by the leader's
-    acceleration limit.
+    In the nominal formation the leader's velocity is the feed-forward velocity of every
+    vehicle (a translating formation); its acceleration, the change of that velocity per step
+    from the last cycle's final one on, is bounded by the leader's acceleration limit.
+    Reshaping, each point blends the nominal one with the column's, and velocities and
+    accelerations are the points' own changes per step, from the last cycle's on, the accelerations
+    no larger than the leader's limit.
     """
+    if reshaped is not None:
+        share = reshaped.shares[:, None, None]
+        targets = ((1 - share) * (paths.position[..., :, None, :] + offsets)
+                   + share * column_points(memory.shape, paths.position, reshaped.distances))
+        before = np.broadcast_to(memory.targets, targets[:, :1].shape)
+        velocity = np.diff(targets, axis=1, prepend=before) / DT
+        acceleration = np.diff(velocity, axis=1, prepend=np.broadcast_to(memory.target_velocity, before.shape)) / DT
+        # where the leader stopped and turned back its path has a cusp, which a vehicle behind it passes at the
+        # leader's speed of now: a feed-forward no vehicle flies (1,000 m/s^2 in a forest), left to feedback
+        norm = np.linalg.norm(acceleration, axis=-1, keepdims=True)
+        acceleration *= np.minimum(1.0, reshaped.max_acceleration / np.maximum(norm, 1e-12))
+        return targets, velocity, acceleration
     targets = paths.position[..., :, None, :] + offsets
+    previous_velocity = memory.velocity
     start = np.zeros(3) if previous_velocity is None else previous_velocity
     start = np.broadcast_to(start, paths.velocity[..., :1, :].shape)
     acceleration = np.diff(paths.velocity, axis=-2, prepend=start) / DT
@@ -166,11 +235,12 @@ def formation_targets(paths: LeaderPaths, offsets: np.ndarray, previous_velocity
             np.broadcast_to(acceleration[..., :, None, :], shape).copy())
 
 
-def evaluate(problem: Problem, leader_start, history: np.ndarray, params: np.ndarray, memory: Memory) -> np.ndarray:
+def evaluate(problem: Problem, leader_start, history: np.ndarray, params: np.ndarray, memory: Memory,
+             reshaped: Reshaping | None = None) -> np.ndarray:
     """Costs (C, 4) of C candidate (Delta_r, k_rep) pairs from the vehicles' histories (N, L, 12)."""
     c, n = len(params), len(problem.types)
     paths = problem.paths(leader_start, params, memory)
-    targets, velocity, acceleration = formation_targets(paths, problem.offsets, memory.velocity)  # (C, H, N, 3)
+    targets, velocity, acceleration = formation_targets(paths, problem.offsets, memory, reshaped)  # (C, H, N, 3)
 
     def per_vehicle(a):
         return a.transpose(0, 2, 1, 3).reshape(c * n, HORIZON, 3)
@@ -182,7 +252,7 @@ def evaluate(problem: Problem, leader_start, history: np.ndarray, params: np.nda
     stride = HORIZON // samples
     sampled_targets = targets[:, stride - 1::stride]
     return costs(positions, sampled_targets, problem.remaining(paths), problem.offsets,
-                 problem.gridmap, stride * DT * 1e3)
+                 problem.gridmap, stride * DT * 1e3, shaped=reshaped is not None)
 
 
 def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.random.Generator,
@@ -195,9 +265,14 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
     """
     memory = memory or Memory()
     s = problem.scenario.planner
+    leader_start = np.asarray(leader_start, dtype=np.float64)
+    shape, reshaped = plan_shape(problem, leader_start, memory)
+    if memory.targets is None:
+        memory = replace(memory, targets=leader_start + problem.offsets, target_velocity=np.zeros_like(problem.offsets))
+    memory = replace(memory, shape=shape)
 
     def objectives(params):
-        return evaluate(problem, leader_start, history, params, memory)
+        return evaluate(problem, leader_start, history, params, memory, reshaped)
 
     archive = None
     if METHODS[s.method].picks == "fixed":
@@ -213,7 +288,9 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
         k = final_pick(archive, speed, deviation)
         chosen, chosen_costs = archive.x[k], archive.f[k]
     paths = problem.paths(leader_start, chosen[None], memory)
-    targets, velocity, acceleration = formation_targets(paths, problem.offsets, memory.velocity)
+    targets, velocity, acceleration = formation_targets(paths, problem.offsets, memory, reshaped)
+    progress = 0.0 if reshaped is None else float(reshaped.progress[-1])
+    after = Memory(archive, bool(paths.end_escaping[0]), paths.velocity[0, -1],
+                   shape.advanced(paths.position[0], progress), targets[0, -1], velocity[0, -1])
     return Cycle(paths.position[0], targets[0], velocity[0], acceleration[0], float(chosen[0]), float(chosen[1]),
-                 np.asarray(chosen_costs), Memory(archive, bool(paths.end_escaping[0]), paths.velocity[0, -1]),
-                 archive is not None and archive.iterations < s.mopso.iterations)
+                 np.asarray(chosen_costs), after, archive is not None and archive.iterations < s.mopso.iterations)

@@ -1,0 +1,114 @@
+"""Reshaping (gcs.planning.reshaping): where the way is narrower than the formation it becomes a column on the
+leader's own path, and stands nominal again once the way is wide; stability counts the intended shape."""
+
+import numpy as np
+import pytest
+
+from gcs.core.scenario import parse_scenario
+from gcs.metrics import Mission, table6
+from gcs.mission.flight_paths import fly_offline
+from gcs.planning.map_suite import SAFETY, suite_map
+from gcs.planning.planner import Problem
+from gcs.planning.random_fields import PAPER_OFFSETS
+from gcs.planning.reshaping import (
+    RESHAPE_SPEED,
+    Shape,
+    column_points,
+    fits_ahead,
+    places,
+    progress_over,
+    rate_for,
+    smoothstep,
+    spacing,
+)
+
+OFFSETS = np.array(PAPER_OFFSETS)
+
+
+def test_the_column_takes_the_vehicles_front_first_one_nominal_spacing_apart():
+    assert spacing(OFFSETS) == 2.0
+    assert places(OFFSETS, np.array([1.0, 0.0, 0.0])).tolist() == [2, 0, 3, 1]  # x = +2 in front
+    assert places(OFFSETS, np.array([-1.0, 0.0, 0.0])).tolist() == [0, 2, 1, 3]
+    assert places(OFFSETS, np.array([0.0, -1.0, 0.0])).tolist() == [2, 3, 0, 1]  # y = -2 in front
+
+
+def test_column_points_lie_on_the_path_the_leader_flew_at_their_distances_behind():
+    # the leader flew 10 m along x, then 10 m along y, and flies on along y at 8 m/s
+    leg = np.linspace(0.0, 10.0, 1001)[:, None]
+    trail = np.concatenate([leg * [1.0, 0.0, 0.0], [10.0, 0.0, 0.0] + leg[1:] * [0.0, 1.0, 0.0]])
+    shape = Shape(1.0, trail, 20.0, np.arange(4), 20.0)
+    leader = np.array([10.0, 10.0, 0.0]) + np.arange(1, 101)[:, None] * [0.0, 0.008, 0.0]  # (100, 3)
+    points = column_points(shape, leader[None], np.array([0.0, 2.0, 12.0, 25.0]))[0]  # (100, 4, 3)
+    np.testing.assert_allclose(points[:, 0], leader, atol=1e-9)  # the front vehicle flies the leader's point
+    np.testing.assert_allclose(points[-1, 1], [10.0, 8.8, 0.0], atol=1e-6)  # 2 m behind, on the y leg
+    np.testing.assert_allclose(points[-1, 2], [8.8, 0.0, 0.0], atol=1e-6)  # 12 m behind: round the corner
+    np.testing.assert_allclose(points[-1, 3], [-4.2, 0.0, 0.0], atol=1e-6)  # behind the trail: its first leg on
+    step = np.linalg.norm(np.diff(points[:, 2], axis=0), axis=1)
+    np.testing.assert_allclose(step, 0.008, atol=1e-6)  # every place moves at the leader's speed along the path
+
+
+def test_the_progress_keeps_its_rate_and_the_share_starts_and_ends_without_a_jump():
+    rate = rate_for(4.0)  # the vehicle that moves most has 4 m to go
+    shape = Shape(0.0, np.zeros((2, 3)), 0.0, np.arange(4), 6.0, rate)
+    rising = progress_over(shape, True, 100)
+    assert rising[-1] == pytest.approx(0.1 * rate) and np.all(np.diff(rising) > 0)
+    assert progress_over(shape, False, 100).max() == 0.0  # nominal stays nominal
+    p = np.linspace(0.0, 1.0, 10001)
+    slope = np.gradient(smoothstep(p), p)
+    assert slope.max() * rate * 4.0 == pytest.approx(RESHAPE_SPEED, rel=1e-3)  # the fastest, half way
+    assert abs(slope[0]) < 1e-3 and abs(slope[-1]) < 1e-3  # no velocity jump where it starts or ends
+    shape.progress = 0.99
+    assert progress_over(shape, True, 100)[-1] == 1.0
+    assert progress_over(shape, False, 100)[-1] == pytest.approx(0.99 - 0.1 * rate)
+
+
+def test_the_nominal_formation_fits_open_air_and_not_the_door():
+    s = suite_map("door", 0)
+    problem = Problem.build(s, [], None)
+    wall = s.obstacles[0].min[0]
+    start = np.asarray(s.formation.leader_start, dtype=float)
+    assert fits_ahead(s, problem.guide, start, OFFSETS)  # the start is far from the wall
+    near = problem.guide.path_from(start, 200.0, 1.0)
+    before = near[np.argmin(np.abs(near[:, 0] - (wall - 15.0)))]  # 15 m before the wall, on the way to the door
+    assert not fits_ahead(s, problem.guide, before, OFFSETS)
+
+
+def test_a_door_as_wide_as_the_formation_plus_twice_the_safety_distance_is_flown_in_a_column_and_left_nominal():
+    """The door is 6 m wide: the nominal formation (2 m across) would pass it with its outer vehicles exactly at the
+    safety distance. The planned points go through it in a column, all at the safety distance or more, none nearer
+    another than the diagonal of the places' 1 m square, and the formation arrives nominal."""
+    s = suite_map("door", 0)
+    executor = fly_offline(s, progress=False)
+    m = executor.result
+    targets = np.array(executor.record.targets)  # (T, N, 3)
+    planned = s.clearance(targets)
+    print({k: m[k] for k in ("reached_target", "min_obstacle_clearance_m", "reshaped_share", "formation_stability",
+                             "mean_speed_mps", "tracking_error_m")}, "planned points' least clearance", planned.min())
+    assert m["reached_target"] and not m["collision"]
+    assert 0.1 < m["reshaped_share"] < 0.9  # a column for the door, nominal before and after it
+    assert planned.min() >= SAFETY  # the points fly the leader's path through the door's middle (3 m from each jamb)
+    i, j = np.triu_indices(len(OFFSETS), 1)
+    apart = np.linalg.norm(targets[:, i] - targets[:, j], axis=-1).min()
+    assert apart >= np.sqrt(2.0) - 0.05  # front-first places: the closest two pass at the diagonal of a 1 m square
+    np.testing.assert_allclose(targets[-1] - targets[-1, 0], OFFSETS - OFFSETS[0], atol=1e-6)  # restored at the end
+
+
+def test_formation_stability_counts_the_intended_shape_not_the_nominal():
+    s = parse_scenario({"name": "open", "map": {"min": [0, 0, 0], "max": [60, 40, 20]},
+                        "formation": {"leader_start": [10, 20, 5], "vehicles": [
+                            {"sysid": k + 1, "type": "quad_a", "offset": o} for k, o in enumerate(PAPER_OFFSETS)]},
+                        "target": [50, 20, 5]})
+    t = np.arange(0.0, 4.0, 0.01)
+    leader = np.array([10.0, 20.0, 5.0]) + (t / 4.0)[:, None] * [40.0, 0.0, 0.0]
+    column = OFFSETS * [1.0, 0.0, 0.0]  # vehicles 0 and 1 keep 4 m in the column too: squeeze them to 1 m
+    column[1, 0] = -1.0
+    reshaped = (t > 1.0) & (t < 3.0)
+    targets = leader[:, None] + np.where(reshaped[:, None, None], column, OFFSETS)
+    state = np.zeros((len(t), 4, 12))
+    state[:, :, :3] = targets
+    row = table6(Mission(t, state, targets, leader, np.zeros((0, 4)), np.zeros((0, 2)), np.zeros(0), {}), s, True)
+    assert row["formation_stability"] == 1.0  # the vehicles flew the shape they were given
+    assert row["reshaped_share"] == pytest.approx(reshaped.mean())
+    nominal = table6(Mission(t, state, np.full_like(targets, np.nan), leader, np.zeros((0, 4)), np.zeros((0, 2)),
+                             np.zeros(0), {}), s, True)  # a log without setpoints: the nominal shape is the measure
+    assert nominal["formation_stability"] == pytest.approx(1.0 - reshaped.mean())
