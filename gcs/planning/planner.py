@@ -24,7 +24,7 @@ from gcs.planning import reshaping
 from gcs.planning.apf import Envelope, LeaderPaths, leader_paths
 from gcs.planning.costs import costs
 from gcs.planning.gridmap import GridMap, build_map
-from gcs.planning.guide import Guide, build_guide
+from gcs.planning.guide import LOOKAHEAD, Guide, build_guide
 from gcs.planning.mopso import Archive, final_pick, mopso
 from gcs.planning.reshaping import BUFFER, Shape, column_points
 from gcs.prediction.predictors import Predictor, load_predictor
@@ -35,6 +35,7 @@ HORIZON = 100  # 1 ms steps per cycle: 100 ms (docs/frames.md)
 # Within one acceleration-limited horizon the candidates' end points differ by centimetres, their speeds by up to
 # 0.8 m/s: looking one second on makes the speed a candidate commits to count, as the paper's instant Delta_r did.
 PROGRESS_LOOKAHEAD = 1.0
+COLUMN_LOOKAHEAD = 4.0  # m: the carrot of a column's leader, half the guide's, so that it enters a door square on
 # untimed cycles before the first that counts: they compile the kernels and let TorchScript specialise the networks
 # to a cycle's batch sizes (it optimises a graph after its second run), as a ground station does before takeoff
 WARM_UP_CYCLES = 3
@@ -98,11 +99,18 @@ class Problem:
         s = self.scenario
         velocity = np.zeros(3) if memory.velocity is None else memory.velocity
         share = 0.0 if memory.shape is None else memory.shape.share
-        return leader_paths(self.gridmap, leader_start, self.target, params[:, 0], params[:, 1], s.planner.apf,
+        apf, carrot = s.planner.apf, LOOKAHEAD
+        if share > 0.0:  # a column repels only from what is within its own margin: the jambs of a door it fits
+            # through would otherwise hold the leader in front of it (a local minimum, 15 s on a 6 m door); and it
+            # follows the guide closely, where the carrot far ahead would cut the door's corner
+            reach = apf.influence_distance - share * max(apf.influence_distance - self.stop_margin(1.0), 0.0)
+            apf = apf.model_copy(update={"influence_distance": reach})
+            carrot = LOOKAHEAD - share * (LOOKAHEAD - COLUMN_LOOKAHEAD)
+        return leader_paths(self.gridmap, leader_start, self.target, params[:, 0], params[:, 1], apf,
                             HORIZON, escaping=memory.escaping, velocity=velocity,
                             max_acceleration=s.planner.max_acceleration, stop_margin=self.stop_margin(share),
                             guide=self.guide, inset=self.margin_of(s) - s.safety_distance,
-                            envelope=self.envelope)
+                            envelope=self.envelope, lookahead=carrot)
 
     def remaining(self, paths: LeaderPaths) -> np.ndarray:
         """Each vehicle's way still to go (C, N) after the horizon and ``PROGRESS_LOOKAHEAD``, along the guide.
@@ -172,7 +180,10 @@ def plan_shape(problem: Problem, leader_start: np.ndarray, memory: Memory) -> tu
     else:
         shape = memory.shape.moved_to(leader_start)
     scenario = problem.scenario
-    narrow = not reshaping.fits_ahead(scenario, problem.guide, leader_start, offsets) or (
+    velocity = np.zeros(3) if memory.velocity is None else memory.velocity
+    here = np.stack([leader_start + t * velocity for t in reshaping.NEAR_TERM])  # where the leader flies now
+    narrow = not (reshaping.fits(scenario, here, offsets).all()
+                  and reshaping.fits_ahead(scenario, problem.guide, leader_start, offsets)) or (
         shape.progress > 0.0 and not reshaping.fits_behind(scenario, shape, offsets))
     if shape.progress == 0.0 and not narrow:
         return shape, None
@@ -283,14 +294,16 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
                         s.mopso, rng, memory.archive, deadline)
         current = history[:, -1]
         speed = float(np.linalg.norm(current[:, 3:6], axis=1).mean())
-        deviation = float(np.linalg.norm(current[:, :3] - (np.asarray(leader_start) + problem.offsets),
+        deviation = float(np.linalg.norm(current[:, :3] - (leader_start + problem.offsets),
                                          axis=1).mean())
         k = final_pick(archive, speed, deviation)
         chosen, chosen_costs = archive.x[k], archive.f[k]
     paths = problem.paths(leader_start, chosen[None], memory)
     targets, velocity, acceleration = formation_targets(paths, problem.offsets, memory, reshaped)
     progress = 0.0 if reshaped is None else float(reshaped.progress[-1])
-    after = Memory(archive, bool(paths.end_escaping[0]), paths.velocity[0, -1],
-                   shape.advanced(paths.position[0], progress), targets[0, -1], velocity[0, -1])
-    return Cycle(paths.position[0], targets[0], velocity[0], acceleration[0], float(chosen[0]), float(chosen[1]),
-                 np.asarray(chosen_costs), after, archive is not None and archive.iterations < s.mopso.iterations)
+    shape = shape.advanced(paths.position[0], progress)
+    after = Memory(archive, bool(paths.end_escaping[0]), paths.velocity[0, -1], shape, targets[0, -1],
+                   velocity[0, -1])
+    return Cycle(paths.position[0], targets[0], velocity[0], acceleration[0], float(chosen[0]),
+                 float(chosen[1]), np.asarray(chosen_costs), after,
+                 archive is not None and archive.iterations < s.mopso.iterations)

@@ -28,6 +28,9 @@ BUFFER = 0.5  # m beyond the safety distance: a vehicle flies within about this 
 LOOKAHEAD = 24.0  # m of the way ahead checked: a column forms in 2-3 s, while the leader flies 16-24 m
 RESHAPE_SPEED = 2.0  # m/s: how fast the vehicle that moves most moves relative to the leader while reshaping
 CHECK_EVERY = 1.0  # m between the points of the way that are checked
+# s: the leader's points (at its velocity) checked as they are, not across the way: the shifts above are where
+# the leader could pass, these where it does
+NEAR_TERM = (0.0, 0.5)
 # m across the guide's way (sideways, up) where the formation may pass a point of it
 SHIFTS = np.array([(a, b) for a in np.arange(-3.0, 3.5, 1.0) for b in (-2.0, 0.0, 2.0)])
 
@@ -40,7 +43,7 @@ class Shape:
     trail: np.ndarray  # (K, 3) the leader's path, oldest first, ending at its current point
     flown: float  # m of the trail the leader really flew (the rest extends its start backwards)
     places: np.ndarray  # (N,) each vehicle's place in the column, 0 at the front
-    length: float  # m of trail kept: the column's length and a check step
+    length: float  # m of trail kept at least: the column's length and a check step
     rate: float = 0.0  # progress per second, fixed when a column starts to form
 
     @property
@@ -57,11 +60,10 @@ class Shape:
         """The shape after the leader flew ``path`` (P, 3), ``progress`` into the column then; the trail as long as
         the column's."""
         steps = np.linalg.norm(np.diff(np.concatenate([self.trail[-1:], path]), axis=0), axis=1)
-        trail = np.concatenate([self.trail, path])
-        shape = replace(self, progress=progress, trail=trail, flown=self.flown + float(steps.sum()))
-        arc = shape.arc()
-        first = max(int(np.searchsorted(-arc, -self.length, side="right")) - 1, 0)
-        shape.trail = trail[first:]
+        shape = replace(self, progress=progress, trail=np.concatenate([self.trail, path]),
+                        flown=self.flown + float(steps.sum()))
+        first = max(int(np.searchsorted(-shape.arc(), -self.length, side="right")) - 1, 0)
+        shape.trail = shape.trail[first:]
         return shape
 
     def arc(self) -> np.ndarray:
@@ -143,13 +145,19 @@ def progress_over(shape: Shape, narrow: bool, horizon: int) -> np.ndarray:
     return np.clip(shape.progress + steps if narrow else shape.progress - steps, 0.0, 1.0)
 
 
+def own_arc(shape: Shape, leader: np.ndarray) -> np.ndarray:
+    """Arc length (C, H) along each leader path (C, H, 3) from the trail's end."""
+    steps = np.linalg.norm(np.diff(leader, axis=1), axis=-1)
+    start = np.linalg.norm(leader[:, 0] - shape.trail[-1], axis=-1)[:, None]
+    return np.concatenate([np.zeros((len(leader), 1)), np.cumsum(steps, axis=1)], axis=1) + start
+
+
 def column_points(shape: Shape, leader: np.ndarray, distances: np.ndarray) -> np.ndarray:
     """Points (C, H, N, 3) ``distances`` (N,) behind each leader point (C, H, 3) along trail and leader path.
 
     A point behind the trail's start continues the trail's first segment backwards."""
     c, h = leader.shape[:2]
-    own = np.concatenate([np.zeros((c, 1)), np.cumsum(np.linalg.norm(np.diff(leader, axis=1), axis=-1), axis=1)],
-                         axis=1) + np.linalg.norm(leader[:, 0] - shape.trail[-1], axis=-1)[:, None]  # (C, H)
+    own = own_arc(shape, leader)  # (C, H)
     query = own[..., None] - distances  # (C, H, N): arc from the trail's end (negative: on the trail)
     out = np.empty((c, h, len(distances), 3))
     arc = -shape.arc()  # increasing, ending at 0
