@@ -2,8 +2,10 @@
 
 Each cycle the planner asks whether the nominal formation fits its way: every vehicle's point
 (the leader's plus its offset) must keep the safety distance plus ``BUFFER`` from every obstacle
-at each point of the guide's shortest path ``LOOKAHEAD`` metres ahead and of the path the leader
-flew behind it, as long as the column. Where it does not, the formation turns into a column:
+at each point of the guide's shortest path ``LOOKAHEAD`` metres ahead (somewhere within
+``SHIFTS`` across it: the shortest path hugs what the leader keeps off), where the leader is now
+and ``NEAR_TERM`` on (there as it is), and, once reshaping, along the path the leader flew
+behind it, as long as the column. Where it does not, the formation turns into a column:
 the vehicles, front-most first, follow the leader's own path one ``spacing`` apart, so each
 passes where the leader passed and keeps the clearance the leader kept, through a door, a
 window or a bending corridor alike; once the nominal formation fits again along all of that it
@@ -28,11 +30,11 @@ BUFFER = 0.5  # m beyond the safety distance: a vehicle flies within about this 
 LOOKAHEAD = 24.0  # m of the way ahead checked: a column forms in 2-3 s, while the leader flies 16-24 m
 RESHAPE_SPEED = 2.0  # m/s: how fast the vehicle that moves most moves relative to the leader while reshaping
 CHECK_EVERY = 1.0  # m between the points of the way that are checked
-# s: the leader's points (at its velocity) checked as they are, not across the way: the shifts above are where
-# the leader could pass, these where it does
-NEAR_TERM = (0.0, 0.5)
 # m across the guide's way (sideways, up) where the formation may pass a point of it
 SHIFTS = np.array([(a, b) for a in np.arange(-3.0, 3.5, 1.0) for b in (-2.0, 0.0, 2.0)])
+# s: the leader's points (at its velocity) checked as they are, not across the way: the shifts are where the
+# leader could pass, these where it does
+NEAR_TERM = (0.0, 0.5)
 
 
 @dataclass
