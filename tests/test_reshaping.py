@@ -11,8 +11,10 @@ from gcs.planning.map_suite import SAFETY, suite_map
 from gcs.planning.planner import Problem
 from gcs.planning.random_fields import PAPER_OFFSETS
 from gcs.planning.reshaping import (
+    BEND_MIN,
     RESHAPE_SPEED,
     Shape,
+    bend_speed,
     column_points,
     fits_ahead,
     places,
@@ -45,6 +47,17 @@ def test_column_points_lie_on_the_path_the_leader_flew_at_their_distances_behind
     np.testing.assert_allclose(points[-1, 3], [-4.2, 0.0, 0.0], atol=1e-6)  # behind the trail: its first leg on
     step = np.linalg.norm(np.diff(points[:, 2], axis=0), axis=1)
     np.testing.assert_allclose(step, 0.008, atol=1e-6)  # every place moves at the leader's speed along the path
+
+
+def test_the_column_flies_no_faster_than_its_sharpest_bend_behind_the_leader_can_be_turned():
+    angle = np.linspace(0.0, np.pi / 2, 786)[:, None]  # a quarter circle of 5 m radius, then 10 m straight on
+    bend = np.concatenate([5.0 * np.sin(angle), 5.0 - 5.0 * np.cos(angle), 0.0 * angle], axis=1)
+    straight = bend[-1] + np.linspace(0.0, 10.0, 1001)[1:, None] * [0.0, 1.0, 0.0]
+    shape = Shape(1.0, np.concatenate([bend, straight]), 20.0, np.arange(4), 20.0)
+    assert bend_speed(shape, 20.0, 2.8) == pytest.approx(np.sqrt(2.8 * 5.0), rel=0.02)  # v^2 / r = 2.8 m/s^2
+    assert bend_speed(shape, 9.0, 2.8) > 50.0  # the column's length behind is straight: no limit to speak of
+    back = Shape(1.0, np.concatenate([straight[::-1], straight[1:]]), 20.0, np.arange(4), 20.0)  # there and back
+    assert bend_speed(back, 20.0, 2.8) == BEND_MIN
 
 
 def test_the_progress_keeps_its_rate_and_the_share_starts_and_ends_without_a_jump():

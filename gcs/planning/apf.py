@@ -263,13 +263,15 @@ NO_GUIDE = Guide(np.zeros(3), 1.0, np.full((1, 1, 1), np.inf), np.full((1, 1, 1)
 def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSettings, horizon: int = 100,
                  escape: bool = True, escaping: bool = False, velocity=(0.0, 0.0, 0.0),
                  max_acceleration: float = np.inf, stop_margin: float = 0.0, guide: Guide | None = None,
-                 inset: float = 0.0, envelope: Envelope = Envelope(), lookahead: float = LOOKAHEAD) -> LeaderPaths:
+                 inset: float = 0.0, envelope: Envelope = Envelope(), lookahead: float = LOOKAHEAD,
+                 max_speed: float = np.inf) -> LeaderPaths:
     """Leader paths for C (Delta_r, k_rep) pairs from ``start`` flying at ``velocity`` (m/s).
 
     ``escape=False`` is plain APF (no local-minimum force), for comparison. With a finite
     ``max_acceleration`` (m/s^2) the point flies as a vehicle would (module docstring),
     ``stop_margin`` (m) away from obstacles, inside the formation's ``envelope``; with a
-    ``guide`` it is attracted along it, at a carrot ``lookahead`` (m) down its shortest path.
+    ``guide`` it is attracted along it, at a carrot ``lookahead`` (m) down its shortest path; it flies no faster
+    than ``max_speed`` (m/s).
     The point stays ``inset`` (m) inside the map (or at its start, if that is closer).
     """
     steps = np.ascontiguousarray(steps, dtype=np.float64).reshape(-1)
@@ -286,7 +288,7 @@ def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSetti
            np.asarray(target, dtype=np.float64), steps, rps, horizon,
            settings.k_att, settings.influence_distance, float(settings.exponent), settings.escape_angle,
            settings.escape_balance, settings.escape_gain, escape, bool(escaping), float(max_acceleration) * 1e-6,
-           envelope.drag * 1e-3, envelope.thrust * 1e-6, envelope.cruise(max_acceleration) * 1e-3,
+           envelope.drag * 1e-3, envelope.thrust * 1e-6, min(envelope.cruise(max_acceleration), max_speed) * 1e-3,
            envelope.climb * 1e-3, envelope.descent * 1e-3, float(stop_margin), low, high, gridmap.nearest,
            gridmap.origin, gridmap.resolution, g.distance, g.parent,
            g.origin, g.resolution, max(1, round(lookahead / g.resolution)), out, out_velocity, escaped, end)

@@ -35,6 +35,7 @@ HORIZON = 100  # 1 ms steps per cycle: 100 ms (docs/frames.md)
 # Within one acceleration-limited horizon the candidates' end points differ by centimetres, their speeds by up to
 # 0.8 m/s: looking one second on makes the speed a candidate commits to count, as the paper's instant Delta_r did.
 PROGRESS_LOOKAHEAD = 1.0
+TURN_SHARE = 0.8  # of the acceleration limit, what the vehicles of a column turn the leader's bends with
 COLUMN_LOOKAHEAD = 4.0  # m: the carrot of a column's leader, half the guide's, so that it enters a door square on
 # untimed cycles before the first that counts: they compile the kernels and let TorchScript specialise the networks
 # to a cycle's batch sizes (it optimises a graph after its second run), as a ground station does before takeoff
@@ -99,18 +100,19 @@ class Problem:
         s = self.scenario
         velocity = np.zeros(3) if memory.velocity is None else memory.velocity
         share = 0.0 if memory.shape is None else memory.shape.share
-        apf, carrot = s.planner.apf, LOOKAHEAD
+        apf, carrot, fastest = s.planner.apf, LOOKAHEAD, np.inf
         if share > 0.0:  # a column repels only from what is within its own margin: the jambs of a door it fits
             # through would otherwise hold the leader in front of it (a local minimum, 15 s on a 6 m door); and it
             # follows the guide closely, where the carrot far ahead would cut the door's corner
             reach = apf.influence_distance - share * max(apf.influence_distance - self.stop_margin(1.0), 0.0)
             apf = apf.model_copy(update={"influence_distance": reach})
             carrot = LOOKAHEAD - share * (LOOKAHEAD - COLUMN_LOOKAHEAD)
+            fastest = reshaping.bend_speed(memory.shape, memory.shape.length, TURN_SHARE * s.planner.max_acceleration)
         return leader_paths(self.gridmap, leader_start, self.target, params[:, 0], params[:, 1], apf,
                             HORIZON, escaping=memory.escaping, velocity=velocity,
                             max_acceleration=s.planner.max_acceleration, stop_margin=self.stop_margin(share),
                             guide=self.guide, inset=self.margin_of(s) - s.safety_distance,
-                            envelope=self.envelope, lookahead=carrot)
+                            envelope=self.envelope, lookahead=carrot, max_speed=fastest)
 
     def remaining(self, paths: LeaderPaths) -> np.ndarray:
         """Each vehicle's way still to go (C, N) after the horizon and ``PROGRESS_LOOKAHEAD``, along the guide.
@@ -182,9 +184,11 @@ def plan_shape(problem: Problem, leader_start: np.ndarray, memory: Memory) -> tu
     scenario = problem.scenario
     velocity = np.zeros(3) if memory.velocity is None else memory.velocity
     here = np.stack([leader_start + t * velocity for t in reshaping.NEAR_TERM])  # where the leader flies now
-    narrow = not (reshaping.fits(scenario, here, offsets).all()
-                  and reshaping.fits_ahead(scenario, problem.guide, leader_start, offsets)) or (
-        shape.progress > 0.0 and not reshaping.fits_behind(scenario, shape, offsets))
+    arriving = np.linalg.norm(problem.target - leader_start) < shape.length  # the final points are the nominal
+    # formation's, and a mission is refused where they are nearer an obstacle than the safety distance
+    narrow = not arriving and (not (reshaping.fits(scenario, here, offsets).all()
+                                    and reshaping.fits_ahead(scenario, problem.guide, leader_start, offsets)) or (
+        shape.progress > 0.0 and not reshaping.fits_behind(scenario, shape, offsets)))
     if shape.progress == 0.0 and not narrow:
         return shape, None
     distances = reshaping.spacing(offsets) * shape.places

@@ -30,6 +30,8 @@ BUFFER = 0.5  # m beyond the safety distance: a vehicle flies within about this 
 LOOKAHEAD = 24.0  # m of the way ahead checked: a column forms in 2-3 s, while the leader flies 16-24 m
 RESHAPE_SPEED = 2.0  # m/s: how fast the vehicle that moves most moves relative to the leader while reshaping
 CHECK_EVERY = 1.0  # m between the points of the way that are checked
+BEND_STEP = 0.5  # m between the trail's points its bends are measured from
+BEND_MIN = 1.0  # m/s: the column's least speed where the leader turned on the spot
 # m across the guide's way (sideways, up) where the formation may pass a point of it
 SHIFTS = np.array([(a, b) for a in np.arange(-3.0, 3.5, 1.0) for b in (-2.0, 0.0, 2.0)])
 # s: the leader's points (at its velocity) checked as they are, not across the way: the shifts are where the
@@ -145,6 +147,21 @@ def progress_over(shape: Shape, narrow: bool, horizon: int) -> np.ndarray:
     """The progress at each step (H,) of the next horizon: towards the column where the way is narrow, else back."""
     steps = np.arange(1, horizon + 1) * shape.rate * DT
     return np.clip(shape.progress + steps if narrow else shape.progress - steps, 0.0, 1.0)
+
+
+def bend_speed(shape: Shape, length: float, accel: float) -> float:
+    """The fastest (m/s) the column may fly the trail's last ``length`` m: its sharpest bend turned at ``accel``
+    (curvature between points ``BEND_STEP`` apart), at least ``BEND_MIN``. At the leader's speed of now the vehicles
+    behind it take a bend that it took slowly: faster than they can turn, and they cut it."""
+    arc = -shape.arc()
+    at = np.arange(max(arc[0], -length), 1e-9, BEND_STEP)
+    if len(at) < 3:
+        return np.inf
+    points = np.stack([np.interp(at, arc, shape.trail[:, k]) for k in range(3)], axis=-1)
+    tangent = np.diff(points, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
+    curvature = np.arccos(np.clip((tangent[:-1] * tangent[1:]).sum(axis=1), -1.0, 1.0)).max() / BEND_STEP
+    return max(float(np.sqrt(accel / max(curvature, 1e-9))), BEND_MIN)
 
 
 def own_arc(shape: Shape, leader: np.ndarray) -> np.ndarray:
