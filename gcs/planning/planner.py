@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from gcs.core.methods import METHODS, predictor_of
-from gcs.core.scenario import Scenario
+from gcs.core.scenario import ApfSettings, Scenario
 from gcs.core.vehicle_types import VehicleType
 from gcs.planning import reshaping
 from gcs.planning.apf import Envelope, LeaderPaths, leader_paths
@@ -95,24 +95,31 @@ class Problem:
     def target(self) -> np.ndarray:
         return np.asarray(self.scenario.target, dtype=np.float64)
 
-    def paths(self, leader_start, params: np.ndarray, memory: Memory) -> LeaderPaths:
-        """APF leader paths over the horizon for (Delta_r, k_rep) pairs (C, 2), continuing the last cycle's flight."""
+    def paths(self, leader_start, params: np.ndarray, memory: Memory, reshaped: Reshaping | None = None) -> LeaderPaths:
+        """APF leader paths over the horizon for (Delta_r, k_rep) pairs (C, 2), continuing the last cycle's flight,
+        as a column's leader flies them where the formation is ``reshaped``."""
         s = self.scenario
         velocity = np.zeros(3) if memory.velocity is None else memory.velocity
-        share = 0.0 if memory.shape is None else memory.shape.share
-        apf, carrot, fastest = s.planner.apf, LOOKAHEAD, np.inf
-        if share > 0.0:  # a column repels only from what is within its own margin: the jambs of a door it fits
-            # through would otherwise hold the leader in front of it (a local minimum, 15 s on a 6 m door); and it
-            # follows the guide closely, where the carrot far ahead would cut the door's corner
-            reach = apf.influence_distance - share * max(apf.influence_distance - self.stop_margin(1.0), 0.0)
-            apf = apf.model_copy(update={"influence_distance": reach})
-            carrot = LOOKAHEAD - share * (LOOKAHEAD - COLUMN_LOOKAHEAD)
-            fastest = reshaping.bend_speed(memory.shape, memory.shape.length, TURN_SHARE * s.planner.max_acceleration)
-        return leader_paths(self.gridmap, leader_start, self.target, params[:, 0], params[:, 1], apf,
+        column = reshaped.leader if reshaped is not None else ColumnLeader(s.planner.apf, self.stop_margin(0.0))
+        return leader_paths(self.gridmap, leader_start, self.target, params[:, 0], params[:, 1], column.apf,
                             HORIZON, escaping=memory.escaping, velocity=velocity,
-                            max_acceleration=s.planner.max_acceleration, stop_margin=self.stop_margin(share),
+                            max_acceleration=s.planner.max_acceleration, stop_margin=column.stop_margin,
                             guide=self.guide, inset=self.margin_of(s) - s.safety_distance,
-                            envelope=self.envelope, lookahead=carrot, max_speed=fastest)
+                            envelope=self.envelope, lookahead=column.carrot, max_speed=column.max_speed)
+
+    def column_leader(self, shape: Shape) -> ColumnLeader:
+        """How the leader flies at the column's share of the cycle's start: it keeps only the column's margin and
+        repels only from what lies within it (the jambs of a door it fits through would otherwise hold it in front
+        of the door: a local minimum, 15 s on a 6 m door), follows the guide closely (a carrot far ahead cuts the
+        door's corner) and flies no faster than the column's bends behind it can be turned."""
+        s, share = self.scenario, shape.share
+        apf = s.planner.apf
+        if share == 0.0:  # a column only starts to form this cycle
+            return ColumnLeader(apf, self.stop_margin(0.0))
+        reach = apf.influence_distance - share * max(apf.influence_distance - self.stop_margin(1.0), 0.0)
+        return ColumnLeader(apf.model_copy(update={"influence_distance": reach}), self.stop_margin(share),
+                            LOOKAHEAD - share * (LOOKAHEAD - COLUMN_LOOKAHEAD),
+                            reshaping.bend_speed(shape, shape.length, TURN_SHARE * s.planner.max_acceleration))
 
     def remaining(self, paths: LeaderPaths) -> np.ndarray:
         """Each vehicle's way still to go (C, N) after the horizon and ``PROGRESS_LOOKAHEAD``, along the guide.
@@ -159,6 +166,16 @@ class Memory:
 
 
 @dataclass
+class ColumnLeader:
+    """The leader's settings for one cycle: its APF constants, stop margin, carrot (m) and top speed (m/s)."""
+
+    apf: ApfSettings
+    stop_margin: float
+    carrot: float = LOOKAHEAD
+    max_speed: float = np.inf
+
+
+@dataclass
 class Reshaping:
     """One cycle's reshaping: the progress into the column at each step (H,) and each vehicle's distance (N,)
     behind the leader in the column."""
@@ -166,6 +183,7 @@ class Reshaping:
     progress: np.ndarray
     distances: np.ndarray
     max_acceleration: float  # m/s^2: the leader's limit, which bounds the column's feed-forward too
+    leader: ColumnLeader
 
     @property
     def shares(self) -> np.ndarray:
@@ -184,23 +202,24 @@ def plan_shape(problem: Problem, leader_start: np.ndarray, memory: Memory) -> tu
     scenario = problem.scenario
     velocity = np.zeros(3) if memory.velocity is None else memory.velocity
     here = np.stack([leader_start + t * velocity for t in reshaping.NEAR_TERM])  # where the leader flies now
-    arriving = np.linalg.norm(problem.target - leader_start) < shape.length  # the final points are the nominal
-    # formation's, and a mission is refused where they are nearer an obstacle than the safety distance
-    narrow = not arriving and (not (reshaping.fits(scenario, here, offsets).all()
-                                    and reshaping.fits_ahead(scenario, problem.guide, leader_start, offsets)) or (
-        shape.progress > 0.0 and not reshaping.fits_behind(scenario, shape, offsets)))
+    # the final points are the nominal formation's (a mission is refused where they are nearer an obstacle than
+    # the safety distance): the formation restores as it arrives
+    arriving = np.linalg.norm(problem.target - leader_start) < shape.length
+    fits = (reshaping.fits(scenario, here, offsets).all()
+            and reshaping.fits_ahead(scenario, problem.guide, leader_start, offsets)
+            and (shape.progress == 0.0 or reshaping.fits_behind(scenario, shape, offsets)))
+    narrow = not arriving and not fits
     if shape.progress == 0.0 and not narrow:
         return shape, None
-    distances = reshaping.spacing(offsets) * shape.places
-    if shape.progress == 0.0:  # forming a column: places by the offsets along the way the leader flies now, and
-        # the pace at which the vehicle that moves most keeps to the reshaping speed
+    if shape.progress == 0.0:  # forming a column: places by the offsets along the way the leader flies now
         heading = shape.trail[-1] - shape.trail[-2] if memory.velocity is None else memory.velocity
         shape.places = reshaping.places(offsets, heading / max(np.linalg.norm(heading), 1e-9))
-        distances = reshaping.spacing(offsets) * shape.places
+    distances = reshaping.spacing(offsets) * shape.places
+    if shape.progress == 0.0:  # and the pace at which the vehicle that moves most keeps to the reshaping speed
         column = column_points(shape, leader_start[None, None], distances)[0, 0]
         shape.rate = reshaping.rate_for(float(np.linalg.norm(column - (leader_start + offsets), axis=1).max()))
     return shape, Reshaping(reshaping.progress_over(shape, narrow, HORIZON), distances,
-                            scenario.planner.max_acceleration)
+                            scenario.planner.max_acceleration, problem.column_leader(shape))
 
 
 @dataclass
@@ -254,7 +273,7 @@ def evaluate(problem: Problem, leader_start, history: np.ndarray, params: np.nda
              reshaped: Reshaping | None = None) -> np.ndarray:
     """Costs (C, 4) of C candidate (Delta_r, k_rep) pairs from the vehicles' histories (N, L, 12)."""
     c, n = len(params), len(problem.types)
-    paths = problem.paths(leader_start, params, memory)
+    paths = problem.paths(leader_start, params, memory, reshaped)
     targets, velocity, acceleration = formation_targets(paths, problem.offsets, memory, reshaped)  # (C, H, N, 3)
 
     def per_vehicle(a):
@@ -302,7 +321,7 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
                                          axis=1).mean())
         k = final_pick(archive, speed, deviation)
         chosen, chosen_costs = archive.x[k], archive.f[k]
-    paths = problem.paths(leader_start, chosen[None], memory)
+    paths = problem.paths(leader_start, chosen[None], memory, reshaped)
     targets, velocity, acceleration = formation_targets(paths, problem.offsets, memory, reshaped)
     progress = 0.0 if reshaped is None else float(reshaped.progress[-1])
     shape = shape.advanced(paths.position[0], progress)

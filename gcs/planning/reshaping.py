@@ -70,6 +70,10 @@ class Shape:
         shape.trail = shape.trail[first:]
         return shape
 
+    def at(self, arcs: np.ndarray) -> np.ndarray:
+        """Trail points (..., 3) at arc positions ``arcs`` (...) from its end (negative: behind the leader)."""
+        return np.stack([np.interp(arcs, -self.arc(), self.trail[:, k]) for k in range(3)], axis=-1)
+
     def arc(self) -> np.ndarray:
         """Distance (K,) of each trail point behind the current one."""
         steps = np.linalg.norm(np.diff(self.trail, axis=0), axis=1)
@@ -125,11 +129,8 @@ def fits_ahead(scenario: Scenario, guide: Guide, leader: np.ndarray, offsets: np
 
 def fits_behind(scenario: Scenario, shape: Shape, offsets: np.ndarray) -> bool:
     """Whether the nominal formation fits the trail the leader flew, as long as the column (where it restores)."""
-    arc = shape.arc()
     behind = min(shape.flown, spacing(offsets) * (len(offsets) - 1))
-    back = np.arange(0.0, behind + 1e-9, CHECK_EVERY)
-    trail = np.stack([np.interp(-back, -arc, shape.trail[:, k]) for k in range(3)], axis=-1)
-    return bool(fits(scenario, trail, offsets).all())
+    return bool(fits(scenario, shape.at(-np.arange(0.0, behind + 1e-9, CHECK_EVERY)), offsets).all())
 
 
 def smoothstep(progress):
@@ -153,22 +154,13 @@ def bend_speed(shape: Shape, length: float, accel: float) -> float:
     """The fastest (m/s) the column may fly the trail's last ``length`` m: its sharpest bend turned at ``accel``
     (curvature between points ``BEND_STEP`` apart), at least ``BEND_MIN``. At the leader's speed of now the vehicles
     behind it take a bend that it took slowly: faster than they can turn, and they cut it."""
-    arc = -shape.arc()
-    at = np.arange(max(arc[0], -length), 1e-9, BEND_STEP)
+    at = np.arange(max(-shape.arc()[0], -length), 1e-9, BEND_STEP)
     if len(at) < 3:
         return np.inf
-    points = np.stack([np.interp(at, arc, shape.trail[:, k]) for k in range(3)], axis=-1)
-    tangent = np.diff(points, axis=0)
+    tangent = np.diff(shape.at(at), axis=0)
     tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
     curvature = np.arccos(np.clip((tangent[:-1] * tangent[1:]).sum(axis=1), -1.0, 1.0)).max() / BEND_STEP
     return max(float(np.sqrt(accel / max(curvature, 1e-9))), BEND_MIN)
-
-
-def own_arc(shape: Shape, leader: np.ndarray) -> np.ndarray:
-    """Arc length (C, H) along each leader path (C, H, 3) from the trail's end."""
-    steps = np.linalg.norm(np.diff(leader, axis=1), axis=-1)
-    start = np.linalg.norm(leader[:, 0] - shape.trail[-1], axis=-1)[:, None]
-    return np.concatenate([np.zeros((len(leader), 1)), np.cumsum(steps, axis=1)], axis=1) + start
 
 
 def column_points(shape: Shape, leader: np.ndarray, distances: np.ndarray) -> np.ndarray:
@@ -176,7 +168,9 @@ def column_points(shape: Shape, leader: np.ndarray, distances: np.ndarray) -> np
 
     A point behind the trail's start continues the trail's first segment backwards."""
     c, h = leader.shape[:2]
-    own = own_arc(shape, leader)  # (C, H)
+    steps = np.linalg.norm(np.diff(leader, axis=1), axis=-1)
+    own = np.concatenate([np.zeros((c, 1)), np.cumsum(steps, axis=1)], axis=1) + np.linalg.norm(
+        leader[:, 0] - shape.trail[-1], axis=-1)[:, None]  # (C, H): arc along each path from the trail's end
     query = own[..., None] - distances  # (C, H, N): arc from the trail's end (negative: on the trail)
     out = np.empty((c, h, len(distances), 3))
     arc = -shape.arc()  # increasing, ending at 0
@@ -185,7 +179,7 @@ def column_points(shape: Shape, leader: np.ndarray, distances: np.ndarray) -> np
     first = shape.trail[1] - shape.trail[0]
     first = first / max(np.linalg.norm(first), 1e-9)
     before = np.minimum(q - arc[0], 0.0)[:, None] * first
-    out[on_trail] = np.stack([np.interp(q, arc, shape.trail[:, k]) for k in range(3)], axis=-1) + before
+    out[on_trail] = shape.at(q) + before
     rows, cols, slots = np.nonzero(~on_trail)
     if len(rows):  # on the candidate's own path: search each row's arc lengths, the rows kept apart by an offset
         span = own.max() + 1.0
