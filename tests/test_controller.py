@@ -148,3 +148,24 @@ def test_sensor_noise_is_tolerated(mixed, noise):
     dev = np.abs(fleet.run(hold(start, 5000)).state[:, :, :3] - start).max()
     assert (dev > 1e-4) == (noise > 0)
     assert dev < 0.05
+
+
+def test_the_heavy_type_keeps_its_height_when_its_attitude_control_saturates(types):
+    """A track whose acceleration turns by 80 degrees every 100 ms (the feed-forward a receding plan can give): the
+    heavy type's attitude needs more torque than its rotors have. Clipping each rotor on its own ran two full and
+    two idle and it climbed 3.5 m off the track; keeping the collective first: 0.09 m of height error, 0.52 m in
+    all (the light type 0.31 m)."""
+    steps = 3000
+    acceleration = np.where(((np.arange(steps) // 100) % 2 == 0)[:, None], [-3.4, -0.6, -0.5], [-0.7, -2.95, -1.75])
+    velocity = np.array([8.0, 4.0, 3.0]) + np.cumsum(acceleration, axis=0) * DT
+    track = np.array([0.0, 0.0, 20.0]) + np.cumsum(velocity, axis=0) * DT
+    pair = [types["quad_a"], types["quad_b"]]
+    fleet = Fleet(pair, Fleet.hovering_at(np.tile([0.0, 0.0, 20.0], (2, 1))))
+    fleet.state[:, 3:6] = velocity[0]
+    both = lambda a: np.repeat(a[:, None], 2, axis=1)  # noqa: E731
+    chunk = fleet.run(both(track), both(velocity), both(acceleration))
+    error = np.linalg.norm(chunk.state[500:, :, :3] - track[500:, None], axis=-1)  # after the start's transient
+    height = np.abs(chunk.state[500:, :, 2] - track[500:, None, 2])
+    print("largest error", error.max(axis=0), "height", height.max(axis=0))
+    assert height.max() < 0.25  # measured 0.09 both
+    assert error.max() < 1.0  # measured 0.52 (heavy), 0.31 (light)

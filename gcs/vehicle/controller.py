@@ -14,8 +14,8 @@ One control step per vehicle, at the physics rate:
    desired vertical acceleration at the current tilt.
 4. Attitude loop: s = e' + lambda e per angle, with the model's drag, Coriolis and
    gyroscopic terms cancelled and the observer's estimate subtracted.
-5. Rotor allocation by the inverse rotor map, giving up yaw authority first when a rotor
-   would saturate, then the motor map to throttle.
+5. Rotor allocation by the inverse rotor map: the collective thrust kept, roll and pitch scaled
+   into what the rotors leave, yaw given up first; then the motor map to throttle.
 
 All of it is scalar code per vehicle; :func:`control` is the batch entry point.
 """
@@ -158,18 +158,24 @@ def _yaw_share(base, yaw, lo, hi, share):
 
 @njit(cache=True, inline="always")
 def _allocate(prm, i, u1, u2, u3, u4, sigma):
-    """Rotor throttles for (U1..U4); yaw is given up first when a rotor saturates."""
+    """Rotor throttles for (U1..U4): the collective thrust first, then roll and pitch scaled into what the rotors
+    have left, yaw last. Clipping each rotor on its own gave up the collective: a heavy type whose roll and pitch
+    saturated ran two rotors full and two idle and climbed 3.5 m off a track whose acceleration turned every 100 ms."""
     q1, q2, q3, q4 = speeds_squared_for(prm, i, u1, u2, u3, u4)
-    # the yaw input adds +y to rotors 1 and 3 and -y to rotors 2 and 4
+    # the yaw input adds +y to rotors 1 and 3 and -y to rotors 2 and 4; pitch acts on 1 and 3, roll on 2 and 4
     y = 0.25 * prm[i, P.IZZ] * u4 / prm[i, P.TORQUE]
     lo = prm[i, P.W_BASE] ** 2
     hi = (prm[i, P.W_BASE] + prm[i, P.C_R]) ** 2
-    share = _yaw_share(q1 - y, y, lo, hi, 1.0)
-    share = _yaw_share(q3 - y, y, lo, hi, share)
-    share = _yaw_share(q2 + y, -y, lo, hi, share)
-    share = _yaw_share(q4 + y, -y, lo, hi, share)
-    cut = (1.0 - share) * y
-    q = (q1 - cut, q2 + cut, q3 - cut, q4 + cut)
+    c = min(max(0.25 * (q1 + q2 + q3 + q4), lo), hi)
+    pitch, roll = 0.5 * (q3 - q1), 0.5 * (q4 - q2)
+    largest = max(abs(pitch), abs(roll))
+    k = min(1.0, min(hi - c, c - lo) / largest) if largest > 0.0 else 1.0
+    b1, b2, b3, b4 = c - k * pitch, c - k * roll, c + k * pitch, c + k * roll
+    share = _yaw_share(b1, y, lo, hi, 1.0)
+    share = _yaw_share(b3, y, lo, hi, share)
+    share = _yaw_share(b2, -y, lo, hi, share)
+    share = _yaw_share(b4, -y, lo, hi, share)
+    q = (b1 + share * y, b2 - share * y, b3 + share * y, b4 - share * y)
     for j in range(4):
         sigma[j] = throttle_of_speed(prm, i, np.sqrt(min(max(q[j], lo), hi)))
 
