@@ -9,7 +9,7 @@ import yaml
 
 from gcs.core.scenario import ApfSettings, MopsoSettings, ScenarioError, load_scenario, parse_scenario
 from gcs.core.settings import PAPER_SCENARIO
-from gcs.planning.apf import leader_paths
+from gcs.planning.apf import Envelope, leader_paths
 from gcs.planning.costs import costs, nominal_distances
 from gcs.planning.gridmap import build_map
 from gcs.planning.guide import build_guide
@@ -165,6 +165,44 @@ def test_leader_accelerates_within_its_limit_and_stops_short_of_a_wall():
     assert np.linalg.norm(np.diff(velocity, axis=0), axis=1).max() <= 4.0 * 1e-3 + 1e-9  # m/s per ms
     assert np.linalg.norm(velocity, axis=1).max() > 5.0  # it did get going
     assert s.clearance(np.concatenate(positions)).min() > 3.0 - 0.5  # stop margin less the creep into it
+
+
+def test_the_leader_stops_on_the_target_without_overshooting_it():
+    """Arriving at 8 m/s with a sideways and upward drift, as the paper mission's leader does: braking only the speed
+    towards the target left the rest to the turn and it flew 1.7 m past the target and back (the paper mission)."""
+    s = parse_scenario(_small(obstacles=[], target=[55, 20, 5]))
+    m = build_map(s)
+    q, v, positions = np.array([20.0, 17.0, 3.0]), np.array([8.0, 2.0, 1.0]), []
+    for _ in range(80):
+        paths = leader_paths(m, q, s.target, [0.01], [20.0], s.planner.apf, 100, velocity=v, max_acceleration=3.5)
+        q, v = paths.position[0, -1], paths.velocity[0, -1]
+        positions.append(paths.position[0])
+    along = (np.concatenate(positions) - s.target) @ [1.0, 0.0, 0.0]
+    assert along.max() <= 0.05  # never past the target along the way in
+    assert np.linalg.norm(q - s.target) < 0.05 and np.linalg.norm(v) < 0.05
+
+
+def test_the_leader_brakes_with_what_the_wind_leaves_the_vehicles():
+    """A 3 m/s^2 wind behind the leader as it closes on a wall: each vehicle's per-axis budget (4.75 m/s^2) leaves
+    1.75 to brake with, and the planned accelerations keep every vehicle within its budget beside the wind."""
+    wall = [{"kind": "box", "min": [28, 0, 0], "max": [31, 40, 20]}]
+    s = parse_scenario(_small(obstacles=wall, target=[55, 20, 5]))
+    m = build_map(s)
+    wind = np.array([[3.0, 0.0], [3.0, 0.0]])
+    budgets = np.array([[7.8, 4.75], [7.8, 4.75]])
+    envelope = Envelope(wind=wind, budget=budgets)
+    q, v, positions, velocities = np.array([5.0, 20, 5]), np.zeros(3), [], []
+    for _ in range(60):
+        paths = leader_paths(m, q, s.target, [0.01], [20.0], s.planner.apf, 100, escape=False, velocity=v,
+                             max_acceleration=4.0, stop_margin=3.0, envelope=envelope)
+        q, v = paths.position[0, -1], paths.velocity[0, -1]
+        positions.append(paths.position[0])
+        velocities.append(paths.velocity[0])
+    acceleration = np.diff(np.concatenate(velocities), axis=0) * 1e3  # m/s^2
+    thrust = acceleration[:, :2] - wind[0]  # what each vehicle's controller is asked for
+    assert np.abs(thrust).max() <= 4.75 + 1e-6
+    assert acceleration[:, 0].min() < -1.5  # it did brake, with what the wind left
+    assert s.clearance(np.concatenate(positions)).min() > 3.0 - 0.5
 
 
 def test_costs_on_a_hand_computed_flight():

@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import replace
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -30,6 +31,7 @@ from gcs.core.scenario import Scenario, parse_scenario
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.planning.planner import build_problem, plan_cycle, single_threaded, warm_up
 from gcs.processes import die_with_parent
+from gcs.vehicle.dynamics import DT
 
 
 class Plan(NamedTuple):
@@ -74,6 +76,7 @@ class PlanningSession:
         self.warm_up_s = warm_up(self.problem, self.leader, history)
         self.rng = np.random.default_rng(scenario.planner.mopso.seed)
         self.memory = None
+        self.moved = np.zeros(3)  # m/s: how the leader moved at the end of the last cycle
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -84,9 +87,13 @@ class PlanningSession:
         started = time.perf_counter()
         deadline = None if budget is None else started + budget
         if skip > 0 and self.memory is not None and self.memory.velocity is not None:
-            self.leader = self.leader + self.memory.velocity * skip  # as the streams extrapolate the last segment
+            # as the streams carry the last segment on: each point at the velocity it moved with last (a leader held
+            # at the map's edge keeps a velocity it does not move with)
+            self.leader = self.leader + self.moved * skip
+            self.memory = replace(self.memory, targets=self.memory.targets + self.memory.target_velocity * skip)
         cycle = plan_cycle(self.problem, self.leader, history, self.rng, self.memory, deadline)
         self.memory, self.leader = cycle.memory, cycle.leader[-1]
+        self.moved = (cycle.leader[-1] - cycle.leader[-2]) / DT
         return Plan(cycle.leader, cycle.targets, cycle.velocity, cycle.acceleration, cycle.costs,
                     (cycle.step, cycle.rp), time.perf_counter() - started, cycle.cut_short)
 

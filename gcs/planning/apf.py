@@ -23,20 +23,25 @@ with margin the formation's radius plus its safety distance. Motion along an obs
 not slowed. And where the way it flies now (its velocity, which it cannot turn at once)
 comes nearer an obstacle than that margin within its stopping distance, it brakes at its
 limit before it turns with what the limit leaves: following the guide round one tree at
-8 m/s, the point had flown into the next. Without a limit (the default) the point moves as
-the paper's does.
+8 m/s, the point had flown into the next. Within its stopping distance of the target it brakes
+so as to stop on it, the whole velocity and not only the part towards the target, whatever its
+Delta_r (braking only that part, the paper mission's point overshot by 1.7 m and came back).
+Without a limit (the default) the point moves as the paper's does.
 
 The flight envelope (:class:`Envelope`) bounds the point by what the slowest vehicle of the
 formation can fly: its climb and descent rates, and the horizontal thrust its tilt limit
 leaves once the drag of its speed is met (|a + drag v| <= g tan(tilt)). A PX4 SIH quadrotor
 meets 1 m/s^2 of drag per m/s: at 8 m/s its 45 degrees leave 1.8 m/s^2 to speed up with, so
 a plan that ignores drag asks for accelerations the vehicle cannot give and it falls behind.
+Where a wind is known (:mod:`gcs.planning.wind`) the envelope also holds each vehicle's disturbance
+and budget: the point's every change stays within what each vehicle has beside its wind, braking
+before turning, and its stops are planned with the deceleration the wind leaves.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit, prange
@@ -110,12 +115,17 @@ THRUST_SHARE = 0.95
 
 @dataclass(frozen=True)
 class Envelope:
-    """What every vehicle of a formation can fly: drag (1/s), horizontal thrust (m/s^2), climb and descent (m/s)."""
+    """What every vehicle of a formation can fly: drag (1/s), horizontal thrust (m/s^2), climb and descent (m/s);
+    and where a wind is known (gcs.planning.wind), each vehicle's horizontal disturbance (N, 2) and the horizontal
+    acceleration budget its controller holds against it with (N, 2): what its tilt allows in any direction and its
+    per-axis limit (inf where it has none), m/s^2."""
 
     drag: float = 0.0
     thrust: float = math.inf
     climb: float = math.inf
     descent: float = math.inf
+    wind: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    budget: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
     @classmethod
     def of(cls, types) -> Envelope:
@@ -142,6 +152,32 @@ def _thrust_share(ax, ay, dx, dy, limit):
     if disc < 0.0:
         return 0.0
     return min(1.0, max(0.0, (-ad + np.sqrt(disc)) / aa))
+
+
+@njit(cache=True, inline="always")
+def _within(ox, oy, ux, uy, wind, budget):
+    """The largest s >= 0 with o + s u - d_k inside vehicle k's budget for every k (horizontal; inf where u has no
+    horizontal part, 0 where o alone is too much): how much of u the vehicles give on top of o beside the wind d_k
+    they hold against. ``budget`` (K, 2): the radius its tilt allows and the half-width of the box its per-axis
+    limit allows (inf: none)."""
+    s = np.inf
+    uu = ux * ux + uy * uy
+    if uu <= 0.0:
+        return s
+    for k in range(wind.shape[0]):
+        ex, ey = ox - wind[k, 0], oy - wind[k, 1]
+        ue = ux * ex + uy * ey
+        disc = ue * ue - uu * (ex * ex + ey * ey - budget[k, 0] * budget[k, 0])
+        s = min(s, max(0.0, (-ue + np.sqrt(disc)) / uu) if disc >= 0.0 else 0.0)
+        half = budget[k, 1]
+        for e, v in ((ex, ux), (ey, uy)):
+            if abs(e) > half:
+                return 0.0
+            if v > 0.0:
+                s = min(s, (half - e) / v)
+            elif v < 0.0:
+                s = min(s, (-half - e) / v)
+    return s
 
 
 @njit(cache=True, inline="always")
@@ -172,7 +208,8 @@ def _free_ahead(nearest, origin, res, qx, qy, qz, ux, uy, uz, keep, reach):
 
 @njit(cache=True, parallel=True)
 def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, eps1, eps2, mu, escape,
-           start_escaping, accel, drag, thrust, cruise, climb, descent, stop_margin, low, high, nearest, origin, res,
+           start_escaping, limit, drag, thrust, cruise, climb, descent, wind, budget, stop_margin, low, high, nearest,
+           origin, res,
            guide, parent, guide_origin, guide_res,
            hops, out, out_velocity, escaped, end_escaping):
     use_guide = guide.shape[0] > 1
@@ -194,10 +231,17 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
                                         eps1, eps2, mu, escape, esc, ox, oy, oz, found)
             count += esc
             f = np.sqrt(fx * fx + fy * fy + fz * fz)
+            u = np.sqrt(vx * vx + vy * vy + vz * vz)
+            # what the wind leaves to brake with: every stop below is planned with it
+            accel = min(limit, _within(0.0, 0.0, -vx / u, -vy / u, wind, budget)) if u > 0.0 else limit
             wx, wy, wz = 0.0, 0.0, 0.0  # desired velocity, m per ms
             need, hx, hy, hz = 0.0, 0.0, 0.0, 0.0  # braking an obstacle on the way demands (m per ms^2), along h
             if f > 1e-12:
-                speed = _capped(min(steps[c], remaining, cruise), TARGET_BRAKING * accel, remaining)
+                stopping = np.isfinite(accel) and u * u >= 2.0 * TARGET_BRAKING * accel * remaining
+                # within its stopping distance of the target the point follows the braking profile whatever its
+                # step: the swarm's pick between speeds there flipped the acceleration by 3 m/s^2 every cycle
+                speed = _capped(min(np.inf if stopping else steps[c], remaining, cruise), TARGET_BRAKING * accel,
+                                remaining)
                 wx, wy, wz = speed * fx / f, speed * fy / f, min(max(speed * fz / f, -descent), climb)
                 if found and np.isfinite(accel):
                     bx, by, bz = ox - qx, oy - qy, oz - qz
@@ -210,7 +254,6 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
                     # an obstacle on the way it flies now within its stopping distance (not the nearest one: that
                     # one is passed by) demands braking before anything else: at speed it cannot turn at once the
                     # way it wants, and in a forest it had turned into the next tree
-                    u = np.sqrt(vx * vx + vy * vy + vz * vz)
                     if u > CREEP:
                         hx, hy, hz = vx / u, vy / u, vz / u
                         reach = u * u / (2.0 * accel) + res
@@ -218,21 +261,37 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
                                            reach)
                         if free < reach:
                             need = min(u * u / (2.0 * max(free, 1e-6)), accel)
+                # the same for the target: braking only the speed towards it leaves the rest of the velocity
+                # to the turn, and the point had overshot the target by 1.9 m (the paper mission)
+                if stopping and u > CREEP:
+                    along = (dx * vx + dy * vy + dz * vz) / u
+                    if along > 0.0 and need < u * u / (2.0 * along):
+                        need, hx, hy, hz = min(u * u / (2.0 * along), accel), vx / u, vy / u, vz / u
                 # and stop before the edges of the map
                 wx = min(wx, _capped(wx, accel, high[0] - qx)) if wx > 0 else max(wx, -_capped(-wx, accel, qx - low[0]))
                 wy = min(wy, _capped(wy, accel, high[1] - qy)) if wy > 0 else max(wy, -_capped(-wy, accel, qy - low[1]))
                 wz = min(wz, _capped(wz, accel, high[2] - qz)) if wz > 0 else max(wz, -_capped(-wz, accel, qz - low[2]))
-            if np.isfinite(accel):
+            if np.isfinite(limit):
                 ax, ay, az = wx - vx, wy - vy, wz - vz
                 if need > 0.0:  # brake by at least ``need``, turn with what the limit leaves
                     along = ax * hx + ay * hy + az * hz
                     lx, ly, lz = ax - along * hx, ay - along * hy, az - along * hz
-                    along = max(min(along, -need), -accel)
+                    along = max(min(along, -need), -limit)
                     lateral = np.sqrt(lx * lx + ly * ly + lz * lz)
-                    keep = min(1.0, np.sqrt(max(accel * accel - along * along, 0.0)) / lateral) if lateral > 0 else 1.0
+                    keep = min(1.0, np.sqrt(max(limit * limit - along * along, 0.0)) / lateral) if lateral > 0 else 1.0
+                    keep = min(keep, _within(along * hx, along * hy, lx, ly, wind, budget))
                     ax, ay, az = along * hx + keep * lx, along * hy + keep * ly, along * hz + keep * lz
                 change = np.sqrt(ax * ax + ay * ay + az * az)
-                scale = min(1.0, accel / change) if change > 0.0 else 1.0
+                scale = min(1.0, limit / change) if change > 0.0 else 1.0
+                ax, ay, az = scale * ax, scale * ay, scale * az
+                scale = min(1.0, _within(0.0, 0.0, ax, ay, wind, budget))
+                along = (ax * vx + ay * vy + az * vz) / u if u > 0.0 else 0.0
+                if scale < 1.0 and along < 0.0:  # where the wind leaves too little it takes from the turn, not the stop
+                    hx, hy, hz = vx / u, vy / u, vz / u
+                    lx, ly, lz = ax - along * hx, ay - along * hy, az - along * hz
+                    along = max(along, -accel)
+                    keep = min(1.0, _within(along * hx, along * hy, lx, ly, wind, budget))
+                    ax, ay, az, scale = along * hx + keep * lx, along * hy + keep * ly, along * hz + keep * lz, 1.0
                 if np.isfinite(thrust):
                     scale = min(scale, _thrust_share(ax, ay, drag * vx, drag * vy, thrust))
                 vx, vy, vz = vx + scale * ax, vy + scale * ay, vz + scale * az
@@ -289,7 +348,8 @@ def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSetti
            settings.k_att, settings.influence_distance, float(settings.exponent), settings.escape_angle,
            settings.escape_balance, settings.escape_gain, escape, bool(escaping), float(max_acceleration) * 1e-6,
            envelope.drag * 1e-3, envelope.thrust * 1e-6, min(envelope.cruise(max_acceleration), max_speed) * 1e-3,
-           envelope.climb * 1e-3, envelope.descent * 1e-3, float(stop_margin), low, high, gridmap.nearest,
-           gridmap.origin, gridmap.resolution, g.distance, g.parent,
+           envelope.climb * 1e-3, envelope.descent * 1e-3, np.ascontiguousarray(envelope.wind) * 1e-6,
+           np.ascontiguousarray(envelope.budget, dtype=np.float64) * 1e-6, float(stop_margin), low, high,
+           gridmap.nearest, gridmap.origin, gridmap.resolution, g.distance, g.parent,
            g.origin, g.resolution, max(1, round(lookahead / g.resolution)), out, out_velocity, escaped, end)
     return LeaderPaths(out, out_velocity * 1e3, escaped, end)

@@ -22,11 +22,13 @@ from gcs.core.scenario import ApfSettings, Scenario
 from gcs.core.vehicle_types import VehicleType
 from gcs.planning import reshaping
 from gcs.planning.apf import Envelope, LeaderPaths, leader_paths
+from gcs.planning.clearance import keep_clear
 from gcs.planning.costs import costs
 from gcs.planning.gridmap import GridMap, build_map
 from gcs.planning.guide import LOOKAHEAD, Guide, build_guide
 from gcs.planning.mopso import Archive, final_pick, mopso
 from gcs.planning.reshaping import BUFFER, Shape, column_points
+from gcs.planning.wind import WindEstimate, headroom
 from gcs.prediction.predictors import Predictor, load_predictor
 from gcs.vehicle.dynamics import DT
 
@@ -105,7 +107,13 @@ class Problem:
                             HORIZON, escaping=memory.escaping, velocity=velocity,
                             max_acceleration=s.planner.max_acceleration, stop_margin=column.stop_margin,
                             guide=self.guide, inset=self.margin_of(s) - s.safety_distance,
-                            envelope=self.envelope, lookahead=column.carrot, max_speed=column.max_speed)
+                            envelope=self.envelope if memory.envelope is None else memory.envelope,
+                            lookahead=column.carrot, max_speed=column.max_speed)
+
+    def envelope_in(self, wind: WindEstimate) -> Envelope:
+        """The envelope with what the wind each vehicle meets now leaves it (gcs.planning.wind)."""
+        disturbance = wind.disturbance(np.array([t.drag for t in self.types]))
+        return replace(self.envelope, **headroom(self.types, disturbance, self.scenario.planner.max_acceleration))
 
     def column_leader(self, shape: Shape) -> ColumnLeader:
         """How the leader flies at the column's share of the cycle's start: it keeps only the column's margin and
@@ -163,6 +171,8 @@ class Memory:
     shape: Shape | None = None
     targets: np.ndarray | None = None  # (N, 3)
     target_velocity: np.ndarray | None = None  # (N, 3)
+    wind: WindEstimate | None = None  # the vehicles' states of the last cycles, for the wind they meet
+    envelope: Envelope | None = None  # this cycle's, with the headroom that wind leaves (the problem's: calm)
 
 
 @dataclass
@@ -300,6 +310,9 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
     memory = memory or Memory()
     s = problem.scenario.planner
     leader_start = np.asarray(leader_start, dtype=np.float64)
+    now = history[:, -1]
+    wind = WindEstimate.start(now) if memory.wind is None else memory.wind.updated(now, HORIZON * DT)
+    memory = replace(memory, wind=wind, envelope=problem.envelope_in(wind))
     shape, reshaped = plan_shape(problem, leader_start, memory)
     if memory.targets is None:
         memory = replace(memory, targets=leader_start + problem.offsets, target_velocity=np.zeros_like(problem.offsets))
@@ -323,10 +336,17 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
         chosen, chosen_costs = archive.x[k], archive.f[k]
     paths = problem.paths(leader_start, chosen[None], memory, reshaped)
     targets, velocity, acceleration = formation_targets(paths, problem.offsets, memory, reshaped)
+    targets = keep_clear(problem.scenario, targets)
+    # the feed-forward as the points move, moved or not (in the nominal formation: the leader's velocity and its
+    # change, to rounding), no more than the leader's acceleration limit
+    velocity = np.diff(targets, axis=1, prepend=memory.targets[None, None]) / DT
+    acceleration = np.diff(velocity, axis=1, prepend=memory.target_velocity[None, None]) / DT
+    norm = np.linalg.norm(acceleration, axis=-1, keepdims=True)
+    acceleration *= np.minimum(1.0, s.max_acceleration / np.maximum(norm, 1e-12))
     progress = 0.0 if reshaped is None else float(reshaped.progress[-1])
     shape = shape.advanced(paths.position[0], progress)
     after = Memory(archive, bool(paths.end_escaping[0]), paths.velocity[0, -1], shape, targets[0, -1],
-                   velocity[0, -1])
+                   velocity[0, -1], memory.wind)
     return Cycle(paths.position[0], targets[0], velocity[0], acceleration[0], float(chosen[0]),
                  float(chosen[1]), np.asarray(chosen_costs), after,
                  archive is not None and archive.iterations < s.mopso.iterations)

@@ -1,0 +1,90 @@
+"""What the wind leaves the plan: each vehicle's disturbance, read from its own telemetry, and the acceleration budget
+it holds against it with.
+
+A vehicle's controller spends part of its acceleration budget holding against the wind; a plan that asks for the
+whole of the rest leaves it none, and it falls behind wherever the two add up: braking with the wind behind it or
+turning against it (the paper mission in the gusty wind file: a heavy vehicle 0.84 m behind its point braking at the
+first cylinder, formation stability 93.6 %; planned within the budget: 0.36 m at most and 100 %). The disturbance
+is what the vehicle's tilt does not explain of how it accelerates, over the last half second:
+
+    d = dv/dt - T z_b + drag v,    T = (g + dv_z/dt) / z_b,z
+
+(z_b the body's up axis in the world from roll, pitch and yaw; the drag the plan's envelope already counts is added
+back, so that only the wind is left), horizontal only: a vertical gust changes the thrust, not the tilt. It needs
+nothing but the position, velocity and attitude every vehicle reports, PX4 or simulated. The leader then plans in
+each vehicle's budget beside its wind (:class:`~gcs.planning.apf.Envelope`): the tilt limit in any direction, and
+where this project's sliding-mode controller flies it its per-axis limit. A change the wind leaves no room for is
+cut, braking kept before turning, and every stop is planned with the deceleration the wind leaves along the way;
+with the wind behind it a vehicle brakes with its budget less the wind, against it with more. A disturbance is
+never taken as larger than leaves ``MIN_SHARE`` of the scenario's acceleration limit, so that a wind stronger than
+the budget slows the plan without freezing it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs.core.vehicle_types import GRAVITY, VehicleType
+from gcs.planning.apf import THRUST_SHARE
+
+WINDOW = 5  # cycles (0.5 s) over which the acceleration is measured: a gust of the wind file lasts about 0.8 s
+MIN_SHARE = 0.3  # of the scenario's acceleration limit, the least a plan keeps whatever the wind
+
+
+def up_axis(attitude: np.ndarray) -> np.ndarray:
+    """The body's up axis in the world frame (..., 3) from (roll, pitch, yaw) (..., 3), ZYX."""
+    roll, pitch, yaw = np.moveaxis(attitude, -1, 0)
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    return np.stack([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr], axis=-1)
+
+
+@dataclass(frozen=True)
+class WindEstimate:
+    """The vehicles' last ``WINDOW`` + 1 reported states, one per cycle, and when they were taken (s)."""
+
+    times: np.ndarray  # (K,)
+    states: np.ndarray  # (K, N, 12)
+
+    @classmethod
+    def start(cls, states: np.ndarray) -> WindEstimate:
+        return cls(np.zeros(1), states[None].copy())
+
+    def updated(self, states: np.ndarray, elapsed: float) -> WindEstimate:
+        """With the states ``elapsed`` s after the last ones."""
+        times = np.append(self.times, self.times[-1] + elapsed)[-(WINDOW + 1):]
+        return WindEstimate(times, np.concatenate([self.states, states[None]])[-(WINDOW + 1):])
+
+    def disturbance(self, drag: np.ndarray) -> np.ndarray:
+        """Each vehicle's horizontal disturbance (N, 3) in m/s^2 (z is 0); zero until two states are known.
+        ``drag`` (N, 3): each vehicle's drag per m/s, which the plan's envelope already counts."""
+        span = self.times[-1] - self.times[0]
+        if span <= 0.0:
+            return np.zeros(self.states.shape[1:2] + (3,))
+        velocity = self.states[..., 3:6]
+        accel = (velocity[-1] - velocity[0]) / span
+        up = up_axis(self.states[..., 6:9])
+        thrust = (GRAVITY + accel[:, 2]) / np.maximum(up[..., 2], 0.1) * up[..., :2].transpose(2, 0, 1)  # (2, K, N)
+        d = accel[:, :2] - thrust.mean(axis=1).T + drag[:, :2] * velocity[..., :2].mean(axis=0)
+        return np.concatenate([d, np.zeros((len(d), 1))], axis=1)
+
+
+def budget(vehicle_type: VehicleType) -> tuple[float, float]:
+    """The horizontal acceleration (m/s^2) a vehicle's controller can command: what its tilt limit gives in any
+    direction, and where this project's controller flies it (no PX4) its per-axis limit (else inf)."""
+    axis = math.inf if vehicle_type.px4 is not None else vehicle_type.position.max_acceleration
+    return THRUST_SHARE * vehicle_type.horizontal_thrust, THRUST_SHARE * axis
+
+
+def headroom(types: list[VehicleType], disturbance: np.ndarray, limit: float) -> dict[str, np.ndarray]:
+    """Each vehicle's horizontal disturbance (N, 2) and budget (N, 2), m/s^2, as :class:`~gcs.planning.apf.Envelope`
+    takes them; a disturbance is cut to leave at least ``MIN_SHARE`` of ``limit`` in every direction."""
+    budgets = np.array([budget(t) for t in types])
+    floor = MIN_SHARE * limit
+    wind = disturbance[:, :2]
+    strength = np.linalg.norm(wind, axis=1)
+    wind = wind * np.minimum(1.0, np.maximum(budgets[:, 0] - floor, 0.0) / np.maximum(strength, 1e-12))[:, None]
+    wind = np.clip(wind, -np.maximum(budgets[:, 1:] - floor, 0.0), np.maximum(budgets[:, 1:] - floor, 0.0))
+    return {"wind": wind, "budget": budgets}

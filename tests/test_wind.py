@@ -1,0 +1,73 @@
+"""Wind: the disturbance read from telemetry, the headroom it leaves the plan, and the paper mission flown in it."""
+
+import numpy as np
+import pytest
+
+from gcs.core.scenario import load_scenario
+from gcs.core.settings import GUSTY_WIND, PAPER_SCENARIO
+from gcs.mission.flight_paths import fly_offline
+from gcs.planning.wind import MIN_SHARE, WindEstimate, budget, headroom
+from gcs.vehicle.disturbance import Disturbances
+from gcs.vehicle.simulation import Fleet
+
+WIND = Disturbances.load(GUSTY_WIND)
+
+
+def _hover_estimates(vehicle_types, disturbances: Disturbances | None, cycles: int = 200) -> np.ndarray:
+    """(cycles - 10, N, 3) estimates of vehicles hovering at 20 m, read once per 100 ms cycle as the planner does."""
+    fleet = Fleet(vehicle_types, Fleet.hovering_at(np.tile([0.0, 0.0, 20.0], (len(vehicle_types), 1))), disturbances)
+    drag = np.array([t.drag for t in vehicle_types])
+    hover = np.tile([0.0, 0.0, 20.0], (100, len(vehicle_types), 1))
+    estimate, out = None, []
+    for _ in range(cycles):
+        fleet.run(hover)
+        estimate = WindEstimate.start(fleet.state) if estimate is None else estimate.updated(fleet.state, 0.1)
+        out.append(estimate.disturbance(drag))
+    return np.array(out[10:])
+
+
+def test_the_estimate_reads_the_mean_wind_of_the_gusty_file_for_both_types(types):
+    """The file pushes 1.5 N along x and -0.5 N along y on average: 1.47 / -0.49 m/s^2 on the light type, 1.07 /
+    -0.36 on the heavy one. Measured over 19 s of hover: within 0.06 and 0.16 m/s^2 (the gusts of 0.8 s and the 0.2 Hz
+    sinusoid do not average out in 19 s: half a metre per second squared of standard deviation, as the wind has)."""
+    pair = [types["quad_a"], types["quad_b"]]
+    mean = _hover_estimates(pair, WIND).mean(axis=0)
+    expected = np.array(WIND.wind.mean[:2]) / np.array([[t.airframe.mass] for t in pair])
+    np.testing.assert_allclose(mean[:, :2], expected, atol=0.25)
+    assert np.all(mean[:, 2] == 0.0)  # horizontal only
+
+
+def test_the_estimate_reads_no_wind_in_calm_air(types):
+    calm = _hover_estimates([types["quad_a"], types["quad_b"]], None, cycles=40)
+    assert np.abs(calm).max() < 0.05
+
+
+def test_a_wind_stronger_than_the_budget_is_cut_to_leave_the_plan_its_least_share(types):
+    light = types["quad_a"]
+    disc, box = budget(light)
+    assert box < disc  # this project's controller: its per-axis limit (5 m/s^2) binds before its tilt (40 degrees)
+    room = headroom([light, light], np.array([[9.0, 0.0, 0.0], [1.0, -1.0, 0.0]]), 3.5)
+    np.testing.assert_allclose(room["wind"][0], [box - MIN_SHARE * 3.5, 0.0])
+    np.testing.assert_allclose(room["wind"][1], [1.0, -1.0])  # within the budget: as it is
+    assert budget(types["px4_sih_quadx"])[1] == np.inf  # PX4 flies it: its tilt alone
+
+
+@pytest.mark.slow
+def test_the_paper_mission_in_gusty_wind_keeps_both_types_on_their_points():
+    """Issue 18 part 3. Before: the plan overshot the target by 1.7 m and a light vehicle fell 2.2 m behind its point
+    braking with the wind behind it (formation stability 88.9 %); a heavy one climbed 1 m off its point under
+    saturated attitude control. Measured now: stability 100 %, every vehicle within 0.31 m of its point, 7.5 m/s."""
+    s = load_scenario(PAPER_SCENARIO)
+    executor = fly_offline(s, wind=GUSTY_WIND, progress=False)
+    m = executor.result
+    error = np.linalg.norm(executor.mission.state[:, :, :3] - executor.mission.targets, axis=-1)
+    final = np.asarray(s.target) + s.formation.offsets
+    last = executor.mission.time >= executor.mission.time[-1] - 1.0
+    held = np.linalg.norm(executor.mission.state[last, :, :3] - final, axis=-1)
+    print({k: m[k] for k in ("mean_speed_mps", "tracking_error_m", "formation_stability", "min_obstacle_clearance_m")},
+          "largest error per vehicle", error.max(axis=0), "off the final points in the last second", held.max(axis=0))
+    assert m["reached_target"] and not m["under_safety_distance"]
+    assert m["formation_stability"] >= 0.98
+    assert error.max() <= 0.7  # twice the 0.36 m measured: the gusts are seeded, the planner's picks are not exact
+    assert held.max() <= 0.5  # the settle waits for a second held within 0.8 m; measured 0.1
+    assert m["mean_speed_mps"] >= 7.0  # the wind costs speed, within what the acceleration budget explains
