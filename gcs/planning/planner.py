@@ -261,14 +261,7 @@ def formation_targets(paths: LeaderPaths, offsets: np.ndarray, memory: Memory, r
         share = reshaped.shares[:, None, None]
         targets = ((1 - share) * (paths.position[..., :, None, :] + offsets)
                    + share * column_points(memory.shape, paths.position, reshaped.distances))
-        before = np.broadcast_to(memory.targets, targets[:, :1].shape)
-        velocity = np.diff(targets, axis=1, prepend=before) / DT
-        acceleration = np.diff(velocity, axis=1, prepend=np.broadcast_to(memory.target_velocity, before.shape)) / DT
-        # where the leader stopped and turned back its path has a cusp, which a vehicle behind it passes at the
-        # leader's speed of now: a feed-forward no vehicle flies (1,000 m/s^2 in a forest), left to feedback
-        norm = np.linalg.norm(acceleration, axis=-1, keepdims=True)
-        acceleration *= np.minimum(1.0, reshaped.max_acceleration / np.maximum(norm, 1e-12))
-        return targets, velocity, acceleration
+        return (targets, *feed_forward(targets, memory, reshaped.max_acceleration))
     targets = paths.position[..., :, None, :] + offsets
     previous_velocity = memory.velocity
     start = np.zeros(3) if previous_velocity is None else previous_velocity
@@ -277,6 +270,18 @@ def formation_targets(paths: LeaderPaths, offsets: np.ndarray, memory: Memory, r
     shape = targets.shape
     return (targets, np.broadcast_to(paths.velocity[..., :, None, :], shape).copy(),
             np.broadcast_to(acceleration[..., :, None, :], shape).copy())
+
+
+def feed_forward(targets: np.ndarray, memory: Memory, limit: float) -> tuple[np.ndarray, np.ndarray]:
+    """Feed-forward velocities and accelerations of target points (C, H, N, 3): their own changes per step from the
+    last cycle's on, the accelerations no larger than ``limit`` (m/s^2). Where the leader stopped and turned back
+    its path has a cusp, which a vehicle behind it in a column passes at the leader's speed of now: a feed-forward
+    no vehicle flies (1,000 m/s^2 in a forest), left to feedback."""
+    before = np.broadcast_to(memory.targets, targets[:, :1].shape)
+    velocity = np.diff(targets, axis=1, prepend=before) / DT
+    acceleration = np.diff(velocity, axis=1, prepend=np.broadcast_to(memory.target_velocity, before.shape)) / DT
+    norm = np.linalg.norm(acceleration, axis=-1, keepdims=True)
+    return velocity, acceleration * np.minimum(1.0, limit / np.maximum(norm, 1e-12))
 
 
 def evaluate(problem: Problem, leader_start, history: np.ndarray, params: np.ndarray, memory: Memory,
@@ -335,14 +340,11 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
         k = final_pick(archive, speed, deviation)
         chosen, chosen_costs = archive.x[k], archive.f[k]
     paths = problem.paths(leader_start, chosen[None], memory, reshaped)
-    targets, velocity, acceleration = formation_targets(paths, problem.offsets, memory, reshaped)
+    targets, _, _ = formation_targets(paths, problem.offsets, memory, reshaped)
     targets = keep_clear(problem.scenario, targets)
     # the feed-forward as the points move, moved or not (in the nominal formation: the leader's velocity and its
-    # change, to rounding), no more than the leader's acceleration limit
-    velocity = np.diff(targets, axis=1, prepend=memory.targets[None, None]) / DT
-    acceleration = np.diff(velocity, axis=1, prepend=memory.target_velocity[None, None]) / DT
-    norm = np.linalg.norm(acceleration, axis=-1, keepdims=True)
-    acceleration *= np.minimum(1.0, s.max_acceleration / np.maximum(norm, 1e-12))
+    # change, to rounding)
+    velocity, acceleration = feed_forward(targets, memory, s.max_acceleration)
     progress = 0.0 if reshaped is None else float(reshaped.progress[-1])
     shape = shape.advanced(paths.position[0], progress)
     after = Memory(archive, bool(paths.end_escaping[0]), paths.velocity[0, -1], shape, targets[0, -1],
