@@ -282,8 +282,9 @@ def test_collision_with_an_obstacle_is_reported_and_the_vehicle_falls():
         await gs.wait("EXTENDED_SYS_STATE", 1, 10, since=t,
                       where=lambda m: m.landed_state == ma.MAV_LANDED_STATE_ON_GROUND)
         lp = await gs.wait("LOCAL_POSITION_NED", 1, since=clock.now())
-        # on the ground at the cylinder: its face at 5 m less the arm (0.23 m), plus one chunk of flight into it
-        assert lp.z == 0.0 and 5.0 - 0.23 - 0.1 < lp.x < 5.0 - 0.23 + 0.1
+        # on the ground at the cylinder: its face at 5 m less the arm (0.23 m), plus one chunk of flight into it, less
+        # what it drifts back falling with its rotors at idle, tilted as the hit left it (0.12 m measured)
+        assert lp.z == 0.0 and 5.0 - 0.23 - 0.2 < lp.x < 5.0 - 0.23 + 0.1
         assert fleet.collisions == [1] and not fleet.autopilots[0].armed
         assert "Disarmed by collision" in gs.statustexts(1, t)
 
