@@ -239,7 +239,8 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
             if f > 1e-12:
                 stopping = np.isfinite(accel) and u * u >= 2.0 * TARGET_BRAKING * accel * remaining
                 # within its stopping distance of the target the point follows the braking profile whatever its
-                # step: the swarm's pick between speeds there flipped the acceleration by 3 m/s^2 every cycle
+                # step: there J4 favours the slowest step (a faster end overshoots the look-ahead point), and the
+                # point crawled the last 1.5 m at 1 m/s
                 speed = _capped(min(np.inf if stopping else steps[c], remaining, cruise), TARGET_BRAKING * accel,
                                 remaining)
                 wx, wy, wz = speed * fx / f, speed * fy / f, min(max(speed * fz / f, -descent), climb)
@@ -262,7 +263,7 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
                         if free < reach:
                             need = min(u * u / (2.0 * max(free, 1e-6)), accel)
                 # the same for the target: braking only the speed towards it leaves the rest of the velocity
-                # to the turn, and the point had overshot the target by 1.9 m (the paper mission)
+                # to the turn, and the point had overshot the target by 1.7 m (the paper mission)
                 if stopping and u > CREEP:
                     along = (dx * vx + dy * vy + dz * vz) / u
                     if along > 0.0 and need < u * u / (2.0 * along):
