@@ -58,8 +58,6 @@ SETTLED = 0.8
 # m/s: ... and every vehicle this slow, so that one passing through its point is not taken for one that stays there
 # (the last segment flown out after the check lasts at most 0.1 s: 0.1 m at this speed, inside the other 0.2)
 SETTLE_SPEED = 1.0
-# s that every vehicle stays so: in gusty wind a vehicle drifting back through its point is not one that holds it
-SETTLE_HOLD = 1.0
 ARRIVED = 0.3  # m: a vehicle this close to its takeoff height has arrived (PX4's own takeoff ends within 0.3 m)
 # m: every vehicle this close to its formation start point (and slower than ASSEMBLED_SPEED m/s) before the plan
 # begins, so that no pair starts more than 0.4 m out of shape, inside the formation stability's 0.5 m band
@@ -371,7 +369,7 @@ class MissionExecutor:
         sampler = loop.create_task(self._sample(samples, step, length))
         t0 = clock.now()
         boundary = t0
-        arrived_at = settled_at = None
+        arrived_at = None
         cycles = int(np.ceil(s.time_limit / (HORIZON * DT)))
         try:
             for k in range(cycles):
@@ -415,12 +413,10 @@ class MissionExecutor:
                     arrived_at = k
                 if arrived_at is not None:
                     off = np.linalg.norm(states[:, :3] - final, axis=1)
-                    holding = (off.max() <= SETTLED * s.arrival_tolerance
-                               and np.linalg.norm(states[:, 3:6], axis=1).max() <= SETTLE_SPEED)
-                    settled_at = (settled_at if settled_at is not None else k) if holding else None
-                    if settled_at is not None and (k - settled_at) * HORIZON * DT >= SETTLE_HOLD:
+                    if off.max() <= SETTLED * s.arrival_tolerance and \
+                            np.linalg.norm(states[:, 3:6], axis=1).max() <= SETTLE_SPEED:
                         break
-                    if settled_at is None and (k - arrived_at) * HORIZON * DT >= self.settings.settle_time:
+                    if (k - arrived_at) * HORIZON * DT >= self.settings.settle_time:
                         worst = int(np.argmax(off))
                         self.settle_note = (f"the leader arrived, but after the {self.settings.settle_time:g} s settle "
                                             f"time vehicle {self.sysids[worst]} was still {off[worst]:.2f} m from its "
