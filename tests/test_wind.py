@@ -61,13 +61,17 @@ def test_the_paper_mission_in_gusty_wind_keeps_both_types_on_their_points():
     executor = fly_offline(s, wind=GUSTY_WIND, progress=False)
     m = executor.result
     error = np.linalg.norm(executor.mission.state[:, :, :3] - executor.mission.targets, axis=-1)
+    positions = executor.mission.state[:, :, :3]
     final = np.asarray(s.target) + s.formation.offsets
-    last = executor.mission.time >= executor.mission.time[-1] - 1.0
-    held = np.linalg.norm(executor.mission.state[last, :, :3] - final, axis=-1)
+    # how far past its final point each vehicle flew, along the way the formation came in (its mean velocity over
+    # the 3 s before every vehicle was within the arrival tolerance)
+    arrived = int(np.flatnonzero(np.linalg.norm(positions - final, axis=-1).max(axis=1) <= 1.0)[0])
+    way = positions[arrived, :, :3].mean(axis=0) - positions[arrived - 300, :, :3].mean(axis=0)
+    past = ((positions[arrived:] - final) @ (way / np.linalg.norm(way))).max(axis=0)
     print({k: m[k] for k in ("mean_speed_mps", "tracking_error_m", "formation_stability", "min_obstacle_clearance_m")},
-          "largest error per vehicle", error.max(axis=0), "off the final points in the last second", held.max(axis=0))
+          "largest error per vehicle", error.max(axis=0), "past the final points", past)
     assert m["reached_target"] and not m["under_safety_distance"]
     assert m["formation_stability"] >= 0.98
     assert error.max() <= 0.7  # twice the 0.36 m measured: the gusts are seeded, the planner's picks are not exact
-    assert held.max() <= 0.5  # the settle waits for a second held within 0.8 m; measured 0.1
+    assert past.max() <= 0.5  # stopped on them, not flown through: a light vehicle went 3.6 m past before
     assert m["mean_speed_mps"] >= 7.0  # the wind costs speed, within what the acceleration budget explains
