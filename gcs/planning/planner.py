@@ -110,10 +110,15 @@ class Problem:
                             envelope=self.envelope if memory.envelope is None else memory.envelope,
                             lookahead=column.carrot, max_speed=column.max_speed)
 
+    @cached_property
+    def drag(self) -> np.ndarray:
+        """Each vehicle's drag per m/s (N, 3)."""
+        return np.array([t.drag for t in self.types])
+
     def envelope_in(self, wind: WindEstimate) -> Envelope:
         """The envelope with what the wind each vehicle meets now leaves it (gcs.planning.wind)."""
-        disturbance = wind.disturbance(np.array([t.drag for t in self.types]))
-        return replace(self.envelope, **headroom(self.types, disturbance, self.scenario.planner.max_acceleration))
+        return replace(self.envelope, **headroom(self.types, wind.disturbance(self.drag),
+                                                 self.scenario.planner.max_acceleration))
 
     def column_leader(self, shape: Shape) -> ColumnLeader:
         """How the leader flies at the column's share of the cycle's start: it keeps only the column's margin and
