@@ -90,6 +90,13 @@ def euler_ned_to_enu(roll, pitch, yaw) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return _f64(roll), -_f64(pitch), yaw_ned_to_enu(yaw)
 
 
+def up_axis(attitude: np.ndarray) -> np.ndarray:
+    """The body's up axis (its thrust direction) in the world frame (..., 3) from ZYX (roll, pitch, yaw) (..., 3)."""
+    roll, pitch, yaw = np.moveaxis(np.asarray(attitude, dtype=np.float64), -1, 0)
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    return np.stack([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr], axis=-1)
+
+
 def euler_rates_to_body_rates(roll, pitch, droll, dpitch, dyaw) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Euler-angle rates of the FLU body in ENU (angles ENU too) -> body rates (p, q, r) of the FRD body."""
     roll, pitch = _f64(roll), _f64(pitch)

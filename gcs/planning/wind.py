@@ -27,18 +27,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.core.frames import up_axis
 from gcs.core.vehicle_types import GRAVITY, VehicleType
 from gcs.planning.apf import THRUST_SHARE
 
 WINDOW = 5  # cycles (0.5 s) over which the acceleration is measured: a gust of the wind file lasts about 0.8 s
 MIN_SHARE = 0.3  # of the scenario's acceleration limit, the least a plan keeps whatever the wind
-
-
-def up_axis(attitude: np.ndarray) -> np.ndarray:
-    """The body's up axis in the world frame (..., 3) from (roll, pitch, yaw) (..., 3), ZYX."""
-    roll, pitch, yaw = np.moveaxis(attitude, -1, 0)
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    return np.stack([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr], axis=-1)
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from gcs.core.frames import up_axis
 from gcs.core.vehicle_types import GRAVITY, VehicleType
 from gcs.logs.flight import Segment
 from gcs.prediction.response import ResponseModel
@@ -59,10 +60,7 @@ def drag(segments: list[Segment]) -> tuple[float, float]:
         k = max(1, round(0.05 / s.dt))  # accelerations over 0.1 s: the 30 Hz positions' steps averaged out
         v = s.velocity[k:-k]
         a = (s.velocity[2 * k:] - s.velocity[:-2 * k]) / (2 * k * s.dt)
-        roll, pitch, yaw = s.attitude[k:-k].T
-        axis = np.stack([np.cos(roll) * np.sin(pitch) * np.cos(yaw) + np.sin(roll) * np.sin(yaw),
-                         np.cos(roll) * np.sin(pitch) * np.sin(yaw) - np.sin(roll) * np.cos(yaw),
-                         np.cos(roll) * np.cos(pitch)], axis=-1)
+        axis = up_axis(s.attitude[k:-k])
         slope = axis[:, :2] / axis[:, 2:]
         ys.append((a[:, :2] - (a[:, 2:] + GRAVITY) * slope).ravel())
         xs.append((v[:, 2:] * slope - v[:, :2]).ravel())
