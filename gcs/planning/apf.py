@@ -142,16 +142,22 @@ class Envelope:
 
 
 @njit(cache=True, inline="always")
-def _thrust_share(ax, ay, dx, dy, limit):
-    """The largest share s in [0, 1] of the horizontal change (ax, ay) with |s a + d| <= limit (d: the drag)."""
-    aa = ax * ax + ay * ay
-    if aa <= 0.0:
-        return 1.0
-    ad = ax * dx + ay * dy
-    disc = ad * ad - aa * (dx * dx + dy * dy - limit * limit)
+def _disc_share(ex, ey, ux, uy, radius):
+    """The largest s >= 0 with |e + s u| <= radius (horizontal; inf where u is zero, 0 where e alone is too much)."""
+    uu = ux * ux + uy * uy
+    if uu <= 0.0:
+        return np.inf
+    ue = ux * ex + uy * ey
+    disc = ue * ue - uu * (ex * ex + ey * ey - radius * radius)
     if disc < 0.0:
         return 0.0
-    return min(1.0, max(0.0, (-ad + np.sqrt(disc)) / aa))
+    return max(0.0, (-ue + np.sqrt(disc)) / uu)
+
+
+@njit(cache=True, inline="always")
+def _thrust_share(ax, ay, dx, dy, limit):
+    """The largest share s in [0, 1] of the horizontal change (ax, ay) with |s a + d| <= limit (d: the drag)."""
+    return min(1.0, _disc_share(dx, dy, ax, ay, limit))
 
 
 @njit(cache=True, inline="always")
@@ -166,9 +172,7 @@ def _within(ox, oy, ux, uy, wind, budget):
         return s
     for k in range(wind.shape[0]):
         ex, ey = ox - wind[k, 0], oy - wind[k, 1]
-        ue = ux * ex + uy * ey
-        disc = ue * ue - uu * (ex * ex + ey * ey - budget[k, 0] * budget[k, 0])
-        s = min(s, max(0.0, (-ue + np.sqrt(disc)) / uu) if disc >= 0.0 else 0.0)
+        s = min(s, _disc_share(ex, ey, ux, uy, budget[k, 0]))
         half = budget[k, 1]
         for e, v in ((ex, ux), (ey, uy)):
             if abs(e) > half:
