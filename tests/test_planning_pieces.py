@@ -205,6 +205,33 @@ def test_the_leader_brakes_with_what_the_wind_leaves_the_vehicles():
     assert s.clearance(np.concatenate(positions)).min() > 3.0 - 0.5
 
 
+def _closing_on_a_wall_as_a_gust_arrives(gusts: np.ndarray) -> float:
+    """The least clearance of the leader flying at a wall (stop margin 3 m) with 0.5 m/s^2 of wind behind it that
+    becomes 3 m/s^2 as it starts to brake, planned with ``gusts`` (M, 2, 2) as the recent disturbances."""
+    wall = [{"kind": "box", "min": [28, 0, 0], "max": [31, 40, 20]}]
+    s = parse_scenario(_small(obstacles=wall, target=[55, 20, 5]))
+    m = build_map(s)
+    budgets = np.array([[7.8, 4.75], [7.8, 4.75]])
+    q, v, positions = np.array([5.0, 20, 5]), np.zeros(3), []
+    for _ in range(80):
+        wind = np.full((2, 2), [3.0, 0.0] if q[0] > 12.0 else [0.5, 0.0])
+        envelope = Envelope(wind=wind, budget=budgets, gusts=np.concatenate([gusts, wind[None]]))
+        paths = leader_paths(m, q, s.target, [0.01], [20.0], s.planner.apf, 100, escape=False, velocity=v,
+                             max_acceleration=4.0, stop_margin=3.0, envelope=envelope)
+        q, v = paths.position[0, -1], paths.velocity[0, -1]
+        positions.append(paths.position[0])
+    return float(s.clearance(np.concatenate(positions)).min())
+
+
+def test_the_leader_plans_its_stops_with_what_the_strongest_recent_gust_leaves():
+    """The same stop, with and without a 3 m/s^2 gust among the last cycles' disturbances. Planned with the wind of
+    the moment (0.5: 4.0 m/s^2 to brake with) the leader is too fast for the 1.75 the next gust leaves and flies
+    into the wall (measured: clearance 0); planned with the gust it met before, it stops at its margin (3.0 m; the
+    CREEP of 0.5 m/s inside the margin is what the leader may still close with)."""
+    assert _closing_on_a_wall_as_a_gust_arrives(np.zeros((0, 2, 2))) < 3.0 - 0.5
+    assert _closing_on_a_wall_as_a_gust_arrives(np.full((1, 2, 2), [3.0, 0.0])) > 3.0 - 0.5
+
+
 def test_costs_on_a_hand_computed_flight():
     offsets = np.array([[0.0, 0, 0], [3.0, 0, 0], [0.0, 4, 0]])
     assert nominal_distances(offsets).tolist() == [3.0, 5.0, 4.0]

@@ -1,5 +1,7 @@
 """Wind: the disturbance read from telemetry, the headroom it leaves the plan, and the paper mission flown in it."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -21,8 +23,8 @@ def _hover_estimates(vehicle_types, disturbances: Disturbances | None, cycles: i
     estimate, out = None, []
     for _ in range(cycles):
         fleet.run(hover)
-        estimate = WindEstimate.start(fleet.state) if estimate is None else estimate.updated(fleet.state, 0.1)
-        out.append(estimate.disturbance(drag))
+        estimate = WindEstimate.start(fleet.state, drag) if estimate is None else estimate.updated(fleet.state, 0.1)
+        out.append(estimate.disturbance)
     return np.array(out[10:])
 
 
@@ -46,9 +48,14 @@ def test_a_wind_stronger_than_the_budget_is_cut_to_leave_the_plan_its_least_shar
     light = types["quad_a"]
     disc, box = budget(light)
     assert box < disc  # this project's controller: its per-axis limit (5 m/s^2) binds before its tilt (40 degrees)
-    room = headroom([light, light], np.array([[9.0, 0.0, 0.0], [1.0, -1.0, 0.0]]), 3.5)
+    seen = np.array([[[2.0, 0.0, 0.0], [0.0, 0.0, 0.0]], [[9.0, 0.0, 0.0], [1.0, -1.0, 0.0]]])  # two cycles
+    estimate = replace(WindEstimate.start(np.zeros((2, 12)), np.zeros((2, 3))), seen=seen)
+    room = headroom([light, light], estimate, 3.5)
     np.testing.assert_allclose(room["wind"][0], [box - MIN_SHARE * 3.5, 0.0])
     np.testing.assert_allclose(room["wind"][1], [1.0, -1.0])  # within the budget: as it is
+    # the stops are planned against the corners of the box round each vehicle's recent disturbances, cut alike
+    np.testing.assert_allclose(room["gusts"][:, 0], [[2.0, 0.0], [2.0, 0.0], room["wind"][0], room["wind"][0]])
+    np.testing.assert_allclose(room["gusts"][:, 1], [[0.0, -1.0], [0.0, 0.0], [1.0, -1.0], [1.0, 0.0]])
     assert budget(types["px4_sih_quadx"])[1] == np.inf  # PX4 flies it: its tilt alone
 
 

@@ -35,7 +35,7 @@ meets 1 m/s^2 of drag per m/s: at 8 m/s its 45 degrees leave 1.8 m/s^2 to speed 
 a plan that ignores drag asks for accelerations the vehicle cannot give and it falls behind.
 Where a wind is known (:mod:`gcs.planning.wind`) the envelope also holds each vehicle's disturbance
 and budget: the point's every change stays within what each vehicle has beside its wind, braking
-before turning, and its stops are planned with the deceleration the wind leaves.
+before turning, and its stops are planned with the deceleration the strongest of its recent gusts leaves.
 """
 
 from __future__ import annotations
@@ -118,7 +118,8 @@ class Envelope:
     """What every vehicle of a formation can fly: drag (1/s), horizontal thrust (m/s^2), climb and descent (m/s);
     and where a wind is known (gcs.planning.wind), each vehicle's horizontal disturbance (N, 2) and the horizontal
     acceleration budget its controller holds against it with (N, 2): what its tilt allows in any direction and its
-    per-axis limit (inf where it has none), m/s^2."""
+    per-axis limit (inf where it has none), m/s^2; and the recent gusts (G, N, 2) its
+    stops are planned against (none given: the wind of now)."""
 
     drag: float = 0.0
     thrust: float = math.inf
@@ -126,6 +127,7 @@ class Envelope:
     descent: float = math.inf
     wind: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     budget: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    gusts: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))
 
     @classmethod
     def of(cls, types) -> Envelope:
@@ -212,7 +214,8 @@ def _free_ahead(nearest, origin, res, qx, qy, qz, ux, uy, uz, keep, reach):
 
 @njit(cache=True, parallel=True)
 def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, eps1, eps2, mu, escape,
-           start_escaping, limit, drag, thrust, cruise, climb, descent, wind, budget, stop_margin, low, high, nearest,
+           start_escaping, limit, drag, thrust, cruise, climb, descent, wind, budget, gusts, gust_budget, stop_margin,
+           low, high, nearest,
            origin, res,
            guide, parent, guide_origin, guide_res,
            hops, out, out_velocity, escaped, end_escaping):
@@ -236,8 +239,10 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
             count += esc
             f = np.sqrt(fx * fx + fy * fy + fz * fz)
             u = np.sqrt(vx * vx + vy * vy + vz * vz)
-            # what the wind leaves to brake with: every stop below is planned with it
-            accel = min(limit, _within(0.0, 0.0, -vx / u, -vy / u, wind, budget)) if u > 0.0 else limit
+            # what the strongest of the recent gusts leaves to brake with: every stop below is planned with it. Planned
+            # with the wind of now, a stop begun as a gust eased was one the next gust left no room for: the leader
+            # flew on into a door's jamb and a heavy vehicle 2 m past its point towards a tree
+            accel = min(limit, _within(0.0, 0.0, -vx / u, -vy / u, gusts, gust_budget)) if u > 0.0 else limit
             wx, wy, wz = 0.0, 0.0, 0.0  # desired velocity, m per ms
             need, hx, hy, hz = 0.0, 0.0, 0.0, 0.0  # braking an obstacle on the way demands (m per ms^2), along h
             if f > 1e-12:
@@ -294,7 +299,7 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
                 if scale < 1.0 and along < 0.0:  # where the wind leaves too little it takes from the turn, not the stop
                     hx, hy, hz = vx / u, vy / u, vz / u
                     lx, ly, lz = ax - along * hx, ay - along * hy, az - along * hz
-                    along = max(along, -accel)
+                    along = max(along, -min(limit, _within(0.0, 0.0, -hx, -hy, wind, budget)))
                     keep = min(1.0, _within(along * hx, along * hy, lx, ly, wind, budget))
                     ax, ay, az, scale = along * hx + keep * lx, along * hy + keep * ly, along * hz + keep * lz, 1.0
                 if np.isfinite(thrust):
@@ -346,6 +351,9 @@ def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSetti
     end = np.zeros(steps.shape[0], dtype=np.bool_)
     g = guide or NO_GUIDE
     start = np.asarray(start, dtype=np.float64)
+    gusts = envelope.gusts if envelope.gusts.size else np.asarray(envelope.wind)[None]
+    gust_budget = np.tile(np.asarray(envelope.budget, dtype=np.float64), (gusts.shape[0], 1))
+    gusts = np.ascontiguousarray(gusts.reshape(-1, 2), dtype=np.float64)
     low = np.minimum(gridmap.origin + inset, start)
     high = np.maximum(gridmap.origin + gridmap.resolution * (np.array(gridmap.shape) - 1) - inset, start)
     _paths(start, np.asarray(velocity, dtype=np.float64) * 1e-3,
@@ -354,7 +362,8 @@ def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSetti
            settings.escape_balance, settings.escape_gain, escape, bool(escaping), float(max_acceleration) * 1e-6,
            envelope.drag * 1e-3, envelope.thrust * 1e-6, min(envelope.cruise(max_acceleration), max_speed) * 1e-3,
            envelope.climb * 1e-3, envelope.descent * 1e-3, np.ascontiguousarray(envelope.wind) * 1e-6,
-           np.ascontiguousarray(envelope.budget, dtype=np.float64) * 1e-6, float(stop_margin), low, high,
+           np.ascontiguousarray(envelope.budget, dtype=np.float64) * 1e-6, gusts * 1e-6, gust_budget * 1e-6,
+           float(stop_margin), low, high,
            gridmap.nearest, gridmap.origin, gridmap.resolution, g.distance, g.parent,
            g.origin, g.resolution, max(1, round(lookahead / g.resolution)), out, out_velocity, escaped, end)
     return LeaderPaths(out, out_velocity * 1e3, escaped, end)

@@ -117,8 +117,7 @@ class Problem:
 
     def envelope_in(self, wind: WindEstimate) -> Envelope:
         """The envelope with what the wind each vehicle meets now leaves it (gcs.planning.wind)."""
-        return replace(self.envelope, **headroom(self.types, wind.disturbance(self.drag),
-                                                 self.scenario.planner.max_acceleration))
+        return replace(self.envelope, **headroom(self.types, wind, self.scenario.planner.max_acceleration))
 
     def column_leader(self, shape: Shape) -> ColumnLeader:
         """How the leader flies at the column's share of the cycle's start: it keeps only the column's margin and
@@ -321,7 +320,7 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
     s = problem.scenario.planner
     leader_start = np.asarray(leader_start, dtype=np.float64)
     now = history[:, -1]
-    wind = WindEstimate.start(now) if memory.wind is None else memory.wind.updated(now, HORIZON * DT)
+    wind = WindEstimate.start(now, problem.drag) if memory.wind is None else memory.wind.updated(now, HORIZON * DT)
     memory = replace(memory, wind=wind, envelope=problem.envelope_in(wind))
     shape, reshaped = plan_shape(problem, leader_start, memory)
     if memory.targets is None:
