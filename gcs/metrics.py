@@ -44,7 +44,9 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) ->
     count every sample, formation stability against the shape the formation was meant to hold
     (reshaped where the way was narrow: the targets' own distances, :func:`intended`), and
     ``reshaped_share`` says how much of the flight that shape differed from the nominal one.
-    Reached means settled at the last sample without a collision on the way: a flight that hit
+    ``min_vehicle_distance_m`` is the least distance between two vehicles over the whole flight (where
+    a formation reshapes the blend of its two shapes brings vehicles nearer each other than either
+    shape does). Reached means settled at the last sample without a collision on the way: a flight that hit
     an obstacle reached nothing, whatever it did after. Passing nearer an obstacle than the
     safety distance is flagged on its own (``under_safety_distance``). The executor (offline and
     live) and ``gcs replay`` take their outcome from here alike. Without a
@@ -72,9 +74,13 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) ->
     row |= {"formation_stability": paper_stability(positions, reference),
             "reshaped_share": float(np.mean(pairwise_distance_error(reference, nominal).max(axis=1, initial=0.0)
                                             > RESHAPED))}
+    sampled = positions[:: max(1, round(0.01 / mission.step))]  # 10 ms apart sees every hit
+    if positions.shape[1] > 1:
+        i, j = pair_indices(positions.shape[1])
+        row["min_vehicle_distance_m"] = float(np.linalg.norm(sampled[:, i] - sampled[:, j], axis=-1).min())
     if scenario is not None:
         final = np.asarray(scenario.target) + offsets
-        gaps = scenario.clearance(positions[:: max(1, round(0.01 / mission.step))])  # 10 ms apart sees every hit
+        gaps = scenario.clearance(sampled)
         settled = np.linalg.norm(positions[-1] - final, axis=1).max() <= scenario.planner.arrival_tolerance
         collision = bool((gaps <= 0).any())
         row = {"reached_target": bool(leader_arrived and settled and not collision), "collision": collision,

@@ -111,3 +111,19 @@ def test_a_flight_that_hits_an_obstacle_reached_nothing_and_one_too_close_is_fla
     assert 0.0 < near["min_obstacle_clearance_m"] <= 1.0 < s.safety_distance  # the legs are not level: 0.92 m
     assert clear["reached_target"] and not clear["under_safety_distance"] and not clear["collision"]
     assert s.safety_distance < clear["min_obstacle_clearance_m"] <= 5.0
+
+
+def test_the_least_distance_between_two_vehicles_is_a_metric():
+    """A translating formation keeps its offsets' least distance; one vehicle swinging to 0.3 m of another for a
+    single 10 ms sample is seen."""
+    from gcs.metrics import pair_indices, table6
+
+    s = parse_scenario(_small(obstacles=[]))
+    offsets = s.formation.offsets
+    i, j = pair_indices(len(offsets))
+    nominal = float(np.linalg.norm(offsets[i] - offsets[j], axis=-1).min())
+    flight = _straight_flight(s, np.array([30.0, 20.0, 5.0]))
+    assert table6(flight, s, leader_arrived=True)["min_vehicle_distance_m"] == pytest.approx(nominal)
+    k = len(flight.time) // 3
+    flight.state[k, 1, :3] = flight.state[k, 0, :3] + [0.3, 0.0, 0.0]
+    assert table6(flight, s, leader_arrived=True)["min_vehicle_distance_m"] == pytest.approx(0.3)

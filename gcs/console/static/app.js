@@ -214,6 +214,8 @@ const RESULT_ROWS = [
   ["reached_target", "reached target", (v) => (v ? "yes" : "no")],
   ["collision", "collision", (v) => (v ? "yes" : "no")],
   ["under_safety_distance", "under safety distance", (v) => (v ? "yes" : "no")],
+  ["min_obstacle_clearance_m", "least clearance (m)", (v) => (v == null ? "no obstacles" : v.toFixed(2))],
+  ["min_vehicle_distance_m", "least vehicle distance (m)", (v) => v.toFixed(2)],
   ["mean_speed_mps", "mean speed (m/s)", (v) => v.toFixed(2)],
   ["tracking_error_m", "tracking error (m)", (v) => v.toFixed(3)],
   ["formation_stability", "formation stability", (v) => `${(100 * v).toFixed(1)} %`],
