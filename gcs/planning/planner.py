@@ -22,7 +22,7 @@ from gcs.core.scenario import ApfSettings, Scenario
 from gcs.core.vehicle_types import VehicleType
 from gcs.planning import reshaping
 from gcs.planning.apf import Envelope, LeaderPaths, leader_paths
-from gcs.planning.clearance import keep_clear
+from gcs.planning.clearance import keep_apart, keep_clear
 from gcs.planning.costs import costs
 from gcs.planning.gridmap import GridMap, build_map
 from gcs.planning.guide import LOOKAHEAD, Guide, build_guide
@@ -345,7 +345,7 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
         chosen, chosen_costs = archive.x[k], archive.f[k]
     paths = problem.paths(leader_start, chosen[None], memory, reshaped)
     targets, _, _ = formation_targets(paths, problem.offsets, memory, reshaped)
-    targets = keep_clear(problem.scenario, targets)
+    targets = keep_clear(problem.scenario, keep_apart(targets, reshaping.spacing(problem.offsets), problem.offsets))
     # the feed-forward as the points move, moved or not (in the nominal formation: the leader's velocity and its
     # change, to rounding)
     velocity, acceleration = feed_forward(targets, memory, s.max_acceleration)
