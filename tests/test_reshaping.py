@@ -6,8 +6,8 @@ import pytest
 
 from gcs.core.scenario import parse_scenario
 from gcs.metrics import Mission, table6
-from gcs.planning.clearance import APART, keep_apart
 from gcs.mission.flight_paths import fly_offline
+from gcs.planning.clearance import APART, keep_apart
 from gcs.planning.map_suite import SAFETY, suite_map
 from gcs.planning.planner import Problem
 from gcs.planning.random_fields import PAPER_OFFSETS
