@@ -50,7 +50,7 @@ def test_a_wind_stronger_than_the_budget_is_cut_to_leave_the_plan_its_least_shar
     assert box < disc  # this project's controller: its per-axis limit (5 m/s^2) binds before its tilt (40 degrees)
     seen = np.array([[[2.0, 0.0, 0.0], [0.0, 0.0, 0.0]], [[9.0, 0.0, 0.0], [1.0, -1.0, 0.0]]])  # two cycles
     estimate = replace(WindEstimate.start(np.zeros((2, 12)), np.zeros((2, 3))), seen=seen)
-    room = headroom([light, light], estimate, 3.5)
+    room = headroom(np.array([budget(light)] * 2), estimate, 3.5)
     np.testing.assert_allclose(room["wind"][0], [box - MIN_SHARE * 3.5, 0.0])
     np.testing.assert_allclose(room["wind"][1], [1.0, -1.0])  # within the budget: as it is
     # the stops are planned against the corners of the box round each vehicle's recent disturbances, cut alike

@@ -48,8 +48,14 @@ def keep_clear(scenario: Scenario, points: np.ndarray) -> np.ndarray:
         gradient = np.stack([scenario.clearance(p + e) - scenario.clearance(p - e) for e in steps], axis=-1)
         gradient /= np.maximum(np.linalg.norm(gradient, axis=-1, keepdims=True), 1e-12)
         c = gap[near]
-        out[near] = p + (keep + SOFT * np.exp((c - keep - SOFT) / SOFT) - c)[:, None] * gradient
+        out[near] = p + (_soft_floor(c, keep, SOFT) - c)[:, None] * gradient
     return out
+
+
+def _soft_floor(gap: np.ndarray, keep: float, soft: float) -> np.ndarray:
+    """What a distance ``gap`` below ``keep + soft`` becomes (module docstring): never below ``keep``, the same value
+    and slope at ``keep + soft``."""
+    return keep + soft * np.exp((gap - keep - soft) / soft)
 
 
 def keep_apart(points: np.ndarray, spacing: float, offsets: np.ndarray) -> np.ndarray:
@@ -69,7 +75,7 @@ def keep_apart(points: np.ndarray, spacing: float, offsets: np.ndarray) -> np.nd
         if not near.any():
             break
         direction = np.where((gap > 1e-9)[..., None], between / np.maximum(gap, 1e-12)[..., None], fallback)
-        push = np.where(near, keep + soft * np.exp((gap - spacing) / soft) - gap, 0.0)[..., None] * direction / 2
+        push = np.where(near, _soft_floor(gap, keep, soft) - gap, 0.0)[..., None] * direction / 2
         moves = np.zeros_like(out)
         for k in range(len(i)):
             moves[..., i[k], :] -= push[..., k, :]

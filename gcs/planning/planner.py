@@ -28,7 +28,7 @@ from gcs.planning.gridmap import GridMap, build_map
 from gcs.planning.guide import LOOKAHEAD, Guide, build_guide
 from gcs.planning.mopso import Archive, final_pick, mopso
 from gcs.planning.reshaping import BUFFER, Shape, column_points
-from gcs.planning.wind import WindEstimate, headroom
+from gcs.planning.wind import WindEstimate, budget, headroom
 from gcs.prediction.predictors import Predictor, load_predictor
 from gcs.vehicle.dynamics import DT
 
@@ -115,9 +115,19 @@ class Problem:
         """Each vehicle's drag per m/s (N, 3)."""
         return np.array([t.drag for t in self.types])
 
+    @cached_property
+    def budgets(self) -> np.ndarray:
+        """Each vehicle's horizontal acceleration budget (N, 2) beside the wind (gcs.planning.wind.budget)."""
+        return np.array([budget(t) for t in self.types])
+
+    @cached_property
+    def spacing(self) -> float:
+        """The column's spacing: the nominal formation's least distance between two vehicles."""
+        return reshaping.spacing(self.offsets)
+
     def envelope_in(self, wind: WindEstimate) -> Envelope:
         """The envelope with what the wind each vehicle meets now leaves it (gcs.planning.wind)."""
-        return replace(self.envelope, **headroom(self.types, wind, self.scenario.planner.max_acceleration))
+        return replace(self.envelope, **headroom(self.budgets, wind, self.scenario.planner.max_acceleration))
 
     def column_leader(self, shape: Shape) -> ColumnLeader:
         """How the leader flies at the column's share of the cycle's start: it keeps only the column's margin and
@@ -228,7 +238,7 @@ def plan_shape(problem: Problem, leader_start: np.ndarray, memory: Memory) -> tu
     if shape.progress == 0.0:  # forming a column: places by the offsets along the way the leader flies now
         heading = shape.trail[-1] - shape.trail[-2] if memory.velocity is None else memory.velocity
         shape.places = reshaping.places(offsets, heading / max(np.linalg.norm(heading), 1e-9))
-    distances = reshaping.spacing(offsets) * shape.places
+    distances = problem.spacing * shape.places
     if shape.progress == 0.0:  # and the pace at which the vehicle that moves most keeps to the reshaping speed
         column = column_points(shape, leader_start[None, None], distances)[0, 0]
         shape.rate = reshaping.rate_for(float(np.linalg.norm(column - (leader_start + offsets), axis=1).max()))
@@ -345,7 +355,7 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
         chosen, chosen_costs = archive.x[k], archive.f[k]
     paths = problem.paths(leader_start, chosen[None], memory, reshaped)
     targets, _, _ = formation_targets(paths, problem.offsets, memory, reshaped)
-    targets = keep_clear(problem.scenario, keep_apart(targets, reshaping.spacing(problem.offsets), problem.offsets))
+    targets = keep_clear(problem.scenario, keep_apart(targets, problem.spacing, problem.offsets))
     # the feed-forward as the points move, moved or not (in the nominal formation: the leader's velocity and its
     # change, to rounding)
     velocity, acceleration = feed_forward(targets, memory, s.max_acceleration)

@@ -82,13 +82,12 @@ def budget(vehicle_type: VehicleType) -> tuple[float, float]:
     return THRUST_SHARE * vehicle_type.horizontal_thrust, THRUST_SHARE * axis
 
 
-def headroom(types: list[VehicleType], wind: WindEstimate, limit: float) -> dict[str, np.ndarray]:
-    """Each vehicle's horizontal disturbance (N, 2), budget (N, 2) and recent gusts (4, N, 2), m/s^2, as
-    :class:`~gcs.planning.apf.Envelope` takes them. The gusts are the corners of the box that holds each vehicle's
-    disturbances of the last ``GUST_WINDOW`` cycles: what any of them leaves within the per-axis limit, the corners
-    leave too (and on the safe side within the tilt's disc), for 4 of the plan's checks instead of 30. A disturbance
-    is cut to leave at least ``MIN_SHARE`` of ``limit`` in every direction."""
-    budgets = np.array([budget(t) for t in types])
+def headroom(budgets: np.ndarray, wind: WindEstimate, limit: float) -> dict[str, np.ndarray]:
+    """Each vehicle's horizontal disturbance (N, 2), its ``budgets`` (N, 2, from :func:`budget`) and recent gusts
+    (4, N, 2), m/s^2, as :class:`~gcs.planning.apf.Envelope` takes them. The gusts are the corners of the box that
+    holds each vehicle's disturbances of the last ``GUST_WINDOW`` cycles: what any of them leaves within the
+    per-axis limit, the corners leave too (and on the safe side within the tilt's disc), for 4 of the plan's checks
+    instead of 30. A disturbance is cut to leave at least ``MIN_SHARE`` of ``limit`` in every direction."""
     floor = MIN_SHARE * limit
     seen = wind.seen[..., :2]
     lo, hi = seen.min(axis=0), seen.max(axis=0)
