@@ -30,6 +30,10 @@ def passed(m: dict) -> bool:
     return bool(m["reached_target"] and not m["collision"] and not m["under_safety_distance"])
 
 
+def _p95(m: dict, key: str) -> float:
+    return m[key]["p95"] if key in m else float("nan")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=4, help="maps per class")
@@ -52,6 +56,8 @@ def main() -> None:
                     rows.append(row)
                     print(f"{kind:>10} {seed:>3} {method:>10} {wind:>6}  {'pass' if row['passed'] else 'FAIL'}  "
                           f"{flown.state.value:<9} clearance {m.get('min_obstacle_clearance_m', float('nan')):6.2f} m"
+                          f"  vehicles {m.get('min_vehicle_distance_m', float('nan')):5.2f} m  cycle p95 "
+                          f"{_p95(m, 'planning_cycle_ms'):5.1f} ms, processor {_p95(m, 'planning_cycle_cpu_ms'):5.1f}"
                           + (f"  ({flown.reason})" if flown.reason else ""), flush=True)
     rates = defaultdict(list)
     for r in rows:
@@ -61,6 +67,13 @@ def main() -> None:
         for method in args.methods:
             print(f"{kind:>10} {method:>10} " + " ".join(
                 f"{np.mean(rates[(kind, method, w)]):>8.0%}" for w in args.winds))
+    print("\nPlanning cycle p95, the worst of each class (wall clock / the planner thread's processor time, ms):")
+    for kind in args.classes:
+        for method in args.methods:
+            done = [r for r in rows if r["class"] == kind and r["method"] == method and "planning_cycle_ms" in r]
+            print(f"{kind:>10} {method:>10} " + (f"{max(_p95(r, 'planning_cycle_ms') for r in done):6.1f} / "
+                                               f"{max(_p95(r, 'planning_cycle_cpu_ms') for r in done):6.1f}"
+                                               if done else "none flown"))
     print("\nTable 6 means over the passed missions:")
     for method in args.methods:
         done = [r for r in rows if r["method"] == method and r["passed"]]

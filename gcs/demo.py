@@ -25,7 +25,7 @@ from gcs.core.scenario import load_scenario
 from gcs.core.settings import PAPER_FLEET, PAPER_SCENARIO, find_scenario
 from gcs.mission.executor import TERMINAL
 from gcs.mission.settings import MissionSettings
-from gcs.planning.cli import TABLE6
+from gcs.planning.cli import TABLE6, print_cycles
 from gcs.processes import sim_bridge_command, stop
 from gcs.px4_sitl import Px4Fleet
 from gcs.serve import ServeConfig, Server
@@ -152,9 +152,7 @@ def _report(mission: dict, streams: dict) -> int:
     for key, label, fmt in TABLE6:
         if key in m:
             print(f"{label:<24} {fmt.format(m[key])}")
-    if "planning_cycle_ms" in m:
-        c = m["planning_cycle_ms"]
-        print(f"{'planning cycle (ms)':<24} p50 {c['p50']:.1f}  p95 {c['p95']:.1f}  max {c['max']:.1f}")
+    print_cycles(m)
     for sysid, s in streams.items():
         if s["setpoints"] > 1:
             print(f"{f'setpoints at vehicle {sysid}':<24} {s['setpoints']} received, gap p50 {s['gap_p50_ms']:.1f}  "

@@ -7,7 +7,7 @@ time first and vehicles second: positions (T, N, 3).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -33,6 +33,7 @@ class Mission:
     cycle_seconds: np.ndarray  # (cycles,) planner compute time
     metrics: dict
     step: float = 0.01  # s between samples
+    cycle_cpu_seconds: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (cycles,) and its processor time
 
 
 def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) -> dict:
@@ -92,11 +93,16 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) ->
         row |= {
             "compute_time_s": compute,
             "realtime_ratio": compute / flight_time,
-            "planning_cycle_ms": {"p50": float(np.percentile(cycle_ms, 50)),
-                                  "p95": float(np.percentile(cycle_ms, 95)), "max": float(cycle_ms.max())},
+            "planning_cycle_ms": _spread(cycle_ms),
             "cycles": len(cycle_ms),
         }
+    if len(mission.cycle_cpu_seconds):  # what the planner costs, whatever else the machine runs
+        row["planning_cycle_cpu_ms"] = _spread(1e3 * mission.cycle_cpu_seconds)
     return row
+
+
+def _spread(ms: np.ndarray) -> dict:
+    return {"p50": float(np.percentile(ms, 50)), "p95": float(np.percentile(ms, 95)), "max": float(ms.max())}
 
 
 def intended(targets: np.ndarray, offsets: np.ndarray) -> np.ndarray:

@@ -58,6 +58,16 @@ def test_offline_flight_is_reproducible_bit_for_bit():
     assert np.array_equal(a.mission.state, b.mission.state) and np.array_equal(a.mission.targets, b.mission.targets)
 
 
+def test_each_cycle_is_timed_on_the_wall_clock_and_on_its_threads_processor_clock():
+    executor = fly_offline(_scenario(target=[25, 20, 5]), progress=False)
+    wall, cpu = executor.mission.cycle_seconds, executor.mission.cycle_cpu_seconds
+    assert len(cpu) == len(wall) == executor.result["cycles"] > 10
+    # the thread's processor time is the wall time less what other work took of the core: never more (both clocks
+    # read to a microsecond or better, 10 us covers two readings each)
+    assert np.all(cpu > 0.0) and np.all(cpu <= wall + 1e-5)
+    assert executor.result["planning_cycle_cpu_ms"]["p95"] == pytest.approx(np.percentile(1e3 * cpu, 95))
+
+
 def test_a_planner_slower_than_the_cycle_flies_late_segments_without_jumps():
     executor, _, _ = _fly(charge=0.15)  # every cycle 150 ms of compute for a 100 ms segment
     assert executor.state == State.COMPLETED, executor.reason

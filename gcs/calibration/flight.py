@@ -118,7 +118,7 @@ class ExcitationPlanner:
         n = len(self.offsets)
         await asyncio.sleep(0)
         return Plan(leader, leader[:, None] + self.offsets[None], np.repeat(velocity[:, None], n, axis=1),
-                    np.repeat(acceleration[:, None], n, axis=1), np.zeros(4), (0.0, 0.0), 0.0, False)
+                    np.repeat(acceleration[:, None], n, axis=1), np.zeros(4), (0.0, 0.0), 0.0, 0.0, False)
 
     def close(self) -> None:
         self.excitation = None

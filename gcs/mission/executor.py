@@ -117,6 +117,7 @@ class Recorder:
     costs: list = field(default_factory=list)  # per cycle: J1..J4 as predicted
     params: list = field(default_factory=list)  # per cycle: chosen (Delta_r, k_rep)
     cycle_seconds: list = field(default_factory=list)  # per cycle: the planner's compute time, as its process measured
+    cycle_cpu_seconds: list = field(default_factory=list)  # and the processor time it took
     step: float = 0.01  # s between samples: the predictor's stride
 
 
@@ -386,11 +387,12 @@ class MissionExecutor:
                 asked = clock.now()
                 # the search must be done by the boundary (the first segment starts whenever it is ready)
                 budget = None if k == 0 else max(0.0, min(self.settings.plan_lead, boundary - asked) - AFTER_SEARCH)
-                leader, targets, velocity, acceleration, costs, params, seconds, cut_short = await self.planner.plan(
-                    history, skip, budget)
+                plan = await self.planner.plan(history, skip, budget)
+                leader, targets, velocity, acceleration, costs, params = plan[:6]
                 waits.append(clock.now() - asked)
-                self.progress.short_searches += cut_short
-                self.record.cycle_seconds.append(seconds)
+                self.progress.short_searches += plan.cut_short
+                self.record.cycle_seconds.append(plan.seconds)
+                self.record.cycle_cpu_seconds.append(plan.cpu_seconds)
                 self.record.costs.append(costs)
                 self.record.params.append(params)
                 if k == 0:  # the first segment starts when it is ready; the streams held the start point till then
@@ -587,7 +589,8 @@ class MissionExecutor:
             return
         t = np.array(r.time)
         self.mission = Mission(t - t[0], np.array(r.state), np.array(r.targets), np.concatenate(r.leader),
-                               np.array(r.costs), np.array(r.params), np.array(r.cycle_seconds), {}, r.step)
+                               np.array(r.costs), np.array(r.params), np.array(r.cycle_seconds), {}, r.step,
+                               np.array(r.cycle_cpu_seconds))
         self.result = json_safe(table6(self.mission, self.scenario, self._arrived) | {
             "late_cycles": self.progress.late_cycles,
             "short_searches": self.progress.short_searches,

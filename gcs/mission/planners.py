@@ -42,6 +42,7 @@ class Plan(NamedTuple):
     costs: np.ndarray  # (4,) J1..J4 as predicted
     params: tuple[float, float]  # chosen (Delta_r, k_rep)
     seconds: float  # the cycle's compute time, as measured where it ran
+    cpu_seconds: float  # and the processor time its thread took: what the machine's load does not add to
     cut_short: bool  # the budget stopped the swarm's search before its iterations were done
 
 
@@ -84,7 +85,7 @@ class PlanningSession:
         return p.stride, p.history_length
 
     def plan(self, history: np.ndarray, skip: float, budget: float | None = None) -> Plan:
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), time.thread_time()
         deadline = None if budget is None else started + budget
         if skip > 0 and self.memory is not None and self.memory.velocity is not None:
             # as the streams carry the last segment on: each point at the velocity it moved with last (a leader held
@@ -95,7 +96,7 @@ class PlanningSession:
         self.memory, self.leader = cycle.memory, cycle.leader[-1]
         self.moved = (cycle.leader[-1] - cycle.leader[-2]) / DT
         return Plan(cycle.leader, cycle.targets, cycle.velocity, cycle.acceleration, cycle.costs,
-                    (cycle.step, cycle.rp), time.perf_counter() - started, cycle.cut_short)
+                    (cycle.step, cycle.rp), time.perf_counter() - started, time.thread_time() - cpu, cycle.cut_short)
 
 
 class InlinePlanner:

@@ -27,6 +27,15 @@ TABLE6 = (  # metric, label, format: the paper's Table 6 rows, then ours
 )
 
 
+def print_cycles(m: dict) -> None:
+    """The planning cycle's times: on the wall clock (what the deadline sees) and on its thread's processor clock
+    (what the planner costs, whatever else the machine runs)."""
+    for key, label in (("planning_cycle_ms", "planning cycle (ms)"), ("planning_cycle_cpu_ms", "  processor time")):
+        if key in m:
+            c = m[key]
+            print(f"{label:<24} p50 {c['p50']:.1f}  p95 {c['p95']:.1f}  max {c['max']:.1f}")
+
+
 def plan_command(args) -> int:
     path = find_scenario(args.scenario)
     scenario = load_scenario(path)
@@ -46,8 +55,7 @@ def plan_command(args) -> int:
     for key, label, fmt in TABLE6:
         if key in m:
             print(f"{label:<24} {fmt.format(m[key])}")
-    c = m["planning_cycle_ms"]
-    print(f"{'planning cycle (ms)':<24} p50 {c['p50']:.1f}  p95 {c['p95']:.1f}  max {c['max']:.1f}")
+    print_cycles(m)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"scenario": scenario.name, "method": scenario.planner.method,
