@@ -1,6 +1,8 @@
 """Reshaping (gcs.planning.reshaping): where the way is narrower than the formation it becomes a column on the
 leader's own path, and stands nominal again once the way is wide; stability counts the intended shape."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -13,17 +15,17 @@ from gcs.planning.planner import Problem
 from gcs.planning.random_fields import PAPER_OFFSETS
 from gcs.planning.reshaping import (
     BEND_MIN,
+    RESHAPE_ACCELERATION,
     RESHAPE_SPEED,
     Shape,
     bend_speed,
     column_points,
     fits_ahead,
     places,
-    progress_over,
-    rate_for,
-    smoothstep,
+    shares_over,
     spacing,
 )
+from gcs.vehicle.dynamics import DT
 
 OFFSETS = np.array(PAPER_OFFSETS)
 
@@ -61,19 +63,36 @@ def test_the_column_flies_no_faster_than_its_sharpest_bend_behind_the_leader_can
     assert bend_speed(back, 20.0, 2.8) == BEND_MIN
 
 
-def test_the_progress_keeps_its_rate_and_the_share_starts_and_ends_without_a_jump():
-    rate = rate_for(4.0)  # the vehicle that moves most has 4 m to go
-    shape = Shape(0.0, np.zeros((2, 3)), 0.0, np.arange(4), 6.0, rate)
-    rising = progress_over(shape, True, 100)
-    assert rising[-1] == pytest.approx(0.1 * rate) and np.all(np.diff(rising) > 0)
-    assert progress_over(shape, False, 100).max() == 0.0  # nominal stays nominal
-    p = np.linspace(0.0, 1.0, 10001)
-    slope = np.gradient(smoothstep(p), p)
-    assert slope.max() * rate * 4.0 == pytest.approx(RESHAPE_SPEED, rel=1e-3)  # the fastest, half way
-    assert abs(slope[0]) < 1e-3 and abs(slope[-1]) < 1e-3  # no velocity jump where it starts or ends
-    shape.progress = 0.99
-    assert progress_over(shape, True, 100)[-1] == 1.0
-    assert progress_over(shape, False, 100)[-1] == pytest.approx(0.99 - 0.1 * rate)
+def test_the_share_moves_within_the_reshaping_speed_and_acceleration_also_where_it_turns_back():
+    """A column whose vehicle that moves most has 4 m to go forms in 4 / 2 + 2 / 1.5 = 3.33 s; half way in the way
+    turns wide and the share turns back without a jump in any vehicle's velocity (a share at a constant rate jumped
+    by twice the reshaping speed there)."""
+    moved = 4.0
+    shape = Shape(0.0, np.zeros((2, 3)), 0.0, np.arange(4), 6.0, displacement=moved)
+    assert shares_over(shape, False, 100)[0].max() == 0.0  # nominal stays nominal
+
+    def fly(shape, narrow, cycles):
+        shares = []
+        for _ in range(cycles):
+            out, pace = shares_over(shape, narrow, 100)
+            shares.append(out)
+            shape = replace(shape, share=float(out[-1]), pace=pace)
+        return np.concatenate(shares), shape
+
+    forming, formed = fly(shape, True, 40)
+    arrived = int(np.argmax(forming == 1.0)) * DT
+    assert arrived == pytest.approx(moved / RESHAPE_SPEED + RESHAPE_SPEED / RESHAPE_ACCELERATION, abs=0.05)
+    assert formed.share == 1.0 and formed.pace == 0.0  # at rest in the column
+    rising, mid = fly(shape, True, 10)  # 1 s in: still on its way
+    assert 0.0 < mid.share < 1.0 and mid.pace > 0.0
+    back, rest = fly(mid, False, 40)
+    share = np.concatenate([[0.0], rising, back])
+    speed = np.diff(share) / DT * moved  # m/s of the vehicle that moves most, relative to the leader
+    assert np.abs(speed).max() <= RESHAPE_SPEED + 1e-9
+    # within the acceleration; the step that lands on the goal ends the pace a little sooner (0.17 m/s^2 here)
+    assert np.abs(np.diff(speed)).max() / DT <= RESHAPE_ACCELERATION + 0.2
+    assert speed.min() < -1.0  # it did turn back, and came to rest nominal
+    assert rest.share == 0.0 and rest.pace == 0.0 and rest.nominal
 
 
 def test_the_nominal_formation_fits_open_air_and_not_the_door():

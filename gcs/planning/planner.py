@@ -201,17 +201,14 @@ class ColumnLeader:
 
 @dataclass
 class Reshaping:
-    """One cycle's reshaping: the progress into the column at each step (H,) and each vehicle's distance (N,)
-    behind the leader in the column."""
+    """One cycle's reshaping: the column's share at each step (H,), its pace at the end, and each vehicle's distance
+    (N,) behind the leader in the column."""
 
-    progress: np.ndarray
+    shares: np.ndarray
+    pace: float
     distances: np.ndarray
     max_acceleration: float  # m/s^2: the leader's limit, which bounds the column's feed-forward too
     leader: ColumnLeader
-
-    @property
-    def shares(self) -> np.ndarray:
-        return reshaping.smoothstep(self.progress)
 
 
 def plan_shape(problem: Problem, leader_start: np.ndarray, memory: Memory) -> tuple[Shape, Reshaping | None]:
@@ -231,18 +228,18 @@ def plan_shape(problem: Problem, leader_start: np.ndarray, memory: Memory) -> tu
     arriving = np.linalg.norm(problem.target - leader_start) < shape.length
     fits = (reshaping.fits(scenario, here, offsets).all()
             and reshaping.fits_ahead(scenario, problem.guide, leader_start, offsets)
-            and (shape.progress == 0.0 or reshaping.fits_behind(scenario, shape, offsets)))
+            and (shape.nominal or reshaping.fits_behind(scenario, shape, offsets)))
     narrow = not arriving and not fits
-    if shape.progress == 0.0 and not narrow:
+    if shape.nominal and not narrow:
         return shape, None
-    if shape.progress == 0.0:  # forming a column: places by the offsets along the way the leader flies now
+    if shape.nominal:  # forming a column: places by the offsets along the way the leader flies now
         heading = shape.trail[-1] - shape.trail[-2] if memory.velocity is None else memory.velocity
         shape.places = reshaping.places(offsets, heading / max(np.linalg.norm(heading), 1e-9))
     distances = problem.spacing * shape.places
-    if shape.progress == 0.0:  # and the pace at which the vehicle that moves most keeps to the reshaping speed
+    if shape.nominal:  # and how far the vehicle that moves most moves, which sets the share's pace
         column = column_points(shape, leader_start[None, None], distances)[0, 0]
-        shape.rate = reshaping.rate_for(float(np.linalg.norm(column - (leader_start + offsets), axis=1).max()))
-    return shape, Reshaping(reshaping.progress_over(shape, narrow, HORIZON), distances,
+        shape.displacement = max(float(np.linalg.norm(column - (leader_start + offsets), axis=1).max()), 1e-6)
+    return shape, Reshaping(*reshaping.shares_over(shape, narrow, HORIZON), distances,
                             scenario.planner.max_acceleration, problem.column_leader(shape))
 
 
@@ -359,8 +356,8 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
     # the feed-forward as the points move, moved or not (in the nominal formation: the leader's velocity and its
     # change, to rounding)
     velocity, acceleration = feed_forward(targets, memory, s.max_acceleration)
-    progress = 0.0 if reshaped is None else float(reshaped.progress[-1])
-    shape = shape.advanced(paths.position[0], progress)
+    share, pace = (0.0, 0.0) if reshaped is None else (float(reshaped.shares[-1]), reshaped.pace)
+    shape = shape.advanced(paths.position[0], share, pace)
     after = Memory(archive, bool(paths.end_escaping[0]), paths.velocity[0, -1], shape, targets[0, -1],
                    velocity[0, -1], memory.wind)
     return Cycle(paths.position[0], targets[0], velocity[0], acceleration[0], float(chosen[0]),

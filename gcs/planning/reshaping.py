@@ -10,14 +10,18 @@ the vehicles, front-most first, follow the leader's own path one ``spacing`` apa
 passes where the leader passed and keeps the clearance the leader kept, through a door, a
 window or a bending corridor alike; once the nominal formation fits again along all of that it
 restores itself. Between the two a share in [0, 1] blends each vehicle's nominal point with its
-column point, a smoothstep of a progress at a constant rate, so that the vehicle that moves most
-moves at most at ``RESHAPE_SPEED`` relative to the leader and no velocity jumps. A vehicle's place
+column point. The share moves like a vehicle that stops exactly at its goal: the vehicle that moves
+most between the two shapes moves at most at ``RESHAPE_SPEED`` relative to the leader and changes
+that speed by at most ``RESHAPE_ACCELERATION``, also where the way turns wide again half way into a
+column and the share turns back (a share at a constant rate turned round at once there, and a heavy
+vehicle whose point slowed by 4 m/s in a cycle overshot it by 2.9 m, into its neighbour). A vehicle's place
 in the column is the order of its offset along the way (front first), so none overtakes
 another on the way into the column or out of it.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -29,6 +33,9 @@ from gcs.vehicle.dynamics import DT
 BUFFER = 0.5  # m beyond the safety distance: a vehicle flies within about this of its planned point in gusty wind
 LOOKAHEAD = 24.0  # m of the way ahead checked: a column forms in 2-3 s, while the leader flies 16-24 m
 RESHAPE_SPEED = 2.0  # m/s: how fast the vehicle that moves most moves relative to the leader while reshaping
+# m/s^2: how fast it changes that speed: what the leader's 3.5 m/s^2 leaves of the vehicles' 5 m/s^2 per axis (a
+# 6 m move takes 4.3 s, about what a smoothstep at the reshaping speed took)
+RESHAPE_ACCELERATION = 1.5
 CHECK_EVERY = 1.0  # m between the points of the way that are checked
 BEND_STEP = 0.5  # m between the trail's points its bends are measured from
 BEND_MIN = 1.0  # m/s: the column's least speed where the leader turned on the spot
@@ -43,28 +50,30 @@ NEAR_TERM = (0.0, 0.5)
 class Shape:
     """How the formation stands: how far it is into the column, the leader's path behind, the vehicles' places."""
 
-    progress: float  # 0 nominal .. 1 column, changing at ``rate``; the column's share is its smoothstep
+    share: float  # 0 nominal .. 1 column
     trail: np.ndarray  # (K, 3) the leader's path, oldest first, ending at its current point
     flown: float  # m of the trail the leader really flew (the rest extends its start backwards)
     places: np.ndarray  # (N,) each vehicle's place in the column, 0 at the front
     length: float  # m of trail kept at least: the column's length and a check step
-    rate: float = 0.0  # progress per second, fixed when a column starts to form
+    pace: float = 0.0  # share per second, signed
+    displacement: float = 1.0  # m the vehicle that moves most moves between the shapes, fixed as a column forms
 
     @property
-    def share(self) -> float:
-        return float(smoothstep(self.progress))
+    def nominal(self) -> bool:
+        """Standing nominal, not on its way into a column or out of it."""
+        return self.share == 0.0 and self.pace == 0.0
 
     def moved_to(self, point: np.ndarray) -> Shape:
         """This shape with the leader at ``point`` (where a late cycle carried it on without a plan)."""
         if np.linalg.norm(point - self.trail[-1]) < 1e-9:
             return replace(self)
-        return self.advanced(point[None], self.progress)
+        return self.advanced(point[None], self.share, self.pace)
 
-    def advanced(self, path: np.ndarray, progress: float) -> Shape:
-        """The shape after the leader flew ``path`` (P, 3), ``progress`` into the column then; the trail as long as
+    def advanced(self, path: np.ndarray, share: float, pace: float) -> Shape:
+        """The shape after the leader flew ``path`` (P, 3), at ``share`` and ``pace`` then; the trail as long as
         the column's."""
         steps = np.linalg.norm(np.diff(np.concatenate([self.trail[-1:], path]), axis=0), axis=1)
-        shape = replace(self, progress=progress, trail=np.concatenate([self.trail, path]),
+        shape = replace(self, share=share, pace=pace, trail=np.concatenate([self.trail, path]),
                         flown=self.flown + float(steps.sum()))
         first = max(int(np.searchsorted(-shape.arc(), -self.length, side="right")) - 1, 0)
         shape.trail = shape.trail[first:]
@@ -133,21 +142,24 @@ def fits_behind(scenario: Scenario, shape: Shape, offsets: np.ndarray) -> bool:
     return bool(fits(scenario, shape.at(-np.arange(0.0, behind + 1e-9, CHECK_EVERY)), offsets).all())
 
 
-def smoothstep(progress):
-    """The column's share at ``progress``: no jump in the vehicles' velocities where a reshaping starts or ends."""
-    return progress * progress * (3.0 - 2.0 * progress)
-
-
-def rate_for(displacement: float) -> float:
-    """Progress per second that moves the vehicle ``displacement`` (m) from its column point at most at
-    ``RESHAPE_SPEED`` (the smoothstep's steepest slope is 1.5)."""
-    return RESHAPE_SPEED / (1.5 * max(displacement, 1e-6))
-
-
-def progress_over(shape: Shape, narrow: bool, horizon: int) -> np.ndarray:
-    """The progress at each step (H,) of the next horizon: towards the column where the way is narrow, else back."""
-    steps = np.arange(1, horizon + 1) * shape.rate * DT
-    return np.clip(shape.progress + steps if narrow else shape.progress - steps, 0.0, 1.0)
+def shares_over(shape: Shape, narrow: bool, horizon: int) -> tuple[np.ndarray, float]:
+    """The share at each step (H,) of the next horizon, towards the column where the way is narrow, else back, and
+    its pace at the end: the fastest pace that still stops at the goal with the change allowed, in steps of ``DT``
+    (module docstring)."""
+    top = RESHAPE_SPEED / shape.displacement  # share per second
+    change = RESHAPE_ACCELERATION / shape.displacement * DT  # of the pace per step
+    goal = 1.0 if narrow else 0.0
+    share, pace = shape.share, shape.pace
+    out = np.empty(horizon)
+    for k in range(horizon):
+        gap = goal - share
+        stopping = change * (math.sqrt(0.25 + 2.0 * abs(gap) / (change * DT)) - 0.5)  # stops on the goal, per step
+        pace += min(max(math.copysign(min(top, stopping), gap) - pace, -change), change)
+        share += pace * DT
+        if not 0.0 < share < 1.0:  # at a goal: at rest there
+            share, pace = min(max(share, 0.0), 1.0), 0.0
+        out[k] = share
+    return out, pace
 
 
 def bend_speed(shape: Shape, length: float, accel: float) -> float:
