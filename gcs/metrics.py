@@ -47,8 +47,10 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) ->
     ``reshaped_share`` says how much of the flight that shape differed from the nominal one.
     ``min_vehicle_distance_m`` is the least distance between two vehicles over the whole flight (where
     a formation reshapes the blend of its two shapes brings vehicles nearer each other than either
-    shape does). Reached means settled at the last sample without a collision on the way: a flight that hit
-    an obstacle reached nothing, whatever it did after. Passing nearer an obstacle than the
+    shape does). A collision is a vehicle inside an obstacle or two vehicles nearer each other than their reaches
+    (``vehicle_contact``: their propeller tips touch, :attr:`VehicleType.reach`). Reached means settled at the last
+    sample without a collision on the way: a flight that hit an obstacle or another vehicle reached nothing, whatever
+    it did after. Passing nearer an obstacle than the
     safety distance is flagged on its own (``under_safety_distance``). The executor (offline and
     live) and ``gcs replay`` take their outcome from here alike. Without a
     scenario (a log of unknown origin) what needs one is left out: whether the target was
@@ -76,16 +78,22 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) ->
             "reshaped_share": float(np.mean(pairwise_distance_error(reference, nominal).max(axis=1, initial=0.0)
                                             > RESHAPED))}
     sampled = positions[:: max(1, round(0.01 / mission.step))]  # 10 ms apart sees every hit
+    apart = np.full(0, np.inf)  # (pairs,) the least distance between each two vehicles
     if positions.shape[1] > 1:
         i, j = pair_indices(positions.shape[1])
-        row["min_vehicle_distance_m"] = float(np.linalg.norm(sampled[:, i] - sampled[:, j], axis=-1).min())
+        apart = np.linalg.norm(sampled[:, i] - sampled[:, j], axis=-1).min(axis=0)
+        row["min_vehicle_distance_m"] = float(apart.min())
     if scenario is not None:
         final = np.asarray(scenario.target) + offsets
         gaps = scenario.clearance(sampled)
         settled = np.linalg.norm(positions[-1] - final, axis=1).max() <= scenario.planner.arrival_tolerance
-        collision = bool((gaps <= 0).any())
+        contact = False
+        if len(apart):
+            reach = np.array([t.reach for t in scenario.formation.vehicle_types()])
+            contact = bool((apart < reach[i] + reach[j]).any())
+        collision = bool((gaps <= 0).any()) or contact
         row = {"reached_target": bool(leader_arrived and settled and not collision), "collision": collision,
-               "under_safety_distance": bool(gaps.min() < scenario.safety_distance),
+               "vehicle_contact": contact, "under_safety_distance": bool(gaps.min() < scenario.safety_distance),
                "min_obstacle_clearance_m": float(gaps.min())} | row
     if len(mission.cycle_seconds):
         cycle_ms = 1e3 * mission.cycle_seconds

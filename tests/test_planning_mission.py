@@ -127,3 +127,22 @@ def test_the_least_distance_between_two_vehicles_is_a_metric():
     k = len(flight.time) // 3
     flight.state[k, 1, :3] = flight.state[k, 0, :3] + [0.3, 0.0, 0.0]
     assert table6(flight, s, leader_arrived=True)["min_vehicle_distance_m"] == pytest.approx(0.3)
+
+
+def test_two_vehicles_whose_propellers_touch_collided_and_reached_nothing():
+    """Vehicles touch where they come nearer each other than their two reaches (arm plus propeller radius): then the
+    flight collided, in an obstacle-free sky, and reached no target; a hair farther apart it did not collide."""
+    from gcs.metrics import table6
+
+    s = parse_scenario(_small(obstacles=[]))
+    a, b = s.formation.vehicle_types()[:2]
+    assert a.reach == pytest.approx(a.airframe.arm_length * (1 + 2**-0.5))  # no propeller given: the X frame's most
+    touching = a.reach + b.reach
+    flight = _straight_flight(s, np.array([30.0, 20.0, 5.0]))
+    assert not table6(flight, s, leader_arrived=True)["collision"]
+    k = len(flight.time) // 3
+    for gap, collided in ((touching - 0.01, True), (touching + 0.01, False)):
+        flight.state[k, 1, :3] = flight.state[k, 0, :3] + [0.0, gap, 0.0]
+        row = table6(flight, s, leader_arrived=True)
+        assert row["vehicle_contact"] == row["collision"] == collided
+        assert row["reached_target"] == (not collided)

@@ -37,6 +37,9 @@ class Airframe(_Strict):
 
     mass: Positive = Field(description="m, kg")
     arm_length: Positive = Field(description="l, rotor axis to centre of mass, m")
+    propeller_radius: Positive | None = Field(
+        None, description="m; by default the most an X frame leaves between neighbouring rotors sqrt(2) l apart: "
+        "l / sqrt(2)")
     inertia: Vec3Positive = Field(description="[Ix, Iy, Iz], kg m^2")
     rotor_inertia: NonNegative = Field(description="J, kg m^2 (gyroscopic term)")
     drag_translational: Vec3NonNegative = Field(description="[K1, K2, K3], N s/m")
@@ -158,6 +161,12 @@ class VehicleType(_Strict):
     def drag(self) -> list[float]:
         """Drag acceleration per m/s on each axis (1/s)."""
         return [k / self.airframe.mass for k in self.airframe.drag_translational]
+
+    @property
+    def reach(self) -> float:
+        """m from the centre of mass to the farthest propeller tip: two vehicles nearer than their reaches touch."""
+        a = self.airframe
+        return a.arm_length + (a.arm_length / math.sqrt(2.0) if a.propeller_radius is None else a.propeller_radius)
 
     @property
     def hover_speed(self) -> float:

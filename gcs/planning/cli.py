@@ -13,6 +13,7 @@ from gcs.mission.flight_paths import flight_paths
 TABLE6 = (  # metric, label, format: the paper's Table 6 rows, then ours
     ("reached_target", "reach target", "{}"),
     ("collision", "collision", "{}"),
+    ("vehicle_contact", "two vehicles touched", "{}"),
     ("under_safety_distance", "under safety distance", "{}"),
     ("min_obstacle_clearance_m", "min clearance (m)", "{:.2f}"),
     ("min_vehicle_distance_m", "min vehicle distance (m)", "{:.2f}"),

@@ -213,6 +213,7 @@ async function select(id, auto = false) {
 const RESULT_ROWS = [
   ["reached_target", "reached target", (v) => (v ? "yes" : "no")],
   ["collision", "collision", (v) => (v ? "yes" : "no")],
+  ["vehicle_contact", "two vehicles touched", (v) => (v ? "yes" : "no")],
   ["under_safety_distance", "under safety distance", (v) => (v ? "yes" : "no")],
   ["min_obstacle_clearance_m", "least clearance (m)", (v) => (v == null ? "no obstacles" : v.toFixed(2))],
   ["min_vehicle_distance_m", "least vehicle distance (m)", (v) => v.toFixed(2)],
@@ -222,6 +223,7 @@ const RESULT_ROWS = [
   ["flight_time_s", "flight time (s)", (v) => v.toFixed(1)],
   ["path_length_m", "path length (m)", (v) => v.toFixed(1)],
   ["planning_cycle_ms", "planning cycle (ms)", (v) => `p50 ${v.p50.toFixed(1)}, p95 ${v.p95.toFixed(1)}, max ${v.max.toFixed(1)}`],
+  ["planning_cycle_cpu_ms", "its processor time (ms)", (v) => `p50 ${v.p50.toFixed(1)}, p95 ${v.p95.toFixed(1)}, max ${v.max.toFixed(1)}`],
   ["late_cycles", "late cycles", (v) => `${v}`],
 ];
 
