@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from gcs.core.scenario import parse_scenario
+from gcs.core.settings import GUSTY_WIND
 from gcs.metrics import Mission, table6
 from gcs.mission.flight_paths import fly_offline
 from gcs.planning.clearance import APART, keep_apart
@@ -64,7 +65,7 @@ def test_the_column_flies_no_faster_than_its_sharpest_bend_behind_the_leader_can
 
 
 def test_the_share_moves_within_the_reshaping_speed_and_acceleration_also_where_it_turns_back():
-    """A column whose vehicle that moves most has 4 m to go forms in 4 / 2 + 2 / 1.5 = 3.33 s; half way in the way
+    """A column whose vehicle that moves most has 4 m to go forms in 4 / 2 + 2 / 1.25 = 3.6 s; half way in the way
     turns wide and the share turns back without a jump in any vehicle's velocity (a share at a constant rate jumped
     by twice the reshaping speed there)."""
     moved = 4.0
@@ -89,7 +90,7 @@ def test_the_share_moves_within_the_reshaping_speed_and_acceleration_also_where_
     share = np.concatenate([[0.0], rising, back])
     speed = np.diff(share) / DT * moved  # m/s of the vehicle that moves most, relative to the leader
     assert np.abs(speed).max() <= RESHAPE_SPEED + 1e-9
-    # within the acceleration; the step that lands on the goal ends the pace a little sooner (0.17 m/s^2 here)
+    # within the acceleration; the step that lands on the goal ends the pace a little sooner (0.17 m/s^2 at 1.5)
     assert np.abs(np.diff(speed)).max() / DT <= RESHAPE_ACCELERATION + 0.2
     assert speed.min() < -1.0  # it did turn back, and came to rest nominal
     assert rest.share == 0.0 and rest.pace == 0.0 and rest.nominal
@@ -104,6 +105,21 @@ def test_the_nominal_formation_fits_open_air_and_not_the_door():
     near = problem.guide.path_from(start, 200.0, 1.0)
     before = near[np.argmin(np.abs(near[:, 0] - (wall - 15.0)))]  # 15 m before the wall, on the way to the door
     assert not fits_ahead(s, problem.guide, before, OFFSETS)
+
+
+def test_in_gusty_wind_a_column_that_turns_back_as_the_leader_brakes_keeps_its_vehicles_apart():
+    """Corridor 9 in the gusty wind file: half way out of a column the way ahead turns narrow again while the leader
+    brakes, with a gust of 3.4 m/s^2 from behind. The leader plans within every budget less what a reshaping may ask
+    on top; when it took all the wind left, the light vehicle at the column's back could not brake for its point,
+    overshot it by 2.6 m and came 0.02 m from the vehicle ahead. Now no two come nearer each other than their
+    rotors and a spacing's quarter (0.79 + 0.5 m; 1.61 m measured)."""
+    s = suite_map("corridor", 9)
+    m = fly_offline(s, wind=GUSTY_WIND, progress=False).result
+    print({k: m[k] for k in ("reached_target", "min_vehicle_distance_m", "min_obstacle_clearance_m", "mean_speed_mps",
+                             "tracking_error_m", "formation_stability")})
+    reach = max(t.reach for t in s.formation.vehicle_types())
+    assert m["reached_target"] and not m["collision"] and not m["under_safety_distance"]
+    assert m["min_vehicle_distance_m"] >= 2 * reach + 0.25 * spacing(s.formation.offsets)
 
 
 def test_a_door_as_wide_as_the_formation_plus_twice_the_safety_distance_is_flown_in_a_column_and_left_nominal():

@@ -63,8 +63,8 @@ def test_a_wind_stronger_than_the_budget_is_cut_to_leave_the_plan_its_least_shar
 def test_the_paper_mission_in_gusty_wind_keeps_both_types_on_their_points():
     """Issue 18 part 3. Before: the plan overshot the target by 1.7 m and a light vehicle fell 2.2 m behind its point
     braking with the wind behind it (formation stability 88.9 %); a heavy one climbed 1 m off its point under
-    saturated attitude control. Measured now: stability 100 %, every vehicle within 0.62 m of its point (0.31 m
-    before its stops were planned against the recent gusts; the heavy vehicle 4 is the one off), 7.5 m/s."""
+    saturated attitude control. Measured now: stability 100 %, every vehicle within 0.45 m of its point (0.62 m
+    before the leader left every vehicle the 1.25 m/s^2 a reshaping may ask on top), 7.0 m/s (7.5 before that)."""
     s = load_scenario(PAPER_SCENARIO)
     executor = fly_offline(s, wind=GUSTY_WIND, progress=False)
     m = executor.result
@@ -80,6 +80,8 @@ def test_the_paper_mission_in_gusty_wind_keeps_both_types_on_their_points():
           "largest error per vehicle", error.max(axis=0), "past the final points", past)
     assert m["reached_target"] and not m["under_safety_distance"]
     assert m["formation_stability"] >= 0.98
-    assert error.max() <= 0.7  # 0.62 m measured: a vehicle as far off its point as the arrival tolerance's 1 m fails
+    assert error.max() <= 0.7  # 0.45 m measured: a vehicle as far off its point as the arrival tolerance's 1 m fails
     assert past.max() <= 0.5  # stopped on them, not flown through: a light vehicle went 3.6 m past before
-    assert m["mean_speed_mps"] >= 7.0  # the wind costs speed, within what the acceleration budget explains
+    # the wind costs speed, within what the acceleration budget explains: 7.0 m/s measured; another machine's round-off
+    # moved the calm paper mission's speed by 0.4 %, and this bound leaves 3 %
+    assert m["mean_speed_mps"] >= 6.8

@@ -117,8 +117,9 @@ class Problem:
 
     @cached_property
     def budgets(self) -> np.ndarray:
-        """Each vehicle's horizontal acceleration budget (N, 2) beside the wind (gcs.planning.wind.budget)."""
-        return np.array([budget(t) for t in self.types])
+        """Each vehicle's horizontal acceleration budget (N, 2) beside the wind (gcs.planning.wind.budget), less what
+        a reshaping may ask of it on top of the leader's plan."""
+        return np.array([budget(t) for t in self.types]) - reshaping.RESHAPE_ACCELERATION
 
     @cached_property
     def spacing(self) -> float:

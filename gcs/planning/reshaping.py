@@ -33,9 +33,11 @@ from gcs.vehicle.dynamics import DT
 BUFFER = 0.5  # m beyond the safety distance: a vehicle flies within about this of its planned point in gusty wind
 LOOKAHEAD = 24.0  # m of the way ahead checked: a column forms in 2-3 s, while the leader flies 16-24 m
 RESHAPE_SPEED = 2.0  # m/s: how fast the vehicle that moves most moves relative to the leader while reshaping
-# m/s^2: how fast it changes that speed: what the leader's 3.5 m/s^2 leaves of the vehicles' 5 m/s^2 per axis (a
-# 6 m move takes 4.3 s, about what a smoothstep at the reshaping speed took)
-RESHAPE_ACCELERATION = 1.5
+# m/s^2: how fast it changes that speed: what the leader's 3.5 m/s^2 leaves of the 4.75 m/s^2 per axis a plan may ask
+# of this project's vehicles. The leader plans within every vehicle's budget less this, in any wind, so that a reshaping
+# always has it on top (it had none in a gust, and a light vehicle at the back of a column forming as the leader braked
+# overshot its point by 2.6 m into the one ahead). A 6 m move takes 4.6 s.
+RESHAPE_ACCELERATION = 1.25
 CHECK_EVERY = 1.0  # m between the points of the way that are checked
 BEND_STEP = 0.5  # m between the trail's points its bends are measured from
 BEND_MIN = 1.0  # m/s: the column's least speed where the leader turned on the spot
