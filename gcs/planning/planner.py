@@ -118,8 +118,9 @@ class Problem:
     @cached_property
     def budgets(self) -> np.ndarray:
         """Each vehicle's horizontal acceleration budget (N, 2) beside the wind (gcs.planning.wind.budget), less what
-        a reshaping may ask of it on top of the leader's plan."""
-        return np.array([budget(t) for t in self.types]) - reshaping.RESHAPE_ACCELERATION
+        a reshaping may ask of it on top of the leader's plan (a lone vehicle never reshapes)."""
+        reserve = reshaping.RESHAPE_ACCELERATION if len(self.types) > 1 else 0.0
+        return np.array([budget(t) for t in self.types]) - reserve
 
     @cached_property
     def spacing(self) -> float:
