@@ -89,6 +89,14 @@ class Console:
                 out[int(el.get_attribute("data-sysid"))] = np.array([float(x) for x in text.split(",")])
         return out
 
+    def wait_positions(self, count: int, timeout: float) -> dict[int, np.ndarray]:
+        """The positions once ``count`` vehicles show one: each panel fills with its vehicle's first telemetry, which
+        can come after the console's own link is up."""
+        deadline = time.monotonic() + timeout
+        while len(shown := self.positions()) < count and time.monotonic() < deadline:
+            self.page.wait_for_timeout(250)
+        return shown
+
     def upload(self, path: Path | None = None, text: str | None = None, land: bool = False) -> None:
         if path is not None:
             self.page.set_input_files("#file", str(path))  # the file picker, as an operator would
@@ -292,7 +300,7 @@ def _fly(browser, rig) -> tuple[Console, str]:
         c.upload(path=PAPER_SCENARIO)
         mission = c.uploaded_id()
         assert c.wait_state({"queued"}, 10) == "queued"
-        before = c.positions()
+        before = c.wait_positions(4, 30)
         assert sorted(before) == [1, 2, 3, 4]
         c.page.click("#start")
         c.wait_state({"flying"}, 90)  # the planner's warm-up takes 10-30 s on this machine, the take-off a few
