@@ -84,8 +84,11 @@ def calibration_scenario(formation: Formation, origin: GeodeticOrigin, low, high
         "origin": origin.model_dump(), "formation": formation.model_dump(),
         "target": excitation_end(formation, low, high, takeoff_altitude),
         "map": {"min": bottom.tolist(), "max": top.tolist(), "resolution": resolution},
-        # the planner settings are checked but unused (an ExcitationPlanner flies it): none that needs a model file
-        "planner": {"predictor": "mass_point", "time_limit": duration + TIME_MARGIN, "arrival_tolerance": 0.5}})
+        # the planner settings are checked but unused (an ExcitationPlanner flies it): none that needs a model file.
+        # The arrival tolerance is the planner's default 1 m: PX4 holds an airframe it has not been tuned for within
+        # 0.5-0.66 m (SIH at 1.5 kg with 7 N rotors wandered so, at PX4's speed factor 2, for 5 s after the end),
+        # and how near the end point it stops is not what a calibration measures
+        "planner": {"predictor": "mass_point", "time_limit": duration + TIME_MARGIN}})
 
 
 class ExcitationPlanner:
