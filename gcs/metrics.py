@@ -14,6 +14,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from gcs.core.scenario import Scenario
+    from gcs.core.vehicle_types import VehicleType
 
 FORMATION_TOLERANCE = 0.5  # m, the paper's formation-stability band on d(UAV1, UAV2) (paper section 4, Table 6)
 RESHAPED = 0.01  # m: a pair's intended distance this far from the nominal is a reshaped formation (MAVLink's float32
@@ -36,8 +37,10 @@ class Mission:
     cycle_cpu_seconds: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (cycles,) and its processor time
 
 
-def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) -> dict:
-    """The paper's Table 6 row and the planner's timing.
+def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool,
+           types: list[VehicleType] | None = None) -> dict:
+    """The paper's Table 6 row and the planner's timing; ``types``: the vehicle types flown (None: the scenario's
+    as the vehicle-type files say now).
 
     Distance, flight time and speed run to the first sample with every vehicle within the
     arrival tolerance of its final point (the executor then flies on until the formation has
@@ -78,19 +81,16 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool) ->
             "reshaped_share": float(np.mean(pairwise_distance_error(reference, nominal).max(axis=1, initial=0.0)
                                             > RESHAPED))}
     sampled = positions[:: max(1, round(0.01 / mission.step))]  # 10 ms apart sees every hit
-    apart = np.full(0, np.inf)  # (pairs,) the least distance between each two vehicles
-    if positions.shape[1] > 1:
-        i, j = pair_indices(positions.shape[1])
-        apart = np.linalg.norm(sampled[:, i] - sampled[:, j], axis=-1).min(axis=0)
+    i, j = pair_indices(positions.shape[1])
+    apart = np.linalg.norm(sampled[:, i] - sampled[:, j], axis=-1).min(axis=0)  # (pairs,) each pair's least distance
+    if len(apart):
         row["min_vehicle_distance_m"] = float(apart.min())
     if scenario is not None:
         final = np.asarray(scenario.target) + offsets
         gaps = scenario.clearance(sampled)
         settled = np.linalg.norm(positions[-1] - final, axis=1).max() <= scenario.planner.arrival_tolerance
-        contact = False
-        if len(apart):
-            reach = np.array([t.reach for t in scenario.formation.vehicle_types()])
-            contact = bool((apart < reach[i] + reach[j]).any())
+        reach = np.array([t.reach for t in types or scenario.formation.vehicle_types()])
+        contact = bool((apart < reach[i] + reach[j]).any())
         collision = bool((gaps <= 0).any()) or contact
         row = {"reached_target": bool(leader_arrived and settled and not collision), "collision": collision,
                "vehicle_contact": contact, "under_safety_distance": bool(gaps.min() < scenario.safety_distance),

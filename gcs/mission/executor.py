@@ -591,7 +591,7 @@ class MissionExecutor:
         self.mission = Mission(t - t[0], np.array(r.state), np.array(r.targets), np.concatenate(r.leader),
                                np.array(r.costs), np.array(r.params), np.array(r.cycle_seconds), {}, r.step,
                                np.array(r.cycle_cpu_seconds))
-        self.result = json_safe(table6(self.mission, self.scenario, self._arrived) | {
+        self.result = json_safe(table6(self.mission, self.scenario, self._arrived, self.types) | {
             "late_cycles": self.progress.late_cycles,
             "short_searches": self.progress.short_searches,
             "tracking_error_per_vehicle_m": dict(zip(map(str, self.sysids), np.linalg.norm(
