@@ -121,7 +121,12 @@ def record(scenario: Scenario, out: Path, options: dict, command: str = "") -> R
     """Fly ``scenario`` (see :func:`fly`) and write it as a recording in folder ``out``."""
     work = RUNS_KEPT / out.name  # a MAVLink run (full .tlog, result.json, plot) stays here, outside the corpus
     shutil.rmtree(work, ignore_errors=True)
-    flown = fly(scenario, options, work)
+    return write_recording(fly(scenario, options, work), scenario, out, options, command, work)
+
+
+def write_recording(flown: MissionExecutor, scenario: Scenario, out: Path, options: dict, command: str = "",
+                    work: Path | None = None) -> Recording:
+    """A mission :func:`fly` flew, as a recording in folder ``out``; ``work``: the MAVLink flight's (its .tlog)."""
     mission = flown.mission
     t, positions, targets = decimate(mission)
     info = {
@@ -157,6 +162,9 @@ def _keep_tlog(tlog: Path, scenario: Scenario, out: Path) -> dict:
 def load_recording(folder: Path) -> Recording:
     data = np.load(folder / "trajectory.npz")
     info = json.loads((folder / "recording.json").read_text())
+    wind = info["flown"].get("wind")
+    if wind and (folder / wind).is_file():  # a wind file kept beside the recording (a campaign's)
+        info["flown"]["wind"] = str(folder / wind)
     return Recording(load_scenario(folder / "scenario.yaml"), data["time"], data["positions"], data["targets"], info)
 
 

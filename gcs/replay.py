@@ -387,18 +387,38 @@ def plot_replay(result: Replay, path: str | Path, scenario: Scenario | None = No
                title=title or f"replay: {result.window} flight, {result.metrics['flight_time_s']:.1f} s")
 
 
+def replay_recording(folder: Path, step: float = STEP) -> tuple[Replay, Scenario]:
+    """A recording's folder (``gcs record``, ``gcs campaign``) read back with its scenario: its .tlog where it kept
+    one (a MAVLink flight's), else the trajectory it keeps (every vehicle's position and target at 20 Hz)."""
+    from gcs.recordings import SAMPLE_RATE, load_recording
+
+    rec = load_recording(folder)
+    if "tlog" in rec.info:
+        return replay(folder / rec.info["tlog"]["file"], rec.scenario, step,
+                      rec.info["tlog"]["setpoint_period_s"]), rec.scenario
+    positions, targets = rec.positions.astype(np.float64), rec.targets.astype(np.float64)
+    metrics = _metrics(rec.scenario, rec.time, positions, targets, 1.0 / SAMPLE_RATE)
+    return Replay([v.sysid for v in rec.scenario.formation.vehicles], rec.time, positions, targets, 0.0,
+                  "recorded trajectory", metrics, None, 0, []), rec.scenario
+
+
 def replay_command(args) -> int:
     scenario = load_scenario(find_scenario(args.scenario)) if args.scenario else None
     try:
-        result = replay(args.tlog, scenario, args.step, args.setpoint_period)
+        if args.tlog.is_dir():
+            result, scenario = replay_recording(args.tlog, args.step)
+        else:
+            result = replay(args.tlog, scenario, args.step, args.setpoint_period)
     except (OSError, ValueError) as exc:
         print(f"error: {args.tlog}: {exc}", file=sys.stderr)
         return 2
     for w in result.warnings:
         print(f"warning: {args.tlog}: {w}", file=sys.stderr)
     m = result.metrics
-    print(f"{args.tlog}: vehicles {result.sysids}, {result.messages} messages, {result.window} flight of "
-          f"{m['flight_time_s']:.2f} s ({len(result.time)} samples every {args.step * 1e3:g} ms)")
+    every = float(np.median(np.diff(result.time))) if len(result.time) > 1 else args.step
+    print(f"{args.tlog}: vehicles {result.sysids}, " + (f"{result.messages} messages, " if result.messages else "")
+          + f"{result.window} flight of {m['flight_time_s']:.2f} s ({len(result.time)} samples every "
+          f"{every * 1e3:.3g} ms)")
     for key, value in m.items():
         if isinstance(value, float):
             print(f"  {key:<28} {value:.4f}" if math.isfinite(value) else f"  {key:<28} {value}")
@@ -417,7 +437,7 @@ def add_commands(sub) -> None:
                        description="Read a MAVLink telemetry log (ours or any PX4 .tlog; .tlog.gz too) through the "
                        "ground station's telemetry decoding, align the vehicles in time and in the world frame and "
                        "compute the Table 6 metrics of the flight. A damaged log is read up to the damage (exit 1).")
-    p.add_argument("tlog", type=Path)
+    p.add_argument("tlog", type=Path, help="a .tlog (.tlog.gz), or a recording's folder (gcs record, gcs campaign)")
     p.add_argument("--scenario", help="the mission's scenario (a file or a name): world origin, formation, target, "
                    "obstacles")
     p.add_argument("--json", type=Path, help="write the metrics and what was read here")

@@ -156,3 +156,21 @@ def test_cli_writes_json_and_plot_and_exits_1_on_damage(corpus_log, tmp_path, ca
     cut.write_bytes(data[:log.offsets[len(log.offsets) // 2] + 5])
     assert main(["replay", str(cut), "--scenario", str(folder / "scenario.yaml")]) == 1
     assert "damaged at byte" in capsys.readouterr().err
+
+
+def test_a_recordings_folder_replays_through_its_tlog_and_otherwise_through_its_trajectory(capsys):
+    from gcs.recordings import METRIC_TOLERANCES
+    from gcs.replay import replay_recording
+
+    for folder in LOGS:  # a MAVLink recording: its kept .tlog, the same metrics as stored
+        result, _ = replay_recording(folder)
+        assert json.loads(json.dumps(result.metrics)) == load_recording(folder).info["replay"]
+    offline = CORPUS / "paper"
+    result, scenario = replay_recording(offline)
+    assert result.window == "recorded trajectory" and scenario.name == "paper"
+    recorded = load_recording(offline).info["metrics"]
+    for key, value in recorded.items():  # the 20 Hz trajectory measures the flight within a re-flight's tolerances
+        absolute, relative = METRIC_TOLERANCES[key]
+        assert result.metrics[key] == pytest.approx(value, abs=absolute, rel=relative), key
+    assert main(["replay", str(offline)]) == 0
+    assert "recorded trajectory flight of" in capsys.readouterr().out
