@@ -11,6 +11,7 @@ Commands:
   train           train a trajectory-predictor network
   evaluate-predictors  the paper's Tables 3-5 for every predictor
   calibrate       fly a bounded excitation on live vehicles and record it for learning
+  campaign        many missions (or trainings) from one document, on a local Ray instance or a Ray cluster
   learn           learn a vehicle's closed-loop response from its flight logs (.ulg, .tlog)
   plan            fly a scenario offline with the receding-horizon planner (Table 6)
   record          fly a scenario (offline, or over MAVLink) and keep it as a regression recording
@@ -111,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dir", type=Path, help="folder of types (default: the settings' folders, then the packaged one)")
     p.set_defaults(func=vehicle_types)
     from gcs.calibration.cli import add_commands as add_calibration
+    from gcs.campaign.cli import add_commands as add_campaign
     from gcs.fly import add_commands as add_fly
     from gcs.logs.cli import add_commands as add_logs
     from gcs.planning.cli import add_commands as add_planning
@@ -119,6 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     from gcs.replay import add_commands as add_replay
 
     add_calibration(sub)
+    add_campaign(sub)
     add_fly(sub)
     add_logs(sub)
     add_commands(sub)
