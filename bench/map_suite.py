@@ -1,87 +1,81 @@
 """Every method on the seeded map suite (gcs.planning.map_suite), calm, light and gusty: pass rates by class.
 
     .venv/bin/python bench/map_suite.py [--seeds 4] [--classes door forest] [--winds calm gusty]
-                                        [--methods proposed mass-point] [--json out/bench/map_suite.json]
+                                        [--methods proposed mass-point] [--workers 2] [--address HOST:PORT]
+                                        [--out out/bench/map_suite]
 
-A pass is reached (which a collision never is), no collision and no vehicle nearer an obstacle
-than the safety distance. Prints one row per mission as it lands, then pass rates per class,
-method and wind and the Table 6 means of each method; writes every row to JSON.
+A campaign (gcs campaign) of every class x seed x method x wind, on a local Ray instance (or the
+cluster at --address): its folder holds the results table, the report (index.html) and the
+worst missions' recordings, and the same command again resumes it. A pass is reached (which a
+collision never is), no collision and no vehicle nearer an obstacle than the safety distance.
+Prints the pass rates per class, method and wind, the planning cycle's worst p95 per class and
+the Table 6 means of each method over its passed missions; writes them to OUT/map_suite.json.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+import yaml
 
-from gcs.core.settings import GUSTY_WIND
-from gcs.mission.flight_paths import fly_offline
-from gcs.planning.map_suite import CLASSES, suite_map
+from gcs.campaign.results import Results
+from gcs.campaign.runner import run_campaign
+from gcs.core.methods import METHOD_NAMES
+from gcs.planning.map_suite import CLASSES
 
-WINDS = {"calm": None, "light": GUSTY_WIND.with_name("light.yaml"), "gusty": GUSTY_WIND}
-METHODS = ("proposed", "apf-fixed", "mass-point")
+WINDS = ("calm", "light", "gusty")
 MEANS = ("flight_time_s", "mean_speed_mps", "tracking_error_m", "formation_stability", "min_obstacle_clearance_m")
 
 
-def passed(m: dict) -> bool:
-    return bool(m["reached_target"] and not m["collision"] and not m["under_safety_distance"])
-
-
-def _p95(m: dict, key: str) -> float:
-    return m[key]["p95"] if key in m else float("nan")
+def rate(rows: list[dict], kind: str, method: str, wind: str) -> float:
+    chosen = [r["passed"] for r in rows if (r["class"], r["method"], r["wind"]) == (kind, method, wind)]
+    return float(np.mean(chosen)) if chosen else float("nan")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=4, help="maps per class")
     parser.add_argument("--classes", nargs="+", choices=CLASSES, default=list(CLASSES))
-    parser.add_argument("--winds", nargs="+", choices=tuple(WINDS), default=list(WINDS))
-    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
-    parser.add_argument("--json", type=Path, default=Path("out/bench/map_suite.json"))
+    parser.add_argument("--winds", nargs="+", choices=WINDS, default=list(WINDS))
+    parser.add_argument("--methods", nargs="+", choices=METHOD_NAMES, default=list(METHOD_NAMES))
+    parser.add_argument("--workers", type=int, help="missions at once (default: every core)")
+    parser.add_argument("--address", help="a Ray cluster to run on (default: a local instance)")
+    parser.add_argument("--out", type=Path, default=Path("out/bench/map_suite"))
     args = parser.parse_args()
-    rows = []
-    for kind in args.classes:
-        for seed in range(args.seeds):
-            base = suite_map(kind, seed)
-            for method in args.methods:
-                scenario = base.model_copy(update={"planner": base.planner.model_copy(update={"method": method})})
-                for wind in args.winds:
-                    flown = fly_offline(scenario, wind=WINDS[wind], progress=False)
-                    m = dict(flown.result or {})
-                    row = {"class": kind, "seed": seed, "method": method, "wind": wind, "state": flown.state.value,
-                           "reason": flown.reason, "passed": passed(m) if m else False} | m
-                    rows.append(row)
-                    print(f"{kind:>10} {seed:>3} {method:>10} {wind:>6}  {'pass' if row['passed'] else 'FAIL'}  "
-                          f"{flown.state.value:<9} clearance {m.get('min_obstacle_clearance_m', float('nan')):6.2f} m"
-                          f"  vehicles {m.get('min_vehicle_distance_m', float('nan')):5.2f} m  cycle p95 "
-                          f"{_p95(m, 'planning_cycle_ms'):5.1f} ms, processor {_p95(m, 'planning_cycle_cpu_ms'):5.1f}"
-                          + (f"  ({flown.reason})" if flown.reason else ""), flush=True)
-    rates = defaultdict(list)
-    for r in rows:
-        rates[(r["class"], r["method"], r["wind"])].append(r["passed"])
+    args.out.mkdir(parents=True, exist_ok=True)
+    document = args.out / "campaign.yaml"
+    document.write_text(yaml.safe_dump({
+        "name": "map_suite", "scenarios": [{"map_class": args.classes, "seeds": args.seeds}], "winds": args.winds,
+        "methods": args.methods}, sort_keys=False))
+    summary = run_campaign(document, args.out, args.address, args.workers)
+    results = Results(args.out / "results.sqlite")
+    rows = [r for r in results.rows() if r["class"] in args.classes and r["method"] in args.methods
+            and r["wind"] in args.winds and r["map_seed"] < args.seeds]
+    results.close()
     print(f"\n{'class':>10} {'method':>10} " + " ".join(f"{w:>8}" for w in args.winds))
     for kind in args.classes:
         for method in args.methods:
-            print(f"{kind:>10} {method:>10} " + " ".join(
-                f"{np.mean(rates[(kind, method, w)]):>8.0%}" for w in args.winds))
+            print(f"{kind:>10} {method:>10} " + " ".join(f"{rate(rows, kind, method, w):>8.0%}" for w in args.winds))
     print("\nPlanning cycle p95, the worst of each class (wall clock / the planner thread's processor time, ms):")
     for kind in args.classes:
         for method in args.methods:
-            done = [r for r in rows if r["class"] == kind and r["method"] == method and "planning_cycle_ms" in r]
-            print(f"{kind:>10} {method:>10} " + (f"{max(_p95(r, 'planning_cycle_ms') for r in done):6.1f} / "
-                                               f"{max(_p95(r, 'planning_cycle_cpu_ms') for r in done):6.1f}"
+            done = [r for r in rows if r["class"] == kind and r["method"] == method
+                    and r.get("planning_cycle_ms_p95") is not None]
+            print(f"{kind:>10} {method:>10} " + (f"{max(r['planning_cycle_ms_p95'] for r in done):6.1f} / "
+                                               f"{max(r['planning_cycle_cpu_ms_p95'] for r in done):6.1f}"
                                                if done else "none flown"))
     print("\nTable 6 means over the passed missions:")
+    means = {}
     for method in args.methods:
         done = [r for r in rows if r["method"] == method and r["passed"]]
-        print(f"{method:>10} " + "  ".join(f"{k} {np.mean([r[k] for r in done]):.3f}" for k in MEANS) if done else
-              f"{method:>10} none passed")
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(rows, indent=1, default=str))
-    print(f"wrote {args.json}")
+        means[method] = {k: float(np.mean([r[k] for r in done])) for k in MEANS} if done else {}
+        print(f"{method:>10} " + ("  ".join(f"{k} {v:.3f}" for k, v in means[method].items()) or "none passed"))
+    out = args.out / "map_suite.json"
+    out.write_text(json.dumps({"pass_rates": summary["pass_rates_split"], "means": means}, indent=1))
+    print(f"wrote {out}; the report: {args.out / 'index.html'}")
 
 
 if __name__ == "__main__":
