@@ -24,8 +24,8 @@ def test_every_problem_of_a_document_is_reported_with_the_path_of_its_field():
     with pytest.raises(CampaignError) as caught:
         parse_campaign(doc, "bad.yaml")
     errors = dict(caught.value.errors)
-    assert set(errors) == {"colour", "seeds", "sample.count", "scenarios.0.map_class.0", "scenarios.1.random_field.size",
-                           "scenarios.2", "methods.1", "winds.1.level"}
+    assert set(errors) == {"colour", "seeds", "sample.count", "scenarios.0.map_class.0",
+                           "scenarios.1.random_field.size", "scenarios.2", "methods.1", "winds.1.level"}
     assert "'door'" in errors["scenarios.0.map_class.0"] and "1 to 100000" in errors["seeds"]
     assert str(caught.value).startswith("bad.yaml: ")
 
@@ -49,7 +49,7 @@ def test_a_training_setting_gcs_train_does_not_have_and_flights_too_short_to_tes
 
 
 def test_the_grid_is_every_combination_and_a_fixed_predictor_method_is_not_multiplied_by_predictors():
-    campaign, tasks = parse_campaign(GRID)
+    _, tasks = parse_campaign(GRID)
     maps, winds, seeds = 2 * 3 + 1, 3, 2
     assert len(tasks) == maps * winds * seeds * (2 + 1)  # proposed x 2 predictors, mass-point flies its own
     assert len({t.key for t in tasks}) == len(tasks)
@@ -85,7 +85,7 @@ def test_a_sample_is_a_seeded_subset_in_the_grids_order():
 
 
 def test_the_packaged_clutter_campaign_is_200_missions_over_every_class():
-    campaign, tasks = load_campaign("clutter")
+    _, tasks = load_campaign("clutter")
     assert len(tasks) == 200
     assert {t.params["class"] for t in tasks} == {"door", "window", "forest", "trap", "start_near", "climb",
                                                    "overhang", "corridor"}
@@ -109,6 +109,7 @@ def test_gcs_campaign_refuses_an_invalid_document_naming_every_field_and_runs_no
 def test_a_pass_rates_interval_is_wilsons_and_a_means_is_students():
     low, high = wilson(0, 10)  # Wilson's interval is not empty at 0 passes: (0, z^2 / (n + z^2))
     assert low == 0.0 and high == pytest.approx(1.959964**2 / (10 + 1.959964**2), rel=1e-6)
+    assert all(wilson(n, n)[1] == 1.0 and wilson(0, n)[0] == 0.0 for n in range(1, 500))  # round-off kept out
     low, high = wilson(50, 100)
     assert (low, high) == pytest.approx((0.4038, 0.5962), abs=1e-4)  # the textbook figure for 50 / 100
     s = mean_interval([1.0, 2.0, 3.0, float("nan"), None])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 import sys
 from pathlib import Path
@@ -11,7 +12,7 @@ from gcs.campaign.document import CampaignError
 
 def print_summary(s: dict) -> None:
     print(f"\n{s['done']} of {s['tasks']} tasks done, {s['passed']} passed")
-    for r in s["pass_rates"]:
+    for r in s["pass_rates_overall"] + s["pass_rates"]:
         what = " ".join(str(v) for k, v in r.items() if k not in ("passed", "n", "rate", "ci_low", "ci_high"))
         print(f"  {what:<32} {r['passed']:>5} / {r['n']:<5} {r['rate']:6.1%}  (95 % {r['ci_low']:.1%}-"
               f"{r['ci_high']:.1%})")
@@ -47,6 +48,13 @@ def campaign_command(args) -> int:
     return 0
 
 
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: a campaign needs at least one worker")
+    return value
+
+
 def add_commands(sub) -> None:
     p = sub.add_parser("campaign", help="run many missions (or trainings) from one document, locally or on Ray",
                        description="Expand a campaign document (maps, winds, formations, vehicle types, methods, "
@@ -57,7 +65,7 @@ def add_commands(sub) -> None:
     p.add_argument("document", type=Path, help="the campaign document (YAML or JSON; see docs/campaigns.md)")
     p.add_argument("--out", type=Path, help="the campaign's folder (default: out/campaigns/NAME)")
     p.add_argument("--address", help="a running Ray cluster (e.g. 127.0.0.1:6379); default: a local instance")
-    p.add_argument("--workers", type=int, help="tasks at once (default: every CPU of the instance or cluster)")
+    p.add_argument("--workers", type=_positive, help="tasks at once (default: every CPU of the instance or cluster)")
     p.add_argument("--engine", choices=("ray", "processes"),
                    help="default: ray where it is installed, else this machine's processes")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -40,7 +40,8 @@ def wilson(passes: int, n: int) -> tuple[float, float]:
     p, z2 = passes / n, Z95**2
     centre = (p + z2 / (2 * n)) / (1 + z2 / n)
     half = Z95 * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # the interval holds the rate, although round-off can put 1.0 a hair above a bound of 1 (10 of 10 passes)
+    return max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half))
 
 
 def mean_interval(values) -> dict:
@@ -175,11 +176,14 @@ def write_report(kind: str, name: str, rows: list[dict], out: Path, worst: list[
     by, split = groups(kind)
     rates = pass_rates(rows, by)
     split_rates = pass_rates(rows, (*by, *split))
+    overall = pass_rates(rows, (by[1],)) + pass_rates(rows, (by[1], *split))
     statistics = {}
-    for group in sorted({r.get(by[1]) for r in rows}, key=str):
-        mine = [r for r in rows if r.get(by[1]) == group]
-        statistics[str(group)] = {m: mean_interval(r.get(m) for r in mine)
-                                  for m in (MISSION_STATISTICS if kind == "missions" else TRAINING_STATISTICS)}
+    for keys in ((by[1],), (by[1], *split)):  # by method, then by method and wind (or network, and setting)
+        for group in sorted({tuple(r.get(k) for k in keys) for r in rows}, key=str):
+            mine = [r for r in rows if tuple(r.get(k) for k in keys) == group]
+            statistics[", ".join(map(str, group))] = {
+                m: mean_interval(r.get(m) for r in mine)
+                for m in (MISSION_STATISTICS if kind == "missions" else TRAINING_STATISTICS)}
     csv_path = out / "results.csv"
     write_csv(rows, csv_path)
     parquet = write_parquet(csv_path)
@@ -189,6 +193,7 @@ def write_report(kind: str, name: str, rows: list[dict], out: Path, worst: list[
     failures = [{k: r.get(k) for k in ("key", *by, *split, "status", "reason")} for r in rows if not r["passed"]]
     summary = {"name": name, "kind": kind, "tasks": total, "done": len(rows),
                "passed": sum(bool(r["passed"]) for r in rows), "pass_rates": rates, "pass_rates_split": split_rates,
+               "pass_rates_overall": overall,
                "statistics": statistics, "worst": worst, "failures": failures,
                "files": {"csv": csv_path.name, "parquet": parquet and parquet.name}}
     (out / "report.json").write_text(json.dumps(summary, indent=1, default=str))
@@ -210,12 +215,15 @@ td,th{{border:1px solid #bbb;padding:2px 8px;text-align:right}} th{{background:#
 <p>{s['done']} of {s['tasks']} tasks done, {s['passed']} passed. Every task's row: <a href="{s['files']['csv']}">
 {s['files']['csv']}</a>{f' (<a href="{s["files"]["parquet"]}">Parquet</a>)' if s['files']['parquet'] else ''}.
 Intervals are 95 %: Wilson's for pass rates, Student's t for means.</p>
+<h2>Pass rates by {by[1]}, and by {by[1]} and {' and '.join(split)}</h2>{_table(s['pass_rates_overall'],
+                                                                      [by[1], *split, 'passed', 'n', 'rate', 'ci_low',
+                                                                       'ci_high'], pct)}
 <h2>Pass rates by {' and '.join(by)}</h2>{_table(s['pass_rates'], [*by, 'passed', 'n', 'rate', 'ci_low', 'ci_high'],
                                                  pct)}
 <img src="pass_rates.png">
 <h2>Pass rates by {' and '.join((*by, *split))}</h2>{_table(s['pass_rates_split'], [*by, *split, 'passed', 'n', 'rate',
                                                                                     'ci_low', 'ci_high'], pct)}
-<h2>Statistics by {by[1]} (every task that measured them)</h2>
+<h2>Statistics by {by[1]}, and by {by[1]} and {' and '.join(split)} (every task that measured them)</h2>
 {_table(stat_rows, ['group', 'metric', 'n', 'mean', 'ci_low', 'ci_high', 'std', 'median', 'min', 'max'])}
 <img src="distributions.png">
 <h2>The worst tasks</h2>{worst or '<p>none</p>'}

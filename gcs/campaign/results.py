@@ -20,7 +20,7 @@ from gcs.campaign.tasks import FLIGHT_TIMING
 
 TABLE = "results"
 RETRY = ("lost",)  # statuses a rerun runs again: the worker died, not the task
-RUN_INFO = ("seconds", "host", "node", "stored_at", "recording")  # where, when and how long a task ran
+RUN_INFO = ("seconds", "host", "node", "stored_at", "recording", "traceback")  # where, when and how long a task ran
 PARAMETERS = ("class", "map_name", "map_seed", "formation", "types", "wind", "method", "predictor", "seed", "flight",
               "vehicle_type", "network", "settings")
 
@@ -70,7 +70,7 @@ class Results:
         row = {"key": task.key, "status": result["status"], "reason": result["reason"],
                "passed": int(bool(result["passed"])), "params": json.dumps(task.params, sort_keys=True),
                "recording": recording, "seconds": result["seconds"], "host": result["host"], "node": result["node"],
-               "stored_at": time.time()}
+               "stored_at": time.time(), "traceback": result.get("traceback")}
         row |= parameters(task.params)
         for key, value in result["metrics"].items():
             flat(key, value, row)

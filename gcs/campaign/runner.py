@@ -55,6 +55,10 @@ def worst_rows(campaign, tasks: list[Task], results: Results) -> list[dict]:
     return sorted(rows, key=lambda r: worst_order(campaign.kind, r))[:getattr(campaign, "worst", 5)]
 
 
+def _number(value) -> float:
+    return math.nan if value is None else float(value)
+
+
 def worst_entries(campaign, rows: list[dict], out: Path) -> list[dict]:
     """What the report says of each worst task: a title, the command that replays it, its plot."""
     found = []
@@ -63,12 +67,13 @@ def worst_entries(campaign, rows: list[dict], out: Path) -> list[dict]:
         folder = row["recording"] and out / row["recording"]
         if campaign.kind == "training":
             entry |= {"title": f"{row['vehicle_type']} {row['network']} seed {row['seed']}: rollout error "
-                      f"{row.get('rollout_mae_m', math.nan):.3f} m", "command": f"model in {folder}"
+                      f"{_number(row.get('rollout_mae_m')):.3f} m", "command": f"model in {folder}"
                       if folder else f"failed: {row['reason']}"}
         elif folder:
             entry |= {"title": f"{row['map_name']}, {row['method']}, {row['wind']}, seed {row['seed']}: "
                       f"{'passed' if row['passed'] else 'not passed'} ({row['status']}), clearance "
-                      f"{row['min_obstacle_clearance_m']:.2f} m, vehicles {row['min_vehicle_distance_m']:.2f} m apart",
+                      f"{_number(row.get('min_obstacle_clearance_m')):.2f} m, vehicles "
+                      f"{_number(row.get('min_vehicle_distance_m')):.2f} m apart",
                       "recording": str(folder), "command": f"gcs replay {folder} --plot {folder / 'replay.png'}",
                       "plot": f"worst/{rank}-{row['key']}.png"}
             plot_worst(row, folder, out / entry["plot"])
@@ -92,7 +97,8 @@ def run_campaign(document: Path, out: Path | None = None, address: str | None = 
     try:
         finished = results.finished()
         todo = [t for t in tasks if t.key not in finished]
-        print(f"campaign {campaign.name}: {len(tasks)} {campaign.kind}, {len(tasks) - len(todo)} already done in "
+        noun = "missions" if campaign.kind == "missions" else "trainings"
+        print(f"campaign {campaign.name}: {len(tasks)} {noun}, {len(tasks) - len(todo)} already done in "
               f"{out}, {len(todo)} to run", flush=True)
         if todo:
             runner = _start(engine, address, workers)
