@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, ValidationError
 
+from gcs.core.configfile import DocumentError, read_document
 from gcs.core.methods import METHOD_NAMES, METHODS, NETWORKS, PREDICTORS
 from gcs.core.scenario import ScenarioError, load_scenario
 from gcs.core.settings import PACKAGED, find_scenario
@@ -35,13 +35,8 @@ WIND_FOLDER = PACKAGED / "wind"
 CAMPAIGN_FOLDER = PACKAGED / "campaigns"  # the packaged documents, found by name
 
 
-class CampaignError(ValueError):
-    """An invalid campaign document: ``errors`` lists (field path, message) pairs, as a 422 response would."""
-
-    def __init__(self, errors: list[tuple[str, str]], source: str = ""):
-        self.errors, self.source = errors, source
-        head = f"{source}: " if source else ""
-        super().__init__(head + "; ".join(f"{loc or '(document)'}: {msg}" for loc, msg in errors))
+class CampaignError(DocumentError):
+    """An invalid campaign document: ``errors`` lists (field path, message) pairs."""
 
 
 class _Strict(BaseModel):
@@ -330,10 +325,4 @@ def find_campaign(name: str | Path) -> Path:
 
 def load_campaign(path: str | Path) -> tuple[MissionCampaign | TrainingCampaign, list[Task]]:
     path = find_campaign(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise CampaignError([("", f"cannot read: {exc.strerror}")], str(path)) from exc
-    except yaml.YAMLError as exc:
-        raise CampaignError([("", f"not valid YAML or JSON: {exc}")], str(path)) from exc
-    return parse_campaign(doc, str(path))
+    return parse_campaign(read_document(path, CampaignError), str(path))

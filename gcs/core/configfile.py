@@ -11,6 +11,30 @@ from pydantic import BaseModel, ValidationError
 Model = TypeVar("Model", bound=BaseModel)
 
 
+class DocumentError(ValueError):
+    """An invalid document: ``errors`` lists (field path, message) pairs, as a 422 response lists them."""
+
+    def __init__(self, errors: list[tuple[str, str]], source: str = ""):
+        self.errors, self.source = errors, source
+        head = f"{source}: " if source else ""
+        super().__init__(head + "; ".join(f"{loc or '(document)'}: {msg}" for loc, msg in errors))
+
+    def __reduce__(self):
+        """Pickled as its arguments: a planner's process, the API's request worker and a campaign's worker send it
+        back whole."""
+        return type(self), (self.errors, self.source)
+
+
+def read_document(path: Path, error: type[DocumentError]):
+    """The YAML (or JSON) document at ``path``; what stops it being read is ``error`` naming the file."""
+    try:
+        return yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise error([("", f"cannot read: {exc.strerror}")], str(path)) from exc
+    except yaml.YAMLError as exc:
+        raise error([("", f"not valid YAML or JSON: {exc}")], str(path)) from exc
+
+
 def describe(exc: ValidationError, prefix: str = "") -> str:
     """'a.b.0: message; ...' for every problem pydantic found, with an optional path prefix."""
     head = (prefix,) if prefix else ()

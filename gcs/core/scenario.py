@@ -13,9 +13,9 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from gcs.core.configfile import DocumentError, read_document
 from gcs.core.formation import Formation
 from gcs.core.methods import LEARNED, METHOD_NAMES, PREDICTORS, model_file, predictor_of
 from gcs.core.settings import settings
@@ -29,17 +29,8 @@ MAX_CELLS = 20_000_000  # grid cells: each field is 4 bytes a cell, and a map ha
 MAX_OBSTACLES = 2_000
 
 
-class ScenarioError(ValueError):
+class ScenarioError(DocumentError):
     """An invalid scenario: ``errors`` lists (field path, message) pairs."""
-
-    def __init__(self, errors: list[tuple[str, str]], source: str = ""):
-        self.errors, self.source = errors, source
-        head = f"{source}: " if source else ""
-        super().__init__(head + "; ".join(f"{loc or '(document)'}: {msg}" for loc, msg in errors))
-
-    def __reduce__(self):
-        """Pickled as its arguments: the planner's process and the API's request worker send it back whole."""
-        return type(self), (self.errors, self.source)
 
 
 class _Strict(BaseModel):
@@ -259,10 +250,4 @@ def parse_scenario(doc, known_types: dict[str, VehicleType] | None = None, sourc
 def load_scenario(path: str | Path, known_types: dict[str, VehicleType] | None = None) -> Scenario:
     """Read a scenario from a YAML or JSON file (JSON is YAML)."""
     path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ScenarioError([("", f"cannot read: {exc.strerror}")], str(path)) from exc
-    except yaml.YAMLError as exc:
-        raise ScenarioError([("", f"not valid YAML or JSON: {exc}")], str(path)) from exc
-    return parse_scenario(doc, known_types, str(path))
+    return parse_scenario(read_document(path, ScenarioError), known_types, str(path))
