@@ -190,7 +190,9 @@ def test_a_campaign_flies_the_whole_station_over_mavlink_and_keeps_a_failure_wit
     assert rows["paper"]["status"] == "completed" and rows["paper"]["flight"] == "mavlink"
     assert rows["three"]["status"] == "failed"
     assert "3 offsets for the 4 vehicles of door-0" in rows["three"]["reason"]
-    assert "3 offsets for the 4 vehicles" in (out / "index.html").read_text()  # the report lists it
+    assert "3 offsets for the 4 vehicles" in (out / "index.html").read_text()  # the report lists it, and why
+    failure, = yaml.safe_load((out / "report.json").read_text())["failures"]
+    assert failure["status"] == "failed" and "3 offsets" in failure["why"]
     folder = out / rows["paper"]["recording"]
     assert (folder / "flight.tlog.gz").is_file()  # the station's own .tlog, cut down as gcs record keeps it
     capsys.readouterr()

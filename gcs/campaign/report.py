@@ -147,6 +147,25 @@ def plot_distributions(rows: list[dict], metrics: tuple[str, ...], by: str, path
     plt.close(fig)
 
 
+def why_not(row: dict) -> str:
+    """Why a task did not pass, in words ('' where it passed)."""
+    if row["passed"]:
+        return ""
+    if row.get("reached_target") is None:  # it never flew, or a training
+        return row["reason"] or row["status"]
+    found = []  # a collision is with an obstacle or between two vehicles (gcs.metrics)
+    if row.get("collision") and row["min_obstacle_clearance_m"] <= 0.0:
+        found.append("hit an obstacle")
+    if row.get("vehicle_contact"):
+        found.append(f"two vehicles touched ({row['min_vehicle_distance_m']:.2f} m apart)")
+    if row.get("under_safety_distance") and row["min_obstacle_clearance_m"] > 0.0:
+        found.append(f"{row['min_obstacle_clearance_m']:.2f} m from an obstacle, inside the safety distance")
+    if not row.get("reached_target") and not row.get("collision"):
+        found.append(f"did not reach its target ({row['status']}" + (f": {row['reason']}" if row["reason"] else "")
+                     + ")")
+    return "; ".join(found)
+
+
 def plot_worst(row: dict, folder: Path, path: Path) -> None:
     from gcs.plots import plot_paths
     from gcs.recordings import load_recording
@@ -155,8 +174,7 @@ def plot_worst(row: dict, folder: Path, path: Path) -> None:
     sysids = [v.sysid for v in rec.scenario.formation.vehicles]
     plot_paths(rec.time, rec.positions.astype(float), rec.targets.astype(float), sysids, path, rec.scenario,
                title=f"{row['map_name']}, {row['method']}, {row['wind']}, seed {row['seed']}: "
-               f"{'passed' if row['passed'] else 'FAILED'} ({row['status']}"
-               + (f": {row['reason']}" if row["reason"] else "") + ")")
+               + (f"not passed: {why_not(row)}" if not row["passed"] else "passed"))
 
 
 def _table(rows: list[dict], columns: list[str], fmt: dict | None = None) -> str:
@@ -190,7 +208,8 @@ def write_report(kind: str, name: str, rows: list[dict], out: Path, worst: list[
     if rows:
         plot_pass_rates(rates, by, out / "pass_rates.png")
         plot_distributions(rows, DISTRIBUTIONS[kind], by[1], out / "distributions.png")
-    failures = [{k: r.get(k) for k in ("key", *by, *split, "status", "reason")} for r in rows if not r["passed"]]
+    failures = [{k: r.get(k) for k in ("key", *by, *split, "map_name", "seed", "status")} | {"why": why_not(r)}
+                for r in rows if not r["passed"]]
     summary = {"name": name, "kind": kind, "tasks": total, "done": len(rows),
                "passed": sum(bool(r["passed"]) for r in rows), "pass_rates": rates, "pass_rates_split": split_rates,
                "pass_rates_overall": overall,
@@ -227,6 +246,7 @@ Intervals are 95 %: Wilson's for pass rates, Student's t for means.</p>
 {_table(stat_rows, ['group', 'metric', 'n', 'mean', 'ci_low', 'ci_high', 'std', 'median', 'min', 'max'])}
 <img src="distributions.png">
 <h2>The worst tasks</h2>{worst or '<p>none</p>'}
-<h2>Every task that did not pass</h2>{_table(s['failures'], ['key', *by, *split, 'status', 'reason'])}
+<h2>Every task that did not pass</h2>{_table(s['failures'], ['key', *by, *split, 'map_name', 'seed', 'status',
+                                                              'why'])}
 </body></html>
 """

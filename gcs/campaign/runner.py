@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from gcs.campaign.document import Task, find_campaign, load_campaign
 from gcs.campaign.engine import engine as make_engine
-from gcs.campaign.report import plot_worst, worst_order, write_report
+from gcs.campaign.report import plot_worst, why_not, worst_order, write_report
 from gcs.campaign.results import Results
 
 OUT = Path("out/campaigns")
@@ -71,8 +71,8 @@ def worst_entries(campaign, rows: list[dict], out: Path) -> list[dict]:
                       if folder else f"failed: {row['reason']}"}
         elif folder:
             entry |= {"title": f"{row['map_name']}, {row['method']}, {row['wind']}, seed {row['seed']}: "
-                      f"{'passed' if row['passed'] else 'not passed'} ({row['status']}), clearance "
-                      f"{_number(row.get('min_obstacle_clearance_m')):.2f} m, vehicles "
+                      + (f"not passed: {why_not(row)}" if not row["passed"] else "passed")
+                      + f"; clearance {_number(row.get('min_obstacle_clearance_m')):.2f} m, vehicles "
                       f"{_number(row.get('min_vehicle_distance_m')):.2f} m apart",
                       "recording": str(folder), "command": f"gcs replay {folder} --plot {folder / 'replay.png'}",
                       "plot": f"worst/{rank}-{row['key']}.png"}
