@@ -114,7 +114,7 @@ def _wind_file(value: Any) -> Any:
     return {"file": value} if isinstance(value, str) else value
 
 
-class Formation(_Strict):
+class FormationOffsets(_Strict):
     """Offsets that replace a scenario's formation geometry, vehicle by vehicle (its types stay)."""
 
     name: Annotated[str, Field(min_length=1, max_length=60)]
@@ -133,6 +133,7 @@ class _Campaign(_Strict):
     description: Annotated[str, Field(max_length=2000)] = ""
     seeds: Seeds = [0]
     sample: Sample | None = None
+    worst: Annotated[int, Field(ge=0, le=100)] = 5  # tasks the report shows worst first
 
 
 class MissionCampaign(_Campaign):
@@ -142,12 +143,11 @@ class MissionCampaign(_Campaign):
         WindFile(file="calm")]
     methods: Annotated[list[Literal[METHOD_NAMES]], Field(min_length=1)] = ["proposed"]
     predictors: Annotated[list[Literal[PREDICTORS]], Field(min_length=1)] | None = None  # None: each scenario's
-    formations: Annotated[list[Formation], Field(min_length=1)] | None = None  # None: each scenario's
+    formations: Annotated[list[FormationOffsets], Field(min_length=1)] | None = None  # None: each scenario's
     types: Annotated[list[Annotated[list[str], Field(min_length=1)]], Field(min_length=1)] | None = None
     time_limit: Annotated[float, Field(gt=0, le=3600)] | None = None  # s; None: each scenario's
     flight: Literal["offline", "mavlink"] = "offline"
     record: Literal["none", "failed", "all"] = "all"  # whose recording is kept; the worst are recorded anyway
-    worst: Annotated[int, Field(ge=0, le=100)] = 5
 
 
 class DataSettings(_Strict):

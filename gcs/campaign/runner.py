@@ -36,8 +36,8 @@ def keep_files(out: Path, task: Task, result: dict) -> str | None:
     return str(folder)
 
 
-def run_tasks(tasks: list[Task], results: Results, out: Path, engine, name: str, progress: bool = True) -> Counter:
-    """Run ``tasks`` on ``engine``, storing each result as it arrives; how many of each outcome."""
+def run_tasks(tasks: list[Task], results: Results, out: Path, engine, name: str, progress: bool = True) -> None:
+    """Run ``tasks`` on ``engine``, storing each result as it arrives, counting the outcomes on the progress bar."""
     seen = Counter()
     with tqdm(total=len(tasks), desc=name, unit="task", disable=not progress, smoothing=0.1, file=sys.stdout) as bar:
         for task, result in engine.run(tasks):
@@ -46,13 +46,12 @@ def run_tasks(tasks: list[Task], results: Results, out: Path, engine, name: str,
                  else "not passed"] += 1
             bar.update()
             bar.set_postfix_str(", ".join(f"{k} {v}" for k, v in sorted(seen.items())), refresh=False)
-    return seen
 
 
 def worst_rows(campaign, tasks: list[Task], results: Results) -> list[dict]:
     """The campaign's ``worst`` tasks, worst first."""
     rows = [r for r in results.rows([t.key for t in tasks]) if r["status"] != "lost"]
-    return sorted(rows, key=lambda r: worst_order(campaign.kind, r))[:getattr(campaign, "worst", 5)]
+    return sorted(rows, key=lambda r: worst_order(campaign.kind, r))[:campaign.worst]
 
 
 def _number(value) -> float:
