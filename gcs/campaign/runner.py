@@ -48,10 +48,10 @@ def run_tasks(tasks: list[Task], results: Results, out: Path, engine, name: str,
             bar.set_postfix_str(", ".join(f"{k} {v}" for k, v in sorted(seen.items())), refresh=False)
 
 
-def worst_rows(campaign, tasks: list[Task], results: Results) -> list[dict]:
-    """The campaign's ``worst`` tasks, worst first."""
-    rows = [r for r in results.rows([t.key for t in tasks]) if r["status"] != "lost"]
-    return sorted(rows, key=lambda r: worst_order(campaign.kind, r))[:campaign.worst]
+def worst_rows(campaign, rows: list[dict]) -> list[dict]:
+    """The campaign's ``worst`` tasks of its ``rows``, worst first."""
+    done = [r for r in rows if r["status"] != "lost"]
+    return sorted(done, key=lambda r: worst_order(campaign.kind, r))[:campaign.worst]
 
 
 def _number(value) -> float:
@@ -102,15 +102,17 @@ def run_campaign(document: Path, out: Path | None = None, address: str | None = 
         if todo:
             runner = _start(engine, address, workers)
             run_tasks(todo, results, out, runner, campaign.name, progress)
-        worst = worst_rows(campaign, tasks, results)
+        keys = [t.key for t in tasks]
+        rows = results.rows(keys)
+        worst = worst_rows(campaign, rows)
         by_key = {t.key: t for t in tasks}
         unrecorded = [Task(r["key"], by_key[r["key"]].params | {"record": "all"}) for r in worst
                       if campaign.kind == "missions" and r["recording"] is None and r["status"] != "failed"]
         if unrecorded:  # flown again as their workers flew them, now keeping their recordings
             runner = runner or _start(engine, address, workers)
             run_tasks(unrecorded, results, out, runner, "recording the worst", progress)
-            worst = worst_rows(campaign, tasks, results)
-        rows = results.rows([t.key for t in tasks])
+            rows = results.rows(keys)
+            worst = worst_rows(campaign, rows)
         return write_report(campaign.kind, campaign.name, rows, out, worst_entries(campaign, worst, out), len(tasks))
     finally:
         if runner is not None:
