@@ -1,5 +1,5 @@
 # Formation GCS: the ground station in a container. Build: docker build -t formation-gcs .
-# Serve (gcs/core/data/gcs.docker.yaml, packaged: the API and the links on every interface, so the API needs a token;
+# Serve (configs/gcs.docker.yaml, packaged: the API and the links on every interface, so the API needs a token;
 # vehicles send MAVLink to UDP 14540-14543; the console is at http://localhost:8600/):
 #   docker run -e GCS_API_TOKEN=... -p 8600:8600 -p 14540-14543:14540-14543/udp formation-gcs
 # The demo (simulated fleet, live flight, result): docker run --rm formation-gcs demo
@@ -13,6 +13,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY gcs ./gcs
+COPY configs ./configs
 COPY sim_bridge ./sim_bridge
 COPY testbed ./testbed
 # the CPU build of torch first: from PyPI, torch resolves to a multi-GB CUDA build;
@@ -28,4 +29,4 @@ USER gcs
 RUN gcs fly --leader line --length 10 --speed 5 --duration 1 > /dev/null
 
 ENTRYPOINT ["gcs"]
-CMD ["serve", "--config", "gcs/core/data/gcs.docker.yaml"]
+CMD ["serve", "--config", "configs/gcs.docker.yaml"]

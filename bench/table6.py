@@ -59,7 +59,7 @@ def cell(metric: str, fmt: str, ours: dict, paper_value=None) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenarios", nargs="+", default=["paper", "pocket"],
-                        help="names under gcs/core/data/scenarios/ (default: %(default)s)")
+                        help="names under configs/scenarios/ (default: %(default)s)")
     parser.add_argument("--json", type=Path, default=Path("bench/results/table6.json"))
     args = parser.parse_args()
     results = {}

@@ -5,7 +5,7 @@ Commands:
   demo            fly the paper mission through the ground station and its REST API against a
                   simulated PX4-like fleet (or, with --px4, real PX4 SITL autopilots), live; print the
                   Table 6 row, the .tlog and the plot
-  serve           run the ground station (gcs/core/data/gcs.yaml): MAVLink links, missions, REST API
+  serve           run the ground station (configs/gcs.yaml): MAVLink links, missions, REST API
   vehicle-types   list and validate the vehicle types (the settings' folders, then the packaged ones)
   datagen         fly simulated training/test data for one vehicle type
   train           train a trajectory-predictor network

@@ -1,7 +1,7 @@
 """`gcs demo`: the whole product in one command, the way a user drives it.
 
 A `sim-bridge run` child process flies the paper's four PX4-like vehicles; the ground
-station and its API run in this process; the demo uploads gcs/core/data/scenarios/paper.yaml
+station and its API run in this process; the demo uploads configs/scenarios/paper.yaml
 over REST, starts it, shows progress live and prints the Table 6 row, the setpoint streams
 as the vehicles received them, and where the .tlog and the plot are. Ports are the demo's
 own (base 24540), not PX4's 14540.

@@ -160,7 +160,7 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                    help="points relative to the leader start, e.g. '50,0,10 50,50,10'")
     p.add_argument("--duration", type=float, default=None,
                    help="seconds to fly (default: 20 for curves, until the leader stops + 3 s otherwise)")
-    p.add_argument("--wind", type=Path, default=None, help="disturbance file (e.g. gcs/core/data/wind/gusty.yaml)")
+    p.add_argument("--wind", type=Path, default=None, help="disturbance file (e.g. configs/wind/gusty.yaml)")
     p.add_argument("--seed", type=int, default=None, help="override the disturbance file's seed")
     p.add_argument("--no-observer", action="store_true", help="switch the RBF disturbance observers off")
     p.add_argument("--json", type=Path, default=None, help="write summary and 50 Hz series as JSON here")

@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
                          description="Simulate the fleet of a fleet file: each vehicle a MAVLink 2 endpoint "
                          "(own sysid, compid 1) sending to 127.0.0.1:base_port + i and answering whoever talks "
                          "to it, all stepped as one batch at 1 kHz. Stop with Ctrl-C or SIGTERM.")
-    run.add_argument("fleet", type=Path, help="fleet file, e.g. gcs/core/data/fleets/paper4.yaml")
+    run.add_argument("fleet", type=Path, help="fleet file, e.g. configs/fleets/paper4.yaml")
     run.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default: 1)")
     run.add_argument("--base-port", type=int, default=None,
                      help="vehicle i sends to this port + i (default: the file's base_port, 14540)")

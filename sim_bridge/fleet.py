@@ -64,7 +64,7 @@ class FleetVehicle(_Strict):
 
 
 class FleetConfig(_Strict):
-    """A fleet file (``gcs/core/data/fleets/*.yaml``)."""
+    """A fleet file (``configs/fleets/*.yaml``)."""
 
     name: Annotated[str, Field(min_length=1, max_length=100)]
     scenario: Path | None = None  # origin, obstacles and (if ``vehicles`` is absent) the formation
@@ -76,7 +76,7 @@ class FleetConfig(_Strict):
     telemetry: dict[str, Annotated[float, Field(ge=0, le=1000, allow_inf_nan=False)]] = {}  # message -> Hz
     faults: FaultConfig = FaultConfig()
     signing_key: str | None = None  # 64 hex digits or a passphrase; then unsigned commands are rejected
-    wind: Path | None = None  # disturbance file (gcs/core/data/wind/*.yaml)
+    wind: Path | None = None  # disturbance file (configs/wind/*.yaml)
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 0  # faults' random streams
     params: dict[str, float] = {}  # PX4 parameter defaults for every vehicle (e.g. COM_OBL_RC_ACT)
     # default: px4 for a type PX4 flies (its vehicle type has a px4 section), else the sliding-mode tracker

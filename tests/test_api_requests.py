@@ -12,7 +12,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gcs.core.settings import PACKAGED, PAPER_SCENARIO
+from gcs.core.settings import CONFIGS, PAPER_SCENARIO
 from gcs.serve import ServeConfig, Server, check_bind, load_config
 from gcs.store import Store
 from tests.conftest import free_port_block
@@ -93,7 +93,7 @@ def test_start_without_vehicles_and_twice(api):
 
 def test_shipped_configs_load_and_the_containers_needs_a_token():
     root = Path(__file__).parents[1]
-    configs = sorted(PACKAGED.glob("gcs*.yaml"))
+    configs = sorted(CONFIGS.glob("gcs*.yaml"))
     assert len(configs) >= 2 and all(load_config(p).links for p in configs)
     cmd = next(line for line in (root / "Dockerfile").read_text().splitlines() if line.startswith("CMD"))
     docker = load_config(root / json.loads(cmd.removeprefix("CMD"))[-1])  # the image's default config

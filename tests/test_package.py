@@ -1,4 +1,5 @@
-"""A non-editable install finds its vehicle types, scenarios and weights as package data, from any folder.
+"""A non-editable install finds its configuration files (configs/, installed as gcs.configs) and its weights
+(gcs/core/data/models/) as package data, from any folder.
 
 The project is built into a wheel from a copy of what the Dockerfile copies, installed without
 dependencies into a fresh venv that sees this environment's third-party packages through a path
@@ -23,7 +24,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = ("pyproject.toml", "README.md", "gcs", "sim_bridge", "testbed")
+SHIPPED = ("pyproject.toml", "README.md", "gcs", "configs", "sim_bridge", "testbed")  # what the Dockerfile copies
 
 pytestmark = pytest.mark.subprocess
 
@@ -79,14 +80,30 @@ def _install(tmp: Path) -> None:
     (site / "third_party.pth").write_text(sysconfig.get_path("purelib") + "\n")
 
 
+def _files(folder: Path, suffixes: tuple[str, ...]) -> list[str]:
+    return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.suffix in suffixes)
+
+
+def _packages(folder: Path, name: str) -> set[str]:
+    """The dotted names of the package ``name`` in ``folder`` and of its subpackages (folders with an __init__.py)."""
+    return {".".join([name, *p.parent.relative_to(folder).parts]) for p in folder.rglob("__init__.py")
+            if "__pycache__" not in p.parts}
+
+
 def test_the_installed_package_holds_its_data(installed, tmp_path):
-    where = _run(installed / "python", "-c", "import gcs.core.settings as s; print(s.PACKAGED)", cwd=tmp_path)
-    packaged = Path(where.strip())
-    assert packaged.is_relative_to(installed.parent), packaged  # the venv's copy, not the checkout's
-    kept = (".yaml", ".pt", ".json")
-    names = sorted(p.relative_to(packaged).as_posix() for p in packaged.rglob("*") if p.suffix in kept)
-    assert names == sorted(p.relative_to(ROOT / "gcs/core/data").as_posix()
-                           for p in (ROOT / "gcs/core/data").rglob("*") if p.suffix in kept)
+    where = _run(installed / "python", "-c", "import gcs, gcs.core.settings as s; "
+                 "print(s.CONFIGS, s.MODELS, s.find_scenario('paper'), gcs.__file__, sep='\\n')", cwd=tmp_path)
+    configs, models, paper, gcs_init = map(Path, where.splitlines())
+    for path in (configs, models, paper):
+        assert path.is_relative_to(installed.parent), path  # the venv's copy, not the checkout's
+    assert paper == configs / "scenarios" / "paper.yaml"
+    assert _files(configs, (".yaml",)) == _files(ROOT / "configs", (".yaml",))
+    assert _files(models, (".pt", ".json")) == _files(ROOT / "gcs/core/data/models", (".pt", ".json"))
+    # pyproject.toml names every package: one missing there would be missing from the wheel
+    top = ("gcs", "sim_bridge", "testbed")
+    site = gcs_init.parents[1]
+    assert set().union(*(_packages(site / name, name) for name in top)) == set().union(
+        _packages(ROOT / "configs", "gcs.configs"), *(_packages(ROOT / name, name) for name in top))
     listed = _run(installed / "gcs", "vehicle-types", cwd=tmp_path)
     names = [line.split()[0] for line in listed.splitlines()[1:]]
     assert names == ["px4_sih_heavy", "px4_sih_quadx", "quad_a", "quad_b"]

@@ -22,7 +22,7 @@ import yaml
 
 from gcs.core.px4 import SIH_QUADX
 from gcs.core.scenario import parse_scenario
-from gcs.core.settings import PACKAGED, PAPER_SCENARIO
+from gcs.core.settings import CONFIGS, PAPER_SCENARIO
 from gcs.processes import stop
 from tests.conftest import free_port_block, until
 from tests.px4 import FIRST_INSTANCE, READY_TIMEOUT, px4_root
@@ -113,7 +113,7 @@ def test_vehicles_lists_only_the_px4_vehicles_there_are(px4_fleet, station, tmp_
     of a user's own vehicle type (from FORMATION_GCS_VEHICLE_TYPES) for another airframe is refused by the
     airframe check, with the reason and the fix."""
     fleet = px4_fleet(parse_scenario(SHORT))
-    mine = yaml.safe_load((PACKAGED / "vehicles" / "px4_sih_quadx.yaml").read_text())
+    mine = yaml.safe_load((CONFIGS / "vehicles" / "px4_sih_quadx.yaml").read_text())
     mine |= {"name": "my_x500", "description": "a user's own PX4 airframe", "autostart": 4001}  # PX4's x500
     (tmp_path / "types").mkdir()
     (tmp_path / "types" / "my_x500.yaml").write_text(yaml.safe_dump(mine))

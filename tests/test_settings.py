@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import os
 import shutil
+from pathlib import Path
 
 import pytest
 import yaml
 
 from gcs import cli
-from gcs.core.settings import PACKAGED, PAPER_SCENARIO, Settings, configure, settings
+from gcs.core.settings import CONFIGS, MODELS, PAPER_SCENARIO, Settings, configure, settings
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.prediction.predictors import model_path
 
@@ -29,7 +30,7 @@ def clean_environment(monkeypatch, tmp_path):
 
 def _own_type(folder, name="quad_c", mass=None):
     """A user's vehicle type: the packaged quad_a under another name (and mass)."""
-    doc = yaml.safe_load((PACKAGED / "vehicles" / "quad_a.yaml").read_text())
+    doc = yaml.safe_load((CONFIGS / "vehicles" / "quad_a.yaml").read_text())
     doc["name"] = name
     if mass is not None:
         doc["airframe"]["mass"] = mass
@@ -38,12 +39,17 @@ def _own_type(folder, name="quad_c", mass=None):
     return doc
 
 
+def test_the_checkouts_configs_and_models_are_the_packaged_ones():
+    root = Path(__file__).resolve().parents[1]  # the editable install maps gcs.configs to configs/
+    assert (CONFIGS.resolve(), MODELS.resolve()) == (root / "configs", root / "gcs" / "core" / "data" / "models")
+
+
 def test_packaged_defaults_alone():
     s = settings()
-    assert s.vehicle_type_dirs == [PACKAGED / "vehicles"]
+    assert s.vehicle_type_dirs == [CONFIGS / "vehicles"]
     assert sorted(load_vehicle_types()) == ["px4_sih_heavy", "px4_sih_quadx", "quad_a", "quad_b"]
     assert s.find_scenario("paper") == PAPER_SCENARIO
-    assert model_path(None, "quad_a", "cnn_lstm_stream") == PACKAGED / "models" / "quad_a_cnn_lstm_stream.pt"
+    assert model_path(None, "quad_a", "cnn_lstm_stream") == MODELS / "quad_a_cnn_lstm_stream.pt"
 
 
 def test_a_users_vehicle_type_is_added_and_shadows_a_packaged_one_by_name(monkeypatch, tmp_path):
@@ -68,7 +74,7 @@ def test_folders_from_the_environment_are_a_path_list(monkeypatch, tmp_path):
     monkeypatch.setenv("FORMATION_GCS_SCENARIOS", os.pathsep.join(map(str, (first, second))))
     monkeypatch.setenv("FORMATION_GCS_MODELS", str(second))
     s = settings()
-    assert s.scenario_dirs == [first, second, PACKAGED / "scenarios"]
+    assert s.scenario_dirs == [first, second, CONFIGS / "scenarios"]
     assert s.find_scenario("paper") == second / "paper.yaml"  # the user's copy before the packaged one
     assert s.find_scenario("mine") == first / "mine.yaml"
     assert s.find_model("model.pt") == second / "model.pt"
@@ -112,7 +118,7 @@ def test_bad_settings_name_the_field(monkeypatch, tmp_path):
 
 
 def test_an_unknown_scenario_names_where_it_was_looked_for():
-    with pytest.raises(FileNotFoundError, match=f"scenario 'nowhere'.*{PACKAGED / 'scenarios'}"):
+    with pytest.raises(FileNotFoundError, match=f"scenario 'nowhere'.*{CONFIGS / 'scenarios'}"):
         settings().find_scenario("nowhere")
 
 

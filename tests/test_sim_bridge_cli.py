@@ -23,7 +23,7 @@ from .conftest import GroundStation, free_port_block
 def test_run_serves_the_paper_fleet_on_px4_ports_and_stops_cleanly(sig):
     base = free_port_block(4)
     stations = [GroundStation(base + i) for i in range(4)]  # vehicle i sends to base + i, as PX4 SITL does
-    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge.cli", "run", "gcs/core/data/fleets/paper4.yaml",
+    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge.cli", "run", "configs/fleets/paper4.yaml",
                              "--base-port", str(base), "--speed", "2", "--duration", "600"], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=os.environ | {"PYTHONUNBUFFERED": "1"})
     try:

@@ -25,14 +25,14 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Fiel
 from gcs.core.configfile import DocumentError, read_document
 from gcs.core.methods import METHOD_NAMES, METHODS, NETWORKS, PREDICTORS
 from gcs.core.scenario import ScenarioError, load_scenario
-from gcs.core.settings import PACKAGED, find_scenario
+from gcs.core.settings import CONFIGS, find_scenario
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.planning.map_suite import CLASSES
 from gcs.vehicle.disturbance import Disturbances
 
 MAX_TASKS = 1_000_000  # a document that expands to more is a mistake (a grid of many long axes), not a campaign
-WIND_FOLDER = PACKAGED / "wind"
-CAMPAIGN_FOLDER = PACKAGED / "campaigns"  # the packaged documents, found by name
+WIND_FOLDER = CONFIGS / "wind"
+CAMPAIGN_FOLDER = CONFIGS / "campaigns"  # the packaged documents, found by name
 
 
 class CampaignError(DocumentError):

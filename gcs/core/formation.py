@@ -1,6 +1,6 @@
 """The formation: which vehicles fly, of which type, at which offset from the virtual leader.
 
-It is the ``formation`` section of a scenario document (``gcs/core/data/scenarios/*.yaml``).
+It is the ``formation`` section of a scenario document (``configs/scenarios/*.yaml``).
 Offsets are in the ENU world frame, metres, relative to the virtual leader (paper section 4.2).
 """
 

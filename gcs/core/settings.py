@@ -5,7 +5,8 @@ One settings object read from, highest priority first, the command line (``gcs -
 the environment (``FORMATION_GCS_VEHICLE_TYPES``, ``FORMATION_GCS_SCENARIOS``,
 ``FORMATION_GCS_MODELS``: folders separated by ``os.pathsep``) and a YAML settings file
 (``FORMATION_GCS_SETTINGS``, default ``$XDG_CONFIG_HOME/formation-gcs/settings.yaml``). The
-packaged defaults (``gcs/core/data/``) come through ``importlib.resources``, so a wheel install
+packaged defaults, the configuration files of ``configs/`` (the package ``gcs.configs``) and the
+trained models of ``gcs/core/data/models/``, come through ``importlib.resources``, so a wheel install
 finds them as a checkout does. docs/settings.md describes every source.
 """
 
@@ -27,11 +28,13 @@ from pydantic_settings import (
 
 ENV_PREFIX = "FORMATION_GCS_"
 SETTINGS_FILE_ENV = ENV_PREFIX + "SETTINGS"
-PACKAGED = Path(str(files("gcs.core.data")))  # pip unpacks wheels, so the package data is a real folder
-PAPER_SCENARIO = PACKAGED / "scenarios" / "paper.yaml"
-PAPER_FLEET = PACKAGED / "fleets" / "paper4.yaml"
-GUSTY_WIND = PACKAGED / "wind" / "gusty.yaml"
-STATION_CONFIG = PACKAGED / "gcs.yaml"
+# pip unpacks wheels, so the package data is a real folder; an editable install maps gcs.configs to configs/
+CONFIGS = Path(str(files("gcs.configs")))
+MODELS = Path(str(files("gcs.core.data"))) / "models"
+PAPER_SCENARIO = CONFIGS / "scenarios" / "paper.yaml"
+PAPER_FLEET = CONFIGS / "fleets" / "paper4.yaml"
+GUSTY_WIND = CONFIGS / "wind" / "gusty.yaml"
+STATION_CONFIG = CONFIGS / "gcs.yaml"
 
 LogLevel = Literal["debug", "info", "warning", "error"]  # of the station's operational log (gcs.oplog)
 Folders = Annotated[list[DirectoryPath], NoDecode]  # the environment gives them as a PATH-like string
@@ -75,15 +78,15 @@ class Settings(BaseSettings):
 
     @property
     def vehicle_type_dirs(self) -> list[Path]:
-        return [*self.vehicle_types, PACKAGED / "vehicles"]
+        return [*self.vehicle_types, CONFIGS / "vehicles"]
 
     @property
     def scenario_dirs(self) -> list[Path]:
-        return [*self.scenarios, PACKAGED / "scenarios"]
+        return [*self.scenarios, CONFIGS / "scenarios"]
 
     @property
     def model_dirs(self) -> list[Path]:
-        return [*self.models, PACKAGED / "models"]
+        return [*self.models, MODELS]
 
     @property
     def model_output(self) -> Path:

@@ -1,6 +1,6 @@
 """Vehicle types as data: airframe, motors and every controller/observer gain.
 
-A vehicle type is one YAML file (``gcs/core/data/vehicles/*.yaml``) validated by
+A vehicle type is one YAML file (``configs/vehicles/*.yaml``) validated by
 :class:`VehicleType`. It is part of the mission schema that the station and the simulator
 share; the numerical kernels read it packed (:mod:`gcs.vehicle.params`).
 """

@@ -54,7 +54,7 @@ def fly_offline(scenario: Scenario, wind: str | Path | None = None, progress: bo
                 settings: MissionSettings | None = None) -> MissionExecutor:
     """The mission on the vehicle model directly, on virtual time; the planner charged nothing.
 
-    ``wind``: a disturbance file (gcs/core/data/wind/*.yaml)."""
+    ``wind``: a disturbance file (configs/wind/*.yaml)."""
     settings = settings or MissionSettings()
     disturbances = Disturbances.load(wind) if wind else None
     async def main() -> MissionExecutor:

@@ -1,4 +1,4 @@
-"""How the executor flies a mission: the ground station's settings (gcs/core/data/gcs.yaml ``mission``)."""
+"""How the executor flies a mission: the ground station's settings (configs/gcs.yaml ``mission``)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""The packaged defaults: vehicle types, scenarios, fleets, wind, station configs and trained models.
+"""The shipped trained models (``models/``: predictor weights and response models).
 
-Found through ``importlib.resources`` (``gcs.core.settings.PACKAGED``); users add their own
+Found through ``importlib.resources`` (``gcs.core.settings.MODELS``); users add their own model
 folders through the settings instead of editing these.
 """

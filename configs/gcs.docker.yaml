@@ -1,4 +1,4 @@
-# gcs serve in the container (the Dockerfile's default): as gcs/core/data/gcs.yaml, but listening on every
+# gcs serve in the container (the Dockerfile's default): as configs/gcs.yaml, but listening on every
 # interface, since vehicles and operators reach the container through its published ports
 # (docker run -e GCS_API_TOKEN=... -p 8600:8600 -p 14540-14543:14540-14543/udp formation-gcs).
 links:

@@ -1,4 +1,4 @@
-# gcs serve --config gcs/core/data/gcs.yaml: the ground station for gcs/core/data/fleets/paper4.yaml (or PX4 SITL):
+# gcs serve --config configs/gcs.yaml: the ground station for configs/fleets/paper4.yaml (or PX4 SITL):
 # PX4 instance i sends its API link to UDP 14540 + i, so the station listens there.
 # Other links: udpout:HOST:PORT (send first), tcp:HOST:PORT (connect; reconnects when dropped),
 # serial:/dev/ttyUSB0:57600 (a telemetry radio or a flight controller's USB port, raw 8N1).
