@@ -7,8 +7,8 @@ and HTTP, as an operator runs them; 250 missions stored before the start. While 
 every 8 s a burst of 50 concurrent uploads of paper.yaml and one upload of a 2000-obstacle document,
 and ``GET /missions`` every 2 s (what the console polls). The gaps between consecutive
 SET_POSITION_TARGET_LOCAL_NED are sim-bridge's own (kernel arrival stamps, ``--stats``): what a
-PX4 offboard failsafe sees. The bar (issue 16): the largest gap at any vehicle <= 60 ms and the
-mission completes.
+PX4 offboard failsafe sees. The bar: the largest gap at any vehicle <= 60 ms (three periods of the
+50 Hz stream, far inside PX4's 1 s COM_OF_LOSS_T) and the mission completes.
 
 ``--code DIR`` runs `gcs serve` from another source tree (e.g. an export of main, for a before/after
 table in one run); each column is one flight. ``--control`` first flies once without any API traffic:
@@ -73,7 +73,7 @@ class Load:
         self.large = json.dumps(many_obstacles()).encode()
 
     def bursts(self) -> None:
-        # one client, 50 connections: a client each would cost this machine an SSL context (ms of CPU) per upload
+        # one client, 50 connections: a client each would build an SSL context (ms of CPU) per upload
         with ThreadPoolExecutor(UPLOADS) as pool, httpx.Client(base_url=self.url, timeout=60,
                                                                limits=httpx.Limits(max_connections=UPLOADS)) as c:
             def upload(_: int) -> int:

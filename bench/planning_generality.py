@@ -3,9 +3,10 @@
     .venv/bin/python bench/planning_generality.py [--fields 10] [--first 0] [--workers 2]
                                                   [--out out/bench/planning_generality]
 
-Issue 4 asks for at least 9 of 10. Each field is `gcs.planning.random_fields.random_field(seed)`:
-120 x 120 m, ten cylinders, the paper's four-vehicle formation, calm air. Flown as a campaign
-(gcs campaign) on a local Ray instance; its folder holds the results table and the report.
+The bar is at least 9 of 10 (tests/test_planning_mission.py holds it too). Each field is
+`gcs.planning.random_fields.random_field(seed)`: 120 x 120 m, ten cylinders, the paper's
+four-vehicle formation, calm air. Flown as a campaign (gcs campaign) on a local Ray instance;
+its folder holds the results table and the report.
 """
 
 from __future__ import annotations

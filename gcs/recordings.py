@@ -36,7 +36,7 @@ from gcs.mission.flight_paths import flight_paths
 
 SAMPLE_RATE = 20  # Hz: fine enough for a 0.15 m deviation check at 10 m/s (0.5 m between samples is interpolated)
 DEVIATION_LIMIT = 0.15  # m from the recorded trajectory ...
-DEVIATING_SHARE = 0.05  # ... for at most this share of samples (issue 7)
+DEVIATING_SHARE = 0.05  # ... for at most this share of samples: room for other machines' and libraries' round-off
 MAX_SHIFT = 0.5  # s: the largest time offset the alignment searches
 # allowed change of each metric: (absolute, relative); what a re-flight on another machine or library build may
 # move without the flight having changed (float round-off grows through 300 chaotic planning choices)
@@ -50,7 +50,7 @@ METRIC_TOLERANCES = {
 }
 OUTCOMES = ("reached_target", "collision", "state", "reason")
 # s of planner compute charged to every cycle of a MAVLink-path recording: a fixed charge makes the flight repeat bit
-# for bit (the measured one follows the machine's load); about the planner's p50 on this machine (28-55 ms)
+# for bit (the measured one follows the machine's load); about a typical cycle's compute time (docs/planning.md)
 RECORDING_CHARGE = 0.04
 # `gcs replay` of a whole .tlog against the executor's result.json: not bit-exact, because the log keeps each
 # message's arrival truncated to the microsecond, the executor's targets are its 1 ms plan while the log holds the

@@ -208,8 +208,9 @@ class Server:
     async def run(self) -> None:
         # the GIL back to the event loop (the setpoint streams) within 1 ms of the store's thread taking it, not 5
         sys.setswitchinterval(GIL_SWITCH)
-        # what is loaded now (numpy, torch, pydantic: 350k objects) stays: the collector never walks it again, where a
-        # full collection of it stopped the loop 165 ms, now and then, under the API's allocations
+        # what is loaded now (numpy, torch, pydantic: hundreds of thousands of objects) stays: the collector never walks
+        # it again, where a full collection of it would stop the loop for a long pause, now and then, under the API's
+        # allocations
         gc.freeze()
         await self.station.start()
         watch = asyncio.get_running_loop().create_task(oplog.watch_vehicles(self.station))

@@ -32,7 +32,7 @@ from sim_bridge.fleet import FleetConfig, SimFleet
 from sim_bridge.run import run_on_clock
 
 # ms of simulated time per fleet step: setpoints arrive at 50 Hz, one a step, each stamped when it arrives; telemetry
-# goes out at its rates rounded to the step. Twice sim-bridge run's 10 ms: the paper flight costs 3 s less wall time
+# goes out at its rates rounded to the step. Twice sim-bridge run's 10 ms: half the steps, so less wall time a flight
 CHUNK_MS = 20
 READY_TIMEOUT = 30.0  # s (virtual) for every vehicle to be heard, to report its airframe and to pass pre-arm
 _hubs = itertools.count(1)

@@ -33,7 +33,7 @@ ANSWER_WINDOW = 0.5  # s after a command in which its ACKs and texts count as it
 # comes within ~20 ms; MAVSDK retries after 0.5 s, so a station never waits longer for one)
 TIMELINE_HZ = 2  # samples a second of the height in a timeline (landings take 7-20 s)
 TRACE_HZ = 10  # samples a second of the flown position in a transcript: enough to see lag and overshoot
-CLIMB = 5.0  # m: the OFFBOARD climb the issue measured (PX4 4.1 s)
+CLIMB = 5.0  # m: the OFFBOARD climb whose times docs/px4.md compares between PX4 and the simulator
 LEG = 6.0  # m north and back at LEG_SPEED: a straight-line setpoint ramp
 LEG_SPEED = 2.0  # m/s
 SETTLE = 3.0  # s the setpoint holds still after each ramp

@@ -136,7 +136,7 @@ def test_concurrent_uploads_are_all_stored_by_the_worker(api):
 
 def test_the_request_worker_runs_below_the_streams_without_the_planners_imports(tmp_path):
     """Niced (the streams and the planner first), yet quick to answer a fresh station's first upload: its imports
-    (torch is the planner's, 4 s of them) and the store's first use come before it lowers its priority."""
+    (torch, seconds of them, is the planner's) and the store's first use come before it lowers its priority."""
     import os
 
     from gcs.mission.request_worker import NICE, start_request_worker, validate_and_store

@@ -1,5 +1,5 @@
-"""The API against hostile browsers, bad documents and its own edges (issue 16, findings 4-6 and 10), on a real
-uvicorn server and SQLite file: every refusal asserted with its status and what it says."""
+"""The API against hostile browsers, bad documents and its own edges, on a real uvicorn server and SQLite file:
+every refusal asserted with its status and what it says."""
 
 from __future__ import annotations
 

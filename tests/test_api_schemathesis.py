@@ -21,7 +21,7 @@ from tests.test_api_requests import TOKEN
 ST = Path(sys.executable).with_name("st")
 CONFIG = Path(__file__).with_name("schemathesis.toml")
 pytestmark = [pytest.mark.subprocess, pytest.mark.slow]  # the `st` CLI; a minute or more of requests
-EXAMPLES = 25  # per operation and phase: 10 operations, 3 phases and stateful links, 1,866 cases, 60 s on 2 cores
+EXAMPLES = 25  # per operation and phase: 10 operations, 3 phases and stateful links, 1,866 cases
 
 
 def test_schemathesis_finds_no_failure(tmp_path):

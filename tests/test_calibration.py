@@ -171,8 +171,9 @@ def test_gcs_calibrate_flies_a_heavier_px4_airframe_faster_than_real_time_and_le
     assert (streams.airframe, streams.sysid) == (10040, 1)
     segment, = streams.segments(0.01)
     assert segment.duration >= 30.0, segment.duration
-    # the vehicle's own clock (the .tlog's LOCAL_POSITION_NED boot times) ran faster than the wall: PX4 kept about
-    # 1.6 of the 2 asked for on this machine; the whole command, start-up and landing included, is the wall here
+    # the vehicle's own clock (the .tlog's LOCAL_POSITION_NED boot times) runs faster than the wall: PX4 keeps less
+    # than the 2 asked for on a loaded machine, but more than 1; the whole command, start-up and landing included,
+    # is the wall here
     flown = streams.position.t[-1] - streams.position.t[0]
     assert flown / wall > 1.0, (flown, wall)
     home = np.array([-2.0, 0.0])  # vehicle 1's home in the world: the tlog's positions are from its local origin

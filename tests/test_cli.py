@@ -43,7 +43,7 @@ def test_gcs_fly_every_leader(leader):
 
 
 def test_closed_loop_demo_flight_flies_and_reports(tmp_path):
-    """The former `gcs demo` (now `gcs demo` flies through the ground station: tests/test_demo.py)."""
+    """`gcs fly`: the closed-loop flight without a ground station (`gcs demo` flies through one: tests/test_demo.py)."""
     out = _run("gcs", "fly", "--leader", "figure8", "--speed", "10", "--duration", "30", "--wind",
                str(GUSTY_WIND), "--json", str(tmp_path / "demo.json"), "--plot", str(tmp_path / "demo.png"))
     assert out.returncode == 0, out.stderr

@@ -33,9 +33,9 @@ BIN = Path(sys.executable).parent
 CHROMIUM = Path(os.environ.get("GCS_TEST_CHROMIUM", "/usr/bin/chromium"))
 ARTIFACTS = Path(__file__).parents[1] / "out" / "console"
 VIEWPORT = {"width": 1280, "height": 720}
-# these tests judge the console, not the planner's bars (tests/test_mission_e2e.py holds those): on this shared 2-core
-# machine with a browser drawing beside the flight, cycles come late more often, so the flight may stray further from
-# its plan and a heartbeat may come later than the e2e limits allow without anything being wrong with the console
+# these tests judge the console, not the planner's bars (tests/test_mission_e2e.py holds those): with a browser
+# drawing beside the flight on a machine of few cores, cycles come late more often, so the flight may stray further
+# from its plan and a heartbeat may come later than the e2e limits allow without anything being wrong with the console
 LENIENT = {"formation_limit": 25.0, "lost_timeout": 5.0}
 
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[dev]')")
@@ -108,8 +108,8 @@ class Console:
         self.page.click("#upload-btn")
 
     def uploaded_id(self) -> str:
-        # a fresh station answers its first upload in 0.5 s on a quiet machine; 30 s leaves room for a CI machine
-        # at half speed with both cores busy (the request worker once took past 10 s there)
+        # a fresh station answers its first upload within a second on a quiet machine; 30 s leaves room for a slow
+        # machine whose cores are all busy, where the niced request worker gets little CPU
         self.page.wait_for_selector("#errors [role=status]", timeout=30_000)
         return re.search(r"mission (\S+) \(", self.page.inner_text("#errors [role=status]")).group(1)
 
@@ -303,13 +303,13 @@ def _fly(browser, rig) -> tuple[Console, str]:
         before = c.wait_positions(4, 30)
         assert sorted(before) == [1, 2, 3, 4]
         c.page.click("#start")
-        c.wait_state({"flying"}, 90)  # the planner's warm-up takes 10-30 s on this machine, the take-off a few
+        c.wait_state({"flying"}, 90)  # room for the planner's warm-up (tens of seconds on a busy machine), the take-off
         frames = c.frame_times(10.0)  # ten seconds of formation flight
         print(f"4 vehicles flying: frame time p50 {np.percentile(frames, 50):.1f} ms, p95 "
               f"{np.percentile(frames, 95):.1f} ms, max {frames.max():.1f} ms over {len(frames)} frames")
         rate = c.page.evaluate("window.gcsConsole.updateRate(5)")
         print(f"telemetry updates in the browser while flying: {rate:.1f} /s")
-        assert rate >= 10.0  # the bar; the console asks for 15 Hz
+        assert rate >= 10.0  # the bar, with room below the 15 Hz the console asks for
         moved = c.positions()
         travel = {k: float(np.linalg.norm(moved[k][:2] - before[k][:2])) for k in before}
         assert min(travel.values()) > 20.0, travel  # 10 s at about 8 m/s
@@ -317,7 +317,7 @@ def _fly(browser, rig) -> tuple[Console, str]:
                                " return {cycles: L.costs.length, trail: L.trails[0].length, segment: !!L.segment,"
                                " leader: L.leader}; })()")
         # ten seconds: about 100 cycles and 100 trail samples a vehicle (10 a second each); cycles come late and fewer
-        # when other jobs load this machine (39 seen at a load of 5 on its 2 cores), so half of that at the least
+        # when other jobs load the machine, so a fifth of the cycles and half of the samples at the least
         assert live["cycles"] > 20 and live["trail"] > 50 and live["segment"] and live["leader"] is not None
         c.shot("04-flying.png")
         c.shot("04-flying-full.png", full=True)
@@ -333,8 +333,8 @@ def test_paper_mission_uploaded_started_and_flown_to_completion(browser, rig, tm
     spare = None
     try:
         if c.state() == "failed":
-            # a flight that fails is the planner's and the executor's matter (tests/test_mission_e2e.py), seen now and
-            # then when other jobs load this machine; the console shows it with the server's reason, and the flight is
+            # a flight that fails is the planner's and the executor's matter (tests/test_mission_e2e.py), possible when
+            # other jobs load the machine; the console shows it with the server's reason, and the flight is
             # flown once more on a fresh fleet (the vehicles are left in hold where it failed)
             reason = rig.http.get(f"/missions/{mission}").json()["reason"]
             assert reason and c.page.inner_text("#d-reason") == reason
@@ -347,8 +347,8 @@ def test_paper_mission_uploaded_started_and_flown_to_completion(browser, rig, tm
             c, mission = _fly(browser, rig)
         c.page.wait_for_selector("#result:not([hidden]) td[data-key=reached_target]", timeout=15_000)
         assert c.state() == "completed", c.page.inner_text("#d-reason")
-        # the result table says what the server's result says (its bars are tests/test_mission_e2e.py's to hold: on
-        # this shared machine the last sample is now and then just outside the arrival tolerance)
+        # the result table says what the server's result says (its bars are tests/test_mission_e2e.py's to hold: with
+        # a browser drawing beside the flight the last sample may fall just outside the arrival tolerance)
         result = rig.http.get(f"/missions/{mission}").json()["result"]
         print({k: result[k] for k in ("reached_target", "collision", "mean_speed_mps", "tracking_error_m",
                                       "formation_stability", "planning_cycle_ms", "late_cycles")})

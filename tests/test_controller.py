@@ -116,7 +116,7 @@ def test_rbf_observer_halves_tracking_error_in_wind(mixed):
     """Same seeded wind (mean push, sinusoidal gust, turbulence; forces and torques).
 
     Measured RMS error 11-14 mm with the observers, 173-250 mm without (ratio 15-18); the
-    issue asks for 2.
+    bar is a ratio of 2, the halving the test is named for.
     """
     on = _gusty_figure_eight_errors(mixed, observers=True)
     off = _gusty_figure_eight_errors(mixed, observers=False)
@@ -152,8 +152,8 @@ def test_sensor_noise_is_tolerated(mixed, noise):
 
 def test_the_heavy_type_keeps_its_height_when_its_attitude_control_saturates(types):
     """A track whose acceleration turns by 80 degrees every 100 ms (the feed-forward a receding plan can give): the
-    heavy type's attitude needs more torque than its rotors have. Clipping each rotor on its own ran two full and
-    two idle and it climbed 3.5 m off the track; keeping the collective first: 0.09 m of height error, 0.52 m in
+    heavy type's attitude needs more torque than its rotors have. Clipping each rotor on its own would run two full
+    and two idle and climb metres off the track; keeping the collective first: 0.09 m of height error, 0.52 m in
     all (the light type 0.31 m)."""
     steps = 3000
     acceleration = np.where(((np.arange(steps) // 100) % 2 == 0)[:, None], [-3.4, -0.6, -0.5], [-0.7, -2.95, -1.75])

@@ -36,10 +36,10 @@ def test_demo_flies_the_paper_mission(tmp_path):
     log = (runs[0] / "mission.log").read_text()  # the operational log of the flight (gcs.oplog's format)
     stages = ("preflight", "flying", "completed")
     assert [t for t in stages if f"mission={runs[0].name} sysid=- mission {t}" in log] == list(stages)
-    assert (runs[0] / "flight.tlog").stat().st_size > 500_000  # 40 s of four vehicles: 1.3 MB in the README run
-    # the planner issue's bars, within what the MAVLink path measurably costs in real time (telemetry latency, 50 Hz
-    # setpoints): the same plan flew 8.06-8.71 m/s live against 8.56 m/s offline, so speed gets 0.5 m/s of the 8 m/s
-    # bar; tracking and stability meet theirs unchanged (0.11-0.16 m, 100 %)
+    assert (runs[0] / "flight.tlog").stat().st_size > 500_000  # 40 s of four vehicles: over a megabyte
+    # the planner's bars (tests/test_planning_mission.py), less what the MAVLink path costs in real time (telemetry
+    # latency, 50 Hz setpoints): a live flight of the same plan is slower and varies from run to run, so speed gets
+    # 0.5 m/s of the 8 m/s bar; tracking and stability meet theirs unchanged
     result = json.loads((runs[0] / "result.json").read_text())
     print({k: result[k] for k in ("mean_speed_mps", "tracking_error_m", "formation_stability", "planning_cycle_ms",
                                   "late_cycles")})

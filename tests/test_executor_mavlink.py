@@ -4,7 +4,7 @@ Every test runs the real station (links on an in-memory MAVLink hub, mission man
 SQLite store, .tlog recorder) against a ``sim_bridge`` fleet with its PX4 commanders
 (testbed.virtual.VirtualRig); a flight of tens of seconds takes a few. Failures here are
 failures of the executor's state machine, not of a busy machine: time is virtual, and the
-planner is charged a fixed 40 ms per cycle (its p50 here) unless a test says otherwise.
+planner is charged a fixed 40 ms per cycle (about a typical cycle's compute time) unless a test says otherwise.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from testbed.virtual import VirtualRig
 from tests.test_planning_pieces import _small
 
 CYCLE = 0.04  # s of planner compute charged per cycle
-# 2 vehicles (quad_a, quad_b), 50 m past one cylinder; planned with the point-mass predictor, whose cycle costs 6 ms
-# of real time instead of the CNN-LSTM's 40: what is tested here is the executor, and the charge is fixed anyway
+# 2 vehicles (quad_a, quad_b), 50 m past one cylinder; planned with the point-mass predictor, whose cycle costs a
+# fraction of the CNN-LSTM's real time: what is tested here is the executor, and the charge is fixed anyway
 SMALL = parse_scenario(_small(planner={"method": "mass-point"}))
 
 

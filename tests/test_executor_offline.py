@@ -21,8 +21,8 @@ from tests.test_planning_pieces import _small
 
 
 def _scenario(**changes):
-    """The small scenario planned with the point-mass predictor: 6 ms of real time a cycle instead of the CNN-LSTM's
-    40, and the executor, not the predictor, is what these tests are about."""
+    """The small scenario planned with the point-mass predictor: a fraction of the CNN-LSTM's real time a cycle,
+    and the executor, not the predictor, is what these tests are about."""
     return parse_scenario(_small(planner={"method": "mass-point"}, **changes))
 
 

@@ -28,7 +28,7 @@ from testbed.virtual import VirtualRig
 from tests.conftest import free_port_block
 from tests.test_executor_mavlink import SMALL
 
-ATTACK_S, ATTACK_HZ = 3.0, 10.0  # the issue's probe: 3 s of messages as sysid 2, here 10 a second
+ATTACK_S, ATTACK_HZ = 3.0, 10.0  # the takeover probe: 3 s of messages as sysid 2, here 10 a second
 
 
 class Attacker:
@@ -106,7 +106,7 @@ def test_takeover_probe_gets_nothing_and_the_flight_completes(tmp_path, caplog):
     ex, attacker, vehicles, rig = _fly_attacked(tmp_path, lambda rig, k: Attacker.heartbeat())
     assert ex.state == State.COMPLETED and ex.result["reached_target"], ex.reason
     assert attacker.sent == 30
-    # the issue's probe got all 145 of vehicle 2's setpoints and a COMMAND_LONG: now nothing at all
+    # a station that believed the probe would send it vehicle 2's setpoints and commands: it gets nothing at all
     assert attacker.got["SET_POSITION_TARGET_LOCAL_NED"] == 0 and attacker.got["COMMAND_LONG"] == 0
     assert sum(attacker.got.values()) == 0  # not even the station's heartbeat: it goes to pinned vehicles only
     # vehicle 2's stream never paused: its largest gap is the 20 ms rig chunk it is read in, plus one chunk
@@ -137,13 +137,13 @@ def test_garbage_and_the_broadcast_or_station_sysid_never_make_a_vehicle():
         finally:
             await station.stop()
     heard, corrupt = clock.run_virtual(main)
-    assert heard == [3]  # a phantom sysid 0 and a vehicle 255 (issue 16, item 10) are gone
+    assert heard == [3]  # the garbage made up no vehicle: no phantom sysid 0, no vehicle 255
     assert corrupt > 0  # the garbage was seen, counted, and made nothing up
 
 
 def test_forged_failsafe_and_positions_from_another_address_change_nothing(tmp_path):
-    # the issue's: one CRITICAL heartbeat failed a flying mission in 0.29 s, a position 20 m off as "breached an
-    # obstacle"; here both, alternating, 15 of each over 3 s
+    # believed, one CRITICAL heartbeat would fail a flying mission, and a position 20 m off would read as "breached
+    # an obstacle"; here both, alternating, 15 of each over 3 s
     ex, attacker, vehicles, _ = _fly_attacked(tmp_path, lambda rig, k: _off(rig, [20.0, 0.0, 0.0]) if k % 2 else
                                               Attacker.heartbeat(mavlink.MAV_STATE_CRITICAL, px4.RETURN))
     assert ex.state == State.COMPLETED and ex.result["reached_target"], ex.reason
@@ -293,7 +293,7 @@ def test_results_are_json_without_nan_whatever_a_metric_gives():
 
 
 def test_on_udp_a_second_port_speaking_as_a_pinned_vehicle_gets_nothing():
-    """The issue's probe on real UDP sockets: vehicle 2 heard from one port is pinned there; another local port
+    """The takeover probe on real UDP sockets: vehicle 2 heard from one port is pinned there; another local port
     sending heartbeats as sysid 2 gets none of what the station sends vehicle 2 (a setpoint, a command, the
     station's heartbeat) and is counted as spoofing, while the vehicle's own port gets them all."""
     port = free_port_block(1)

@@ -142,9 +142,8 @@ def test_vehicles_appear_answer_commands_and_fly_offboard_with_the_tlog_tap_seei
 def test_a_minute_of_flight_at_ten_percent_loss_still_holds_the_formation():
     """60 s of OFFBOARD flight with 10 % of datagrams lost each way, through the fault model.
 
-    Measured on the 2-core development machine shared with other work (load about 2.7):
-    7.0 to 8.5 s of wall time for the 60 s of virtual flight of two vehicles, numba kernels
-    cached; the test prints its figure.
+    The flight runs on virtual time, so it takes seconds of wall time, not a minute; the test
+    prints the wall time it took.
     """
     async def body(station: GroundStation, fleet: SimFleet):
         await until(lambda: introduced(station, 2), 30.0)  # lossy: SYS_AUTOSTART may take a retry or two

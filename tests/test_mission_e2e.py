@@ -150,7 +150,7 @@ def test_killed_ground_station_leaves_no_process_behind(rig):
     r.fleet_ready()
     mission = r.fly()
     m = r.until(lambda: (m := r.http.get(f"/missions/{mission}").json())["state"] not in ("queued", "preflight")
-                and m, 90, "not flying")  # 90 s: boot, warm-up and take-off take about 20 on a loaded 2-core machine
+                and m, 90, "not flying")  # 90 s: room for boot, warm-up and take-off on a loaded machine
     assert m["state"] == "flying", m["reason"]
     children = _descendants(r.gcs.pid)
     commands = {pid: Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:120]

@@ -46,7 +46,7 @@ def test_proposed_method_flies_around_the_cylinder_to_the_target():
 def test_paper_scenario_flies_better_than_the_papers_table6():
     m = fly_offline(load_scenario(PAPER_SCENARIO), progress=False).mission.metrics
     assert m["reached_target"] and not m["collision"]
-    # issue 4's bars, each better than the paper's proposed method (8.43 m/s, 0.72 m, 89.39 %)
+    # the project's bars, each better than the paper's proposed method in its Table 6 (8.43 m/s, 0.72 m, 89.39 %)
     assert m["mean_speed_mps"] >= 8.0
     assert m["tracking_error_m"] <= 0.5
     assert m["formation_stability"] >= 0.95

@@ -169,7 +169,8 @@ def test_leader_accelerates_within_its_limit_and_stops_short_of_a_wall():
 
 def test_the_leader_stops_on_the_target_without_overshooting_it():
     """Arriving at 8 m/s with a sideways and upward drift, as the paper mission's leader does: braking only the speed
-    towards the target left the rest to the turn and it flew 1.7 m past the target and back (the paper mission)."""
+    towards the target would leave the rest to the turn, and it would fly 1.7 m past the target and back (the paper
+    mission)."""
     s = parse_scenario(_small(obstacles=[], target=[55, 20, 5]))
     m = build_map(s)
     q, v, positions = np.array([20.0, 17.0, 3.0]), np.array([8.0, 2.0, 1.0]), []

@@ -1,4 +1,4 @@
-"""The trained models shipped in gcs/core/data/models/ still meet the accuracy bar of issue 3."""
+"""The trained models shipped in gcs/core/data/models/ still meet the paper's accuracy (its Table 5)."""
 
 import pytest
 
@@ -8,7 +8,7 @@ from gcs.prediction.evaluation import closed_loop, draw_starts
 from gcs.prediction.predictors import load_predictor
 from gcs.vehicle.disturbance import Disturbances
 
-BAR_M = 0.34  # issue 3: 10 s open-loop MAE of the CNN-LSTM at most 0.34 m (paper Table 5: 0.3428 m)
+BAR_M = 0.34  # m: 10 s open-loop MAE of the CNN-LSTM, the paper's Table 5 figure (0.3428 m) rounded down
 SHIPPED = "cnn_lstm_stream"
 
 

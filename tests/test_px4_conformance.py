@@ -31,18 +31,18 @@ PX4_ONLY = re.compile(r"^\[logger\]")  # PX4's ULog file names: the simulator wr
 BOOT_S = 1.0  # s on boot times: the estimator converges later on a loaded machine (README: 4.5-7 s from start)
 TIMELINES = ("first_takeoff", "second_takeoff", "third_takeoff", "offboard_loss", "datalink", "land", "rtl")
 CAUSE_S = 0.4  # s on texts that follow their cause at once (failsafe, RTL, link back): PX4's 1.00-1.08 s after
-# COM_OF_LOSS_T's 1 s, within a 20 Hz setpoint period and a 10 ms chunk; the link's texts came 0.29 and 0.35 s after
-# the simulator's in a CI run of 2026-12-18 (PX4 sends what it queued while the link was down at its own pace)
+# COM_OF_LOSS_T's 1 s, within a 20 Hz setpoint period and a 10 ms chunk; a live PX4's link texts may come some 0.3 s
+# after the simulator's (PX4 sends what it queued while the link was down at its own pace)
 TEXT_S = 1.5  # s on take-off detected: PX4's land detector calls it once the thrust is up, 0.9-1.0 s after
 # NAV_TAKEOFF, before the vehicle rises; the simulator once it leaves the ground (its climb setpoint ramps up first)
 # s that the land detector ("Landing detected", then the disarm) may fire before and after PX4's. PX4's waits for
 # its estimator's vertical speed to settle on the ground, which took 2-11 s after touch-down over six recorded
-# landings (NAV_LAND from 2.5 m: 6.4-8.0 s; RTL from 2.5 m: 8.9-16.2 s; from 7.5 m: 15.3-23.2 s) and, in live
-# runs of the CI suite, 28.3 s and 44.2 s for the RTL from 2.5 m; the simulator's LAND_DETECT is PX4's quick case,
+# landings (NAV_LAND from 2.5 m: 6.4-8.0 s; RTL from 2.5 m: 8.9-16.2 s; from 7.5 m: 15.3-23.2 s) and, live on a
+# loaded machine, tens of seconds for the RTL from 2.5 m; the simulator's LAND_DETECT is PX4's quick case,
 # so only the order of the texts and a detector no quicker than PX4's are checked closely: no more than 2.5 s later
-# than PX4's quickest (PX4's offboard-loss landing has been called 1.54 s before the simulator's, in a CI run of
-# 2026-12-18 with the machine loaded by another test run); earlier by as much as the script's wait allows (60 s for
-# the disarm, which comes 2 s after PX4's call; the simulator calls it 6.7 s into the RTL: 51 s at most)
+# than PX4's quickest (on a loaded machine PX4's offboard-loss landing can be called over a second before the
+# simulator's); earlier by as much as the script's wait allows (60 s for the disarm, which comes 2 s after PX4's
+# call; the simulator calls it 6.7 s into the RTL: 51 s at most)
 LAND_EARLY_S, LAND_LATE_S = 52.0, 2.5
 MODE_BEFORE = {"offboard_loss": "Offboard"}  # the mode each timeline starts in (the others: hold)
 HOLD_S = 3.5  # s on the take-off's hand-over to hold: PX4's runs 6.0-8.0 s after the command, seen at 1 Hz; the
@@ -51,8 +51,8 @@ CLIMB_S = 0.5  # s on the 5 m climb's time to 95 %: PX4's runs 2.8-2.9 s; 10 Hz 
 CLIMB_RMS = 0.3  # m between the two climbs' height traces (PX4's runs differ by 0.1 m)
 LAG_M = 0.6  # m on a ramp's lag: PX4's first leg lags 1.5 m, its second 1.1 m; the simulator's 0.9 and 1.1
 OVERSHOOT_M = 0.3  # m on the overshoot and the error left after the 3 s settle (PX4: 0.44-0.54, 0.35-0.42)
-# m on the same against live PX4: its return leg's overshoot was 0.71 and 0.73 m in the recorded runs and 1.02 m in a
-# live run in CI (its velocity integrator's state varies from run to run): the recorded tolerance plus that 0.31 m
+# m on the same against live PX4: its return leg's overshoot is 0.71 and 0.73 m in the recorded runs and up to about
+# 0.3 m more live (its velocity integrator's state varies from run to run): the recorded tolerance plus that 0.3 m
 OVERSHOOT_LIVE_M = 0.6
 
 
@@ -73,9 +73,9 @@ def timed_texts(items: list, name: str, px4: bool = False) -> list[tuple[str, fl
     """(text, time) as the station shows them (the tab of an event text off: the pieces keep it, checked apart).
 
     ``px4``: without what PX4's land detector says while it settles, which the simulator's has no state for. Armed
-    again 1.5 s after a landing, it once called "Landing detected" at NAV_TAKEOFF and "Takeoff detected" 1 s later
-    (third take-off); on the ground after a NAV_LAND it once called "Takeoff detected" and "Landing detected" again
-    between its first call and the disarm (both in live runs in CI, 2026-12-22)."""
+    again 1.5 s after a landing, it may call "Landing detected" at NAV_TAKEOFF and "Takeoff detected" 1 s later
+    (third take-off); on the ground after a NAV_LAND it may call "Takeoff detected" and "Landing detected" again
+    between its first call and the disarm."""
     shown = [(normal(t).removesuffix("\t"), a) for t, a in items if not PX4_ONLY.match(t)]
     if not px4:
         return shown
@@ -208,7 +208,7 @@ def test_what_px4s_land_detector_says_while_it_settles_is_its_own_but_not_the_si
     late = json.loads(json.dumps(run))
     late["third_takeoff"]["texts"].append(["Landing detected\t", 3.0])
     assert [d for d in compare(run, late) if d.startswith("third_takeoff texts")]
-    # on the ground after NAV_LAND, PX4's detector flapped once; the same from the simulator is a difference
+    # on the ground after NAV_LAND, PX4's detector may flap once; the same from the simulator is a difference
     flapping = json.loads(json.dumps(run))
     flapping["land"]["texts"][2:2] = [["Takeoff detected\t", 7.6], ["Landing detected\t", 8.1]]
     assert not compare(run, flapping)

@@ -175,8 +175,8 @@ def test_a_px4_killed_in_flight_fails_the_mission_and_the_other_holds(px4_fleet,
     # (within 2 m: the wander and its swing); at rest within 15 m, or 2.5 s of flight at the speed it had when Hold
     # showed, of where it was then (braking at 3 m/s^2, jerk-limited, after the hand-over: measured 5-11.5 m from
     # 5 m/s, 15.5 m from 6.8 m/s); and within 2 m of that height throughout (measured 0.3-1.1 m). Hold starts its
-    # trajectory from the last setpoint: from the plan's, PX4 climbed 2.5 m past it and came back 8 m; from the
-    # station's hand-over (what the vehicle does), it came back 0-3 m.
+    # trajectory from the last setpoint: from the plan's, PX4 would climb past it and come back metres; from the
+    # station's hand-over (what the vehicle gets), it comes back 0-3 m.
     trace = []
     while (t := time.time()) < failed + 20.0:
         trace.append((t - failed, gcs.http.get("/vehicles/1").json()))
@@ -230,9 +230,9 @@ def test_gcs_demo_px4_flies_the_paper_map_on_four_px4_vehicles(tmp_path):
     result = json.loads((runs[0] / "result.json").read_text())
     print({k: result[k] for k in ("reached_target", "mean_speed_mps", "tracking_error_m", "formation_stability",
                                   "flight_time_s")})
-    # the bars are 7.5 m/s, 0.5 m, 95 %: bench/px4_paper.py measured 7.66-7.81 m/s, 0.45-0.56 m and
-    # 92.6-100 % over its PX4 flights; one flight here asserts what every one of them met, not a single
-    # flight's chance of meeting all three (docs/px4.md)
+    # the PX4 bars are 7.5 m/s, 0.5 m, 95 %, which bench/px4_paper.py judges over several flights (docs/px4.md
+    # gives their spread); one flight here asserts what every one of them meets, not a single flight's chance of
+    # meeting all three
     assert result["state"] == "completed" and result["reached_target"] and not result["collision"]
     assert result["mean_speed_mps"] >= 7.2 and result["tracking_error_m"] <= 0.7
     assert result["formation_stability"] >= 0.85

@@ -110,9 +110,9 @@ def test_the_nominal_formation_fits_open_air_and_not_the_door():
 def test_in_gusty_wind_a_column_that_turns_back_as_the_leader_brakes_keeps_its_vehicles_apart():
     """Corridor 9 in the gusty wind file: half way out of a column the way ahead turns narrow again while the leader
     brakes, with a gust of 3.4 m/s^2 from behind. The leader plans within every budget less what a reshaping may ask
-    on top; when it took all the wind left, the light vehicle at the column's back could not brake for its point,
-    overshot it by 2.6 m and came 0.02 m from the vehicle ahead. Now no two come nearer each other than their
-    rotors and a spacing's quarter (0.79 + 0.5 m; 1.61 m measured)."""
+    on top, so that the light vehicle at the column's back can still brake for its point instead of overshooting it
+    into the vehicle ahead: no two come nearer each other than their rotors and a spacing's quarter (0.79 + 0.5 m;
+    1.61 m measured)."""
     s = suite_map("corridor", 9)
     m = fly_offline(s, wind=GUSTY_WIND, progress=False).result
     print({k: m[k] for k in ("reached_target", "min_vehicle_distance_m", "min_obstacle_clearance_m", "mean_speed_mps",
@@ -138,8 +138,8 @@ def test_a_door_as_wide_as_the_formation_plus_twice_the_safety_distance_is_flown
     assert planned.min() >= SAFETY  # the points fly the leader's path through the door's middle (3 m from each jamb)
     i, j = np.triu_indices(len(OFFSETS), 1)
     apart = np.linalg.norm(targets[:, i] - targets[:, j], axis=-1).min()
-    # the blend into the column brings the two vehicles of one side nearer than the nominal 2 m while it lasts (0.89 m
-    # before the points were kept apart); kept at 0.75 of the spacing and more: 1.71 m measured
+    # the blend into the column brings the two vehicles of one side nearer than the nominal 2 m while it lasts; the
+    # points are kept at 0.75 of the spacing and more: 1.71 m measured
     assert apart >= APART * 2.0
     np.testing.assert_allclose(targets[-1] - targets[-1, 0], OFFSETS - OFFSETS[0], atol=1e-6)  # restored at the end
 

@@ -217,7 +217,7 @@ def test_evaluate_predictors_on_a_logged_flight_prints_tables_4_and_5_and_plots_
         errors = [h["mae_m"] for h in row["horizons"].values()]
         assert errors == sorted(errors), name  # further ahead, further off (measured 0.03 -> 1.6 m)
     response, others = rows["response (px4_sih_quadx)"], [rows["mass_point (px4_sih_quadx)"], rows["physics (quad_a)"]]
-    for h in ("1", "10"):  # the bar: at most half of either model's error (measured 0.23 vs 0.86-0.91 m at 1 s)
+    for h in ("1", "10"):  # the bar: at most half of either model's error (measured 0.23 vs 0.86-0.91 m at 1 s)
         assert response["horizons"][h]["mae_m"] <= 0.5 * min(o["horizons"][h]["mae_m"] for o in others), h
     assert response["closed_loop"]["mae_m"] <= 0.5 * min(o["closed_loop"]["mae_m"] for o in others)
     assert plot.stat().st_size > 20_000

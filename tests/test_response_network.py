@@ -76,7 +76,7 @@ def test_the_network_learns_what_the_response_models_shape_cannot_say(drag_learn
     nominal = held_out.errors(model).mean()
     corrected = held_out.errors(LearnedResponse(model, net)).mean()
     # measured: 0.147 m -> 0.135 m after 1 s on a flight neither saw, 0.106 -> 0.083 m on the flight its epoch was
-    # chosen on (one epoch; 20 take 18 minutes): the bars are half of each
+    # chosen on (one epoch, to keep the test short; more would gain more): the bars are half of each
     assert corrected < 0.96 * nominal, (nominal, corrected)
     assert net.record["held_out_m"] < 0.9 * net.record["response_only_held_out_m"]
     assert net.record["gain_m"] > 2 * net.record["gain_se_m"]  # what gcs learn keeps a network for

@@ -20,7 +20,7 @@ from sim_bridge.telemetry import STREAMS
 from .conftest import on_virtual
 from .test_sim_bridge_commander import LIGHT, fly_up
 
-RATE_TOLERANCE = 0.10  # the bar for measured against configured rates
+RATE_TOLERANCE = 0.10  # the bar for measured against configured rates
 STAMP = {"ATTITUDE": "time_boot_ms", "ATTITUDE_QUATERNION": "time_boot_ms", "LOCAL_POSITION_NED": "time_boot_ms",
          "GLOBAL_POSITION_INT": "time_boot_ms", "POSITION_TARGET_LOCAL_NED": "time_boot_ms",
          "SERVO_OUTPUT_RAW": "time_usec", "HOME_POSITION": "time_usec"}

@@ -5,8 +5,8 @@ the same code, against two real PX4 SITL autopilots (the px4 tier), so that both
 Each leg holds its setpoint for LEG_S and is judged by the mean distance to it over the leg's last JUDGE_S.
 sim_bridge's vehicles settle on a setpoint (0.000-0.001 m after 6 s). PX4's SIH quadrotors, with PX4's stock
 controllers, arrive slower (a 5 m climb in 4.1 s, against 2.2 s) and do not settle: hovering they wander
-0.2-0.9 m about a held setpoint at up to 0.7 m/s, a swing of about 8 s (observed on this build: 0.17-0.48 m at
-the end of 6 s legs, up to 0.94 m in a 14 s hover), hence their bar of 1 m.
+0.2-0.9 m about a held setpoint at up to 0.7 m/s, a swing of about 8 s (0.17-0.48 m at the end of 6 s legs,
+up to 0.94 m in a 14 s hover), hence their bar of 1 m.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
-REACH = 0.2  # m: the issue's bar for reaching a setpoint (sim_bridge)
+REACH = 0.2  # m: the bar for reaching a setpoint (sim_bridge)
 PX4_REACH = 1.0  # m: PX4 SIH's hover wander about its setpoint (above)
 LEG_S, JUDGE_S = 8.0, 2.0  # s each setpoint is held; s at its end over which the distance to it is averaged
 SETPOINTS = {1: [(0.0, 0.0, -3.0), (4.0, 2.0, -4.0)], 2: [(0.0, 0.0, -2.5), (-3.0, 1.0, -3.5)]}

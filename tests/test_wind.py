@@ -61,10 +61,10 @@ def test_a_wind_stronger_than_the_budget_is_cut_to_leave_the_plan_its_least_shar
 
 @pytest.mark.slow
 def test_the_paper_mission_in_gusty_wind_keeps_both_types_on_their_points():
-    """Issue 18 part 3. Before: the plan overshot the target by 1.7 m and a light vehicle fell 2.2 m behind its point
-    braking with the wind behind it (formation stability 88.9 %); a heavy one climbed 1 m off its point under
-    saturated attitude control. Measured now: stability 100 %, every vehicle within 0.45 m of its point (0.62 m
-    before the leader left every vehicle the 1.25 m/s^2 a reshaping may ask on top), 7.0 m/s (7.5 before that)."""
+    """With the wind behind it the plan must not overshoot the target, a light vehicle braking must not fall behind
+    its point, and a heavy one must not leave its point under saturated attitude control. The plan leaves every
+    vehicle the 1.25 m/s^2 a reshaping may ask on top: the flight keeps stability at 100 %, every vehicle within
+    0.45 m of its point, at 7.0 m/s."""
     s = load_scenario(PAPER_SCENARIO)
     executor = fly_offline(s, wind=GUSTY_WIND, progress=False)
     m = executor.result
@@ -81,7 +81,7 @@ def test_the_paper_mission_in_gusty_wind_keeps_both_types_on_their_points():
     assert m["reached_target"] and not m["under_safety_distance"]
     assert m["formation_stability"] >= 0.98
     assert error.max() <= 0.7  # 0.45 m measured: a vehicle as far off its point as the arrival tolerance's 1 m fails
-    assert past.max() <= 0.5  # stopped on them, not flown through: a light vehicle went 3.6 m past before
-    # the wind costs speed, within what the acceleration budget explains: 7.0 m/s measured; another machine's round-off
-    # moved the calm paper mission's speed by 0.4 %, and this bound leaves 3 %
+    assert past.max() <= 0.5  # stopped on them, not flown through with the wind behind
+    # the wind costs speed, within what the acceleration budget explains: 7.0 m/s flown; the round-off of other
+    # machines and library builds moves a mission's speed by a fraction of a percent, and this bound leaves 3 %
     assert m["mean_speed_mps"] >= 6.8

@@ -100,8 +100,8 @@ def _unprocessable(errors: list[tuple[str, str]]) -> HTTPException:
 
 
 async def _manager(request: Request) -> MissionManager:
-    """Async, as every dependency here: FastAPI runs a plain function on a worker thread, and 50 concurrent
-    requests' thread starts and GIL hand-offs stalled the event loop that streams the setpoints."""
+    """Async, as every dependency here: FastAPI runs a plain function on a worker thread, and under concurrent
+    requests those threads' starts and GIL hand-offs stall the event loop that streams the setpoints."""
     return request.app.state.manager
 
 

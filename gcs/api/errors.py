@@ -3,8 +3,8 @@
 An ASGI middleware, the outermost of the application's own: what no route or exception handler
 answered is logged once under ``gcs.api.errors`` (the operational log, gcs.oplog) with its
 innermost frames, and answered 500 with a body that says where to look. It is never raised on to
-uvicorn, whose traceback names no request and prints every frame (a 700-deep recursion: 2,950
-lines).
+uvicorn, whose traceback names no request and prints every frame (a recursion 700 calls deep:
+thousands of lines).
 """
 
 from __future__ import annotations

@@ -14,8 +14,8 @@ At every stop on the way the reference also steps: it jumps ``step`` m (horizont
 that vertically) towards the inside of the box, is held, and jumps back, with no feed-forward.
 A vehicle that tracks smooth references well shows its feedback only slowly; the step is how
 a response fit tells the position and velocity loops apart from the feed-forward (without steps
-a calibration of PX4 SIH fitted its velocity loop at 0.04 /s, and its 10 s rollouts on missions
-drifted by metres).
+a fit to a calibration of PX4 SIH can put its velocity loop far too soft, and its 10 s rollouts on
+missions then drift by metres).
 """
 
 from __future__ import annotations

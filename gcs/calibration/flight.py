@@ -24,7 +24,7 @@ from .excitation import DT, Excitation, ExcitationError, Limits, Settings, draw
 
 STRIDE = 10  # ms: the step of the histories the executor samples (unused here)
 # m (x, y, z): every vehicle's planned point keeps this far inside the box, its tracking's and its frame's room (PX4
-# SIH overshot a stop by up to 0.5 m, and its local frame sits up to 0.4 m off its home horizontally, 0.7 m vertically)
+# SIH overshoots a stop by up to 0.5 m; its local frame sits up to 0.4 m off its home horizontally, 0.7 m vertically)
 BOX_MARGIN = np.array([2.0, 2.0, 1.0])
 TIME_MARGIN = 120.0  # s beyond the excitation's legs that the mission may take (the last leg, settling)
 MAP_CELLS = 2_000_000  # grid cells of the scenario's map: its resolution is chosen to stay under them
@@ -86,7 +86,7 @@ def calibration_scenario(formation: Formation, origin: GeodeticOrigin, low, high
         "map": {"min": bottom.tolist(), "max": top.tolist(), "resolution": resolution},
         # the planner settings are checked but unused (an ExcitationPlanner flies it): none that needs a model file.
         # The arrival tolerance is the planner's default 1 m: PX4 holds an airframe it has not been tuned for within
-        # 0.5-0.66 m (SIH at 1.5 kg with 7 N rotors wandered so, at PX4's speed factor 2, for 5 s after the end),
+        # 0.5-0.66 m (SIH at 1.5 kg with 7 N rotors wanders so, at PX4's speed factor 2, for 5 s after the end),
         # and how near the end point it stops is not what a calibration measures
         "planner": {"predictor": "mass_point", "time_limit": duration + TIME_MARGIN}})
 

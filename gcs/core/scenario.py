@@ -156,7 +156,8 @@ class PlannerSettings(_Strict):
     apf: ApfSettings = ApfSettings()
     mopso: MopsoSettings = MopsoSettings()
     # m/s^2: the leader's velocity (speed and direction) changes by at most this, below the vehicles' 5 m/s^2 per
-    # axis, so that the formation can follow every plan (paper scenario: 4 gave 95.5 % formation stability, 3.5 100 %)
+    # axis, so that the formation can follow every plan (on the paper scenario 4 leaves formation stability short of
+    # the 100 % that 3.5 gives: docs/planning.md)
     max_acceleration: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 3.5
     time_limit: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 120.0  # s of flight
     arrival_tolerance: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 1.0  # m, leader to target

@@ -118,10 +118,9 @@ class Px4Setpoints(_Strict):
 
     PX4 knows no drag: its velocity integrator learns it while the vehicle falls behind, and
     then carries it past a stop. The plan's acceleration changes every millisecond, which
-    PX4's attitude loop cannot follow, and PX4's position gain is soft. Measured on PX4 SIH
-    flying the paper mission's planned leader path (bench/px4_response.py), mean distance from
-    the plan: 1.82 m as planned, 0.86 m with the drag added, 0.55 m with the acceleration
-    averaged over 0.2 s too, 0.48 m with the station's own loop (0.5 /s) as well.
+    PX4's attitude loop cannot follow, and PX4's position gain is soft. Each field below
+    brings PX4 SIH flying the paper mission's planned leader path closer to the plan
+    (bench/px4_response.py measures it; docs/px4.md gives its figures).
     """
 
     drag_compensation: bool = Field(True, description="add the airframe's drag (drag_translational / mass "

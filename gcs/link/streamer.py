@@ -20,7 +20,7 @@ link's latency.
 Before the station hands a flying vehicle to one of PX4's own modes (Hold, Land) the stream
 hands over: it sends where the vehicle is and how fast it goes, with no acceleration. PX4's
 automatic modes start their trajectory from the last setpoint, and from the plan's (its
-feed-forward, the station's correction) PX4 SIH flew on 12 m past a 5 m/s stop and came back.
+feed-forward, the station's correction) PX4 SIH would fly on metres past a 5 m/s stop and come back.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ holds it, where the log has every setpoint (a .tlog); where it keeps only some (
 a 50 Hz stream) the setpoints in between are interpolated. Not carried along each one's own
 feed-forward: a station that shapes its setpoints (ours adds the airframe's drag to the
 acceleration and its own loop to the velocity) sends a feed-forward that is no derivative of the
-rest, and carried, it put the velocity 0.7 m/s (mean) off what was sent. A piece ends where a
+rest, and carried, it would put the velocity well off what was sent (docs/flight-logs.md). A piece ends where a
 quantity falls silent for longer than ``max_gap``.
 
 Everything is in the project's world convention: ENU metres from the vehicle's own local

@@ -7,7 +7,7 @@ position); a log that has none of those (another station flew the vehicle) uses 
 POSITION_TARGET_LOCAL_NED the vehicle reported instead.
 
 Everything is put on the vehicle's own clock (``time_boot_ms``), by which it flies: the link's
-jitter does not shake it, and PX4 SITL's clock ran 0.6 % slow against the station's (0.6 s over a
+jitter does not shake it, and PX4 SITL's clock may run slow against the station's (at 0.6 %: 0.6 s over a
 110 s log, a metre at 8 m/s, and a vehicle that seems to fly 0.6 % faster than it does). What the
 station sent and the heartbeats (which carry no time) come over by a straight line from log time
 to boot time, the least-squares fit to the vehicle's stamped messages (on PX4 SITL their log times

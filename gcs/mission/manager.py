@@ -2,14 +2,13 @@
 
 One executor per started mission; a vehicle belongs to at most one live mission. Each
 mission writes its .tlog, result JSON, plot (paper Figures 8-9) and log (gcs.oplog) under ``runs/<id>/``; the
-plot is drawn in a worker thread, one at a time (pyplot is not thread-safe), so that the
-second it takes does not stall the event loop that streams every other mission's setpoints.
+plot is drawn in a worker thread, one at a time (pyplot is not thread-safe), so that
+drawing it does not stall the event loop that streams every other mission's setpoints.
 
-Nothing here blocks that loop: an upload is parsed, validated (2000 obstacles take 100 ms of
-pydantic and numpy, which hold the GIL) and stored in the request worker (gcs.mission.request_worker),
+Nothing here blocks that loop: an upload is parsed, validated (pydantic and numpy, which hold the
+GIL, for as long as a large document takes) and stored in the request worker (gcs.mission.request_worker),
 a process below the streams' priority, in one step, so that neither the document nor the ORM's work
-for it comes back to hold this process's GIL (50 concurrent uploads did that: the setpoint streams
-stalled 106-142 ms); every
+for it comes back to hold this process's GIL (concurrent uploads would stall the setpoint streams); every
 other call to the store runs on one thread of its own, in the order made, so that a read sees
 every write made before it. A mission's end is stored with its result, after the
 .tlog and result.json are written: what reads completed has its record.

@@ -1,10 +1,10 @@
 """The request worker: the process in which the API's CPU work runs (parsing, validating and storing uploads,
 a stored mission's scene), below the priority of the setpoint streams and the planner.
 
-It imports only what that work needs (0.4 s, not the 4 s of torch and the planner that the
-mission manager's module brings), and it opens the database before lowering its priority: so a
-fresh station answers its first upload at once, even on a machine busy enough that a niced
-process gets a tenth of a core.
+It imports only what that work needs (not torch and the planner, which the mission manager's
+module brings and which take seconds to import), and it opens the database before lowering its
+priority: so a fresh station answers its first upload at once, even on a machine busy enough that
+a niced process gets a tenth of a core.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@ margin, and no two nearer each other than ``APART`` of the formation's spacing.
 
 The leader keeps its margin and a column flies the leader's own way, but where a formation turns into a column or
 back, each point blends the two shapes, and the blend can cut a corner the leader passed round: on a door in gusty
-wind a vehicle's planned point came 1.49 m from the jamb (safety distance 2 m) and the vehicle flew it. Such a point
+wind a vehicle's planned point can come within the safety distance of the jamb, and the vehicle flies it. Such a point
 is moved out along the clearance's gradient, smoothly: from ``SOFT`` farther out on, a clearance c becomes
 
     keep + SOFT exp((c - keep - SOFT) / SOFT),    keep = safety distance + MARGIN

@@ -13,7 +13,7 @@ whatever the predictor's step.
 J4 departs from the paper, which measures rho(P_Hj, P_T,j) from the last *predicted*
 position: over a 100 ms horizon the vehicles' inertia lets the slowest and the fastest
 candidate end within centimetres of each other, so that J4 cannot reward progress and the
-formation crawls (measured: 2.1 m/s on the paper scenario). The target points the
+formation crawls (docs/planning.md gives the speeds). The target points the
 candidate would fly show its progress directly. The planner passes the way w_j still to go
 from there along the guide, which unlike the straight distance does not reward flying into
 a pocket that faces the target.

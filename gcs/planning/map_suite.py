@@ -1,4 +1,4 @@
-"""Seeded maps by class, for telling where the planner stops being safe (issue 18's suite).
+"""Seeded maps by class, for telling where the planner stops being safe.
 
 Each class is one kind of trouble, drawn from a seed: where, how big, which way round. The
 formation is the paper's four vehicles (types A and B alternating), flying along +x from a

@@ -122,7 +122,7 @@ def final_pick(archive: Archive, speed: float, deviation: float) -> int:
 
     J = J1 + J3 + J4 when the formation is slow (v < 5 m/s) or tracks well (deviation < 1 m),
     otherwise J1 + J2 + J3. (Scaling each objective by its range over the archive instead
-    made tiny differences in J1 outweigh progress, and the formation crawled.)
+    would make tiny differences in J1 outweigh progress, and the formation would crawl.)
     """
     weights = np.array([1, 0, 1, 1] if speed < 5.0 or deviation < 1.0 else [1, 1, 1, 0], dtype=np.float64)
     return int(np.argmin(archive.f @ weights))

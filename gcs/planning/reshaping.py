@@ -13,8 +13,8 @@ restores itself. Between the two a share in [0, 1] blends each vehicle's nominal
 column point. The share moves like a vehicle that stops exactly at its goal: the vehicle that moves
 most between the two shapes moves at most at ``RESHAPE_SPEED`` relative to the leader and changes
 that speed by at most ``RESHAPE_ACCELERATION``, also where the way turns wide again half way into a
-column and the share turns back (a share at a constant rate turned round at once there, and a heavy
-vehicle whose point slowed by 4 m/s in a cycle overshot it by 2.9 m, into its neighbour). A vehicle's place
+column and the share turns back (a share at a constant rate would turn round at once there, and a heavy
+vehicle whose point slows by 4 m/s in a cycle would overshoot it into its neighbour). A vehicle's place
 in the column is the order of its offset along the way (front first), so none overtakes
 another on the way into the column or out of it.
 """
@@ -35,8 +35,8 @@ LOOKAHEAD = 24.0  # m of the way ahead checked: a column forms in 2-3 s, while t
 RESHAPE_SPEED = 2.0  # m/s: how fast the vehicle that moves most moves relative to the leader while reshaping
 # m/s^2: how fast it changes that speed: what the leader's 3.5 m/s^2 leaves of the 4.75 m/s^2 per axis a plan may ask
 # of this project's vehicles. The leader plans within every vehicle's budget less this, in any wind, so that a reshaping
-# always has it on top (it had none in a gust, and a light vehicle at the back of a column forming as the leader braked
-# overshot its point by 2.6 m into the one ahead). A 6 m move takes 4.6 s.
+# always has it on top (with none left in a gust, a light vehicle at the back of a column forming as the leader brakes
+# would overshoot its point into the one ahead). A 6 m move takes 4.6 s.
 RESHAPE_ACCELERATION = 1.25
 CHECK_EVERY = 1.0  # m between the points of the way that are checked
 BEND_STEP = 0.5  # m between the trail's points its bends are measured from

@@ -3,8 +3,9 @@ it holds against it with.
 
 A vehicle's controller spends part of its acceleration budget holding against the wind; a plan that asks for the
 whole of the rest leaves it none, and it falls behind wherever the two add up: braking with the wind behind it or
-turning against it (the paper mission in the gusty wind file: a heavy vehicle 0.84 m behind its point braking at the
-first cylinder, formation stability 93.6 %; planned within the budget: 0.36 m at most and 100 %). The disturbance
+turning against it (in the gusty wind file a heavy vehicle of the paper mission would fall behind its point braking
+at the first cylinder, and the formation lose stability; planned within the budget it keeps its point: docs/planning.md
+and tests/test_wind.py). The disturbance
 is what the vehicle's tilt does not explain of how it accelerates, over the last half second:
 
     d = dv/dt - T z_b + drag v,    T = (g + dv_z/dt) / z_b,z
@@ -16,7 +17,7 @@ each vehicle's budget beside its wind (:class:`~gcs.planning.apf.Envelope`): the
 where this project's sliding-mode controller flies it its per-axis limit. A change the wind leaves no room for is
 cut, braking kept before turning, and every stop is planned with the deceleration the wind leaves along the way in
 the strongest of the gusts each vehicle met over the last ``GUST_WINDOW`` cycles: a stop takes seconds, and one
-planned with the wind of the moment was one the next gust left no room for. With the wind behind it a vehicle
+planned with the wind of the moment is one the next gust may leave no room for. With the wind behind it a vehicle
 brakes with its budget less the wind, against it with more. A disturbance is
 never taken as larger than leaves ``MIN_SHARE`` of the scenario's acceleration limit, so that a wind stronger than
 the budget slows the plan without freezing it.

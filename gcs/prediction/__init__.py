@@ -9,8 +9,8 @@ paper's four models and the streaming CNN-LSTM, ``modelfile`` saves and loads th
 import os
 
 # oneDNN, torch's kernels for the networks' convolutions and LSTMs, picks its instructions by the processor it runs
-# on, and its AVX-512 kernels round differently from its AVX2 ones: the recorded paper mission re-flown on an AVX-512
-# machine ended 0.67 m off its recording, and the pocket took the other way round its obstacle (17.8 m off). Held to
+# on, and its AVX-512 kernels round differently from its AVX2 ones: a flight amplifies that, so that a recorded mission
+# re-flown with them strays off its recording, even round the other side of an obstacle (docs/regression.md). Held to
 # AVX2 (all x86-64 processors of the last decade have it) a mission flies the same on every such machine; a user's
 # own ONEDNN_MAX_CPU_ISA wins. oneDNN reads it when it first runs a kernel, which no import here does.
 os.environ.setdefault("ONEDNN_MAX_CPU_ISA", "AVX2")

@@ -22,8 +22,8 @@ TEST_WIND_LEVELS = (*WIND_LEVELS, 1.0)
 SIMULATED_PREDICTORS = ("physics", "mass_point", *NETWORKS)  # response is learned from a vehicle's logs
 HELD_OUT_HORIZONS = (0.1, 1.0, 10.0)  # s: gcs learn's test
 NETWORK_CHOICE_SHARE = 0.2  # of each fitted segment's end: the flights a network's training epoch is chosen on
-KEEP_SIGMAS = 2.0  # a network is kept where its gain there is this many standard errors (an epoch picked on 15
-# rollouts of a 38 s PX4 log gained 0.020 m there and lost 0.09 m at 10 s on the log's held-out end)
+KEEP_SIGMAS = 2.0  # a network is kept where its gain there is this many standard errors (an epoch picked on a few
+# rollouts of a short log can gain there by chance and lose at 10 s on the log's held-out end)
 
 
 def _types(directory: Path | None, names: list[str]):

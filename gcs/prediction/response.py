@@ -12,7 +12,7 @@ the horizontal axes and one for the vertical, integrated every ``step``:
 
 Fitted by least squares on the positions of many short rollouts from the logged flights
 (:func:`fit`): what the planner asks of it. A one-step fit of the same data (each step's
-acceleration from the step before) is a better fit of one step and diverged by 15 m in 10 s.
+acceleration from the step before) is a better fit of one step but diverges by metres in 10 s (docs/flight-logs.md).
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ BOUNDS = {"k_p": (0.0, 10.0, 1.0), "k_v": (0.0, 20.0, 3.0), "k_a": (0.0, 2.0, 0.
           "drag": (0.0, 2.0, 0.1), "bias": (-3.0, 3.0, 0.0)}
 A_MAX = (1.0, 20.0, 6.0)  # m/s^2: the horizontal acceleration limit's bounds and start
 FITTED = len(PARAMETERS) * 2  # the horizontal numbers but its bias, the vertical ones, a_max
-# the fit stops once an iteration improves the cost by less than this share: a 280 s calibration's cost fell by 4e-4
-# of itself over its last 100 iterations at the default 1e-8 (3 minutes)
+# the fit stops once an iteration improves the cost by less than this share: at least_squares' default of 1e-8 a
+# calibration's fit runs on for many iterations that together change its cost by a negligible share of itself
 COST_TOLERANCE = 1e-5
 
 
@@ -243,7 +243,7 @@ def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: Respon
     """The response model whose ``window`` s rollouts from the segments' states land nearest their logged positions;
     ``progress(iteration, cost)`` after each iteration of the least-squares search. Longer windows weigh the
     position loop, which a vehicle that tracks well shows only slowly (a calibration flown without the station's
-    loop: 8 s rollouts learned PX4 SIH to 0.72 m at 10 s on held-out missions, 2 s rollouts to 4.9 m).
+    loop: 8 s rollouts learn PX4 SIH far better at 10 s on held-out missions than 2 s rollouts, docs/calibration.md).
 
     ``prior``: fine-tune that model. Its flights count as in its own fit, to second order, but never more
     than the new ones (scaled by the ratio of rollouts): the residuals gain R (theta - theta_prior) with
@@ -252,8 +252,8 @@ def fit(segments: list[Segment], vehicle_type: str, progress=None, prior: Respon
 
     Where the logs give PX4's position-controller gains (:func:`logged_gains`), k_p and k_v are those, and the rest is
     fitted, unless ``fit_gains``. Smooth references that a vehicle tracks well hardly show its feedback: fitted from
-    calibration flights the gains came out anywhere between 0.04 and 2 /s and the 10 s rollouts on missions drifted
-    0.75-5.4 m; PX4's own gains kept them at 0.53-0.61 m on the same flights."""
+    calibration flights the gains are poorly determined and the 10 s rollouts on missions drift by metres, where
+    PX4's own gains keep them near half a metre on the same flights (docs/calibration.md)."""
     if not segments:
         raise ResponseModelError("no flight to fit a response model to")
     if prior is not None and prior.information is None:

@@ -53,10 +53,9 @@ class NetworkTraining:
     batch: int = 32
 
 
-# 1 s rollouts teach the network what the response misses within a second, but alone it drifted at 10 s (0.83 m
-# against the response's 0.50 on held-out PX4 SIH missions of a heavy airframe); 4 s rollouts from the start taught
-# it nothing in 6 epochs. Fine-tuned on 4 s after 1 s it gained at both horizons (0.301 / 0.490 m against 0.322 /
-# 0.502 at 1 s / 10 s): 32 minutes of training on 1,190 s of flight on this 2-core machine.
+# 1 s rollouts teach the network what the response misses within a second, but alone they leave it drifting at
+# 10 s; 4 s rollouts from the start are too long to learn from in a few epochs. Fine-tuned on 4 s after 1 s it gains
+# over the response at both horizons (docs/flight-logs.md gives the errors and the training's cost).
 SCHEDULE = (NetworkTraining(window=1.0, epochs=20, lr=3e-3, every=0.25, patience=8),
             NetworkTraining(window=4.0, epochs=6, lr=1e-3, every=0.5, patience=6))
 

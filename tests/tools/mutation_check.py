@@ -8,7 +8,7 @@ tests/test_regression_recordings.py asserts in the fast tier) while the unchange
 all of them. Every recording is flown on virtual time in this process, planner, station and
 simulated vehicles alike, so a mutation patched here reaches every path it touches: the
 controller gain, the APF step and the J3 weight both paths, the frame mapping the MAVLink path
-(the offline path flies the vehicle model without frames). About 5 minutes.
+(the offline path flies the vehicle model without frames). It takes minutes, not seconds.
 """
 
 from __future__ import annotations
