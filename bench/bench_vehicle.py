@@ -13,7 +13,6 @@ import json
 import platform
 from pathlib import Path
 
-import numba
 import numpy as np
 from timing import best_of
 
@@ -66,14 +65,14 @@ def main() -> None:
         rows.append(row)
     rtf = formation_real_time_factor(args.repeats)
 
-    print(f"numba threads: {numba.get_num_threads()}, cpu: {platform.processor() or platform.machine()}")
+    print(f"one thread, cpu: {platform.processor() or platform.machine()}")
     print(f"{'batch':>6} {'calm (veh-steps/s)':>19} {'wind':>12} {'wind+noise':>12}")
     for r in rows:
         print(f"{r['batch']:>6} {r['calm']:>19,.0f} {r['wind']:>12,.0f} {r['wind+noise']:>12,.0f}")
     print(f"4-vehicle paper formation, 10 m/s figure-eight in gusty wind, incl. references and "
           f"recording: {rtf:,.0f}x real time")
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"threads": numba.get_num_threads(), "vehicle_steps_per_second": rows,
+    args.json.write_text(json.dumps({"threads": 1, "vehicle_steps_per_second": rows,
                                      "formation_real_time_factor": rtf}, indent=2))
     print(f"wrote {args.json}")
 

@@ -12,14 +12,9 @@ import threading
 import time
 from dataclasses import dataclass
 
-import numba
-
 from gcs.core import clock
 from sim_bridge.fleet import SimFleet
 
-# A 10 ms chunk is 10 steps: numba's thread pool costs more to wake (8 ms on a busy 2-core machine) than
-# the chunk costs on one thread (0.3 ms for 32 vehicles), so the loop's thread steps the batch alone.
-CHUNK_THREADS = 1
 MAX_LAG = 0.2  # s of wall clock behind schedule after which the schedule restarts from now
 
 
@@ -48,7 +43,6 @@ class Runner:
 
     def run(self, duration: float | None = None) -> RunStats:
         fleet, stats = self.fleet, self.stats
-        numba.set_num_threads(CHUNK_THREADS)  # per calling thread
         start = wall0 = time.perf_counter()
         cpu0, first = time.process_time(), fleet.now
         sim0 = first  # the pacing origin; a resync moves it, the duration still counts from ``first``
@@ -108,19 +102,12 @@ async def run_on_clock(fleet: SimFleet) -> None:
     For a fleet in the ground station's process on :class:`~gcs.core.clock.VirtualTimeLoop`
     (its endpoints on in-memory transports): each chunk is due at ``start + k * chunk`` on
     :func:`~gcs.core.clock.now`, so simulated time and the loop's time advance together. On a
-    busy real loop a late chunk is flown when it can, never skipped. Each chunk is stepped on
-    ``CHUNK_THREADS`` numba threads and the loop thread's setting put back after it, for the
-    planner or anything else numba runs on the same thread.
+    busy real loop a late chunk is flown when it can, never skipped.
     """
     chunk = fleet.config.chunk_ms / 1e3
     start = clock.now()
     k = 0
     while True:
-        threads = numba.get_num_threads()
-        numba.set_num_threads(CHUNK_THREADS)
-        try:
-            fleet.step()
-        finally:
-            numba.set_num_threads(threads)
+        fleet.step()
         k += 1
         await clock.sleep_until(start + k * chunk)

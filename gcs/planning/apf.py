@@ -23,9 +23,9 @@ with margin the formation's radius plus its safety distance. Motion along an obs
 not slowed. And where the way it flies now (its velocity, which it cannot turn at once)
 comes nearer an obstacle than that margin within its stopping distance, it brakes at its
 limit before it turns with what the limit leaves: following the guide round one tree at
-8 m/s, the point had flown into the next. Within its stopping distance of the target it brakes
+8 m/s, the point would otherwise fly into the next. Within its stopping distance of the target it brakes
 so as to stop on it, the whole velocity and not only the part towards the target, whatever its
-Delta_r (braking only that part, the paper mission's point overshot by 1.7 m and came back).
+Delta_r (braking only that part, the paper mission's point would overshoot by 1.7 m and come back).
 Without a limit (the default) the point moves as the paper's does.
 
 The flight envelope (:class:`Envelope`) bounds the point by what the slowest vehicle of the
@@ -44,14 +44,14 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit, prange
 
+from gcs.core.jit import kernel
 from gcs.core.scenario import ApfSettings
 from gcs.planning.gridmap import GridMap, nearest_obstacle
 from gcs.planning.guide import LOOKAHEAD, Guide, guide_direction
 
 
-@njit(cache=True, inline="always")
+@kernel
 def apf_force(qx, qy, qz, ux, uy, uz, rho_t, k_rep, k_att, rho0, n, eps1, eps2, mu, escape, was_escaping,
               ox, oy, oz, found):
     """Total force at q for one parameter set; returns (fx, fy, fz, escaping).
@@ -100,7 +100,7 @@ def apf_force(qx, qy, qz, ux, uy, uz, rho_t, k_rep, k_att, rho0, n, eps1, eps2, 
 
 
 # share of the acceleration limit the point plans to brake for the target with: braking at the whole limit leaves
-# nothing for the turns the guide still asks for on the way in, and the point then overshot the target by 4 m
+# nothing for the turns the guide still asks for on the way in, and the point would then overshoot the target by metres
 TARGET_BRAKING = 0.8
 MAX_TRACE_STEPS = 16  # of the look along the way ahead: each advances by the clearance, at least half a cell
 CREEP = 0.5e-3  # m per ms (0.5 m/s): how fast the point may still close on an obstacle inside the margin, so that
@@ -108,8 +108,8 @@ CREEP = 0.5e-3  # m per ms (0.5 m/s): how fast the point may still close on an o
 
 
 # of the horizontal thrust a vehicle's tilt limit gives, the share a plan may use: the rest is its controller's
-# to correct with. The paper mission on PX4 SIH: all of it 7.8-8.1 m/s, 0.47-0.77 m; 95 % 7.6-7.7 m/s, 0.44-0.54 m;
-# 90 % 0.40-0.45 m but 7.29 m/s (bench/px4_paper.py)
+# to correct with. On PX4 SIH the whole of it tracks the paper mission worse, and less flies it slower
+# (bench/px4_paper.py; docs/px4.md gives the figures)
 THRUST_SHARE = 0.95
 
 
@@ -143,7 +143,7 @@ class Envelope:
         return math.sqrt(max(self.thrust * self.thrust - turn * turn, 0.0)) / self.drag
 
 
-@njit(cache=True, inline="always")
+@kernel
 def _disc_share(ex, ey, ux, uy, radius):
     """The largest s >= 0 with |e + s u| <= radius (horizontal; inf where u is zero, 0 where e alone is too much)."""
     uu = ux * ux + uy * uy
@@ -156,13 +156,13 @@ def _disc_share(ex, ey, ux, uy, radius):
     return max(0.0, (-ue + np.sqrt(disc)) / uu)
 
 
-@njit(cache=True, inline="always")
+@kernel
 def _thrust_share(ax, ay, dx, dy, limit):
     """The largest share s in [0, 1] of the horizontal change (ax, ay) with |s a + d| <= limit (d: the drag)."""
     return min(1.0, _disc_share(dx, dy, ax, ay, limit))
 
 
-@njit(cache=True, inline="always")
+@kernel
 def _within(ox, oy, ux, uy, wind, budget):
     """The largest s >= 0 with o + s u - d_k inside vehicle k's budget for every k (horizontal; inf where u has no
     horizontal part, 0 where o alone is too much): how much of u the vehicles give on top of o beside the wind d_k
@@ -186,7 +186,7 @@ def _within(ox, oy, ux, uy, wind, budget):
     return s
 
 
-@njit(cache=True, inline="always")
+@kernel
 def _capped(speed, accel, distance):
     """The speed from which ``accel`` stops within ``distance``, if below ``speed`` (m per ms)."""
     if distance <= 0.0:
@@ -194,7 +194,7 @@ def _capped(speed, accel, distance):
     return min(speed, np.sqrt(2.0 * accel * distance)) if np.isfinite(accel) else speed
 
 
-@njit(cache=True, inline="always")
+@kernel
 def _free_ahead(nearest, origin, res, qx, qy, qz, ux, uy, uz, keep, reach):
     """How far (m, up to ``reach``) the point can fly along u before it comes nearer than ``keep`` to an obstacle
     (sphere tracing on the distance to the nearest obstacle cell)."""
@@ -212,7 +212,7 @@ def _free_ahead(nearest, origin, res, qx, qy, qz, ux, uy, uz, keep, reach):
     return min(s, reach)
 
 
-@njit(cache=True, parallel=True)
+@kernel
 def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, eps1, eps2, mu, escape,
            start_escaping, limit, drag, thrust, cruise, climb, descent, wind, budget, gusts, gust_budget, stop_margin,
            low, high, nearest,
@@ -220,7 +220,7 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
            guide, parent, guide_origin, guide_res,
            hops, out, out_velocity, escaped, end_escaping):
     use_guide = guide.shape[0] > 1
-    for c in prange(steps.shape[0]):
+    for c in range(steps.shape[0]):
         qx, qy, qz = start[0], start[1], start[2]
         vx, vy, vz = start_velocity[0], start_velocity[1], start_velocity[2]
         count = 0
@@ -240,8 +240,8 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
             f = np.sqrt(fx * fx + fy * fy + fz * fz)
             u = np.sqrt(vx * vx + vy * vy + vz * vz)
             # what the strongest of the recent gusts leaves to brake with: every stop below is planned with it. Planned
-            # with the wind of now, a stop begun as a gust eased was one the next gust left no room for: the leader
-            # flew on into a door's jamb and a heavy vehicle 2 m past its point towards a tree
+            # with the wind of now, a stop begun as a gust eases is one the next gust may leave no room for: the leader
+            # would fly on into a door's jamb and a heavy vehicle 2 m past its point towards a tree
             accel = min(limit, _within(0.0, 0.0, -vx / u, -vy / u, gusts, gust_budget)) if u > 0.0 else limit
             wx, wy, wz = 0.0, 0.0, 0.0  # desired velocity, m per ms
             need, hx, hy, hz = 0.0, 0.0, 0.0, 0.0  # braking an obstacle on the way demands (m per ms^2), along h
@@ -249,7 +249,7 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
                 stopping = np.isfinite(accel) and u * u >= 2.0 * TARGET_BRAKING * accel * remaining
                 # within its stopping distance of the target the point follows the braking profile whatever its
                 # step: there J4 favours the slowest step (a faster end overshoots the look-ahead point), and the
-                # point crawled the last 1.5 m at 1 m/s
+                # point would crawl the last 1.5 m at 1 m/s
                 speed = _capped(min(np.inf if stopping else steps[c], remaining, cruise), TARGET_BRAKING * accel,
                                 remaining)
                 wx, wy, wz = speed * fx / f, speed * fy / f, min(max(speed * fz / f, -descent), climb)
@@ -263,7 +263,7 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
                         wx, wy, wz = wx - excess * bx, wy - excess * by, wz - excess * bz
                     # an obstacle on the way it flies now within its stopping distance (not the nearest one: that
                     # one is passed by) demands braking before anything else: at speed it cannot turn at once the
-                    # way it wants, and in a forest it had turned into the next tree
+                    # way it wants, and in a forest it would turn into the next tree
                     if u > CREEP:
                         hx, hy, hz = vx / u, vy / u, vz / u
                         reach = u * u / (2.0 * accel) + res
@@ -272,7 +272,7 @@ def _paths(start, start_velocity, target, steps, rps, horizon, k_att, rho0, n, e
                         if free < reach:
                             need = min(u * u / (2.0 * max(free, 1e-6)), accel)
                 # the same for the target: braking only the speed towards it leaves the rest of the velocity
-                # to the turn, and the point had overshot the target by 1.7 m (the paper mission)
+                # to the turn, and the point would overshoot the target by 1.7 m (the paper mission)
                 if stopping and u > CREEP:
                     along = (dx * vx + dy * vy + dz * vz) / u
                     if along > 0.0 and need < u * u / (2.0 * along):

@@ -16,9 +16,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
 from scipy import ndimage, signal
 
+from gcs.core.jit import kernel
 from gcs.core.scenario import Box, Cylinder, Scenario
 
 
@@ -83,7 +83,7 @@ def build_map(scenario: Scenario) -> GridMap:
     return GridMap(origin, m.resolution, occupied, nearest, distance, risk, d0)
 
 
-@njit(cache=True, inline="always")
+@kernel
 def cell_of(origin, resolution, shape, x, y, z):
     """Nearest cell's indices of a world point, clamped to the grid."""
     i = min(max(int(np.floor((x - origin[0]) / resolution + 0.5)), 0), shape[0] - 1)
@@ -92,7 +92,7 @@ def cell_of(origin, resolution, shape, x, y, z):
     return i, j, k
 
 
-@njit(cache=True, inline="always")
+@kernel
 def nearest_obstacle(nearest, origin, resolution, x, y, z):
     """World position of the obstacle cell nearest to (x, y, z), and whether there is one."""
     shape = nearest.shape
@@ -106,17 +106,17 @@ def nearest_obstacle(nearest, origin, resolution, x, y, z):
     return origin[0] + resolution * oi, origin[1] + resolution * oj, origin[2] + resolution * ok, True
 
 
-@njit(cache=True, parallel=True)
+@kernel
 def _clearance(nearest, origin, resolution, points):
     out = np.empty(points.shape[0])
-    for p in prange(points.shape[0]):
+    for p in range(points.shape[0]):
         ox, oy, oz, found = nearest_obstacle(nearest, origin, resolution, points[p, 0], points[p, 1], points[p, 2])
         out[p] = np.sqrt((points[p, 0] - ox) ** 2 + (points[p, 1] - oy) ** 2 + (points[p, 2] - oz) ** 2) \
             if found else np.inf
     return out
 
 
-@njit(cache=True, inline="always")
+@kernel
 def trilinear_sum(field, origin, resolution, x, y, z):
     """Trilinear weights times values at (x, y, z), clamped to the grid, over the corner cells with a finite
     value: (weighted sum, sum of those weights); the weights sum to 1 where every corner is finite."""
@@ -140,9 +140,9 @@ def trilinear_sum(field, origin, resolution, x, y, z):
     return acc, weight
 
 
-@njit(cache=True, parallel=True)
+@kernel
 def _trilinear(field, origin, resolution, points):
     out = np.empty(points.shape[0])
-    for p in prange(points.shape[0]):
+    for p in range(points.shape[0]):
         out[p] = trilinear_sum(field, origin, resolution, points[p, 0], points[p, 1], points[p, 2])[0]
     return out

@@ -22,8 +22,8 @@ import heapq
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from gcs.core.jit import kernel
 from gcs.planning.gridmap import GridMap, trilinear_sum
 
 MAX_GUIDE_CELLS = 1_000_000
@@ -85,7 +85,7 @@ def build_guide(gridmap: GridMap, target, margin: float, inset: float = 0.0) -> 
     return Guide(origin, resolution, distance, parent, target)
 
 
-@njit(cache=True)
+@kernel
 def _dijkstra(cost, blocked, corner, target, resolution):
     """Path lengths from the 8 cells around the target (seeded with their straight distance) outwards."""
     nx, ny, nz = cost.shape
@@ -122,7 +122,7 @@ def _dijkstra(cost, blocked, corner, target, resolution):
     return distance, parent
 
 
-@njit(cache=True)
+@kernel
 def _distances(distance, origin, resolution, points):
     """Trilinear path lengths at points (P, 3) over the corner cells that have one (inf where none has)."""
     out = np.empty(points.shape[0])
@@ -132,7 +132,7 @@ def _distances(distance, origin, resolution, points):
     return out
 
 
-@njit(cache=True, inline="always")
+@kernel
 def guide_direction(distance, parent, origin, resolution, target, hops, x, y, z):
     """Unit direction from (x, y, z) to the carrot ``hops`` cells down the shortest path, and whether there is one."""
     nx, ny, nz = distance.shape

@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from numba import njit, prange
 
+from gcs.core.jit import kernel
 from gcs.core.methods import NETWORKS, PREDICTORS, model_file
 from gcs.core.settings import settings
 from gcs.core.vehicle_types import VehicleType
@@ -121,10 +121,10 @@ class PhysicsPredictor(_ModelPredictor):
         return states[self.stride - 1::self.stride].swapaxes(0, 1).copy()
 
 
-@njit(cache=True, parallel=True)
+@kernel
 def _mass_points(params, pos, vel, ref_pos, ref_vel, ref_acc, dt, stride, out):
     n, steps = ref_pos.shape[0], ref_pos.shape[1]
-    for i in prange(n):
+    for i in range(n):
         p, v = pos[i].copy(), vel[i].copy()
         for t in range(steps):
             for ax in range(3):

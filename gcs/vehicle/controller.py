@@ -25,8 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
 
+from gcs.core.jit import kernel
 from gcs.core.vehicle_types import GRAVITY
 from gcs.vehicle.dynamics import (
     accelerations,
@@ -71,13 +71,13 @@ class ControllerState:
         )
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def wrap_angle(a):
     """Wrap to [-pi, pi)."""
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _observe(centres, i, loop, width, gain, leakage, rate, innovation, weights, dt):
     """Adapt one channel's RBF weights on the innovation and return its estimate."""
     weights[0] += dt * (gain * innovation - leakage * weights[0])
@@ -93,7 +93,7 @@ def _observe(centres, i, loop, width, gain, leakage, rate, innovation, weights, 
     return estimate
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _approach(err, slope, brake):
     """Velocity that closes position error ``err``, and its derivative w.r.t. -err."""
     x = -err
@@ -105,7 +105,7 @@ def _approach(err, slope, brake):
     return np.copysign(v, x), brake / v
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _position_axis(prm, i, pos, vel, ref_p, ref_v, ref_a, d_hat):
     """Commanded acceleration (m/s^2, limits applied) on one world axis."""
     err = pos - ref_p
@@ -124,7 +124,7 @@ def _position_axis(prm, i, pos, vel, ref_p, ref_v, ref_a, d_hat):
     return min(max(a, -a_max), a_max)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _filter_command(cf, c, target, omega, dt):
     """Critically damped 2nd-order filter on angle channel ``c``: (angle, rate, accel)."""
     x1, x2 = cf[c, 0], cf[c, 1]
@@ -135,7 +135,7 @@ def _filter_command(cf, c, target, omega, dt):
     return x1, x2, acc
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _attitude_axis(prm, i, angle, rate, des, des_rate, des_acc, drift, d_hat):
     err = wrap_angle(angle - des)
     err_rate = rate - des_rate
@@ -145,7 +145,7 @@ def _attitude_axis(prm, i, angle, rate, des, des_rate, des_acc, drift, d_hat):
             - prm[i, P.ATT_K] * s - prm[i, P.ATT_ETA] * np.tanh(s / prm[i, P.ATT_PHI]))
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _yaw_share(base, yaw, lo, hi, share):
     """Largest share of the yaw term that keeps base + share*yaw inside [lo, hi]."""
     v = base + share * yaw
@@ -156,11 +156,12 @@ def _yaw_share(base, yaw, lo, hi, share):
     return share
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _allocate(prm, i, u1, u2, u3, u4, sigma):
     """Rotor throttles for (U1..U4): the collective thrust first, then roll and pitch scaled into what the rotors
-    have left, yaw last. Clipping each rotor on its own gave up the collective: a heavy type whose roll and pitch
-    saturated ran two rotors full and two idle and climbed 3.5 m off a track whose acceleration turned every 100 ms."""
+    have left, yaw last. Clipping each rotor on its own would give up the collective: a heavy type whose roll and
+    pitch saturate would run two rotors full and two idle and climb metres off a track whose acceleration turns
+    every 100 ms."""
     q1, q2, q3, q4 = speeds_squared_for(prm, i, u1, u2, u3, u4)
     # the yaw input adds +y to rotors 1 and 3 and -y to rotors 2 and 4; pitch acts on 1 and 3, roll on 2 and 4
     y = 0.25 * prm[i, P.IZZ] * u4 / prm[i, P.TORQUE]
@@ -180,7 +181,7 @@ def _allocate(prm, i, u1, u2, u3, u4, sigma):
         sigma[j] = throttle_of_speed(prm, i, np.sqrt(min(max(q[j], lo), hi)))
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def control_vehicle(prm, centres, i, m, ref_p, ref_v, ref_a, ref_yaw,
                     obs_rate, obs_w, cf, applied, dt, sigma, scratch):
     """One control step of vehicle ``i`` on measured state ``m``; writes throttle ``sigma``.
@@ -245,14 +246,14 @@ def control_vehicle(prm, centres, i, m, ref_p, ref_v, ref_a, ref_yaw,
         obs_rate[c] += dt * (model[c] + d_hat[c] + gain * innovation[c])
 
 
-@njit(cache=True, parallel=True)
+@kernel
 def control(measured, ref_pos, ref_vel, ref_acc, ref_yaw, params, centres,
             obs_rate, obs_weights, command_filter, applied_speed, dt):
     """One control step for a batch; returns (N, 4) throttle and updates the memory arrays."""
     n = measured.shape[0]
     sigma = np.empty((n, 4))
     scratch = np.empty((n, 12))
-    for i in prange(n):
+    for i in range(n):
         control_vehicle(params, centres, i, measured[i], ref_pos[i], ref_vel[i], ref_acc[i], ref_yaw[i],
                         obs_rate[i], obs_weights[i], command_filter[i], applied_speed[i], dt, sigma[i],
                         scratch[i])

@@ -20,10 +20,10 @@ from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-from numba import njit
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from gcs.core.configfile import load_model
+from gcs.core.jit import kernel
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -104,7 +104,7 @@ class Disturbances(BaseModel):
         return np.repeat([n.position, n.velocity, n.attitude, n.rate], 3).astype(np.float64)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _mix(z):
     """SplitMix64 finaliser: a bijective 64-bit hash."""
     z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
@@ -112,19 +112,19 @@ def _mix(z):
     return z ^ (z >> np.uint64(31))
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def stream_key(seed, stream):
     return _mix(_mix(np.uint64(seed)) ^ (np.uint64(stream) * np.uint64(0x9E3779B97F4A7C15)))
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def uniform(key, step, channel):
     """Uniform in (0, 1), a pure function of its arguments."""
     z = _mix(key ^ _mix(np.uint64(step) * np.uint64(128) + np.uint64(channel)))
     return (np.float64(z >> np.uint64(11)) + 0.5) * (1.0 / 9007199254740992.0)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def normal(key, step, channel):
     """Standard normal (Box-Muller on two counter-based uniforms)."""
     u1 = uniform(key, step, 2 * channel)
@@ -132,14 +132,14 @@ def normal(key, step, channel):
     return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def initial_gust(key, gust_std, gust):
     """Start each gust channel in its stationary distribution."""
     for c in range(N_CHANNELS):
         gust[c] = gust_std[c] * normal(key, _SETUP_STEP, c) if gust_std[c] > 0.0 else 0.0
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def wind_at(key, step, dt, mean, gust_std, decay, bound, sin_freq, sin_amp, phase, gust, out):
     """Wind of one vehicle at ``step``; advances its gust state ``gust`` (6,) in place.
 
@@ -157,7 +157,7 @@ def wind_at(key, step, dt, mean, gust_std, decay, bound, sin_freq, sin_amp, phas
             gust[c] = decay * gust[c] + drive * gust_std[c] * normal(key, step, c)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def measure(key, step, state, noise_std, out):
     """What the controller sees: ``state`` (12,) plus seeded sensor noise."""
     for j in range(12):
@@ -166,7 +166,7 @@ def measure(key, step, state, noise_std, out):
             out[j] += noise_std[j] * normal(key, step, _SENSOR_CHANNEL + j)
 
 
-@njit(cache=True)
+@kernel
 def _wind_series(steps, dt, keys, gust, phase, mean, gust_std, decay, bound, sin_freq, sin_amp):
     out = np.empty((steps, keys.shape[0], N_CHANNELS))
     for i in range(keys.shape[0]):
@@ -181,7 +181,7 @@ def wind_series(disturbances: Disturbances, streams, steps: int, dt: float) -> n
     return _wind_series(steps, dt, keys, gust, phase, *disturbances.wind_arrays(dt))
 
 
-@njit(cache=True)
+@kernel
 def start_streams(seed, streams, gust_std, n_sinusoids):
     """Per-vehicle random keys, initial gust states and sinusoid phases."""
     n = streams.shape[0]

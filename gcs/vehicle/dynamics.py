@@ -11,15 +11,15 @@ side, and its error at 1 ms (about 1e-12 m over a manoeuvre, see tests) is far b
 anything the predictor or the planner can resolve, whereas semi-implicit Euler leaves
 millimetres, the size of the errors the prediction networks are judged on.
 
-Scalar ``@njit`` helpers hold the physics once; the batch kernels loop over the leading
+Scalar inlined kernels hold the physics once; the batch kernels loop over the leading
 axis in compiled code, so any mix of vehicle types runs as one batch.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
 
+from gcs.core.jit import kernel
 from gcs.core.vehicle_types import GRAVITY
 from gcs.vehicle.params import P
 
@@ -27,7 +27,7 @@ STATE_SIZE = 12
 DT = 1e-3  # s, physics and control step (docs/frames.md)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def rotor_inputs_of(prm, i, w1, w2, w3, w4):
     """(U1..U4, Omega) of vehicle ``i`` for rotor speeds w1..w4 (rad/s)."""
     b = prm[i, P.LIFT]
@@ -39,7 +39,7 @@ def rotor_inputs_of(prm, i, w1, w2, w3, w4):
     return u1, u2, u3, u4, w2 + w4 - w1 - w3
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def speeds_squared_for(prm, i, u1, u2, u3, u4):
     """Inverse rotor map: the w_i^2 that produce (U1..U4), unsaturated."""
     lb = prm[i, P.ARM] * prm[i, P.LIFT]
@@ -55,7 +55,7 @@ def speeds_squared_for(prm, i, u1, u2, u3, u4):
     )
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def rotational_drift(prm, i, p, q, r, omega):
     """Angular accelerations at zero torque input: drag, Coriolis and gyroscopic terms."""
     ixx, iyy, izz = prm[i, P.IXX], prm[i, P.IYY], prm[i, P.IZZ]
@@ -67,7 +67,7 @@ def rotational_drift(prm, i, p, q, r, omega):
     )
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def accelerations(prm, i, vx, vy, vz, roll, pitch, yaw, p, q, r, u1, u2, u3, u4, omega, f, tau):
     """Second derivatives of (x, y, z, roll, pitch, yaw); ``f`` world force, ``tau`` torque (N, N m)."""
     m = prm[i, P.MASS]
@@ -86,14 +86,14 @@ def accelerations(prm, i, vx, vy, vz, roll, pitch, yaw, p, q, r, u1, u2, u3, u4,
     )
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _derivative(prm, i, s, u1, u2, u3, u4, omega, f, tau):
     a = accelerations(prm, i, s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11],
                       u1, u2, u3, u4, omega, f, tau)
     return (s[3], s[4], s[5], a[0], a[1], a[2], s[9], s[10], s[11], a[3], a[4], a[5])
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _shifted(s, h, k):
     """s + h k for 12-tuples (tuples keep RK4 stages in registers, no allocation)."""
     return (s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3],
@@ -101,7 +101,7 @@ def _shifted(s, h, k):
             s[8] + h * k[8], s[9] + h * k[9], s[10] + h * k[10], s[11] + h * k[11])
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def rk4_step(prm, i, s, w1, w2, w3, w4, f, tau, dt):
     """Advance the state row ``s`` (in place) by ``dt`` with rotor speeds held constant."""
     u1, u2, u3, u4, omega = rotor_inputs_of(prm, i, w1, w2, w3, w4)
@@ -115,13 +115,13 @@ def rk4_step(prm, i, s, w1, w2, w3, w4, f, tau, dt):
         s[j] += h * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def speed_of_throttle(prm, i, sigma):
     """Motor map: rotor speed (rad/s) for throttle ``sigma``, clipped to [0, 1]."""
     return prm[i, P.C_R] * min(max(sigma, 0.0), 1.0) + prm[i, P.W_BASE]
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def throttle_of_speed(prm, i, w):
     """Inverse motor map: throttle in [0, 1] that asks for rotor speed ``w``."""
     return min(max((w - prm[i, P.W_BASE]) / prm[i, P.C_R], 0.0), 1.0)
@@ -130,19 +130,19 @@ def throttle_of_speed(prm, i, w):
 # ---- batch kernels: the public, array-in array-out face of the helpers above ----
 
 
-@njit(cache=True, parallel=True)
+@kernel
 def integrate(state, rotor_speed, params, force, torque, dt, steps):
     """Advance every vehicle ``steps`` RK4 steps with fixed rotor speeds and disturbances.
 
     state (N, 12) is updated in place; rotor_speed (N, 4) rad/s; force and torque (N, 3).
     """
-    for i in prange(state.shape[0]):
+    for i in range(state.shape[0]):
         w = rotor_speed[i]
         for _ in range(steps):
             rk4_step(params, i, state[i], w[0], w[1], w[2], w[3], force[i], torque[i], dt)
 
 
-@njit(cache=True)
+@kernel
 def rotor_inputs(rotor_speed, params):
     """(N, 4) rotor speeds -> ((N, 4) [U1, U2, U3, U4], (N,) net rotor speed Omega)."""
     n = rotor_speed.shape[0]
@@ -154,7 +154,7 @@ def rotor_inputs(rotor_speed, params):
     return u, omega
 
 
-@njit(cache=True)
+@kernel
 def speeds_squared(inputs, params):
     """(N, 4) [U1..U4] -> (N, 4) squared rotor speeds (may be negative if infeasible)."""
     n = inputs.shape[0]

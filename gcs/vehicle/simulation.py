@@ -2,9 +2,9 @@
 
 :class:`Fleet` owns the batch's state, controller memory and gust state and advances
 them in chunks of steps; references for a chunk are given per step and per vehicle. A chunk
-runs in compiled code with no Python per step, blocks of vehicles in parallel (vehicles
-are independent within a chunk), so results do not depend on the batch they are
-in, on the number of threads, or on how a run is cut into chunks.
+runs in compiled code with no Python per step, in blocks of vehicles (vehicles are
+independent within a chunk), so results do not depend on the batch they are in or on how
+a run is cut into chunks.
 """
 
 from __future__ import annotations
@@ -13,25 +13,25 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
 
+from gcs.core.jit import kernel
 from gcs.core.vehicle_types import VehicleType
 from gcs.vehicle.controller import ControllerState, control_vehicle
 from gcs.vehicle.disturbance import Disturbances, measure, wind_at
 from gcs.vehicle.dynamics import DT, STATE_SIZE, rk4_step, speed_of_throttle
 from gcs.vehicle.params import P, pack_parameters, pack_rbf_centres
 
-BLOCK = 16  # vehicles a thread steps together: their per-step references and records are adjacent
+BLOCK = 16  # vehicles stepped together: their per-step references and records are adjacent in memory
 
 
-@njit(cache=True, parallel=True)
+@kernel
 def _run_chunk(steps, step0, dt, state, params, centres,
                obs_rate, obs_weights, command_filter, applied, gust, phase, keys,
                ref_pos, ref_vel, ref_acc, ref_yaw,
                wind_mean, gust_std, decay, bound, sin_freq, sin_amp, noise_std, throttle_offset,
                rec_state, rec_throttle):
     n = state.shape[0]
-    for block in prange((n + BLOCK - 1) // BLOCK):
+    for block in range((n + BLOCK - 1) // BLOCK):
         first, last = block * BLOCK, min((block + 1) * BLOCK, n)
         seen = np.empty(STATE_SIZE)
         wind = np.empty(6)
