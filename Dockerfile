@@ -25,8 +25,8 @@ RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
     && chown gcs "$NUMBA_CACHE_DIR" /app/out /app/runs
 
 USER gcs
-# compile the vehicle model's numba kernels once at build time so that the first run starts at once
-RUN gcs fly --leader line --length 10 --speed 5 --duration 1 > /dev/null
+# compile the numba kernels once at build time, into the image's cache, so that the first run starts at once
+RUN gcs warmup
 
 ENTRYPOINT ["gcs"]
 CMD ["serve", "--config", "configs/gcs.docker.yaml"]

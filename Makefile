@@ -1,7 +1,8 @@
 # Quick start: `make demo` flies the default formation, `make test` runs the test suite (what CI runs),
 # `make check` lint and the fast tier (no wall-clock flights, no child processes, no browser) on every change.
-# Each creates .venv with the machine's python3 and installs the project there on first use; only `make test`
-# installs anything outside it (chromium, for the browser tests).
+# Each creates .venv with the machine's python3 and installs the project there on first use, then compiles the
+# numba kernels into the user's cache (`gcs warmup`); only `make test` installs anything outside them (chromium, for
+# the browser tests).
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
@@ -27,6 +28,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install --quiet --upgrade pip
 	PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1 $(VENV)/bin/python -m pip install --quiet -e '.[dev]'
+	$(VENV)/bin/gcs warmup
 	touch $(STAMP)
 
 demo: $(STAMP)

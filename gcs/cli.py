@@ -6,6 +6,8 @@ Commands:
                   simulated PX4-like fleet (or, with --px4, real PX4 SITL autopilots), live; print the
                   Table 6 row, the .tlog and the plot
   serve           run the ground station (configs/gcs.yaml): MAVLink links, missions, REST API
+  warmup          compile the numba kernels into the cache, once (the install runs it; any command that
+                  needs them runs it too)
   vehicle-types   list and validate the vehicle types (the settings' folders, then the packaged ones)
   datagen         fly simulated training/test data for one vehicle type
   train           train a trajectory-predictor network
@@ -32,6 +34,9 @@ from gcs.core.configfile import describe
 from gcs.core.settings import STATION_CONFIG, LogLevel, configure
 from gcs.core.vehicle_types import VehicleConfigError, load_vehicle_type, load_vehicle_types
 
+# the commands that never run a numba kernel; every other one has them compiled before it starts
+NO_KERNELS = {"vehicle-types", "logs", "warmup"}
+
 
 def demo(args: argparse.Namespace) -> int:
     from gcs.demo import run_demo
@@ -49,6 +54,15 @@ def serve(args: argparse.Namespace) -> int:
     from gcs.serve import serve as run
 
     return run(args.config, args.host, args.log_level)
+
+
+def warmup(args: argparse.Namespace) -> int:
+    from gcs.core.jit import CACHE_DIR
+    from gcs.planning.warmup import compile_kernels
+
+    if not compile_kernels():
+        print(f"the kernels are compiled, in {CACHE_DIR}")
+    return 0
 
 
 def vehicle_types(args: argparse.Namespace) -> int:
@@ -105,6 +119,12 @@ def main(argv: list[str] | None = None) -> int:
                    help="the operational log's level, on stderr and in each mission's runs/<id>/mission.log "
                    "(default: the settings' log_level, else info)")
     p.set_defaults(func=serve)
+    p = sub.add_parser("warmup", help="compile the numba kernels into the cache, once",
+                       description="Compile the vehicle model's and the planner's numba kernels into the cache "
+                       "folder (under $NUMBA_CACHE_DIR, else $XDG_CACHE_HOME or ~/.cache), with progress, unless "
+                       "they are there. The install runs it, and every command that flies or plans runs it "
+                       "first, so that no flight and no readiness timeout waits on the compiler.")
+    p.set_defaults(func=warmup)
     p = sub.add_parser("vehicle-types", help="list and validate vehicle-type files",
                        description="Validate vehicle-type YAML files and show hover rotor speed, hover "
                        "throttle and thrust-to-weight of each.")
@@ -135,7 +155,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"settings: {describe(exc)}")
     except FileNotFoundError as exc:
         parser.error(str(exc))
-    return run(args.func, args)
+    return run(_with_kernels, args)
+
+
+def _with_kernels(args: argparse.Namespace) -> int:
+    if args.command not in NO_KERNELS:
+        from gcs.planning.warmup import compile_kernels
+
+        compile_kernels()
+    return args.func(args)
 
 
 if __name__ == "__main__":

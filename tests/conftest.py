@@ -7,6 +7,16 @@ from gcs.core.vehicle_types import load_vehicle_types
 from tests.px4 import px4_fleet  # noqa: F401  (the PX4 SITL tier's fixture)
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionstart(session):
+    """Compile the kernels once, before any test: in the controller, not in each xdist worker (which then all
+    load what it wrote), and outside every test's timeout."""
+    if not hasattr(session.config, "workerinput"):
+        from gcs.planning.warmup import compile_kernels
+
+        compile_kernels()
+
+
 @pytest.fixture(scope="session")
 def types():
     return load_vehicle_types()
