@@ -16,17 +16,20 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 import httpx
+from tqdm import tqdm
 
+from gcs.core.progress import status_line
 from gcs.core.scenario import load_scenario
 from gcs.core.settings import PAPER_FLEET, PAPER_SCENARIO, find_scenario
 from gcs.mission.executor import TERMINAL
 from gcs.mission.settings import MissionSettings
 from gcs.planning.cli import TABLE6, print_cycles
-from gcs.processes import sim_bridge_command, stop
+from gcs.processes import SimBridge, stop
 from gcs.px4_sitl import Px4Fleet
 from gcs.serve import ServeConfig, Server
 
@@ -36,32 +39,32 @@ VEHICLES = 4
 # the scenario `gcs demo --px4` flies, by name: the first paper_px4.yaml of the settings' scenario folders (a
 # user's own first, then the packaged one)
 PX4_SCENARIO = "paper_px4"
-READY_TIMEOUT = 60.0  # s for the fleet to boot and pass its pre-arm checks (PX4 SITL: 4.5-7 s)
+READY_TIMEOUT = 60.0  # s from the fleet serving to every vehicle passing its pre-arm checks (PX4 SITL: 4.5-7 s)
 
 
 def _wait_ready(client: httpx.Client, processes: list[subprocess.Popen], what: str, vehicles: int) -> None:
     deadline = time.monotonic() + READY_TIMEOUT
-    while time.monotonic() < deadline:
-        for k, p in enumerate(processes):
-            if p.poll() is not None:
-                raise SystemExit(f"{what}{f' {k}' if len(processes) > 1 else ''} exited with {p.returncode}")
-        heard = client.get("/vehicles").json()
-        ready = [v for v in heard if v["connected"] and v["prearm_ok"] and v["home"] and v["airframe"]
-                 and v["system_status"] == "standby"]  # what a start checks: PX4 is UNINIT till pre-arm passes
-        print(f"\rwaiting for the fleet: {len(ready)}/{vehicles} vehicles ready", end="", flush=True)
-        if len(ready) == vehicles:
-            print()
-            return
-        time.sleep(0.5)
-    raise SystemExit(f"the fleet was not ready within {READY_TIMEOUT:g} s")
+    with status_line(file=sys.stdout) as line:
+        while time.monotonic() < deadline:
+            for k, p in enumerate(processes):
+                if p.poll() is not None:
+                    raise SystemExit(f"{what}{f' {k}' if len(processes) > 1 else ''} exited with {p.returncode}")
+            heard = client.get("/vehicles").json()
+            ready = [v for v in heard if v["connected"] and v["prearm_ok"] and v["home"] and v["airframe"]
+                     and v["system_status"] == "standby"]  # what a start checks: PX4 is UNINIT till pre-arm passes
+            line.set_description_str(f"waiting for the fleet: {len(ready)}/{vehicles} vehicles ready")
+            if len(ready) == vehicles:
+                return
+            time.sleep(0.5)
+    raise SystemExit(f"the fleet was not ready within {READY_TIMEOUT:g} s of serving")
 
 
-def _show(mission: dict) -> None:
+def _describe(mission: dict) -> str:
     p = mission.get("progress") or {}
     to_go = p.get("to_go_m")
-    print(f"\r{mission['state']:<10} {p.get('phase', ''):<24} cycle {p.get('cycles', 0):>4}  "
-          f"t {p.get('elapsed_s', 0.0):5.1f} s  to go {'-' if to_go is None else f'{to_go:6.1f} m'}  "
-          f"{100 * p.get('fraction', 0.0):5.1f} %", end="", flush=True)
+    return (f"{mission['state']:<10} {p.get('phase', ''):<24} cycle {p.get('cycles', 0):>4}  "
+            f"t {p.get('elapsed_s', 0.0):5.1f} s  to go {'-' if to_go is None else f'{to_go:6.1f} m'}  "
+            f"{100 * p.get('fraction', 0.0):5.1f} %")
 
 
 def run_demo(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 1.0,
@@ -82,13 +85,12 @@ def fly(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 
     stats = out / "sim_stats.json"
     stats.unlink(missing_ok=True)
     server = serve(out, [f"udpin:127.0.0.1:{base_port + i}" for i in range(VEHICLES)], api_port)
-    sim = subprocess.Popen([*sim_bridge_command(), "run", str(FLEET), "--base-port", str(base_port),
-                            "--speed", str(speed), "--stats", str(stats)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sim = SimBridge([str(FLEET), "--base-port", str(base_port), "--speed", str(speed), "--stats", str(stats)])
     try:
-        mission = fly_through_the_api(server, SCENARIO, [sim], "sim-bridge", VEHICLES)
+        sim.wait_serving()
+        mission = fly_through_the_api(server, SCENARIO, [sim.process], "sim-bridge", VEHICLES)
     finally:
-        stop(sim)  # the fleet stops and writes its statistics
+        stop(sim.process)  # the fleet stops and writes its statistics
         server.stop_thread()
     return mission, json.loads(stats.read_text())["setpoint_streams"] if stats.exists() else {}
 
@@ -136,13 +138,17 @@ def fly_through_the_api(server: Server, scenario: Path, processes: list[subproce
         r = client.post(f"/missions/{mission_id}/start")
         if r.status_code != 202:
             raise SystemExit(f"start refused: {r.json()['detail']}")
-        while True:
-            mission = client.get(f"/missions/{mission_id}").json()
-            _show(mission)
-            if mission["state"] in TERMINAL and mission["recording"]:  # recorded: result and plot written
-                break
-            time.sleep(0.5)
-        print()
+        ready_s = None
+        with status_line(file=sys.stdout) as line:
+            while True:
+                mission = client.get(f"/missions/{mission_id}").json()
+                if ready_s is None and (ready_s := (mission.get("progress") or {}).get("planner_ready_s")):
+                    tqdm.write(f"planner ready in {ready_s:.1f} s (obstacle map, guide, predictor, untimed cycles)",
+                               file=sys.stdout)
+                line.set_description_str(_describe(mission))
+                if mission["state"] in TERMINAL and mission["recording"]:  # recorded: result and plot written
+                    break
+                time.sleep(0.5)
     return mission
 
 

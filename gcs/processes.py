@@ -1,6 +1,9 @@
 """The child processes the ground station's tools start: a `sim-bridge run` fleet, how to stop one, and how a
 worker of the ground station's own dies with it.
 
+A fleet says when it serves (:data:`SERVING` on its standard output, after any first-run compile), so that a
+readiness timeout counts from there and never the compile before it.
+
 A child is stopped as a user stops it, with SIGINT (Ctrl-C), so that it shuts down in order
 (the fleet writes its statistics, the ground station marks its missions); one that does not
 end within the timeout is killed. A worker (the planner's process) asks Linux for a SIGKILL
@@ -17,12 +20,37 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
+
+SERVING = "sim-bridge: serving"  # how the line starts that `sim-bridge run` prints once its vehicles answer
 
 
 def sim_bridge_command() -> list[str]:
     """`sim-bridge` of this environment, found beside this Python when it is not on PATH."""
     return [shutil.which("sim-bridge") or str(Path(sys.executable).with_name("sim-bridge"))]
+
+
+class SimBridge:
+    """A `sim-bridge run` child with ``arguments``: its standard error (a first run's compile progress) goes to
+    ours, its standard output is read for the line that says it serves."""
+
+    def __init__(self, arguments: list[str]):
+        self.process = subprocess.Popen([*sim_bridge_command(), "run", *arguments], stdout=subprocess.PIPE,
+                                        text=True)
+        self.serving = threading.Event()
+        threading.Thread(target=self._read, name="sim-bridge-stdout", daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.process.stdout:
+            if line.startswith(SERVING):
+                self.serving.set()
+
+    def wait_serving(self) -> None:
+        """Block until the fleet serves, however long its compile takes; SystemExit if it exits first."""
+        while not self.serving.wait(0.2):
+            if self.process.poll() is not None:
+                raise SystemExit(f"sim-bridge exited with {self.process.returncode} before it served its vehicles")
 
 
 def stop(process: subprocess.Popen | None, timeout: float = 20.0) -> None:

@@ -18,11 +18,13 @@ def run_fleet(args: argparse.Namespace) -> int:
     """Serve the fleet until SIGINT/SIGTERM (or --duration); print where each vehicle talks."""
     import signal
 
+    from gcs.vehicle.warmup import compile_kernels
     from sim_bridge.fleet import FleetConfigError, SimFleet, load_fleet
     from sim_bridge.run import Runner
 
     try:
         config, scenario = load_fleet(args.fleet)
+        compile_kernels()
         fleet = SimFleet(config, scenario, base_port=args.base_port)
     except (FleetConfigError, VehicleConfigError) as exc:
         raise SystemExit(f"error: {exc}") from exc
@@ -37,7 +39,8 @@ def run_fleet(args: argparse.Namespace) -> int:
     for v, ep, home in zip(config.vehicles, fleet.endpoints, fleet.homes, strict=True):
         local, remote = ":".join(map(str, ep.transport.address)), ":".join(map(str, ep.transport.remote))
         print(f"{v.sysid:>5} {v.type:<8} {local:<21} {remote:<21} "
-              f"{home.lat / 1e7:.7f}, {home.lon / 1e7:.7f}, {home.alt / 1e3:.2f}", flush=True)
+              f"{home.lat / 1e7:.7f}, {home.lon / 1e7:.7f}, {home.alt / 1e3:.2f}")
+    print(f"sim-bridge: serving {fleet.size} vehicles (Ctrl-C stops)", flush=True)  # gcs.processes.SERVING
     try:
         stats = runner.run(args.duration)
     finally:

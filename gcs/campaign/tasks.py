@@ -17,7 +17,7 @@ from pathlib import Path
 
 import yaml
 
-FLIGHT_TIMING = ("compute_time_s", "realtime_ratio", "planning_cycle_ms", "planning_cycle_cpu_ms", "warm_up_s",
+FLIGHT_TIMING = ("compute_time_s", "realtime_ratio", "planning_cycle_ms", "planning_cycle_cpu_ms", "planner_ready_s",
                  "late_cycles")  # measurements of the machine a mission ran on, not of the flight
 
 

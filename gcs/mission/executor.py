@@ -22,6 +22,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -47,7 +48,7 @@ from gcs.metrics import Mission, table6
 from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.settings import MissionSettings
 from gcs.mission.track import Track
-from gcs.planning.planner import HORIZON
+from gcs.planning.planner import HORIZON, WARM_UP_CYCLES
 from gcs.prediction.response import ResponseModel, ResponseModelError
 from gcs.vehicle.dynamics import DT
 
@@ -66,7 +67,7 @@ ASSEMBLED_SPEED = 0.5
 POLL = 0.05  # s between checks while waiting on the vehicles
 LATE = 0.005  # s: a plan this late is not worth a later start (the streams carry it on for a setpoint or so)
 # s of a cycle's budget kept for what follows the search: the chosen plan's paths and the round trip to the planner's
-# process (3-6 ms measured on a 2-core machine at load 1-2)
+# process (a few ms), with room for a machine under load
 AFTER_SEARCH = 0.015
 # s: a position report this old is no evidence of where a vehicle is now (PX4 reports 30-50 a second: 15 or more
 # lost in a row), so no obstacle or formation check judges it; a fleet gone silent is a lost link, not a breach
@@ -88,6 +89,11 @@ class State(StrEnum):
 TERMINAL = {State.COMPLETED, State.FAILED, State.ABORTED, State.INTERRUPTED}
 
 
+# what preflight does before it arms: the obstacle map and the guide to the target, the predictor's networks
+# loaded, and untimed cycles that let TorchScript specialise them to a cycle's batches
+PREPARING = f"preparing the planner (map, guide, predictor, {WARM_UP_CYCLES} untimed cycles)"
+
+
 class MissionError(RuntimeError):
     """A reason to stop flying; the message is the reason recorded."""
 
@@ -101,6 +107,7 @@ class Progress:
     elapsed_s: float = 0.0
     late_cycles: int = 0  # cycles planned for a later start because the planner could not keep up
     short_searches: int = 0  # cycles whose swarm search stopped at the budget (a machine too slow for all of it)
+    planner_ready_s: float | None = None  # wall seconds from preflight's checks to a planner ready for the first cycle
 
     def as_dict(self) -> dict:
         return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
@@ -289,13 +296,17 @@ class MissionExecutor:
         self.frames = [v.state.frame(self.scenario.origin) for v in self.vehicles]
         for v, t in zip(self.vehicles, self.types, strict=True):  # no position report faster than the type flies
             v.state.speed_limit = math.sqrt(3) * t.position.max_velocity  # its limit is per axis
-        self.progress.phase = "warming up the planner"
+        self.progress.phase = PREPARING
+        preparing = time.perf_counter()
         starts = self.scenario.starts()
         homes = np.array([f.origin_enu for f in self.frames])
         self.lift = float(max(0.0, np.max(homes[:, 2] + self.settings.takeoff_altitude - starts[:, 2])))
         self.leader_start = np.asarray(self.scenario.formation.leader_start, dtype=np.float64) + [0, 0, self.lift]
         self.planner = self.make_planner(self.scenario, self.leader_start)
         self.stride, self.history_length = await self.planner.start()
+        self.progress.planner_ready_s = time.perf_counter() - preparing
+        log.info("planner ready in %.1f s: obstacle map, guide and predictor built, %d untimed cycles run",
+                 self.progress.planner_ready_s, WARM_UP_CYCLES)
         now_states = self._states(clock.now())
         self.track.hold(now_states[:, :3])
         headings, formation = now_states[:, 8], FormationErrors()
@@ -320,10 +331,10 @@ class MissionExecutor:
 
     async def _assemble(self, points: np.ndarray) -> None:
         """Hold every vehicle at its formation start point until it is there. PX4's take-off drifts sideways and its
-        GPS origin puts a vehicle 0.1-0.4 m off where it stood: on PX4 SIH two vehicles began 0.5 m out of shape and
-        closed it at speed over the first 8 s, a tenth of the paper mission's formation stability. Horizontally: the
-        take-off has judged the heights. A formation that does not settle within ``assembly_timeout`` flies as it
-        is, and the log says so."""
+        GPS origin puts a vehicle 0.1-0.4 m off where it stood: two vehicles that begin 0.5 m out of shape close it at
+        speed over the first seconds, which costs the paper mission a tenth of its formation stability (docs/px4.md).
+        Horizontally: the take-off has judged the heights. A formation that does not settle within
+        ``assembly_timeout`` flies as it is, and the log says so."""
         def off(states: np.ndarray) -> np.ndarray:
             return np.linalg.norm(states[:, :2] - points[:, :2], axis=1)
 
@@ -594,6 +605,7 @@ class MissionExecutor:
         self.result = json_safe(table6(self.mission, self.scenario, self._arrived, self.types) | {
             "late_cycles": self.progress.late_cycles,
             "short_searches": self.progress.short_searches,
+            "planner_ready_s": self.progress.planner_ready_s,
             "tracking_error_per_vehicle_m": dict(zip(map(str, self.sysids), np.linalg.norm(
                 self.mission.state[:, :, :3] - self.mission.targets, axis=-1).mean(axis=0).round(3).tolist(),
                 strict=True)),

@@ -74,7 +74,7 @@ class PlanningSession:
         history = np.zeros((len(types), self.problem.predictor.history_length, 12))
         history[:, :, :3] = scenario.starts()[:, None]
         self.leader = np.asarray(leader, dtype=np.float64)
-        self.warm_up_s = warm_up(self.problem, self.leader, history)
+        warm_up(self.problem, self.leader, history)
         self.rng = np.random.default_rng(scenario.planner.mopso.seed)
         self.memory = None
         self.moved = np.zeros(3)  # m/s: how the leader moved at the end of the last cycle

@@ -24,7 +24,7 @@ TABLE6 = (  # metric, label, format: the paper's Table 6 rows, then ours
     ("formation_stability", "formation stability", "{:.2%}"),
     ("compute_time_s", "calculation time (s)", "{:.1f}"),
     ("realtime_ratio", "compute / flight time", "{:.2f}"),
-    ("warm_up_s", "start-up, not counted (s)", "{:.1f}"),
+    ("planner_ready_s", "planner start (s)", "{:.1f}"),
 )
 
 

@@ -9,11 +9,9 @@ call the same function with the latest states.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, replace
 from functools import cached_property
 
-import numba
 import numpy as np
 import torch
 
@@ -39,21 +37,19 @@ HORIZON = 100  # 1 ms steps per cycle: 100 ms (docs/frames.md)
 PROGRESS_LOOKAHEAD = 1.0
 TURN_SHARE = 0.8  # of the acceleration limit, what the vehicles of a column turn the leader's bends with
 COLUMN_LOOKAHEAD = 4.0  # m: the carrot of a column's leader, half the guide's, so that it enters a door square on
-# untimed cycles before the first that counts: they compile the kernels and let TorchScript specialise the networks
-# to a cycle's batch sizes (it optimises a graph after its second run), as a ground station does before takeoff
+# untimed cycles before the first that counts: they let TorchScript specialise the networks to a cycle's batch sizes
+# (it optimises a graph after its second run), and load the compiled kernels, as a ground station does before takeoff
 WARM_UP_CYCLES = 3
 
 
 def single_threaded() -> None:
-    """Plan on one thread (torch's for the whole process, numba's for the calling thread).
+    """Run torch on one thread for the whole process.
 
-    A cycle's kernels are small (batches of about fifty rows), and intra-op threads of torch
-    and numba spin-wait for each other and for any other busy process: on this 2-core
-    machine beside another busy process, one evaluation took 10-25 ms on one thread and
-    30-230 ms on two each.
+    A cycle's networks see small batches (about fifty rows), where torch's intra-op threads
+    cost more in spin-waiting for each other and for the station's other busy threads than
+    they save. The numba kernels are compiled single-threaded (:mod:`gcs.core.jit`).
     """
     torch.set_num_threads(1)
-    numba.set_num_threads(1)
 
 
 @dataclass
@@ -166,14 +162,12 @@ def build_problem(scenario: Scenario, types: list[VehicleType]) -> Problem:
     return Problem.build(scenario, types, load_predictor(predictor_of(s.method, s.predictor), types))
 
 
-def warm_up(problem: Problem, leader, history: np.ndarray) -> float:
-    """Run the untimed warm-up cycles (their plans are thrown away); the seconds they took."""
-    started = time.perf_counter()
+def warm_up(problem: Problem, leader, history: np.ndarray) -> None:
+    """Run the untimed warm-up cycles (their plans are thrown away)."""
     memory = None
     for _ in range(WARM_UP_CYCLES):
         rng = np.random.default_rng(problem.scenario.planner.mopso.seed)
         memory = plan_cycle(problem, leader, history, rng, memory).memory
-    return time.perf_counter() - started
 
 
 @dataclass
