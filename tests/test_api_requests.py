@@ -120,6 +120,7 @@ def test_token_required_everywhere(tmp_path):
         server.stop_thread()
 
 
+@pytest.mark.slow
 def test_concurrent_uploads_are_all_stored_by_the_worker(api):
     """Uploads are stored by the request worker, beside the station's own writes to the same file: none lost."""
     from concurrent.futures import ThreadPoolExecutor
@@ -190,6 +191,7 @@ JSON = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(body=JSON, path_id=st.text(alphabet="abc-019%", max_size=12), sysid=st.integers(-5, 300),
        name=st.sampled_from(["flight.tlog", "result.json"]) | st.text(alphabet="abc./%-", max_size=12))
+@pytest.mark.slow
 def test_no_5xx_on_any_endpoint(api, body, path_id, sysid, name):
     """Property-based requests on every operation the OpenAPI schema lists: never a server error."""
     spec = api.get("/openapi.json").json()

@@ -74,6 +74,7 @@ def test_deep_documents_are_422_with_the_path_not_a_recursion_error(api):
     ("name: !!set {a: null}", "name", "set (!!set)"),
     ("name: paper\n7: seven", "7", "a key must be a string, not a int"),
 ])
+@pytest.mark.slow
 def test_yaml_types_json_has_not_are_422_where_they_stand(api, line, loc, what):
     r = _yaml(api, _paper_with(line))
     assert r.status_code == 422, r.text
@@ -225,6 +226,7 @@ def test_recorded_files_no_symlinks_and_an_interrupted_mission_says_so(tmp_path)
         s.stop_thread()
 
 
+@pytest.mark.slow
 def test_a_mission_reads_completed_only_with_its_result_stored(tmp_path):
     """Every read of the store during and after a flight: an ended mission always has its result and record."""
     async def main():

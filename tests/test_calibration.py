@@ -73,6 +73,7 @@ def test_an_excitation_refuses_what_it_cannot_fly():
 SIM_BOX = (np.array([-20.0, -20.0, 2.0]), np.array([20.0, 20.0, 12.0]))
 
 
+@pytest.mark.slow
 def test_a_calibration_flies_its_box_on_sim_bridge_and_its_log_learns_the_vehicle(tmp_path, types):
     """Two px4_sih_quadx (sim_bridge flies PX4's position controller for them) over in-memory MAVLink on virtual
     time: preflight, take-off, the excitation, landing; then the response fitted to the .tlog's first 75 % of each

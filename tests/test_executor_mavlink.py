@@ -67,6 +67,7 @@ def test_small_mission_completes_reached_and_holds(tmp_path):
         assert gaps[int(sysid)]["gap_p99_ms"] == pytest.approx(20.0, abs=10.0)  # the 10 ms chunk the fleet reads in
 
 
+@pytest.mark.slow
 def test_landing_at_the_end_lands_and_disarms(tmp_path):
     ex, rig, states, _ = _fly(tmp_path, land=True)
     assert ex.state == State.COMPLETED, ex.reason
@@ -91,6 +92,7 @@ def test_preflight_refuses_another_airframe_and_a_vehicle_off_its_start(tmp_path
     assert armed == {1: False, 2: False}  # nothing was armed
 
 
+@pytest.mark.slow
 def test_a_vehicle_beside_its_start_is_brought_to_it_before_the_plan_begins(tmp_path):
     # 0.8 m east of its start: inside the start tolerance (1.5 m), as PX4's GPS origin and take-off drift leave one
     start = SMALL.starts()[1]
@@ -103,6 +105,7 @@ def test_a_vehicle_beside_its_start_is_brought_to_it_before_the_plan_begins(tmp_
     assert ex.result["tracking_error_m"] <= 0.3  # m: as the small mission from its start points
 
 
+@pytest.mark.slow
 def test_a_silent_vehicle_fails_the_mission_and_the_other_holds(tmp_path):
     # vehicle 2 hangs 8 s into the fleet's life (1 s pre-arm, 3 s take-off: mid-flight) and stays silent
     ex, _, states, _ = _fly(tmp_path, fleet={"vehicles": [_vehicle(1), _vehicle(2, faults={
@@ -111,6 +114,7 @@ def test_a_silent_vehicle_fails_the_mission_and_the_other_holds(tmp_path):
     assert states[1].mode == px4.HOLD and states[1].armed
 
 
+@pytest.mark.slow
 def test_a_vanished_fleet_is_a_lost_link_not_a_vehicle_off_the_formation(tmp_path):
     # every vehicle hangs 8 s into the fleet's life (mid-flight): their last positions, extrapolated at their
     # velocities, leave the formation's 5 m within a second or two, but they are not evidence (executor.FRESH)
@@ -119,6 +123,7 @@ def test_a_vanished_fleet_is_a_lost_link_not_a_vehicle_off_the_formation(tmp_pat
     assert ex.state == State.FAILED and ex.reason.startswith("vehicle 1 lost: no heartbeat for 3."), ex.reason
 
 
+@pytest.mark.slow
 def test_a_failsafe_on_one_vehicle_fails_the_mission_naming_it(tmp_path):
     # vehicle 2's link is cut for 2 s mid-flight: PX4's offboard-loss failsafe (COM_OF_LOSS_T 1 s) sends it home
     # (COM_OBL_RC_ACT 0 without RC: Return); the link is back before the 3 s lost timeout, so the station sees it
@@ -131,6 +136,7 @@ def test_a_failsafe_on_one_vehicle_fails_the_mission_naming_it(tmp_path):
     assert states[1].mode == px4.HOLD
 
 
+@pytest.mark.slow
 def test_abort_holds_every_vehicle(tmp_path):
     ex, _, states, row = _fly(tmp_path, abort_at=3.0)
     assert ex.state == State.ABORTED and ex.reason == "aborted by the operator"
@@ -140,12 +146,14 @@ def test_abort_holds_every_vehicle(tmp_path):
     assert all(s.mode == px4.HOLD and s.armed for s in states.values())
 
 
+@pytest.mark.slow
 def test_a_planner_slower_than_the_cycle_still_completes_over_mavlink(tmp_path):
     ex, _, _, _ = _fly(tmp_path, charge=0.13)  # 130 ms a cycle: every segment planned for a later start
     assert ex.state == State.COMPLETED, ex.reason
     assert ex.result["reached_target"] and ex.progress.late_cycles >= ex.progress.cycles // 2
 
 
+@pytest.mark.slow
 def test_each_cycle_but_the_first_searches_until_its_segment_boundary_less_the_hand_over(tmp_path, monkeypatch):
     """The budget the executor gives each cycle (InlinePlanner runs the full search whatever it is, so here the
     planner reports every budgeted cycle cut short): on time, a cycle starts plan_lead before its boundary."""
@@ -164,12 +172,14 @@ def test_each_cycle_but_the_first_searches_until_its_segment_boundary_less_the_h
     assert ex.result["short_searches"] == ex.progress.short_searches == len(budgets) - 1
 
 
+@pytest.mark.slow
 def test_a_stalled_planner_fails_the_mission_before_px4s_offboard_loss(tmp_path):
     ex, _, states, _ = _fly(tmp_path, charge=0.7)  # past stale_after (0.5 s), under COM_OF_LOSS_T (1 s)
     assert ex.state == State.FAILED and "the planner fell behind" in ex.reason
     assert all(s.mode == px4.HOLD for s in states.values())  # told to hold before PX4 failed safe on its own
 
 
+@pytest.mark.slow
 def test_ten_percent_loss_completes_and_lands(tmp_path):
     ex, _, states, _ = _fly(tmp_path, loss=0.1, land=True, settings=MissionSettings(lost_timeout=5.0))
     assert ex.state == State.COMPLETED, ex.reason
@@ -180,6 +190,7 @@ def test_ten_percent_loss_completes_and_lands(tmp_path):
     assert all(0.07 <= x <= 0.13 for x in lost), lost
 
 
+@pytest.mark.slow
 def test_a_flying_mission_cannot_start_again_nor_another_on_its_vehicles(tmp_path):
     async def main():
         async with VirtualRig(SMALL, tmp_path, charge=lambda _: CYCLE) as r:

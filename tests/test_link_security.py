@@ -101,6 +101,7 @@ def _off(rig: VirtualRig, shift, **fields):
     return mavlink.MAVLink_local_position_ned_message(**report)
 
 
+@pytest.mark.slow
 def test_takeover_probe_gets_nothing_and_the_flight_completes(tmp_path, caplog):
     caplog.set_level(logging.WARNING, logger="gcs.link.connection")
     ex, attacker, vehicles, rig = _fly_attacked(tmp_path, lambda rig, k: Attacker.heartbeat())
@@ -141,6 +142,7 @@ def test_garbage_and_the_broadcast_or_station_sysid_never_make_a_vehicle():
     assert corrupt > 0  # the garbage was seen, counted, and made nothing up
 
 
+@pytest.mark.slow
 def test_forged_failsafe_and_positions_from_another_address_change_nothing(tmp_path):
     # believed, one CRITICAL heartbeat would fail a flying mission, and a position 20 m off would read as "breached
     # an obstacle"; here both, alternating, 15 of each over 3 s
@@ -152,6 +154,7 @@ def test_forged_failsafe_and_positions_from_another_address_change_nothing(tmp_p
     assert sum(attacker.got.values()) == 0
 
 
+@pytest.mark.slow
 def test_one_nan_one_jump_and_one_critical_heartbeat_from_the_vehicles_own_address_do_not_fail_it(tmp_path):
     forged = {0: lambda rig: _off(rig, [0.0, 0.0, 0.0], x=math.nan),  # NaN compares False: it passed every check
               10: lambda rig: _off(rig, [20.0, 0.0, 0.0]),  # 20 m in 1 ms: 20 km/s
@@ -214,6 +217,7 @@ KEY = "a3f1" * 16  # 64 hex digits: the key itself (anything else is a passphras
 OTHER_KEY = "0b7e" * 16
 
 
+@pytest.mark.slow
 def test_the_station_flies_a_signed_fleet_and_drops_unsigned_forgeries_from_the_vehicles_own_address(tmp_path):
     forged = [Attacker.heartbeat(mavlink.MAV_STATE_CRITICAL, px4.RETURN), None]  # and a position 20 m off
     ex, _, vehicles, rig = _fly_attacked(tmp_path, lambda rig, k: forged[k % 2] or _off(rig, [20.0, 0.0, 0.0]),
@@ -292,6 +296,7 @@ def test_results_are_json_without_nan_whatever_a_metric_gives():
         '"pair": [1.5, null]}')
 
 
+@pytest.mark.slow
 def test_on_udp_a_second_port_speaking_as_a_pinned_vehicle_gets_nothing():
     """The takeover probe on real UDP sockets: vehicle 2 heard from one port is pinned there; another local port
     sending heartbeats as sysid 2 gets none of what the station sends vehicle 2 (a setpoint, a command, the

@@ -5,6 +5,8 @@ from __future__ import annotations
 import socket
 import time
 
+import pytest
+
 from testbed.lossy_relay import LossyRelay
 from tests.conftest import free_port_block
 
@@ -32,6 +34,7 @@ def _drain(s: socket.socket, quiet: float = 0.5) -> tuple[list[bytes], set]:
         return got, senders
 
 
+@pytest.mark.slow
 def test_the_relay_loses_its_share_both_ways_and_frees_its_ports():
     port = free_port_block(1)
     for seed in (1, 2):  # a second relay on the same ports: the first one's sockets are closed

@@ -11,6 +11,7 @@ from gcs.planning.planner import Problem
 SEEDS = range(3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", CLASSES)
 def test_every_class_draws_valid_missions_with_a_way_to_the_target(kind):
     for seed in SEEDS:

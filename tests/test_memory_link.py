@@ -139,6 +139,7 @@ def test_vehicles_appear_answer_commands_and_fly_offboard_with_the_tlog_tap_seei
     assert q.received > 1000 and q.dropped == 0 and q.corrupt == 0
 
 
+@pytest.mark.slow
 def test_a_minute_of_flight_at_ten_percent_loss_still_holds_the_formation():
     """60 s of OFFBOARD flight with 10 % of datagrams lost each way, through the fault model.
 

@@ -44,6 +44,7 @@ def _lines(path: Path) -> list[dict]:
     return [m.groupdict() for m in parsed]
 
 
+@pytest.mark.slow
 def test_a_flight_logs_its_transitions_in_its_run_folder_each_line_with_its_mission_id(tmp_path, log_level):
     log_level("info")
     ex, rig, _, row = _fly(tmp_path)
@@ -55,6 +56,7 @@ def test_a_flight_logs_its_transitions_in_its_run_folder_each_line_with_its_miss
     assert row["state"] == "completed" and row["result"] is not None  # the end is stored with its result
 
 
+@pytest.mark.slow
 def test_a_lost_vehicle_is_logged_with_its_sysid_and_warning_suppresses_info(tmp_path, log_level):
     log_level("warning")
     # vehicle 2 hangs 8 s into the fleet's life (mid-flight, as in tests/test_executor_mavlink.py) and stays silent

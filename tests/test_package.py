@@ -6,7 +6,7 @@ dependencies into a fresh venv that sees this environment's third-party packages
 file (not its site folder: the editable install's finder there is never run), and run from a folder
 with no checkout above it and no PYTHONPATH. The venv is kept in the user's cache, keyed by a hash
 of those sources: numba's cache is keyed by the source files' paths, so a venv at a new path each
-run would compile every kernel again (about 70 s instead of about 15 s).
+run would compile every kernel again. Its first command compiles them into a cache folder of its own.
 """
 
 from __future__ import annotations

@@ -60,6 +60,7 @@ def test_proposed_method_reaches_the_target_safely_in_nine_of_ten_random_fields(
                             for seed, m in outcomes.items()}
 
 
+@pytest.mark.slow
 def test_gcs_plan_prints_table6_and_writes_json(tmp_path, capsys):
     path = tmp_path / "small.yaml"
     path.write_text(yaml.safe_dump(_small()))

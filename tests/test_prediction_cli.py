@@ -3,12 +3,14 @@
 import json
 
 import numpy as np
+import pytest
 
 from gcs.cli import main
 from gcs.prediction.datagen import FlightData
 from gcs.prediction.modelfile import load_model
 
 
+@pytest.mark.slow
 def test_datagen_train_evaluate(tmp_path, types, capsys):
     data = tmp_path / "quad_a.npz"
     assert main(["datagen", "--vehicle-type", "quad_a", "--trajectories", "4", "--duration", "12",

@@ -33,6 +33,7 @@ def test_datagen_records_what_the_issue_asks(types):
     assert np.linalg.norm(data.state[..., :3] - data.ref_position, axis=-1).max() < 10.0
 
 
+@pytest.mark.slow
 def test_references_cover_hover_to_full_speed_climbs_turns_and_stops():
     refs = planner_like(200, 40.0, 1e-3, seed=3)
     speed = np.linalg.norm(refs.velocity, axis=-1)

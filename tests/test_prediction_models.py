@@ -58,6 +58,7 @@ def test_unknown_architecture_is_named():
         build("gru", WINDOW)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("architecture", ["fc", "cnn_lstm_stream"])
 def test_tiny_model_overfits_tiny_data(architecture, calm_data, types):
     """The loss on the training examples falls by at least 100x within seconds."""

@@ -50,6 +50,7 @@ def test_physics_predictor_reproduces_the_simulator_exactly(mixed):
     assert predicted.shape == (4, HORIZON_MS // 10, 12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["physics", "mass_point", "cnn_lstm_stream"])
 def test_batched_rollout_equals_per_vehicle_rollouts(name, mixed, tiny_models):
     predictor = load_predictor(name, mixed, tiny_models)

@@ -12,6 +12,7 @@ BAR_M = 0.34  # m: 10 s open-loop MAE of the CNN-LSTM, the paper's Table 5 figur
 SHIPPED = "cnn_lstm_stream"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("vehicle_type", ["quad_a", "quad_b"])
 def test_shipped_cnn_lstm_meets_the_10_s_rollout_bar(vehicle_type, types):
     vtype = types[vehicle_type]

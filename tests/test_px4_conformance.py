@@ -172,6 +172,7 @@ def sim_transcript() -> dict:
     return on_virtual(lambda _, gs: Script(gs).run(), types=("px4_sih_quadx",), prearm_delay=PX4_READY_S)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", TRANSCRIPTS, ids=lambda p: p.stem)
 def test_sim_bridge_answers_the_script_as_recorded_px4_did(sim_transcript, path):
     diffs = compare(sim_transcript, json.loads(path.read_text()))

@@ -240,6 +240,7 @@ def test_a_vehicle_flying_other_gains_than_its_learned_response_is_refused_befor
     assert state not in ("failed", "queued", "preflight"), why
 
 
+@pytest.mark.slow
 def test_px4_like_vehicles_fly_a_mission_on_virtual_time(tmp_path):
     """The whole station against sim_bridge's PX4-like response (PX4's gains, drag, tilt limit): the shaping
     keeps the vehicles on the plan. Measured: 0.40 m here (PX4 SIH itself flew the paper mission at 0.48-0.56 m);

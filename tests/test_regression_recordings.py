@@ -35,6 +35,7 @@ SLOW = {"paper", "paper_mavlink_loss10"}
 
 @pytest.mark.parametrize("folder", [pytest.param(p, id=p.name, marks=[pytest.mark.slow] if p.name in SLOW else [])
                                     for p in RECORDINGS])
+@pytest.mark.slow
 def test_recorded_mission_flies_as_recorded(folder, tmp_path):
     recording = load_recording(folder)
     flown = refly(recording, tmp_path)

@@ -75,6 +75,7 @@ def _cut(data: bytes, log, share: float) -> tuple[int, int]:
     return k, log.offsets[k]
 
 
+@pytest.mark.slow
 def test_truncated_log_reads_up_to_the_cut(corpus_log, tmp_path):
     folder, scenario, log = corpus_log
     data = _raw(folder)
@@ -102,6 +103,7 @@ def test_truncated_log_reads_up_to_the_cut(corpus_log, tmp_path):
     assert half.damage is not None and half.metrics["flight_time_s"] < full.metrics["flight_time_s"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["payload", "start byte", "timestamp"])
 def test_corrupt_bytes_are_found_and_the_part_before_is_measured(corpus_log, tmp_path, where):
     folder, scenario, log = corpus_log
@@ -143,6 +145,7 @@ def test_a_px4_log_without_scenario_or_setpoints(corpus_log, tmp_path):
     assert np.allclose(first[:, :2] - first[0, :2], (offsets - offsets[0])[:, :2], atol=0.3)
 
 
+@pytest.mark.slow
 def test_cli_writes_json_and_plot_and_exits_1_on_damage(corpus_log, tmp_path, capsys):
     folder, _, log = corpus_log
     out, png = tmp_path / "r.json", tmp_path / "r.png"

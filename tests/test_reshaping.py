@@ -107,6 +107,7 @@ def test_the_nominal_formation_fits_open_air_and_not_the_door():
     assert not fits_ahead(s, problem.guide, before, OFFSETS)
 
 
+@pytest.mark.slow
 def test_in_gusty_wind_a_column_that_turns_back_as_the_leader_brakes_keeps_its_vehicles_apart():
     """Corridor 9 in the gusty wind file: half way out of a column the way ahead turns narrow again while the leader
     brakes, with a gust of 3.4 m/s^2 from behind. The leader plans within every budget less what a reshaping may ask
@@ -122,6 +123,7 @@ def test_in_gusty_wind_a_column_that_turns_back_as_the_leader_brakes_keeps_its_v
     assert m["min_vehicle_distance_m"] >= 2 * reach + 0.25 * spacing(s.formation.offsets)
 
 
+@pytest.mark.slow
 def test_a_door_as_wide_as_the_formation_plus_twice_the_safety_distance_is_flown_in_a_column_and_left_nominal():
     """The door is 6 m wide: the nominal formation (2 m across) would pass it with its outer vehicles exactly at the
     safety distance. The planned points go through it in a column, all at the safety distance or more, no two nearer

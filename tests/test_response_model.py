@@ -41,6 +41,7 @@ def _synthetic_flight(seed: int, seconds: float = 60.0, truth: ResponseModel = T
     return Segment("synthetic", 1, None, STEP, t, p, v, zero, ref_p, ref_v, ref_a)
 
 
+@pytest.mark.slow
 def test_a_fit_recovers_a_known_response():
     model = fit([_synthetic_flight(1), _synthetic_flight(2)], "synthetic")
     # each rollout starts at the 0.1 s mean acceleration (what a live vehicle gives), not the model's own: that
@@ -54,6 +55,7 @@ def test_a_fit_recovers_a_known_response():
     assert model.record["rollouts"] > 400 and model.record["rms_position_error_m"] < 0.002
 
 
+@pytest.mark.slow
 def test_fine_tuning_learns_what_a_few_seconds_of_a_changed_vehicle_say_and_keeps_the_rest():
     """A vehicle like TRUTH with half again its drag and a slower climb: 20 s of level flight fine-tune TRUTH's
     fitted model. They say nothing of the vertical axis, which a fit from scratch must guess and the fine-tune
@@ -71,6 +73,7 @@ def test_fine_tuning_learns_what_a_few_seconds_of_a_changed_vehicle_say_and_keep
         fit(level, "changed", prior=TRUTH)
 
 
+@pytest.mark.slow
 def test_on_px4_the_response_beats_the_point_mass_and_the_physics_model_on_held_out_seconds():
     """Fitted on the first 24 s of the vehicle's offboard flight, tested on 1 s rollouts from the rest."""
     [first], [rest] = split(read_log(TLOG)[0].segments(STEP), held_out=0.37)
@@ -155,6 +158,7 @@ def test_a_response_model_file_round_trips_and_a_wrong_one_is_refused(tmp_path):
         Windows.cut([_synthetic_flight(1, seconds=5.0)], 1000, 1)
 
 
+@pytest.mark.slow
 def test_gcs_learn_writes_a_model_with_its_held_out_record(tmp_path, capsys):
     from gcs.cli import main
 
@@ -201,6 +205,7 @@ def test_a_fit_refuses_logs_of_two_airframes():
         fit([dataclasses.replace(a, airframe=10040), dataclasses.replace(b, airframe=4001, source="b.tlog")], "x")
 
 
+@pytest.mark.slow
 def test_evaluate_predictors_on_a_logged_flight_prints_tables_4_and_5_and_plots_them(tmp_path, capsys):
     """The shipped PX4 SIH response model against the point mass and quad_a's physics on a logged PX4 flight it was
     not fitted to: Table 4's horizons up to 10 s, Table 5's 10 s rollouts, the JSON and the plot."""

@@ -70,6 +70,7 @@ def drag_learned():
     return model, net
 
 
+@pytest.mark.slow
 def test_the_network_learns_what_the_response_models_shape_cannot_say(drag_learned):
     model, net = drag_learned
     held_out = Windows.cut([_flight(4, 40.0)], round(1.0 / STEP), 50)

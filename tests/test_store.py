@@ -68,6 +68,7 @@ def test_a_zero_byte_database_is_a_new_one_and_the_log_says_so(tmp_path, caplog)
     assert path.stat().st_size > 0  # the tables were written into it
 
 
+@pytest.mark.slow
 def test_a_mission_reads_completed_only_once_its_result_is_stored(tmp_path, monkeypatch):
     seen = []  # (state, result stored, recording stored) after every write of a transition
 
