@@ -24,10 +24,11 @@ if [ ! -x /usr/bin/chromium ]; then \
 fi
 endef
 
+# --no-compile: Python compiles a module's bytecode when it is first imported, so the install leaves the thousands of
+# modules of torch and ray that nothing imports uncompiled (compiling them is much of an install's time)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/python -m pip install --quiet --upgrade pip
-	PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1 $(VENV)/bin/python -m pip install --quiet -e '.[dev]'
+	PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1 $(VENV)/bin/python -m pip install --quiet --no-compile -e '.[dev]'
 	$(VENV)/bin/gcs warmup
 	touch $(STAMP)
 

@@ -23,6 +23,7 @@ from pathlib import Path
 import httpx
 from tqdm import tqdm
 
+from gcs import oplog
 from gcs.core.progress import status_line
 from gcs.core.scenario import load_scenario
 from gcs.core.settings import PAPER_FLEET, PAPER_SCENARIO, find_scenario
@@ -116,10 +117,13 @@ def fly_px4(out: Path, root: Path, api_port: int = 8601, speed: float = 1.0,
 
 
 def serve(out: Path, links: list[str], api_port: int, settings: MissionSettings | None = None) -> Server:
-    """The ground station and its API on loopback, in a thread, its database and runs under ``out``."""
+    """The ground station and its API on loopback, in a thread, its database and runs under ``out``. Its log goes
+    to each mission's runs/<id>/mission.log; the terminal, which shows the flight's progress, gets its warnings."""
     config = ServeConfig(links=links, api={"host": "127.0.0.1", "port": api_port}, database=out / "gcs.sqlite",
                          runs=out / "runs", mission=settings or MissionSettings())
-    return Server(config, token="").start_thread()
+    server = Server(config, token="")
+    oplog.console_level("warning")
+    return server.start_thread()
 
 
 def fly_through_the_api(server: Server, scenario: Path, processes: list[subprocess.Popen], what: str,

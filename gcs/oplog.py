@@ -65,6 +65,13 @@ def configure(level: LogLevel) -> None:
     ROOT.addHandler(handler)
 
 
+def console_level(level: LogLevel) -> None:
+    """Only records at ``level`` or above to stderr; the mission logs keep the tree's level."""
+    for handler in ROOT.handlers:
+        if isinstance(handler, _Stderr):
+            handler.setLevel(level.upper())
+
+
 @contextlib.contextmanager
 def mission_context(mission_id: str) -> Iterator[None]:
     """Tasks created inside belong to the mission: their records (and their own tasks') carry its id."""
