@@ -1,11 +1,12 @@
 # Quick start: `make demo` flies the default formation, `make test` runs the test suite (what CI runs),
 # `make check` lint and the fast tier (no wall-clock flights, no child processes, no browser) on every change.
-# Each creates .venv with the machine's python3 and installs the project there on first use, then compiles the
-# numba kernels into the user's cache (`gcs warmup`); only `make test` installs anything outside them (chromium, for
-# the browser tests).
+# Each creates .venv with the machine's python3 on first use, installs the project there and compiles its numba
+# kernels into the user's cache (`gcs warmup`); check, test and bench add the tests' tools to the venv. Only
+# `make test` installs anything outside them (chromium, for the browser tests).
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
+DEV_STAMP := $(VENV)/.installed-dev
 
 .PHONY: demo check test bench clean
 
@@ -28,9 +29,14 @@ endef
 # modules of torch and ray that nothing imports uncompiled (compiling them is much of an install's time)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1 $(VENV)/bin/python -m pip install --quiet --no-compile -e '.[dev]'
+	$(VENV)/bin/python -m pip install --quiet --no-compile -e .
 	$(VENV)/bin/gcs warmup
 	touch $(STAMP)
+
+# what the tests and benchmarks use besides (Ray, MAVSDK, Playwright, ...), installed by the targets that run them
+$(DEV_STAMP): $(STAMP)
+	PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1 $(VENV)/bin/python -m pip install --quiet --no-compile -e '.[dev]'
+	touch $(DEV_STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/gcs demo
@@ -41,18 +47,18 @@ CORES := $(shell nproc)
 # the tests off the wall clock run on every core; the real-time ones after them, alone, so that no other test's
 # load delays their flights; last the PX4 SITL tier, alone and serially (its tests share PX4 instance numbers),
 # against the PX4 build named by PX4_SITL_DIR (each of its tests skips saying so when there is none)
-check: $(STAMP)
+check: $(DEV_STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/python -m pytest -n $(CORES) -m "$(FAST)"
 
-test: $(STAMP)
+test: $(DEV_STAMP)
 	@$(CHROMIUM)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/python -m pytest -n $(CORES) -m "not realtime and not px4"
 	$(VENV)/bin/python -m pytest -m "realtime and not px4"
 	$(VENV)/bin/python -m pytest -m px4
 
-bench: $(STAMP)
+bench: $(DEV_STAMP)
 	$(VENV)/bin/python bench/bench_vehicle.py
 	$(VENV)/bin/python bench/bench_prediction.py
 	$(VENV)/bin/python bench/bench_planning_cycle.py
