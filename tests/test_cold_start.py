@@ -55,9 +55,11 @@ def test_three_processes_compile_once_and_a_new_flight_compiles_nothing(tmp_path
     outputs = [p.communicate(timeout=900) for p in processes]
     assert [p.returncode for p in processes] == [0, 0, 0], outputs
     said = "".join(err for _, err in outputs)
-    for group in ("vehicle", "planner"):  # each compiled by one process, saying so with its estimate
-        assert said.count(f"compiling the {group} kernels (first run only, about ") == 1, said
+    # each group compiled by one process (the vehicle's maybe in a second process of a `gcs warmup`), which says so
+    # with its estimate and then how long it took
+    for group in ("vehicle", "planner"):
         assert said.count(f"compiled the {group} kernels in ") == 1, said
+        assert f"compiling the {group} kernels (first run only, about " in said, said
     assert "another process is compiling the kernels" in said, said
     assert "\r" not in said  # a pipe gets whole lines
     served = outputs[2][0]

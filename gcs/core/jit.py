@@ -99,14 +99,14 @@ def compile_once(group: str, jobs: Sequence[CompileJob], about_s: float, file: I
     """Compile ``group``'s kernels into :data:`CACHE_DIR` unless they are there; the seconds it took (0 if cached).
 
     Says so with progress on ``file`` (default standard error), since it is minutes of a first run that would
-    otherwise look like a hang. A file lock makes every other process that asks meanwhile wait for this one
-    rather than compile the same kernels beside it; numba then loads what it wrote.
+    otherwise look like a hang. A file lock per group makes every other process that asks for the group meanwhile
+    wait for this one rather than compile the same kernels beside it; numba then loads what it wrote.
     """
     if compiled(group):
         return 0.0
     file = sys.stderr if file is None else file
     CACHE_DIR.mkdir(parents=True, exist_ok=True)
-    lock = FileLock(CACHE_DIR / "compile.lock")
+    lock = FileLock(CACHE_DIR / f"{group}.lock")
     try:
         lock.acquire(timeout=0)
     except Timeout:
