@@ -59,6 +59,7 @@ test: $(DEV_STAMP)
 	$(VENV)/bin/python -m pytest -m px4
 
 bench: $(DEV_STAMP)
+	$(VENV)/bin/python bench/cold_start.py
 	$(VENV)/bin/python bench/bench_vehicle.py
 	$(VENV)/bin/python bench/bench_prediction.py
 	$(VENV)/bin/python bench/bench_planning_cycle.py

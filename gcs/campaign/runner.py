@@ -14,12 +14,11 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from tqdm import tqdm
-
 from gcs.campaign.document import Task, find_campaign, load_campaign
 from gcs.campaign.engine import engine as make_engine
 from gcs.campaign.report import plot_worst, why_not, worst_order, write_report
 from gcs.campaign.results import Results
+from gcs.core.progress import progress_bar
 
 OUT = Path("out/campaigns")
 
@@ -39,7 +38,8 @@ def keep_files(out: Path, task: Task, result: dict) -> str | None:
 def run_tasks(tasks: list[Task], results: Results, out: Path, engine, name: str, progress: bool = True) -> None:
     """Run ``tasks`` on ``engine``, storing each result as it arrives, counting the outcomes on the progress bar."""
     seen = Counter()
-    with tqdm(total=len(tasks), desc=name, unit="task", disable=not progress, smoothing=0.1, file=sys.stdout) as bar:
+    with progress_bar(sys.stdout, total=len(tasks), desc=name, unit="task", disable=not progress,
+                      smoothing=0.1) as bar:
         for task, result in engine.run(tasks):
             results.add(task, result, keep_files(out, task, result))
             seen["passed" if result["passed"] else result["status"] if result["status"] in ("failed", "lost")

@@ -21,9 +21,8 @@ from collections.abc import Callable
 from importlib.metadata import entry_points
 from pathlib import Path
 
-from tqdm import tqdm
-
 from gcs.core import clock
+from gcs.core.progress import progress_bar
 from gcs.core.scenario import Scenario
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.mission.direct import DirectFleet
@@ -40,7 +39,7 @@ async def run_mission(executor: MissionExecutor, progress: bool) -> MissionExecu
     """Fly ``executor`` to its end on the running loop, with a progress bar of its cycles."""
     task = executor.start()
     s = executor.scenario.planner
-    with tqdm(desc=f"{executor.scenario.name} ({s.method})", unit="cycle", disable=not progress) as bar:
+    with progress_bar(desc=f"{executor.scenario.name} ({s.method})", unit="cycle", disable=not progress) as bar:
         while not task.done():
             await asyncio.wait([task], timeout=0.5)
             p = executor.progress

@@ -96,8 +96,7 @@ def learn_command(args) -> int:
     (when the type is known here)."""
     import dataclasses
 
-    from tqdm import tqdm
-
+    from gcs.core.progress import progress_bar
     from gcs.prediction.learned_type import learned_type, measured, write_type
     from gcs.prediction.log_evaluation import contenders, evaluate_on_logs, print_log_tables, response_contenders
     from gcs.prediction.response import fit, split
@@ -106,7 +105,7 @@ def learn_command(args) -> int:
     train, test = ((log_segments(args.logs, args.step, args.sysid), log_segments(args.test, args.step, args.sysid))
                    if args.test else split(log_segments(args.logs, args.step, args.sysid), args.hold_out))
     prior = None if args.from_model is None else LearnedResponse.load(args.from_model)
-    with tqdm(desc=f"fitting {args.type_name}'s response", unit=" iteration", file=sys.stderr) as bar:
+    with progress_bar(desc=f"fitting {args.type_name}'s response", unit=" iteration") as bar:
         model = fit(train, args.type_name, lambda k, cost: (bar.update(), bar.set_postfix(cost=f"{cost:.1f}")),
                     None if prior is None else prior.model, args.window, args.fit_gains)
     out = args.out or settings().model_output / f"{args.type_name}_response.json"

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
+from gcs.core.progress import progress_bar
 from gcs.core.vehicle_types import VehicleType
 from gcs.prediction.references import planner_like
 from gcs.vehicle.disturbance import Disturbances
@@ -118,8 +118,9 @@ def generate(vehicle_type: VehicleType, trajectories: int, duration: float, seed
     level_of = np.asarray(wind_levels)[np.arange(trajectories) * len(wind_levels) // trajectories]
     dither_rng = np.random.default_rng([seed, 1])
     hold = round(DITHER_HOLD / DT)
-    with tqdm(total=trajectories * steps * DT, unit="s", desc=f"datagen {vehicle_type.name}", disable=not progress,
-              bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s flown [{elapsed}<{remaining}]") as bar:
+    with progress_bar(total=trajectories * steps * DT, unit="s", desc=f"datagen {vehicle_type.name}",
+                      disable=not progress,
+                      bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s flown [{elapsed}<{remaining}]") as bar:
         for level in np.unique(level_of):
             rows = np.flatnonzero(level_of == level)
             fleet = Fleet([vehicle_type] * len(rows), Fleet.hovering_at(refs.position[rows, 0], refs.yaw[rows, 0]),

@@ -13,8 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from tqdm import tqdm
 
+from gcs.core.progress import progress_bar
 from gcs.core.vehicle_types import VehicleType
 from gcs.prediction.datagen import FlightData
 from gcs.prediction.predictors import NetworkPredictor, Predictor
@@ -115,7 +115,8 @@ def evaluate(predictors: dict[str, Predictor], vehicle_type: VehicleType, data: 
     history_ms = max(getattr(p, "window", 0) + 1 for p in predictors.values()) * 20  # room for any step up to 20 ms
     span_ms = round(ROLLOUT_SECONDS / data.dt)
     long_starts = draw_starts(data, rollout_count, history_ms, span_ms, seed)
-    for name, predictor in tqdm(predictors.items(), desc=f"evaluate {vehicle_type.name}", disable=not progress):
+    for name, predictor in progress_bar(iterable=predictors.items(), desc=f"evaluate {vehicle_type.name}",
+                                        disable=not progress):
         row: dict = {}
         if isinstance(predictor, NetworkPredictor):
             starts = draw_starts(data, one_step_count, history_ms, max(HORIZONS) * predictor.stride + 1, seed)

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from gcs.core.methods import NETWORKS
+from gcs.core.progress import progress_bar
 from gcs.core.vehicle_types import VehicleType
 from gcs.logs.flight import Segment
 from gcs.prediction.predictors import load_predictor, model_path
@@ -106,7 +106,7 @@ def evaluate_on_logs(segments: list[Segment], rows: list[Contender], rollouts: i
         raise ResponseModelError(f"no offboard segment is longer than {horizons[0]:g} s to evaluate on")
     results = {c.name: {"horizons": {}} for c in rows}
     work = [(h, c) for h in cuts for c in rows]
-    for h, c in tqdm(work, desc="rollouts", unit=" predictor-horizon", disable=not progress):
+    for h, c in progress_bar(iterable=work, desc="rollouts", unit=" predictor-horizon", disable=not progress):
         windows = cuts[h]
         paths = c.paths(windows)
         error = np.linalg.norm(paths - windows.true_pos, axis=-1)  # (B, S)

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
+from gcs.core.progress import progress_bar
 from gcs.logs.flight import Segment
 from gcs.prediction.features import MinMax
 from gcs.prediction.networks import SEQUENCE_MODELS, build
@@ -246,8 +246,8 @@ def _train_stage(net: ResponseNetwork, model: ResponseModel, train: list[Segment
     history = [{"epoch": 0, "held_out_m": float(best_errors.mean())}]
     best, best_state, stale = history[0]["held_out_m"], {k: t.clone() for k, t in network.state_dict().items()}, 0
     batches = range(0, len(fitting.p), settings.batch)
-    with tqdm(total=settings.epochs * len(batches), unit=" batch", disable=not progress,
-              desc=f"training {net.architecture} on {settings.window:g} s rollouts") as bar:
+    with progress_bar(total=settings.epochs * len(batches), unit=" batch", disable=not progress,
+                      desc=f"training {net.architecture} on {settings.window:g} s rollouts") as bar:
         for epoch in range(1, settings.epochs + 1):
             network.train()
             order = torch.as_tensor(rng.permutation(len(fitting.p)))

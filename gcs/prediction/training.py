@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
+from gcs.core.progress import progress_bar
 from gcs.core.vehicle_types import VehicleType
 from gcs.prediction.datagen import FlightData
 from gcs.prediction.features import MinMax, from_layout, inputs_and_targets, nominal_change, to_layout
@@ -175,8 +175,9 @@ def train(architecture: str, data: FlightData, vehicle_type: VehicleType, settin
         order = torch.randperm(len(batch))
         network.train()
         total = 0.0
-        with tqdm(range(0, len(batch), settings.batch), desc=f"{architecture} epoch {epoch}/{settings.epochs}",
-                  disable=not progress, leave=False, unit="batch") as bar:
+        with progress_bar(iterable=range(0, len(batch), settings.batch),
+                          desc=f"{architecture} epoch {epoch}/{settings.epochs}",
+                          disable=not progress, leave=False, unit="batch") as bar:
             for k, i in enumerate(bar):
                 loss = batch.loss(network, order[i:i + settings.batch])
                 optimiser.zero_grad()
