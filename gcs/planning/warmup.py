@@ -19,23 +19,26 @@ from gcs.core.jit import CompileJob, compile_once, compiled
 from gcs.core.scenario import load_scenario
 from gcs.core.settings import PAPER_SCENARIO
 from gcs.core.vehicle_types import load_vehicle_types
-from gcs.planning.planner import build_problem, warm_up
+from gcs.planning.planner import Problem, build_problem, warm_up
 from gcs.vehicle import warmup as vehicle
 
 GROUP = "planner"
 ABOUT_S = 20  # s on one core of a 2-core machine (bench/cold_start.py)
 
 
+def paper_problem(predictor: str) -> tuple[Problem, np.ndarray, np.ndarray]:
+    """The paper's mission planned with ``predictor``: (problem, leader start, history of vehicles at rest)."""
+    scenario = load_scenario(PAPER_SCENARIO)
+    scenario = scenario.model_copy(update={"planner": scenario.planner.model_copy(update={"predictor": predictor})})
+    problem = build_problem(scenario, scenario.formation.vehicle_types(load_vehicle_types()))
+    history = np.zeros((len(scenario.formation.vehicles), problem.predictor.history_length, 12))
+    history[:, :, :3] = scenario.starts()[:, None]
+    return problem, np.asarray(scenario.formation.leader_start, dtype=np.float64), history
+
+
 def _plan_with(predictor: str) -> Callable[[], None]:
     """A job that builds the paper's problem (obstacle map, guide) and runs the untimed cycles with ``predictor``."""
-    def run() -> None:
-        scenario = load_scenario(PAPER_SCENARIO)
-        scenario = scenario.model_copy(update={"planner": scenario.planner.model_copy(update={"predictor": predictor})})
-        problem = build_problem(scenario, scenario.formation.vehicle_types(load_vehicle_types()))
-        history = np.zeros((len(scenario.formation.vehicles), problem.predictor.history_length, 12))
-        history[:, :, :3] = scenario.starts()[:, None]
-        warm_up(problem, np.asarray(scenario.formation.leader_start, dtype=np.float64), history)
-    return run
+    return lambda: warm_up(*paper_problem(predictor))
 
 
 # the physics predictor flies the vehicle model's fleet: last, so that it finds the vehicle's kernels compiled
