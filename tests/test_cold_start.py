@@ -40,7 +40,8 @@ Fleet(fleet_types, Fleet.hovering_at(starts), Disturbances.load(light)).run(np.r
 kernels = {f"{m.__name__}.{name}": d for m in list(sys.modules.values()) if m and m.__name__.startswith("gcs.")
            for name, d in vars(m).items() if isinstance(d, numba.core.registry.CPUDispatcher)}
 print(json.dumps({"misses": {k: sum(d.stats.cache_misses.values()) for k, d in kernels.items()},
-                  "hits": {k: sum(d.stats.cache_hits.values()) for k, d in kernels.items()}}))
+                  "hits": {k: sum(d.stats.cache_hits.values()) for k, d in kernels.items()},
+                  "signatures": {k: len(d.signatures) for k, d in kernels.items()}}))
 """
 
 
@@ -72,6 +73,7 @@ def test_three_processes_compile_once_and_a_new_flight_compiles_nothing(tmp_path
     assert flown.returncode == 0, flown.stderr
     stats = json.loads(flown.stdout.splitlines()[-1])
     assert {k: n for k, n in stats["misses"].items() if n} == {}
+    assert {k: n for k, n in stats["signatures"].items() if n > 1} == {}  # one compile per kernel, no second type
     loaded = {k for k, n in stats["hits"].items() if n}
     for kernel in ("gcs.planning.apf._paths", "gcs.vehicle.simulation._run_chunk", "gcs.vehicle.controller.control",
                    "gcs.prediction.predictors._mass_points", "gcs.planning.guide._dijkstra"):

@@ -344,7 +344,8 @@ def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSetti
     The point stays ``inset`` (m) inside the map (or at its start, if that is closer).
     """
     steps = np.ascontiguousarray(steps, dtype=np.float64).reshape(-1)
-    rps = np.ascontiguousarray(np.broadcast_to(rps, steps.shape), dtype=np.float64)
+    # a copy: a read-only view of a broadcast would compile the kernel for a second signature
+    rps = np.array(np.broadcast_to(rps, steps.shape), dtype=np.float64)
     out = np.empty((steps.shape[0], horizon, 3))
     out_velocity = np.empty((steps.shape[0], horizon, 3))
     escaped = np.zeros(steps.shape[0], dtype=np.int64)
