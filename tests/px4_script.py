@@ -22,6 +22,7 @@ from gcs.core import clock
 from gcs.core import px4 as protocol
 from gcs.core.px4 import HOLD, OFFBOARD_MODE, decode_mode, mode_name
 from gcs.core.scenario import load_scenario
+from gcs.core.settings import PAPER_SCENARIO
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.px4_sitl import API_PORT, Px4Fleet
 
@@ -45,7 +46,7 @@ PARAMS = ("SYS_AUTOSTART", "COM_OF_LOSS_T", "COM_DL_LOSS_T", "NAV_DLL_ACT", "COM
 UNKNOWN_PARAM = "NO_SUCH_PARAM"
 UNKNOWN_MESSAGE = 9999  # no MAVLink message has this id
 PX4_INSTANCE = 9  # the one PX4 SITL instance the script flies: its API link on UDP 14549
-SCENARIO = Path(__file__).resolve().parents[1] / "gcs" / "core" / "data" / "scenarios" / "paper.yaml"  # the origin
+SCENARIO = PAPER_SCENARIO  # the origin
 
 
 class UdpStation(MemoryStation):
