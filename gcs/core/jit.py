@@ -37,18 +37,18 @@ from filelock import FileLock, Timeout
 from gcs.core.progress import progress_bar
 
 PACKAGE = Path(__file__).resolve().parent.parent  # gcs/
-MARKER = "\n@kernel"  # how a kernel module is recognised among the package's sources: a decorated function
-
-
-def kernel_sources() -> list[Path]:
-    """Every module of the package that compiles kernels, in a stable order."""
-    return sorted(p for p in PACKAGE.rglob("*.py") if p != Path(__file__).resolve() and MARKER in p.read_text())
+MARKER = b"\n@kernel"  # how a kernel module is recognised among the package's sources: a decorated function
 
 
 def cache_dir() -> Path:
+    """The folder named after numba's version, the package's location and this module and every kernel module as
+    they are (each source read once, at import)."""
     digest = hashlib.sha256(f"{numba.__version__} {PACKAGE}".encode())
-    for path in [Path(__file__).resolve(), *kernel_sources()]:
-        digest.update(path.relative_to(PACKAGE).as_posix().encode() + path.read_bytes())
+    this = Path(__file__).resolve()
+    for path in sorted(PACKAGE.rglob("*.py")):
+        source = path.read_bytes()
+        if path == this or MARKER in source:
+            digest.update(path.relative_to(PACKAGE).as_posix().encode() + source)
     base = os.environ.get("NUMBA_CACHE_DIR") or Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
     return Path(base) / "formation-gcs" / f"numba-{digest.hexdigest()[:16]}"
 
@@ -60,10 +60,8 @@ numba.config.CACHE_DIR = str(CACHE_DIR)
 def kernel(function=None, *, inline: bool = False):
     """Compile ``function`` with numba in nopython mode, cached in :data:`CACHE_DIR`; ``inline`` inlines it into
     its callers (``@kernel(inline=True)``)."""
-    options = {"cache": True, **({"inline": "always"} if inline else {})}
-    if function is None:
-        return numba.njit(**options)
-    return numba.njit(**options)(function)
+    decorate = numba.njit(cache=True, **({"inline": "always"} if inline else {}))
+    return decorate if function is None else decorate(function)
 
 
 @dataclass(frozen=True)
