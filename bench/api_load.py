@@ -33,9 +33,9 @@ import httpx
 import numpy as np
 import yaml
 
+from gcs.core.processes import sim_bridge_command, stop
 from gcs.core.settings import PAPER_FLEET, PAPER_SCENARIO
-from gcs.processes import sim_bridge_command, stop
-from gcs.store import Store
+from gcs.station.store import Store
 
 VEHICLES = 4
 STORED = 250

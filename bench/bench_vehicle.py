@@ -19,10 +19,10 @@ from timing import best_of
 from gcs.core.formation import load_formation
 from gcs.core.settings import GUSTY_WIND, PAPER_SCENARIO
 from gcs.core.vehicle_types import load_vehicle_types
-from gcs.fly import fly_formation
-from gcs.trajectories import FigureEight, curve_size_for
 from gcs.vehicle.disturbance import Disturbances
+from gcs.vehicle.fly import fly_formation
 from gcs.vehicle.simulation import Fleet
+from gcs.vehicle.trajectories import FigureEight, curve_size_for
 
 WINDY = Disturbances.load(GUSTY_WIND)
 NOISY = WINDY.model_copy(update={"sensor_noise": WINDY.sensor_noise.model_copy(

@@ -44,7 +44,7 @@ def main() -> None:
     for r in rows:
         print(f"{r['map_seed']:>4} " + " ".join(f"{r[c]:>14.2f}" if isinstance(r[c], float) else f"{r[c]!s:>14}"
                                                for c in COLUMNS))
-    safe = sum(bool(r["reached_target"]) for r in rows)  # never with a collision (gcs.metrics.table6)
+    safe = sum(bool(r["reached_target"]) for r in rows)  # never with a collision (gcs.core.metrics.table6)
     print(f"reached the target without collision in {safe} of {len(rows)} fields")
     out = args.out / "planning_generality.json"
     out.write_text(json.dumps({"safe_arrivals": safe, "fields": [{c: r[c] for c in ("map_seed", *COLUMNS)}

@@ -1,7 +1,7 @@
 """The paper mission on real PX4 SITL vehicles beside sim_bridge beside offline: Table 6, same machine.
 
 Each PX4 flight starts a fresh fleet of PX4 SIH autopilots at the formation's start
-(gcs.px4_sitl), serves the ground station's API in this process and flies the scenario
+(gcs.link.px4_sitl), serves the ground station's API in this process and flies the scenario
 through it as `gcs demo --px4` does (upload, start, poll), optionally landing (``--land``) and over a
 link that loses a share of the datagrams both ways (``--loss``, a seeded relay). Then the
 same scenario flies on the vehicle model (offline) and on sim_bridge over in-memory MAVLink
@@ -21,9 +21,9 @@ import httpx
 from gcs.core.scenario import load_scenario
 from gcs.core.settings import find_scenario
 from gcs.demo import fly_through_the_api, serve
+from gcs.link.px4_sitl import Px4Fleet, sitl_dir
 from gcs.mission.flight_paths import flight_paths
 from gcs.mission.settings import MissionSettings
-from gcs.px4_sitl import Px4Fleet, sitl_dir
 from testbed.lossy_relay import LossyRelay
 
 COLUMNS = (("reached_target", "reached", "{}"), ("collision", "collision", "{}"),

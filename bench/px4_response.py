@@ -23,11 +23,11 @@ import numpy as np
 
 from gcs.core import clock, px4
 from gcs.core.scenario import load_scenario
+from gcs.core.setpoints import Shaping
 from gcs.core.settings import find_scenario
+from gcs.link.px4_sitl import Px4Fleet, sitl_dir
 from gcs.link.station import GroundStation
-from gcs.link.streamer import Shaping
 from gcs.mission.flight_paths import fly_offline
-from gcs.px4_sitl import Px4Fleet, sitl_dir
 from gcs.vehicle.dynamics import DT
 
 HOLD_S = 5.0

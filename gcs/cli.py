@@ -40,7 +40,7 @@ NO_KERNELS = {"vehicle-types", "logs", "warmup"}
 
 def demo(args: argparse.Namespace) -> int:
     from gcs.demo import run_demo
-    from gcs.px4_sitl import Px4SitlError, sitl_dir
+    from gcs.link.px4_sitl import Px4SitlError, sitl_dir
 
     try:
         px4 = None if args.px4 is None else sitl_dir(args.px4 or None)  # --px4 alone: PX4_SITL_DIR
@@ -51,7 +51,7 @@ def demo(args: argparse.Namespace) -> int:
 
 
 def serve(args: argparse.Namespace) -> int:
-    from gcs.serve import serve as run
+    from gcs.station.serve import serve as run
 
     return run(args.config, args.host, args.log_level)
 
@@ -133,12 +133,12 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=vehicle_types)
     from gcs.calibration.cli import add_commands as add_calibration
     from gcs.campaign.cli import add_commands as add_campaign
-    from gcs.fly import add_commands as add_fly
     from gcs.logs.cli import add_commands as add_logs
-    from gcs.planning.cli import add_commands as add_planning
+    from gcs.mission.cli import add_commands as add_planning
+    from gcs.mission.recordings import add_commands as add_recording
+    from gcs.mission.recordings import add_replay_command as add_replay
     from gcs.prediction.cli import add_commands, run
-    from gcs.recordings import add_commands as add_recording
-    from gcs.replay import add_commands as add_replay
+    from gcs.vehicle.fly import add_commands as add_fly
 
     add_calibration(sub)
     add_campaign(sub)

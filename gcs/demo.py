@@ -7,7 +7,7 @@ as the vehicles received them, and where the .tlog and the plot are. Ports are t
 own (base 24540), not PX4's 14540.
 
 ``gcs demo --px4 [DIR]`` flies real PX4 SITL autopilots instead (a PX4 build, default
-``PX4_SITL_DIR``; :class:`gcs.px4_sitl.Px4Fleet`): one SIH quadrotor per vehicle of the scenario
+``PX4_SITL_DIR``; :class:`gcs.link.px4_sitl.Px4Fleet`): one SIH quadrotor per vehicle of the scenario
 PX4_SCENARIO, landed at its formation start, instance k sending to PX4's own port 14540 + k,
 and the same upload and flight through the API; it prints where PX4 wrote its flight logs.
 """
@@ -23,16 +23,17 @@ from pathlib import Path
 import httpx
 from tqdm import tqdm
 
-from gcs import oplog
+from gcs.core.processes import SimBridge, stop
 from gcs.core.progress import status_line
 from gcs.core.scenario import load_scenario
 from gcs.core.settings import PAPER_FLEET, PAPER_SCENARIO, find_scenario
+from gcs.link.px4_sitl import Px4Fleet
+from gcs.mission.cli import TABLE6, print_cycles
 from gcs.mission.executor import TERMINAL
 from gcs.mission.settings import MissionSettings
-from gcs.planning.cli import TABLE6, print_cycles
-from gcs.processes import SimBridge, stop
-from gcs.px4_sitl import Px4Fleet
-from gcs.serve import ServeConfig, Server
+from gcs.station import oplog
+from gcs.station.config import ServeConfig
+from gcs.station.serve import Server
 
 FLEET = PAPER_FLEET
 SCENARIO = PAPER_SCENARIO

@@ -40,7 +40,7 @@ def run_fleet(args: argparse.Namespace) -> int:
         local, remote = ":".join(map(str, ep.transport.address)), ":".join(map(str, ep.transport.remote))
         print(f"{v.sysid:>5} {v.type:<8} {local:<21} {remote:<21} "
               f"{home.lat / 1e7:.7f}, {home.lon / 1e7:.7f}, {home.alt / 1e3:.2f}")
-    print(f"sim-bridge: serving {fleet.size} vehicles (Ctrl-C stops)", flush=True)  # gcs.processes.SERVING
+    print(f"sim-bridge: serving {fleet.size} vehicles (Ctrl-C stops)", flush=True)  # gcs.core.processes.SERVING
     try:
         stats = runner.run(args.duration)
     finally:

@@ -24,10 +24,10 @@ from gcs.core.scenario import Scenario
 from gcs.link.station import GroundStation
 from gcs.mission.executor import TERMINAL, MissionExecutor, State
 from gcs.mission.flight_paths import run_mission
-from gcs.mission.manager import MissionManager
 from gcs.mission.planners import InlinePlanner, PlannerFactory
 from gcs.mission.settings import MissionSettings
-from gcs.store import Store
+from gcs.station.manager import MissionManager
+from gcs.station.store import Store
 from sim_bridge.fleet import FleetConfig, SimFleet
 from sim_bridge.run import run_on_clock
 

@@ -1,5 +1,5 @@
 """The PX4 SITL tier (marker ``px4``): real PX4 autopilots (SIH quadrotors) started from the build that
-``PX4_SITL_DIR`` names, through the project's own launcher (:class:`gcs.px4_sitl.Px4Fleet`).
+``PX4_SITL_DIR`` names, through the project's own launcher (:class:`gcs.link.px4_sitl.Px4Fleet`).
 
 Every test of the tier skips, saying why, when ``PX4_SITL_DIR`` is unset or names no PX4 SITL build.
 The tier runs serially (``make test``'s last pytest run), so each test takes the same instance numbers
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from gcs.core.scenario import Scenario
-from gcs.px4_sitl import Px4Fleet, Px4SitlError, sitl_dir
+from gcs.link.px4_sitl import Px4Fleet, Px4SitlError, sitl_dir
 
 # PX4 instances 4..7 (their API links on UDP 14544-14547): PX4's defaults 0..3 (14540-14543, the packaged gcs.yaml
 # and `gcs demo --px4`) are left to a user's own fleet on the same machine

@@ -24,7 +24,7 @@ from gcs.core.px4 import HOLD, OFFBOARD_MODE, decode_mode, mode_name
 from gcs.core.scenario import load_scenario
 from gcs.core.settings import PAPER_SCENARIO
 from gcs.core.vehicle_types import load_vehicle_types
-from gcs.px4_sitl import API_PORT, Px4Fleet
+from gcs.link.px4_sitl import API_PORT, Px4Fleet
 
 from .conftest import MemoryStation, _Station
 from .conftest import on_clock_until as until

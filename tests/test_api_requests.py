@@ -13,8 +13,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gcs.core.settings import CONFIGS, PAPER_SCENARIO
-from gcs.serve import ServeConfig, Server, check_bind, load_config
-from gcs.store import Store
+from gcs.station.config import ServeConfig, load_config
+from gcs.station.serve import Server, check_bind
+from gcs.station.store import Store
 from tests.conftest import free_port_block
 
 TOKEN = "s3cret-token-0123456789"  # a public bind needs 16 characters
@@ -140,7 +141,7 @@ def test_the_request_worker_runs_below_the_streams_without_the_planners_imports(
     (torch, seconds of them, is the planner's) and the store's first use come before it lowers its priority."""
     import os
 
-    from gcs.mission.request_worker import NICE, start_request_worker, validate_and_store
+    from gcs.station.request_worker import NICE, start_request_worker, validate_and_store
 
     database = str(tmp_path / "gcs.sqlite")
     Store(database)

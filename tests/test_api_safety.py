@@ -12,13 +12,14 @@ import httpx
 import pytest
 import yaml
 
-from gcs.api.documents import MAX_DEPTH
-from gcs.api.errors import TRACEBACK_FRAMES
 from gcs.core import clock
 from gcs.core.settings import PAPER_SCENARIO
 from gcs.mission.executor import TERMINAL
-from gcs.serve import ServeConfig, Server, check_bind
-from gcs.store import Store
+from gcs.station.api.documents import MAX_DEPTH
+from gcs.station.api.errors import TRACEBACK_FRAMES
+from gcs.station.config import ServeConfig
+from gcs.station.serve import Server, check_bind
+from gcs.station.store import Store
 from testbed.virtual import VirtualRig
 from tests.conftest import free_port_block, until
 from tests.test_api_requests import TOKEN, paper_doc

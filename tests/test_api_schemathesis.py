@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from gcs.serve import ServeConfig, Server
+from gcs.station.config import ServeConfig
+from gcs.station.serve import Server
 from tests.conftest import free_port_block
 from tests.test_api_requests import TOKEN
 

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from gcs.core.processes import SERVING, sim_bridge_command
 from gcs.core.settings import PAPER_FLEET
-from gcs.processes import SERVING, sim_bridge_command
 
 from .conftest import free_port_block
 

@@ -1,5 +1,5 @@
 """What the web console needs from the API, without a browser: static files, the recorded-file endpoint, the
-scene, the console's WebSocket view and its token, and the live feed's increments (gcs.mission.live)."""
+scene, the console's WebSocket view and its token, and the live feed's increments (gcs.station.live)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,10 @@ import pytest
 from gcs.core.scenario import parse_scenario
 from gcs.core.settings import PAPER_SCENARIO
 from gcs.mission.executor import Progress, Recorder, State
-from gcs.mission.live import TRAIL_PERIOD, LiveFeed
 from gcs.mission.track import Track
-from gcs.serve import ServeConfig, Server
+from gcs.station.config import ServeConfig
+from gcs.station.live import TRAIL_PERIOD, LiveFeed
+from gcs.station.serve import Server
 from tests.conftest import free_port_block
 
 TOKEN = "console-token"

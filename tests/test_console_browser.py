@@ -24,8 +24,8 @@ import numpy as np
 import pytest
 import yaml
 
+from gcs.core.processes import stop
 from gcs.core.settings import PAPER_SCENARIO
-from gcs.processes import stop
 from tests.conftest import free_port_block
 
 BIN = Path(sys.executable).parent
@@ -469,7 +469,8 @@ def test_sixteen_vehicles_stream_smoothly_and_a_lost_one_is_unmistakable(browser
 
 
 def test_token_is_asked_once_and_kept_for_the_tab(browser, tmp_path):
-    from gcs.serve import ServeConfig, Server
+    from gcs.station.config import ServeConfig
+    from gcs.station.serve import Server
 
     token = "console-s3cret"
     port = free_port_block(1)

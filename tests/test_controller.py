@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 
 from gcs.core.formation import Formation
-from gcs.fly import fly_formation
-from gcs.metrics import formation_summary, tracking_error
-from gcs.trajectories import FigureEight, curve_size_for, line
+from gcs.core.metrics import formation_summary, tracking_error
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.dynamics import DT, hover_rotor_speed, rotor_speed_from_throttle
+from gcs.vehicle.fly import fly_formation
 from gcs.vehicle.simulation import Fleet
+from gcs.vehicle.trajectories import FigureEight, curve_size_for, line
 from tests.conftest import hold
 
 GUSTY = Disturbances.model_validate({

@@ -33,7 +33,7 @@ def test_demo_flies_the_paper_mission(tmp_path):
     runs = list((tmp_path / "runs").iterdir())
     assert len(runs) == 1
     assert {p.name for p in runs[0].iterdir()} == {"flight.tlog", "result.json", "flight.png", "mission.log"}
-    log = (runs[0] / "mission.log").read_text()  # the operational log of the flight (gcs.oplog's format)
+    log = (runs[0] / "mission.log").read_text()  # the operational log of the flight (gcs.station.oplog's format)
     stages = ("preflight", "flying", "completed")
     assert [t for t in stages if f"mission={runs[0].name} sysid=- mission {t}" in log] == list(stages)
     assert (runs[0] / "flight.tlog").stat().st_size > 500_000  # 40 s of four vehicles: over a megabyte

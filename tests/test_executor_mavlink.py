@@ -18,9 +18,9 @@ import pytest
 from gcs.core import clock, px4
 from gcs.core.scenario import parse_scenario
 from gcs.mission.executor import AFTER_SEARCH, ASSEMBLED, ASSEMBLED_SPEED, State
-from gcs.mission.manager import MissionConflictError
 from gcs.mission.planners import InlinePlanner
 from gcs.mission.settings import MissionSettings
+from gcs.station.manager import MissionConflictError
 from testbed.virtual import VirtualRig
 from tests.test_planning_pieces import _small
 

@@ -62,9 +62,11 @@ def test_each_cycle_is_timed_on_the_wall_clock_and_on_its_threads_processor_cloc
     executor = fly_offline(_scenario(target=[25, 20, 5]), progress=False)
     wall, cpu = executor.mission.cycle_seconds, executor.mission.cycle_cpu_seconds
     assert len(cpu) == len(wall) == executor.result["cycles"] > 10
-    # the thread's processor time is the wall time less what other work took of the core: never more (both clocks
-    # read to a microsecond or better, 10 us covers two readings each)
-    assert np.all(cpu > 0.0) and np.all(cpu <= wall + 1e-5)
+    # the thread's processor time is the wall time less what other work took of the core: never more, up to the two
+    # clocks' disagreement. They have different sources (the scheduler's clock, CLOCK_MONOTONIC), which on a virtual
+    # machine run apart by up to 0.08 % of an interval (5 us in a 6 ms cycle, measured under load); 0.5 % and 10 us
+    # for two readings each cover that with room
+    assert np.all(cpu > 0.0) and np.all(cpu <= wall * 1.005 + 1e-5)
     assert executor.result["planning_cycle_cpu_ms"]["p95"] == pytest.approx(np.percentile(1e3 * cpu, 95))
 
 

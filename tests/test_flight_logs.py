@@ -18,8 +18,8 @@ from pyulog import ULog
 from gcs.core.px4 import SIH_QUADX
 from gcs.logs import LogError, read_log
 from gcs.logs.flight import Series, Streams
+from gcs.logs.tlog import read_tlog
 from gcs.logs.ulog import TOPICS
-from gcs.replay import read_tlog
 
 LOGS = Path(__file__).parent / "logs"
 ULOG, TLOG = LOGS / "px4_sih_paper.ulg", LOGS / "px4_sih_paper.tlog.gz"

@@ -18,12 +18,12 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.api.app import create_app
 from gcs.core import clock, px4, wire
 from gcs.link.station import GroundStation
 from gcs.mission.executor import State, json_safe
-from gcs.mission.manager import MissionConflictError
-from gcs.serve import load_config
+from gcs.station.api.app import create_app
+from gcs.station.config import load_config
+from gcs.station.manager import MissionConflictError
 from testbed.virtual import VirtualRig
 from tests.conftest import free_port_block
 from tests.test_executor_mavlink import SMALL

@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 import yaml
 
+from gcs.core.processes import stop
 from gcs.core.settings import PAPER_SCENARIO
-from gcs.processes import stop
 from tests.conftest import free_port_block, until
 
 BIN = Path(sys.executable).parent

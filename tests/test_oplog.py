@@ -15,11 +15,11 @@ import httpx
 import pytest
 import yaml
 
-from gcs import oplog
 from gcs.core import clock
 from gcs.core.settings import PAPER_SCENARIO
 from gcs.link.state import VehicleState
 from gcs.mission.executor import State
+from gcs.station import oplog
 from tests.conftest import free_port_block, until
 from tests.test_api_requests import _server
 from tests.test_executor_mavlink import _fly, _vehicle
@@ -82,9 +82,9 @@ def test_vehicles_found_lost_and_heard_again_are_logged_with_their_sysid(caplog)
         vehicle.state.last_heartbeat = clock.now()
         await asyncio.sleep(1.0)
         watch.cancel()
-    with caplog.at_level(logging.INFO, logger="gcs.oplog"):
+    with caplog.at_level(logging.INFO, logger="gcs.station.oplog"):
         clock.run_virtual(main)
-    records = [r for r in caplog.records if r.name == "gcs.oplog"]
+    records = [r for r in caplog.records if r.name == "gcs.station.oplog"]
     assert [(r.levelname, r.getMessage(), r.sysid) for r in records] == [
         ("INFO", "vehicle 3 found on udpin:127.0.0.1:14540", 3),
         # lost at the first look past LOST_AFTER (3 s): 3.0 s with looks every WATCH_PERIOD (0.5 s) from t = 0
@@ -104,7 +104,7 @@ def test_an_unhandled_api_error_is_logged_with_method_path_and_client(tmp_path, 
             assert client.get("/health").status_code == 200  # the server still answers
     finally:
         server.stop_thread()
-    [record] = [r for r in caplog.records if r.name == "gcs.api.errors"]
+    [record] = [r for r in caplog.records if r.name == "gcs.station.api.errors"]
     head, *frames = record.getMessage().splitlines()
     assert re.fullmatch(r"unhandled error in GET /api/v1/missions from 127\.0\.0\.1:\d+: RuntimeError: the store "
                         r"broke", head)

@@ -85,7 +85,7 @@ def test_gcs_plan_reports_an_invalid_scenario(tmp_path, capsys):
 
 def _straight_flight(scenario, through: np.ndarray, seconds: float = 10.0):
     """A Mission of every vehicle flying its start -> ``through`` (offset per vehicle) -> its final point at 100 Hz."""
-    from gcs.metrics import Mission
+    from gcs.core.metrics import Mission
 
     offsets = scenario.formation.offsets
     legs = [np.asarray(scenario.formation.leader_start), through, np.asarray(scenario.target)]
@@ -99,9 +99,9 @@ def _straight_flight(scenario, through: np.ndarray, seconds: float = 10.0):
 
 
 def test_a_flight_that_hits_an_obstacle_reached_nothing_and_one_too_close_is_flagged():
-    """Offline, live and replayed flights take their outcome from gcs.metrics.table6: a collision is never a reached
-    target, and a pass nearer than the safety distance (2 m here) is its own flag."""
-    from gcs.metrics import table6
+    """Offline, live and replayed flights take their outcome from gcs.core.metrics.table6: a collision is never a
+    reached target, and a pass nearer than the safety distance (2 m here) is its own flag."""
+    from gcs.core.metrics import table6
 
     s = parse_scenario(_small(obstacles=[{"kind": "cylinder", "center": [30, 20], "radius": 3, "top": 20}]))
     # vehicles at y = 20 +- 1: through the cylinder's middle; past it (at x = 30) 1 m and 5 m from its side
@@ -117,7 +117,7 @@ def test_a_flight_that_hits_an_obstacle_reached_nothing_and_one_too_close_is_fla
 def test_the_least_distance_between_two_vehicles_is_a_metric():
     """A translating formation keeps its offsets' least distance; one vehicle swinging to 0.3 m of another for a
     single 10 ms sample is seen."""
-    from gcs.metrics import pair_indices, table6
+    from gcs.core.metrics import pair_indices, table6
 
     s = parse_scenario(_small(obstacles=[]))
     offsets = s.formation.offsets
@@ -133,7 +133,7 @@ def test_the_least_distance_between_two_vehicles_is_a_metric():
 def test_two_vehicles_whose_propellers_touch_collided_and_reached_nothing():
     """Vehicles touch where they come nearer each other than their two reaches (arm plus propeller radius): then the
     flight collided, in an obstacle-free sky, and reached no target; a hair farther apart it did not collide."""
-    from gcs.metrics import table6
+    from gcs.core.metrics import table6
 
     s = parse_scenario(_small(obstacles=[]))
     a, b = s.formation.vehicle_types()[:2]

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.px4_sitl import sitl_dir
+from gcs.link.px4_sitl import sitl_dir
 from tests.conftest import on_virtual
 from tests.px4_script import Script, record_px4
 

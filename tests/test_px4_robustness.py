@@ -30,7 +30,8 @@ from gcs.link.commands import ACK_QUIET, CommandError
 from gcs.link.station import GroundStation
 from gcs.mission.executor import MissionError, MissionExecutor
 from gcs.mission.settings import MissionSettings
-from gcs.serve import ServeConfig, Server
+from gcs.station.config import ServeConfig
+from gcs.station.serve import Server
 from tests.conftest import free_port_block
 
 # one PX4 SIH vehicle, its formation start at (10, 20, 5)

@@ -12,13 +12,13 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.core import clock, px4, wire
 from gcs.core.frames import VehicleFrame
 from gcs.core.scenario import ApfSettings, load_scenario, parse_scenario
+from gcs.core.setpoints import FormationErrors, Shaping
 from gcs.core.settings import find_scenario
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.link.station import GroundStation
-from gcs.link.streamer import FormationErrors, Shaping
-from gcs.mission.manager import MissionConflictError
 from gcs.planning.apf import THRUST_SHARE, Envelope, leader_paths
 from gcs.planning.gridmap import build_map
+from gcs.station.manager import MissionConflictError
 from gcs.vehicle.dynamics import DT
 from testbed.virtual import VirtualRig
 from tests.test_planning_pieces import _small

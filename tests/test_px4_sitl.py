@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 import yaml
 
+from gcs.core.processes import stop
 from gcs.core.px4 import SIH_QUADX
 from gcs.core.scenario import parse_scenario
 from gcs.core.settings import CONFIGS, PAPER_SCENARIO
-from gcs.processes import stop
 from tests.conftest import free_port_block, until
 from tests.px4 import FIRST_INSTANCE, READY_TIMEOUT, px4_root
 

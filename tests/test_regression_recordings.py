@@ -7,7 +7,7 @@ recording.json says how) and is re-flown the same way on virtual time:
 - ``mavlink``: the whole ground station over in-memory MAVLink against simulated PX4 vehicles,
   with the recording's packet loss and abort, each planning cycle charged a fixed compute time.
 
-Both repeat bit for bit on one machine; the bars (gcs.recordings) leave room for float round-off
+Both repeat bit for bit on one machine; the bars (gcs.mission.recordings) leave room for float round-off
 elsewhere: at most 5 % of samples more than 0.15 m off the recorded trajectory after time
 alignment, every metric within METRIC_TOLERANCES, and the same outcome (reached, collided,
 completed / failed / aborted and why). A MAVLink re-flight's own .tlog replayed (`gcs replay`)
@@ -20,9 +20,9 @@ from pathlib import Path
 
 import pytest
 
-from gcs.plots import plot_regression
-from gcs.recordings import REPLAY_TOLERANCES, compare, load_recording, refly, run_folder
-from gcs.replay import replay
+from gcs.core.plots import plot_regression
+from gcs.link.replay import replay
+from gcs.mission.recordings import REPLAY_TOLERANCES, compare, load_recording, refly, run_folder
 
 RECORDINGS = sorted(p for p in (Path(__file__).parent / "recordings").iterdir() if (p / "recording.json").exists())
 ARTIFACTS = Path(__file__).parents[1] / "out" / "regression"

@@ -1,6 +1,6 @@
 """`gcs replay`: recorded .tlog files read back through the ground station's telemetry decoding.
 
-The corpus keeps, for every MAVLink-path recording, a small .tlog (gcs.recordings.write_small_tlog) and
+The corpus keeps, for every MAVLink-path recording, a small .tlog (gcs.mission.recordings.write_small_tlog) and
 the metrics `gcs replay` measured on it when it was recorded: replaying it now must give the same
 numbers bit for bit (the decoding and the metrics are deterministic functions of the log's bytes).
 Damaged copies (cut short, bytes overwritten) must be read up to the damage, say where it is and
@@ -19,8 +19,9 @@ import pytest
 
 from gcs.cli import main
 from gcs.core.scenario import load_scenario
-from gcs.recordings import load_recording
-from gcs.replay import read_tlog, replay
+from gcs.link.replay import replay
+from gcs.logs.tlog import read_tlog
+from gcs.mission.recordings import load_recording
 
 CORPUS = Path(__file__).parent / "recordings"
 LOGS = sorted(p for p in CORPUS.iterdir() if (p / "flight.tlog.gz").exists())
@@ -55,7 +56,7 @@ def test_replay_reproduces_the_stored_metrics_exactly(corpus_log):
 
 
 def test_replay_agrees_with_the_live_result(corpus_log):
-    # the whole .tlog replayed at record time against what the executor measured live (gcs.recordings.REPLAY_*)
+    # the whole .tlog replayed at record time against what the executor measured live (gcs.mission.recordings.REPLAY_*)
     folder, _, _ = corpus_log
     info = load_recording(folder).info
     for key, live in info["metrics"].items():
@@ -63,7 +64,7 @@ def test_replay_agrees_with_the_live_result(corpus_log):
 
 
 def _replay_tolerance(key: str, value: float) -> float:
-    from gcs.recordings import REPLAY_TOLERANCES
+    from gcs.mission.recordings import REPLAY_TOLERANCES
 
     absolute, relative = REPLAY_TOLERANCES[key]
     return absolute + relative * abs(value)
@@ -162,8 +163,7 @@ def test_cli_writes_json_and_plot_and_exits_1_on_damage(corpus_log, tmp_path, ca
 
 
 def test_a_recordings_folder_replays_through_its_tlog_and_otherwise_through_its_trajectory(capsys):
-    from gcs.recordings import METRIC_TOLERANCES
-    from gcs.replay import replay_recording
+    from gcs.mission.recordings import METRIC_TOLERANCES, replay_recording
 
     for folder in LOGS:  # a MAVLink recording: its kept .tlog, the same metrics as stored
         result, _ = replay_recording(folder)

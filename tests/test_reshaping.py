@@ -6,9 +6,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from gcs.core.metrics import Mission, table6
 from gcs.core.scenario import parse_scenario
 from gcs.core.settings import GUSTY_WIND
-from gcs.metrics import Mission, table6
 from gcs.mission.flight_paths import fly_offline
 from gcs.planning.clearance import APART, keep_apart
 from gcs.planning.map_suite import SAFETY, suite_map

@@ -120,7 +120,7 @@ def test_the_planners_response_predictor_flies_each_type_by_its_own_model(tmp_pa
 def test_a_px4_vehicles_plan_is_shaped_as_its_stream_will_send_it(tmp_path):
     """px4_sih_quadx's stream adds its drag to the acceleration and its own loop to the velocity: its response model
     is asked about those setpoints, since those are what it was learned from."""
-    from gcs.link.streamer import CORRECTION_LIMIT, Shaping
+    from gcs.core.setpoints import CORRECTION_LIMIT, Shaping
 
     vtype = load_vehicle_types()["px4_sih_quadx"]
     dataclasses.replace(TRUTH, vehicle_type=vtype.name).save(tmp_path / f"{vtype.name}_response.json")

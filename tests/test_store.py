@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from gcs.core.settings import PAPER_SCENARIO
-from gcs.store import Store, StoreError
+from gcs.station.store import Store, StoreError
 from tests.test_executor_mavlink import _fly
 
 TERMINAL = ("completed", "failed", "aborted", "interrupted")
@@ -59,7 +59,7 @@ def test_gcs_serve_on_a_corrupt_database_says_so_in_one_line(tmp_path):
 def test_a_zero_byte_database_is_a_new_one_and_the_log_says_so(tmp_path, caplog):
     path = tmp_path / "gcs.sqlite"
     path.touch()
-    with caplog.at_level(logging.WARNING, logger="gcs.store"):
+    with caplog.at_level(logging.WARNING, logger="gcs.station.store"):
         store = Store(path)
     assert [r.getMessage() for r in caplog.records] == [
         f"database {path} is an empty file (0 bytes): starting a new database in it"]

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gcs.trajectories import Circle, FigureEight, Waypoints, curve_size_for, line
+from gcs.vehicle.trajectories import Circle, FigureEight, Waypoints, curve_size_for, line
 
 DT = 1e-3
 

@@ -20,7 +20,7 @@ from gcs.core import clock
 from gcs.core.formation import load_formation
 from gcs.core.scenario import GeodeticOrigin
 from gcs.core.settings import STATION_CONFIG
-from gcs.px4_sitl import Px4Fleet, Px4SitlError, sitl_dir
+from gcs.link.px4_sitl import Px4Fleet, Px4SitlError, sitl_dir
 
 from .excitation import Limits, Settings, draw
 from .flight import (
@@ -61,8 +61,8 @@ async def _fly(scenario, links: list[str], keys: dict, mission, out: Path, plann
     """The calibration mission through the station's mission manager: stored, recorded, shown with progress."""
     from gcs.link.station import GroundStation
     from gcs.mission.flight_paths import run_mission
-    from gcs.mission.manager import MissionManager
-    from gcs.store import Store
+    from gcs.station.manager import MissionManager
+    from gcs.station.store import Store
 
     station = await GroundStation(links, mission.command_timeout, mission.command_retries, keys).start()
     # without the station's own position loop: the log is to show how the vehicle itself answers its setpoints
@@ -101,7 +101,7 @@ async def _ready(station, sysids: list[int], processes) -> None:
 
 
 def calibrate_command(args) -> int:
-    from gcs.serve import load_config
+    from gcs.station.config import load_config
 
     config = load_config(args.config)
     formation = load_formation(args.formation) if args.formation else paper_layout(args.types)

@@ -22,7 +22,7 @@ from scipy import stats
 from gcs.campaign.results import PARAMETERS
 
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
-# the statistics of mission campaigns: Table 6 and ours (gcs.planning.cli.TABLE6), and the planner's cycle
+# the statistics of mission campaigns: Table 6 and ours (gcs.mission.cli.TABLE6), and the planner's cycle
 MISSION_STATISTICS = ("min_obstacle_clearance_m", "min_vehicle_distance_m", "total_distance_m", "flight_time_s",
                       "mean_speed_mps", "tracking_error_m", "formation_stability", "compute_time_s",
                       "planning_cycle_ms_p95", "planning_cycle_cpu_ms_p95")
@@ -153,7 +153,7 @@ def why_not(row: dict) -> str:
         return ""
     if row.get("reached_target") is None:  # it never flew, or a training
         return row["reason"] or row["status"]
-    found = []  # a collision is with an obstacle or between two vehicles (gcs.metrics)
+    found = []  # a collision is with an obstacle or between two vehicles (gcs.core.metrics)
     if row.get("collision") and row["min_obstacle_clearance_m"] <= 0.0:
         found.append("hit an obstacle")
     if row.get("vehicle_contact"):
@@ -167,8 +167,8 @@ def why_not(row: dict) -> str:
 
 
 def plot_worst(row: dict, folder: Path, path: Path) -> None:
-    from gcs.plots import plot_paths
-    from gcs.recordings import load_recording
+    from gcs.core.plots import plot_paths
+    from gcs.mission.recordings import load_recording
 
     rec = load_recording(folder)
     sysids = [v.sysid for v in rec.scenario.formation.vehicles]

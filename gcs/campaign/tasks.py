@@ -70,7 +70,7 @@ def _files(folder: Path) -> dict[str, bytes]:
 
 def fly_mission(params: dict) -> dict:
     """Fly one mission task; its Table 6 metrics, outcome and (where the task asks) its recording's files."""
-    from gcs import recordings
+    from gcs.mission import recordings
 
     scenario = mission_scenario(params)
     with tempfile.TemporaryDirectory(prefix="gcs-campaign-") as scratch:

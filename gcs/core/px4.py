@@ -18,6 +18,9 @@ from datetime import UTC, datetime
 
 from pymavlink.dialects.v20 import common as mavlink
 
+# QGroundControl's ids: what PX4 expects of a ground station
+GCS_SYSID, GCS_COMPID = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER
+
 
 # ---------------------------------------------------------------------------------------------- custom modes
 class MainMode(enum.IntEnum):

@@ -36,7 +36,7 @@ PAPER_FLEET = CONFIGS / "fleets" / "paper4.yaml"
 GUSTY_WIND = CONFIGS / "wind" / "gusty.yaml"
 STATION_CONFIG = CONFIGS / "gcs.yaml"
 
-LogLevel = Literal["debug", "info", "warning", "error"]  # of the station's operational log (gcs.oplog)
+LogLevel = Literal["debug", "info", "warning", "error"]  # of the station's operational log (gcs.station.oplog)
 Folders = Annotated[list[DirectoryPath], NoDecode]  # the environment gives them as a PATH-like string
 
 

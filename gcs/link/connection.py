@@ -42,9 +42,7 @@ from typing import ClassVar
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4, wire
-
-# QGroundControl's ids: what PX4 expects of a ground station
-GCS_SYSID, GCS_COMPID = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER
+from gcs.core.px4 import GCS_COMPID, GCS_SYSID
 
 Tap = Callable[[bytes, float], None]  # wire bytes, wall time (s)
 RECONNECT = 1.0  # s between attempts to (re)open a stream link

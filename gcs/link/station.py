@@ -19,10 +19,12 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame
+from gcs.core.px4 import GCS_SYSID
+from gcs.core.setpoints import AS_PLANNED, FormationErrors, Shaping, Source
 from gcs.link.commands import CommandError, CommandTracker
-from gcs.link.connection import GCS_SYSID, Link, Tap, make_link
+from gcs.link.connection import Link, Tap, make_link
 from gcs.link.state import LinkQuality, VehicleState
-from gcs.link.streamer import AS_PLANNED, FormationErrors, SetpointStreamer, Shaping, Source
+from gcs.link.streamer import SetpointStreamer
 
 HEARTBEAT_PERIOD = 1.0
 # reads of SYS_AUTOSTART (each itself retried) and requests of GPS_GLOBAL_ORIGIN until both are in, s between them

@@ -27,72 +27,31 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame, vector_enu_to_ned, yaw_enu_to_ned
-from gcs.core.vehicle_types import VehicleType
-
-if TYPE_CHECKING:
-    from gcs.link.station import Vehicle
+from gcs.core.setpoints import AS_PLANNED, CORRECTION_LIMIT, SETPOINT_RATE, FormationErrors, Shaping, Source
+from gcs.link.state import VehicleState
 
 # position, velocity and acceleration feed-forward, yaw; yaw rate ignored; never FORCE_SET
 TYPE_MASK = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-Source = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray] | None]
 
 
-@dataclass(frozen=True)
-class Shaping:
-    """How the setpoints are shaped for the autopilot's controller; the defaults send the plan as it is."""
+class Addressee(Protocol):
+    """What a stream needs of its vehicle: whom it addresses, what the vehicle last said, and a way to send."""
 
-    window: float = 0.0  # s: the acceleration sent is the plan's mean over this window, centred
-    drag: tuple[float, float, float] = (0.0, 0.0, 0.0)  # 1/s per axis: drag acceleration added per m/s
-    lead: float = 0.0  # s: each setpoint is the plan this far ahead
-    position_gain: float = 0.0  # 1/s: velocity added per m of distance from the plan (in OFFBOARD)
-    integral_gain: float = 0.0  # 1/s^2: ... and per m s of it
-    formation_gain: float = 0.0  # 1/s: ... and per m of it beyond the formation's mean distance from the plan
+    sysid: int
+    state: VehicleState
 
-    @classmethod
-    def of(cls, vtype: VehicleType, station_loop: bool = True) -> Shaping:
-        """A vehicle type's shaping: none unless PX4's controllers fly it; without the station's own position loop
-        where ``station_loop`` is False (a calibration, whose log must show the vehicle's own response)."""
-        p = vtype.px4
-        if p is None:
-            return cls()
-        gains = (p.position_gain, p.integral_gain, p.formation_gain) if station_loop else (0.0, 0.0, 0.0)
-        return cls(p.acceleration_window, tuple(vtype.drag) if p.drag_compensation else (0.0, 0.0, 0.0), p.lead,
-                   *gains)
-
-
-AS_PLANNED = Shaping()
-CORRECTION_LIMIT = 3.0  # m/s: the most the station's own loop adds to the plan's velocity
-SETPOINT_RATE = 50.0  # Hz, the streams' default (MissionSettings.setpoint_rate)
-
-
-class FormationErrors:
-    """Each vehicle's latest distance from the plan (world ENU, m), shared by a formation's streams, so that each
-    can tell its own part of it from the part the whole formation shares."""
-
-    def __init__(self):
-        self.latest: dict[int, np.ndarray] = {}
-
-    def own_part(self, sysid: int, error: np.ndarray) -> np.ndarray:
-        """Record ``error`` for vehicle ``sysid``; what of it is beyond the mean of every vehicle's latest."""
-        self.latest[sysid] = error
-        return error - np.mean(list(self.latest.values()), axis=0)
-
-    def forget(self, sysid: int) -> None:
-        """The vehicle is out of OFFBOARD (or has no position): its distance is no part of the formation's."""
-        self.latest.pop(sysid, None)
+    def send(self, msg) -> None: ...
 
 
 class SetpointStreamer:
-    def __init__(self, vehicle: Vehicle, frame: VehicleFrame, source: Source, rate: float = SETPOINT_RATE,
+    def __init__(self, vehicle: Addressee, frame: VehicleFrame, source: Source, rate: float = SETPOINT_RATE,
                  yaw_enu: float = 0.0, acceleration: bool = True, shaping: Shaping = AS_PLANNED,
                  formation: FormationErrors | None = None):
         self.vehicle, self.frame, self.source, self.shaping = vehicle, frame, source, shaping

@@ -30,7 +30,7 @@ def read_log(path: str | Path) -> list[Streams]:
 
         return [read_ulog(path)]
     if is_log(path):  # a .tlog or .tlog.gz
-        from gcs.logs.tlog import read_tlog_vehicles
+        from gcs.logs.tlog_vehicles import read_tlog_vehicles
 
         return read_tlog_vehicles(path)
     raise LogError(f"{path}: not a flight log this reads (.ulg, .tlog or .tlog.gz)")

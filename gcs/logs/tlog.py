@@ -1,130 +1,209 @@
-"""MAVLink telemetry logs (.tlog, .tlog.gz: ours, QGroundControl's, MAVProxy's), one :class:`Streams` per vehicle.
+"""The .tlog, MAVProxy's and QGroundControl's MAVLink telemetry log: written, read back with its damage, and where
+its flight is.
 
-From each vehicle: LOCAL_POSITION_NED, ATTITUDE, its HEARTBEAT's mode (OFFBOARD, PX4's custom
-mode), SYS_AUTOSTART where a PARAM_VALUE carried it. The setpoints are the
-SET_POSITION_TARGET_LOCAL_NED a ground station sent it (in MAV_FRAME_LOCAL_NED, with a
-position); a log that has none of those (another station flew the vehicle) uses the
-POSITION_TARGET_LOCAL_NED the vehicle reported instead.
-
-Everything is put on the vehicle's own clock (``time_boot_ms``), by which it flies: the link's
-jitter does not shake it, and PX4 SITL's clock may run slow against the station's (at 0.6 %: 0.6 s over a
-110 s log, a metre at 8 m/s, and a vehicle that seems to fly 0.6 % faster than it does). What the
-station sent and the heartbeats (which carry no time) come over by a straight line from log time
-to boot time, the least-squares fit to the vehicle's stamped messages (on PX4 SITL their log times
-scatter +-20 ms about it, both ways: PX4's sending and the station's reading jitter alike).
-
-A vehicle's OFFBOARD runs from its first heartbeat in OFFBOARD to its last one: heartbeats
-come once a second, and the setpoints before a switch (PX4 wants them first) belong to another mode.
+Each record is a message's wire bytes after a big-endian uint64 timestamp in microseconds since the Unix epoch;
+pymavlink's mavlogdump reads it, and so does :func:`read_tlog` (``.tlog.gz`` too). The station's links hand every
+message in both directions to :meth:`TlogRecorder.write`, stamped with :func:`gcs.core.clock.wall` (virtual on a
+virtual-time loop), and a mission's result JSON is written beside it. A truncated or corrupt log is read up to
+its first damage (a frame cut short, a byte that starts no frame, a bad checksum, a timestamp that jumps), and
+:class:`Damage` says where (byte offset and log time).
 """
 
 from __future__ import annotations
 
-from collections import defaultdict
+import json
+import struct
+import zlib
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import px4
-from gcs.logs.flight import LogError, Series, Streams, gains_of, ned_attitude, ned_vector
-from gcs.replay import read_tlog
 
-NAMES = {"position": "LOCAL_POSITION_NED", "attitude": "ATTITUDE",
-         "ref_position": "SET_POSITION_TARGET_LOCAL_NED or POSITION_TARGET_LOCAL_NED with a position",
-         "offboard": "HEARTBEAT in OFFBOARD"}
-VEHICLE_MESSAGES = ("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "POSITION_TARGET_LOCAL_NED", "PARAM_VALUE")
+MAX_BACKWARDS = 1.0  # s a timestamp may go back (two links' taps interleave by microseconds, never by seconds)
+MAX_GAP = 3600.0  # s: a larger jump forwards is a corrupt timestamp, not a pause in the log
+POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 
 
-def read_tlog_vehicles(path: str | Path) -> list[Streams]:
-    """Every vehicle that flew in the log; a damaged log is read up to its damage."""
-    path = Path(path)
+class TlogRecorder:
+    def __init__(self, folder: Path):
+        folder.mkdir(parents=True, exist_ok=True)
+        self.folder = folder
+        self.path = folder / "flight.tlog"
+        self._file = self.path.open("wb")
+        self.messages = 0
+
+    def write(self, buf: bytes, wall_time: float) -> None:
+        if self._file is not None:
+            self._file.write(struct.pack(">Q", int(wall_time * 1e6)) + buf)
+            self.messages += 1
+
+    def close(self, result: dict | None) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+        (self.folder / "result.json").write_text(json.dumps(result, indent=2))
+
+
+@dataclass
+class Damage:
+    """Where a log stops being readable."""
+
+    offset: int  # byte offset of the first unreadable record
+    time: float | None  # s: log time of the last good record, from the log's start (None: nothing read)
+    what: str
+    unread_bytes: int
+
+    def __str__(self) -> str:
+        at = "before any good record" if self.time is None else f"{self.time:.3f} s into the log"
+        return f"damaged at byte {self.offset} ({at}): {self.what}; {self.unread_bytes} bytes not read"
+
+
+@dataclass
+class Tlog:
+    records: list  # (wall time s, pymavlink message), in log order
+    size: int
+    damage: Damage | None = None
+    unknown: int = 0  # frames of message ids the common dialect does not know (skipped, not damage)
+    offsets: list = field(default_factory=list)  # byte offset of each record in ``records``
+
+
+def _read_bytes(path: Path) -> tuple[bytes, str | None]:
+    """The log's bytes, and what is wrong with its compression if anything."""
+    raw = path.read_bytes()
+    if raw[:2] != b"\x1f\x8b":
+        return raw, None
+    # gzip: what decompresses is the log, up to the cut when the .gz itself is truncated or damaged
+    d = zlib.decompressobj(16 + zlib.MAX_WBITS)
     try:
-        log = read_tlog(path)
-    except OSError as exc:
-        raise LogError(f"{path}: {exc.strerror or exc}") from exc
-    own: dict[int, dict[str, list]] = defaultdict(lambda: defaultdict(list))  # sysid -> type -> [(t, msg)]
-    sent: dict[int, list] = defaultdict(list)  # target sysid -> [(t, SET_POSITION_TARGET_LOCAL_NED)]
-    for t, msg in log.records:
-        kind = msg.get_type()
-        if kind == "SET_POSITION_TARGET_LOCAL_NED":
-            sent[msg.target_system].append((t, msg))
-        elif kind in VEHICLE_MESSAGES and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
-            own[msg.get_srcSystem()][kind].append((t, msg))
-    vehicles = [sysid for sysid, m in own.items() if any(_is_vehicle(hb) for _, hb in m["HEARTBEAT"])]
-    if not vehicles:
-        damage = f" (read up to its damage: {log.damage})" if log.damage else ""
-        raise LogError(f"{path}: no vehicle's HEARTBEAT in {len(log.records)} messages{damage}")
-    streams = [_streams(str(path), sysid, own[sysid], sent.get(sysid, [])) for sysid in sorted(vehicles)]
-    for s in streams:
-        s.damage = None if log.damage is None else str(log.damage)
-    return streams
+        data = d.decompress(raw)
+    except zlib.error as exc:
+        return b"", f"the .gz does not decompress ({exc})"
+    return data, None if d.eof else "the .gz ends before its compressed stream does (truncated)"
 
 
-def _is_vehicle(hb) -> bool:
-    return hb.type != mavlink.MAV_TYPE_GCS and hb.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+def read_tlog(path: str | Path) -> Tlog:
+    """Every frame of a .tlog up to its first damage."""
+    data, packing = _read_bytes(Path(path))
+    codec = mavlink.MAVLink(None)
+    records, offsets, unknown, offset, n = [], [], 0, 0, len(data)
+    first = last = None
+    damage = None
+
+    def stop(what: str) -> Damage:
+        return Damage(offset, None if last is None else last - first, what, n - offset)
+
+    while offset < n:
+        if n - offset < 8 + 3:
+            damage = stop("the log ends inside a record (truncated)")
+            break
+        (stamp,) = struct.unpack_from(">Q", data, offset)
+        t = stamp / 1e6
+        magic, length = data[offset + 8], data[offset + 9]
+        if magic == mavlink.PROTOCOL_MARKER_V2:
+            frame_len = 12 + length + (mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if data[offset + 10] & 1 else 0)
+            header = 10
+        elif magic == mavlink.PROTOCOL_MARKER_V1:
+            frame_len, header = 8 + length, 6
+        else:
+            damage = stop(f"byte 0x{magic:02x} after the timestamp starts no MAVLink frame")
+            break
+        if offset + 8 + frame_len > n:
+            damage = stop("the log ends inside a frame (truncated)")
+            break
+        if last is not None and not (last - MAX_BACKWARDS <= t <= last + MAX_GAP):
+            damage = stop(f"timestamp {t:.6f} s jumps {t - last:+.3f} s from the previous record")
+            break
+        frame = bytearray(data[offset + 8:offset + 8 + frame_len])
+        if magic == mavlink.PROTOCOL_MARKER_V2 and len(frame) >= header:
+            msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+        else:
+            msg_id = frame[5]
+        if msg_id not in mavlink.mavlink_map:
+            unknown += 1  # another dialect's message: its checksum cannot be checked here, so it is skipped
+        else:
+            try:
+                msg = codec.decode(frame)
+            except Exception as exc:  # pymavlink raises MAVError, struct.error, ... on a bad frame
+                damage = stop(f"frame does not decode ({exc})")
+                break
+            msg._timestamp = t
+            records.append((t, msg))
+            offsets.append(offset)
+        if first is None:
+            first = t
+        last = t
+        offset += 8 + frame_len
+    if damage is None and packing is not None:  # the decompressed part ended on a record boundary
+        damage = stop(packing + "; offsets count the decompressed log")
+    elif damage is not None and packing is not None:
+        damage.what += f"; {packing}, offsets count the decompressed log"
+    return Tlog(records, len(data), damage, unknown, offsets)
 
 
-def _streams(source: str, sysid: int, own: dict[str, list], sent: list) -> Streams:
-    streams = Streams(source, sysid=sysid, names=NAMES)
-    to_boot = _boot_clock(own)
-    if lp := own["LOCAL_POSITION_NED"]:
-        t = np.array([m.time_boot_ms for _, m in lp]) / 1e3
-        streams.position = ned_vector(t, *np.array([(m.x, m.y, m.z) for _, m in lp]).T)
-        streams.velocity = ned_vector(t, *np.array([(m.vx, m.vy, m.vz) for _, m in lp]).T)
-    if att := own["ATTITUDE"]:
-        t = np.array([m.time_boot_ms for _, m in att]) / 1e3
-        streams.attitude = ned_attitude(t, *np.array([(m.roll, m.pitch, m.yaw) for _, m in att]).T)
-    targets = [(to_boot(t), m) for t, m in sent if _usable(m)]
-    if not targets:
-        targets = [(m.time_boot_ms / 1e3, m) for _, m in own["POSITION_TARGET_LOCAL_NED"] if _usable(m)]
-    if targets:
-        t = np.array([t for t, _ in targets])
-        streams.ref_position = ned_vector(t, *np.array([(m.x, m.y, m.z) for _, m in targets]).T)
-        streams.ref_velocity = _feed_forward(t, targets, px4.VELOCITY_IGNORE, ("vx", "vy", "vz"))
-        streams.ref_acceleration = _feed_forward(t, targets, px4.ACCELERATION_IGNORE, ("afx", "afy", "afz"))
-    beats = [(to_boot(t), m) for t, m in own["HEARTBEAT"] if _is_vehicle(m)]
-    streams.offboard = _offboard(beats)
-    params = {m.param_id: m.param_value for _, m in own["PARAM_VALUE"]}  # the last value of each
-    if "SYS_AUTOSTART" in params:
-        streams.airframe = int(px4.decode_param(params["SYS_AUTOSTART"], is_int=True))
-    streams.gains = gains_of(params)
-    return streams
+def flight_window(records: list, sysids: list[int]) -> tuple[str, float, float]:
+    """(how, start, end) in log time: the offboard flight if there is one (from the plan's first setpoint after the
+    heartbeat that shows every vehicle in OFFBOARD, which holds before it, maybe at the formation's start points,
+    to the station's next command to one of them, or to the first heartbeat out of OFFBOARD; from that heartbeat
+    in a log without a moving setpoint), else while any vehicle is armed, else the whole log."""
+    modes = dict.fromkeys(sysids)
+    armed = dict.fromkeys(sysids, False)
+    offboard_start = armed_start = armed_end = None
+    setpoints: dict[int, tuple] = {}  # per vehicle after OFFBOARD: its last setpoint's position, when it moved there
+    plan_start = None
+    for t, m in records:
+        src = m.get_srcSystem()
+        kind = m.get_type()
+        if (offboard_start is not None and plan_start is None and m.get_msgId() == POSITION_TARGET_LOCAL_NED
+                and m.target_system in modes):
+            here = (m.x, m.y, m.z)
+            before, moved_at = setpoints.get(m.target_system, (here, None))
+            if here != before and moved_at is not None:  # moving twice in a row: the plan (a hold moves once)
+                plan_start = moved_at
+            setpoints[m.target_system] = (here, t if here != before else None)
+        if (kind == "HEARTBEAT" and src in modes and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+                and m.type != mavlink.MAV_TYPE_GCS):
+            modes[src] = px4.decode_mode(m.custom_mode)
+            armed[src] = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            if offboard_start is None and all(md == px4.OFFBOARD_MODE for md in modes.values()):
+                offboard_start = t
+            elif offboard_start is not None and modes[src] != px4.OFFBOARD_MODE:
+                return "offboard", plan_start or offboard_start, t  # a vehicle left OFFBOARD (no station command)
+            if any(armed.values()):
+                armed_start = t if armed_start is None else armed_start
+                armed_end = None
+            elif armed_start is not None and armed_end is None:
+                armed_end = t
+        elif (offboard_start is not None and kind == "COMMAND_LONG" and src == px4.GCS_SYSID
+              and m.target_system in modes and _ends_flight(m)):
+            return "offboard", plan_start or offboard_start, t  # the station's first command after OFFBOARD ends it
+    last = records[-1][0] if records else 0.0
+    if offboard_start is not None:
+        return "offboard", plan_start or offboard_start, last
+    if armed_start is not None:
+        return "armed", armed_start, armed_end if armed_end is not None else last
+    return "whole log", records[0][0] if records else 0.0, last
 
 
-def _boot_clock(own: dict[str, list]):
-    """Log time (s) to the vehicle's boot time: the least-squares line from boot time to log time, inverted."""
-    stamped = np.array([(m.time_boot_ms / 1e3, t) for kind in ("LOCAL_POSITION_NED", "ATTITUDE",
-                                                                  "POSITION_TARGET_LOCAL_NED") for t, m in own[kind]])
-    if len(stamped) < 2:  # nothing stamped: log time is all there is
-        return lambda t: t
-    boot, t = stamped.T
-    rate, start = np.polyfit(boot, t, 1)
-    return lambda log_time: (log_time - start) / rate
+ENDING_COMMANDS = {mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                   mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_CMD_NAV_TAKEOFF}
 
 
-def _usable(m) -> bool:
-    return m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and not m.type_mask & px4.POSITION_IGNORE
+def _ends_flight(m) -> bool:
+    """A command that ends an offboard flight: a mode other than OFFBOARD, land, return, disarm, ... (a retried
+    OFFBOARD request, or a stream-rate or message request, does not)."""
+    if m.command == mavlink.MAV_CMD_DO_SET_MODE:
+        return int(m.param2) != px4.MainMode.OFFBOARD
+    return m.command in ENDING_COMMANDS
 
 
-def _feed_forward(t: np.ndarray, targets: list, ignore: int, fields: tuple[str, ...]) -> Series | None:
-    values = np.array([[getattr(m, f) for f in fields] if not m.type_mask & ignore else [np.nan] * 3
-                       for _, m in targets])
-    return None if np.isnan(values).all() else ned_vector(t, *values.T)
-
-
-def _offboard(beats: list) -> list[tuple[float, float]]:
-    """(first, last) heartbeat time of each run of heartbeats in OFFBOARD."""
-    runs, start, last = [], None, None
-    for t, hb in beats:
-        on = (hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-              and px4.decode_mode(hb.custom_mode) == px4.OFFBOARD_MODE)
-        if on and start is None:
-            start = t
-        elif not on and start is not None:
-            runs.append((start, last))
-            start = None
-        if on:
-            last = t
-    if start is not None:
-        runs.append((start, last))
-    return [(a, b) for a, b in runs if b > a]
+def median_setpoint_period(records: list, sysids: list[int]) -> float:
+    """The median gap between one vehicle's setpoints (0 without setpoints)."""
+    times: dict[int, list[float]] = {}
+    for t, m in records:
+        if m.get_msgId() == POSITION_TARGET_LOCAL_NED and m.get_srcSystem() == px4.GCS_SYSID:
+            times.setdefault(m.target_system, []).append(t)
+    gaps = [np.diff(v) for s, v in times.items() if s in sysids and len(v) > 1]
+    return float(np.median(np.concatenate(gaps))) if gaps else 0.0

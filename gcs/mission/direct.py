@@ -18,9 +18,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame
+from gcs.core.setpoints import Shaping
 from gcs.core.vehicle_types import VehicleType
 from gcs.link.station import ParamError
-from gcs.link.streamer import Shaping
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.simulation import Fleet
 

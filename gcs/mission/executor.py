@@ -39,12 +39,12 @@ from pymavlink.dialects.v20.common import (
 
 from gcs.core import clock, px4
 from gcs.core.methods import model_file, predictor_of
+from gcs.core.metrics import Mission, table6
 from gcs.core.scenario import Scenario
+from gcs.core.setpoints import FormationErrors, Shaping
 from gcs.core.settings import settings
 from gcs.link.state import STATE_NAMES
 from gcs.link.station import read_params
-from gcs.link.streamer import FormationErrors, Shaping
-from gcs.metrics import Mission, table6
 from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.settings import MissionSettings
 from gcs.mission.track import Track

@@ -27,10 +27,10 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
+from gcs.core.processes import die_with_parent
 from gcs.core.scenario import Scenario, parse_scenario
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.planning.planner import build_problem, plan_cycle, single_threaded, warm_up
-from gcs.processes import die_with_parent
 from gcs.vehicle.dynamics import DT
 
 
@@ -147,7 +147,7 @@ class PlannerDiedError(RuntimeError):
 
 class PlannerProcess:
     """The session in a worker process of its own (spawned: no inherited threads or sockets), which dies with this
-    one (gcs.processes.die_with_parent)."""
+    one (gcs.core.processes.die_with_parent)."""
 
     def __init__(self, scenario: Scenario, leader):
         self.scenario_doc, self.leader = scenario.model_dump(mode="json"), list(map(float, leader))

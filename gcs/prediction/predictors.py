@@ -35,9 +35,9 @@ import torch
 
 from gcs.core.jit import kernel
 from gcs.core.methods import NETWORKS, PREDICTORS, model_file
+from gcs.core.setpoints import CORRECTION_LIMIT, SETPOINT_RATE, Shaping
 from gcs.core.settings import settings
 from gcs.core.vehicle_types import VehicleType
-from gcs.link.streamer import CORRECTION_LIMIT, SETPOINT_RATE, Shaping
 from gcs.prediction.features import from_layout, inputs_and_targets, nominal_change, to_layout, wrap
 from gcs.prediction.modelfile import PredictorModel, load_model
 from gcs.prediction.response import ACCELERATION_SPAN, ResponseModelError

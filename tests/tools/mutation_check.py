@@ -3,7 +3,7 @@
     .venv/bin/python tests/tools/mutation_check.py [--json out/mutations.json] [--only NAME ...]
 
 Each mutation is a change a careless edit could make; the check passes when every mutation
-makes at least one recording fail its comparison (gcs.recordings.compare, what
+makes at least one recording fail its comparison (gcs.mission.recordings.compare, what
 tests/test_regression_recordings.py asserts in the fast tier) while the unchanged code passes
 all of them. Every recording is flown on virtual time in this process, planner, station and
 simulated vehicles alike, so a mutation patched here reaches every path it touches: the
@@ -27,7 +27,7 @@ import gcs.planning.planner as planner
 import sim_bridge.fleet as sim_fleet
 from gcs.core.frames import VehicleFrame
 from gcs.link.station import Vehicle
-from gcs.recordings import compare, load_recording, refly
+from gcs.mission.recordings import compare, load_recording, refly
 from gcs.vehicle.params import P
 from gcs.vehicle.simulation import Fleet
 

@@ -20,7 +20,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from gcs.px4_sitl import sitl_dir  # noqa: E402
+from gcs.link.px4_sitl import sitl_dir  # noqa: E402
 from tests.px4_script import record_px4  # noqa: E402
 
 OUT = ROOT / "tests" / "px4_transcripts"

@@ -4,7 +4,7 @@
         --sysid 2 --out tests/logs/px4_sih_paper
 
 A ULog keeps its four topics (gcs.logs.ulog.TOPICS) from 3 s before OFFBOARD to 3 s after, position and
-attitude at most 50 Hz; a .tlog keeps the one vehicle's messages that gcs.logs.tlog reads and the
+attitude at most 50 Hz; a .tlog keeps the one vehicle's messages that gcs.logs.tlog_vehicles reads and the
 setpoints sent to it, gzipped. PX4 SITL's 25 MB ULog and 9 MB four-vehicle .tlog of the paper
 mission become about 0.5 MB and 0.3 MB.
 """
@@ -22,9 +22,9 @@ from pyulog import ULog
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from gcs.logs.tlog import VEHICLE_MESSAGES  # noqa: E402
+from gcs.logs.tlog import read_tlog  # noqa: E402
+from gcs.logs.tlog_vehicles import VEHICLE_MESSAGES  # noqa: E402
 from gcs.logs.ulog import NAV_STATE_OFFBOARD, TOPICS  # noqa: E402
-from gcs.replay import read_tlog  # noqa: E402
 
 MARGIN = 3.0  # s kept either side of OFFBOARD
 MAX_RATE = 50.0  # Hz

@@ -51,7 +51,7 @@ export async function download(path, filename) {
 }
 
 // the telemetry WebSocket at `rate` Hz with the console's view; the browser cannot send headers here, so the
-// token goes as ?token= (gcs/api/auth.py accepts it); close code 1008 means it was refused
+// token goes as ?token= (gcs/station/api/auth.py accepts it); close code 1008 means it was refused
 export function telemetry(rate, onFrame, onState) {
   let ws = null;
   let stopped = false;

@@ -19,8 +19,8 @@ import numpy as np
 
 from gcs.core import clock
 from gcs.core.frames import VehicleFrame, yaw_ned_to_enu
+from gcs.core.metrics import FORMATION_TOLERANCE, pairwise_distance_error
 from gcs.core.scenario import GeodeticOrigin, Scenario
-from gcs.metrics import FORMATION_TOLERANCE, pairwise_distance_error
 
 TRAIL_PERIOD = 0.1  # s between trail and formation-error samples sent to the console
 SEGMENT_POINTS = 11  # points of the current 100-point planned segment sent (ends included)

@@ -10,7 +10,7 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from gcs.metrics import pair_indices, pairwise_distance_error
+from gcs.core.metrics import pair_indices, pairwise_distance_error
 
 
 def plot_formation_flight(flight, path: str | Path, title: str = "") -> None:

@@ -1,7 +1,7 @@
 """Unhandled errors of the API logged with the request they broke: method, path and client.
 
 An ASGI middleware, the outermost of the application's own: what no route or exception handler
-answered is logged once under ``gcs.api.errors`` (the operational log, gcs.oplog) with its
+answered is logged once under ``gcs.station.api.errors`` (the operational log, gcs.station.oplog) with its
 innermost frames, and answered 500 with a body that says where to look. It is never raised on to
 uvicorn, whose traceback names no request and prints every frame (a recursion 700 calls deep:
 thousands of lines).

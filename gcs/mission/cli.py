@@ -64,7 +64,7 @@ def plan_command(args) -> int:
                                          "state": flown.state.value, "reason": flown.reason, **m}, indent=1))
         print(f"wrote {args.json}")
     if args.plot:
-        from gcs.plots import plot_mission
+        from gcs.core.plots import plot_mission
 
         plot_mission(scenario, mission, args.plot)
         print(f"wrote {args.plot}")

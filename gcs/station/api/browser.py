@@ -11,7 +11,7 @@ without a token):
   ``fetch`` or WebSocket is refused (403, or close 1008). Clients that are not browsers (curl, httpx,
   scripts) send neither header and pass.
 
-The third part, content types, is gcs.api.documents': no body a page can send without a CORS
+The third part, content types, is gcs.station.api.documents': no body a page can send without a CORS
 preflight (text/plain, forms) is parsed.
 """
 

@@ -3,8 +3,8 @@
 Mission documents are the planner's scenario schema, as JSON or YAML; invalid ones answer
 422 with each field path. Requests that contradict what runs (starting twice, vehicles
 busy or missing) answer 409 with the reason. Nothing here blocks the event loop that streams
-the setpoints: parsing, validating and the store run on threads (gcs.mission.manager), lists are
-pages of summaries, and telemetry clients are limited. Browser safety: gcs.api.browser.
+the setpoints: parsing, validating and the store run on threads (gcs.station.manager), lists are
+pages of summaries, and telemetry clients are limited. Browser safety: gcs.station.api.browser.
 """
 
 from __future__ import annotations
@@ -25,16 +25,16 @@ from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
-from gcs.api.auth import require_token, websocket_allowed
-from gcs.api.browser import BrowserGuard
-from gcs.api.documents import JSON_TYPES, YAML_TYPES, DocumentError
-from gcs.api.errors import LogErrors
 from gcs.core import clock
 from gcs.core.scenario import Scenario, ScenarioError
 from gcs.mission.executor import TERMINAL
-from gcs.mission.live import LiveFeed, vehicle_views
-from gcs.mission.manager import MissionConflictError, MissionManager, MissionNotFoundError
-from gcs.mission.request_worker import document_scene
+from gcs.station.api.auth import require_token, websocket_allowed
+from gcs.station.api.browser import BrowserGuard
+from gcs.station.api.documents import JSON_TYPES, YAML_TYPES, DocumentError
+from gcs.station.api.errors import LogErrors
+from gcs.station.live import LiveFeed, vehicle_views
+from gcs.station.manager import MissionConflictError, MissionManager, MissionNotFoundError
+from gcs.station.request_worker import document_scene
 
 TELEMETRY_PERIOD = 0.2  # s between WebSocket frames unless the client asks for another ?rate=
 MAX_TELEMETRY_RATE = 30.0  # Hz
@@ -42,7 +42,7 @@ CONSOLE_RATE = 15.0  # Hz: the web console's own rate, above its bar of 10 updat
 MAX_DOCUMENT = 1 << 20  # bytes
 PAGE = 50  # missions a page of GET /missions unless ?limit= asks for fewer or more
 MAX_PAGE = 200
-STATIC = Path(__file__).resolve().parents[1] / "console" / "static"
+STATIC = Path(__file__).resolve().parents[2] / "console" / "static"
 RECORDED_FILES = {"flight.tlog": "application/octet-stream", "result.json": "application/json",
                   "mission.log": "text/plain"}
 TERMINAL_NAMES = {s.value for s in TERMINAL}
@@ -267,7 +267,7 @@ async def telemetry(ws: WebSocket):
 
     ``?view=console`` adds what the web console draws: every vehicle in the world frame (``views``) and,
     per live mission, its scene once, the planned segment, and only the new part of its trails and per-cycle
-    series (see gcs.mission.live).
+    series (see gcs.station.live).
     """
     if not websocket_allowed(ws):
         await ws.close(code=1008)
@@ -346,7 +346,7 @@ def _openapi(app: FastAPI):
 
 def create_app(manager: MissionManager, token: str | None, allowed_hosts: list[str] | None = None,
                max_websockets: int = 16) -> FastAPI:
-    """``allowed_hosts``: the Host names requests may carry (None: any, see gcs.api.browser)."""
+    """``allowed_hosts``: the Host names requests may carry (None: any, see gcs.station.api.browser)."""
     app = FastAPI(title="Formation GCS", version="1", description=__doc__, openapi_url="/api/v1/openapi.json",
                   docs_url="/api/v1/docs", redoc_url=None, generate_unique_id_function=lambda route: route.name,
                   exception_handlers={StarletteHTTPException: _http_error, RequestValidationError: _invalid_request})

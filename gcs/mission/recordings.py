@@ -18,9 +18,11 @@ from __future__ import annotations
 
 import gzip
 import json
+import math
 import shutil
 import struct
 import subprocess
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,9 +30,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from gcs.core.metrics import Mission
 from gcs.core.scenario import Scenario, load_scenario
 from gcs.core.settings import find_scenario
-from gcs.metrics import Mission
+from gcs.link.replay import STEP, Replay, metrics_of, plot_replay, replay
+from gcs.logs.tlog import flight_window, median_setpoint_period, read_tlog
 from gcs.mission.executor import MissionExecutor
 from gcs.mission.flight_paths import flight_paths
 
@@ -148,8 +152,6 @@ def write_recording(flown: MissionExecutor, scenario: Scenario, out: Path, optio
 
 def _keep_tlog(tlog: Path, scenario: Scenario, out: Path) -> dict:
     """The small .tlog into ``out``, and what `gcs replay` measures on it and on the whole one."""
-    from gcs.replay import replay
-
     full = replay(tlog, scenario)
     size, period = write_small_tlog(tlog, out / "flight.tlog.gz", [v.sysid for v in scenario.formation.vehicles])
     small = replay(out / "flight.tlog.gz", scenario, setpoint_period=period)
@@ -236,8 +238,6 @@ def write_small_tlog(source: Path, out: Path, sysids: list[int]) -> tuple[int, f
     """``source``'s messages that a replay reads (TLOG_KEEP), gzipped; the 30-50 Hz streams only from
     TLOG_MARGIN before the offboard flight to TLOG_MARGIN after it and decimated (TLOG_DECIMATE) per vehicle and
     direction. Returns (bytes written, the setpoint period of the whole log, which a replay of this one needs)."""
-    from gcs.replay import flight_window, median_setpoint_period, read_tlog
-
     records = read_tlog(source).records
     _, start, end = flight_window(records, sysids)
     counts: dict = {}
@@ -303,3 +303,63 @@ def add_commands(sub) -> None:
     p.add_argument("--abort-at", type=float, help="abort this many seconds into the flight (mavlink)")
     p.add_argument("--seed", type=int, default=7, help="the fleet's fault streams (mavlink; default: %(default)s)")
     p.set_defaults(func=record_command)
+
+
+# ---------------------------------------------------------------------------------------------- gcs replay
+def replay_recording(folder: Path, step: float = STEP) -> tuple[Replay, Scenario]:
+    """A recording's folder (``gcs record``, ``gcs campaign``) read back with its scenario: its .tlog where it kept
+    one (a MAVLink flight's), else the trajectory it keeps (every vehicle's position and target at 20 Hz)."""
+    rec = load_recording(folder)
+    if "tlog" in rec.info:
+        return replay(folder / rec.info["tlog"]["file"], rec.scenario, step,
+                      rec.info["tlog"]["setpoint_period_s"]), rec.scenario
+    positions, targets = rec.positions.astype(np.float64), rec.targets.astype(np.float64)
+    metrics = metrics_of(rec.scenario, rec.time, positions, targets, 1.0 / SAMPLE_RATE)
+    return Replay([v.sysid for v in rec.scenario.formation.vehicles], rec.time, positions, targets, 0.0,
+                  "recorded trajectory", metrics, None, 0, []), rec.scenario
+
+
+def replay_command(args) -> int:
+    scenario = load_scenario(find_scenario(args.scenario)) if args.scenario else None
+    try:
+        if args.tlog.is_dir():
+            result, scenario = replay_recording(args.tlog, args.step)
+        else:
+            result = replay(args.tlog, scenario, args.step, args.setpoint_period)
+    except (OSError, ValueError) as exc:
+        print(f"error: {args.tlog}: {exc}", file=sys.stderr)
+        return 2
+    for w in result.warnings:
+        print(f"warning: {args.tlog}: {w}", file=sys.stderr)
+    m = result.metrics
+    every = float(np.median(np.diff(result.time))) if len(result.time) > 1 else args.step
+    print(f"{args.tlog}: vehicles {result.sysids}, " + (f"{result.messages} messages, " if result.messages else "")
+          + f"{result.window} flight of {m['flight_time_s']:.2f} s ({len(result.time)} samples every "
+          f"{every * 1e3:.3g} ms)")
+    for key, value in m.items():
+        if isinstance(value, float):
+            print(f"  {key:<28} {value:.4f}" if math.isfinite(value) else f"  {key:<28} {value}")
+        else:
+            print(f"  {key:<28} {value}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result.summary(), indent=1))
+    if args.plot:
+        plot_replay(result, args.plot, scenario)
+    return 1 if result.damage else 0
+
+
+def add_replay_command(sub) -> None:
+    p = sub.add_parser("replay", help="read a recorded .tlog back: paths, Table 6 metrics, damage",
+                       description="Read a MAVLink telemetry log (ours or any PX4 .tlog; .tlog.gz too) through the "
+                       "ground station's telemetry decoding, align the vehicles in time and in the world frame and "
+                       "compute the Table 6 metrics of the flight. A damaged log is read up to the damage (exit 1).")
+    p.add_argument("tlog", type=Path, help="a .tlog (.tlog.gz), or a recording's folder (gcs record, gcs campaign)")
+    p.add_argument("--scenario", help="the mission's scenario (a file or a name): world origin, formation, target, "
+                   "obstacles")
+    p.add_argument("--json", type=Path, help="write the metrics and what was read here")
+    p.add_argument("--plot", type=Path, help="plot the paths here (.png)")
+    p.add_argument("--step", type=float, default=STEP, help="sampling step in s (default: the executor's %(default)s)")
+    p.add_argument("--setpoint-period", type=float, help="s between the station's setpoints to one vehicle "
+                   "(default: the median gap in the log; give it for a log whose setpoints were decimated)")
+    p.set_defaults(func=replay_command)

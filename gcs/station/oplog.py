@@ -23,7 +23,7 @@ from pathlib import Path
 
 from gcs.core import clock
 from gcs.core.settings import LogLevel
-from gcs.mission.live import LOST_AFTER
+from gcs.station.live import LOST_AFTER
 
 NONE = "-"  # a record's mission or vehicle where it has none
 FORMAT = "%(asctime)s.%(msecs)03dZ %(levelname)s %(name)s mission=%(mission)s sysid=%(sysid)s %(message)s"

@@ -14,13 +14,13 @@ from pathlib import Path
 import numpy as np
 
 from gcs.core.formation import Formation, FormationError, load_formation
+from gcs.core.metrics import formation_summary, tracking_error
 from gcs.core.settings import PAPER_SCENARIO
 from gcs.core.vehicle_types import VehicleConfigError, VehicleType, load_vehicle_types
-from gcs.metrics import formation_summary, tracking_error
-from gcs.trajectories import Circle, FigureEight, Trajectory, Waypoints, curve_size_for, line
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.dynamics import rotor_speed_from_throttle
 from gcs.vehicle.simulation import Fleet
+from gcs.vehicle.trajectories import Circle, FigureEight, Trajectory, Waypoints, curve_size_for, line
 
 CHUNK_STEPS = 1000  # 1 s of flight per compiled call: Python overhead is nil, memory modest
 SETTLE_TIME = 3.0  # s flown after a rest-to-rest leader stops, so the summary sees the vehicles settle
@@ -169,7 +169,7 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_fly(args: argparse.Namespace) -> int:
     """Fly as the options say; print the summary, write the JSON and plot asked for."""
-    from gcs.plots import plot_formation_flight
+    from gcs.core.plots import plot_formation_flight
 
     try:
         formation = load_formation(args.vehicles)

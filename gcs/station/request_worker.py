@@ -13,11 +13,11 @@ import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
 
-from gcs.api.documents import parse_document
+from gcs.core.processes import die_with_parent
 from gcs.core.scenario import parse_scenario
-from gcs.mission.live import scene
-from gcs.processes import die_with_parent
-from gcs.store import Store
+from gcs.station.api.documents import parse_document
+from gcs.station.live import scene
+from gcs.station.store import Store
 
 NICE = 10  # on a busy machine the streams and the planner get the CPU first
 

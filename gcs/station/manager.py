@@ -1,12 +1,12 @@
 """Every mission of the ground station: upload, start, abort, and their records in the store.
 
 One executor per started mission; a vehicle belongs to at most one live mission. Each
-mission writes its .tlog, result JSON, plot (paper Figures 8-9) and log (gcs.oplog) under ``runs/<id>/``; the
+mission writes its .tlog, result JSON, plot (paper Figures 8-9) and log (gcs.station.oplog) under ``runs/<id>/``; the
 plot is drawn in a worker thread, one at a time (pyplot is not thread-safe), so that
 drawing it does not stall the event loop that streams every other mission's setpoints.
 
 Nothing here blocks that loop: an upload is parsed, validated (pydantic and numpy, which hold the
-GIL, for as long as a large document takes) and stored in the request worker (gcs.mission.request_worker),
+GIL, for as long as a large document takes) and stored in the request worker (gcs.station.request_worker),
 a process below the streams' priority, in one step, so that neither the document nor the ORM's work
 for it comes back to hold this process's GIL (concurrent uploads would stall the setpoint streams); every
 other call to the store runs on one thread of its own, in the order made, so that a read sees
@@ -24,16 +24,16 @@ from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from pathlib import Path
 
 from gcs.core import px4
+from gcs.core.plots import plot_mission
 from gcs.core.scenario import Scenario, parse_scenario
 from gcs.link.station import GroundStation, read_params
+from gcs.logs.tlog import TlogRecorder
 from gcs.mission.executor import TERMINAL, MissionExecutor, State
 from gcs.mission.planners import PlannerFactory, PlannerProcess
-from gcs.mission.request_worker import start_request_worker, validate_and_store
 from gcs.mission.settings import MissionSettings
-from gcs.oplog import MissionLog, mission_context
-from gcs.plots import plot_mission
-from gcs.recording import TlogRecorder
-from gcs.store import Store
+from gcs.station.oplog import MissionLog, mission_context
+from gcs.station.request_worker import start_request_worker, validate_and_store
+from gcs.station.store import Store
 
 log = logging.getLogger(__name__)
 _plotting = threading.Lock()
