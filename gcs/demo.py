@@ -29,8 +29,8 @@ from gcs.core.scenario import load_scenario
 from gcs.core.settings import PAPER_FLEET, PAPER_SCENARIO, find_scenario
 from gcs.link.px4_sitl import Px4Fleet
 from gcs.mission.cli import TABLE6, print_cycles
-from gcs.mission.executor import TERMINAL
 from gcs.mission.settings import MissionSettings
+from gcs.mission.snapshot import TERMINAL
 from gcs.station import oplog
 from gcs.station.config import ServeConfig
 from gcs.station.serve import Server

@@ -22,10 +22,11 @@ from pathlib import Path
 from gcs.core import clock, px4
 from gcs.core.scenario import Scenario
 from gcs.link.station import GroundStation
-from gcs.mission.executor import TERMINAL, MissionExecutor, State
+from gcs.mission.executor import MissionExecutor
 from gcs.mission.flight_paths import run_mission
 from gcs.mission.planners import InlinePlanner, PlannerFactory
 from gcs.mission.settings import MissionSettings
+from gcs.mission.snapshot import TERMINAL, State
 from gcs.station.manager import MissionManager
 from gcs.station.store import Store
 from sim_bridge.fleet import FleetConfig, SimFleet

@@ -14,7 +14,7 @@ import yaml
 
 from gcs.core import clock
 from gcs.core.settings import PAPER_SCENARIO
-from gcs.mission.executor import TERMINAL
+from gcs.mission.snapshot import TERMINAL
 from gcs.station.api.documents import MAX_DEPTH
 from gcs.station.api.errors import TRACEBACK_FRAMES
 from gcs.station.config import ServeConfig

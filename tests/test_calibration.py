@@ -18,7 +18,7 @@ from gcs.core import clock
 from gcs.core.scenario import GeodeticOrigin
 from gcs.core.vehicle_types import load_vehicle_type
 from gcs.logs import read_log
-from gcs.mission.executor import State
+from gcs.mission.snapshot import State
 from gcs.prediction.predictors import load_predictor
 from gcs.prediction.response import Windows, fit, split
 from testbed.virtual import VirtualRig

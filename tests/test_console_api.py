@@ -4,7 +4,6 @@ scene, the console's WebSocket view and its token, and the live feed's increment
 from __future__ import annotations
 
 import json
-from types import SimpleNamespace
 
 import httpx
 import numpy as np
@@ -12,10 +11,10 @@ import pytest
 
 from gcs.core.scenario import parse_scenario
 from gcs.core.settings import PAPER_SCENARIO
-from gcs.mission.executor import Progress, Recorder, State
-from gcs.mission.track import Track
+from gcs.mission.record import Recorder
+from gcs.mission.snapshot import MissionSnapshot, Progress, Segment, State, frozen
 from gcs.station.config import ServeConfig
-from gcs.station.live import TRAIL_PERIOD, LiveFeed
+from gcs.station.live import TRAIL_PERIOD, LiveFeed, LiveMission
 from gcs.station.serve import Server
 from tests.conftest import free_port_block
 
@@ -102,43 +101,45 @@ def test_console_websocket_view_at_its_rate_with_the_token_as_a_query(server):
             ws.recv(timeout=5)
 
 
-def fake_executor():
-    scenario = parse_scenario(__import__("yaml").safe_load(PAPER_SCENARIO.read_text()))
-    ex = SimpleNamespace(scenario=scenario, state=State.FLYING, reason=None, progress=Progress(phase="flying"),
-                         record=Recorder(), track=Track(4), lift=3.0)
-    return ex
-
-
 def test_live_feed_sends_the_history_once_then_only_what_is_new():
-    ex = fake_executor()
+    """The console's feed is built from published snapshots alone: a recorder's new part after every cycle."""
+    scenario = parse_scenario(__import__("yaml").safe_load(PAPER_SCENARIO.read_text()))
+    record, live = Recorder(), LiveMission(MissionSnapshot.first(scenario))
     rng = np.random.default_rng(0)
-    offsets = ex.scenario.formation.offsets
+    offsets = scenario.formation.offsets
     t0 = 100.0
 
     def fly(k0, k1):  # 10 ms samples and a cycle every 100 ms, the formation exact but for a little noise
         for k in range(k0, k1):
             pos = np.array([k * 0.08, k * 0.08, 3.0]) + offsets
-            ex.record.time.append(t0 + 0.01 * k)
-            ex.record.state.append(np.column_stack([pos + rng.normal(0, 0.01, pos.shape), np.zeros((4, 9))]))
-            ex.record.targets.append(pos)
+            record.time.append(t0 + 0.01 * k)
+            record.state.append(np.column_stack([pos + rng.normal(0, 0.01, pos.shape), np.zeros((4, 9))]))
+            record.targets.append(pos)
             if k % 10 == 0:
-                ex.record.cycle_seconds.append(0.0421)
-                ex.record.costs.append(np.array([1.0, 2.0, 0.0, 3.0]))
-                ex.record.leader.append(np.tile([k * 0.08, k * 0.08, 3.0], (100, 1)))
+                record.cycle_seconds.append(0.0421)
+                record.costs.append(np.array([1.0, 2.0, 0.0, 3.0]))
+                record.leader.append(np.tile([k * 0.08, k * 0.08, 3.0], (100, 1)))
+                s = live.snapshot
+                samples, cycles = record.since(s, 4)
+                segment = Segment(t0 + 0.01 * k, 1e-3, frozen(record.leader[-1]),
+                                  frozen(record.leader[-1][:, None] + offsets))
+                live.add(s.next(state=State.FLYING, progress=Progress(phase="flying"), lift=3.0, segment=segment,
+                                samples=samples, cycles=cycles))
 
     feed = LiveFeed()
     fly(0, 200)
-    first = feed.frame({"m": ex})[0]
+    first = feed.frame({"m": live})[0]
     assert first["reset"] and first["scene"]["lift"] == 3.0 and len(first["scene"]["obstacles"]) == 9
     assert len(first["cycles"]["costs"]) == 20 and first["cycles"]["cycle_ms"] == [42.1] * 20
     assert len(first["samples"]["t"]) == round(2.0 / TRAIL_PERIOD)  # 2 s thinned to 10 samples a second
     assert np.asarray(first["samples"]["pos"]).shape == (20, 4, 3)
     assert max(first["samples"]["formation_error_m"]) < 0.1
-    assert len(first["segment"]["leader"]) == 11
-    again = feed.frame({"m": ex})[0]
+    assert len(first["segment"]["leader"]) == 11 and np.asarray(first["segment"]["vehicles"]).shape == (4, 11, 3)
+    assert live.snapshot.sequence == 20 and live.snapshot.samples.first == 181  # the 20th cycle's ten new samples
+    again = feed.frame({"m": live})[0]
     assert "scene" not in again and "cycles" not in again and "samples" not in again and not again["reset"]
     fly(200, 250)
-    more = feed.frame({"m": ex})[0]
+    more = feed.frame({"m": live})[0]
     assert more["cycles"]["first"] == 20 and len(more["cycles"]["costs"]) == 5
     assert more["samples"]["t"][0] >= first["samples"]["t"][-1] + TRAIL_PERIOD - 1e-9
-    assert len(LiveFeed().frame({"m": ex})[0]["cycles"]["costs"]) == 25  # a new console gets it all
+    assert len(LiveFeed().frame({"m": live})[0]["cycles"]["costs"]) == 25  # a new console gets it all

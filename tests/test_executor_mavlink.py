@@ -17,9 +17,10 @@ import pytest
 
 from gcs.core import clock, px4
 from gcs.core.scenario import parse_scenario
-from gcs.mission.executor import AFTER_SEARCH, ASSEMBLED, ASSEMBLED_SPEED, State
+from gcs.mission.executor import AFTER_SEARCH, ASSEMBLED, ASSEMBLED_SPEED
 from gcs.mission.planners import InlinePlanner
 from gcs.mission.settings import MissionSettings
+from gcs.mission.snapshot import State
 from gcs.station.manager import MissionConflictError
 from testbed.virtual import VirtualRig
 from tests.test_planning_pieces import _small

@@ -13,10 +13,11 @@ import pytest
 from gcs.core import clock, px4
 from gcs.core.scenario import parse_scenario
 from gcs.mission.direct import DirectFleet
-from gcs.mission.executor import MissionExecutor, State
+from gcs.mission.executor import MissionExecutor
 from gcs.mission.flight_paths import fly_offline, run_mission
 from gcs.mission.planners import InlinePlanner
 from gcs.mission.settings import MissionSettings
+from gcs.mission.snapshot import State
 from tests.test_planning_pieces import _small
 
 

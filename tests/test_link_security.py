@@ -19,8 +19,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4, wire
+from gcs.core.metrics import json_safe
 from gcs.link.station import GroundStation
-from gcs.mission.executor import State, json_safe
+from gcs.mission.snapshot import State
 from gcs.station.api.app import create_app
 from gcs.station.config import load_config
 from gcs.station.manager import MissionConflictError

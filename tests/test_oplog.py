@@ -18,12 +18,13 @@ import yaml
 from gcs.core import clock
 from gcs.core.settings import PAPER_SCENARIO
 from gcs.link.state import VehicleState
-from gcs.mission.executor import State
+from gcs.mission.snapshot import State
 from gcs.station import oplog
 from tests.conftest import free_port_block, until
 from tests.test_api_requests import _server
 from tests.test_executor_mavlink import _fly, _vehicle
 
+LOST_TIMEOUT = 3.0  # s: the station's lost_timeout (MissionSettings' default)
 LINE = re.compile(r"^\S+Z (?P<level>[A-Z]+) (?P<logger>\S+) mission=(?P<mission>\S+) sysid=(?P<sysid>\S+) "
                   r"(?P<message>.*)$")
 
@@ -76,7 +77,7 @@ def test_vehicles_found_lost_and_heard_again_are_logged_with_their_sysid(caplog)
     station = SimpleNamespace(vehicles={3: vehicle})
 
     async def main():
-        watch = asyncio.get_running_loop().create_task(oplog.watch_vehicles(station))
+        watch = asyncio.get_running_loop().create_task(oplog.watch_vehicles(station, LOST_TIMEOUT))
         vehicle.state.last_heartbeat = clock.now()  # heard at t = 0, then silent for 5 s, then heard again
         await asyncio.sleep(5.0)
         vehicle.state.last_heartbeat = clock.now()
@@ -87,8 +88,8 @@ def test_vehicles_found_lost_and_heard_again_are_logged_with_their_sysid(caplog)
     records = [r for r in caplog.records if r.name == "gcs.station.oplog"]
     assert [(r.levelname, r.getMessage(), r.sysid) for r in records] == [
         ("INFO", "vehicle 3 found on udpin:127.0.0.1:14540", 3),
-        # lost at the first look past LOST_AFTER (3 s): 3.0 s with looks every WATCH_PERIOD (0.5 s) from t = 0
-        ("WARNING", f"vehicle 3 lost: no heartbeat for {oplog.LOST_AFTER:.1f} s", 3),
+        # lost at the first look past the timeout (3 s): 3.5 s with looks every WATCH_PERIOD (0.5 s) from t = 0
+        ("WARNING", "vehicle 3 lost: no heartbeat for 3.5 s", 3),
         ("INFO", "vehicle 3 heard again", 3)]
 
 

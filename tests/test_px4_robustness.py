@@ -28,8 +28,9 @@ from gcs.core.frames import VehicleFrame, enu_to_geodetic, geodetic_to_enu, vect
 from gcs.core.scenario import parse_scenario
 from gcs.link.commands import ACK_QUIET, CommandError
 from gcs.link.station import GroundStation
-from gcs.mission.executor import MissionError, MissionExecutor
+from gcs.mission.executor import MissionExecutor
 from gcs.mission.settings import MissionSettings
+from gcs.mission.watch import MissionError, Watch
 from gcs.station.config import ServeConfig
 from gcs.station.serve import Server
 from tests.conftest import free_port_block
@@ -426,19 +427,20 @@ def test_failsafe_is_recognised_from_mode_and_state_and_named(mode, critical, di
     async def body(station, v):
         await until(lambda: 1 in station.vehicles and station.vehicles[1].state.prearm_ok, 10.0)
         ex = executor(station)
-        ex._started_wall = clock.wall()  # as its run does: texts from before the mission are not its own
+        # as a mission's run makes it: what a vehicle said before the mission started is not its evidence
+        watch = Watch(ex.scenario, ex.settings, ex.vehicles, clock.wall())
         await station.vehicles[1].arm()
         v.mode = px4.OFFBOARD_MODE
         await asyncio.sleep(1.5)
         v.say(mavlink.MAV_SEVERITY_INFO, "Connection to ground station lost\t")  # after a GCS link gap
         v.say(mavlink.MAV_SEVERITY_INFO, "GCS connection regained\t")
         await asyncio.sleep(1.5)
-        ex._check_vehicles()  # link events are no failure
+        watch.vehicles_ok()  # link events are no failure
         out = {"events": [t for _, t in station.vehicles[1].state.link_events]}
         v.failsafe(mode, critical)
-        await asyncio.sleep(2.1)  # the next two heartbeats: one alone is no evidence (executor.EVIDENCE)
+        await asyncio.sleep(2.1)  # the next two heartbeats: one alone is no evidence (gcs.mission.watch.EVIDENCE)
         with pytest.raises(MissionError) as failed:
-            ex._check_vehicles()
+            watch.vehicles_ok()
         out["reason"] = str(failed.value)
         return out
 

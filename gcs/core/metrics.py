@@ -7,6 +7,7 @@ time first and vehicles second: positions (T, N, 3).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -163,3 +164,15 @@ def formation_summary(pos: np.ndarray, offsets: np.ndarray, tolerance: float = F
         "paper_stability": paper_stability(pos, offsets, tolerance),
         "tolerance_m": tolerance,
     }
+
+
+def json_safe(value):
+    """``value`` with every non-finite float (a metric of no samples, say) as None: JSON has no NaN, and Python's
+    json writes one bare, which no other reader takes (result.json, the API's answers)."""
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, float | np.floating) and not math.isfinite(value):
+        return None
+    return value

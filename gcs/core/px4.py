@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import contextlib
 import enum
 import hashlib
 import struct
@@ -110,7 +111,23 @@ def enum_names(enum_name: str) -> dict[int, str]:
             for value, entry in mavlink.enums[enum_name].items() if not entry.name.endswith("_ENUM_END")}
 
 
+STATE_NAMES = enum_names("MAV_STATE")
+LANDED_NAMES = enum_names("MAV_LANDED_STATE")
+
+
 # ---------------------------------------------------------------------------------------------- parameters
+class ParamError(RuntimeError):
+    """A parameter the vehicle did not report."""
+
+
+async def read_params(vehicle, names) -> None:
+    """Ask ``vehicle`` (anything with an async ``read_param(name)``) for each of ``names``, one after another, into
+    its state; one it does not report (a lossy link, a vehicle without it: :class:`ParamError`) is left out."""
+    for name in names:
+        with contextlib.suppress(ParamError):
+            await vehicle.read_param(name)
+
+
 INT_PARAM_TYPES = frozenset({mavlink.MAV_PARAM_TYPE_UINT8, mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT16,
                              mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT32,
                              mavlink.MAV_PARAM_TYPE_INT32})  # sent byte-wise in PARAM_VALUE's float

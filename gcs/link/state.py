@@ -26,8 +26,6 @@ from gcs.core.frames import VehicleFrame, body_rates_to_euler_rates, euler_ned_t
 
 STATUSTEXT_HISTORY = 50
 LINK_EVENT_HISTORY = 20
-LANDED_NAMES = px4.enum_names("MAV_LANDED_STATE")
-STATE_NAMES = px4.enum_names("MAV_STATE")
 # m/s a vehicle is taken to fly at most until a mission tells its type's: past the packaged types' 17.3 (10 per axis)
 DEFAULT_SPEED_LIMIT = 30.0
 # a position report further from the last than SPEED_MARGIN * the speed limit * the time between them, + LINK_JITTER
@@ -243,12 +241,12 @@ class VehicleState:
         return np.concatenate([pos, vel, euler, body_rates_to_euler_rates(euler[0], euler[1], p, q, r)])
 
     def summary(self, now: float) -> dict:
-        """What the API shows."""
+        """What the API shows (whether the vehicle is lost is the station's to say: gcs.mission.watch.lost)."""
         return {
-            "sysid": self.sysid, "connected": self.heartbeat_age(now) < 3.0,
+            "sysid": self.sysid,
             "heartbeat_age_s": None if self.last_heartbeat is None else round(self.heartbeat_age(now), 3),
-            "armed": self.armed, "mode": self.mode_name, "system_status": STATE_NAMES.get(self.system_status, "?"),
-            "landed_state": LANDED_NAMES.get(self.landed_state, "?"), "prearm_ok": self.prearm_ok,
+            "armed": self.armed, "mode": self.mode_name, "system_status": px4.STATE_NAMES.get(self.system_status, "?"),
+            "landed_state": px4.LANDED_NAMES.get(self.landed_state, "?"), "prearm_ok": self.prearm_ok,
             "airframe": self.params.get("SYS_AUTOSTART", (None,))[0],
             "position_ned": None if self.position_ned is None else self.position_ned.round(3).tolist(),
             "velocity_ned": None if self.velocity_ned is None else self.velocity_ned.round(3).tolist(),

@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame
-from gcs.core.px4 import GCS_SYSID
+from gcs.core.px4 import GCS_SYSID, ParamError, read_params
 from gcs.core.setpoints import AS_PLANNED, FormationErrors, Shaping, Source
 from gcs.link.commands import CommandError, CommandTracker
 from gcs.link.connection import Link, Tap, make_link
@@ -45,10 +45,6 @@ def announces_vehicle(msg) -> bool:
     return (msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
             and 0 < msg.get_srcSystem() < GCS_SYSID and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
             and msg.type != mavlink.MAV_TYPE_GCS)
-
-
-class ParamError(RuntimeError):
-    """A parameter the vehicle did not report."""
 
 
 class Vehicle:
@@ -104,14 +100,6 @@ class Vehicle:
                 await asyncio.sleep(0.01)
         raise ParamError(f"vehicle {self.sysid} did not report parameter {name} "
                          f"({self.command_retries} tries of {self.command_timeout:g} s)")
-
-
-async def read_params(vehicle, names) -> None:
-    """Ask ``vehicle`` (anything with ``read_param``) for each of ``names``, one after another, into its state; one
-    it does not report (a lossy link, a vehicle without it) is left out."""
-    for name in names:
-        with contextlib.suppress(ParamError):
-            await vehicle.read_param(name)
 
 
 class GroundStation:
@@ -230,5 +218,3 @@ class GroundStation:
                         "SETUP_SIGNING) or take the key off the link")
         return None
 
-    def snapshot(self, now: float) -> list[dict]:
-        return [v.state.summary(now) for _, v in sorted(self.vehicles.items())]

@@ -18,9 +18,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame
+from gcs.core.px4 import ParamError
 from gcs.core.setpoints import Shaping
 from gcs.core.vehicle_types import VehicleType
-from gcs.link.station import ParamError
 from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.simulation import Fleet
 
@@ -34,8 +34,10 @@ class DirectState:
     """What the executor reads of a vehicle, straight from the physics (world ENU already)."""
 
     autopilot, vehicle_type = mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_TYPE_QUADROTOR
-    prearm_ok = True
+    prearm_ok = booted = True
     system_status = mavlink.MAV_STATE_STANDBY
+    changed_after = 0.0  # it never changes mode or status of its own accord
+    speed_limit = float("inf")  # what the physics says is believed, at any speed
 
     def __init__(self, fleet: DirectFleet, index: int, autostart: int | None):
         self._fleet, self._index = fleet, index

@@ -64,6 +64,14 @@ class Planner(Protocol):
 PlannerFactory = Callable[[Scenario, np.ndarray], Planner]  # (scenario, the leader's start point) -> planner
 
 
+def expected_wait(waits: list[float]) -> float:
+    """How long the next plan will take to come back: the slowest of the last ten, plus 10 ms.
+
+    Measured on the loop's clock, round trip included, not the planner's own compute time:
+    on virtual time a planner charged nothing is never late, whatever the machine's load."""
+    return max(waits[-10:], default=0.0) + 0.01
+
+
 class PlanningSession:
     """The mission's planning problem and what each cycle hands to the next."""
 

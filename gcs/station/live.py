@@ -1,13 +1,15 @@
-"""What the operator console draws, built from the station and the missions' executors (read, never changed).
-
-Three pieces, all plain JSON-ready dicts:
+"""What the operator console draws, built from the station's vehicles and the missions' snapshots
+(:class:`gcs.mission.snapshot.MissionSnapshot`), never from an executor.
 
 - :func:`scene`: the static picture of one mission (map bounds, obstacles, target, formation), sent once.
-- :func:`vehicle_views`: every heard vehicle in the world frame (ENU, m) with its heading, tracking error and
-  link figures, for the live map and the per-vehicle panel.
+- :class:`LiveMission`: one mission as its snapshots told it: the latest snapshot, and the growing series the
+  console plots (flown trails thinned to TRAIL_PERIOD with the formation and tracking errors, J1-J4 and the
+  planning-cycle time per cycle), gathered once for every console.
+- :func:`vehicle_views`: every heard vehicle in the world frame (ENU, m) with its heading, tracking error, link
+  figures and whether it is lost (:func:`gcs.mission.watch.lost`), for the live map and the per-vehicle panel.
 - :class:`LiveFeed`: per WebSocket connection, each live mission's current picture (leader, the planned segment
-  of the current cycle) and only what is new since the last frame of the growing series (flown trails, J1-J4
-  and planning-cycle time per cycle, formation distance error over time), so a frame stays small at 10+ Hz.
+  of the latest cycle) and only what is new since its last frame of the growing series, so a frame stays small
+  at 10+ Hz. All plain JSON-ready dicts.
 """
 
 from __future__ import annotations
@@ -17,14 +19,15 @@ from typing import Any
 
 import numpy as np
 
-from gcs.core import clock
+from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame, yaw_ned_to_enu
 from gcs.core.metrics import FORMATION_TOLERANCE, pairwise_distance_error
 from gcs.core.scenario import GeodeticOrigin, Scenario
+from gcs.mission.snapshot import MissionSnapshot, State
+from gcs.mission.watch import lost
 
 TRAIL_PERIOD = 0.1  # s between trail and formation-error samples sent to the console
 SEGMENT_POINTS = 11  # points of the current 100-point planned segment sent (ends included)
-LOST_AFTER = 3.0  # s without a heartbeat: the vehicle is shown lost (the summary's "connected" uses the same)
 BUDGET_S = 0.1  # the planner's real-time budget per cycle
 
 
@@ -72,7 +75,50 @@ def _world(state, origin: GeodeticOrigin, frame, now: float) -> tuple[list | Non
     return _r(frame.to_world(state.position_ned)), yaw
 
 
-def vehicle_views(station, executors: dict, origin: GeodeticOrigin | None = None) -> list[dict[str, Any]]:
+def vehicle_summary(state, now: float, lost_timeout: float) -> dict[str, Any]:
+    """What the API shows of a vehicle: its state's summary, and whether it is connected (not lost)."""
+    return {"sysid": state.sysid, "connected": lost(state, now, lost_timeout) is None} | state.summary(now)
+
+
+class LiveMission:
+    """One mission as its snapshots told it (:meth:`add` each as it is published)."""
+
+    def __init__(self, snapshot: MissionSnapshot):
+        self.snapshot = snapshot
+        self.costs: list = []  # per cycle: J1..J4
+        self.cycle_ms: list = []
+        self.leader_ends: list = []  # per cycle: where its leader segment ends
+        self.t: list = []  # per trail sample: s from the flight's first sample
+        self.trails: list = []  # (N, 3) positions
+        self.formation_error: list = []  # m: the worst pair's distance error
+        self.tracking_error: list = []  # m: the worst vehicle's distance from its planned point
+        self._t0: float | None = None
+        self._next_t = -math.inf
+
+    def add(self, snapshot: MissionSnapshot) -> None:
+        self.snapshot = snapshot
+        c = snapshot.cycles
+        self.costs += _r(c.costs, 4)
+        self.cycle_ms += [round(s * 1e3, 2) for s in c.seconds.tolist()]
+        self.leader_ends += _r(c.leader_ends)
+        s = snapshot.samples
+        picks = []
+        for k, t in enumerate(s.time.tolist()):
+            self._t0 = t if self._t0 is None else self._t0
+            if t - self._t0 >= self._next_t - 1e-6:
+                picks.append(k)
+                self._next_t = t - self._t0 + TRAIL_PERIOD
+        if picks:
+            pos, tgt = s.positions[picks], s.targets[picks]
+            pair = pairwise_distance_error(pos, tgt).max(axis=1) if pos.shape[1] > 1 else np.zeros(len(picks))
+            self.t += _r(s.time[picks] - self._t0, 2)
+            self.trails += _r(pos)
+            self.formation_error += _r(pair, 3)
+            self.tracking_error += _r(np.linalg.norm(pos - tgt, axis=-1).max(axis=1), 3)
+
+
+def vehicle_views(station, views: dict[str, LiveMission], lost_timeout: float,
+                  origin: GeodeticOrigin | None = None) -> list[dict[str, Any]]:
     """Every heard vehicle: world position and heading, type and tracking error when in a live mission.
 
     A vehicle of a mission uses that mission's frame (its origin against the scenario's geodetic origin);
@@ -81,29 +127,27 @@ def vehicle_views(station, executors: dict, origin: GeodeticOrigin | None = None
     now = clock.now()
     origin = origin or GeodeticOrigin()
     owner: dict[int, tuple] = {}
-    for mid, ex in executors.items():  # later missions win: the newest is the one flying
-        frames = getattr(ex, "frames", None)
-        for k, v in enumerate(ex.scenario.formation.vehicles):
-            owner[v.sysid] = (mid, ex, k, None if frames is None else frames[k], v.type)
+    for mid, view in views.items():  # later missions win: the newest is the one flying
+        s = view.snapshot
+        for k, v in enumerate(s.scenario.formation.vehicles):
+            owner[v.sysid] = (mid, s, k, None if s.frames is None else s.frames[k], v.type)
     out = []
     for sysid, vehicle in sorted(station.vehicles.items()):
         st = vehicle.state
-        mid, ex, k, frame, vtype = owner.get(sysid, (None, None, None, None, None))
-        pos, yaw = _world(st, ex.scenario.origin if ex is not None else origin, frame, now)
+        mid, s, k, frame, vtype = owner.get(sysid, (None, None, None, None, None))
+        pos, yaw = _world(st, s.scenario.origin if s is not None else origin, frame, now)
         age = st.heartbeat_age(now)
         q = st.quality
         seen = q.received + q.dropped
         error = None
-        if ex is not None and pos is not None and ex.state.value == "flying":
-            point = ex.track.sample(now)
-            if point is not None:
-                error = round(float(np.linalg.norm(np.asarray(pos) - point[0][k])), 3)
+        if s is not None and pos is not None and s.state == State.FLYING and s.segment is not None:
+            error = round(float(np.linalg.norm(np.asarray(pos) - s.segment.at(now)[k])), 3)
         out.append({
             "sysid": sysid, "type": vtype, "mission": mid, "pos": pos,
             "yaw": None if yaw is None else round(yaw, 3),
-            "lost": not math.isfinite(age) or age >= LOST_AFTER,
+            "lost": lost(st, now, lost_timeout) is not None,
             "heartbeat_age_s": None if not math.isfinite(age) else round(age, 2),
-            "armed": st.armed, "mode": st.mode_name, "landed": _landed(st.landed_state),
+            "armed": st.armed, "mode": st.mode_name, "landed": px4.LANDED_NAMES.get(st.landed_state, "?"),
             "battery_pct": st.battery_remaining, "battery_v": st.battery_voltage,
             "tracking_error_m": error,
             "packet_loss": None if seen == 0 else round(q.dropped / seen, 4),
@@ -112,64 +156,41 @@ def vehicle_views(station, executors: dict, origin: GeodeticOrigin | None = None
     return out
 
 
-def _landed(code: int) -> str:
-    from gcs.link.state import LANDED_NAMES
-    return LANDED_NAMES.get(code, "?")
-
-
 # ---------------------------------------------------------------------------------------------- live missions
 class LiveFeed:
     """One console connection's view of the live missions: the whole history on the first frame, then only
-    what is new. ``frame(executors)`` -> list of per-mission dicts."""
+    what is new. ``frame(views)`` -> list of per-mission dicts."""
 
     def __init__(self):
-        self.cursor: dict[str, dict[str, int]] = {}
+        self.cursor: dict[str, dict] = {}
 
-    def frame(self, executors: dict) -> list[dict[str, Any]]:
-        return [self.mission(mid, ex) for mid, ex in executors.items()]
+    def frame(self, views: dict[str, LiveMission]) -> list[dict[str, Any]]:
+        return [self.mission(mid, view) for mid, view in views.items()]
 
-    def mission(self, mid: str, ex) -> dict[str, Any]:
-        c = self.cursor.setdefault(mid, {"sample": 0, "cycle": 0, "next_t": -math.inf})
-        r = ex.record
-        out: dict[str, Any] = {"id": mid, "state": ex.state.value, "reason": ex.reason,
-                               "progress": ex.progress.as_dict(), "reset": c["cycle"] == 0 and c["sample"] == 0}
-        if c.get("scene_lift") != getattr(ex, "lift", 0.0):
-            c["scene_lift"] = getattr(ex, "lift", 0.0)
-            out["scene"] = scene(ex.scenario, c["scene_lift"])
-        # growing per-cycle series: J1..J4 and the cycle time
-        n_cycles = min(len(r.costs), len(r.leader))
+    def mission(self, mid: str, view: LiveMission) -> dict[str, Any]:
+        c = self.cursor.setdefault(mid, {"sample": 0, "cycle": 0})
+        s = view.snapshot
+        out: dict[str, Any] = {"id": mid, "state": s.state.value, "reason": s.reason,
+                               "progress": s.progress.as_dict(), "reset": c["cycle"] == 0 and c["sample"] == 0}
+        if c.get("scene_lift") != s.lift:
+            c["scene_lift"] = s.lift
+            out["scene"] = scene(s.scenario, s.lift)
+        n_cycles = len(view.costs)  # the growing per-cycle series: J1..J4 and the cycle time
         if n_cycles > c["cycle"]:
-            times = r.cycle_seconds
-            ks = range(c["cycle"], n_cycles)
-            out["cycles"] = {"first": c["cycle"],
-                             "costs": [_r(r.costs[k], 4) for k in ks],
-                             "cycle_ms": [round(times[k] * 1e3, 2) if k < len(times) else None for k in ks],
-                             "leader": [_r(r.leader[k][-1]) for k in ks]}
+            ks = slice(c["cycle"], n_cycles)
+            out["cycles"] = {"first": c["cycle"], "costs": view.costs[ks], "cycle_ms": view.cycle_ms[ks],
+                             "leader": view.leader_ends[ks]}
             c["cycle"] = n_cycles
-        # growing per-sample series: trails and the formation distance error, thinned to TRAIL_PERIOD
-        n = min(len(r.time), len(r.state), len(r.targets))
-        if n > c["sample"] and n:
-            t0 = r.time[0]
-            picks = []
-            for k in range(c["sample"], n):
-                if r.time[k] - t0 >= c["next_t"] - 1e-6:
-                    picks.append(k)
-                    c["next_t"] = r.time[k] - t0 + TRAIL_PERIOD
-            if picks:
-                pos = np.array([r.state[k][:, :3] for k in picks])
-                tgt = np.array([r.targets[k] for k in picks])
-                pair = pairwise_distance_error(pos, tgt).max(axis=1) if pos.shape[1] > 1 else np.zeros(len(picks))
-                out["samples"] = {"t": _r([r.time[k] - t0 for k in picks], 2), "pos": _r(pos),
-                                  "formation_error_m": _r(pair, 3),
-                                  "tracking_error_m": _r(np.linalg.norm(pos - tgt, axis=-1).max(axis=1), 3)}
+        n = len(view.t)  # the growing per-sample series: trails and the formation and tracking errors
+        if n > c["sample"]:
+            ks = slice(c["sample"], n)
+            out["samples"] = {"t": view.t[ks], "pos": view.trails[ks], "formation_error_m": view.formation_error[ks],
+                              "tracking_error_m": view.tracking_error[ks]}
             c["sample"] = n
-        # the current picture: the leader's planned segment and every vehicle's, of the latest cycle
-        if r.leader:
-            seg = np.asarray(r.leader[-1])
-            idx = np.linspace(0, len(seg) - 1, SEGMENT_POINTS).round().astype(int)
-            out["leader"] = _r(seg[-1])
-            out["segment"] = {"leader": _r(seg[idx])}
-            targets = ex.track.latest
-            if targets is not None:
-                out["segment"]["vehicles"] = _r(np.swapaxes(np.asarray(targets)[idx], 0, 1))
+        if s.segment is not None:  # the current picture: the leader's planned segment and every vehicle's
+            seg = s.segment
+            idx = np.linspace(0, len(seg.leader) - 1, SEGMENT_POINTS).round().astype(int)
+            out["leader"] = _r(seg.leader[-1])
+            out["segment"] = {"leader": _r(seg.leader[idx]),
+                              "vehicles": _r(np.swapaxes(seg.vehicles[idx], 0, 1))}
         return out

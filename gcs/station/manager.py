@@ -26,11 +26,13 @@ from pathlib import Path
 from gcs.core import px4
 from gcs.core.plots import plot_mission
 from gcs.core.scenario import Scenario, parse_scenario
-from gcs.link.station import GroundStation, read_params
+from gcs.link.station import GroundStation
 from gcs.logs.tlog import TlogRecorder
-from gcs.mission.executor import TERMINAL, MissionExecutor, State
+from gcs.mission.executor import MissionExecutor
 from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.settings import MissionSettings
+from gcs.mission.snapshot import TERMINAL, MissionSnapshot, State
+from gcs.station.live import LiveMission
 from gcs.station.oplog import MissionLog, mission_context
 from gcs.station.request_worker import start_request_worker, validate_and_store
 from gcs.station.store import Store
@@ -70,7 +72,8 @@ class MissionManager:
         thread's wall time would jump the virtual clock by a different amount each run."""
         self.station, self.store, self.settings, self.runs = station, store, settings, Path(runs)
         self.planner, self.plots, self.station_loop = planner, plots, station_loop
-        self.live: dict[str, MissionExecutor] = {}
+        self.live: dict[str, MissionExecutor] = {}  # what it flies, to start and abort
+        self.views: dict[str, LiveMission] = {}  # what it tells: each mission as its snapshots say
         self._records: dict[str, asyncio.Task] = {}  # finished missions' records being written
         self._closing: set[asyncio.Task] = set()  # finished missions whose plot is being drawn
         self._asking: set[asyncio.Task] = set()  # started missions' vehicles asked for their airframes
@@ -108,15 +111,16 @@ class MissionManager:
         row = await self.stored(self.store.get, mission_id)
         if row is None:
             raise MissionNotFoundError(mission_id)
-        ex = self.live.get(mission_id)
-        row["progress"] = ex.progress.as_dict() if ex is not None else None
+        view = self.views.get(mission_id)
+        row["progress"] = view.snapshot.progress.as_dict() if view is not None else None
         return row
 
     async def summaries(self, limit: int, offset: int) -> tuple[int, list[dict]]:
         return await self.stored(self.store.summaries, limit, offset)
 
     def busy_vehicles(self) -> dict[int, str]:
-        return {sysid: mid for mid, ex in self.live.items() if ex.state not in TERMINAL for sysid in ex.sysids}
+        return {v.sysid: mid for mid, view in self.views.items() if view.snapshot.state not in TERMINAL
+                for v in view.snapshot.scenario.formation.vehicles}
 
     async def start(self, mission_id: str) -> None:
         row = await self.get(mission_id)
@@ -127,15 +131,16 @@ class MissionManager:
         taken = sorted({busy[v.sysid] for v in scenario.formation.vehicles if v.sysid in busy})
         if taken:
             raise MissionConflictError(f"vehicles of this mission fly mission {', '.join(taken)}")
+        view = LiveMission(MissionSnapshot.first(scenario))
         ex = MissionExecutor(scenario, self.station, self.settings, functools.partial(self._transition, mission_id),
                              land=row["options"].get("land", False), planner=self.planner,
-                             station_loop=self.station_loop)
+                             station_loop=self.station_loop, on_snapshot=view.add)
         problems = ex.check()
         if problems:
             raise MissionConflictError("; ".join(problems))
         recorder = TlogRecorder(self.runs / mission_id)
         self.station.taps.append(recorder.write)
-        self.live[mission_id] = ex
+        self.live[mission_id], self.views[mission_id] = ex, view
         mission_log = MissionLog(recorder.folder / "mission.log", mission_id, ex.sysids)
         with mission_context(mission_id):  # the mission's tasks, and every task they start, log with its id
             ex.start().add_done_callback(lambda _: self._done(mission_id, ex, recorder, mission_log))
@@ -149,7 +154,7 @@ class MissionManager:
         records: the log then says what flew (gcs learn reads SYS_AUTOSTART and the gains from it), as a QGroundControl
         log does with its parameter download."""
         for v in ex.vehicles:
-            await read_params(v, ("SYS_AUTOSTART", *px4.LIMIT_PARAMS, *px4.GAIN_PARAMS))
+            await px4.read_params(v, ("SYS_AUTOSTART", *px4.LIMIT_PARAMS, *px4.GAIN_PARAMS))
 
     def _startable(self, mission_id: str, row: dict) -> None:
         if row["state"] != State.QUEUED or mission_id in self.live:

@@ -23,11 +23,11 @@ from pathlib import Path
 
 from gcs.core import clock
 from gcs.core.settings import LogLevel
-from gcs.station.live import LOST_AFTER
+from gcs.mission.watch import lost
 
 NONE = "-"  # a record's mission or vehicle where it has none
 FORMAT = "%(asctime)s.%(msecs)03dZ %(levelname)s %(name)s mission=%(mission)s sysid=%(sysid)s %(message)s"
-WATCH_PERIOD = 0.5  # s between looks at the vehicles' heartbeats: a loss is logged within this of LOST_AFTER
+WATCH_PERIOD = 0.5  # s between looks at the vehicles: a loss is logged within this of the lost timeout
 ROOT = logging.getLogger("gcs")
 _mission = contextvars.ContextVar("mission", default=NONE)
 log = logging.getLogger(__name__)
@@ -102,20 +102,19 @@ class MissionLog(logging.FileHandler):
         super().close()
 
 
-async def watch_vehicles(station, lost_after: float = LOST_AFTER) -> None:
-    """Log every vehicle of ``station`` when first heard, when silent for ``lost_after`` s (as the console shows it
-    lost) and when heard again; runs until cancelled."""
-    lost: dict[int, bool] = {}
+async def watch_vehicles(station, lost_timeout: float) -> None:
+    """Log every vehicle of ``station`` when first heard, when lost (:func:`gcs.mission.watch.lost`, after
+    ``lost_timeout`` s: as the missions and the console judge it) and when heard again; runs until cancelled."""
+    gone: dict[int, bool] = {}
     while True:
         now = clock.now()
         for sysid, vehicle in list(station.vehicles.items()):
-            age = vehicle.state.heartbeat_age(now)
-            gone = age >= lost_after
-            if sysid not in lost:
+            why = lost(vehicle.state, now, lost_timeout)
+            if sysid not in gone:
                 log.info("vehicle %d found on %s", sysid, vehicle.link.url, extra={"sysid": sysid})
-            elif gone and not lost[sysid]:
-                log.warning("vehicle %d lost: no heartbeat for %.1f s", sysid, age, extra={"sysid": sysid})
-            elif lost[sysid] and not gone:
+            elif why is not None and not gone[sysid]:
+                log.warning("vehicle %d lost: %s", sysid, why, extra={"sysid": sysid})
+            elif gone[sysid] and why is None:
                 log.info("vehicle %d heard again", sysid, extra={"sysid": sysid})
-            lost[sysid] = gone
+            gone[sysid] = why is not None
         await asyncio.sleep(WATCH_PERIOD)

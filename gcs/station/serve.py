@@ -86,7 +86,8 @@ class Server:
         # allocations
         gc.freeze()
         await self.station.start()
-        watch = asyncio.get_running_loop().create_task(oplog.watch_vehicles(self.station))
+        lost_timeout = self.config.mission.lost_timeout
+        watch = asyncio.get_running_loop().create_task(oplog.watch_vehicles(self.station, lost_timeout))
         try:
             await self.uvicorn.serve()
         finally:

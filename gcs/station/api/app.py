@@ -27,12 +27,12 @@ from starlette.routing import Match
 
 from gcs.core import clock
 from gcs.core.scenario import Scenario, ScenarioError
-from gcs.mission.executor import TERMINAL
+from gcs.mission.snapshot import TERMINAL
 from gcs.station.api.auth import require_token, websocket_allowed
 from gcs.station.api.browser import BrowserGuard
 from gcs.station.api.documents import JSON_TYPES, YAML_TYPES, DocumentError
 from gcs.station.api.errors import LogErrors
-from gcs.station.live import LiveFeed, vehicle_views
+from gcs.station.live import LiveFeed, LiveMission, vehicle_summary, vehicle_views
 from gcs.station.manager import MissionConflictError, MissionManager, MissionNotFoundError
 from gcs.station.request_worker import document_scene
 
@@ -211,8 +211,8 @@ async def abort_mission(mission_id: str, manager: Manager):
 async def get_scene(mission_id: str, manager: Manager) -> dict[str, Any]:
     """The mission's map, obstacles, target and formation in the world frame (what the console draws)."""
     row = await _mission(manager, mission_id)
-    lift = getattr(manager.live.get(mission_id), "lift", 0.0)
-    return await _json(await manager.work(document_scene, row["document"], lift))
+    view = manager.views.get(mission_id)
+    return await _json(await manager.work(document_scene, row["document"], 0.0 if view is None else view.snapshot.lift))
 
 
 @router.get("/missions/{mission_id}/files/{name}", response_class=FileResponse,
@@ -225,8 +225,8 @@ async def get_file(mission_id: str, name: Literal["flight.tlog", "result.json", 
     row = await _mission(manager, mission_id)
     folder = manager.runs / mission_id
     path = folder / name
-    live = manager.live.get(mission_id)
-    if live is not None and (live.state not in TERMINAL or row["state"] not in TERMINAL_NAMES):
+    view = manager.views.get(mission_id)
+    if view is not None and (view.snapshot.state not in TERMINAL or row["state"] not in TERMINAL_NAMES):
         raise HTTPException(404, f"mission {mission_id} is still {row['state']}: {name} is written at its end")
     if row["state"] == "queued":
         raise HTTPException(404, f"mission {mission_id} is queued: nothing is recorded before it starts")
@@ -240,7 +240,8 @@ async def get_file(mission_id: str, name: Literal["flight.tlog", "result.json", 
 
 @router.get("/vehicles")
 async def list_vehicles(manager: Manager) -> list[dict[str, Any]]:
-    return manager.station.snapshot(clock.now())
+    now, timeout = clock.now(), manager.settings.lost_timeout
+    return [vehicle_summary(v.state, now, timeout) for _, v in sorted(manager.station.vehicles.items())]
 
 
 @router.get("/vehicles/{sysid}", responses={404: {"description": "no such vehicle"}})
@@ -248,7 +249,7 @@ async def get_vehicle(sysid: int, manager: Manager) -> dict[str, Any]:
     v = manager.station.vehicles.get(sysid)
     if v is None:
         raise HTTPException(404, f"no vehicle with sysid {sysid} has been heard")
-    return v.state.summary(clock.now())
+    return vehicle_summary(v.state, clock.now(), manager.settings.lost_timeout)
 
 
 @router.get("/health", response_model=Health)
@@ -256,10 +257,11 @@ async def health(manager: Manager):
     return Health(status="ok", vehicles=len(manager.station.vehicles), live_missions=len(manager.busy_vehicles()))
 
 
-def _console_missions(manager: MissionManager) -> dict:
+def _console_missions(manager: MissionManager) -> dict[str, LiveMission]:
     """The live missions the console shows: every one not yet ended, and the newest."""
-    items = list(manager.live.items())
-    return {mid: ex for k, (mid, ex) in enumerate(items) if ex.state not in TERMINAL or k == len(items) - 1}
+    items = list(manager.views.items())
+    return {mid: view for k, (mid, view) in enumerate(items)
+            if view.snapshot.state not in TERMINAL or k == len(items) - 1}
 
 
 async def telemetry(ws: WebSocket):
@@ -295,13 +297,13 @@ async def _stream(ws: WebSocket) -> None:
     due = clock.now()
     try:
         while True:
-            frame = {"time": clock.wall(), "vehicles": manager.station.snapshot(clock.now()),
-                     "missions": [{"id": mid, "state": ex.state.value, "progress": ex.progress.as_dict()}
-                                  for mid, ex in manager.live.items()]}
+            frame = {"time": clock.wall(), "vehicles": await list_vehicles(manager),
+                     "missions": [{"id": mid, "state": s.state.value, "progress": s.progress.as_dict()}
+                                  for mid, s in ((m, v.snapshot) for m, v in manager.views.items())]}
             if feed is not None:
                 live = _console_missions(manager)
-                origin = next((ex.scenario.origin for ex in reversed(live.values())), None)
-                frame["views"] = vehicle_views(manager.station, live, origin)
+                origin = next((view.snapshot.scenario.origin for view in reversed(live.values())), None)
+                frame["views"] = vehicle_views(manager.station, live, manager.settings.lost_timeout, origin)
                 frame["live"] = feed.frame(live)
             await ws.send_json(frame)
             due = max(due + period, clock.now() - period)  # on schedule; never a burst after a stall

@@ -1,0 +1,138 @@
+"""Whether a fleet can fly a mission now, vehicle by vehicle: heard and trusted, up, a PX4 quadrotor of its
+type's airframe whose limits allow the plan, flying the gains its type's response model was learned with,
+armable, disarmed, and standing at its formation start.
+
+Every problem of every vehicle is found in one look, so that an operator mends them all before the next try.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+
+import numpy as np
+from pymavlink.dialects.v20.common import MAV_AUTOPILOT_PX4, MAV_STATE_BOOT, MAV_STATE_UNINIT, MAV_TYPE_QUADROTOR
+
+from gcs.core import clock, px4
+from gcs.core.methods import model_file, predictor_of
+from gcs.core.scenario import Scenario
+from gcs.core.settings import settings
+from gcs.core.vehicle_types import VehicleType
+from gcs.mission.fleet import Station, VehicleView
+from gcs.mission.settings import MissionSettings
+from gcs.mission.watch import lost
+from gcs.prediction.response import ResponseModel, ResponseModelError
+
+GAIN_TOLERANCE = 1e-3  # relative: PX4 keeps its gains as float32 (0.95 reads 0.949999988)
+
+
+class Preflight:
+    """The checks of one mission's vehicles against its scenario and settings."""
+
+    def __init__(self, scenario: Scenario, station: Station, settings: MissionSettings, types: list[VehicleType]):
+        self.scenario, self.station, self.settings, self.types = scenario, station, settings, types
+        self.sysids = [v.sysid for v in scenario.formation.vehicles]
+        self.learned_gains = learned_gains(scenario, types)
+
+    async def read_gains(self) -> None:
+        """PX4's position-controller gains of each vehicle whose type's response model was learned with the gains its
+        logs gave; a vehicle that does not answer goes unchecked."""
+        for sysid, vtype in zip(self.sysids, self.types, strict=True):
+            v = self.station.vehicles.get(sysid)  # one not heard is the checks' to report
+            if v is not None:
+                await px4.read_params(v, self.learned_gains.get(vtype.name, {}))
+
+    def results(self) -> dict[int, list[str]]:
+        """Every vehicle's problems, by sysid (an empty list: it can fly)."""
+        now = clock.now()
+        return {sysid: self._vehicle(sysid, start, vtype, now)
+                for sysid, start, vtype in zip(self.sysids, self.scenario.starts(), self.types, strict=True)}
+
+    def problems(self) -> list[str]:
+        """Why these vehicles cannot fly this mission now (empty: they can)."""
+        return [p for found in self.results().values() for p in found]
+
+    def _vehicle(self, sysid: int, start: np.ndarray, vtype: VehicleType, now: float) -> list[str]:
+        v = self.station.vehicles.get(sysid)
+        why = "never heard" if v is None else lost(v.state, now, self.settings.lost_timeout)
+        signing = self.station.signing_problem(sysid, why is None)
+        if signing is not None or why is not None:
+            return [signing or f"vehicle {sysid} is not connected: {why}"]
+        st = v.state
+        if st.system_status in (MAV_STATE_UNINIT, MAV_STATE_BOOT):  # PX4 before its estimator and checks are up
+            state = px4.STATE_NAMES[st.system_status].upper()
+            return [f"vehicle {sysid} is not ready: it reports {state} while disarmed, as PX4 does while its "
+                    "pre-flight checks fail" if st.booted else f"vehicle {sysid} is still starting up ({state})"]
+        problems = []  # what else it lacks (home, pre-arm, airframe) above is the start-up's doing
+        if st.autopilot != MAV_AUTOPILOT_PX4 or st.vehicle_type != MAV_TYPE_QUADROTOR:
+            problems.append(f"vehicle {sysid} is not a PX4 quadrotor (autopilot {st.autopilot}, "
+                            f"type {st.vehicle_type})")
+        if vtype.autostart is not None:
+            airframe = st.params.get("SYS_AUTOSTART", (None,))[0]
+            if airframe != vtype.autostart:
+                problems.append(f"vehicle {sysid} is not a {vtype.name}: its SYS_AUTOSTART is "
+                                f"{'unknown' if airframe is None else airframe}, {vtype.name}'s is "
+                                f"{vtype.autostart} (if it is one, set the type's autostart to its airframe in "
+                                "a type folder of your own (FORMATION_GCS_VEHICLE_TYPES), or leave autostart out "
+                                "to fly without this check)")
+        if vtype.px4 is not None:
+            problems += self._beyond_limits(sysid, st, vtype)
+        problems += self._stale_response(sysid, st, vtype)
+        if not st.prearm_ok:
+            problems.append(f"vehicle {sysid} is not armable (pre-arm checks failing)")
+        if st.armed:
+            problems.append(f"vehicle {sysid} is already armed")
+        frame = st.frame(self.scenario.origin)
+        pos = None if frame is None else st.world_state(frame, now)
+        if pos is None:
+            return [*problems, f"vehicle {sysid} has no home position or local position yet"]
+        gap = float(np.linalg.norm(pos[:2] - start[:2]))
+        if gap > self.settings.start_tolerance:
+            problems.append(f"vehicle {sysid} is {gap:.1f} m from its formation start "
+                            f"({start[0]:.1f}, {start[1]:.1f}), more than {self.settings.start_tolerance} m")
+        return problems
+
+    def _beyond_limits(self, sysid: int, st: VehicleView, vtype: VehicleType) -> list[str]:
+        """Where this mission's plan for a type PX4 flies goes past the limits the vehicle reported (MPC_*)."""
+        p = vtype.position
+        plans = {  # PX4's limit: (what the plan asks, its verb and unit, the setting that asks it)
+            "MPC_XY_VEL_MAX": (self.scenario.planner.step_range.high * 1e3, "flies", "m/s",
+                               "planner.step_range.high (m per ms)"),
+            "MPC_Z_VEL_MAX_UP": (p.climb_rate, "climbs", "m/s", "the type's position.max_climb_rate"),
+            "MPC_Z_VEL_MAX_DN": (p.descent_rate, "descends", "m/s", "the type's position.max_descent_rate"),
+            "MPC_TILTMAX_AIR": (p.max_tilt_deg, "tilts", "deg", "the type's position.max_tilt_deg")}
+        problems = []
+        for name in px4.LIMIT_PARAMS:
+            planned, verb, unit, setting = plans[name]
+            limit = st.params.get(name, (None,))[0]
+            if limit is not None and planned > limit + 1e-6:
+                problems.append(f"vehicle {sysid} {verb} at most {limit:g} {unit} ({name}), but this mission plans "
+                                f"its {vtype.name} for {planned:g} {unit}: lower {setting} or raise {name}")
+        return problems
+
+    def _stale_response(self, sysid: int, st: VehicleView, vtype: VehicleType) -> list[str]:
+        """Where the vehicle flies other position-controller gains than its type's response model was learned with:
+        that model predicts another vehicle."""
+        learned = self.learned_gains.get(vtype.name, {})
+        flown = {name: st.params[name][0] for name in learned if name in st.params}
+        off = [f"{name} {flown[name]:g} (learned with {learned[name]:g})" for name in flown
+               if not math.isclose(flown[name], learned[name], rel_tol=GAIN_TOLERANCE)]
+        if not off:
+            return []
+        return [f"vehicle {sysid} flies {', '.join(off)}: the {vtype.name} response model was learned from logs "
+                "flown with other position-controller gains; learn it again from logs flown with these (gcs learn)"]
+
+
+def learned_gains(scenario: Scenario, types: list[VehicleType]) -> dict[str, dict[str, float]]:
+    """Per vehicle type the mission predicts with a learned response, the PX4 gains that response was learned with
+    (where it was: gcs.prediction.response.fit); a model that cannot be read is the planner's to refuse."""
+    if predictor_of(scenario.planner.method, scenario.planner.predictor) != "response":
+        return {}
+    found = {}
+    for vtype in types:
+        with contextlib.suppress(OSError, ResponseModelError):
+            gains = ResponseModel.load(settings().find_model(model_file("response", vtype.name))).record.get(
+                "gains_from_logs")
+            if gains:
+                found[vtype.name] = gains
+    return found
