@@ -124,10 +124,12 @@ def edges(root: Path) -> list[Edge]:
     out = []
     for module, path in paths.items():
         tree = ast.parse(path.read_text(), filename=str(path))
+        seen = set()  # ``from a import b, c`` is one import of module a
         for line, name in imports(tree, module, path.name == "__init__.py"):
             while name and name not in paths:
                 name = name.rpartition(".")[0]
-            if name and name != module:
+            if name and name != module and (line, name) not in seen:
+                seen.add((line, name))
                 out.append(Edge(str(path.relative_to(root)), line, module, name))
     return out
 
