@@ -9,6 +9,7 @@ every obstacle, known vehicle types, memory limits). Every problem comes back as
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -174,6 +175,24 @@ class Scenario(_Strict):
     target: Vec3
     planner: PlannerSettings = PlannerSettings()
 
+    @model_validator(mode="before")
+    @classmethod
+    def _shape_faces_the_target(cls, data):
+        """A formation given as a shape with no heading faces from the leader's start toward the target. Anything
+        malformed is left as it came, for the validation proper to name."""
+        formation = data.get("formation") if isinstance(data, dict) else None
+        shape = formation.get("shape") if isinstance(formation, dict) else None
+        if not isinstance(shape, dict) or "heading_deg" in shape:
+            return data
+        try:
+            start, target = formation.get("leader_start", [0, 0, 0]), data["target"]
+            heading = math.degrees(math.atan2(float(target[1]) - float(start[1]), float(target[0]) - float(start[0])))
+        except (KeyError, TypeError, ValueError, IndexError):
+            return data
+        if not math.isfinite(heading):
+            return data
+        return {**data, "formation": {**formation, "shape": {**shape, "heading_deg": round(heading, 6)}}}
+
     def starts(self) -> np.ndarray:
         """Nominal start of every vehicle: leader start plus its offset (N, 3)."""
         return np.asarray(self.formation.leader_start) + self.formation.offsets
@@ -195,7 +214,9 @@ def semantic_errors(s: Scenario, known_types: dict[str, VehicleType]) -> list[tu
         errors.append(("map.resolution", f"{s.map.shape} = {cells:,} grid cells exceeds the {MAX_CELLS:,} limit; "
                        "use a coarser resolution or a smaller map"))
     points = [("target", s.target), ("formation.leader_start", s.formation.leader_start)]
-    points += [(f"formation.vehicles.{k}.offset", p) for k, p in enumerate(s.starts().tolist())]
+    shape = s.formation.shape  # a shape's vehicles are named by their slot in it, not by a field never written
+    points += [(f"formation.shape (slot {k}, sysid {v.sysid})" if shape else f"formation.vehicles.{k}.offset", p)
+               for k, (v, p) in enumerate(zip(s.formation.vehicles, s.starts().tolist(), strict=True))]
     for loc, p in points:
         if not s.map.contains(p):
             errors.append((loc, f"{_fmt(p)} lies outside the map {_fmt(s.map.min)}..{_fmt(s.map.max)}"))
@@ -205,10 +226,13 @@ def semantic_errors(s: Scenario, known_types: dict[str, VehicleType]) -> list[tu
                 where = "inside" if gap == 0 else f"{gap:.2f} m from"
                 errors.append((loc, f"{_fmt(p)} is {where} obstacles.{k}, within the safety distance "
                                f"{s.safety_distance} m"))
+    unknown = {}  # where a type was given -> its name: each vehicle's field, or the shape's types once a name
     for k, v in enumerate(s.formation.vehicles):
         if v.type not in known_types:
-            errors.append((f"formation.vehicles.{k}.type",
-                           f"unknown vehicle type {v.type!r} (known: {', '.join(sorted(known_types))})"))
+            where = ("formation.shape.types", v.type) if shape else (f"formation.vehicles.{k}.type",)
+            unknown.setdefault(where, v.type)
+    errors += [(where[0], f"unknown vehicle type {name!r} (known: {', '.join(sorted(known_types))})")
+               for where, name in unknown.items()]
     errors += _missing_models(s)
     return errors
 

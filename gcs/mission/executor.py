@@ -122,8 +122,9 @@ class MissionExecutor:
         """The next snapshot: the state, the progress, ``segment`` if a cycle gave one, what was flown since."""
         s = self.snapshot
         samples, cycles = self.record.since(s, len(self.sysids))
-        self.snapshot = s.next(state=self.state, reason=self.reason, progress=copy.copy(self.progress),
-                               lift=self.lift, frames=None if self.frames is None else tuple(self.frames),
+        self.snapshot = s.next(scenario=self.scenario, state=self.state, reason=self.reason,
+                               progress=copy.copy(self.progress), lift=self.lift,
+                               frames=None if self.frames is None else tuple(self.frames),
                                segment=segment or s.segment, samples=samples, cycles=cycles)
         if self.on_snapshot is not None:
             self.on_snapshot(self.snapshot)
@@ -163,6 +164,7 @@ class MissionExecutor:
     # ------------------------------------------------------------------ preflight
     async def _preflight(self) -> None:
         await self.preflight.read_gains()
+        self.scenario = self.preflight.assign_slots()
         problems = self.check()
         if problems:
             raise MissionError("; ".join(problems))

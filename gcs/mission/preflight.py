@@ -14,6 +14,7 @@ import numpy as np
 from pymavlink.dialects.v20.common import MAV_AUTOPILOT_PX4, MAV_STATE_BOOT, MAV_STATE_UNINIT, MAV_TYPE_QUADROTOR
 
 from gcs.core import clock, px4
+from gcs.core.formation import assign_slots
 from gcs.core.methods import model_file, predictor_of
 from gcs.core.scenario import Scenario
 from gcs.core.settings import settings
@@ -42,11 +43,33 @@ class Preflight:
             if v is not None:
                 await px4.read_params(v, self.learned_gains.get(vtype.name, {}))
 
+    def assigned(self) -> Scenario:
+        """The scenario with a shape's slots given to the vehicles by the least total distance from where they stand
+        (:func:`gcs.core.formation.assign_slots`); a formation given vehicle by vehicle, or one whose vehicles do not
+        all report a position yet, as it is."""
+        if self.scenario.formation.shape is None:
+            return self.scenario
+        now, here = clock.now(), []
+        for sysid in self.sysids:
+            v = self.station.vehicles.get(sysid)
+            frame = None if v is None else v.state.frame(self.scenario.origin)
+            state = None if frame is None else v.state.world_state(frame, now)
+            if state is None:
+                return self.scenario
+            here.append(state[:3])
+        slots = assign_slots(np.array(here), self.scenario.starts())
+        return self.scenario.model_copy(update={"formation": self.scenario.formation.with_slots(slots)})
+
+    def assign_slots(self) -> Scenario:
+        """Give the vehicles their slots now (see :meth:`assigned`), for the checks and the flight that follow."""
+        self.scenario = self.assigned()
+        return self.scenario
+
     def results(self) -> dict[int, list[str]]:
-        """Every vehicle's problems, by sysid (an empty list: it can fly)."""
+        """Every vehicle's problems, by sysid (an empty list: it can fly), each judged at the slot it would take."""
         now = clock.now()
         return {sysid: self._vehicle(sysid, start, vtype, now)
-                for sysid, start, vtype in zip(self.sysids, self.scenario.starts(), self.types, strict=True)}
+                for sysid, start, vtype in zip(self.sysids, self.assigned().starts(), self.types, strict=True)}
 
     def problems(self) -> list[str]:
         """Why these vehicles cannot fly this mission now (empty: they can)."""
