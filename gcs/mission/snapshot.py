@@ -115,10 +115,6 @@ class MissionSnapshot:
         samples, cycles = _nothing(len(scenario.formation.vehicles))
         return cls(0, scenario, State.QUEUED, None, Progress(), samples, cycles)
 
-    def next(self, **changes) -> MissionSnapshot:
-        """The following snapshot: ``changes`` on top of this one, with no new samples or cycles unless given."""
-        samples, cycles = _nothing(len(self.scenario.formation.vehicles))
-        samples = dataclasses.replace(samples, first=self.samples.first + len(self.samples.time))
-        cycles = dataclasses.replace(cycles, first=self.cycles.first + len(self.cycles.costs))
-        return dataclasses.replace(self, **({"samples": samples, "cycles": cycles} | changes),
-                                   sequence=self.sequence + 1)
+    def next(self, samples: Samples, cycles: Cycles, **changes) -> MissionSnapshot:
+        """The following snapshot: what was flown since this one (``samples``, ``cycles``), ``changes`` on top."""
+        return dataclasses.replace(self, samples=samples, cycles=cycles, sequence=self.sequence + 1, **changes)

@@ -9,6 +9,7 @@ the operational log reports it, all from one timeout, ``MissionSettings.lost_tim
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 from pymavlink.dialects.v20.common import MAV_SEVERITY_INFO, MAV_STATE_CRITICAL
@@ -34,9 +35,9 @@ def lost(state: VehicleView, now: float, timeout: float) -> str | None:
     ``timeout`` s), or None."""
     age = state.heartbeat_age(now)
     if not age <= timeout:  # never heard: inf
-        return "never heard" if age == float("inf") else f"no heartbeat for {age:.1f} s"
+        return "never heard" if age == math.inf else f"no heartbeat for {age:.1f} s"
     age = state.position_age(now)
-    if timeout < age < float("inf"):
+    if timeout < age < math.inf:
         return f"no position report for {age:.1f} s"
     return None
 
