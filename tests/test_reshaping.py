@@ -10,7 +10,6 @@ from gcs.core.metrics import Mission, table6
 from gcs.core.scenario import parse_scenario
 from gcs.core.settings import GUSTY_WIND
 from gcs.mission.flight_paths import fly_offline
-from gcs.planning.clearance import APART, keep_apart
 from gcs.planning.map_suite import SAFETY, suite_map
 from gcs.planning.planner import Problem
 from gcs.planning.random_fields import PAPER_OFFSETS
@@ -127,7 +126,7 @@ def test_in_gusty_wind_a_column_that_turns_back_as_the_leader_brakes_keeps_its_v
 def test_a_door_as_wide_as_the_formation_plus_twice_the_safety_distance_is_flown_in_a_column_and_left_nominal():
     """The door is 6 m wide: the nominal formation (2 m across) would pass it with its outer vehicles exactly at the
     safety distance. The planned points go through it in a column, all at the safety distance or more, no two nearer
-    each other than their rotor discs and a margin, and the formation arrives nominal."""
+    each other than their separation minimum (their size and a margin), and the formation arrives nominal."""
     s = suite_map("door", 0)
     executor = fly_offline(s, progress=False)
     m = executor.result
@@ -138,30 +137,10 @@ def test_a_door_as_wide_as_the_formation_plus_twice_the_safety_distance_is_flown
     assert m["reached_target"] and not m["collision"]
     assert 0.1 < m["reshaped_share"] < 0.9  # a column for the door, nominal before and after it
     assert planned.min() >= SAFETY  # the points fly the leader's path through the door's middle (3 m from each jamb)
-    i, j = np.triu_indices(len(OFFSETS), 1)
-    apart = np.linalg.norm(targets[:, i] - targets[:, j], axis=-1).min()
     # the blend into the column brings the two vehicles of one side nearer than the nominal 2 m while it lasts; the
-    # points are kept at 0.75 of the spacing and more: 1.71 m measured
-    assert apart >= APART * 2.0
+    # vehicles, where the predictor expects them, are kept their separation minimum apart and more
+    assert m["min_separation_excess_m"] >= 0.0
     np.testing.assert_allclose(targets[-1] - targets[-1, 0], OFFSETS - OFFSETS[0], atol=1e-6)  # restored at the end
-
-
-def test_points_nearer_each_other_than_the_spacing_are_pushed_apart_and_the_nominal_formation_is_not():
-    """Pushed apart smoothly: at the spacing nothing moves; 0.3 m apart becomes 1.52 m after the first round (0.75 of
-    the 2 m spacing, plus the 0.5 m soft band's 0.5 exp(-3.4)) and 1.69 m after the second, which maps it once more;
-    each of the pair moves by half, along the line between them; two on one point part along their nominal offsets."""
-    offsets = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 2.0, 0.0]])
-    np.testing.assert_array_equal(keep_apart(offsets[None], 2.0, offsets)[0], offsets)
-    close = np.array([[[0.0, 0.0, 5.0], [0.3, 0.0, 5.0], [0.0, 9.0, 5.0]]])
-    out = keep_apart(close, 2.0, offsets)[0]
-    gap = np.linalg.norm(out[1] - out[0])
-    once = 1.5 + 0.5 * np.exp((0.3 - 2.0) / 0.5)
-    assert APART * 2.0 < gap == pytest.approx(1.5 + 0.5 * np.exp((once - 2.0) / 0.5), abs=1e-9)
-    np.testing.assert_allclose(out[0] + out[1], close[0, 0] + close[0, 1])  # half each, along x only
-    np.testing.assert_array_equal(out[2], close[0, 2])
-    same = np.array([[[1.0, 1.0, 5.0], [1.0, 1.0, 5.0], [0.0, 9.0, 5.0]]])
-    parted = keep_apart(same, 2.0, offsets)[0]
-    assert parted[1, 0] - parted[0, 0] > APART * 2.0 and parted[0, 1] == parted[1, 1] == 1.0
 
 
 def test_formation_stability_counts_the_intended_shape_not_the_nominal():

@@ -51,7 +51,8 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool,
     ``reshaped_share`` says how much of the flight that shape differed from the nominal one.
     ``min_vehicle_distance_m`` is the least distance between two vehicles over the whole flight (where
     a formation reshapes the blend of its two shapes brings vehicles nearer each other than either
-    shape does). A collision is a vehicle inside an obstacle or two vehicles nearer each other than their reaches
+    shape does); ``min_separation_excess_m`` how far the nearest pair, against its separation minimum (the larger
+    vehicle's size plus the scenario's ``separation_margin``), kept beyond it (below 0: nearer). A collision is a vehicle inside an obstacle or two vehicles nearer each other than their reaches
     (``vehicle_contact``: their propeller tips touch, :attr:`VehicleType.reach`). Reached means settled at the last
     sample without a collision on the way: a flight that hit an obstacle or another vehicle reached nothing, whatever
     it did after. Passing nearer an obstacle than the
@@ -83,7 +84,7 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool,
                                             > RESHAPED))}
     sampled = positions[:: max(1, round(0.01 / mission.step))]  # 10 ms apart sees every hit
     i, j = pair_indices(positions.shape[1])
-    apart = np.linalg.norm(sampled[:, i] - sampled[:, j], axis=-1).min(axis=0)  # (pairs,) each pair's least distance
+    apart = least_distances(sampled, i, j)  # (pairs,) each pair's least distance
     if len(apart):
         row["min_vehicle_distance_m"] = float(apart.min())
     if scenario is not None:
@@ -96,6 +97,9 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool,
         row = {"reached_target": bool(leader_arrived and settled and not collision), "collision": collision,
                "vehicle_contact": contact, "under_safety_distance": bool(gaps.min() < scenario.safety_distance),
                "min_obstacle_clearance_m": float(gaps.min())} | row
+        if len(apart):  # the separation minimum: the larger of two vehicles' sizes (twice the reach) and the margin
+            minimum = 2.0 * np.maximum(reach[i], reach[j]) + scenario.separation_margin
+            row["min_separation_excess_m"] = float((apart - minimum).min())
     if len(mission.cycle_seconds):
         cycle_ms = 1e3 * mission.cycle_seconds
         compute = float(mission.cycle_seconds.sum())
@@ -132,6 +136,17 @@ def paper_stability(pos: np.ndarray, reference: np.ndarray, tolerance: float = F
 def tracking_error(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
     """(T, N) distance from each vehicle to its target point."""
     return np.linalg.norm(pos - target, axis=-1)
+
+
+def least_distances(positions: np.ndarray, i: np.ndarray, j: np.ndarray, chunk: int = 2_000_000) -> np.ndarray:
+    """(pairs,) each pair (i, j)'s least distance over positions (T, N, 3), ``chunk`` pair-samples at a time: a
+    long flight of a large fleet has millions of them."""
+    out = np.full(len(i), np.inf)
+    rows = max(1, chunk // max(len(i), 1))
+    for t in range(0, len(positions), rows):
+        block = positions[t:t + rows]
+        out = np.minimum(out, np.linalg.norm(block[:, i] - block[:, j], axis=-1).min(axis=0, initial=np.inf))
+    return out
 
 
 def pair_indices(n: int) -> tuple[np.ndarray, np.ndarray]:

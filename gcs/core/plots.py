@@ -13,6 +13,24 @@ import matplotlib.pyplot as plt
 from gcs.core.metrics import pair_indices, pairwise_distance_error
 
 
+LEGEND_VEHICLES = 8  # a larger fleet is labelled and coloured by type: 64 entries would hide the plot
+
+
+def vehicle_styles(sysids, types) -> list[dict]:
+    """Each vehicle's line label and colour: by vehicle for a small fleet, by type for a large one (one label each)."""
+    if len(sysids) <= LEGEND_VEHICLES:
+        return [{"label": f"{sid} ({vtype})"} for sid, vtype in zip(sysids, types, strict=True)]
+    names = list(dict.fromkeys(types))
+    seen: set[str] = set()
+    styles = []
+    for vtype in types:
+        first = vtype not in seen
+        seen.add(vtype)
+        styles.append({"color": f"C{names.index(vtype)}",
+                       "label": f"{vtype} ({list(types).count(vtype)} vehicles)" if first else "_nolegend_"})
+    return styles
+
+
 def plot_formation_flight(flight, path: str | Path, title: str = "") -> None:
     """3-D paths (leader dashed, targets thin), per-axis tracking errors, pair distance errors."""
     t, pos, target = flight.time, flight.position, flight.target
@@ -20,8 +38,8 @@ def plot_formation_flight(flight, path: str | Path, title: str = "") -> None:
     grid = fig.add_gridspec(4, 2, width_ratios=[1.2, 1])
     ax3 = fig.add_subplot(grid[:, 0], projection="3d")
     ax3.plot(*flight.leader.T, "k--", lw=1, label="virtual leader")
-    for k, (sid, vtype) in enumerate(zip(flight.sysids, flight.types, strict=True)):
-        line, = ax3.plot(*pos[:, k].T, lw=1.5, label=f"{sid} ({vtype})")
+    for k, style in enumerate(vehicle_styles(flight.sysids, flight.types)):
+        line, = ax3.plot(*pos[:, k].T, lw=1.5, **style)
         ax3.plot(*target[:, k].T, color=line.get_color(), lw=0.5, alpha=0.6)
     ax3.set_xlabel("x east (m)")
     ax3.set_ylabel("y north (m)")
@@ -35,7 +53,8 @@ def plot_formation_flight(flight, path: str | Path, title: str = "") -> None:
         ax.set_ylabel(f"{axis} error (m)")
         ax.grid(alpha=0.3)
         if row == 0:
-            ax.legend(fontsize=7, ncol=len(flight.sysids), title="sysid", title_fontsize=7)
+            if len(flight.sysids) <= LEGEND_VEHICLES:
+                ax.legend(fontsize=7, ncol=len(flight.sysids), title="sysid", title_fontsize=7)
     ax = fig.add_subplot(grid[3, 1])
     if len(flight.sysids) > 1:
         err = pairwise_distance_error(pos, flight.offsets)
@@ -74,8 +93,9 @@ def plot_mission(scenario, mission, path: str | Path) -> None:
             for k in range(0, 40, 5):
                 ax3.plot([x[k]] * 2, [y[k]] * 2, [ob.bottom, min(ob.top, scenario.map.max[2])], color="0.7", lw=0.4)
     ax3.plot(*mission.leader.T, "k--", lw=1, label="virtual leader")
-    for k, v in enumerate(scenario.formation.vehicles):
-        ax3.plot(*pos[:, k].T, lw=1.3, label=f"{v.sysid} ({v.type})")
+    vehicles = scenario.formation.vehicles
+    for k, style in enumerate(vehicle_styles([v.sysid for v in vehicles], [v.type for v in vehicles])):
+        ax3.plot(*pos[:, k].T, lw=1.3, **style)
     ax3.scatter(*scenario.target, color="r", marker="*", s=80, label="target")
     ax3.set_xlabel("x east (m)")
     ax3.set_ylabel("y north (m)")

@@ -162,6 +162,8 @@ class PlannerSettings(_Strict):
     max_acceleration: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 3.5
     time_limit: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 120.0  # s of flight
     arrival_tolerance: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 1.0  # m, leader to target
+    # a larger fleet's candidates are scored on this many of its vehicles (gcs.planning.scoring); no more: all of them
+    scoring_vehicles: Annotated[int, Field(ge=2, le=255)] = 8
 
 
 class Scenario(_Strict):
@@ -171,6 +173,9 @@ class Scenario(_Strict):
     map: MapBounds
     obstacles: Annotated[list[Obstacle], Field(max_length=MAX_OBSTACLES)] = []
     safety_distance: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 2.0  # d_0, m
+    # m beyond the larger vehicle's size that two vehicles keep apart (gcs.planning.separation); a fleet flying on
+    # GPS outdoors wants more (the MRS group flies with 3 m)
+    separation_margin: Annotated[float, Field(ge=0, le=50, allow_inf_nan=False)] = 0.5
     formation: Formation
     target: Vec3
     planner: PlannerSettings = PlannerSettings()
@@ -233,7 +238,29 @@ def semantic_errors(s: Scenario, known_types: dict[str, VehicleType]) -> list[tu
             unknown.setdefault(where, v.type)
     errors += [(where[0], f"unknown vehicle type {name!r} (known: {', '.join(sorted(known_types))})")
                for where, name in unknown.items()]
+    if not unknown:
+        errors += _too_close(s, known_types)
     errors += _missing_models(s)
+    return errors
+
+
+def _too_close(s: Scenario, known_types: dict[str, VehicleType]) -> list[tuple[str, str]]:
+    """Two slots nearer each other than the pair's separation minimum (the larger vehicle's size, twice its reach,
+    plus ``separation_margin``): a formation that could not keep its own vehicles apart."""
+    vehicles = s.formation.vehicles
+    offsets = s.formation.offsets
+    size = np.array([2.0 * known_types[v.type].reach for v in vehicles])
+    i, j = np.triu_indices(len(vehicles), 1)
+    gap = np.linalg.norm(offsets[i] - offsets[j], axis=-1)
+    need = np.maximum(size[i], size[j]) + s.separation_margin
+    errors = []
+    for k in np.flatnonzero(gap < need)[:5]:  # the first few say what is wrong
+        a, b = int(i[k]), int(j[k])
+        where = (f"formation.shape (slots {a} and {b}, sysids {vehicles[a].sysid} and {vehicles[b].sysid})"
+                 if s.formation.shape else f"formation.vehicles.{b}.offset")
+        errors.append((where, f"{gap[k]:.2f} m from vehicles.{a}, nearer than their separation minimum "
+                       f"{need[k]:.2f} m (the larger vehicle's size {max(size[a], size[b]):.2f} m plus "
+                       f"separation_margin {s.separation_margin:g} m)"))
     return errors
 
 

@@ -17,6 +17,7 @@ TABLE6 = (  # metric, label, format: the paper's Table 6 rows, then ours
     ("under_safety_distance", "under safety distance", "{}"),
     ("min_obstacle_clearance_m", "min clearance (m)", "{:.2f}"),
     ("min_vehicle_distance_m", "min vehicle distance (m)", "{:.2f}"),
+    ("min_separation_excess_m", "beyond separation (m)", "{:+.2f}"),
     ("total_distance_m", "total distance (m)", "{:.2f}"),
     ("flight_time_s", "flight time (s)", "{:.2f}"),
     ("mean_speed_mps", "speed (m/s)", "{:.2f}"),

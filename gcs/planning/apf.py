@@ -325,6 +325,11 @@ class LeaderPaths:
     escaped: np.ndarray  # (C,) steps on which the escape force acted
     end_escaping: np.ndarray  # (C,) whether the path ends escaping: pass as ``escaping`` to the path that continues it
 
+    def take(self, k: int) -> LeaderPaths:
+        """Candidate ``k`` alone (a batch of one)."""
+        return LeaderPaths(self.position[k:k + 1], self.velocity[k:k + 1], self.escaped[k:k + 1],
+                           self.end_escaping[k:k + 1])
+
 
 NO_GUIDE = Guide(np.zeros(3), 1.0, np.full((1, 1, 1), np.inf), np.full((1, 1, 1), -1), np.zeros(3))
 
@@ -332,7 +337,7 @@ NO_GUIDE = Guide(np.zeros(3), 1.0, np.full((1, 1, 1), np.inf), np.full((1, 1, 1)
 def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSettings, horizon: int = 100,
                  escape: bool = True, escaping: bool = False, velocity=(0.0, 0.0, 0.0),
                  max_acceleration: float = np.inf, stop_margin: float = 0.0, guide: Guide | None = None,
-                 inset: float = 0.0, envelope: Envelope = Envelope(), lookahead: float = LOOKAHEAD,
+                 inset=0.0, envelope: Envelope = Envelope(), lookahead: float = LOOKAHEAD,
                  max_speed: float = np.inf) -> LeaderPaths:
     """Leader paths for C (Delta_r, k_rep) pairs from ``start`` flying at ``velocity`` (m/s).
 
@@ -341,7 +346,8 @@ def leader_paths(gridmap: GridMap, start, target, steps, rps, settings: ApfSetti
     ``stop_margin`` (m) away from obstacles, inside the formation's ``envelope``; with a
     ``guide`` it is attracted along it, at a carrot ``lookahead`` (m) down its shortest path; it flies no faster
     than ``max_speed`` (m/s).
-    The point stays ``inset`` (m) inside the map (or at its start, if that is closer).
+    The point stays ``inset`` (m, one for all axes or one per axis) inside the map (or at its start, if that
+    is closer).
     """
     steps = np.ascontiguousarray(steps, dtype=np.float64).reshape(-1)
     # a copy: a read-only view of a broadcast would compile the kernel for a second signature

@@ -32,14 +32,17 @@ def nominal_distances(offsets: np.ndarray) -> np.ndarray:
 
 
 def costs(predicted: np.ndarray, targets: np.ndarray, remaining: np.ndarray, offsets: np.ndarray,
-          gridmap: GridMap, ms_per_sample: float, shaped: bool = False) -> np.ndarray:
+          gridmap: GridMap, ms_per_sample: float, shaped: bool = False, weights: np.ndarray | None = None) -> np.ndarray:
     """[J1, J2, J3, J4] per candidate, (C, 4); ``remaining`` (C, N) is each vehicle's way to go from its last target.
 
-    A ``shaped`` formation (reshaping where the way is narrow) keeps the distances d_j its target points have."""
+    A ``shaped`` formation (reshaping where the way is narrow) keeps the distances d_j its target points have. Where
+    the N vehicles are a sample of a fleet (gcs.planning.scoring), ``weights`` (N,) says how many vehicles each
+    stands for in the sums J1 (by a pair's first vehicle) to J3."""
+    w = np.ones(len(offsets)) if weights is None else np.asarray(weights, dtype=np.float64)
     d = np.linalg.norm(targets - np.roll(targets, -1, axis=2), axis=-1) if shaped else nominal_distances(offsets)
     pair = np.linalg.norm(predicted - np.roll(predicted, -1, axis=2), axis=-1)  # (C, H, N)
-    j1 = np.abs(pair - d).sum(axis=(1, 2)) if len(offsets) > 1 else np.zeros(len(predicted))
-    j2 = np.linalg.norm(predicted - targets, axis=-1).sum(axis=(1, 2))
-    j3 = gridmap.risk_at(predicted).sum(axis=(1, 2))
+    j1 = (np.abs(pair - d) * w).sum(axis=(1, 2)) if len(offsets) > 1 else np.zeros(len(predicted))
+    j2 = (np.linalg.norm(predicted - targets, axis=-1) * w).sum(axis=(1, 2))
+    j3 = (gridmap.risk_at(predicted) * w).sum(axis=(1, 2))
     j4 = remaining.sum(axis=1)
     return np.stack([j1 * ms_per_sample, j2 * ms_per_sample, j3 * ms_per_sample, j4], axis=1)

@@ -62,9 +62,11 @@ class Guide:
         return np.stack([np.interp(at, arc, points[:, k]) for k in range(3)], axis=-1)
 
 
-def build_guide(gridmap: GridMap, target, margin: float, inset: float = 0.0) -> Guide:
+def build_guide(gridmap: GridMap, target, margin: float, inset=0.0) -> Guide:
     """The navigation function to ``target`` for a formation that keeps ``margin`` (m) from obstacles and whose
-    leader stays ``inset`` (m) inside the map: a way along the map's edge that the leader cannot fly is no way."""
+    leader stays ``inset`` (m, one for all axes or one per axis) inside the map: a way along the map's edge that the
+    leader cannot fly is no way."""
+    inset = np.broadcast_to(np.asarray(inset, dtype=np.float64), (3,))
     stride = max(1, int(np.ceil((np.prod(gridmap.shape) / MAX_GUIDE_CELLS) ** (1 / 3))))
     clearance = gridmap.distance[::stride, ::stride, ::stride].astype(np.float64)
     resolution = gridmap.resolution * stride
@@ -77,7 +79,7 @@ def build_guide(gridmap: GridMap, target, margin: float, inset: float = 0.0) -> 
     top = origin + gridmap.resolution * (np.array(gridmap.shape) - 1)
     for axis, n in enumerate(blocked.shape):
         centres = origin[axis] + resolution * np.arange(n)
-        outside = (centres < origin[axis] + inset - 1e-9) | (centres > top[axis] - inset + 1e-9)
+        outside = (centres < origin[axis] + inset[axis] - 1e-9) | (centres > top[axis] - inset[axis] + 1e-9)
         edge[(slice(None),) * axis + (outside,)] = True
     edge[tuple(slice(c, c + 2) for c in corner)] = False  # a target near the edge is still reached
     blocked |= edge

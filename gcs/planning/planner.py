@@ -16,11 +16,13 @@ import numpy as np
 import torch
 
 from gcs.core.methods import METHODS, predictor_of
+from gcs.core.metrics import FORMATION_TOLERANCE
 from gcs.core.scenario import ApfSettings, Scenario
 from gcs.core.vehicle_types import VehicleType
 from gcs.planning import reshaping
 from gcs.planning.apf import Envelope, LeaderPaths, leader_paths
-from gcs.planning.clearance import keep_apart, keep_clear
+from gcs.planning import scoring, separation
+from gcs.planning.clearance import keep_clear
 from gcs.planning.costs import costs
 from gcs.planning.gridmap import GridMap, build_map
 from gcs.planning.guide import LOOKAHEAD, Guide, build_guide
@@ -67,13 +69,19 @@ class Problem:
         """Precompute the map's fields and the guide to the target (once per mission)."""
         gridmap = build_map(scenario)
         margin = cls.margin_of(scenario)
-        guide = build_guide(gridmap, scenario.target, margin, margin - scenario.safety_distance)
+        guide = build_guide(gridmap, scenario.target, margin, cls.inset_of(scenario))
         return cls(scenario, gridmap, guide, types, predictor)
 
     @staticmethod
     def margin_of(scenario: Scenario) -> float:
         """How far the leader keeps from obstacles: the formation's radius plus the safety distance."""
         return float(np.linalg.norm(scenario.formation.offsets, axis=1).max()) + scenario.safety_distance
+
+    @staticmethod
+    def inset_of(scenario: Scenario) -> np.ndarray:
+        """How far (m, per axis) the leader keeps inside the map: the formation's extent along each axis, so that
+        a flat formation may fly low over the map's floor."""
+        return np.abs(scenario.formation.offsets).max(axis=0)
 
     def stop_margin(self, share: float) -> float:
         """How far the leader keeps from obstacles it closes on: the formation's margin, and where the formation
@@ -102,7 +110,7 @@ class Problem:
         return leader_paths(self.gridmap, leader_start, self.target, params[:, 0], params[:, 1], column.apf,
                             HORIZON, escaping=memory.escaping, velocity=velocity,
                             max_acceleration=s.planner.max_acceleration, stop_margin=column.stop_margin,
-                            guide=self.guide, inset=self.margin_of(s) - s.safety_distance,
+                            guide=self.guide, inset=self.inset_of(s),
                             envelope=self.envelope if memory.envelope is None else memory.envelope,
                             lookahead=column.carrot, max_speed=column.max_speed)
 
@@ -117,6 +125,24 @@ class Problem:
         a reshaping may ask of it on top of the leader's plan (a lone vehicle never reshapes)."""
         reserve = reshaping.RESHAPE_ACCELERATION if len(self.types) > 1 else 0.0
         return np.array([budget(t) for t in self.types]) - reserve
+
+    @cached_property
+    def sizes(self) -> np.ndarray:
+        """Each vehicle's size (N,), m: what its separation minimum is made of (gcs.planning.separation)."""
+        return separation.sizes(self.types)
+
+    def sample(self, now: np.ndarray, targets: np.ndarray) -> scoring.Sample:
+        """The vehicles this cycle's candidates are scored on (gcs.planning.scoring), from their states (N, 12) and
+        their last target points (N, 3)."""
+        s = self.scenario
+        limit = s.planner.scoring_vehicles
+        if len(self.types) <= limit:
+            return scoring.everyone(len(self.types))
+        # at stake: within the obstacles' risk distance of one (J3) after a horizon at speed, or off its point by more
+        # than the formation's tolerance (J1, J2)
+        near = s.safety_distance + HORIZON * DT * float(np.linalg.norm(now[:, 3:6], axis=1).max())
+        return scoring.choose([t.name for t in self.types], s.clearance(now[:, :3]),
+                              np.linalg.norm(now[:, :3] - targets, axis=-1), limit, near, FORMATION_TOLERANCE)
 
     @cached_property
     def spacing(self) -> float:
@@ -291,24 +317,54 @@ def feed_forward(targets: np.ndarray, memory: Memory, limit: float) -> tuple[np.
     return velocity, acceleration * np.minimum(1.0, limit / np.maximum(norm, 1e-12))
 
 
+@dataclass
+class Scored:
+    """A candidate the swarm scored: its leader path and its sample's predicted positions (S, K, 3)."""
+
+    paths: LeaderPaths
+    predicted: np.ndarray
+
+
 def evaluate(problem: Problem, leader_start, history: np.ndarray, params: np.ndarray, memory: Memory,
-             reshaped: Reshaping | None = None) -> np.ndarray:
-    """Costs (C, 4) of C candidate (Delta_r, k_rep) pairs from the vehicles' histories (N, L, 12)."""
-    c, n = len(params), len(problem.types)
+             reshaped: Reshaping | None = None, sample: scoring.Sample | None = None,
+             scored: dict[bytes, Scored] | None = None) -> np.ndarray:
+    """Costs (C, 4) of C candidate (Delta_r, k_rep) pairs from the vehicles' histories (N, L, 12), the formation's
+    costs predicted on ``sample``'s vehicles (all of them by default) and scaled to the fleet; each candidate's path
+    and prediction go into ``scored`` where given, by its parameters' bytes."""
+    c = len(params)
+    sample = sample or scoring.everyone(len(problem.types))
+    index = sample.index
+    n = len(index)
     paths = problem.paths(leader_start, params, memory, reshaped)
-    targets, velocity, acceleration = formation_targets(paths, problem.offsets, memory, reshaped)  # (C, H, N, 3)
+    offsets = problem.offsets[index]
+    part = replace(memory, targets=None if memory.targets is None else memory.targets[index],
+                   target_velocity=None if memory.target_velocity is None else memory.target_velocity[index])
+    shaped = None if reshaped is None else replace(reshaped, distances=reshaped.distances[index])
+    targets, velocity, acceleration = formation_targets(paths, offsets, part, shaped)  # (C, H, K, 3)
 
     def per_vehicle(a):
         return a.transpose(0, 2, 1, 3).reshape(c * n, HORIZON, 3)
 
-    predicted = problem.predictor.rollout(np.tile(history, (c, 1, 1)), problem.types * c, per_vehicle(targets),
+    types = [problem.types[k] for k in index]
+    predicted = problem.predictor.rollout(np.tile(history[index], (c, 1, 1)), types * c, per_vehicle(targets),
                                           per_vehicle(velocity), ref_acc=per_vehicle(acceleration))
     samples = predicted.shape[1]
     positions = predicted[..., :3].reshape(c, n, samples, 3).transpose(0, 2, 1, 3)
+    if scored is not None:
+        for k in range(c):
+            scored[params[k].tobytes()] = Scored(paths.take(k), positions[k])
     stride = HORIZON // samples
     sampled_targets = targets[:, stride - 1::stride]
-    return costs(positions, sampled_targets, problem.remaining(paths), problem.offsets,
-                 problem.gridmap, stride * DT * 1e3, shaped=reshaped is not None)
+    return costs(positions, sampled_targets, problem.remaining(paths), offsets, problem.gridmap, stride * DT * 1e3,
+                 shaped=reshaped is not None, weights=None if sample.whole else sample.weights)
+
+
+def predict(problem: Problem, history: np.ndarray, targets: np.ndarray, velocity: np.ndarray,
+            acceleration: np.ndarray) -> np.ndarray:
+    """Every vehicle's predicted positions (S, N, 3) flying one plan's points (H, N, 3)."""
+    predicted = problem.predictor.rollout(history, problem.types, targets.swapaxes(0, 1), velocity.swapaxes(0, 1),
+                                          ref_acc=acceleration.swapaxes(0, 1))
+    return predicted[..., :3].swapaxes(0, 1)
 
 
 def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.random.Generator,
@@ -329,9 +385,11 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
     if memory.targets is None:
         memory = replace(memory, targets=leader_start + problem.offsets, target_velocity=np.zeros_like(problem.offsets))
     memory = replace(memory, shape=shape)
+    sample = problem.sample(now, memory.targets)
+    scored: dict[bytes, Scored] = {}
 
     def objectives(params):
-        return evaluate(problem, leader_start, history, params, memory, reshaped)
+        return evaluate(problem, leader_start, history, params, memory, reshaped, sample, scored)
 
     archive = None
     if METHODS[s.method].picks == "fixed":
@@ -346,9 +404,13 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
                                          axis=1).mean())
         k = final_pick(archive, speed, deviation)
         chosen, chosen_costs = archive.x[k], archive.f[k]
-    paths = problem.paths(leader_start, chosen[None], memory, reshaped)
-    targets, _, _ = formation_targets(paths, problem.offsets, memory, reshaped)
-    targets = keep_clear(problem.scenario, keep_apart(targets, problem.spacing, problem.offsets))
+    found = scored.get(np.asarray(chosen, dtype=np.float64).tobytes())
+    paths = found.paths if found is not None else problem.paths(leader_start, chosen[None], memory, reshaped)
+    targets, velocity, acceleration = (a[0] for a in formation_targets(paths, problem.offsets, memory, reshaped))
+    predicted = (found.predicted if found is not None and sample.whole
+                 else predict(problem, history, targets, velocity, acceleration))
+    targets = keep_clear(problem.scenario, separation.keep_separated(
+        targets, predicted, problem.sizes, problem.scenario.separation_margin, problem.offsets))[None]
     # the feed-forward as the points move, moved or not (in the nominal formation: the leader's velocity and its
     # change, to rounding)
     velocity, acceleration = feed_forward(targets, memory, s.max_acceleration)
