@@ -14,6 +14,10 @@ from pathlib import Path
 from gcs.core.vehicle_types import VehicleConfigError
 
 
+def _address(address: tuple) -> str:
+    return ":".join(map(str, address))
+
+
 def run_fleet(args: argparse.Namespace) -> int:
     """Serve the fleet until SIGINT/SIGTERM (or --duration); print where each vehicle talks."""
     import signal
@@ -35,10 +39,15 @@ def run_fleet(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: runner.request_stop())
     print(f"sim-bridge: fleet {config.name!r}, {fleet.size} vehicles, speed {args.speed:g}x"
           + (", MAVLink 2 signing on" if config.signing_key else ""))
+    if fleet.shared is not None:
+        print(f"sim-bridge: ports shared: every vehicle on one socket, {_address(fleet.shared.address)}; "
+              f"one udpin link carries them all, told apart by sysid")
+    else:
+        print("sim-bridge: ports per_vehicle: each vehicle on its own socket; a udpin link per vehicle, one for all "
+              "where they send to one port, or a udpout link to each vehicle's socket")
     print(f"{'sysid':>5} {'type':<8} {'listens on':<21} {'sends to':<21} {'home (lat, lon, alt)'}")
     for v, ep, home in zip(config.vehicles, fleet.endpoints, fleet.homes, strict=True):
-        local, remote = ":".join(map(str, ep.transport.address)), ":".join(map(str, ep.transport.remote))
-        print(f"{v.sysid:>5} {v.type:<8} {local:<21} {remote:<21} "
+        print(f"{v.sysid:>5} {v.type:<8} {_address(ep.transport.address):<21} {_address(ep.transport.remote):<21} "
               f"{home.lat / 1e7:.7f}, {home.lon / 1e7:.7f}, {home.alt / 1e3:.2f}")
     print(f"sim-bridge: serving {fleet.size} vehicles (Ctrl-C stops)", flush=True)  # gcs.core.processes.SERVING
     try:
@@ -67,12 +76,14 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="a fleet of simulated PX4 vehicles over MAVLink 2 / UDP",
                          description="Simulate the fleet of a fleet file: each vehicle a MAVLink 2 endpoint "
-                         "(own sysid, compid 1) sending to 127.0.0.1:base_port + i and answering whoever talks "
-                         "to it, all stepped as one batch at 1 kHz. Stop with Ctrl-C or SIGTERM.")
+                         "(own sysid, compid 1) sending to 127.0.0.1:base_port + i (with ports: shared, every "
+                         "vehicle on one socket sending to base_port) and answering whoever talks to it, all "
+                         "stepped as one batch at 1 kHz. Stop with Ctrl-C or SIGTERM.")
     run.add_argument("fleet", type=Path, help="fleet file, e.g. configs/fleets/paper4.yaml")
     run.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default: 1)")
     run.add_argument("--base-port", type=int, default=None,
-                     help="vehicle i sends to this port + i (default: the file's base_port, 14540)")
+                     help="vehicle i sends to this port + i, or all to it with shared ports (default: the file's "
+                     "base_port, 14540)")
     run.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     run.add_argument("--stats", type=Path, default=None,
                      help="on stop, write the link counters and each vehicle's setpoint-stream gaps here (JSON)")

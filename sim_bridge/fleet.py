@@ -29,7 +29,7 @@ from gcs.vehicle.disturbance import Disturbances
 from gcs.vehicle.params import P
 from gcs.vehicle.simulation import Fleet
 from sim_bridge import px4, telemetry
-from sim_bridge.endpoint import Endpoint, MemoryTransport, UdpTransport
+from sim_bridge.endpoint import Endpoint, MemoryTransport, SharedSocket, UdpTransport
 from sim_bridge.faults import FaultConfig, LinkFaults
 from sim_bridge.response import GAINS, Px4Response
 
@@ -42,6 +42,9 @@ IDLE_THROTTLE = 0.1  # armed on the ground the motors idle (PX4's MPC_THR_MIN is
 BATTERY_HOVER_MINUTES = 20.0  # minutes of hover a full battery holds: the remaining share falls with throttle
 # how a vehicle follows its reference: the paper's sliding-mode tracker, or PX4's position controller (response.py)
 Response = Literal["sliding_mode", "px4"]
+# per_vehicle: each vehicle its own socket, sending to base_port + i (PX4 SITL's instances); shared: one socket for
+# the fleet, every vehicle sending to base_port (a MAVLink router's one port)
+Ports = Literal["per_vehicle", "shared"]
 MESSAGE_IDS = {build.__name__.upper(): mid for mid, (build, _) in telemetry.STREAMS.items()}  # name -> msg id
 
 
@@ -70,7 +73,11 @@ class FleetConfig(_Strict):
     scenario: Path | None = None  # origin, obstacles and (if ``vehicles`` is absent) the formation
     origin: GeodeticOrigin | None = None  # default: the scenario's, else PX4 SITL's default home
     host: str = "127.0.0.1"
-    base_port: Port = 14540  # vehicle i sends to base_port + i (PX4 SITL's offboard/API link)
+    base_port: Port = 14540  # vehicle i sends to base_port + i (PX4 SITL's offboard/API link); shared: all to it
+    ports: Ports = "per_vehicle"
+    # vehicle i listens on listen_port + i (shared: the fleet's one socket on listen_port), where a station's udpout
+    # link finds it (PX4 SITL: 14580 + i); default: a port the system picks
+    listen_port: Port | None = None
     prearm_delay: Annotated[float, Field(ge=0, le=600, allow_inf_nan=False)] = 5.0  # s to pass pre-arm (SITL 4.5-7)
     chunk_ms: Annotated[int, Field(ge=1, le=50)] = 10  # simulated ms per batch step with held setpoints
     telemetry: dict[str, Annotated[float, Field(ge=0, le=1000, allow_inf_nan=False)]] = {}  # message -> Hz
@@ -159,6 +166,11 @@ class SimFleet:
         rates |= {MESSAGE_IDS[name]: hz for name, hz in config.telemetry.items()}
         key = protocol.signing_key(config.signing_key) if config.signing_key else None
         base = config.base_port if base_port is None else base_port
+        shared = config.ports == "shared"
+        for field, first in ({} if shared else {"base_port": base, "listen_port": config.listen_port}).items():
+            if first is not None and first + len(vehicles) - 1 > 65535:
+                raise FleetConfigError(f"{field}: {first} + {len(vehicles)} vehicles passes port 65535")
+        self.shared = (SharedSocket(config.host, config.listen_port or 0) if shared and memory is None else None)
         self.autopilots, self.endpoints, self.schedules = [], [], []
         for k, v in enumerate(vehicles):
             ap = px4.Autopilot(v.sysid, config.prearm_delay, home_alt=self.homes[k].alt / 1e3,
@@ -166,8 +178,14 @@ class SimFleet:
             faults = LinkFaults(v.faults or config.faults, seed=config.seed * 1000 + v.sysid)
             ap.params |= {"SIM_LOSS_PCT": faults.loss * 100, "SIM_LAT_MS": faults.latency * 1e3,
                           "SIM_JITTER_MS": faults.jitter * 1e3}
-            transport = (MemoryTransport(memory) if memory is not None else
-                         UdpTransport(config.host, v.gcs_port if v.gcs_port is not None else base + k))
+            gcs_port = v.gcs_port if v.gcs_port is not None else base + (0 if shared else k)
+            if memory is not None:
+                transport = MemoryTransport(memory)
+            elif self.shared is not None:
+                transport = self.shared.port(v.sysid, gcs_port)
+            else:
+                transport = UdpTransport(config.host, gcs_port,
+                                         0 if config.listen_port is None else config.listen_port + k)
             self.autopilots.append(ap)
             self.endpoints.append(Endpoint(v.sysid, transport, faults, key=key))
             self.schedules.append(telemetry.Schedule(rates))

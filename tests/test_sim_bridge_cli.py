@@ -40,8 +40,9 @@ def test_run_serves_the_paper_fleet_on_px4_ports_and_stops_cleanly(sig):
     assert proc.returncode == 0, out
     lines = out.splitlines()
     assert lines[0] == "sim-bridge: fleet 'paper4', 4 vehicles, speed 2x"
+    assert lines[1].startswith("sim-bridge: ports per_vehicle: each vehicle on its own socket")
     for i in range(4):
-        assert f"127.0.0.1:{base + i}" in lines[2 + i] and lines[2 + i].split()[0] == str(i + 1)
+        assert f"127.0.0.1:{base + i}" in lines[3 + i] and lines[3 + i].split()[0] == str(i + 1)
     assert lines[-1].startswith("sim-bridge: stopped at t=")
     for i in range(4):  # every socket was released
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -58,11 +59,16 @@ def test_run_serves_the_paper_fleet_on_px4_ports_and_stops_cleanly(sig):
     ({"name": "x", "params": {"COM_OF_LOSS": 5}, "vehicles": []}, "params.COM_OF_LOSS"),
     ({"name": "x", "faults": {"loss": 2}, "vehicles": []}, "faults.loss"),
     ({"name": "x"}, "vehicles: needed when no scenario gives the formation"),
+    ({"name": "x", "ports": "one", "vehicles": []}, "ports: Input should be 'per_vehicle' or 'shared'"),
+    ({"name": "x", "listen_port": 80, "vehicles": []}, "listen_port: Input should be greater than or equal to 1024"),
+    ({"name": "x", "base_port": 65534, "vehicles": [{"sysid": k + 1, "type": "quad_a", "spawn": [3 * k, 0, 0]}
+                                                     for k in range(4)]}, "base_port: 65534 + 4 vehicles passes"),
 ])
 def test_bad_fleet_files_name_the_field(tmp_path, doc, field):
     path = tmp_path / "fleet.yaml"
     path.write_text(yaml.safe_dump(doc))
     with pytest.raises(SystemExit) as exc:
         main(["run", str(path)])
-    assert str(path) in str(exc.value) or "vehicles.0.type" in str(exc.value)
+    # what the fleet itself checks (the types, the ports its vehicles take) names the field, not the file
+    assert str(path) in str(exc.value) or field.startswith(("vehicles.0.type", "base_port"))
     assert field in str(exc.value)
