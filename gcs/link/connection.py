@@ -25,6 +25,12 @@ it sends, its timestamps never behind the wall clock, and drops what arrives uns
 badly signed (undecodable frames included: their signatures are checked too), counting per
 sysid which (``signing_rejects``) so that the station can say why a vehicle is not heard. A
 link without a key notes the sysids that sign (``signed_by``): they ignore its commands.
+
+A link counts the bytes it receives and sends (``received``, ``sent``: :class:`gcs.link.traffic.ByteRate`,
+each datagram or read as it arrives, each message as many times as it is handed to the transport). Its
+``capacity`` in bytes per second is what it can carry: the URL's ``?capacity=BYTES_PER_S`` (a SiK
+radio: about 1200), else a serial port's baud rate over the 10 bits a byte takes at 8N1, else none (UDP,
+TCP and the hub carry what the host can).
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import os
 import termios
 import time
@@ -43,6 +50,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4, wire
 from gcs.core.px4 import GCS_COMPID, GCS_SYSID
+from gcs.link.traffic import ByteRate
 
 Tap = Callable[[bytes, float], None]  # wire bytes, wall time (s)
 RECONNECT = 1.0  # s between attempts to (re)open a stream link
@@ -66,6 +74,23 @@ def host_port(url: str, rest: str) -> tuple[str, int]:
     if not host or not 0 < port < 65536:
         raise LinkError(f"link {url!r}: port {port} out of range")
     return host, port
+
+
+def split_options(url: str) -> tuple[str, float | None]:
+    """``url`` without its ``?capacity=BYTES_PER_S``, and that capacity (None where it has none)."""
+    base, _, query = url.partition("?")
+    if not query:
+        return base, None
+    name, _, value = query.partition("=")
+    if name != "capacity":
+        raise LinkError(f"link {url!r}: unknown option {name!r} (known: capacity)")
+    try:
+        capacity = float(value)
+    except ValueError:
+        capacity = math.nan
+    if not math.isfinite(capacity) or capacity <= 0:
+        raise LinkError(f"link {url!r}: capacity {value!r} is not a positive number of bytes per second")
+    return base, capacity
 
 
 def open_serial(device: str, baud: int) -> int:
@@ -129,7 +154,10 @@ class Link:
 
     def __init__(self, url: str, on_message: Callable, taps: list[Tap], key: bytes | None = None):
         self.url = url
-        self.address = self.parse(url, url.partition(":")[2])
+        base, capacity = split_options(url)
+        self.address = self.parse(url, base.partition(":")[2])
+        self.capacity = capacity if capacity is not None else self.carries()  # bytes/s; None: no limit known
+        self.received, self.sent = ByteRate(), ByteRate()
         self.on_message = on_message
         self.taps = taps
         self.key = key
@@ -158,8 +186,13 @@ class Link:
     def close(self) -> None:
         raise NotImplementedError
 
-    def _transmit(self, buf: bytes, sysid: int | None) -> None:
+    def _transmit(self, buf: bytes, sysid: int | None) -> int:
+        """Hand ``buf`` to the transport; how many copies went (one a peer, 0 where it could not go)."""
         raise NotImplementedError
+
+    def carries(self) -> float | None:
+        """Bytes per second the transport itself can carry (None: no limit known)."""
+        return None
 
     def pin(self, sysid: int, peer, quality) -> None:
         """From now on ``sysid`` is only heard from, and only sent to, ``peer``; ``quality`` (a
@@ -189,6 +222,7 @@ class Link:
         return True
 
     def _feed(self, data: bytes, peer) -> None:
+        self.received.add(len(data), clock.now())
         parser = self._parsers.get(peer)
         if parser is None:
             parser = self._parsers[peer] = mavlink.MAVLink(None)
@@ -258,7 +292,7 @@ class Link:
         wall = clock.wall()
         for tap in self.taps:
             tap(buf, wall)
-        self._transmit(buf, sysid)
+        self.sent.add(len(buf) * self._transmit(buf, sysid), clock.now())
 
     @property
     def mav(self):
@@ -293,10 +327,13 @@ class UdpInLink(_DatagramLink):
         await asyncio.get_running_loop().create_datagram_endpoint(lambda: self, local_addr=self.address)
         return self
 
-    def _transmit(self, buf: bytes, sysid: int | None) -> None:
-        if self._transport is not None:
-            for addr in self._targets(sysid):
-                self._transport.sendto(buf, addr)
+    def _transmit(self, buf: bytes, sysid: int | None) -> int:
+        if self._transport is None:
+            return 0
+        targets = self._targets(sysid)
+        for addr in targets:
+            self._transport.sendto(buf, addr)
+        return len(targets)
 
 
 class UdpOutLink(_DatagramLink):
@@ -308,9 +345,11 @@ class UdpOutLink(_DatagramLink):
         await asyncio.get_running_loop().create_datagram_endpoint(lambda: self, remote_addr=self.address)
         return self
 
-    def _transmit(self, buf: bytes, sysid: int | None) -> None:
-        if self._transport is not None:
-            self._transport.sendto(buf)
+    def _transmit(self, buf: bytes, sysid: int | None) -> int:
+        if self._transport is None:
+            return 0
+        self._transport.sendto(buf)
+        return 1
 
 
 class _StreamLink(Link):
@@ -363,11 +402,12 @@ class _StreamLink(Link):
                 log.warning("link %s: closed; reconnecting", self.url)
             await asyncio.sleep(RECONNECT)
 
-    def _transmit(self, buf: bytes, sysid: int | None) -> None:
+    def _transmit(self, buf: bytes, sysid: int | None) -> int:
         if self._writer is None or self._writer.transport.get_write_buffer_size() > SEND_BACKLOG:
             self.shed += 1
-        else:
-            self._writer.write(buf)
+            return 0
+        self._writer.write(buf)
+        return 1
 
 
 class TcpLink(_StreamLink):
@@ -390,6 +430,9 @@ class SerialLink(_StreamLink):
         if not hasattr(termios, f"B{baud}"):
             raise LinkError(f"link {url!r}: {baud} is not a baud rate this system's serial ports support")
         return device, int(baud)
+
+    def carries(self) -> float:
+        return self.address[1] / 10  # 8N1: a start bit, 8 data bits and a stop bit a byte
 
     async def _open_stream(self) -> asyncio.StreamReader:
         loop = asyncio.get_running_loop()
@@ -428,11 +471,13 @@ class MemoryLink(Link):
             self._hub.detach_station()
             self._hub = None
 
-    def _transmit(self, buf: bytes, sysid: int | None) -> None:
+    def _transmit(self, buf: bytes, sysid: int | None) -> int:
         if self._hub is None:
-            return
-        for peer in self._targets(sysid):  # a broadcast too goes to the pinned vehicles only, as on UDP
+            return 0
+        targets = self._targets(sysid)
+        for peer in targets:  # a broadcast too goes to the pinned vehicles only, as on UDP
             self._hub.to_vehicles(buf, peer)
+        return len(targets)
 
 
 LINKS: dict[str, type[Link]] = {c.scheme: c for c in (UdpInLink, UdpOutLink, TcpLink, SerialLink, MemoryLink)}
@@ -440,7 +485,7 @@ LINKS: dict[str, type[Link]] = {c.scheme: c for c in (UdpInLink, UdpOutLink, Tcp
 
 def parse_url(url: str) -> tuple[str, tuple]:
     """(scheme, address) of a link URL; raises LinkError naming what is wrong."""
-    scheme, _, rest = url.partition(":")
+    scheme, _, rest = split_options(url)[0].partition(":")
     cls = LINKS.get(scheme)
     if cls is None:
         raise LinkError(f"link {url!r}: unknown kind {scheme!r} (known: {', '.join(LINKS)})")

@@ -47,6 +47,12 @@ class LinkQuality:
     spoofed_from: str | None = None  # the last such address
     unsigned: int = 0  # messages with this sysid dropped as unsigned on a link with a signing key
     bad_signature: int = 0  # ... dropped as signed with another key (or replayed)
+    # the vehicle's link (shared by every vehicle on it), once a second: bytes/s received and sent over the last
+    # few seconds (gcs.link.traffic), what it carries (None: no limit known), why it cannot carry the setpoints
+    received_bytes_s: float = 0.0
+    sent_bytes_s: float = 0.0
+    capacity: float | None = None
+    link_warning: str | None = None
 
 
 @dataclass
@@ -257,7 +263,9 @@ class VehicleState:
             "link_events": [{"time": t, "text": x} for t, x in list(self.link_events)[-10:]],
             "link": {"received": self.quality.received, "dropped": self.quality.dropped,
                      "corrupt": self.quality.corrupt, "unknown": self.quality.unknown,
-                     "unsigned": self.quality.unsigned, "bad_signature": self.quality.bad_signature},
+                     "unsigned": self.quality.unsigned, "bad_signature": self.quality.bad_signature,
+                     "received_bytes_s": self.quality.received_bytes_s, "sent_bytes_s": self.quality.sent_bytes_s,
+                     "capacity_bytes_s": self.quality.capacity, "warning": self.quality.link_warning},
             "spoofed_messages": self.quality.spoofed, "spoofed_from": self.quality.spoofed_from,
             "rejected": dict(self.rejected),
         }

@@ -7,6 +7,11 @@ from that sysid is kept, so no message (PX4's undecodable ones come from "sysid 
 vehicle up. The 1 Hz
 ground-station HEARTBEAT keeps PX4's data-link-loss failsafe (COM_DL_LOSS_T) quiet while
 this process lives; when it dies, the vehicles' own failsafes take over.
+
+With each heartbeat the station looks at every link's traffic (:mod:`gcs.link.traffic`): its bytes per
+second each way go into its vehicles' LinkQuality, and where the link has a capacity, it warns (a log
+line when the condition starts, ``link_warning`` on each vehicle while it holds) that the link cannot
+carry its vehicles' setpoint streams, or that it sends more than it carries.
 """
 
 from __future__ import annotations
@@ -20,11 +25,12 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame
 from gcs.core.px4 import GCS_SYSID, ParamError, read_params
-from gcs.core.setpoints import AS_PLANNED, FormationErrors, Shaping, Source
+from gcs.core.setpoints import AS_PLANNED, SETPOINT_RATE, FormationErrors, Shaping, Source
 from gcs.link.commands import CommandError, CommandTracker
 from gcs.link.connection import Link, Tap, make_link
 from gcs.link.state import LinkQuality, VehicleState
 from gcs.link.streamer import SetpointStreamer
+from gcs.link.traffic import setpoint_need
 
 HEARTBEAT_PERIOD = 1.0
 # reads of SYS_AUTOSTART (each itself retried) and requests of GPS_GLOBAL_ORIGIN until both are in, s between them
@@ -106,9 +112,11 @@ class GroundStation:
     """Every link and every vehicle heard on them."""
 
     def __init__(self, urls: list[str], command_timeout: float = 0.5, command_retries: int = 4,
-                 keys: dict[str, bytes] | None = None, pins: dict[str, dict[int, tuple]] | None = None):
+                 keys: dict[str, bytes] | None = None, pins: dict[str, dict[int, tuple]] | None = None,
+                 setpoint_rate: float = SETPOINT_RATE):
         """``keys``: the MAVLink 2 signing key of each link (by URL) that has one; ``pins``: the address of each
-        vehicle (by sysid) that a link (by URL) knows beforehand, pinned before anyone is heard."""
+        vehicle (by sysid) that a link (by URL) knows beforehand, pinned before anyone is heard; ``setpoint_rate``:
+        the missions' (Hz), what each link's capacity is held against."""
         self.taps: list[Tap] = []
         self.links = [make_link(u, self._on_message, self.taps, (keys or {}).get(u)) for u in urls]
         self._configured: dict[int, LinkQuality] = {}  # sysid -> its counts, for the vehicle once heard
@@ -117,6 +125,8 @@ class GroundStation:
                 self._pin(link, sysid, peer, self._configured.setdefault(sysid, LinkQuality()))
         self.vehicles: dict[int, Vehicle] = {}
         self.command_timeout, self.command_retries = command_timeout, command_retries
+        self.setpoint_rate = setpoint_rate
+        self._warned: dict[str, set[str]] = {link.url: set() for link in self.links}  # url -> conditions warned of
         self._tasks: list[asyncio.Task] = []
 
     async def start(self) -> GroundStation:
@@ -186,7 +196,31 @@ class GroundStation:
             for link in self.links:
                 link.send(None, link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
                                                           0, 0, mavlink.MAV_STATE_ACTIVE))
+            self.check_links(clock.now())
             await asyncio.sleep(HEARTBEAT_PERIOD)
+
+    def check_links(self, now: float) -> None:
+        """Each link's byte rates into its vehicles' LinkQuality, and its warnings, each logged once while it holds:
+        its vehicles' setpoint streams need more than its capacity, or it sends more than that."""
+        for link in self.links:
+            vehicles = [v for v in self.vehicles.values() if v.link is link]
+            received, sent = link.received.rate(now), link.sent.rate(now)
+            found: dict[str, str] = {}
+            if link.capacity is not None and vehicles:
+                need = setpoint_need(len(vehicles), self.setpoint_rate, link.key, HEARTBEAT_PERIOD)
+                if need > link.capacity:
+                    found["need"] = (f"its {len(vehicles)} vehicles' setpoints at {self.setpoint_rate:g} Hz need "
+                                     f"{need:.0f} B/s, more than its capacity of {link.capacity:.0f} B/s")
+                if sent > link.capacity:
+                    found["sent"] = f"it sends {sent:.0f} B/s, more than its capacity of {link.capacity:.0f} B/s"
+            warned = self._warned[link.url]
+            for kind in found.keys() - warned:
+                log.warning("link %s cannot carry its vehicles' setpoints: %s", link.url, found[kind])
+            self._warned[link.url] = set(found)
+            for vehicle in vehicles:
+                q = vehicle.state.quality
+                q.received_bytes_s, q.sent_bytes_s, q.capacity = round(received, 1), round(sent, 1), link.capacity
+                q.link_warning = "; ".join(found.values()) or None
 
     async def until_ready(self, sysids: list[int], timeout: float) -> None:
         """Until every vehicle of ``sysids`` is heard, has told its airframe and passes its pre-arm checks, as

@@ -152,6 +152,8 @@ def vehicle_views(station, views: dict[str, LiveMission], lost_timeout: float,
             "tracking_error_m": error,
             "packet_loss": None if seen == 0 else round(q.dropped / seen, 4),
             "received": q.received, "corrupt": q.corrupt,
+            "link_bytes_s": {"received": q.received_bytes_s, "sent": q.sent_bytes_s, "capacity": q.capacity},
+            "link_warning": q.link_warning,
         })
     return out
 

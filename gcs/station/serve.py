@@ -49,7 +49,7 @@ class Server:
         oplog.configure(log_level or settings().log_level)
         m = config.mission
         self.station = GroundStation(config.urls, m.command_timeout, m.command_retries, config.keys(),
-                                     config.pins())
+                                     config.pins(), m.setpoint_rate)
         self.manager = MissionManager(self.station, Store(config.database), m, config.runs)
         self.app = create_app(self.manager, self.token, config.api.hosts(), config.api.max_websockets)
         self.uvicorn = uvicorn.Server(uvicorn.Config(self.app, host=config.api.host, port=config.api.port,
