@@ -43,7 +43,8 @@ ROWS = (  # metric, label, format
 def live_row(repeat: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         started = time.monotonic()
-        mission, streams = fly(Path(tmp), base_port=25540 + 10 * repeat, api_port=8610 + repeat)
+        mission, stats = fly(Path(tmp), base_port=25540 + 10 * repeat, api_port=8610 + repeat)
+    streams = stats.get("setpoint_streams", {})
     res = mission["result"] or {}
     gaps = [s for s in streams.values() if s["setpoints"] > 1]
     return res | {"state": mission["state"], "reason": mission["reason"], "wall_s": time.monotonic() - started,

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import httpx
+import yaml
 from tqdm import tqdm
 
 from gcs.core.processes import SimBridge, stop
@@ -36,8 +37,6 @@ from gcs.station.config import ServeConfig
 from gcs.station.serve import Server
 
 FLEET = PAPER_FLEET
-SCENARIO = PAPER_SCENARIO
-VEHICLES = 4
 # the scenario `gcs demo --px4` flies, by name: the first paper_px4.yaml of the settings' scenario folders (a
 # user's own first, then the packaged one)
 PX4_SCENARIO = "paper_px4"
@@ -77,24 +76,33 @@ def run_demo(out: Path, base_port: int = 24540, api_port: int = 8601, speed: flo
         if logs:
             print(f"PX4 flight logs (ULog)   {', '.join(map(str, logs))}")
         return code
-    mission, streams = fly(out, base_port, api_port, speed)
-    return _report(mission, streams)
+    mission, stats = fly(out, base_port, api_port, speed)
+    return _report(mission, stats.get("setpoint_streams", {}))
 
 
-def fly(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 1.0) -> tuple[dict, dict]:
-    """Fly the paper mission as the demo does: (the mission as the API shows it, the fleet's setpoint streams)."""
+def fly(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 1.0, fleet: Path = FLEET,
+        settings: MissionSettings | None = None) -> tuple[dict, dict]:
+    """Fly a fleet file's scenario as the demo does (the paper mission by default), one UDP port per vehicle: (the
+    mission as the API shows it, the simulator's statistics: its CPU time and every vehicle's setpoint stream)."""
     out = out.resolve()
     stats = out / "sim_stats.json"
     stats.unlink(missing_ok=True)
-    server = serve(out, [f"udpin:127.0.0.1:{base_port + i}" for i in range(VEHICLES)], api_port)
-    sim = SimBridge([str(FLEET), "--base-port", str(base_port), "--speed", str(speed), "--stats", str(stats)])
+    scenario = fleet_scenario(fleet)
+    vehicles = len(load_scenario(scenario).formation.vehicles)
+    server = serve(out, [f"udpin:127.0.0.1:{base_port + i}" for i in range(vehicles)], api_port, settings)
+    sim = SimBridge([str(fleet), "--base-port", str(base_port), "--speed", str(speed), "--stats", str(stats)])
     try:
         sim.wait_serving()
-        mission = fly_through_the_api(server, SCENARIO, [sim.process], "sim-bridge", VEHICLES)
+        mission = fly_through_the_api(server, scenario, [sim.process], "sim-bridge", vehicles)
     finally:
         stop(sim.process)  # the fleet stops and writes its statistics
         server.stop_thread()
-    return mission, json.loads(stats.read_text())["setpoint_streams"] if stats.exists() else {}
+    return mission, json.loads(stats.read_text()) if stats.exists() else {}
+
+
+def fleet_scenario(fleet: Path) -> Path:
+    """The scenario file a fleet file flies (its ``scenario``, relative to the fleet file)."""
+    return (Path(fleet).parent / yaml.safe_load(Path(fleet).read_text())["scenario"]).resolve()
 
 
 def fly_px4(out: Path, root: Path, api_port: int = 8601, speed: float = 1.0,
