@@ -1,5 +1,6 @@
 """What the web console needs from the API, without a browser: static files, the recorded-file endpoint, the
-scene, the console's WebSocket view and its token, and the live feed's increments (gcs.station.live)."""
+scene, the console's WebSocket view and its token, the live feed's increments and the fleet table's clearances
+(gcs.station.live)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from gcs.core.settings import PAPER_SCENARIO
 from gcs.mission.record import Recorder
 from gcs.mission.snapshot import MissionSnapshot, Progress, Segment, State, frozen
 from gcs.station.config import ServeConfig
-from gcs.station.live import TRAIL_PERIOD, LiveFeed, LiveMission
+from gcs.station.live import TRAIL_PERIOD, LiveFeed, LiveMission, clearances
 from gcs.station.serve import Server
 from tests.conftest import free_port_block
 
@@ -143,3 +144,16 @@ def test_live_feed_sends_the_history_once_then_only_what_is_new():
     assert more["cycles"]["first"] == 20 and len(more["cycles"]["costs"]) == 5
     assert more["samples"]["t"][0] >= first["samples"]["t"][-1] + TRAIL_PERIOD - 1e-9
     assert len(LiveFeed().frame({"m": live})[0]["cycles"]["costs"]) == 25  # a new console gets it all
+
+
+def test_clearances_to_the_nearest_obstacle_of_its_scenario_and_to_the_nearest_other_vehicle():
+    """The fleet table's clearance columns: the paper's first obstacle is a cylinder of radius 7 m about (35, 35)."""
+    scenario = parse_scenario(__import__("yaml").safe_load(PAPER_SCENARIO.read_text()))
+    points = np.array([[45.0, 35.0, 10.0],  # 3 m east of its surface
+                       [35.0, 26.5, 10.0],  # 1.5 m south of it
+                       [45.0, 39.0, 10.0],  # in no mission: no obstacles known for it
+                       [np.nan] * 3])  # no position yet
+    obstacle, vehicle = clearances(points, [scenario, scenario, None, scenario])
+    assert obstacle == [3.0, 1.5, None, None]
+    assert vehicle == [4.0, round(np.hypot(10.0, 8.5), 2), 4.0, None]
+    assert clearances(points[:1], [None]) == ([None], [None])  # alone: no other vehicle

@@ -6,7 +6,8 @@
   console plots (flown trails thinned to TRAIL_PERIOD with the formation and tracking errors, J1-J4 and the
   planning-cycle time per cycle), gathered once for every console.
 - :func:`vehicle_views`: every heard vehicle in the world frame (ENU, m) with its heading, tracking error, link
-  figures and whether it is lost (:func:`gcs.mission.watch.lost`), for the live map and the per-vehicle panel.
+  figures, clearances (:func:`clearances`) and whether it is lost (:func:`gcs.mission.watch.lost`), for the live
+  map and the fleet table.
 - :class:`LiveFeed`: per WebSocket connection, each live mission's current picture (leader, the planned segment
   of the latest cycle) and only what is new since its last frame of the growing series, so a frame stays small
   at 10+ Hz. All plain JSON-ready dicts.
@@ -117,25 +118,47 @@ class LiveMission:
             self.tracking_error += _r(np.linalg.norm(pos - tgt, axis=-1).max(axis=1), 3)
 
 
-def vehicle_views(station, views: dict[str, LiveMission], lost_timeout: float,
-                  origin: GeodeticOrigin | None = None) -> list[dict[str, Any]]:
-    """Every heard vehicle: world position and heading, type and tracking error when in a live mission.
+def clearances(points: np.ndarray, scenarios: list[Scenario | None]) -> tuple[list, list]:
+    """Per point (N, 3), m: the distance to the nearest obstacle of its scenario (None without a scenario or
+    obstacles) and to the nearest other point (None when it is alone); a row of NaN is a point not known."""
+    known = np.flatnonzero(~np.isnan(points).any(axis=1))
+    obstacle: list[float | None] = [None] * len(points)
+    nearest: list[float | None] = [None] * len(points)
+    for scenario in {id(s): s for s in scenarios if s is not None and s.obstacles}.values():
+        ks = [k for k in known if scenarios[k] is scenario]
+        for k, gap in zip(ks, scenario.clearance(points[ks]).tolist(), strict=True):
+            obstacle[k] = round(gap, 2)
+    if len(known) > 1:
+        p = points[known]
+        gaps = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
+        np.fill_diagonal(gaps, np.inf)
+        for k, gap in zip(known, gaps.min(axis=1).tolist(), strict=True):
+            nearest[k] = round(gap, 2)
+    return obstacle, nearest
 
-    A vehicle of a mission uses that mission's frame (its origin against the scenario's geodetic origin);
-    any other uses ``origin`` (the latest mission's, else PX4 SITL's default home).
+
+def vehicle_views(station, views: dict[str, LiveMission], lost_timeout: float,
+                  scenario: Scenario | None = None) -> list[dict[str, Any]]:
+    """Every heard vehicle: world position and heading, clearances, and type and tracking error when in a live
+    mission.
+
+    A vehicle of a mission uses that mission's frame (its origin against the scenario's geodetic origin) and
+    obstacles; any other uses ``scenario``'s (the latest mission's; without one, PX4 SITL's default home and no
+    obstacles).
     """
     now = clock.now()
-    origin = origin or GeodeticOrigin()
+    origin = scenario.origin if scenario is not None else GeodeticOrigin()
     owner: dict[int, tuple] = {}
     for mid, view in views.items():  # later missions win: the newest is the one flying
         s = view.snapshot
         for k, v in enumerate(s.scenario.formation.vehicles):
             owner[v.sysid] = (mid, s, k, None if s.frames is None else s.frames[k], v.type)
-    out = []
+    out, scenarios = [], []
     for sysid, vehicle in sorted(station.vehicles.items()):
         st = vehicle.state
         mid, s, k, frame, vtype = owner.get(sysid, (None, None, None, None, None))
-        pos, yaw = _world(st, s.scenario.origin if s is not None else origin, frame, now)
+        scenarios.append(s.scenario if s is not None else scenario)
+        pos, yaw = _world(st, scenarios[-1].origin if scenarios[-1] is not None else origin, frame, now)
         age = st.heartbeat_age(now)
         q = st.quality
         seen = q.received + q.dropped
@@ -148,6 +171,7 @@ def vehicle_views(station, views: dict[str, LiveMission], lost_timeout: float,
             "lost": lost(st, now, lost_timeout) is not None,
             "heartbeat_age_s": None if not math.isfinite(age) else round(age, 2),
             "armed": st.armed, "mode": st.mode_name, "landed": px4.LANDED_NAMES.get(st.landed_state, "?"),
+            "status": px4.STATE_NAMES.get(st.system_status, "?"),
             "battery_pct": st.battery_remaining, "battery_v": st.battery_voltage,
             "tracking_error_m": error,
             "packet_loss": None if seen == 0 else round(q.dropped / seen, 4),
@@ -155,6 +179,9 @@ def vehicle_views(station, views: dict[str, LiveMission], lost_timeout: float,
             "link_bytes_s": {"received": q.received_bytes_s, "sent": q.sent_bytes_s, "capacity": q.capacity},
             "link_warning": q.link_warning,
         })
+    points = np.array([v["pos"] if v["pos"] is not None else [np.nan] * 3 for v in out]).reshape(-1, 3)
+    for v, obstacle, vehicle in zip(out, *clearances(points, scenarios), strict=True):
+        v["clearance_m"], v["nearest_vehicle_m"] = obstacle, vehicle
     return out
 
 

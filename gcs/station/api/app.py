@@ -302,8 +302,8 @@ async def _stream(ws: WebSocket) -> None:
                                   for mid, s in ((m, v.snapshot) for m, v in manager.views.items())]}
             if feed is not None:
                 live = _console_missions(manager)
-                origin = next((view.snapshot.scenario.origin for view in reversed(live.values())), None)
-                frame["views"] = vehicle_views(manager.station, live, manager.settings.lost_timeout, origin)
+                latest = next((view.snapshot.scenario for view in reversed(live.values())), None)
+                frame["views"] = vehicle_views(manager.station, live, manager.settings.lost_timeout, latest)
                 frame["live"] = feed.frame(live)
             await ws.send_json(frame)
             due = max(due + period, clock.now() - period)  # on schedule; never a burst after a stall
