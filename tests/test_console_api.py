@@ -15,7 +15,7 @@ from gcs.core.settings import PAPER_SCENARIO
 from gcs.mission.record import Recorder
 from gcs.mission.snapshot import MissionSnapshot, Progress, Segment, State, frozen
 from gcs.station.config import ServeConfig
-from gcs.station.live import TRAIL_PERIOD, LiveFeed, LiveMission, clearances
+from gcs.station.live import TRAIL_PERIOD, LiveFeed, LiveMission, airframe_type, clearances
 from gcs.station.serve import Server
 from tests.conftest import free_port_block
 
@@ -44,7 +44,7 @@ def test_console_is_served_at_the_root_without_the_token(server):
     assert js.status_code == 200 and "javascript" in js.headers["content-type"]  # ES modules need a JS type
     assert httpx.get(root + "/style.css").headers["content-type"].startswith("text/css")
     # no file of the console comes from elsewhere
-    for name in ("index.html", "app.js", "api.js", "draw.js", "plots.js", "locate.js"):
+    for name in ("index.html", "app.js", "api.js", "draw.js", "fleet.js", "plots.js", "locate.js"):
         text = httpx.get(f"{root}/{name}").text
         assert "http://" not in text and "https://" not in text, name
     assert httpx.get(server.url + "/health").status_code == 401  # the data is not public
@@ -157,3 +157,9 @@ def test_clearances_to_the_nearest_obstacle_of_its_scenario_and_to_the_nearest_o
     assert obstacle == [3.0, 1.5, None, None]
     assert vehicle == [4.0, round(np.hypot(10.0, 8.5), 2), 4.0, None]
     assert clearances(points[:1], [None]) == ([None], [None])  # alone: no other vehicle
+
+
+def test_a_vehicle_in_no_mission_has_the_type_its_airframe_names_if_one_type_alone_has_it():
+    assert (airframe_type(4901), airframe_type(4902.0)) == ("quad_a", "quad_b")  # PARAM_VALUE carries a float
+    assert airframe_type(10040) is None  # px4_sih_quadx and px4_sih_heavy: which one cannot be told
+    assert airframe_type(None) is None and airframe_type(1234) is None  # not read yet; no known type

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -24,6 +25,7 @@ from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame, yaw_ned_to_enu
 from gcs.core.metrics import FORMATION_TOLERANCE, pairwise_distance_error
 from gcs.core.scenario import GeodeticOrigin, Scenario
+from gcs.core.vehicle_types import load_vehicle_types
 from gcs.mission.snapshot import MissionSnapshot, State
 from gcs.mission.watch import lost
 
@@ -137,10 +139,24 @@ def clearances(points: np.ndarray, scenarios: list[Scenario | None]) -> tuple[li
     return obstacle, nearest
 
 
+@functools.cache
+def _types_by_airframe() -> dict[int, str]:
+    by: dict[int, list[str]] = {}
+    for name, vtype in load_vehicle_types().items():
+        if vtype.autostart is not None:
+            by.setdefault(vtype.autostart, []).append(name)
+    return {airframe: names[0] for airframe, names in by.items() if len(names) == 1}
+
+
+def airframe_type(airframe: int | None) -> str | None:
+    """The vehicle type of an airframe (SYS_AUTOSTART, which the station reads from every vehicle it meets): the
+    type of a vehicle in no mission; None where no known type, or more than one, has that airframe."""
+    return None if airframe is None else _types_by_airframe().get(int(airframe))
+
+
 def vehicle_views(station, views: dict[str, LiveMission], lost_timeout: float,
                   scenario: Scenario | None = None) -> list[dict[str, Any]]:
-    """Every heard vehicle: world position and heading, clearances, and type and tracking error when in a live
-    mission.
+    """Every heard vehicle: world position and heading, type, clearances, and tracking error when in a live mission.
 
     A vehicle of a mission uses that mission's frame (its origin against the scenario's geodetic origin) and
     obstacles; any other uses ``scenario``'s (the latest mission's; without one, PX4 SITL's default home and no
@@ -157,6 +173,7 @@ def vehicle_views(station, views: dict[str, LiveMission], lost_timeout: float,
     for sysid, vehicle in sorted(station.vehicles.items()):
         st = vehicle.state
         mid, s, k, frame, vtype = owner.get(sysid, (None, None, None, None, None))
+        vtype = vtype or airframe_type(st.params.get("SYS_AUTOSTART", (None,))[0])
         scenarios.append(s.scenario if s is not None else scenario)
         pos, yaw = _world(st, scenarios[-1].origin if scenarios[-1] is not None else origin, frame, now)
         age = st.heartbeat_age(now)

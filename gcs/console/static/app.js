@@ -1,12 +1,14 @@
-// The operator console: live view, vehicles, mission control and plots over the ground station's API.
+// The operator console: live view, fleet table, mission control and plots over the ground station's API.
 import { ApiError, Unauthorized, download, get, post, telemetry, token } from "./api.js";
-import { drawMap, drawSide, fit, typeColor } from "./draw.js";
+import { drawMap, drawSide, fit } from "./draw.js";
+import { FleetTable } from "./fleet.js";
 import { locate } from "./locate.js";
 import { linePlot } from "./plots.js";
 
 const RATE = 15;            // Hz asked of the telemetry WebSocket (the console's bar: 10 updates a second)
 const PLOT_PERIOD = 250;    // ms between plot redraws (plots change per planning cycle, 10 a second)
-const PANEL_PERIOD = 200;   // ms between vehicle-panel refreshes (the map and side view follow every update)
+const TABLE_PERIOD = 200;   // ms between fleet-table refreshes (the map and side view follow every update)
+const HIT_RADIUS = 12;      // CSS px from a vehicle's glyph within which a click on the map selects it
 const MISSION_POLL = 2000;  // ms between mission-list refreshes
 const MISSION_PAGE = 50;    // missions the list shows, newest first (GET /missions pages its summaries)
 const CLIENT_TRAIL = 1500;  // points kept per vehicle outside a mission
@@ -16,7 +18,7 @@ const $ = (id) => document.getElementById(id);
 
 const state = {
   views: [], texts: {}, missions: [], detail: null, live: new Map(), selected: null, follow: true, clientTrails: {},
-  dirty: true, plotsDirty: true, frames: [], rafDeltas: [], drawMs: [], lastRaf: null, connected: false,
+  vehicle: null, drawn: [], dirty: true, plotsDirty: true, frames: [], rafDeltas: [], drawMs: [], lastRaf: null, connected: false,
 };
 window.gcsConsole = {  // for tests and the curious: measured rates, never needed by the page itself
   state,
@@ -26,7 +28,8 @@ window.gcsConsole = {  // for tests and the curious: measured rates, never neede
     return recent.length > 1 ? (recent.length - 1) / ((recent.at(-1) - recent[0]) / 1000) : 0;
   },
   frameTimes() { return state.rafDeltas.slice(); },
-  drawTimes() { return state.drawMs.slice(); },  // ms to draw both views and the panels, per telemetry update
+  drawTimes() { return state.drawMs.slice(); },  // ms to draw both views and the table, per telemetry update
+  drawn() { return state.drawn.slice(); },  // where the map drew each vehicle, canvas pixels [{sysid, x, y}]
   resetFrameTimes() { state.rafDeltas.length = 0; state.drawMs.length = 0; state.lastRaf = null; },
 };
 
@@ -358,60 +361,42 @@ async function upload(ev) {
 }
 
 // ------------------------------------------------------------------------------------------------ vehicles
-const panels = new Map();
-const FIELDS = [["link", "link"], ["hb", "heartbeat"], ["armed", "armed"], ["mode", "PX4 mode"], ["landed", "landed"],
-  ["battery", "battery"], ["pos", "position (m)"], ["err", "tracking error"], ["loss", "packet loss"],
-  ["text", "last message"]];
-
-function panel(sysid) {
-  let p = panels.get(sysid);
-  if (p) return p;
-  const el = document.createElement("article");
-  el.className = "vehicle";
-  el.setAttribute("aria-label", `vehicle ${sysid}`);
-  el.dataset.sysid = String(sysid);
-  const h = document.createElement("h3");
-  const dl = document.createElement("dl");
-  const cells = {};
-  for (const [k, label] of FIELDS) {
-    const dt = document.createElement("dt");
-    dt.textContent = label;
-    const dd = document.createElement("dd");
-    dd.dataset.field = k;
-    cells[k] = dd;
-    dl.append(dt, dd);
-  }
-  el.append(h, dl);
-  $("vehicles").append(el);
-  p = { el, h, cells, last: {} };
-  panels.set(sysid, p);
-  return p;
-}
-
-function setText(p, k, text) {
-  if (p.last[k] !== text) { p.last[k] = text; p.cells[k].textContent = text; }
-}
-
-const fmt = (x, d = 1) => (x === null || x === undefined ? "-" : x.toFixed(d));
+const fleet = new FleetTable($("fleet-table"), $("fleet-filter"), (sysid) => {
+  state.vehicle = sysid;
+  state.dirty = true;
+  renderVehicleDetail();
+});
 
 function renderVehicles() {
-  for (const v of state.views) {
-    const p = panel(v.sysid);
-    const title = `Vehicle ${v.sysid}${v.type ? ` (${v.type})` : ""}`;
-    if (p.last.title !== title) { p.last.title = title; p.h.textContent = title; p.h.style.color = typeColor(v.type); }
-    if (p.last.lost !== v.lost) { p.last.lost = v.lost; p.el.classList.toggle("lost", v.lost); }
-    setText(p, "link", v.lost ? "LOST" : "connected");
-    setText(p, "hb", v.heartbeat_age_s === null ? "never" : `${fmt(v.heartbeat_age_s)} s ago`);
-    setText(p, "armed", v.armed ? "armed" : "disarmed");
-    setText(p, "mode", v.mode);
-    setText(p, "landed", v.landed.replace("_", " "));
-    setText(p, "battery", v.battery_pct === null ? "-" : `${v.battery_pct} % ${fmt(v.battery_v, 2)} V`);
-    setText(p, "pos", v.pos ? v.pos.map((x) => x.toFixed(1)).join(", ") : "-");
-    setText(p, "err", v.tracking_error_m === null ? "-" : `${fmt(v.tracking_error_m, 2)} m`);
-    setText(p, "loss", v.packet_loss === null ? "-" : `${fmt(100 * v.packet_loss)} %`);
-    setText(p, "text", state.texts?.[v.sysid] || "-");
+  fleet.update(state.views);
+  const n = state.views.length;
+  const shown = fleet.shown();
+  const count = `${n} heard, ${state.views.filter((v) => v.lost).length} lost${shown < n ? `, ${shown} shown` : ""}`;
+  if ($("fleet-count").textContent !== count) $("fleet-count").textContent = count;
+  renderVehicleDetail();
+}
+
+// what the table has no column for, of the selected vehicle
+function renderVehicleDetail() {
+  const v = state.views.find((x) => x.sysid === state.vehicle);
+  const text = v ? `Vehicle ${v.sysid}${v.type ? ` (${v.type})` : ""}${v.mission ? ` in mission ${v.mission}` : ""}: `
+    + `battery ${v.battery_v === null ? "-" : v.battery_v.toFixed(2)} V, ${v.received} messages received, `
+    + `${v.corrupt} corrupt; last message: ${state.texts[v.sysid] || "-"}`
+    : "Select a vehicle (its row, or its glyph on the map) to highlight it on the map and the side view.";
+  if ($("vehicle-detail").textContent !== text) $("vehicle-detail").textContent = text;
+}
+
+function clickMap(ev) {
+  const canvas = $("map");
+  const k = canvas.width / canvas.clientWidth;
+  const [x, y] = [ev.offsetX * k, ev.offsetY * k];
+  let best = null;
+  let within = HIT_RADIUS * k;
+  for (const d of state.drawn) {
+    const r = Math.hypot(d.x - x, d.y - y);
+    if (r < within) [best, within] = [d, r];
   }
-  $("fleet-count").textContent = `${state.views.length} heard, ${state.views.filter((v) => v.lost).length} lost`;
+  if (best) fleet.select(best.sysid);
 }
 
 // ------------------------------------------------------------------------------------------------ drawing
@@ -430,9 +415,10 @@ function drawViews() {
   }
   const vehicles = state.views.map((v) => ({ ...v, type: v.type || scene?.vehicles.find((s) => s.sysid === v.sysid)?.type }));
   const live = L && !TERMINAL.has(L.state);
-  const args = { scene, vehicles, trails, leader: L?.leader, leaderTrail: L?.leaderTrail, segment: live ? L.segment : null };
+  const args = { scene, vehicles, trails, leader: L?.leader, leaderTrail: L?.leaderTrail, segment: live ? L.segment : null,
+    selected: state.vehicle };
   fit($("map"));
-  drawMap($("map"), args);
+  state.drawn = drawMap($("map"), args);
   fit($("side"));
   drawSide($("side"), args);
   $("scene-name").textContent = scene ? `: ${scene.name}` : "";
@@ -455,7 +441,7 @@ function drawPlots() {
 }
 
 let lastPlot = 0;
-let lastPanels = -Infinity;
+let lastTable = -Infinity;
 function frame(t) {
   if (state.lastRaf !== null) {
     state.rafDeltas.push(t - state.lastRaf);
@@ -466,8 +452,8 @@ function frame(t) {
     state.dirty = false;
     const t0 = performance.now();
     drawViews();
-    if (t - lastPanels >= PANEL_PERIOD) {  // text that changes every update would re-lay the page out 15 times a second
-      lastPanels = t;
+    if (t - lastTable >= TABLE_PERIOD) {  // text that changes every update would re-lay the page out 15 times a second
+      lastTable = t;
       renderVehicles();
     }
     state.drawMs.push(performance.now() - t0);
@@ -500,6 +486,7 @@ async function main() {
   });
   $("start").addEventListener("click", () => act("start"));
   $("abort").addEventListener("click", confirmAbort);
+  $("map").addEventListener("click", clickMap);
   $("signout").addEventListener("click", () => { token.clear(); location.reload(); });
   $("dl-tlog").addEventListener("click", (ev) => { ev.preventDefault(); download(`/missions/${state.selected}/files/flight.tlog`, `${state.selected}-flight.tlog`).catch((e) => notice(e.message)); });
   $("dl-json").addEventListener("click", (ev) => { ev.preventDefault(); download(`/missions/${state.selected}/files/result.json`, `${state.selected}-result.json`).catch((e) => notice(e.message)); });

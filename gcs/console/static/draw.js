@@ -1,7 +1,9 @@
-// Canvas drawing of the live view: the top-down map and the side view. World frame ENU, metres.
+// Canvas drawing of the live view: the top-down map and the side view. World frame ENU, metres. Vehicles, trails and
+// labels are drawn one path (or one style) per colour, so that 64 vehicles cost a few strokes, not 64 each.
 export const COLORS = { quad_a: "#58a6ff", quad_b: "#ffa657", other: "#d2a8ff", leader: "#f2cc60",
   segment: "#7ee787", lost: "#f85149", obstacle: "#3a4654", obstacleEdge: "#8b98a5", grid: "#1c242d",
-  text: "#e6edf3", muted: "#a8b6c4", target: "#7ee787", trail: 0.55 };
+  text: "#e6edf3", muted: "#a8b6c4", target: "#7ee787", selected: "#ffffff", trail: 0.55 };
+const MANY = 16;  // vehicles above which a map label is the sysid alone (the colour tells the type)
 
 export const typeColor = (t) => COLORS[t] || COLORS.other;
 
@@ -93,34 +95,76 @@ export function niceStep(raw) {
   return 10 * p;
 }
 
-function polyline(g, pts, px, py) {
+// a polyline as subpaths of the current path: the caller strokes once for all of them
+function addPolyline(g, pts, px, py) {
   if (pts.length < 2) return;
-  g.beginPath();
   g.moveTo(px(pts[0]), py(pts[0]));
   for (let k = 1; k < pts.length; k++) g.lineTo(px(pts[k]), py(pts[k]));
+}
+
+function polyline(g, pts, px, py) {
+  g.beginPath();
+  addPolyline(g, pts, px, py);
   g.stroke();
 }
 
-function glyph(g, x, y, heading, color, lost, size) {
-  g.save();
-  g.translate(x, y);
-  if (lost) {
-    g.strokeStyle = COLORS.lost;
-    g.lineWidth = 3;
-    g.beginPath(); g.moveTo(-size, -size); g.lineTo(size, size); g.moveTo(size, -size); g.lineTo(-size, size); g.stroke();
-  } else {
-    g.rotate(-(heading ?? Math.PI / 2));  // ENU yaw, counter-clockwise from east; canvas y points down
-    g.fillStyle = color;
-    g.strokeStyle = "#0b0f14";
-    g.lineWidth = 1.5;
-    g.beginPath(); g.moveTo(size * 1.3, 0); g.lineTo(-size * 0.8, size * 0.75); g.lineTo(-size * 0.4, 0);
-    g.lineTo(-size * 0.8, -size * 0.75); g.closePath(); g.fill(); g.stroke();
+function byColor(items, color) {
+  const out = new Map();
+  for (const it of items) {
+    const c = color(it);
+    if (!out.has(c)) out.set(c, []);
+    out.get(c).push(it);
   }
-  g.restore();
+  return out;
+}
+
+// every vehicle's trail, one stroke per type colour
+function trailLines(g, vehicles, trails, px, py) {
+  for (const [color, vs] of byColor(vehicles.filter((v) => trails[v.sysid]), (v) => typeColor(v.type))) {
+    g.strokeStyle = color;
+    g.beginPath();
+    for (const v of vs) addPolyline(g, trails[v.sysid], px, py);
+    g.stroke();
+  }
+}
+
+// arrowheads pointing along each heading (one path per colour), a cross for a lost vehicle; items {x, y, yaw, type, lost}
+function glyphs(g, items, size, dpr) {
+  const arrow = [[1.3, 0], [-0.8, 0.75], [-0.4, 0], [-0.8, -0.75]];
+  g.strokeStyle = "#0b0f14";
+  g.lineWidth = 1.5 * dpr;
+  for (const [color, vs] of byColor(items.filter((v) => !v.lost), (v) => typeColor(v.type))) {
+    g.fillStyle = color;
+    g.beginPath();
+    for (const v of vs) {
+      const a = -(v.yaw ?? Math.PI / 2);  // ENU yaw, counter-clockwise from east; canvas y points down
+      const [c, s] = [Math.cos(a) * size, Math.sin(a) * size];
+      arrow.forEach(([u, w], k) => g[k ? "lineTo" : "moveTo"](v.x + u * c - w * s, v.y + u * s + w * c));
+      g.closePath();
+    }
+    g.fill();
+    g.stroke();
+  }
+  g.strokeStyle = COLORS.lost;
+  g.lineWidth = 3 * dpr;
+  g.beginPath();
+  for (const v of items.filter((it) => it.lost)) {
+    g.moveTo(v.x - size, v.y - size); g.lineTo(v.x + size, v.y + size);
+    g.moveTo(v.x + size, v.y - size); g.lineTo(v.x - size, v.y + size);
+  }
+  g.stroke();
+}
+
+// a ring round the selected vehicle, in a colour nothing else on the canvas has
+function ring(g, x, y, r, dpr) {
+  g.strokeStyle = COLORS.selected;
+  g.lineWidth = 2 * dpr;
+  g.beginPath(); g.arc(x, y, r, 0, 2 * Math.PI); g.stroke();
 }
 
 // the scene (may be null), the vehicles [{sysid, type, pos, yaw, lost}], trails {sysid: [[x,y,z]...]},
-// leader [x,y,z], leader trail, segment {leader: [...], vehicles: [[...]...]}
+// leader [x,y,z], leader trail, segment {leader: [...], vehicles: [[...]...]}, the selected sysid (or null).
+// Returns where each vehicle was drawn, in canvas pixels [{sysid, x, y}], the map's first and the close-up's after.
 export function drawMap(canvas, args) {
   const { scene, vehicles } = args;
   const g = canvas.getContext("2d");
@@ -133,8 +177,8 @@ export function drawMap(canvas, args) {
   const x0 = T.x(b.max[0]) + 24 * dpr;  // the close-up beside the map, where the canvas has room
   const size = Math.min(canvas.width - x0 - 8 * dpr, canvas.height - 16 * dpr);
   const close = scene && pts.length && size >= 120 * dpr;
-  overlay(g, T, args, 1, !close);
-  if (close) inset(g, args, pts, x0, 8 * dpr, size);
+  const drawn = overlay(g, T, args, 1, !close);
+  return close ? drawn.concat(inset(g, args, pts, x0, 8 * dpr, size)) : drawn;
 }
 
 // a close-up of the formation beside the map: at the map's scale 2 m offsets are a few pixels
@@ -169,23 +213,21 @@ function inset(g, args, pts, x0, y0, size) {
     else g.rect(T.x(ob.min[0]), T.y(ob.max[1]), (ob.max[0] - ob.min[0]) * s, (ob.max[1] - ob.min[1]) * s);
     g.fill();
   }
-  overlay(g, T, args, 1.4, true);
+  const drawn = overlay(g, T, args, 1.4, true);
   g.fillStyle = COLORS.muted;
   g.font = `${Math.round(11 * dpr)}px system-ui`;
   g.fillText(`close-up, grid ${step} m`, x0 + 6 * dpr, y0 + size - 6 * dpr);
   g.restore();
+  return drawn;
 }
 
-function overlay(g, T, { vehicles, trails, leader, leaderTrail, segment }, scale, labels) {
+function overlay(g, T, { vehicles, trails, leader, leaderTrail, segment, selected }, scale, labels) {
   const dpr = window.devicePixelRatio || 1;
   const px = (p) => T.x(p[0]);
   const py = (p) => T.y(p[1]);
   g.lineWidth = 1.5 * dpr;
   g.globalAlpha = COLORS.trail;
-  for (const v of vehicles) {
-    const tr = trails[v.sysid];
-    if (tr) { g.strokeStyle = typeColor(v.type); polyline(g, tr, px, py); }
-  }
+  trailLines(g, vehicles, trails, px, py);
   if (leaderTrail) { g.strokeStyle = COLORS.leader; g.setLineDash([4 * dpr, 4 * dpr]); polyline(g, leaderTrail, px, py); g.setLineDash([]); }
   g.globalAlpha = 1;
   if (segment) {
@@ -200,22 +242,28 @@ function overlay(g, T, { vehicles, trails, leader, leaderTrail, segment }, scale
     g.font = `${Math.round(11 * dpr)}px system-ui`;
     if (labels) g.fillText("leader", px(leader) + 7 * dpr, py(leader) + 12 * dpr);
   }
-  g.font = `600 ${Math.round(11 * dpr)}px system-ui`;
-  for (const v of vehicles) {
-    if (!v.pos) continue;
-    glyph(g, px(v.pos), py(v.pos), v.yaw, typeColor(v.type), v.lost, 6 * dpr * scale);
-    if (!labels) continue;  // the close-up names them
-    g.fillStyle = v.lost ? COLORS.lost : COLORS.text;
-    const label = `${v.sysid}${v.type ? " " + v.type : ""}`;
+  const size = 6 * dpr * scale;
+  const drawn = vehicles.filter((v) => v.pos).map((v) => ({ ...v, x: px(v.pos), y: py(v.pos) }));
+  glyphs(g, drawn, size, dpr);
+  const chosen = drawn.find((v) => v.sysid === selected);
+  if (chosen) ring(g, chosen.x, chosen.y, 2.2 * size, dpr);
+  if (labels) {  // the close-up names them
+    g.font = `600 ${Math.round(11 * dpr)}px system-ui`;
     g.textAlign = "center";  // centred above its glyph: neighbours side by side keep their labels apart
-    g.fillText(label, px(v.pos), py(v.pos) - 10 * dpr * scale);
-    if (v.lost) g.fillText("LOST", px(v.pos), py(v.pos) + 12 * dpr * scale + 8 * dpr);
+    for (const lost of [false, true]) {
+      g.fillStyle = lost ? COLORS.lost : COLORS.text;
+      for (const v of drawn.filter((d) => d.lost === lost)) {
+        g.fillText(v.type && drawn.length <= MANY ? `${v.sysid} ${v.type}` : `${v.sysid}`, v.x, v.y - 10 * dpr * scale);
+        if (lost) g.fillText("LOST", v.x, v.y + 12 * dpr * scale + 8 * dpr);
+      }
+    }
     g.textAlign = "left";
   }
+  return drawn.map((v) => ({ sysid: v.sysid, x: v.x, y: v.y }));
 }
 
 // side view: height against the distance along the start-to-target line (or east without a scene)
-export function drawSide(canvas, { scene, vehicles, trails, leader, leaderTrail }) {
+export function drawSide(canvas, { scene, vehicles, trails, leader, leaderTrail, selected }) {
   const g = canvas.getContext("2d");
   const w = canvas.width;
   const h = canvas.height;
@@ -276,16 +324,17 @@ export function drawSide(canvas, { scene, vehicles, trails, leader, leaderTrail 
   const pz = (p) => Z(p[2]);
   g.lineWidth = 1.5 * dpr;
   g.globalAlpha = COLORS.trail;
-  for (const v of vehicles) {
-    const tr = trails[v.sysid];
-    if (tr) { g.strokeStyle = typeColor(v.type); polyline(g, tr, pu, pz); }
-  }
+  trailLines(g, vehicles, trails, pu, pz);
   if (leaderTrail) { g.strokeStyle = COLORS.leader; polyline(g, leaderTrail, pu, pz); }
   g.globalAlpha = 1;
-  for (const v of vehicles) {
-    if (!v.pos) continue;
-    g.fillStyle = v.lost ? COLORS.lost : typeColor(v.type);
-    g.beginPath(); g.arc(pu(v.pos), pz(v.pos), 4 * dpr, 0, 2 * Math.PI); g.fill();
+  const dots = vehicles.filter((v) => v.pos);
+  for (const [color, vs] of byColor(dots, (v) => (v.lost ? COLORS.lost : typeColor(v.type)))) {
+    g.fillStyle = color;
+    g.beginPath();
+    for (const v of vs) { g.moveTo(pu(v.pos) + 4 * dpr, pz(v.pos)); g.arc(pu(v.pos), pz(v.pos), 4 * dpr, 0, 2 * Math.PI); }
+    g.fill();
   }
+  const chosen = dots.find((v) => v.sysid === selected);
+  if (chosen) ring(g, pu(chosen.pos), pz(chosen.pos), 9 * dpr, dpr);
   if (leader) { g.fillStyle = COLORS.leader; g.beginPath(); g.arc(pu(leader), pz(leader), 4 * dpr, 0, 2 * Math.PI); g.fill(); }
 }
