@@ -2,8 +2,8 @@
 
 A `sim-bridge run` fleet and a `gcs serve` (child processes, as tests/test_mission_e2e.py starts them) fly the
 paper mission that the console uploads, starts, watches and downloads; a second rig is aborted from the console;
-a 16-vehicle fleet streams telemetry while the page's frame times are measured; an in-process server with a
-token checks the sign-in.
+a 64-vehicle fleet streams telemetry while the page's frame times are measured and its fleet table is sorted,
+filtered and selected from; an in-process server with a token checks the sign-in.
 Screenshots of every stage go to out/console/ (test artifacts, not committed).
 """
 
@@ -29,9 +29,12 @@ from gcs.core.settings import PAPER_SCENARIO
 from tests.conftest import free_port_block
 
 BIN = Path(sys.executable).parent
+ROOT = Path(__file__).parents[1]
+# the children import this checkout, as the tests do, whichever checkout the environment's scripts were installed from
+CHILD_ENV = os.environ | {"PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
 
 CHROMIUM = Path(os.environ.get("GCS_TEST_CHROMIUM", "/usr/bin/chromium"))
-ARTIFACTS = Path(__file__).parents[1] / "out" / "console"
+ARTIFACTS = ROOT / "out" / "console"
 VIEWPORT = {"width": 1280, "height": 720}
 # these tests judge the console, not the planner's bars (tests/test_mission_e2e.py holds those): with a browser
 # drawing beside the flight on a machine of few cores, cycles come late more often, so the flight may stray further
@@ -80,17 +83,18 @@ class Console:
         raise AssertionError(f"the console did not show {states} within {timeout} s (shows {self.state()}, "
                              f"{self.page.inner_text('#d-phase')}: {self.page.inner_text('#d-reason')})")
 
+    def column(self, field: str) -> list[tuple[int, str]]:
+        """(sysid, text) of one column of the fleet table, the rows shown, in the order shown."""
+        return [(int(sysid), text) for sysid, text in self.page.evaluate(
+            """(field) => [...document.querySelectorAll('#fleet-table tbody tr')].filter((tr) => !tr.hidden)
+               .map((tr) => [tr.dataset.sysid, tr.querySelector(`[data-field=${field}]`).textContent])""", field)]
+
     def positions(self) -> dict[int, np.ndarray]:
-        """Every vehicle panel's world position as the operator reads it."""
-        out = {}
-        for el in self.page.query_selector_all(".vehicle"):
-            text = el.query_selector("[data-field=pos]").inner_text()
-            if text != "-":
-                out[int(el.get_attribute("data-sysid"))] = np.array([float(x) for x in text.split(",")])
-        return out
+        """Every vehicle's world position as the operator reads it in the fleet table."""
+        return {sysid: np.array([float(x) for x in text.split(",")]) for sysid, text in self.column("pos") if text != "-"}
 
     def wait_positions(self, count: int, timeout: float) -> dict[int, np.ndarray]:
-        """The positions once ``count`` vehicles show one: each panel fills with its vehicle's first telemetry, which
+        """The positions once ``count`` vehicles show one: each row fills with its vehicle's first telemetry, which
         can come after the console's own link is up."""
         deadline = time.monotonic() + timeout
         while len(shown := self.positions()) < count and time.monotonic() < deadline:
@@ -141,11 +145,11 @@ class Rig:
             "links": [f"udpin:127.0.0.1:{port}"], "api": {"host": "127.0.0.1", "port": self.api_port},
             "database": str(tmp / "gcs.sqlite"), "runs": str(tmp / "runs"), "mission": mission or {}}))
         # each in a session of its own, so that closing also ends what they started (the planner's process)
-        self.sim = subprocess.Popen([str(BIN / "sim-bridge"), "run", str(tmp / "fleet.yaml")],
+        self.sim = subprocess.Popen([str(BIN / "sim-bridge"), "run", str(tmp / "fleet.yaml")], env=CHILD_ENV,
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         with open(tmp / "gcs.err", "wb") as err:
             self.gcs = subprocess.Popen([str(BIN / "gcs"), "serve", "--config", str(tmp / "gcs.yaml")],
-                                        stdout=subprocess.DEVNULL, stderr=err, env=os.environ | {"GCS_API_TOKEN": ""},
+                                        stdout=subprocess.DEVNULL, stderr=err, env=CHILD_ENV | {"GCS_API_TOKEN": ""},
                                         start_new_session=True)
         self.http = httpx.Client(base_url=f"http://127.0.0.1:{self.api_port}/api/v1", timeout=20)
         self.url = f"http://127.0.0.1:{self.api_port}/"
@@ -229,7 +233,7 @@ def test_console_loads_without_errors_and_is_accessible_at_1280x720(browser, rig
     c = Console(browser, console_url(rig))
     try:
         c.page.wait_for_selector("#link-status.ok", timeout=15_000)
-        c.page.wait_for_function("document.querySelectorAll('.vehicle').length === 4", timeout=15_000)
+        c.page.wait_for_function("document.querySelectorAll('#fleet-table tbody tr').length === 4", timeout=15_000)
         c.page.wait_for_timeout(2000)  # a few seconds of telemetry: nothing may go wrong while it streams
         assert c.errors == []
         # the page is the API server's own, nothing from elsewhere
@@ -415,7 +419,7 @@ def test_abort_asks_for_confirmation_then_holds(browser, tmp_path):
         m = r.http.get(f"/missions/{mission}").json()
         assert m["state"] == "aborted" and m["reason"] == "aborted by the operator"
         # PX4 reports the new mode in its next HEARTBEAT (1 Hz)
-        c.page.wait_for_function("[...document.querySelectorAll('.vehicle [data-field=mode]')].every("
+        c.page.wait_for_function("[...document.querySelectorAll('#fleet-table tbody [data-field=mode]')].every("
                                  "(el) => el.textContent === 'Hold')", timeout=5_000)
         c.shot("07-aborted.png")
         assert c.errors == []
@@ -425,42 +429,164 @@ def test_abort_asks_for_confirmation_then_holds(browser, tmp_path):
         r.close()
 
 
-def test_sixteen_vehicles_stream_smoothly_and_a_lost_one_is_unmistakable(browser, tmp_path):
-    # 16 landed vehicles, 4 x 4 and 5 m apart, every default stream; vehicle 16 hangs (sends nothing) 15 s in
-    vehicles = [{"sysid": k + 1, "type": ("quad_a", "quad_b")[k % 2], "spawn": [5.0 * (k % 4), 5.0 * (k // 4), 0.0]}
-                | ({"faults": {"hang": {"start": 15.0, "duration": 120.0}}} if k == 15 else {}) for k in range(16)]
-    r = Rig(tmp_path, vehicles=vehicles)
+# pixels of the selection ring's opaque white (nothing else on the canvases is; where nothing is drawn the canvas is
+# transparent, and a text's faint antialiased edge there reads as white of alpha a few 255ths)
+SELECTED_WHITE = """(args) => {
+  const [id, x, y, half] = args;
+  const c = document.getElementById(id);
+  const [x0, y0] = half === null ? [0, 0] : [Math.max(0, Math.round(x - half)), Math.max(0, Math.round(y - half))];
+  const [w, h] = half === null ? [c.width, c.height] : [2 * half, 2 * half];
+  const d = c.getContext("2d").getImageData(x0, y0, w, h).data;
+  let n = 0;
+  for (let k = 0; k < d.length; k += 4) if (Math.min(d[k], d[k + 1], d[k + 2], d[k + 3]) >= 250) n++;  // opaque too
+  return n;
+}"""
+
+
+def grid64() -> list[dict]:
+    """64 landed vehicles of both types on a 3 m grid (the station's own grid shape at the paper's leader start),
+    each moved by up to 0.6 m (seeded), so that their distances to the nearest other vehicle differ."""
+    from gcs.core.scenario import parse_scenario
+
+    doc = yaml.safe_load(PAPER_SCENARIO.read_text())
+    doc["formation"] = {"leader_start": [0.0, 0.0, 0.0],
+                        "shape": {"kind": "grid", "spacing": 3.0, "types": {"quad_a": 32, "quad_b": 32}}}
+    scenario = parse_scenario(doc)
+    spawns = scenario.starts() + np.column_stack([np.random.default_rng(64).uniform(-0.6, 0.6, (64, 2)), np.zeros(64)])
+    return [{"sysid": v.sysid, "type": v.type, "spawn": [round(float(x), 3) for x in p]}
+            for v, p in zip(scenario.formation.vehicles, spawns, strict=True)]
+
+
+def test_sixty_four_vehicles_stream_smoothly_in_a_sortable_filterable_table_and_a_lost_one_is_unmistakable(
+        browser, tmp_path):
+    # vehicle 29 (inside the grid) hangs (sends nothing) 60 s in: after every check below that needs all 64 heard
+    vehicles = [v | ({"faults": {"hang": {"start": 60.0, "duration": 120.0}}} if v["sysid"] == 29 else {})
+                for v in grid64()]
+    spawn = {v["sysid"]: np.array(v["spawn"]) for v in vehicles}
+    gaps = {k: min(float(np.linalg.norm(p - q)) for j, q in spawn.items() if j != k) for k, p in spawn.items()}
+    r = Rig(tmp_path, vehicles=vehicles, mission=LENIENT)  # 64 vehicles' heartbeats on a busy machine come late
     c = None
     try:
-        r.ready()
+        r.ready(timeout=120.0)  # 64 introductions on one link: twice the time the four need on a busy machine
         c = Console(browser, console_url(r))
-        c.page.wait_for_function("document.querySelectorAll('.vehicle').length === 16", timeout=15_000)
+        c.page.wait_for_function("document.querySelectorAll('#fleet-table tbody tr').length === 64", timeout=15_000)
+        # every type known: the station reads each airframe as it meets the vehicle, which may come after ready
+        c.page.wait_for_function("[...document.querySelectorAll('#fleet-table [data-field=type]')].every("
+                                 "(td) => td.textContent.startsWith('quad_'))", timeout=30_000)
+        assert dict(c.column("type")) == {v["sysid"]: v["type"] for v in vehicles}
         c.page.wait_for_timeout(1000)
         frames = c.frame_times(8.0)
         rate = c.page.evaluate("window.gcsConsole.updateRate(8)")
         draw = np.array(c.page.evaluate("window.gcsConsole.drawTimes()"))
         p50, p95, worst = np.percentile(frames, 50), np.percentile(frames, 95), frames.max()
-        print(f"16 vehicles: {rate:.1f} updates/s; frame time p50 {p50:.1f} ms, p95 {p95:.1f} ms, max {worst:.1f} ms "
+        print(f"64 vehicles: {rate:.1f} updates/s; frame time p50 {p50:.1f} ms, p95 {p95:.1f} ms, max {worst:.1f} ms "
               f"over {len(frames)} frames; drawing an update p50 {np.median(draw):.2f} ms, "
               f"p95 {np.percentile(draw, 95):.2f} ms, max {draw.max():.2f} ms over {len(draw)} updates")
         assert rate >= 10.0
         assert len(draw) >= 8.0 * 10  # every update drawn (at most one draw per display frame)
-        # drawing both views and 16 panels takes well under one 60 Hz display frame (16.7 ms), so the page never
-        # needs more than the frame it is given
+        # drawing both views and updating the table takes well under one 60 Hz display frame (16.7 ms), so the page
+        # never needs more than the frame it is given
         assert np.percentile(draw, 95) <= 16.7
-        # smooth: the page redraws at the display's rate (60 Hz, 16.7 ms) except for a few frames; p95 within two
-        # display frames (33 ms, a third of the 100 ms between updates at the 10 Hz bar) means no update waits for
-        # the page, and no frame as long as two update periods (200 ms) means nothing visibly freezes
-        assert p95 <= 34.0
+        # smooth: frames come in whole display frames (16.7 ms at 60 Hz, the browser's timer a fraction of a ms either
+        # side): the median frame is one, the p95 within the 33 ms bar of two (33.3 ms, a third of the 100 ms between
+        # updates at the 10 Hz bar: no update waits for the page), and no frame as long as two update periods
+        # (200 ms) means nothing visibly freezes
+        assert p50 <= 16.7 + 1.0
+        assert p95 <= 2 * 16.7 + 1.0
         assert worst <= 200.0
         assert len(frames) >= 8.0 * 40  # at least 40 frames a second were drawn
-        c.shot("08-sixteen-vehicles.png", full=True)
-        # vehicle 16 goes silent: its panel and its map label say LOST
-        c.page.wait_for_selector('.vehicle.lost[data-sysid="16"]', timeout=30_000)
-        lost = c.page.locator(".vehicle.lost")
-        assert lost.count() == 1 and "LOST" in lost.locator("[data-field=link]").inner_text()
-        assert "1 lost" in c.page.inner_text("#fleet-count")
-        c.shot("09-lost-vehicle.png", full=True)
+        c.shot("08-sixty-four-vehicles.png", full=True)
+
+        # every vehicle's distance to its nearest neighbour, as the spawns give it: the station rounds positions to
+        # 1 cm per axis and the table shows the distance to 1 cm, so shown and spawned agree within 3 cm
+        shown = {k: float(t) for k, t in c.column("vehicle")}
+        assert len(shown) == 64 and max(abs(shown[k] - gaps[k]) for k in gaps) <= 0.03, shown
+        assert "64 heard, 0 lost" in c.page.inner_text("#fleet-count")
+
+        # sorting: numbers as numbers, a second click the other way, the direction in aria-sort
+        header = c.page.locator('#fleet-table th[data-key=vehicle]')
+        header.locator("button").click()
+        assert header.get_attribute("aria-sort") == "ascending"
+        rows = {k: float(t) for k, t in c.column("vehicle")}
+        assert list(rows) == sorted(rows, key=lambda k: (rows[k], k)) and len(rows) == 64  # ties by sysid
+        header.locator("button").click()
+        assert header.get_attribute("aria-sort") == "descending"
+        rows = {k: float(t) for k, t in c.column("vehicle")}
+        assert list(rows) == sorted(rows, key=lambda k: (-rows[k], k))
+        sysid = c.page.locator('#fleet-table th[data-key=sysid]')
+        sysid.locator("button").click()
+        assert sysid.get_attribute("aria-sort") == "ascending" and header.get_attribute("aria-sort") is None
+        assert [k for k, _ in c.column("sysid")] == list(range(1, 65))  # 1, 2, ..., 10: not 1, 10, 11
+        sysid.locator("button").click()
+        assert [k for k, _ in c.column("sysid")] == list(range(64, 0, -1))
+
+        # the filter: sysid, type, state and mode, case-insensitive, every word
+        c.page.fill("#fleet-filter", "3")
+        assert sorted(k for k, _ in c.column("sysid")) == [k for k in range(1, 65) if "3" in str(k)]  # 16 of them
+        c.page.wait_for_function("document.getElementById('fleet-count').textContent.includes('16 shown')",
+                                 timeout=5_000)
+        modes = {t for _, t in c.column("mode")}
+        c.page.fill("#fleet-filter", f"{next(iter(modes)).upper()} 6")  # a mode and a digit: both must match
+        assert sorted(k for k, _ in c.column("sysid")) == [k for k in range(1, 65) if "6" in str(k)]
+        # the type each vehicle's airframe (SYS_AUTOSTART) names, in no mission
+        c.page.fill("#fleet-filter", "quad_b 3")
+        assert sorted(k for k, _ in c.column("sysid")) == [v["sysid"] for v in vehicles
+                                                            if v["type"] == "quad_b" and "3" in str(v["sysid"])]
+        c.page.fill("#fleet-filter", "lost")
+        assert c.column("sysid") == []
+        c.page.fill("#fleet-filter", "")
+        assert len(c.column("sysid")) == 64
+
+        # selecting a row rings its vehicle on the map and the side view, in a white nothing else is drawn in
+        def ring_pixels(k: int) -> tuple[int, int, int]:
+            """White pixels within 20 px of vehicle k on the map, on the whole map, on the whole side view."""
+            c.page.wait_for_timeout(300)  # a few telemetry updates: the views are redrawn with the selection
+            at = next(d for d in c.page.evaluate("window.gcsConsole.drawn()") if d["sysid"] == k)
+            return tuple(c.page.evaluate(SELECTED_WHITE, args) for args in
+                         (["map", at["x"], at["y"], 20], ["map", 0, 0, None], ["side", 0, 0, None]))
+
+        assert ring_pixels(20) == (0, 0, 0)
+        row = c.page.locator('#fleet-table tbody tr[data-sysid="20"]')
+        row.click()
+        assert row.get_attribute("aria-selected") == "true"
+        near, on_map, on_side = ring_pixels(20)
+        print(f"selection ring: {near} white pixels round vehicle 20 on the map ({on_map} on it all), {on_side} on "
+              "the side view")
+        # a 2 px ring of radius 13 px is 83 px round: some 50 to 60 of the pixels along it are covered in full (the
+        # others in part, antialiased), so 40 is a ring drawn (none before it was selected, and a neighbour's label
+        # may cross it), and all of the map's are round the selected vehicle
+        assert near >= 40 and on_map == near and on_side >= 20
+        assert "Vehicle 20" in c.page.inner_text("#vehicle-detail")
+        # the keyboard: the selected row is the table's one tab stop; the arrow keys move, Enter selects
+        assert c.page.evaluate("[...document.querySelectorAll('#fleet-table [tabindex=\"0\"]')]"
+                               ".map((tr) => tr.dataset.sysid)") == ["20"]
+        row.focus()
+        c.page.keyboard.press("ArrowDown")
+        below = int(c.page.evaluate("document.activeElement.dataset.sysid"))
+        assert below == 19  # sorted by sysid, descending
+        c.page.keyboard.press("Enter")
+        assert c.page.locator('#fleet-table tbody tr[aria-selected="true"]').get_attribute("data-sysid") == "19"
+        near, on_map, _ = ring_pixels(19)
+        assert near >= 40 and on_map == near
+        # a click on a vehicle's glyph on the map selects its row
+        c.page.locator("#map").scroll_into_view_if_needed()  # the keys scrolled the table into view
+        at = next(d for d in c.page.evaluate("window.gcsConsole.drawn()") if d["sysid"] == 5)
+        box = c.page.locator("#map").bounding_box()
+        scale = c.page.evaluate("document.getElementById('map').width / document.getElementById('map').clientWidth")
+        c.page.mouse.click(box["x"] + 1 + at["x"] / scale, box["y"] + 1 + at["y"] / scale)  # 1 px: its border
+        assert c.page.locator('#fleet-table tbody tr[aria-selected="true"]').get_attribute("data-sysid") == "5"
+        c.shot("09-selected-vehicle.png", full=True)
+
+        # vehicle 29 goes silent: its row turns red and says LOST, and the map crosses it out
+        c.page.wait_for_selector('#fleet-table tr.lost[data-sysid="29"]', timeout=60_000)
+        lost = c.page.locator("#fleet-table tr.lost")
+        assert lost.count() == 1 and lost.locator("[data-field=state]").inner_text() == "LOST"
+        assert lost.evaluate("(tr) => getComputedStyle(tr).backgroundColor") == "rgb(90, 21, 21)"  # --badbg
+        c.page.wait_for_function("document.getElementById('fleet-count').textContent.includes('1 lost')",
+                                 timeout=5_000)
+        c.page.fill("#fleet-filter", "lost")
+        assert c.column("sysid") == [(29, "29")]
+        c.shot("10-lost-vehicle.png", full=True)
         assert c.errors == []
     finally:
         if c is not None:
@@ -483,7 +609,7 @@ def test_token_is_asked_once_and_kept_for_the_tab(browser, tmp_path):
         c = Console(browser, console_url(port))
         dialog = c.page.locator("#token-dialog")
         dialog.wait_for(state="visible", timeout=10_000)
-        c.shot("10-token-asked.png")
+        c.shot("11-token-asked.png")
         c.page.fill("#token", "wrong")
         c.page.click("#token-ok")
         c.page.wait_for_selector("#token-error:not([hidden])", timeout=10_000)
