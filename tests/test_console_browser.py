@@ -459,8 +459,9 @@ def grid64() -> list[dict]:
 
 def test_sixty_four_vehicles_stream_smoothly_in_a_sortable_filterable_table_and_a_lost_one_is_unmistakable(
         browser, tmp_path):
-    # vehicle 29 (inside the grid) hangs (sends nothing) 60 s in: after every check below that needs all 64 heard
-    vehicles = [v | ({"faults": {"hang": {"start": 60.0, "duration": 120.0}}} if v["sysid"] == 29 else {})
+    # vehicle 29 (inside the grid) hangs (sends nothing) 80 s in: after every check below that needs all 64 heard,
+    # which take some 15 s once they are ready, and a first run compiles the kernels (about 40 s) before that
+    vehicles = [v | ({"faults": {"hang": {"start": 80.0, "duration": 120.0}}} if v["sysid"] == 29 else {})
                 for v in grid64()]
     spawn = {v["sysid"]: np.array(v["spawn"]) for v in vehicles}
     gaps = {k: min(float(np.linalg.norm(p - q)) for j, q in spawn.items() if j != k) for k, p in spawn.items()}
@@ -578,7 +579,7 @@ def test_sixty_four_vehicles_stream_smoothly_in_a_sortable_filterable_table_and_
         c.shot("09-selected-vehicle.png", full=True)
 
         # vehicle 29 goes silent: its row turns red and says LOST, and the map crosses it out
-        c.page.wait_for_selector('#fleet-table tr.lost[data-sysid="29"]', timeout=60_000)
+        c.page.wait_for_selector('#fleet-table tr.lost[data-sysid="29"]', timeout=90_000)
         lost = c.page.locator("#fleet-table tr.lost")
         assert lost.count() == 1 and lost.locator("[data-field=state]").inner_text() == "LOST"
         assert lost.evaluate("(tr) => getComputedStyle(tr).backgroundColor") == "rgb(90, 21, 21)"  # --badbg
