@@ -25,6 +25,7 @@ import pytest
 import yaml
 
 from gcs.core.processes import stop
+from gcs.core.scenario import load_scenario
 from gcs.core.settings import PAPER_SCENARIO
 from tests.conftest import free_port_block
 
@@ -83,11 +84,15 @@ class Console:
         raise AssertionError(f"the console did not show {states} within {timeout} s (shows {self.state()}, "
                              f"{self.page.inner_text('#d-phase')}: {self.page.inner_text('#d-reason')})")
 
+    def columns(self, *fields: str) -> list[tuple]:
+        """(sysid, text, ...) of columns of the fleet table, the rows shown, in the order shown, read at once."""
+        return [(int(sysid), *texts) for sysid, *texts in self.page.evaluate(
+            """(fields) => [...document.querySelectorAll('#fleet-table tbody tr')].filter((tr) => !tr.hidden)
+               .map((tr) => [tr.dataset.sysid, ...fields.map((f) => tr.querySelector(`[data-field=${f}]`).textContent)])""",
+            list(fields))]
+
     def column(self, field: str) -> list[tuple[int, str]]:
-        """(sysid, text) of one column of the fleet table, the rows shown, in the order shown."""
-        return [(int(sysid), text) for sysid, text in self.page.evaluate(
-            """(field) => [...document.querySelectorAll('#fleet-table tbody tr')].filter((tr) => !tr.hidden)
-               .map((tr) => [tr.dataset.sysid, tr.querySelector(`[data-field=${field}]`).textContent])""", field)]
+        return self.columns(field)
 
     def positions(self) -> dict[int, np.ndarray]:
         """Every vehicle's world position as the operator reads it in the fleet table."""
@@ -317,6 +322,12 @@ def _fly(browser, rig) -> tuple[Console, str]:
         moved = c.positions()
         travel = {k: float(np.linalg.norm(moved[k][:2] - before[k][:2])) for k in before}
         assert min(travel.values()) > 20.0, travel  # 10 s at about 8 m/s
+        # each vehicle's clearance to the mission's obstacles, as the scenario's geometry gives it where the table says
+        # the vehicle is: the position is shown to 0.1 m (up to 0.09 m off in 3D), the clearance to 1 cm
+        scenario = load_scenario(PAPER_SCENARIO)
+        for sysid, pos, gap in c.columns("pos", "obstacle"):
+            expected = float(scenario.clearance(np.array([float(x) for x in pos.split(",")])))
+            assert abs(float(gap) - expected) <= 0.1, (sysid, pos, gap, expected)
         live = c.page.evaluate("(() => { const L = window.gcsConsole.state.live.get(window.gcsConsole.state.selected);"
                                " return {cycles: L.costs.length, trail: L.trails[0].length, segment: !!L.segment,"
                                " leader: L.leader}; })()")
