@@ -88,7 +88,8 @@ class Console:
         """(sysid, text, ...) of columns of the fleet table, the rows shown, in the order shown, read at once."""
         return [(int(sysid), *texts) for sysid, *texts in self.page.evaluate(
             """(fields) => [...document.querySelectorAll('#fleet-table tbody tr')].filter((tr) => !tr.hidden)
-               .map((tr) => [tr.dataset.sysid, ...fields.map((f) => tr.querySelector(`[data-field=${f}]`).textContent)])""",
+               .map((tr) => [tr.dataset.sysid,
+                             ...fields.map((f) => tr.querySelector(`[data-field=${f}]`).textContent)])""",
             list(fields))]
 
     def column(self, field: str) -> list[tuple[int, str]]:
@@ -96,7 +97,8 @@ class Console:
 
     def positions(self) -> dict[int, np.ndarray]:
         """Every vehicle's world position as the operator reads it in the fleet table."""
-        return {sysid: np.array([float(x) for x in text.split(",")]) for sysid, text in self.column("pos") if text != "-"}
+        return {sysid: np.array([float(x) for x in text.split(",")])
+                for sysid, text in self.column("pos") if text != "-"}
 
     def wait_positions(self, count: int, timeout: float) -> dict[int, np.ndarray]:
         """The positions once ``count`` vehicles show one: each row fills with its vehicle's first telemetry, which
