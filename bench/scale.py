@@ -8,8 +8,8 @@ vehicle, `gcs serve`'s station and API in this process, the planner in its own p
 
 - the outcome (reached, collision, the nearest pair beyond its separation minimum), speed, tracking and stability;
 - the planning cycle p50 / p95 (wall clock, ms) and the setpoint gap p99 at the worst vehicle (kernel arrival stamps);
-- the CPU per vehicle per second of flight, ms: the station (this process: the event loop, links, API), the planner
-  (its process) and the simulator.
+- the CPU per vehicle per second of the run (upload to result, wall clock), ms: the station (this process: the event
+  loop, links, API), the planner (its process) and the simulator (PX4's instances, for PX4 rows, with the planner).
 
 ``--virtual`` adds `gcs plan --path mavlink` (the whole station over in-memory MAVLink on virtual time) for each
 size, as wall seconds per second of flight per vehicle, and its ratio to the 4-vehicle paper mission's. ``--px4``
@@ -72,9 +72,9 @@ def cpu() -> tuple[float, float]:
     return own.ru_utime + own.ru_stime, children.ru_utime + children.ru_stime
 
 
-def row_of(n: int, result: dict, flight_s: float, station_s: float, planner_s: float, sim_s: float,
+def row_of(n: int, result: dict, wall_s: float, station_s: float, planner_s: float, sim_s: float,
            gaps: list[float]) -> dict:
-    per = 1e3 / max(n * flight_s, 1e-9)  # ms per vehicle per second of flight
+    per = 1e3 / max(n * wall_s, 1e-9)  # ms per vehicle per second of the run
     cycle = result.get("planning_cycle_ms", {})
     return {"vehicles": n, **{k: result.get(k) for k in ("reached_target", "collision", "min_separation_excess_m",
                                                          "mean_speed_mps", "tracking_error_m",
@@ -90,11 +90,11 @@ def live_sim(n: int, folder: Path, base_port: int, api_port: int) -> dict:
     mission, stats = fly(folder / f"live{n}", base_port, api_port, fleet=fleet_file(folder, n))
     own1, children1 = cpu()
     result = mission.get("result") or {}
-    flight = float(result.get("flight_time_s") or (time.monotonic() - started))
+    wall = time.monotonic() - started
     sim_s = float(stats.get("cpu_s", 0.0))
     gaps = [s["gap_p99_ms"] for s in stats.get("setpoint_streams", {}).values() if s["setpoints"] > 1]
     # the planner's process and the simulator are this process's children, both finished by now
-    row = row_of(n, result, flight, own1 - own0, children1 - children0 - sim_s, sim_s, gaps)
+    row = row_of(n, result, wall, own1 - own0, children1 - children0 - sim_s, sim_s, gaps)
     return row | {"state": mission["state"], "reason": mission["reason"]}
 
 
@@ -108,6 +108,7 @@ def live_px4(n: int, folder: Path, api_port: int) -> dict:
     fleet = Px4Fleet.for_scenario(sitl_dir(), folder / f"px4_{n}", scenario)
     server = serve(folder / f"px4_{n}", fleet.links, api_port)
     own0, children0 = cpu()
+    started = time.monotonic()
     try:
         fleet.start()
         mission = fly_through_the_api(server, path, fleet.processes, "PX4 instance", n)
@@ -115,10 +116,9 @@ def live_px4(n: int, folder: Path, api_port: int) -> dict:
         fleet.stop()
         server.stop_thread()
     own1, children1 = cpu()
-    result = mission.get("result") or {}
-    flight = float(result.get("flight_time_s") or 1.0)
     # PX4's own CPU is its children's: the planner's share is not told apart from it here
-    return row_of(n, result, flight, own1 - own0, 0.0, children1 - children0, []) | {
+    return row_of(n, mission.get("result") or {}, time.monotonic() - started, own1 - own0, 0.0,
+                  children1 - children0, []) | {
         "state": mission["state"], "reason": mission["reason"]}
 
 

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from gcs.core.processes import SimBridge, stop
 from gcs.core.progress import status_line
 from gcs.core.scenario import load_scenario
-from gcs.core.settings import PAPER_FLEET, PAPER_SCENARIO, find_scenario
+from gcs.core.settings import PAPER_FLEET, find_scenario
 from gcs.link.px4_sitl import Px4Fleet
 from gcs.mission.cli import TABLE6, print_cycles
 from gcs.mission.settings import MissionSettings

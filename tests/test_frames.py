@@ -219,3 +219,25 @@ def test_a_vehicle_frame_keeps_px4s_altitude(up, east, north, ned):
     assert math.isclose(world[2], alt - ned[2] - origin.altitude, abs_tol=1e-9)
     assert np.allclose(world[:2], [east + ned[1], north + ned[0]], atol=1e-6)  # 300 m out: 1 um of projection
     assert np.allclose(frame.to_local(world), ned, atol=1e-9)
+
+
+def test_a_vehicle_states_world_row_is_the_frames_conversions_of_its_reports():
+    """VehicleState.world_state computes in plain floats for speed: it must equal gcs.core.frames' conversions
+    (seeded random reports, angles over every quadrant, to float64 round-off)."""
+    from gcs.core.frames import VehicleFrame, body_rates_to_euler_rates, euler_ned_to_enu, vector_ned_to_enu
+    from gcs.link.state import VehicleState
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        s = VehicleState(1)
+        s.position_ned, s.velocity_ned = rng.normal(0, 50, 3), rng.normal(0, 5, 3)
+        s.position_at = 10.0
+        s.attitude = (*rng.uniform(-1.2, 1.2, 2), rng.uniform(-7, 7), *rng.normal(0, 1, 3))
+        frame = VehicleFrame(rng.normal(0, 100, 3))
+        now = 10.0 + rng.uniform(-0.1, 0.3)  # a report from the future is not carried back
+        roll, pitch, yaw, p, q, r = s.attitude
+        euler = euler_ned_to_enu(roll, pitch, yaw)
+        expected = np.concatenate([frame.to_world(s.position_ned + s.velocity_ned * max(0.0, now - 10.0)),
+                                   vector_ned_to_enu(s.velocity_ned), euler,
+                                   body_rates_to_euler_rates(euler[0], euler[1], p, q, r)])
+        np.testing.assert_allclose(s.world_state(frame, now), expected, rtol=1e-12, atol=1e-9)

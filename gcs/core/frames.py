@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 EARTH_RADIUS = 6371000.0  # m, PX4's CONSTANTS_RADIUS_OF_EARTH
-_MIN_COS_PITCH = 1e-6  # Euler-angle rates are singular at pitch +-90 deg: a vehicle never flies there
+MIN_COS_PITCH = 1e-6  # Euler-angle rates are singular at pitch +-90 deg: a vehicle never flies there
 
 
 def _f64(a) -> np.ndarray:
@@ -112,7 +112,7 @@ def body_rates_to_euler_rates(roll, pitch, p, q, r) -> tuple[np.ndarray, np.ndar
     roll, pitch = _f64(roll), _f64(pitch)
     q, r = -_f64(q), -_f64(r)  # FRD -> FLU
     cr, sr = np.cos(roll), np.sin(roll)
-    cp = np.maximum(np.cos(pitch), _MIN_COS_PITCH)
+    cp = np.maximum(np.cos(pitch), MIN_COS_PITCH)
     turn = q * sr + r * cr
     return _f64(p) + turn * np.tan(pitch), q * cr - r * sr, turn / cp
 

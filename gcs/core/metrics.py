@@ -52,12 +52,12 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool,
     ``min_vehicle_distance_m`` is the least distance between two vehicles over the whole flight (where
     a formation reshapes the blend of its two shapes brings vehicles nearer each other than either
     shape does); ``min_separation_excess_m`` how far the nearest pair, against its separation minimum (the larger
-    vehicle's size plus the scenario's ``separation_margin``), kept beyond it (below 0: nearer). A collision is a vehicle inside an obstacle or two vehicles nearer each other than their reaches
-    (``vehicle_contact``: their propeller tips touch, :attr:`VehicleType.reach`). Reached means settled at the last
-    sample without a collision on the way: a flight that hit an obstacle or another vehicle reached nothing, whatever
-    it did after. Passing nearer an obstacle than the
-    safety distance is flagged on its own (``under_safety_distance``). The executor (offline and
-    live) and ``gcs replay`` take their outcome from here alike. Without a
+    vehicle's size plus the scenario's ``separation_margin``), kept beyond it (below 0: nearer). A collision is a
+    vehicle inside an obstacle or two vehicles nearer each other than their reaches (``vehicle_contact``: their
+    propeller tips touch, :attr:`VehicleType.reach`). Reached means settled at the last sample without a collision
+    on the way: a flight that hit an obstacle or another vehicle reached nothing, whatever it did after. Passing
+    nearer an obstacle than the safety distance is flagged on its own (``under_safety_distance``). The executor
+    (offline and live) and ``gcs replay`` take their outcome from here alike. Without a
     scenario (a log of unknown origin) what needs one is left out: whether the target was
     reached, collisions, the clearance, and the nominal formation (the one the flight started in).
     """

@@ -12,7 +12,6 @@ import matplotlib.pyplot as plt
 
 from gcs.core.metrics import pair_indices, pairwise_distance_error
 
-
 LEGEND_VEHICLES = 8  # a larger fleet is labelled and coloured by type: 64 entries would hide the plot
 
 
@@ -52,9 +51,8 @@ def plot_formation_flight(flight, path: str | Path, title: str = "") -> None:
             ax.plot(t, pos[:, k, row] - target[:, k, row], lw=0.8, label=str(sid))
         ax.set_ylabel(f"{axis} error (m)")
         ax.grid(alpha=0.3)
-        if row == 0:
-            if len(flight.sysids) <= LEGEND_VEHICLES:
-                ax.legend(fontsize=7, ncol=len(flight.sysids), title="sysid", title_fontsize=7)
+        if row == 0 and len(flight.sysids) <= LEGEND_VEHICLES:
+            ax.legend(fontsize=7, ncol=len(flight.sysids), title="sysid", title_fontsize=7)
     ax = fig.add_subplot(grid[3, 1])
     if len(flight.sysids) > 1:
         err = pairwise_distance_error(pos, flight.offsets)

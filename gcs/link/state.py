@@ -22,7 +22,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import px4
-from gcs.core.frames import VehicleFrame, body_rates_to_euler_rates, euler_ned_to_enu, vector_ned_to_enu
+from gcs.core.frames import MIN_COS_PITCH, VehicleFrame, vector_ned_to_enu
 
 STATUSTEXT_HISTORY = 50
 LINK_EVENT_HISTORY = 20
@@ -240,11 +240,20 @@ class VehicleState:
         """The 12-state row (world ENU position, velocity, Euler angles, Euler rates), position extrapolated to now."""
         if self.position_ned is None or self.attitude is None:
             return None
-        vel = vector_ned_to_enu(self.velocity_ned)
-        pos = frame.to_world(self.position_now_ned(now))
+        # in plain floats: a fleet's executor asks for every vehicle's row a hundred times a second, and numpy's call
+        # overhead on 3-vectors is ten times the arithmetic (gcs.core.frames' conversions: tests/test_frames.py holds
+        # them equal)
+        (n, e, d), (vn, ve, vd) = self.position_ned, self.velocity_ned
+        ahead = max(0.0, now - self.position_at)
+        ox, oy, oz = frame.origin_enu
         roll, pitch, yaw, p, q, r = self.attitude
-        euler = euler_ned_to_enu(roll, pitch, yaw)
-        return np.concatenate([pos, vel, euler, body_rates_to_euler_rates(euler[0], euler[1], p, q, r)])
+        pitch_enu = -pitch
+        yaw_enu = math.pi - (math.pi - (math.pi / 2 - yaw)) % (2.0 * math.pi)
+        cr, sr = math.cos(roll), math.sin(roll)
+        turn = -q * sr - r * cr  # FRD -> FLU: q and r change sign
+        return np.array([e + ve * ahead + ox, n + vn * ahead + oy, -(d + vd * ahead) + oz, ve, vn, -vd,
+                         roll, pitch_enu, yaw_enu, p + turn * math.tan(pitch_enu), -q * cr + r * sr,
+                         turn / max(math.cos(pitch_enu), MIN_COS_PITCH)])
 
     def summary(self, now: float) -> dict:
         """What the API shows (whether the vehicle is lost is the station's to say: gcs.mission.watch.lost)."""

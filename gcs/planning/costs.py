@@ -32,7 +32,8 @@ def nominal_distances(offsets: np.ndarray) -> np.ndarray:
 
 
 def costs(predicted: np.ndarray, targets: np.ndarray, remaining: np.ndarray, offsets: np.ndarray,
-          gridmap: GridMap, ms_per_sample: float, shaped: bool = False, weights: np.ndarray | None = None) -> np.ndarray:
+          gridmap: GridMap, ms_per_sample: float, shaped: bool = False,
+          weights: np.ndarray | None = None) -> np.ndarray:
     """[J1, J2, J3, J4] per candidate, (C, 4); ``remaining`` (C, N) is each vehicle's way to go from its last target.
 
     A ``shaped`` formation (reshaping where the way is narrow) keeps the distances d_j its target points have. Where

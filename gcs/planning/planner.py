@@ -19,9 +19,8 @@ from gcs.core.methods import METHODS, predictor_of
 from gcs.core.metrics import FORMATION_TOLERANCE
 from gcs.core.scenario import ApfSettings, Scenario
 from gcs.core.vehicle_types import VehicleType
-from gcs.planning import reshaping
+from gcs.planning import reshaping, scoring, separation
 from gcs.planning.apf import Envelope, LeaderPaths, leader_paths
-from gcs.planning import scoring, separation
 from gcs.planning.clearance import keep_clear
 from gcs.planning.costs import costs
 from gcs.planning.gridmap import GridMap, build_map

@@ -7,8 +7,8 @@ than the planner's ``scoring_vehicles`` is scored on that many of them, each typ
 those nearest an obstacle, then those farthest off their points, each standing for itself in the costs J1 to J3
 (sums over vehicles), then others spread evenly along the formation, each standing for its share of the rest of its
 type: a stratified sample, whose weighted sums estimate the fleet's without favouring the vehicles at risk. A fleet
-no larger is scored whole, which is the paper's method as it stands. The chosen candidate is then predicted for every vehicle, and
-:mod:`gcs.planning.separation` keeps them apart.
+no larger is scored whole, which is the paper's method as it stands. The chosen candidate is then predicted for
+every vehicle, and :mod:`gcs.planning.separation` keeps them apart.
 """
 
 from __future__ import annotations
