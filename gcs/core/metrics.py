@@ -2,7 +2,8 @@
 
 The offline path, a mission over MAVLink (simulated or real) and ``gcs replay`` of a log all
 turn what was flown into a :class:`Mission` and read its row from :func:`table6`. Arrays carry
-time first and vehicles second: positions (T, N, 3).
+time first and vehicles second: positions (T, N, 3); a vehicle that left the formation in flight is NaN from then
+on, and every metric judges the vehicles present at each sample.
 """
 
 from __future__ import annotations
@@ -65,17 +66,17 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool,
     offsets = None if scenario is None else scenario.formation.offsets
     end = len(positions)
     if scenario is not None:  # the flight is over once every vehicle has arrived; what follows only settles it
-        off = np.linalg.norm(positions - (np.asarray(scenario.target) + offsets), axis=-1).max(axis=1)
+        off = np.fmax.reduce(np.linalg.norm(positions - (np.asarray(scenario.target) + offsets), axis=-1), axis=1)
         arrived = np.flatnonzero(off <= scenario.planner.arrival_tolerance)
         end = int(arrived[0]) + 1 if len(arrived) else end
     step_lengths = np.linalg.norm(np.diff(positions[:end], axis=0), axis=-1)
     flight_time = float(mission.time[end - 1] - mission.time[0] + mission.step)  # every sample stands for a step
-    distance = float(step_lengths.sum(axis=0).mean())
+    distance = float(np.nansum(step_lengths, axis=0).mean())
     row = {
         "total_distance_m": distance,
         "flight_time_s": flight_time,
         "mean_speed_mps": distance / flight_time,
-        "tracking_error_m": float(tracking_error(positions, mission.targets).mean()),
+        "tracking_error_m": float(present_mean(tracking_error(positions, mission.targets))),
     }
     nominal = positions[0] if offsets is None else offsets
     reference = intended(mission.targets, nominal)
@@ -90,13 +91,14 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool,
     if scenario is not None:
         final = np.asarray(scenario.target) + offsets
         gaps = scenario.clearance(sampled)
-        settled = np.linalg.norm(positions[-1] - final, axis=1).max() <= scenario.planner.arrival_tolerance
+        least_gap = float(np.fmin.reduce(gaps, axis=None))  # NaN: a vehicle no longer there
+        settled = np.fmax.reduce(np.linalg.norm(positions[-1] - final, axis=1)) <= scenario.planner.arrival_tolerance
         reach = np.array([t.reach for t in types or scenario.formation.vehicle_types()])
         contact = bool((apart < reach[i] + reach[j]).any())
         collision = bool((gaps <= 0).any()) or contact
         row = {"reached_target": bool(leader_arrived and settled and not collision), "collision": collision,
-               "vehicle_contact": contact, "under_safety_distance": bool(gaps.min() < scenario.safety_distance),
-               "min_obstacle_clearance_m": float(gaps.min())} | row
+               "vehicle_contact": contact, "under_safety_distance": bool(least_gap < scenario.safety_distance),
+               "min_obstacle_clearance_m": least_gap} | row
         if len(apart):  # the separation minimum: the larger of two vehicles' sizes (twice the reach) and the margin
             minimum = 2.0 * np.maximum(reach[i], reach[j]) + scenario.separation_margin
             row["min_separation_excess_m"] = float((apart - minimum).min())
@@ -120,8 +122,8 @@ def _spread(ms: np.ndarray) -> dict:
 
 def intended(targets: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """The shape (T, N, 3) the formation was meant to hold: its target points where it had them (NaN where a log
-    has none), else the nominal offsets (N, 3)."""
-    planned = np.isfinite(targets).all(axis=(1, 2))[:, None, None]
+    has none, or a vehicle left), else the nominal offsets (N, 3)."""
+    planned = np.isfinite(targets).all(axis=2)[:, :, None]
     return np.where(planned, targets, offsets)
 
 
@@ -130,7 +132,16 @@ def paper_stability(pos: np.ndarray, reference: np.ndarray, tolerance: float = F
     distance in ``reference``: offsets (N, 3) or the intended shape at each sample (T, N, 3)."""
     if pos.shape[1] < 2:
         return 1.0
-    return float(np.mean(pairwise_distance_error(pos[:, :2], reference[..., :2, :])[:, 0] <= tolerance))
+    error = pairwise_distance_error(pos[:, :2], reference[..., :2, :])[:, 0]
+    present = np.isfinite(error)  # both vehicles still in the formation
+    return float(np.mean(error[present] <= tolerance)) if present.any() else 1.0
+
+
+def present_mean(a: np.ndarray, axis: int | None = None) -> np.ndarray | float:
+    """The mean of ``a``'s finite values (NaN: a vehicle no longer there), along ``axis``; NaN where there are none."""
+    finite = np.isfinite(a)
+    count = finite.sum(axis=axis)
+    return np.where(finite, a, 0.0).sum(axis=axis) / np.where(count == 0, np.nan, count)
 
 
 def tracking_error(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -145,7 +156,8 @@ def least_distances(positions: np.ndarray, i: np.ndarray, j: np.ndarray, chunk: 
     rows = max(1, chunk // max(len(i), 1))
     for t in range(0, len(positions), rows):
         block = positions[t:t + rows]
-        out = np.minimum(out, np.linalg.norm(block[:, i] - block[:, j], axis=-1).min(axis=0, initial=np.inf))
+        apart = np.linalg.norm(block[:, i] - block[:, j], axis=-1)
+        out = np.minimum(out, np.where(np.isnan(apart), np.inf, apart).min(axis=0, initial=np.inf))
     return out
 
 
