@@ -30,7 +30,7 @@ import numpy as np
 from gcs.core.processes import die_with_parent
 from gcs.core.scenario import Scenario, parse_scenario
 from gcs.core.vehicle_types import load_vehicle_types
-from gcs.planning.planner import build_problem, plan_cycle, single_threaded, warm_up
+from gcs.planning.planner import Problem, build_problem, plan_cycle, single_threaded, warm_up
 from gcs.vehicle.dynamics import DT
 
 
@@ -56,6 +56,10 @@ class Planner(Protocol):
         ``skip`` s: the segment starts that long after the previous one ended, the leader
         carried on at its end velocity meanwhile (a planner that cannot keep up). ``budget`` s:
         the search stops with the best plans found by then (None: the full search)."""
+
+    async def reform(self, scenario: Scenario, keep: list[int], moved: np.ndarray) -> None:
+        """Plan the next cycles for ``scenario``'s formation: the vehicles ``keep`` (indices into the last one's),
+        each moved on to its new slot by ``moved`` (M, 3)."""
 
     def close(self) -> None:
         """Stop now, even mid-build or mid-cycle."""
@@ -91,6 +95,14 @@ class PlanningSession:
     def shape(self) -> tuple[int, int]:
         p = self.problem.predictor
         return p.stride, p.history_length
+
+    def reform(self, scenario: Scenario, keep: list[int], moved: np.ndarray) -> None:
+        """The formation after vehicles left (see :meth:`Planner.reform`). The map, the guide and the predictor's
+        networks stay: the guide keeps the margin of the formation as it was, no smaller than the new one's."""
+        p = self.problem
+        self.problem = Problem(scenario, p.gridmap, p.guide, [p.types[k] for k in keep], p.predictor)
+        if self.memory is not None:
+            self.memory = self.memory.kept(np.asarray(keep), moved)
 
     def plan(self, history: np.ndarray, skip: float, budget: float | None = None) -> Plan:
         started, cpu = time.perf_counter(), time.thread_time()
@@ -130,6 +142,9 @@ class InlinePlanner:
             await asyncio.sleep(self.charge(plan.seconds))
         return plan
 
+    async def reform(self, scenario: Scenario, keep: list[int], moved: np.ndarray) -> None:
+        self.session.reform(scenario, keep, moved)
+
     def close(self) -> None:
         self.session = None
 
@@ -147,6 +162,10 @@ def _start(scenario_doc: dict, leader: list[float]) -> tuple[int, int]:
 
 def _plan(history: np.ndarray, skip: float, budget: float | None) -> Plan:
     return _session.plan(history, skip, budget)
+
+
+def _reform(scenario_doc: dict, keep: list[int], moved: np.ndarray) -> None:
+    _session.reform(parse_scenario(scenario_doc), keep, moved)
 
 
 class PlannerDiedError(RuntimeError):
@@ -194,6 +213,9 @@ class PlannerProcess:
 
     async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None) -> Plan:
         return await self._call(_plan, history, skip, budget)
+
+    async def reform(self, scenario: Scenario, keep: list[int], moved: np.ndarray) -> None:
+        await self._call(_reform, scenario.model_dump(mode="json"), keep, moved)
 
     def close(self) -> None:
         """Stop the worker now, even mid-build or mid-cycle: a mission that ends leaves no planner behind."""

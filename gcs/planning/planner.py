@@ -209,6 +209,18 @@ class Memory:
     wind: WindEstimate | None = None  # the vehicles' states of the last cycles, for the wind they meet
     envelope: Envelope | None = None  # this cycle's, with the headroom that wind leaves (the problem's: calm)
 
+    def kept(self, keep: np.ndarray, moved: np.ndarray) -> Memory:
+        """This memory for the vehicles ``keep`` (indices, in their new order) only, each one's last target point
+        ``moved`` (M, 3) on to its new slot: the next cycle goes on from where each vehicle's plan is, in the smaller
+        formation (the vehicles' way between the slots is the executor's to blend in)."""
+        wind = self.wind and replace(self.wind, states=self.wind.states[:, keep], drag=self.wind.drag[keep],
+                                     seen=self.wind.seen[:, keep])
+        # the column's places as they were: one left empty where a vehicle left, so that none behind it jumps ahead
+        shape = self.shape and replace(self.shape, places=self.shape.places[keep])
+        return replace(self, shape=shape, wind=wind, envelope=None,
+                       targets=None if self.targets is None else self.targets[keep] + moved,
+                       target_velocity=None if self.target_velocity is None else self.target_velocity[keep])
+
 
 @dataclass
 class ColumnLeader:
