@@ -28,17 +28,18 @@ from collections.abc import Callable
 import numpy as np
 
 from gcs.core import clock, px4
-from gcs.core.metrics import Mission, json_safe, table6
+from gcs.core.metrics import Mission, json_safe, present_mean, table6
 from gcs.core.scenario import Scenario
 from gcs.core.setpoints import FormationErrors, Shaping
 from gcs.mission.fleet import Station, Vehicle
 from gcs.mission.planners import PlannerFactory, PlannerProcess, expected_wait
 from gcs.mission.preflight import Preflight
 from gcs.mission.record import Recorder, planner_history
+from gcs.mission.reform import Closing, closed
 from gcs.mission.settings import MissionSettings
 from gcs.mission.snapshot import MissionSnapshot, Progress, Segment, State, frozen
 from gcs.mission.track import Track
-from gcs.mission.watch import MissionError, Watch, lost
+from gcs.mission.watch import FRESH, MissionError, Watch, lost
 from gcs.planning.planner import HORIZON, WARM_UP_CYCLES
 from gcs.vehicle.dynamics import DT
 
@@ -81,7 +82,15 @@ class MissionExecutor:
         self.scenario, self.station, self.settings, self.land = scenario, station, settings, land
         self.station_loop = station_loop  # False: the setpoints carry no loop of the station's own (gcs.link.streamer)
         self.on_state, self.on_snapshot, self.make_planner = on_state, on_snapshot, planner
-        self.sysids = [v.sysid for v in scenario.formation.vehicles]
+        self.sysids = [v.sysid for v in scenario.formation.vehicles]  # the mission's, those that left included
+        self.present = list(range(len(self.sysids)))  # which of them fly in the formation now (indices, in order)
+        self.flying = scenario.formation  # the formation they fly now, in the planner's order (``present``)
+        self.closing: Closing | None = None  # the latest blend of vehicles into their new slots, after a departure
+        self._closing_up = False  # vehicles left: the next plan is blended in from where the streams are
+        # the fewest vehicles the formation flies on with (MissionSettings.min_vehicles; unset: every one)
+        self.least = min(settings.min_vehicles or len(self.sysids), len(self.sysids))
+        self._released: dict[int, str] = {}  # vehicles to leave at the next cycle (indices): why
+        self._leaving: set[asyncio.Task] = set()  # each told to hold and its stream stopped
         self.types = scenario.formation.vehicle_types()  # read once: the files may change while it flies
         self.preflight = Preflight(scenario, station, settings, self.types)
         self.snapshot = MissionSnapshot.first(scenario)
@@ -131,7 +140,23 @@ class MissionExecutor:
 
     @property
     def vehicles(self) -> list[Vehicle]:
-        return [self.station.vehicles[s] for s in self.sysids]
+        """The vehicles flying in the formation now."""
+        return [self.station.vehicles[self.sysids[k]] for k in self.present]
+
+    def release(self, sysid: int) -> None:
+        """Take vehicle ``sysid`` out of the formation at the next cycle: it is told to hold, its stream stops and
+        the others close up. A LookupError if it is not this mission's, a MissionError why it cannot leave now."""
+        if sysid not in self.sysids:
+            raise LookupError(f"vehicle {sysid} is not in this mission")
+        k = self.sysids.index(sysid)
+        if self.state != State.FLYING:
+            raise MissionError(f"the mission is {self.state.value}: vehicles leave only while it flies")
+        if k not in self.present or k in self._released:
+            raise MissionError(f"vehicle {sysid} has already left the formation")
+        if len(self.present) - len(self._released) - 1 < self.least:
+            raise MissionError(f"{len(self.present) - len(self._released) - 1} vehicles would be left, fewer than "
+                               f"the {self.least} the mission flies with (min_vehicles)")
+        self._released[k] = "released by the operator"
 
     def check(self) -> list[str]:
         """Why these vehicles cannot fly this mission now (empty: they can)."""
@@ -165,6 +190,7 @@ class MissionExecutor:
     async def _preflight(self) -> None:
         await self.preflight.read_gains()
         self.scenario = self.preflight.assign_slots()
+        self.flying = self.scenario.formation
         problems = self.check()
         if problems:
             raise MissionError("; ".join(problems))
@@ -249,12 +275,11 @@ class MissionExecutor:
         self.record.step = self.stride * DT
         length, step = self.history_length, self.stride * DT
         target = np.asarray(self.scenario.target, dtype=np.float64)
-        final = target + self.scenario.formation.offsets
         start_distance = float(np.linalg.norm(target - self.leader_start))
         samples: list[np.ndarray] = []
         waits: list[float] = []  # per cycle: how long the plan took to come, on the loop's clock
         sampler = loop.create_task(self._sample(samples, step, length))
-        t0 = clock.now()
+        t0 = self._flight_start = clock.now()
         boundary = t0
         arrived_at = None
         cycles = int(np.ceil(s.time_limit / (HORIZON * DT)))
@@ -270,7 +295,7 @@ class MissionExecutor:
                         boundary += skip
                         self.progress.late_cycles += 1
                 history = planner_history(samples or [(clock.now(), self._states(clock.now()))], length,
-                                          boundary - clock.now(), step)
+                                          boundary - clock.now(), step)[self.present]
                 asked = clock.now()
                 # the search must be done by the boundary (the first segment starts whenever it is ready)
                 budget = None if k == 0 else max(0.0, min(self.settings.plan_lead, boundary - asked) - AFTER_SEARCH)
@@ -288,6 +313,12 @@ class MissionExecutor:
                 if late > self.settings.stale_after:  # the streams have gone quiet: PX4 is failing safe by now
                     raise MissionError(f"the planner fell behind: cycle {k + 1} came {late:.2f} s after its "
                                        f"segment ended (stale_after {self.settings.stale_after:g} s)")
+                if self._closing_up:  # the first plan after vehicles left: from where the streams are to it
+                    streamed = self.track.sample(boundary)
+                    if streamed is not None:
+                        self.closing = Closing.of(boundary, streamed[0][self.present] - targets[0])
+                    self._closing_up = False
+                targets, velocity, acceleration = self._everyone(boundary, targets, velocity, acceleration)
                 self.track.append(boundary, targets, velocity, acceleration)
                 self.record.leader.append(leader)
                 self._publish(Segment(boundary, DT, frozen(leader), frozen(targets)))
@@ -296,22 +327,24 @@ class MissionExecutor:
                 p = self.progress
                 p.cycles, p.to_go_m, p.elapsed_s = k + 1, to_go, clock.now() - t0
                 p.fraction = float(np.clip(1.0 - to_go / max(start_distance, 1e-9), 0.0, 1.0))
+                await self._departures(leader[-1])
                 self.watch.vehicles_ok()
-                states = self._states(clock.now())
+                states = self._states(clock.now())[self.present]
                 point = self.track.sample(clock.now())
-                self.watch.flight_ok(states[:, :3], None if point is None else point[0])
+                self.watch.flight_ok(states[:, :3], None if point is None else point[0][self.present])
                 if arrived_at is None and to_go <= s.arrival_tolerance:
                     arrived_at = k
                 if arrived_at is not None:
-                    off = np.linalg.norm(states[:, :3] - final, axis=1)
+                    off = np.linalg.norm(states[:, :3] - (target + self.flying.offsets), axis=1)
                     if off.max() <= SETTLED * s.arrival_tolerance and \
                             np.linalg.norm(states[:, 3:6], axis=1).max() <= SETTLE_SPEED:
                         break
                     if (k - arrived_at) * HORIZON * DT >= self.settings.settle_time:
                         worst = int(np.argmax(off))
                         self.settle_note = (f"the leader arrived, but after the {self.settings.settle_time:g} s settle "
-                                            f"time vehicle {self.sysids[worst]} was still {off[worst]:.2f} m from its "
-                                            f"final point (arrival tolerance {s.arrival_tolerance:g} m)")
+                                            f"time vehicle {self.sysids[self.present[worst]]} was still "
+                                            f"{off[worst]:.2f} m from its final point (arrival tolerance "
+                                            f"{s.arrival_tolerance:g} m)")
                         break
                 lead = max(self.settings.plan_lead, expected_wait(waits))
                 await clock.sleep_until(boundary - lead)
@@ -335,14 +368,91 @@ class MissionExecutor:
             if point is not None:
                 r = self.record
                 r.time.append(now)
-                r.state.append(states)
+                r.state.append(self._evidence(states, now))
                 r.targets.append(point[0])
             k += 1
             await clock.sleep_until(start + k * step)
 
     def _states(self, now: float) -> np.ndarray:
-        """(N, 12): every vehicle's latest world state, extrapolated to ``now``."""
-        return np.array([v.state.world_state(f, now) for v, f in zip(self.vehicles, self.frames, strict=True)])
+        """(N, 12): every vehicle's latest world state, extrapolated to ``now``; NaN for one that left."""
+        present = set(self.present)
+        return np.array([self.station.vehicles[s].state.world_state(f, now) if k in present else np.full(12, np.nan)
+                         for k, (s, f) in enumerate(zip(self.sysids, self.frames, strict=True))])
+
+    def _evidence(self, states: np.ndarray, now: float) -> np.ndarray:
+        """``states`` with NaN for every vehicle whose position report is older than FRESH: what the record and its
+        metrics judge is what the vehicles reported, not where a silent one's last report extrapolates to."""
+        ages = np.array([self.station.vehicles[s].state.position_age(now) for s in self.sysids])
+        return np.where((ages <= FRESH)[:, None], states, np.nan)
+
+    def _everyone(self, start: float, *planned: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The planned points, velocities and accelerations (H, M, 3) of the vehicles flying as (H, N, 3) for all
+        the mission's, NaN for those that left, with the blend of a closing formation added from ``start``."""
+        blend = (0, 0, 0) if self.closing is None else self.closing.at(start + DT * np.arange(len(planned[0])))
+        out = []
+        for a, extra in zip(planned, blend, strict=True):
+            full = np.full((len(a), len(self.sysids), 3), np.nan)
+            full[:, self.present] = a + extra
+            out.append(full)
+        return tuple(out)
+
+    # ------------------------------------------------------------------ leaving
+    async def _departures(self, leader: np.ndarray) -> None:
+        """Vehicles lost in flight, and those released, leave the formation and the others close up from the next
+        segment on (the leader at ``leader`` when it starts); with fewer than ``least`` left the mission fails,
+        naming the vehicles lost."""
+        now = clock.now()
+        leaving, self._released = self._released, {}
+        gone = set()  # lost: no longer told anything
+        for k in self.present:
+            why = lost(self.station.vehicles[self.sysids[k]].state, now, self.settings.lost_timeout)
+            if why is not None:
+                leaving[k] = f"lost: {why}"
+                gone.add(k)
+        if not leaving:
+            return
+        keep = [k for k in self.present if k not in leaving]
+        if len(keep) < self.least:
+            for k, why in leaving.items():
+                log.warning("vehicle %d %s", self.sysids[k], why, extra={"sysid": self.sysids[k]})
+            raise MissionError("; ".join(f"vehicle {self.sysids[k]} {why}" for k, why in leaving.items())
+                               + (f": {len(keep)} vehicles left, fewer than the {self.least} the mission flies with"
+                                  " (min_vehicles)" if self.least < len(self.sysids) else ""))
+        for k, why in leaving.items():
+            sysid = self.sysids[k]
+            log.warning("vehicle %d left the formation: %s", sysid, why, extra={"sysid": sysid})
+            self.progress.departed = (*self.progress.departed,
+                                      {"sysid": sysid, "at_s": round(now - self._flight_start, 3), "why": why})
+            task = asyncio.get_running_loop().create_task(self._leave(k, k not in gone))
+            self._leaving.add(task)
+            task.add_done_callback(self._leaving.discard)
+        await self._close_up(keep, leader)
+
+    async def _leave(self, k: int, answers: bool) -> None:
+        """Vehicle ``k`` out of the formation: told to hold where it is if it ``answers`` (a lost one is left to its
+        own failsafe), then its stream stopped."""
+        stream = self.streamers[k]
+        stream.hand_over()
+        if answers:
+            await self.station.vehicles[self.sysids[k]].set_mode(px4.HOLD)
+        await stream.stop()
+
+    async def _close_up(self, keep: list[int], leader: np.ndarray) -> None:
+        """The formation of the vehicles ``keep`` (reform.closed, from where they stand, the leader at ``leader``),
+        the planner told of it, and the next plan blended in: the way from the old slots to the new ones, and
+        whatever the planner had moved them by to keep them apart from those that left (gcs.planning.separation)."""
+        rows = [self.present.index(k) for k in keep]
+        here = self._states(clock.now())[keep, :3] - leader
+        formation = closed(self.flying, rows, here)
+        planned = self.flying.offsets[rows]
+        self._closing_up = True
+        await self.planner.reform(self.scenario.model_copy(update={"formation": formation}), rows,
+                                  formation.offsets - planned)
+        offsets = dict(zip(keep, formation.vehicles, strict=True))
+        self.scenario = self.scenario.model_copy(update={"formation": self.scenario.formation.model_copy(update={
+            "vehicles": [offsets.get(k, v) for k, v in enumerate(self.scenario.formation.vehicles)]})})
+        self.flying, self.present = formation, keep
+        self.watch.vehicles = self.vehicles
 
     # ------------------------------------------------------------------ the end
     async def _finish(self, landing: bool) -> None:
@@ -373,6 +483,7 @@ class MissionExecutor:
 
     async def _stop_streams(self) -> None:
         self.track.stop()
+        await asyncio.gather(*self._leaving, return_exceptions=True)  # the vehicles that left told to hold first
         await asyncio.gather(*(s.stop() for s in self.streamers))
 
     def _finalise_result(self) -> None:
@@ -383,8 +494,8 @@ class MissionExecutor:
             "late_cycles": self.progress.late_cycles,
             "short_searches": self.progress.short_searches,
             "planner_ready_s": self.progress.planner_ready_s,
-            "tracking_error_per_vehicle_m": dict(zip(map(str, self.sysids), np.linalg.norm(
-                self.mission.state[:, :, :3] - self.mission.targets, axis=-1).mean(axis=0).round(3).tolist(),
+            "tracking_error_per_vehicle_m": dict(zip(map(str, self.sysids), present_mean(np.linalg.norm(
+                self.mission.state[:, :, :3] - self.mission.targets, axis=-1), axis=0).round(3).tolist(),
                 strict=True)),
             "setpoints_sent": {str(sysid): s.sent for sysid, s in zip(self.sysids, self.streamers, strict=False)},
         })

@@ -18,7 +18,10 @@ class MissionSettings(BaseModel):
     takeoff_altitude: Positive = 3.0  # m above home: the least height the formation starts at
     takeoff_timeout: Positive = 30.0  # s for every vehicle to reach it
     assembly_timeout: Positive = 15.0  # s for the formation to gather at its start points after the take-off
-    lost_timeout: Positive = 3.0  # s without a HEARTBEAT (MAVSDK's disconnect time): lost, the mission fails
+    lost_timeout: Positive = 3.0  # s without a HEARTBEAT (MAVSDK's disconnect time): lost, the vehicle leaves
+    # the fewest vehicles a formation flies on with after others leave it in flight (lost, or released over the API),
+    # the rest closing up; unset (or the fleet's size or more): every vehicle, a lost one fails the mission
+    min_vehicles: Annotated[int, Field(ge=1, le=255)] | None = None
     formation_limit: Positive = 5.0  # m from its planned point: the vehicle has left the formation
     obstacle_margin: Annotated[float, Field(ge=0)] = 0.0  # m: closer to an obstacle than this is a breach
     settle_time: Positive = 5.0  # s after the leader arrives for every vehicle to reach its final point

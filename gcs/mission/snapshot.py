@@ -42,6 +42,9 @@ class Progress:
     late_cycles: int = 0  # cycles planned for a later start because the planner could not keep up
     short_searches: int = 0  # cycles whose swarm search stopped at the budget (a machine too slow for all of it)
     planner_ready_s: float | None = None  # wall seconds from preflight's checks to a planner ready for the first cycle
+    # the vehicles that left the formation in flight, in order: {"sysid", "at_s" (s into the flight), "why"}; a tuple
+    # replaced at every departure, so that a snapshot's copy never changes
+    departed: tuple[dict, ...] = ()
 
     def as_dict(self) -> dict:
         return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
