@@ -32,6 +32,7 @@ from gcs.mission.executor import MissionExecutor
 from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.settings import MissionSettings
 from gcs.mission.snapshot import TERMINAL, MissionSnapshot, State
+from gcs.mission.watch import MissionError
 from gcs.station.live import LiveMission
 from gcs.station.oplog import MissionLog, mission_context
 from gcs.station.request_worker import start_request_worker, validate_and_store
@@ -60,6 +61,10 @@ class MissionConflictError(RuntimeError):
 
 class MissionNotFoundError(KeyError):
     pass
+
+
+class VehicleNotFoundError(KeyError):
+    """A vehicle that is not one of the mission's."""
 
 
 class MissionManager:
@@ -213,6 +218,23 @@ class MissionManager:
         await ex.abort()
         await asyncio.sleep(0)  # the task's done callback, which starts the record, has run
         await asyncio.gather(*[r for m, r in self._records.items() if m == mission_id])
+
+    async def release(self, mission_id: str, sysid: int) -> None:
+        """Take vehicle ``sysid`` out of the flying mission's formation (MissionExecutor.release): it holds, the others
+        close up. MissionNotFoundError for no such mission, VehicleNotFoundError for a vehicle not in a live one,
+        MissionConflictError why it cannot leave now."""
+        row = await self.get(mission_id)
+        ex = self.live.get(mission_id)
+        if ex is None:
+            raise MissionConflictError(f"mission {mission_id} is {row['state']}: vehicles leave only while it flies")
+        try:
+            ex.release(sysid)
+        except LookupError:
+            raise VehicleNotFoundError(sysid) from None
+        except MissionError as exc:
+            raise MissionConflictError(str(exc)) from None
+        log.info("vehicle %d released from the formation by the operator", sysid,
+                 extra={"mission": mission_id, "sysid": sysid})
 
     async def shutdown(self) -> None:
         """Stopping the ground station: live missions end as interrupted, their vehicles told to hold."""

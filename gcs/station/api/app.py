@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import Path as InPath
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import FileResponse, JSONResponse, Response
@@ -33,7 +34,7 @@ from gcs.station.api.browser import BrowserGuard
 from gcs.station.api.documents import JSON_TYPES, YAML_TYPES, DocumentError
 from gcs.station.api.errors import LogErrors
 from gcs.station.live import LiveFeed, LiveMission, vehicle_summary, vehicle_views
-from gcs.station.manager import MissionConflictError, MissionManager, MissionNotFoundError
+from gcs.station.manager import MissionConflictError, MissionManager, MissionNotFoundError, VehicleNotFoundError
 from gcs.station.request_worker import document_scene
 
 TELEMETRY_PERIOD = 0.2  # s between WebSocket frames unless the client asks for another ?rate=
@@ -205,6 +206,28 @@ async def abort_mission(mission_id: str, manager: Manager):
     except MissionConflictError as exc:
         raise HTTPException(409, str(exc)) from None
     return await _json(await _mission(manager, mission_id))
+
+
+@router.post("/missions/{mission_id}/vehicles/{sysid}/release", response_model=MissionView, status_code=202,
+             summary="Take a vehicle out of a flying mission",
+             responses={404: {"description": "no such mission, or no such vehicle in it"},
+                        409: {"description": "the mission is not flying, the vehicle has left already, or fewer "
+                                             "than the mission's min_vehicles would be left"}})
+async def release_vehicle(mission_id: str, sysid: Annotated[int, InPath(ge=1, le=255)], manager: Manager):
+    """The vehicle leaves the formation at the next planning cycle (within 0.1 s): it is told to hold where it is and
+    its setpoints stop; the others close up, a shape's slots made again for them. The departure shows in the
+    mission's progress (`departed`)."""
+    try:
+        await manager.release(mission_id, sysid)
+    except MissionNotFoundError:
+        raise HTTPException(404, f"no mission {mission_id}") from None
+    except VehicleNotFoundError:
+        raise HTTPException(404, f"vehicle {sysid} is not in mission {mission_id}") from None
+    except MissionConflictError as exc:
+        raise HTTPException(409, str(exc)) from None
+    response = await _json(await _mission(manager, mission_id))
+    response.status_code = 202
+    return response
 
 
 @router.get("/missions/{mission_id}/scene", responses={404: {"description": "no such mission"}})
