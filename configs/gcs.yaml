@@ -17,4 +17,5 @@ mission:  # gcs/mission/settings.py explains every field
   setpoint_rate: 50  # Hz
   takeoff_altitude: 3.0
   lost_timeout: 3.0  # s without a heartbeat; on lossy links raise it (at 10 % loss, 3 s misfires 0.1 % a second)
+  # min_vehicles: 12  # fly on with this many after others are lost or released, the rest closing up (unset: all)
   formation_limit: 5.0
