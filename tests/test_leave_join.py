@@ -9,6 +9,7 @@ sends nor reads.
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 
 import httpx
@@ -23,6 +24,7 @@ from gcs.mission.reform import CLOSING_SPEED
 from gcs.mission.settings import MissionSettings
 from gcs.mission.snapshot import State
 from gcs.station.api.app import create_app
+from gcs.station.live import LiveFeed, vehicle_views
 from testbed.virtual import VirtualRig
 
 CYCLE = 0.04  # s of planner compute charged per cycle, as tests/test_executor_mavlink.py charges
@@ -127,9 +129,12 @@ def test_a_vehicle_released_over_the_api_holds_and_the_others_close_up(tmp_path)
                         await api.post(f"{url}/7/release")]
             shown = (await api.get(f"/api/v1/missions/{mission}")).json()
             spec = (await api.get("/api/v1/openapi.json")).json()
-        return answers, shown, spec
+        # what the console is sent, the vehicle that left NaN in the record: JSON without NaN (a browser refuses it)
+        console = [LiveFeed().frame(rig.manager.views),
+                   vehicle_views(rig.station, rig.manager.views, rig.settings.lost_timeout)]
+        return answers, shown, spec, json.dumps(console, allow_nan=False)
 
-    ex, _, (answers, shown, spec), states = _fly(tmp_path, MissionSettings(min_vehicles=15), during=release)
+    ex, _, (answers, shown, spec, _), states = _fly(tmp_path, MissionSettings(min_vehicles=15), during=release)
     first, again, stranger, too_many = answers
     assert first.status_code == 202, first.text
     assert again.status_code == 409 and "already left" in again.json()["detail"]

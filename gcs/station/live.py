@@ -23,7 +23,7 @@ import numpy as np
 
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame, yaw_ned_to_enu
-from gcs.core.metrics import FORMATION_TOLERANCE, pairwise_distance_error
+from gcs.core.metrics import FORMATION_TOLERANCE, json_safe, pairwise_distance_error
 from gcs.core.scenario import GeodeticOrigin, Scenario
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.mission.snapshot import MissionSnapshot, State
@@ -35,7 +35,8 @@ BUDGET_S = 0.1  # the planner's real-time budget per cycle
 
 
 def _r(a, nd: int = 2) -> list:
-    return np.round(np.asarray(a, dtype=np.float64), nd).tolist()
+    """Rounded, as JSON lists; NaN (a vehicle that left its mission's formation) as null, which JSON can carry."""
+    return json_safe(np.round(np.asarray(a, dtype=np.float64), nd).tolist())
 
 
 # ---------------------------------------------------------------------------------------------- the static scene
@@ -113,11 +114,13 @@ class LiveMission:
                 self._next_t = t - self._t0 + TRAIL_PERIOD
         if picks:
             pos, tgt = s.positions[picks], s.targets[picks]
-            pair = pairwise_distance_error(pos, tgt).max(axis=1) if pos.shape[1] > 1 else np.zeros(len(picks))
+            # the vehicles still in the formation (those that left are NaN)
+            pair = np.fmax.reduce(pairwise_distance_error(pos, tgt), axis=1) if pos.shape[1] > 1 else \
+                np.zeros(len(picks))
             self.t += _r(s.time[picks] - self._t0, 2)
             self.trails += _r(pos)
             self.formation_error += _r(pair, 3)
-            self.tracking_error += _r(np.linalg.norm(pos - tgt, axis=-1).max(axis=1), 3)
+            self.tracking_error += _r(np.fmax.reduce(np.linalg.norm(pos - tgt, axis=-1), axis=1), 3)
 
 
 def clearances(points: np.ndarray, scenarios: list[Scenario | None]) -> tuple[list, list]:
@@ -181,7 +184,7 @@ def vehicle_views(station, views: dict[str, LiveMission], lost_timeout: float,
         seen = q.received + q.dropped
         error = None
         if s is not None and pos is not None and s.state == State.FLYING and s.segment is not None:
-            error = round(float(np.linalg.norm(np.asarray(pos) - s.segment.at(now)[k])), 3)
+            error = json_safe(round(float(np.linalg.norm(np.asarray(pos) - s.segment.at(now)[k])), 3))
         out.append({
             "sysid": sysid, "type": vtype, "mission": mid, "pos": pos,
             "yaw": None if yaw is None else round(yaw, 3),
