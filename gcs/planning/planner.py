@@ -78,9 +78,10 @@ class Problem:
 
     @staticmethod
     def inset_of(scenario: Scenario) -> np.ndarray:
-        """How far (m, per axis) the leader keeps inside the map: the formation's extent along each axis, so that
-        a flat formation may fly low over the map's floor."""
-        return np.abs(scenario.formation.offsets).max(axis=0)
+        """How far (m, per axis) the leader keeps inside the map: the formation's extent along each axis and the
+        safety distance, so that every vehicle keeps it from the map's faces as from an obstacle's, and a flat
+        formation, however wide, may fly low over the map's floor."""
+        return np.abs(scenario.formation.offsets).max(axis=0) + scenario.safety_distance
 
     def stop_margin(self, share: float) -> float:
         """How far the leader keeps from obstacles it closes on: the formation's margin, and where the formation
