@@ -47,11 +47,12 @@ COLUMNS = (  # key, header, format
 
 
 def scenario_doc(n: int, px4: bool = False) -> dict:
-    """The map's scenario with an n-vehicle grid, half of each type (PX4's SIH types for ``px4``)."""
+    """The map's scenario with an n-vehicle grid, half of each type; for ``px4`` PX4's stock SIH quadrotor, as
+    configs/scenarios/paper_px4.yaml flies it."""
     doc = yaml.safe_load(MAP.read_text())
-    a, b = ("px4_sih_quadx", "px4_sih_heavy") if px4 else ("quad_a", "quad_b")
     doc["name"] = f"scale{n}"
-    doc["formation"]["shape"]["types"] = {a: n - n // 2, b: n // 2} if n > 1 else {a: 1}
+    doc["formation"]["shape"]["types"] = ({"px4_sih_quadx": n} if px4 else
+                                          {"quad_a": n - n // 2, "quad_b": n // 2} if n > 1 else {"quad_a": 1})
     if px4:
         doc["planner"]["predictor"] = "response"
     return doc
