@@ -7,7 +7,7 @@ import pytest
 
 from gcs.core.scenario import ScenarioError, parse_scenario
 from gcs.core.vehicle_types import load_vehicle_types
-from gcs.planning.separation import SOFT, keep_separated, minimum, near_pairs, sizes
+from gcs.planning.separation import keep_separated, minimum, near_pairs, sizes
 
 KNOWN = load_vehicle_types()
 SIZE = np.array([0.8, 0.8, 1.0])  # m: two small vehicles and a larger one
@@ -29,37 +29,48 @@ def test_a_size_is_the_propellers_span_and_the_minimum_takes_the_larger_of_two()
 def test_a_formation_flown_as_planned_is_never_moved():
     offsets = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 2.0, 0.0]])
     targets = horizon(offsets + [10.0, 10.0, 5.0], 100)
-    out = keep_separated(targets, horizon(targets[0]), SIZE, MARGIN, offsets)
+    out = keep_separated(targets, horizon(targets[0]), SIZE, MARGIN, offsets, 2.0)
     np.testing.assert_array_equal(out, targets)
 
 
 def test_a_pair_predicted_too_near_is_parted_along_their_line_by_half_each_even_where_the_points_are_apart():
     """The points stand the nominal 2 m apart, but the vehicles are predicted 0.4 m apart (both drifting): their points
-    move apart by what the predicted pair lacks, mapped smoothly (never below the 1.3 m minimum; at most 0.5 m soft
-    band), half each along x; the third vehicle, far away, is not moved."""
+    move apart by what the predicted pair lacks, mapped smoothly (never below 1.5 m, 0.75 of the 2 m spacing, more
+    than the 1.3 m minimum; the soft band is the rest of the spacing), half each along x; the third vehicle, far
+    away, is not moved. With a spacing of 1.5 m the 1.3 m minimum is the floor."""
     offsets = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 9.0, 0.0]])
     targets = horizon(offsets + [0.0, 0.0, 5.0], 100)
     predicted = horizon([[0.8, 0.0, 5.0], [1.2, 0.0, 5.0], [0.0, 9.0, 5.0]])
-    out = keep_separated(targets, predicted, SIZE, MARGIN, offsets)
+    out = keep_separated(targets, predicted, SIZE, MARGIN, offsets, 2.0)
     move = out[0] - targets[0]
     assert move[0, 0] < 0 < move[1, 0] and move[0, 0] == pytest.approx(-move[1, 0])
     np.testing.assert_array_equal(move[:, 1:], 0.0)
     np.testing.assert_array_equal(move[2], 0.0)
-    once = 1.3 + SOFT * np.exp((0.4 - 1.3 - SOFT) / SOFT)  # the first round's floor
-    twice = 1.3 + SOFT * np.exp((once - 1.3 - SOFT) / SOFT)  # the second sees the moved prediction
-    assert 1.3 < 0.4 + (move[1, 0] - move[0, 0]) == pytest.approx(twice, abs=1e-9)
-    np.testing.assert_array_equal(out - out[:1], targets - targets[:1])  # the whole horizon moves together
+    keep, soft = 1.5, 0.5
+    once = keep + soft * np.exp((0.4 - keep - soft) / soft)  # the first round's floor
+    twice = keep + soft * np.exp((once - keep - soft) / soft)  # the second sees the moved prediction
+    assert 1.5 < 0.4 + (move[1, 0] - move[0, 0]) == pytest.approx(twice, abs=1e-9)
+    np.testing.assert_allclose(out - out[:1], targets - targets[:1], atol=1e-12)  # a steady pair: one move throughout
+    tight = keep_separated(targets, predicted, SIZE, MARGIN, offsets, 1.5)[0]
+    assert 1.3 < tight[1, 0] - tight[0, 0] - (targets[0, 1, 0] - targets[0, 0, 0]) + 0.4 < 1.5
 
 
-def test_the_nearest_sample_judges_a_pair_and_two_on_one_point_part_along_their_offsets():
+def test_each_sample_judges_a_pair_and_the_moves_run_smoothly_between_samples():
+    """Two on one point at one sample (the 6th of ten, planned step 59) part there along their nominal offsets, by
+    more than their minimum; before the 5th and after the 7th sample nothing moves, and between them the move runs
+    linearly (no step in the points, so none in their feed-forward)."""
     offsets = np.array([[0.0, 0.0, 0.0], [0.0, 3.0, 0.0]])
     targets = horizon(offsets, 100)
     predicted = horizon(offsets)
-    predicted[5] = [[0.0, 1.0, 0.0], [0.0, 1.0, 0.0]]  # one sample where they meet
-    out = keep_separated(targets, predicted, SIZE[:2], MARGIN, offsets)
-    move = out[0] - targets[0]
-    assert move[0, 1] < 0 < move[1, 1] and move[1, 1] - move[0, 1] > 1.3
-    np.testing.assert_array_equal(move[:, [0, 2]], 0.0)
+    predicted[5] = [[0.0, 1.0, 0.0], [0.0, 1.0, 0.0]]
+    out = keep_separated(targets, predicted, SIZE[:2], MARGIN, offsets, 3.0)
+    move = out - targets
+    assert move[59, 0, 1] < 0 < move[59, 1, 1] and move[59, 1, 1] - move[59, 0, 1] > 1.3
+    np.testing.assert_array_equal(move[:, :, [0, 2]], 0.0)
+    np.testing.assert_array_equal(move[:50], 0.0)
+    np.testing.assert_array_equal(move[69:], 0.0)
+    steps = np.abs(np.diff(move[:, 1, 1]))
+    assert steps.max() <= move[59, 1, 1] / 10 + 1e-12  # ten steps from one sample to the next
 
 
 def test_neighbour_lists_find_every_pair_that_can_come_within_reach_and_no_far_one():

@@ -422,7 +422,8 @@ def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.rand
     predicted = (found.predicted if found is not None and sample.whole
                  else predict(problem, history, targets, velocity, acceleration))
     targets = keep_clear(problem.scenario, separation.keep_separated(
-        targets, predicted, problem.sizes, problem.scenario.separation_margin, problem.offsets))[None]
+        targets, predicted, problem.sizes, problem.scenario.separation_margin, problem.offsets,
+        problem.spacing))[None]
     # the feed-forward as the points move, moved or not (in the nominal formation: the leader's velocity and its
     # change, to rounding)
     velocity, acceleration = feed_forward(targets, memory, s.max_acceleration)

@@ -2,13 +2,17 @@
 
 Two vehicles' planned points can stay apart while the vehicles close on each other: each lags or drifts off its
 point (in a forest in light wind two vehicles came 0.38 m apart with their points 1.5 m apart). So the last check of
-a cycle's plan measures each pair at the positions the predictor expects over the horizon, and where a pair comes
+a cycle's plan measures each pair at the positions the predictor expects over the horizon, and at the planned points
+themselves (a pair converging slowly shows there first), and where a pair comes
 nearer than its separation minimum (the larger of the two vehicles' sizes plus the scenario's
 ``separation_margin``), both planned points move apart, each by half of what the pair lacks, along the line between
-the predicted positions. The move is smooth, as :mod:`gcs.planning.clearance`'s is: from ``soft`` farther out on, a
-predicted gap g becomes ``keep + soft exp((g - keep - soft) / soft)``, never below ``keep``, with ``soft`` no more
-than the pair's nominal distance beyond its minimum, so that a formation flown as planned is never moved. The
-points of the whole horizon move together, by what the pair lacks where it comes nearest.
+the predicted positions. The move is smooth, as :mod:`gcs.planning.clearance`'s is: a gap g below the formation's
+spacing (its least nominal distance) becomes ``keep + soft exp((g - keep - soft) / soft)``, never below ``keep``
+(the pair's minimum, or ``APART`` of the spacing where that is more), with ``soft`` the rest of the spacing, so that
+a formation flown as planned is never moved and a pair closing in (a formation turning into a column crosses two
+vehicles' ways) is held clear of its minimum by more than a vehicle strays from its point. Each sample of the
+horizon is judged on its own and the moves run smoothly between them, so that the vehicles' feed-forward parts them
+as they close.
 
 Only pairs that can come that near within the horizon are measured: a k-d tree over the predicted positions gives
 them (neighbour lists, O(N k) rather than all N^2 / 2 pairs).
@@ -21,8 +25,11 @@ from scipy.spatial import cKDTree
 
 from gcs.planning.clearance import soft_floor
 
-SOFT = 0.5  # m: how far beyond its minimum a pair starts to be pushed, at most
 ROUNDS = 2  # a vehicle between two others needs the second push to see what the first did
+# of the formation's spacing, what a pair is held apart at the least where that is more than its minimum: a vehicle
+# tracks its point to a few tenths of a metre where a formation turns into a column, and a door's column held at
+# the minimum alone brought two vehicles to 1.09 m, below it (at 0.75 of the spacing: 1.71 m)
+APART = 0.75
 
 
 def sizes(types) -> np.ndarray:
@@ -33,6 +40,17 @@ def sizes(types) -> np.ndarray:
 def minimum(size: np.ndarray, margin: float, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """The separation minimum of pairs (i, j): the larger of the two sizes plus ``margin``."""
     return np.maximum(size[i], size[j]) + margin
+
+
+def along(move: np.ndarray, at: np.ndarray, steps: int) -> np.ndarray:
+    """Moves (S, N, 3) at the planned steps ``at`` (S,), as moves of every one of ``steps`` steps: linear between
+    them, held before the first and after the last, so that the points' feed-forward follows them smoothly."""
+    h = np.arange(steps)
+    k = np.clip(np.searchsorted(at, h) - 1, 0, len(at) - 1)
+    nxt = np.minimum(k + 1, len(at) - 1)
+    span = np.maximum(at[nxt] - at[k], 1)
+    u = np.clip((h - at[k]) / span, 0.0, 1.0)[:, None, None]
+    return (1.0 - u) * move[k] + u * move[nxt]
 
 
 def near_pairs(points: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
@@ -47,23 +65,50 @@ def near_pairs(points: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray
 
 
 def keep_separated(targets: np.ndarray, predicted: np.ndarray, size: np.ndarray, margin: float,
-                   offsets: np.ndarray) -> np.ndarray:
-    """``targets`` (H, N, 3), moved where ``predicted`` (S, N, 3) positions come nearer than the pairs' separation
-    minimum (module docstring); ``size`` (N,) from :func:`sizes`, ``offsets`` (N, 3) the nominal formation."""
+                   offsets: np.ndarray, spacing: float) -> np.ndarray:
+    """``targets`` (H, N, 3), moved where they or the ``predicted`` (S, N, 3) positions come nearer than the pairs'
+    separation minimum (module docstring); ``size`` (N,) from :func:`sizes`, ``offsets`` (N, 3) the nominal
+    formation, ``spacing`` (m) its least distance between two vehicles."""
     out = np.array(targets, dtype=np.float64)
     n = out.shape[1]
     if n < 2:
         return out
     predicted = np.array(predicted, dtype=np.float64)
-    i, j = near_pairs(predicted, float(size.max()) + margin + SOFT)
+    samples = len(predicted)
+    stride = max(1, len(out) // max(samples, 1))
+    at = np.arange(samples) * stride + stride - 1  # the planned step of each predicted sample
+    i, j = near_pairs(np.concatenate([predicted, out[at]]), max(spacing, float(size.max()) + margin))
     if not len(i):
         return out
-    keep = minimum(size, margin, i, j)
+    keep = np.maximum(minimum(size, margin, i, j), APART * spacing)
+    soft = np.maximum(spacing - keep, 1e-3)
     nominal = np.linalg.norm(offsets[j] - offsets[i], axis=-1)
-    soft = np.clip(nominal - keep, 1e-3, SOFT)
     fallback = (offsets[j] - offsets[i]) / np.maximum(nominal, 1e-12)[:, None]
     for _ in range(ROUNDS):
-        between = predicted[:, j] - predicted[:, i]  # (S, P, 3)
+        # each sample judges a pair by the nearer of its predicted positions and its planned points
+        ways = np.stack([predicted[:, j] - predicted[:, i], out[at][:, j] - out[at][:, i]])  # (2, S, P, 3)
+        gaps = np.linalg.norm(ways, axis=-1)
+        nearer = gaps.argmin(axis=0)[None, ..., None]
+        gap = gaps.min(axis=0)  # (S, P)
+        between = np.take_along_axis(ways, nearer, axis=0)[0]
+        near = gap < keep + soft
+        if not near.any():
+            break
+        direction = np.where((gap > 1e-9)[..., None], between / np.maximum(gap, 1e-12)[..., None], fallback)
+        push = np.where(near, soft_floor(gap, keep, soft) - gap, 0.0)[..., None] * direction / 2  # (S, P, 3)
+        move = np.zeros((samples, n, 3))
+        np.add.at(move, (slice(None), i), -push)
+        np.add.at(move, (slice(None), j), push)
+        out += along(move, at, len(out))
+        predicted += move  # to first order the vehicle follows its moved point
+    return out
+    keep = np.maximum(minimum(size, margin, i, j), APART * spacing)
+    soft = np.maximum(spacing - keep, 1e-3)
+    nominal = np.linalg.norm(offsets[j] - offsets[i], axis=-1)
+    fallback = (offsets[j] - offsets[i]) / np.maximum(nominal, 1e-12)[:, None]
+    for _ in range(ROUNDS):
+        points = judged()
+        between = points[:, j] - points[:, i]  # (2S, P, 3)
         gap = np.linalg.norm(between, axis=-1)
         closest = gap.argmin(axis=0)  # each pair is judged where it comes nearest
         pick = np.arange(len(i))
