@@ -102,25 +102,3 @@ def keep_separated(targets: np.ndarray, predicted: np.ndarray, size: np.ndarray,
         out += along(move, at, len(out))
         predicted += move  # to first order the vehicle follows its moved point
     return out
-    keep = np.maximum(minimum(size, margin, i, j), APART * spacing)
-    soft = np.maximum(spacing - keep, 1e-3)
-    nominal = np.linalg.norm(offsets[j] - offsets[i], axis=-1)
-    fallback = (offsets[j] - offsets[i]) / np.maximum(nominal, 1e-12)[:, None]
-    for _ in range(ROUNDS):
-        points = judged()
-        between = points[:, j] - points[:, i]  # (2S, P, 3)
-        gap = np.linalg.norm(between, axis=-1)
-        closest = gap.argmin(axis=0)  # each pair is judged where it comes nearest
-        pick = np.arange(len(i))
-        gap, between = gap[closest, pick], between[closest, pick]
-        near = gap < keep + soft
-        if not near.any():
-            break
-        direction = np.where((gap > 1e-9)[:, None], between / np.maximum(gap, 1e-12)[:, None], fallback)
-        push = np.where(near, soft_floor(gap, keep, soft) - gap, 0.0)[:, None] * direction / 2
-        move = np.zeros((n, 3))
-        np.add.at(move, i, -push)
-        np.add.at(move, j, push)
-        out += move
-        predicted += move  # to first order the vehicle follows its moved point
-    return out
