@@ -26,6 +26,16 @@ def test_a_size_is_the_propellers_span_and_the_minimum_takes_the_larger_of_two()
     np.testing.assert_allclose(minimum(SIZE, MARGIN, i, j), [1.3, 1.5, 1.5])
 
 
+def test_planned_points_nearer_than_the_spacing_part_to_three_quarters_of_it():
+    """Planned points 0.3 m apart, flown as planned (the prediction agrees): held at 1.5 m, 0.75 of the 2 m spacing
+    and more than the 1.3 m minimum, from the spacing on (two rounds of the smooth floor)."""
+    offsets = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    targets = horizon([[0.0, 0.0, 5.0], [0.3, 0.0, 5.0]], 100)
+    out = keep_separated(targets, horizon(targets[0]), SIZE[:2], MARGIN, offsets, 2.0)
+    once = 1.5 + 0.5 * np.exp((0.3 - 2.0) / 0.5)
+    assert np.linalg.norm(out[50, 1] - out[50, 0]) == pytest.approx(1.5 + 0.5 * np.exp((once - 2.0) / 0.5), abs=1e-9)
+
+
 def test_a_formation_flown_as_planned_is_never_moved():
     offsets = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 2.0, 0.0]])
     targets = horizon(offsets + [10.0, 10.0, 5.0], 100)
@@ -35,9 +45,9 @@ def test_a_formation_flown_as_planned_is_never_moved():
 
 def test_a_pair_predicted_too_near_is_parted_along_their_line_by_half_each_even_where_the_points_are_apart():
     """The points stand the nominal 2 m apart, but the vehicles are predicted 0.4 m apart (both drifting): their points
-    move apart by what the predicted pair lacks, mapped smoothly (never below 1.5 m, 0.75 of the 2 m spacing, more
-    than the 1.3 m minimum; the soft band is the rest of the spacing), half each along x; the third vehicle, far
-    away, is not moved. With a spacing of 1.5 m the 1.3 m minimum is the floor."""
+    move apart by what the predicted pair lacks, mapped smoothly (never below the 1.3 m minimum, from 0.5 m beyond
+    it on), half each along x; the third vehicle, far away, is not moved. With a spacing of 1.5 m the push starts at
+    the spacing."""
     offsets = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 9.0, 0.0]])
     targets = horizon(offsets + [0.0, 0.0, 5.0], 100)
     predicted = horizon([[0.8, 0.0, 5.0], [1.2, 0.0, 5.0], [0.0, 9.0, 5.0]])
@@ -46,10 +56,10 @@ def test_a_pair_predicted_too_near_is_parted_along_their_line_by_half_each_even_
     assert move[0, 0] < 0 < move[1, 0] and move[0, 0] == pytest.approx(-move[1, 0])
     np.testing.assert_array_equal(move[:, 1:], 0.0)
     np.testing.assert_array_equal(move[2], 0.0)
-    keep, soft = 1.5, 0.5
+    keep, soft = 1.3, 0.5
     once = keep + soft * np.exp((0.4 - keep - soft) / soft)  # the first round's floor
     twice = keep + soft * np.exp((once - keep - soft) / soft)  # the second sees the moved prediction
-    assert 1.5 < 0.4 + (move[1, 0] - move[0, 0]) == pytest.approx(twice, abs=1e-9)
+    assert 1.3 < 0.4 + (move[1, 0] - move[0, 0]) == pytest.approx(twice, abs=1e-9)
     np.testing.assert_allclose(out - out[:1], targets - targets[:1], atol=1e-12)  # a steady pair: one move throughout
     tight = keep_separated(targets, predicted, SIZE, MARGIN, offsets, 1.5)[0]
     assert 1.3 < tight[1, 0] - tight[0, 0] - (targets[0, 1, 0] - targets[0, 0, 0]) + 0.4 < 1.5

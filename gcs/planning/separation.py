@@ -1,24 +1,25 @@
-"""Keeping vehicles apart where they will be, not where they are told to be.
+"""Keeping vehicles apart where they will be, not only where they are told to be.
 
 Two vehicles' planned points can stay apart while the vehicles close on each other: each lags or drifts off its
 point (in a forest in light wind two vehicles came 0.38 m apart with their points 1.5 m apart). So the last check of
-a cycle's plan measures each pair at the positions the predictor expects over the horizon, and at the planned points
-themselves (a pair converging slowly shows there first), and where a pair comes
-nearer than its separation minimum (the larger of the two vehicles' sizes plus the scenario's
-``separation_margin``), both planned points move apart, each by half of what the pair lacks, along the line between
-the predicted positions. The move is smooth, as :mod:`gcs.planning.clearance`'s is: a gap g below the formation's
-spacing (its least nominal distance) becomes ``keep + soft exp((g - keep - soft) / soft)``, never below ``keep``
-(the pair's minimum, or ``APART`` of the spacing where that is more), with ``soft`` the rest of the spacing, so that
-a formation flown as planned is never moved and a pair closing in (a formation turning into a column crosses two
-vehicles' ways) is held clear of its minimum by more than a vehicle strays from its point. Each sample of the
-horizon is judged on its own and the moves run smoothly between them, so that the vehicles' feed-forward parts them
-as they close.
+a cycle's plan holds every pair apart by two rules, sample by sample over the horizon, and moves both planned points
+apart, each by half of what the pair lacks by the stricter of the two, along the line between them:
 
-Only pairs that can come that near within the horizon are measured: a k-d tree over the predicted positions gives
-them (neighbour lists, O(N k) rather than all N^2 / 2 pairs).
+- its predicted positions never nearer than its separation minimum (the larger of the two vehicles' sizes plus the
+  scenario's ``separation_margin``), pushed from ``SOFT`` beyond it on;
+- its planned points never nearer than that minimum or ``APART`` of the formation's spacing (its least nominal
+  distance), whichever is more, pushed from the spacing on: a formation turning into a column crosses two vehicles'
+  ways, and the points must part before the vehicles, which follow a few tenths of a metre off, come near.
+
+Each push is smooth, as :mod:`gcs.planning.clearance`'s is (:class:`Rule`), so that a formation flown as planned is
+never moved, and the moves run linearly between the samples, so that the vehicles' feed-forward parts them as they
+close. Only pairs that can come that near within the horizon are measured: a k-d tree gives them (neighbour lists,
+O(N k) rather than all N^2 / 2 pairs).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -30,6 +31,21 @@ ROUNDS = 2  # a vehicle between two others needs the second push to see what the
 # tracks its point to a few tenths of a metre where a formation turns into a column, and a door's column held at
 # the minimum alone brought two vehicles to 1.09 m, below it (at 0.75 of the spacing: 1.71 m)
 APART = 0.75
+SOFT = 0.5  # m beyond its minimum where a pair's predicted positions start to push, at most
+
+
+@dataclass(frozen=True)
+class Rule:
+    """How a pair is held apart: a gap g below ``start`` becomes keep + soft exp((g - start) / soft), soft the
+    band between ``keep`` and ``start``: never below keep, the same value and slope at start."""
+
+    keep: np.ndarray
+    start: np.ndarray
+
+    def push(self, gap: np.ndarray) -> np.ndarray:
+        """How much farther apart (m) a pair at ``gap`` must be."""
+        soft = np.maximum(self.start - self.keep, 1e-3)
+        return np.where(gap < self.start, soft_floor(gap, self.keep, soft) - gap, 0.0)
 
 
 def sizes(types) -> np.ndarray:
@@ -80,22 +96,22 @@ def keep_separated(targets: np.ndarray, predicted: np.ndarray, size: np.ndarray,
     i, j = near_pairs(np.concatenate([predicted, out[at]]), max(spacing, float(size.max()) + margin))
     if not len(i):
         return out
-    keep = np.maximum(minimum(size, margin, i, j), APART * spacing)
-    soft = np.maximum(spacing - keep, 1e-3)
+    least = minimum(size, margin, i, j)
+    planned = Rule(np.maximum(least, APART * spacing), spacing)  # the planned points: apart from the spacing on
+    expected = Rule(least, np.minimum(least + SOFT, spacing))  # the predicted positions: near their minimum
     nominal = np.linalg.norm(offsets[j] - offsets[i], axis=-1)
     fallback = (offsets[j] - offsets[i]) / np.maximum(nominal, 1e-12)[:, None]
     for _ in range(ROUNDS):
-        # each sample judges a pair by the nearer of its predicted positions and its planned points
-        ways = np.stack([predicted[:, j] - predicted[:, i], out[at][:, j] - out[at][:, i]])  # (2, S, P, 3)
-        gaps = np.linalg.norm(ways, axis=-1)
-        nearer = gaps.argmin(axis=0)[None, ..., None]
-        gap = gaps.min(axis=0)  # (S, P)
-        between = np.take_along_axis(ways, nearer, axis=0)[0]
-        near = gap < keep + soft
-        if not near.any():
+        push = np.zeros((samples, len(i), 3))
+        for points, rule in ((predicted, expected), (out[at], planned)):
+            between = points[:, j] - points[:, i]  # (S, P, 3)
+            gap = np.linalg.norm(between, axis=-1)
+            direction = np.where((gap > 1e-9)[..., None], between / np.maximum(gap, 1e-12)[..., None], fallback)
+            wanted = rule.push(gap)[..., None] * direction / 2
+            larger = np.linalg.norm(wanted, axis=-1) > np.linalg.norm(push, axis=-1)
+            push = np.where(larger[..., None], wanted, push)
+        if not push.any():
             break
-        direction = np.where((gap > 1e-9)[..., None], between / np.maximum(gap, 1e-12)[..., None], fallback)
-        push = np.where(near, soft_floor(gap, keep, soft) - gap, 0.0)[..., None] * direction / 2  # (S, P, 3)
         move = np.zeros((samples, n, 3))
         np.add.at(move, (slice(None), i), -push)
         np.add.at(move, (slice(None), j), push)
