@@ -183,6 +183,13 @@ async def get_mission(mission_id: str, manager: Manager):
     return await _json(await _mission(manager, mission_id))
 
 
+async def _accepted(manager, mission_id: str):
+    """The mission as it stands, answered 202: what was asked is under way."""
+    response = await _json(await _mission(manager, mission_id))
+    response.status_code = 202
+    return response
+
+
 @router.post("/missions/{mission_id}/start", response_model=MissionView, status_code=202, responses=MISSION_ERRORS)
 async def start_mission(mission_id: str, manager: Manager):
     try:
@@ -191,9 +198,7 @@ async def start_mission(mission_id: str, manager: Manager):
         raise HTTPException(404, f"no mission {mission_id}") from None
     except MissionConflictError as exc:
         raise HTTPException(409, str(exc)) from None
-    response = await _json(await _mission(manager, mission_id))
-    response.status_code = 202
-    return response
+    return await _accepted(manager, mission_id)
 
 
 @router.post("/missions/{mission_id}/abort", response_model=MissionView, responses=MISSION_ERRORS)
@@ -225,9 +230,7 @@ async def release_vehicle(mission_id: str, sysid: Annotated[int, InPath(ge=1, le
         raise HTTPException(404, f"vehicle {sysid} is not in mission {mission_id}") from None
     except MissionConflictError as exc:
         raise HTTPException(409, str(exc)) from None
-    response = await _json(await _mission(manager, mission_id))
-    response.status_code = 202
-    return response
+    return await _accepted(manager, mission_id)
 
 
 @router.get("/missions/{mission_id}/scene", responses={404: {"description": "no such mission"}})
