@@ -141,13 +141,18 @@ class Script:
     async def arm(self, name: str, arm: bool = True) -> dict:
         return await self.command(name, ma.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
 
-    async def read_param(self, name: str, timeout: float = 1.0) -> dict | None:
+    async def read_param(self, name: str, timeout: float = 1.0, tries: int = 3) -> dict | None:
+        """A parameter's value, asked up to `tries` times: a UDP request or answer may be lost on a
+        busy machine, as a ground station's retries allow for; a name PX4 ignores stays None."""
         t0 = clock.now()
-        self.gs.send(self.sysid, self.gs.mav.param_request_read_encode(self.sysid, 1, name.encode(), -1))
-        await asyncio.sleep(timeout)
-        got = [m for t, m in list(self.gs.log) if t >= t0 and m.get_type() == "PARAM_VALUE"
-               and m.get_srcSystem() == self.sysid and m.param_id == name]
-        if not got:
+        for _ in range(tries):
+            self.gs.send(self.sysid, self.gs.mav.param_request_read_encode(self.sysid, 1, name.encode(), -1))
+            await asyncio.sleep(timeout)
+            got = [m for t, m in list(self.gs.log) if t >= t0 and m.get_type() == "PARAM_VALUE"
+                   and m.get_srcSystem() == self.sysid and m.param_id == name]
+            if got:
+                break
+        else:
             return None
         is_int = got[0].param_type in protocol.INT_PARAM_TYPES
         value = protocol.decode_param(got[0].param_value, is_int)
@@ -206,7 +211,7 @@ class Script:
             s.pop("mode")
         t0 = clock.now()
         self.out["params"] = {name: await self.read_param(name) for name in PARAMS}
-        self.out["unknown_param"] = {"value": await self.read_param(UNKNOWN_PARAM),
+        self.out["unknown_param"] = {"value": await self.read_param(UNKNOWN_PARAM, tries=1),
                                      "texts": [s for _, s in self._texts(t0, math.inf)]}
 
     async def _refusals(self) -> None:
