@@ -239,12 +239,12 @@ def semantic_errors(s: Scenario, known_types: dict[str, VehicleType]) -> list[tu
     errors += [(where[0], f"unknown vehicle type {name!r} (known: {', '.join(sorted(known_types))})")
                for where, name in unknown.items()]
     if not unknown:
-        errors += _too_close(s, known_types)
+        errors += too_close(s, known_types)
     errors += _missing_models(s)
     return errors
 
 
-def _too_close(s: Scenario, known_types: dict[str, VehicleType]) -> list[tuple[str, str]]:
+def too_close(s: Scenario, known_types: dict[str, VehicleType]) -> list[tuple[str, str]]:
     """Two slots nearer each other than the pair's separation minimum (the larger vehicle's size, twice its reach,
     plus ``separation_margin``): a formation that could not keep its own vehicles apart."""
     vehicles = s.formation.vehicles

@@ -28,19 +28,22 @@ from collections.abc import Callable
 import numpy as np
 
 from gcs.core import clock, px4
+from gcs.core.formation import FormationVehicle
 from gcs.core.metrics import Mission, json_safe, present_mean, table6
 from gcs.core.scenario import Scenario
 from gcs.core.setpoints import FormationErrors, Shaping
 from gcs.mission.fleet import Station, Vehicle
+from gcs.mission.joining import WAY_CLEARANCE, Newcomer, NewcomerError, beside_the_way, way_blocked
 from gcs.mission.planners import PlannerFactory, PlannerProcess, expected_wait
 from gcs.mission.preflight import Preflight
 from gcs.mission.record import Recorder, planner_history
-from gcs.mission.reform import Closing, closed
+from gcs.mission.reform import Blend, reformed, run_up
 from gcs.mission.settings import MissionSettings
 from gcs.mission.snapshot import MissionSnapshot, Progress, Segment, State, frozen
 from gcs.mission.track import Track
 from gcs.mission.watch import FRESH, MissionError, Watch, lost
 from gcs.planning.planner import HORIZON, WARM_UP_CYCLES
+from gcs.planning.separation import minimum, sizes
 from gcs.vehicle.dynamics import DT
 
 log = logging.getLogger(__name__)
@@ -85,11 +88,12 @@ class MissionExecutor:
         self.sysids = [v.sysid for v in scenario.formation.vehicles]  # the mission's, those that left included
         self.present = list(range(len(self.sysids)))  # which of them fly in the formation now (indices, in order)
         self.flying = scenario.formation  # the formation they fly now, in the planner's order (``present``)
-        self.closing: Closing | None = None  # the latest blend of vehicles into their new slots, after a departure
+        self.closing: Blend | None = None  # the latest blend of vehicles into their new slots, after a departure
         self._closing_up = False  # vehicles left: the next plan is blended in from where the streams are
         # the fewest vehicles the formation flies on with (MissionSettings.min_vehicles; unset: every one)
         self.least = min(settings.min_vehicles or len(self.sysids), len(self.sysids))
         self._released: dict[int, str] = {}  # vehicles to leave at the next cycle (indices): why
+        self.newcomers: list[Newcomer] = []  # every vehicle asked to join, in order (joining.Newcomer)
         self._leaving: set[asyncio.Task] = set()  # each told to hold and its stream stopped
         self.types = scenario.formation.vehicle_types()  # read once: the files may change while it flies
         self.preflight = Preflight(scenario, station, settings, self.types)
@@ -210,10 +214,11 @@ class MissionExecutor:
                  self.progress.planner_ready_s, WARM_UP_CYCLES)
         now_states = self._states(clock.now())
         self.track.hold(now_states[:, :3])
-        headings, formation = now_states[:, 8], FormationErrors()
-        self.streamers = [v.stream(f, self.track.source(i), self.settings.setpoint_rate, yaw,
+        headings, self.errors = now_states[:, 8], FormationErrors()
+        self.sources = [self.track.source(i) for i in range(len(self.sysids))]
+        self.streamers = [v.stream(f, self.sources[i], self.settings.setpoint_rate, yaw,
                                    self.settings.acceleration_feed_forward, Shaping.of(t, self.station_loop),
-                                   formation).start()
+                                   self.errors).start()
                           for i, (v, f, yaw, t) in enumerate(zip(self.vehicles, self.frames, headings, self.types,
                                                                  strict=True))]
         self.progress.phase = "arming"
@@ -276,7 +281,7 @@ class MissionExecutor:
         length, step = self.history_length, self.stride * DT
         target = np.asarray(self.scenario.target, dtype=np.float64)
         start_distance = float(np.linalg.norm(target - self.leader_start))
-        samples: list[np.ndarray] = []
+        samples = self.samples = []  # (time, states (N, 12)): the planner's history
         waits: list[float] = []  # per cycle: how long the plan took to come, on the loop's clock
         sampler = loop.create_task(self._sample(samples, step, length))
         t0 = self._flight_start = clock.now()
@@ -313,10 +318,10 @@ class MissionExecutor:
                 if late > self.settings.stale_after:  # the streams have gone quiet: PX4 is failing safe by now
                     raise MissionError(f"the planner fell behind: cycle {k + 1} came {late:.2f} s after its "
                                        f"segment ended (stale_after {self.settings.stale_after:g} s)")
-                if self._closing_up:  # the first plan after vehicles left: from where the streams are to it
-                    streamed = self.track.sample(boundary)
+                if self._closing_up:  # the first plan after vehicles left or joined: from where the streams are
+                    streamed = self._streamed(boundary)
                     if streamed is not None:
-                        self.closing = Closing.of(boundary, streamed[0][self.present] - targets[0])
+                        self.closing = Blend.closing(boundary, streamed - targets[0])
                     self._closing_up = False
                 targets, velocity, acceleration = self._everyone(boundary, targets, velocity, acceleration)
                 self.track.append(boundary, targets, velocity, acceleration)
@@ -328,10 +333,10 @@ class MissionExecutor:
                 p.cycles, p.to_go_m, p.elapsed_s = k + 1, to_go, clock.now() - t0
                 p.fraction = float(np.clip(1.0 - to_go / max(start_distance, 1e-9), 0.0, 1.0))
                 await self._departures(leader[-1])
+                await self._arrivals(boundary, leader[-1], velocity[-1, self.present].mean(axis=0))
                 self.watch.vehicles_ok()
                 states = self._states(clock.now())[self.present]
-                point = self.track.sample(clock.now())
-                self.watch.flight_ok(states[:, :3], None if point is None else point[0][self.present])
+                self.watch.flight_ok(states[:, :3], self._streamed(clock.now()))
                 if arrived_at is None and to_go <= s.arrival_tolerance:
                     arrived_at = k
                 if arrived_at is not None:
@@ -369,13 +374,14 @@ class MissionExecutor:
                 r = self.record
                 r.time.append(now)
                 r.state.append(self._evidence(states, now))
-                r.targets.append(point[0])
+                r.targets.append(np.vstack([point[0], np.full((len(self.sysids) - len(point[0]), 3), np.nan)]))
             k += 1
             await clock.sleep_until(start + k * step)
 
     def _states(self, now: float) -> np.ndarray:
-        """(N, 12): every vehicle's latest world state, extrapolated to ``now``; NaN for one that left."""
-        present = set(self.present)
+        """(N, 12): every vehicle's latest world state, extrapolated to ``now``; NaN for one that left (or never
+        joined)."""
+        present = set(self.present) | {n.column for n in self.newcomers if n.phase == "running up"}
         return np.array([self.station.vehicles[s].state.world_state(f, now) if k in present else np.full(12, np.nan)
                          for k, (s, f) in enumerate(zip(self.sysids, self.frames, strict=True))])
 
@@ -385,14 +391,27 @@ class MissionExecutor:
         ages = np.array([self.station.vehicles[s].state.position_age(now) for s in self.sysids])
         return np.where((ages <= FRESH)[:, None], states, np.nan)
 
+    def _streamed(self, now: float) -> np.ndarray | None:
+        """(M, 3): the point each vehicle flying in the formation is streamed at ``now`` (None: the streams are
+        quiet)."""
+        points = [self.sources[k](now) for k in self.present]
+        return None if any(p is None for p in points) else np.array([p[0] for p in points])
+
     def _everyone(self, start: float, *planned: np.ndarray) -> tuple[np.ndarray, ...]:
         """The planned points, velocities and accelerations (H, M, 3) of the vehicles flying as (H, N, 3) for all
-        the mission's, NaN for those that left, with the blend of a closing formation added from ``start``."""
-        blend = (0, 0, 0) if self.closing is None else self.closing.at(start + DT * np.arange(len(planned[0])))
+        the mission's, NaN for those that left, with the blend of a closing formation added from ``start``, and a
+        newcomer's slot (the formation's planned translation and its offset) with its run-up."""
+        times = start + DT * np.arange(len(planned[0]))
+        blend = (0, 0, 0) if self.closing is None else self.closing.at(times)
+        running = next((n for n in self.newcomers if n.phase == "running up"), None)
+        run = None if running is None else running.run_up.at(times)
         out = []
-        for a, extra in zip(planned, blend, strict=True):
+        for i, (a, extra) in enumerate(zip(planned, blend, strict=True)):
             full = np.full((len(a), len(self.sysids), 3), np.nan)
             full[:, self.present] = a + extra
+            if running is not None:  # the formation's translation: each vehicle's planned point less its offset
+                full[:, running.column] = (a - (self.flying.offsets if i == 0 else 0.0)).mean(axis=1) \
+                    + (running.slot if i == 0 else 0.0) + run[i][:, 0]
             out.append(full)
         return tuple(out)
 
@@ -426,6 +445,10 @@ class MissionExecutor:
             task = asyncio.get_running_loop().create_task(self._leave(k, k not in gone))
             self._leaving.add(task)
             task.add_done_callback(self._leaving.discard)
+        running = next((n for n in self.newcomers if n.phase == "running up"), None)
+        if running is not None:  # its slot and way were the formation's before these left
+            await self._give_up(running, "vehicles left the formation while it ran up")
+            self.flying = self.flying.model_copy(update={"shape": running.formation.shape})
         await self._close_up(keep, leader)
 
     async def _leave(self, k: int, answers: bool) -> None:
@@ -438,21 +461,182 @@ class MissionExecutor:
         await stream.stop()
 
     async def _close_up(self, keep: list[int], leader: np.ndarray) -> None:
-        """The formation of the vehicles ``keep`` (reform.closed, from where they stand, the leader at ``leader``),
-        the planner told of it, and the next plan blended in: the way from the old slots to the new ones, and
-        whatever the planner had moved them by to keep them apart from those that left (gcs.planning.separation)."""
+        """The formation of the vehicles ``keep``, made again from where they stand (reform.reformed, the leader at
+        ``leader``)."""
         rows = [self.present.index(k) for k in keep]
         here = self._states(clock.now())[keep, :3] - leader
-        formation = closed(self.flying, rows, here)
-        planned = self.flying.offsets[rows]
+        formation = reformed(self.flying, [self.flying.vehicles[r] for r in rows], here)
+        await self._replan(formation, rows, formation.offsets - self.flying.offsets[rows], keep)
+
+    async def _replan(self, formation, rows: list[int | None], moved: np.ndarray, present: list[int]) -> None:
+        """The planner told of ``formation``, flown by the mission's vehicles ``present``: ``rows`` into the planner's
+        formation until now (None: a newcomer), each last target ``moved`` (gcs.mission.planners.Planner.reform);
+        the next plan is blended in from where the streams are, which takes in whatever the planner had moved the
+        vehicles by to keep them apart from those that left (gcs.planning.separation)."""
         self._closing_up = True
-        await self.planner.reform(self.scenario.model_copy(update={"formation": formation}), rows,
-                                  formation.offsets - planned)
-        offsets = dict(zip(keep, formation.vehicles, strict=True))
+        await self.planner.reform(self.scenario.model_copy(update={"formation": formation}), rows, moved)
+        offsets = dict(zip(present, formation.vehicles, strict=True))
         self.scenario = self.scenario.model_copy(update={"formation": self.scenario.formation.model_copy(update={
             "vehicles": [offsets.get(k, v) for k, v in enumerate(self.scenario.formation.vehicles)]})})
-        self.flying, self.present = formation, keep
+        self.flying, self.present = formation, present
         self.watch.vehicles = self.vehicles
+
+    # ------------------------------------------------------------------ joining
+    def join(self, sysid: int, type_name: str, offset: list[float] | None = None) -> None:
+        """Take vehicle ``sysid`` (a ``type_name``) into the flying formation (gcs.mission.joining): checked as
+        preflight checks a vehicle, it takes off to the formation's height where it stands, waits for the formation
+        to come by and runs up into a free slot (``offset``: its slot in a formation given by offsets; a shape is made
+        again with one more). A LookupError if the station never heard it, a MissionError why it cannot join now, a
+        NewcomerError for a type or offset this formation cannot take."""
+        if self.state != State.FLYING:
+            raise MissionError(f"the mission is {self.state.value}: vehicles join only while it flies")
+        if sysid in self.sysids or any(n.sysid == sysid and n.phase != "failed" for n in self.newcomers):
+            raise MissionError(f"vehicle {sysid} is already in this mission")
+        vehicle = self.station.vehicles.get(sysid)
+        if vehicle is None:
+            raise LookupError(f"vehicle {sysid} has never been heard")
+        named = {t.name: t for t in self.types}
+        if type_name not in named:
+            raise NewcomerError("type", f"type {type_name!r} is not one this mission flies (its planner predicts "
+                             f"{', '.join(sorted(named))})")
+        if (offset is None) != (self.flying.shape is not None):
+            raise NewcomerError("offset", "a formation given as a shape takes no offset: its slots are made again"
+                                if offset else "a formation given by offsets needs the newcomer's offset")
+        if offset is not None:
+            close = self.preflight.too_close(self.flying, FormationVehicle(sysid=sysid, type=type_name,
+                                                                           offset=offset), named)
+            if close:
+                raise NewcomerError("offset", "; ".join(close))
+        vtype = named[type_name]
+        problems = self.preflight.vehicle(sysid, vtype)
+        if problems:
+            raise MissionError("; ".join(problems))
+        now = clock.now()
+        in_the_way = self._in_the_way(vehicle, vtype, now)
+        if in_the_way is not None:
+            raise MissionError(f"vehicle {sysid}: {in_the_way}")
+        newcomer = Newcomer(vehicle, vtype, offset, now - self._flight_start)
+        self.newcomers.append(newcomer)
+        self._show_joins()
+        newcomer.task = asyncio.get_running_loop().create_task(self._take_off_to_join(newcomer))
+
+    def _in_the_way(self, vehicle: Vehicle, vtype, now: float) -> str | None:
+        """Why the vehicle would stand where the formation flies into it (joining.beside_the_way)."""
+        states = self._states(now)[self.present]
+        leader = np.nanmean(states[:, :3] - self.flying.offsets, axis=0)
+        velocity = np.nanmean(states[:, 3:6], axis=0)
+        toward = np.asarray(self.scenario.target) - leader
+        way = velocity if np.linalg.norm(velocity) > 1.0 else toward
+        way = way / max(float(np.linalg.norm(way)), 1e-9)
+        point = vehicle.state.world_state(vehicle.state.frame(self.scenario.origin), now)[:3]
+        size = sizes([*self._flying_types(), vtype])
+        widest = float(minimum(size, self.scenario.separation_margin, np.arange(len(size) - 1),
+                               np.full(len(size) - 1, len(size) - 1)).max(initial=0.0))
+        return beside_the_way(point, leader, way, self.flying.offsets, widest + WAY_CLEARANCE)
+
+    def _flying_types(self) -> list:
+        return [self.types[k] for k in self.present]
+
+    async def _take_off_to_join(self, newcomer: Newcomer) -> None:
+        """Up to the formation's height where it stands, then waiting for the formation (:meth:`_arrivals`); one that
+        cannot is told to hold and stays out, the others flying on."""
+        height = float(np.nanmean(self._states(clock.now())[self.present, 2]))
+        try:
+            await newcomer.take_off(self.scenario.origin, height, self._amsl(height), self.settings.setpoint_rate,
+                                    self.settings.acceleration_feed_forward,
+                                    Shaping.of(newcomer.vtype, self.station_loop), self.errors, self.track,
+                                    self.settings.takeoff_timeout)
+        except MissionError as exc:
+            await newcomer.stand_down(str(exc))
+        else:
+            newcomer.phase = "waiting for the formation"
+            log.info("vehicle %d up at %.1f m, waiting for the formation to come by", newcomer.sysid, height,
+                     extra={"sysid": newcomer.sysid})
+        self._show_joins()
+
+    def _show_joins(self) -> None:
+        """The newcomers' phases in the progress, published now."""
+        self.progress.joins = tuple(n.view() for n in self.newcomers)
+        self._publish()
+
+    async def _arrivals(self, boundary: float, leader: np.ndarray, velocity: np.ndarray) -> None:
+        """At the end of a cycle (the next segment starts at ``boundary``, the leader at ``leader`` flying at
+        ``velocity``): a newcomer in its slot joins the planner's formation; else the first one waiting starts its
+        run-up if the formation is near enough, or gives up once the formation has passed it."""
+        running = next((n for n in self.newcomers if n.phase == "running up"), None)
+        if running is not None:
+            if boundary >= running.run_up.end:
+                await self._take_in(running, leader)
+            return
+        waiting = next((n for n in self.newcomers if n.phase == "waiting for the formation"), None)
+        if waiting is None:
+            return
+        vehicles = [*self.flying.vehicles, FormationVehicle(sysid=waiting.sysid, type=waiting.vtype.name,
+                                                             offset=waiting.offset or [0.0, 0.0, 0.0])]
+        point = waiting.hold.point
+        speed = float(np.linalg.norm(velocity))
+        way = velocity / speed if speed > 1e-6 else np.zeros(3)
+        here = self._states(clock.now())[self.present, :3] - leader
+        beside = point - leader
+        beside -= (beside @ way) * way  # across the way only: it takes the slot nearest the side it waits on
+        formation = reformed(self.flying, vehicles, np.vstack([here, beside]))
+        slot = formation.offsets[-1]
+        delta, step, fastest = point - (leader + slot), HORIZON * DT, waiting.vtype.position.max_velocity
+        run = run_up(boundary, delta, velocity, fastest)
+        if run is None:
+            if delta @ way < 0.0 and speed > 1.0:
+                await self._give_up(waiting, f"the formation passed it at {speed:.1f} m/s, faster than it could "
+                                             "catch up: a vehicle joins from ahead of the formation")
+            return
+        later = run_up(boundary + step, delta - velocity * step, velocity, fastest)
+        if later is not None and later.along.duration < run.along.duration:
+            return  # a cycle nearer, its run-up is shorter
+        size = sizes([*self._flying_types(), waiting.vtype])
+        others = np.arange(len(size) - 1)
+        blocked = way_blocked(run.path() + slot, formation.offsets[:-1],
+                              minimum(size, self.scenario.separation_margin, others, np.full(len(others), len(others))))
+        if blocked is not None:
+            await self._give_up(waiting, f"its way into its slot {np.round(slot, 1).tolist()} passes vehicle "
+                                         f"{self.sysids[self.present[blocked]]}'s")
+            return
+        await self._start_run_up(waiting, formation, run, leader)
+
+    async def _start_run_up(self, newcomer: Newcomer, formation, run, leader: np.ndarray) -> None:
+        """The newcomer one of the mission's vehicles (not yet the planner's), streamed its slot with ``run`` added;
+        the others moved to their slots of ``formation`` and the planner told of them."""
+        newcomer.column, newcomer.slot, newcomer.formation, newcomer.run_up = \
+            len(self.sysids), formation.offsets[-1], formation, run
+        newcomer.phase = "running up"
+        newcomer.hold.column = newcomer.column
+        self.sysids.append(newcomer.sysid)
+        self.frames.append(newcomer.frame)
+        self.types.append(newcomer.vtype)
+        self.sources.append(newcomer.hold)
+        self.streamers.append(newcomer.stream)
+        self.record.widen(len(self.sysids))
+        self.samples[:] = [(t, np.vstack([states, np.full(12, np.nan)])) for t, states in self.samples]
+        self.scenario = self.scenario.model_copy(update={"formation": self.scenario.formation.model_copy(update={
+            "vehicles": [*self.scenario.formation.vehicles, formation.vehicles[-1]]})})
+        kept = self.flying.model_copy(update={"shape": None, "vehicles": formation.vehicles[:-1]})
+        await self._replan(kept, list(range(len(self.present))), kept.offsets - self.flying.offsets, self.present)
+        log.info("vehicle %d running up into its slot %s (%.1f s along the way, %.1f s across)", newcomer.sysid,
+                 np.round(newcomer.slot, 2).tolist(), run.along.duration, run.across.duration,
+                 extra={"sysid": newcomer.sysid})
+        self._show_joins()
+
+    async def _take_in(self, newcomer: Newcomer, leader: np.ndarray) -> None:
+        """The newcomer in its slot: the planner's from the next cycle on."""
+        keep = list(range(len(self.present)))
+        moved = np.vstack([np.zeros((len(keep), 3)), leader + newcomer.slot])  # its last target: its slot
+        await self._replan(newcomer.formation, [*keep, None], moved, [*self.present, newcomer.column])
+        newcomer.phase, newcomer.at_s = "joined", round(clock.now() - self._flight_start, 3)
+        log.warning("vehicle %d joined the formation %.1f s into the flight", newcomer.sysid, newcomer.at_s,
+                    extra={"sysid": newcomer.sysid})
+        self._show_joins()
+
+    async def _give_up(self, newcomer: Newcomer, why: str) -> None:
+        await newcomer.stand_down(why)
+        self._show_joins()
 
     # ------------------------------------------------------------------ the end
     async def _finish(self, landing: bool) -> None:
@@ -483,8 +667,21 @@ class MissionExecutor:
 
     async def _stop_streams(self) -> None:
         self.track.stop()
+        await self._stand_down_newcomers()
         await asyncio.gather(*self._leaving, return_exceptions=True)  # the vehicles that left told to hold first
         await asyncio.gather(*(s.stop() for s in self.streamers))
+
+    async def _stand_down_newcomers(self) -> None:
+        """Every vehicle on its way to join told to hold where it is: the mission ends before it did."""
+        for n in self.newcomers:
+            if n.task is not None:
+                n.task.cancel()
+        await asyncio.gather(*(n.task for n in self.newcomers if n.task is not None), return_exceptions=True)
+        await asyncio.gather(*(n.stand_down("the mission ended before it joined")
+                               for n in self.newcomers if n.phase in ("taking off", "waiting for the formation",
+                                                                      "running up")))
+        if self.newcomers:
+            self._show_joins()
 
     def _finalise_result(self) -> None:
         self.mission = self.record.mission()

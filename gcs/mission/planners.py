@@ -57,9 +57,10 @@ class Planner(Protocol):
         carried on at its end velocity meanwhile (a planner that cannot keep up). ``budget`` s:
         the search stops with the best plans found by then (None: the full search)."""
 
-    async def reform(self, scenario: Scenario, keep: list[int], moved: np.ndarray) -> None:
-        """Plan the next cycles for ``scenario``'s formation: the vehicles ``keep`` (indices into the last one's),
-        each moved on to its new slot by ``moved`` (M, 3)."""
+    async def reform(self, scenario: Scenario, keep: list[int | None], moved: np.ndarray) -> None:
+        """Plan the next cycles for ``scenario``'s formation: the vehicles ``keep`` (indices into the last one's;
+        None: one that joins), each moved on to its new slot by ``moved`` (M, 3; a newcomer's row: its new slot's
+        point)."""
 
     def close(self) -> None:
         """Stop now, even mid-build or mid-cycle."""
@@ -96,13 +97,16 @@ class PlanningSession:
         p = self.problem.predictor
         return p.stride, p.history_length
 
-    def reform(self, scenario: Scenario, keep: list[int], moved: np.ndarray) -> None:
-        """The formation after vehicles left (see :meth:`Planner.reform`). The map, the guide and the predictor's
-        networks stay: the guide keeps the margin of the formation as it was, no smaller than the new one's."""
+    def reform(self, scenario: Scenario, keep: list[int | None], moved: np.ndarray) -> None:
+        """The formation after vehicles left or joined (see :meth:`Planner.reform`). The map, the guide and the
+        predictor's networks stay: the guide keeps the margin of the formation as it was (a newcomer is one of the
+        mission's types, so the predictor has its networks)."""
         p = self.problem
-        self.problem = Problem(scenario, p.gridmap, p.guide, [p.types[k] for k in keep], p.predictor)
+        named = scenario.formation.vehicle_types(load_vehicle_types())
+        self.problem = Problem(scenario, p.gridmap, p.guide,
+                               [named[row] if k is None else p.types[k] for row, k in enumerate(keep)], p.predictor)
         if self.memory is not None:
-            self.memory = self.memory.kept(np.asarray(keep), moved)
+            self.memory = self.memory.kept(keep, moved)
 
     def plan(self, history: np.ndarray, skip: float, budget: float | None = None) -> Plan:
         started, cpu = time.perf_counter(), time.thread_time()
@@ -142,7 +146,7 @@ class InlinePlanner:
             await asyncio.sleep(self.charge(plan.seconds))
         return plan
 
-    async def reform(self, scenario: Scenario, keep: list[int], moved: np.ndarray) -> None:
+    async def reform(self, scenario: Scenario, keep: list[int | None], moved: np.ndarray) -> None:
         self.session.reform(scenario, keep, moved)
 
     def close(self) -> None:
@@ -164,7 +168,7 @@ def _plan(history: np.ndarray, skip: float, budget: float | None) -> Plan:
     return _session.plan(history, skip, budget)
 
 
-def _reform(scenario_doc: dict, keep: list[int], moved: np.ndarray) -> None:
+def _reform(scenario_doc: dict, keep: list[int | None], moved: np.ndarray) -> None:
     _session.reform(parse_scenario(scenario_doc), keep, moved)
 
 
@@ -214,7 +218,7 @@ class PlannerProcess:
     async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None) -> Plan:
         return await self._call(_plan, history, skip, budget)
 
-    async def reform(self, scenario: Scenario, keep: list[int], moved: np.ndarray) -> None:
+    async def reform(self, scenario: Scenario, keep: list[int | None], moved: np.ndarray) -> None:
         await self._call(_reform, scenario.model_dump(mode="json"), keep, moved)
 
     def close(self) -> None:

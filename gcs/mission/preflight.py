@@ -14,9 +14,9 @@ import numpy as np
 from pymavlink.dialects.v20.common import MAV_AUTOPILOT_PX4, MAV_STATE_BOOT, MAV_STATE_UNINIT, MAV_TYPE_QUADROTOR
 
 from gcs.core import clock, px4
-from gcs.core.formation import assign_slots
+from gcs.core.formation import Formation, FormationVehicle, assign_slots
 from gcs.core.methods import model_file, predictor_of
-from gcs.core.scenario import Scenario
+from gcs.core.scenario import Scenario, too_close
 from gcs.core.settings import settings
 from gcs.core.vehicle_types import VehicleType
 from gcs.mission.fleet import Station, VehicleView
@@ -75,7 +75,20 @@ class Preflight:
         """Why these vehicles cannot fly this mission now (empty: they can)."""
         return [p for found in self.results().values() for p in found]
 
-    def _vehicle(self, sysid: int, start: np.ndarray, vtype: VehicleType, now: float) -> list[str]:
+    def vehicle(self, sysid: int, vtype: VehicleType) -> list[str]:
+        """Vehicle ``sysid``'s problems flying a ``vtype`` from where it stands (one joining in flight)."""
+        return self._vehicle(sysid, None, vtype, clock.now())
+
+    def too_close(self, formation: Formation, vehicle: FormationVehicle, types: dict[str, VehicleType]) -> list[str]:
+        """Where ``vehicle`` at its offset would be nearer one of ``formation``'s (of ``types``, by name) than their
+        separation minimum."""
+        joined = self.scenario.model_copy(update={"formation": formation.model_copy(update={
+            "shape": None, "vehicles": [*formation.vehicles, vehicle]})})
+        last = f"formation.vehicles.{len(formation.vehicles)}.offset"
+        return [f"offset {vehicle.offset}: {why}" for where, why in too_close(joined, types)
+                if where == last]
+
+    def _vehicle(self, sysid: int, start: np.ndarray | None, vtype: VehicleType, now: float) -> list[str]:
         v = self.station.vehicles.get(sysid)
         why = "never heard" if v is None else lost(v.state, now, self.settings.lost_timeout)
         signing = self.station.signing_problem(sysid, why is None)
@@ -109,7 +122,7 @@ class Preflight:
         pos = None if frame is None else st.world_state(frame, now)
         if pos is None:
             return [*problems, f"vehicle {sysid} has no home position or local position yet"]
-        gap = float(np.linalg.norm(pos[:2] - start[:2]))
+        gap = 0.0 if start is None else float(np.linalg.norm(pos[:2] - start[:2]))
         if gap > self.settings.start_tolerance:
             problems.append(f"vehicle {sysid} is {gap:.1f} m from its formation start "
                             f"({start[0]:.1f}, {start[1]:.1f}), more than {self.settings.start_tolerance} m")

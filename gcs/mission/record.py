@@ -36,6 +36,13 @@ class Recorder:
                 Cycles(c, frozen(self.costs[c:d]).reshape(-1, 4), frozen(self.cycle_seconds[c:d]),
                        frozen([seg[-1] for seg in self.leader[c:d]]).reshape(-1, 3)))
 
+    def widen(self, n: int) -> None:
+        """Room for vehicles that joined: ``n`` in every sample, NaN for one before it joined."""
+        def wide(a: np.ndarray) -> np.ndarray:
+            return np.concatenate([a, np.full((n - len(a),) + a.shape[1:], np.nan)])
+        self.state[:] = map(wide, self.state)
+        self.targets[:] = map(wide, self.targets)
+
     def mission(self) -> Mission | None:
         """The flown mission from its first sample (None before a cycle was planned and a sample taken)."""
         if not self.state or not self.cycle_seconds:

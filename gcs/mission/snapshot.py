@@ -45,6 +45,9 @@ class Progress:
     # the vehicles that left the formation in flight, in order: {"sysid", "at_s" (s into the flight), "why"}; a tuple
     # replaced at every departure, so that a snapshot's copy never changes
     departed: tuple[dict, ...] = ()
+    # every vehicle asked to join it, in order: {"sysid", "type", "asked_s", "phase" (taking off, waiting for the
+    # formation, running up, joined or failed), "at_s" (joined), "why" (failed)}, replaced likewise at every change
+    joins: tuple[dict, ...] = ()
 
     def as_dict(self) -> dict:
         return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}

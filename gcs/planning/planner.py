@@ -210,17 +210,29 @@ class Memory:
     wind: WindEstimate | None = None  # the vehicles' states of the last cycles, for the wind they meet
     envelope: Envelope | None = None  # this cycle's, with the headroom that wind leaves (the problem's: calm)
 
-    def kept(self, keep: np.ndarray, moved: np.ndarray) -> Memory:
-        """This memory for the vehicles ``keep`` (indices, in their new order) only, each one's last target point
-        ``moved`` (M, 3) on to its new slot: the next cycle goes on from where each vehicle's plan is, in the smaller
-        formation (the vehicles' way between the slots is the executor's to blend in)."""
-        wind = self.wind and replace(self.wind, states=self.wind.states[:, keep], drag=self.wind.drag[keep],
-                                     seen=self.wind.seen[:, keep])
-        # the column's places as they were: one left empty where a vehicle left, so that none behind it jumps ahead
-        shape = self.shape and replace(self.shape, places=self.shape.places[keep])
+    def kept(self, keep: list[int | None], moved: np.ndarray) -> Memory:
+        """This memory for the vehicles ``keep`` (indices, in their new order; None: one that joins) only, each
+        one's last target point ``moved`` (M, 3) on to its new slot; a newcomer has no last target, its row of
+        ``moved`` is its new slot's point. The next cycle goes on from where each vehicle's plan is, in the formation
+        as it is now (the vehicles' way between the slots is the executor's to blend in)."""
+        rows = np.array([-1 if k is None else k for k in keep])
+        old = rows >= 0
+        if not old.all():  # a newcomer has no states of the last cycles: the wind estimate starts again
+            wind = None
+        else:
+            wind = self.wind and replace(self.wind, states=self.wind.states[:, rows], drag=self.wind.drag[rows],
+                                         seen=self.wind.seen[:, rows])
+        # the column's places as they were: one left empty where a vehicle left, so that none behind it jumps ahead;
+        # a newcomer at the back
+        shape = self.shape and replace(self.shape, places=np.where(
+            old, self.shape.places[rows], self.shape.places.max(initial=-1.0) + 1 + np.cumsum(~old) - 1))
+
+        def taken(a: np.ndarray) -> np.ndarray:
+            return np.where(old[:, None], a[rows], 0.0)
+
         return replace(self, shape=shape, wind=wind, envelope=None,
-                       targets=None if self.targets is None else self.targets[keep] + moved,
-                       target_velocity=None if self.target_velocity is None else self.target_velocity[keep])
+                       targets=None if self.targets is None else taken(self.targets) + moved,
+                       target_velocity=None if self.target_velocity is None else taken(self.target_velocity))
 
 
 @dataclass

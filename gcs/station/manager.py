@@ -236,6 +236,24 @@ class MissionManager:
         log.info("vehicle %d released from the formation by the operator", sysid,
                  extra={"mission": mission_id, "sysid": sysid})
 
+    async def join(self, mission_id: str, sysid: int, type_name: str, offset: list[float] | None) -> None:
+        """Take vehicle ``sysid`` into the flying mission's formation (MissionExecutor.join): it takes off, waits for
+        the formation and runs up into a free slot. MissionNotFoundError for no such mission, VehicleNotFoundError
+        for a vehicle the station never heard, MissionConflictError why it cannot join now, NewcomerError (a ValueError)
+        for a type or offset the formation cannot take."""
+        row = await self.get(mission_id)
+        ex = self.live.get(mission_id)
+        if ex is None:
+            raise MissionConflictError(f"mission {mission_id} is {row['state']}: vehicles join only while it flies")
+        try:
+            ex.join(sysid, type_name, offset)
+        except LookupError:
+            raise VehicleNotFoundError(sysid) from None
+        except MissionError as exc:
+            raise MissionConflictError(str(exc)) from None
+        log.info("vehicle %d asked to join the formation by the operator", sysid,
+                 extra={"mission": mission_id, "sysid": sysid})
+
     async def shutdown(self) -> None:
         """Stopping the ground station: live missions end as interrupted, their vehicles told to hold."""
         for task in self._asking:

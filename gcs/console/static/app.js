@@ -246,6 +246,11 @@ function renderDetail() {
   $("d-reason").textContent = m.reason || L?.reason || "";
   $("d-phase").textContent = p ? `${p.phase}, cycle ${p.cycles}, ${p.to_go_m === null ? "-" : p.to_go_m.toFixed(1) + " m to go"}` : "";
   $("d-progress").value = p ? p.fraction : TERMINAL.has(st) ? (st === "completed" ? 1 : 0) : 0;
+  $("d-changes").replaceChildren(...formationChanges(p).map((text) => {
+    const li = document.createElement("li");
+    li.textContent = text;
+    return li;
+  }));
   $("start").disabled = st !== "queued";
   $("abort").disabled = TERMINAL.has(st);
   const done = TERMINAL.has(m.state) && m.recording;
@@ -266,6 +271,17 @@ function renderDetail() {
       return tr;
     }));
   }
+}
+
+// the vehicles that left the formation and those asked to join it, one line each
+function formationChanges(p) {
+  if (!p) return [];
+  const left = (p.departed || []).map((d) => `vehicle ${d.sysid} left at ${d.at_s.toFixed(1)} s: ${d.why}`);
+  const joins = (p.joins || []).map((j) =>
+    j.phase === "joined" ? `vehicle ${j.sysid} joined at ${j.at_s.toFixed(1)} s`
+      : j.phase === "failed" ? `vehicle ${j.sysid} could not join: ${j.why}`
+        : `vehicle ${j.sysid} joining: ${j.phase}`);
+  return [...left, ...joins];
 }
 
 async function act(verb) {

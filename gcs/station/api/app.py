@@ -22,12 +22,13 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
 from gcs.core import clock
 from gcs.core.scenario import Scenario, ScenarioError
+from gcs.mission.joining import NewcomerError
 from gcs.mission.snapshot import TERMINAL
 from gcs.station.api.auth import require_token, websocket_allowed
 from gcs.station.api.browser import BrowserGuard
@@ -230,6 +231,42 @@ async def release_vehicle(mission_id: str, sysid: Annotated[int, InPath(ge=1, le
         raise HTTPException(404, f"vehicle {sysid} is not in mission {mission_id}") from None
     except MissionConflictError as exc:
         raise HTTPException(409, str(exc)) from None
+    return await _accepted(manager, mission_id)
+
+
+class Newcomer(BaseModel):
+    """A vehicle to take into a flying mission's formation."""
+
+    model_config = {"extra": "forbid"}
+    sysid: Annotated[int, Field(ge=1, le=255, description="its MAVLink system id; the station must have heard it")]
+    type: Annotated[str, Field(min_length=1, max_length=64, description="one of the vehicle types the mission flies")]
+    offset: Annotated[list[Annotated[float, Field(allow_inf_nan=False, ge=-1000, le=1000)]] | None,
+                      Field(min_length=3, max_length=3, description="m, east-north-up from the leader: its slot in "
+                                                                    "a formation given by offsets (a shape's slots "
+                                                                    "are made again: none)")] = None
+
+
+@router.post("/missions/{mission_id}/vehicles", response_model=MissionView, status_code=202,
+             summary="Take a vehicle into a flying mission",
+             responses={404: {"description": "no such mission, or the station never heard the vehicle"},
+                        409: {"description": "the mission is not flying, the vehicle is in it already, it fails a "
+                                             "preflight check, or it stands in the formation's way"},
+                        422: {"model": Problems, "description": "a bad body, a type the mission does not fly, or an "
+                                                                "offset too near another vehicle's"}})
+async def join_vehicle(mission_id: str, newcomer: Newcomer, manager: Manager):
+    """The vehicle takes off to the formation's height where it stands, waits for the formation to come by and runs
+    up into a free slot (a shape is made again with one more); it must stand ahead of the formation and to one side
+    of its way. Each step shows in the mission's progress (`joins`)."""
+    try:
+        await manager.join(mission_id, newcomer.sysid, newcomer.type, newcomer.offset)
+    except MissionNotFoundError:
+        raise HTTPException(404, f"no mission {mission_id}") from None
+    except VehicleNotFoundError:
+        raise HTTPException(404, f"vehicle {newcomer.sysid} has never been heard by the station") from None
+    except MissionConflictError as exc:
+        raise HTTPException(409, str(exc)) from None
+    except NewcomerError as exc:
+        raise _unprocessable([(f"body.{exc.field}", str(exc))]) from None
     return await _accepted(manager, mission_id)
 
 
