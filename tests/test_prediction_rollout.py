@@ -22,7 +22,7 @@ def tiny_models(types, tmp_path_factory):
     folder = tmp_path_factory.mktemp("models")
     for k, name in enumerate(("quad_a", "quad_b")):
         data = generate(types[name], 2, 3.0, seed=20 + k, progress=False)
-        model = train("cnn_lstm_stream", data, types[name], TrainingSettings(epochs=1, samples_per_epoch=200),
+        model = train("cnn_lstm_stream", data, types[name], TrainingSettings(epochs=1, sequences_per_epoch=64),
                       progress=False, log=lambda s: None)
         model.save(folder / f"{name}_cnn_lstm_stream.pt")
     return folder

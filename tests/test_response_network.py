@@ -70,6 +70,14 @@ def drag_learned():
     return model, net
 
 
+@pytest.fixture(scope="module")
+def drag_glance():
+    """The same, trained for one epoch on one 20 s flight: a network that changes the rollout, and no more."""
+    flight = _flight(1, 20.0)
+    model = dataclasses.replace(fit([flight], "px4_sih_quadx"), vehicle_type="px4_sih_quadx")
+    return model, train_network(model, [flight], [_flight(3, 20.0)], stages=_stage(1), progress=False)
+
+
 @pytest.mark.slow
 def test_the_network_learns_what_the_response_models_shape_cannot_say(drag_learned):
     model, net = drag_learned
@@ -85,8 +93,8 @@ def test_the_network_learns_what_the_response_models_shape_cannot_say(drag_learn
     assert [e["epoch"] for e in stage["epochs"]] == [0, 1, 2] and stage["window_s"] == 1.0
 
 
-def test_the_planner_flies_a_type_with_its_network_and_a_stale_or_foreign_one_is_refused(drag_learned, tmp_path):
-    model, net = drag_learned
+def test_the_planner_flies_a_type_with_its_network_and_a_stale_or_foreign_one_is_refused(drag_glance, tmp_path):
+    model, net = drag_glance
     quadx = load_vehicle_types()["px4_sih_quadx"]
     net.save(tmp_path / "px4_sih_quadx_response.pt")
     dataclasses.replace(model, network="px4_sih_quadx_response.pt").save(tmp_path / "px4_sih_quadx_response.json")
