@@ -38,6 +38,16 @@ def test_a_small_fleet_is_scored_whole_and_a_large_one_on_those_nearest_obstacle
     assert np.all(np.diff(sample.index) > 0)  # formation order, for J1's cyclic pairs
 
 
+def test_with_every_vehicle_at_stake_one_of_each_type_still_stands_for_the_rest():
+    # all 64 far off their points (a live fleet shaken by its links): the stake picks stop one short of each quota, so
+    # that the weights still sum to the fleet and the sample is not taken for the whole fleet
+    names = ["a", "b"] * 32
+    sample = choose(names, np.full(64, 10.0), np.linspace(1.0, 2.0, 64), 8, near=1.0, off=0.5)
+    assert len(sample.index) == 8 and not sample.whole and sample.weights.sum() == 64.0
+    assert sorted(sample.weights.tolist()) == [1.0] * 6 + [29.0] * 2  # three at stake and one for 29 others, per type
+    assert everyone(8).whole
+
+
 def scenario(n: int, limit: int):
     doc = load_scenario(PAPER_SCENARIO).model_dump()
     doc["formation"] = {"shape": {"kind": "grid", "spacing": 3.0, "types": {"quad_a": n // 2, "quad_b": n - n // 2}}}
@@ -71,10 +81,13 @@ def test_a_sample_of_a_fleet_at_rest_in_formation_scores_as_the_whole_fleet_does
     assert np.all(part[:, 0] >= 0.0) and np.isfinite(part[:, 0]).all()
 
 
-@pytest.mark.parametrize("n", [4, 64])
-def test_a_cycle_plans_every_vehicle_whatever_the_sample(n):
+@pytest.mark.parametrize("n, shaken", [(4, 0.0), (64, 0.0), (64, 1.0)])
+def test_a_cycle_plans_every_vehicle_whatever_the_sample(n, shaken):
     s = scenario(n, 8)
     problem = build_problem(s, s.formation.vehicle_types(KNOWN))
-    cycle = plan_cycle(problem, s.formation.leader_start, at_rest(s), np.random.default_rng(0))
+    history = at_rest(s)
+    history[:, :, :3] += np.random.default_rng(1).normal(0.0, shaken, (n, 1, 3))  # 1 m: every vehicle at stake
+    cycle = plan_cycle(problem, s.formation.leader_start, history, np.random.default_rng(0))
     assert cycle.targets.shape == (100, n, 3) and np.isfinite(cycle.targets).all()
-    np.testing.assert_allclose(cycle.targets[-1] - cycle.leader[-1], s.formation.offsets, atol=1e-6)
+    if not shaken:  # in formation: no pair near enough for separation to move its points
+        np.testing.assert_allclose(cycle.targets[-1] - cycle.leader[-1], s.formation.offsets, atol=1e-6)

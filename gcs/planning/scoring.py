@@ -24,14 +24,16 @@ class Sample:
 
     index: np.ndarray
     weights: np.ndarray
+    fleet: int  # how many vehicles it is drawn from
 
     @property
     def whole(self) -> bool:
-        return bool(np.all(self.weights == 1.0))
+        """Every vehicle of the fleet is in it (a sample of vehicles at stake alone also weighs each as 1)."""
+        return len(self.index) == self.fleet
 
 
 def everyone(n: int) -> Sample:
-    return Sample(np.arange(n), np.ones(n))
+    return Sample(np.arange(n), np.ones(n), n)
 
 
 def quotas(type_names: list[str], limit: int) -> dict[str, int]:
@@ -63,10 +65,12 @@ def choose(type_names: list[str], clearance: np.ndarray, error: np.ndarray, limi
     for name, quota in quotas(type_names, limit).items():
         members = list(np.flatnonzero(names == name))
         picked: list[int] = []
+        # at least one of the sample stands for the others of its type, however many are at stake
+        at_stake = quota - 1 if len(members) > quota else quota
         for order in (np.argsort(clearance[members], kind="stable"), np.argsort(-error[members], kind="stable")):
             stake = (clearance[members] < near) | (error[members] > off)
             for k in [k for k in order if stake[k]][: -(-quota // 3)]:
-                if members[k] not in picked and len(picked) < quota:
+                if members[k] not in picked and len(picked) < at_stake:
                     picked.append(members[k])
         weight[picked] = 1.0  # each stands for itself
         rest = [m for m in members if m not in picked]
@@ -74,4 +78,4 @@ def choose(type_names: list[str], clearance: np.ndarray, error: np.ndarray, limi
         if spread:
             weight[spread] = len(rest) / len(spread)  # and these for the rest of their type
     index = np.flatnonzero(weight)
-    return Sample(index, weight[index])
+    return Sample(index, weight[index], n)
