@@ -406,7 +406,7 @@ def result_path(rig, mission: str) -> str:
     return rig.http.get(f"/missions/{mission}").json()["recording"]
 
 
-def test_abort_asks_for_confirmation_then_holds(browser, tmp_path):
+def test_pause_resume_and_abort_ask_for_confirmation_then_act(browser, tmp_path):
     r = Rig(tmp_path, mission=LENIENT)
     c = None
     try:
@@ -419,15 +419,26 @@ def test_abort_asks_for_confirmation_then_holds(browser, tmp_path):
         c.wait_state({"flying"}, 90)
         c.page.wait_for_timeout(2000)
         c.page.click("#abort")
-        dialog = c.page.locator("#abort-dialog")
+        dialog = c.page.locator("#confirm-dialog")
         assert dialog.is_visible() and mission in dialog.inner_text()
         c.shot("06-abort-confirm.png")
-        c.page.click("#abort-cancel")  # changed their mind: nothing happens
+        c.page.click("#confirm-cancel")  # changed their mind: nothing happens
         c.page.wait_for_timeout(1000)
         assert not dialog.is_visible() and c.state() == "flying"
         assert r.http.get(f"/missions/{mission}").json()["state"] == "flying"
+        # pause and resume, each confirmed: the buttons follow the state
+        assert c.page.is_disabled("#resume")
+        c.page.click("#pause")
+        assert "brakes and holds its place" in dialog.inner_text()
+        c.page.click("#confirm-ok")
+        assert c.wait_state({"paused"}, 15) == "paused"
+        c.page.wait_for_function("!document.querySelector('#resume').disabled", timeout=5_000)
+        assert c.page.is_disabled("#pause")
+        c.page.click("#resume")
+        c.page.click("#confirm-ok")
+        assert c.wait_state({"flying"}, 15) == "flying"
         c.page.click("#abort")
-        c.page.click("#abort-confirm")
+        c.page.click("#confirm-ok")
         assert c.wait_state({"aborted"}, 15) == "aborted"
         m = r.http.get(f"/missions/{mission}").json()
         assert m["state"] == "aborted" and m["reason"] == "aborted by the operator"

@@ -94,6 +94,8 @@ class MissionExecutor:
         self.least = min(settings.min_vehicles or len(self.sysids), len(self.sysids))
         self._released: dict[int, str] = {}  # vehicles to leave at the next cycle (indices): why
         self.newcomers: list[Newcomer] = []  # every vehicle asked to join, in order (joining.Newcomer)
+        self._pausing = False  # asked to pause: the formation brakes at the next cycle's start
+        self._resumed: asyncio.Event | None = None  # set to resume, while paused
         self._leaving: set[asyncio.Task] = set()  # each told to hold and its stream stopped
         self.types = scenario.formation.vehicle_types()  # read once: the files may change while it flies
         self.preflight = Preflight(scenario, station, settings, self.types)
@@ -289,11 +291,14 @@ class MissionExecutor:
         arrived_at = None
         cycles = int(np.ceil(s.time_limit / (HORIZON * DT)))
         try:
+            first = True  # the first cycle, or the first after a pause: it starts whenever it is ready
             for k in range(cycles):
+                if self._pausing:
+                    boundary, first = await self._pause_at(boundary), True
                 # a segment that would arrive after it is due starts later instead: the streams carry the last one
                 # on at its velocity meanwhile, and the planner's leader does the same, so nothing jumps
                 skip = 0.0
-                if k > 0:
+                if not first:
                     due = clock.now() + expected_wait(waits)
                     if due - boundary > LATE:
                         skip = min(due - boundary, self.settings.stale_after)
@@ -303,7 +308,7 @@ class MissionExecutor:
                                           boundary - clock.now(), step)[self.present]
                 asked = clock.now()
                 # the search must be done by the boundary (the first segment starts whenever it is ready)
-                budget = None if k == 0 else max(0.0, min(self.settings.plan_lead, boundary - asked) - AFTER_SEARCH)
+                budget = None if first else max(0.0, min(self.settings.plan_lead, boundary - asked) - AFTER_SEARCH)
                 plan = await self.planner.plan(history, skip, budget)
                 leader, targets, velocity, acceleration, costs, params = plan[:6]
                 waits.append(clock.now() - asked)
@@ -312,8 +317,8 @@ class MissionExecutor:
                 self.record.cycle_cpu_seconds.append(plan.cpu_seconds)
                 self.record.costs.append(costs)
                 self.record.params.append(params)
-                if k == 0:  # the first segment starts when it is ready; the streams held the start point till then
-                    boundary = max(boundary, clock.now())
+                if first:  # the first segment starts when it is ready; the streams held their points till then
+                    boundary, first = max(boundary, clock.now()), False
                 late = clock.now() - boundary - HORIZON * DT
                 if late > self.settings.stale_after:  # the streams have gone quiet: PX4 is failing safe by now
                     raise MissionError(f"the planner fell behind: cycle {k + 1} came {late:.2f} s after its "
@@ -480,6 +485,55 @@ class MissionExecutor:
             "vehicles": [offsets.get(k, v) for k, v in enumerate(self.scenario.formation.vehicles)]})})
         self.flying, self.present = formation, present
         self.watch.vehicles = self.vehicles
+
+    # ------------------------------------------------------------------ pausing
+    def pause(self) -> None:
+        """Every vehicle to hold its place in the formation: from the next cycle's start (within 0.1 s) the formation
+        brakes as one at the planner's acceleration limit and holds where it stops. A MissionError if it is not
+        flying."""
+        if self.state != State.FLYING or self._pausing:
+            raise MissionError(f"the mission is {'pausing' if self._pausing else self.state.value}: only a flying "
+                               "mission pauses")
+        self._pausing = True
+
+    def resume(self) -> None:
+        """The paused mission flies on from where the formation holds. A MissionError if it is not paused."""
+        if self.state != State.PAUSED or self._resumed is None or self._resumed.is_set():
+            raise MissionError(f"the mission is {self.state.value}: only a paused mission resumes")
+        self._resumed.set()
+
+    async def _pause_at(self, boundary: float) -> float:
+        """Brake from ``boundary`` (where the last segment ends) to a stop, hold there until resumed, and tell the
+        planner to plan from the standstill; the next cycle's start. Every vehicle slows down over the same time
+        (the fastest's at the acceleration limit), so that the formation keeps its shape as it stops."""
+        point = self.track.sample(boundary)
+        if point is None:
+            raise MissionError("the streams went quiet before the formation could brake")
+        here, moving = point[0].copy(), point[1].copy()
+        fastest = float(np.nanmax(np.linalg.norm(moving, axis=1), initial=0.0))
+        duration = max(fastest / self.scenario.planner.max_acceleration, HORIZON * DT)
+        t = DT * np.arange(round(duration / DT))[:, None, None]
+        self.track.append(boundary, here + moving * t - moving * t ** 2 / (2 * duration), moving * (1 - t / duration),
+                          np.broadcast_to(-moving / duration, (len(t), *moving.shape)))
+        stop = here + moving * duration / 2
+        running = next((n for n in self.newcomers if n.phase == "running up"), None)
+        if running is not None:
+            await self._give_up(running, "the mission paused while it ran up")
+        self._pausing, self._resumed = False, asyncio.Event()
+        self._enter(State.PAUSED)
+        log.warning("mission paused: the formation brakes from %.1f m/s over %.1f s and holds", fastest, duration)
+        await clock.sleep_until(boundary + duration)
+        self.track.hold(stop)
+        while not self._resumed.is_set():
+            self.watch.vehicles_ok()
+            await asyncio.sleep(POLL)
+        self._resumed = None
+        held = stop[self.present]
+        await self.planner.restart(np.mean(held - self.flying.offsets, axis=0), held)
+        self._closing_up = True  # the first plan blended in from the points held
+        self._enter(State.FLYING)
+        log.warning("mission resumed")
+        return clock.now()
 
     # ------------------------------------------------------------------ joining
     def join(self, sysid: int, type_name: str, offset: list[float] | None = None) -> None:

@@ -62,6 +62,10 @@ class Planner(Protocol):
         None: one that joins), each moved on to its new slot by ``moved`` (M, 3; a newcomer's row: its new slot's
         point)."""
 
+    async def restart(self, leader: np.ndarray, targets: np.ndarray) -> None:
+        """Plan the next cycle from a standstill: the leader at ``leader`` (3,), the vehicles' points at ``targets``
+        (M, 3), none moving (after a pause)."""
+
     def close(self) -> None:
         """Stop now, even mid-build or mid-cycle."""
 
@@ -108,6 +112,14 @@ class PlanningSession:
         if self.memory is not None:
             self.memory = self.memory.kept(keep, moved)
 
+    def restart(self, leader: np.ndarray, targets: np.ndarray) -> None:
+        """From a standstill (see :meth:`Planner.restart`): the leader's path starts at rest, the archive and the
+        column's places stay."""
+        self.leader, self.moved = np.asarray(leader, dtype=np.float64), np.zeros(3)
+        if self.memory is not None:
+            self.memory = replace(self.memory, velocity=None, targets=np.asarray(targets, dtype=np.float64),
+                                  target_velocity=np.zeros_like(targets), envelope=None)
+
     def plan(self, history: np.ndarray, skip: float, budget: float | None = None) -> Plan:
         started, cpu = time.perf_counter(), time.thread_time()
         deadline = None if budget is None else started + budget
@@ -149,6 +161,9 @@ class InlinePlanner:
     async def reform(self, scenario: Scenario, keep: list[int | None], moved: np.ndarray) -> None:
         self.session.reform(scenario, keep, moved)
 
+    async def restart(self, leader: np.ndarray, targets: np.ndarray) -> None:
+        self.session.restart(leader, targets)
+
     def close(self) -> None:
         self.session = None
 
@@ -170,6 +185,10 @@ def _plan(history: np.ndarray, skip: float, budget: float | None) -> Plan:
 
 def _reform(scenario_doc: dict, keep: list[int | None], moved: np.ndarray) -> None:
     _session.reform(parse_scenario(scenario_doc), keep, moved)
+
+
+def _restart(leader: np.ndarray, targets: np.ndarray) -> None:
+    _session.restart(leader, targets)
 
 
 class PlannerDiedError(RuntimeError):
@@ -220,6 +239,9 @@ class PlannerProcess:
 
     async def reform(self, scenario: Scenario, keep: list[int | None], moved: np.ndarray) -> None:
         await self._call(_reform, scenario.model_dump(mode="json"), keep, moved)
+
+    async def restart(self, leader: np.ndarray, targets: np.ndarray) -> None:
+        await self._call(_restart, leader, targets)
 
     def close(self) -> None:
         """Stop the worker now, even mid-build or mid-cycle: a mission that ends leaves no planner behind."""

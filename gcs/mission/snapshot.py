@@ -23,6 +23,7 @@ class State(StrEnum):
     QUEUED = "queued"
     PREFLIGHT = "preflight"
     FLYING = "flying"
+    PAUSED = "paused"  # every vehicle holding its place in the formation, until resumed
     COMPLETED = "completed"
     FAILED = "failed"
     ABORTED = "aborted"

@@ -236,6 +236,27 @@ class MissionManager:
         log.info("vehicle %d released from the formation by the operator", sysid,
                  extra={"mission": mission_id, "sysid": sysid})
 
+    async def pause(self, mission_id: str) -> None:
+        """Every vehicle of the flying mission holds its place in the formation (MissionExecutor.pause)."""
+        await self._act(mission_id, "pause", lambda ex: ex.pause())
+
+    async def resume(self, mission_id: str) -> None:
+        """The paused mission flies on (MissionExecutor.resume)."""
+        await self._act(mission_id, "resume", lambda ex: ex.resume())
+
+    async def _act(self, mission_id: str, verb: str, action) -> None:
+        """``action(executor)`` on the live mission; MissionNotFoundError for no such mission, MissionConflictError
+        why it cannot ``verb`` now."""
+        row = await self.get(mission_id)
+        ex = self.live.get(mission_id)
+        if ex is None:
+            raise MissionConflictError(f"mission {mission_id} is {row['state']}: only a live mission can {verb}")
+        try:
+            action(ex)
+        except MissionError as exc:
+            raise MissionConflictError(str(exc)) from None
+        log.info("mission asked to %s by the operator", verb, extra={"mission": mission_id})
+
     async def join(self, mission_id: str, sysid: int, type_name: str, offset: list[float] | None) -> None:
         """Take vehicle ``sysid`` into the flying mission's formation (MissionExecutor.join): it takes off, waits for
         the formation and runs up into a free slot. MissionNotFoundError for no such mission, VehicleNotFoundError
@@ -264,3 +285,4 @@ class MissionManager:
         await asyncio.gather(*self._closing, return_exceptions=True)
         await self.stored(lambda: None)  # every write made
         self._worker.shutdown(wait=False, cancel_futures=True)
+

@@ -24,7 +24,7 @@ from sqlalchemy import JSON, DateTime, ForeignKey, String, Text, create_engine, 
 from sqlalchemy.exc import DatabaseError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
 
-LIVE_STATES = ("preflight", "flying")
+LIVE_STATES = ("preflight", "flying", "paused")
 SUMMARY = ("id", "name", "state", "created_at", "reason", "recording", "options")  # what a list shows of each
 log = logging.getLogger(__name__)
 

@@ -253,6 +253,8 @@ function renderDetail() {
   }));
   $("start").disabled = st !== "queued";
   $("abort").disabled = TERMINAL.has(st);
+  $("pause").disabled = st !== "flying";
+  $("resume").disabled = st !== "paused";
   const done = TERMINAL.has(m.state) && m.recording;
   $("dl-tlog").hidden = $("dl-json").hidden = !done;
   const table = $("result");
@@ -296,13 +298,25 @@ async function act(verb) {
   refreshMissions();
 }
 
-function confirmAbort() {
-  const dlg = $("abort-dialog");
-  $("abort-id").textContent = state.selected;
+// what each confirmed action asks: its question, what it does, the answers to go ahead and to keep things as they are
+const CONFIRM = {
+  abort: ["Abort mission", "Every vehicle of the mission still answering is told to hold (or to land, for a landing mission).", "Abort mission", "Keep flying"],
+  pause: ["Pause mission", "Every vehicle brakes and holds its place in the formation until you resume.", "Pause", "Keep flying"],
+  resume: ["Resume mission", "The formation flies on to its target from where it holds.", "Resume", "Stay paused"],
+};
+
+function confirmThen(verb) {
+  const [question, what, ok, cancel] = CONFIRM[verb];
+  const dlg = $("confirm-dialog");
+  $("confirm-h").textContent = `${question} ${state.selected}?`;
+  $("confirm-text").textContent = what;
+  $("confirm-ok").textContent = ok;
+  $("confirm-ok").className = verb === "abort" ? "danger" : "";
+  $("confirm-cancel").textContent = cancel;
   dlg.returnValue = "";
   dlg.addEventListener("close", function once() {
     dlg.removeEventListener("close", once);
-    if (dlg.returnValue === "confirm") act("abort");
+    if (dlg.returnValue === "confirm") act(verb);
   });
   dlg.showModal();
 }
@@ -501,7 +515,9 @@ async function main() {
     if (f) $("doc").value = await f.text();
   });
   $("start").addEventListener("click", () => act("start"));
-  $("abort").addEventListener("click", confirmAbort);
+  $("abort").addEventListener("click", () => confirmThen("abort"));
+  $("pause").addEventListener("click", () => confirmThen("pause"));
+  $("resume").addEventListener("click", () => confirmThen("resume"));
   $("map").addEventListener("click", clickMap);
   $("signout").addEventListener("click", () => { token.clear(); location.reload(); });
   $("dl-tlog").addEventListener("click", (ev) => { ev.preventDefault(); download(`/missions/${state.selected}/files/flight.tlog`, `${state.selected}-flight.tlog`).catch((e) => notice(e.message)); });

@@ -214,6 +214,30 @@ async def abort_mission(mission_id: str, manager: Manager):
     return await _json(await _mission(manager, mission_id))
 
 
+@router.post("/missions/{mission_id}/pause", response_model=MissionView, status_code=202, responses=MISSION_ERRORS)
+async def pause_mission(mission_id: str, manager: Manager):
+    """Every vehicle holds its place in the formation: from the next planning cycle (within 0.1 s) the formation
+    brakes as one at the planner's acceleration limit and holds where it stops; the state becomes `paused`."""
+    await _act(manager.pause, mission_id)
+    return await _accepted(manager, mission_id)
+
+
+@router.post("/missions/{mission_id}/resume", response_model=MissionView, status_code=202, responses=MISSION_ERRORS)
+async def resume_mission(mission_id: str, manager: Manager):
+    """The paused mission flies on from where the formation holds; the state becomes `flying`."""
+    await _act(manager.resume, mission_id)
+    return await _accepted(manager, mission_id)
+
+
+async def _act(action, mission_id: str) -> None:
+    try:
+        await action(mission_id)
+    except MissionNotFoundError:
+        raise HTTPException(404, f"no mission {mission_id}") from None
+    except MissionConflictError as exc:
+        raise HTTPException(409, str(exc)) from None
+
+
 @router.post("/missions/{mission_id}/vehicles/{sysid}/release", response_model=MissionView, status_code=202,
              summary="Take a vehicle out of a flying mission",
              responses={404: {"description": "no such mission, or no such vehicle in it"},
