@@ -93,6 +93,20 @@ class Vehicle:
     async def request_message(self, message_id: int) -> None:
         await self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, message_id)
 
+    async def set_param(self, name: str, value: float) -> None:
+        """Set a REAL32 parameter by PARAM_SET, retried as commands are until PX4's PARAM_VALUE reports the value."""
+        for _ in range(self.command_retries):
+            asked = clock.now()
+            self.send(self.link.mav.param_set_encode(self.sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, name.encode(),
+                                                     float(value), mavlink.MAV_PARAM_TYPE_REAL32))
+            while clock.now() < asked + self.command_timeout:
+                got = self.state.params.get(name)
+                if got is not None and got[1] >= asked and abs(got[0] - value) <= 1e-3 * max(1.0, abs(value)):
+                    return
+                await asyncio.sleep(0.01)
+        raise ParamError(f"vehicle {self.sysid} did not confirm parameter {name} = {value:g} "
+                         f"({self.command_retries} tries of {self.command_timeout:g} s)")
+
     async def read_param(self, name: str) -> float:
         """A parameter's value by PARAM_REQUEST_READ, retried as commands are (PX4 ignores unknown names)."""
         for _ in range(self.command_retries):

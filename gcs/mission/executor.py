@@ -111,6 +111,7 @@ class MissionExecutor:
         self.record = Recorder()
         self.planner = None
         self._abort_state = State.ABORTED
+        self._handed_to: str | None = None  # aborted for the operator's command to every vehicle (abort)
         self.settle_note: str | None = None  # why a completed flight may not count as reached
         self._task: asyncio.Task | None = None
 
@@ -121,9 +122,12 @@ class MissionExecutor:
             self._task = asyncio.get_running_loop().create_task(self._run())
         return self._task
 
-    async def abort(self, interrupted: bool = False) -> None:
-        """Stop now, every vehicle to hold (or land); ``interrupted``: the ground station is shutting down."""
+    async def abort(self, interrupted: bool = False, handed_to: str | None = None) -> None:
+        """Stop now, every vehicle to hold (or land); ``interrupted``: the ground station is shutting down;
+        ``handed_to``: the streams stop without a command to the vehicles, which the operator's command (named)
+        follows."""
         self._abort_state = State.INTERRUPTED if interrupted else State.ABORTED
+        self._handed_to = handed_to
         if self._task is not None and not self._task.done():
             self._task.cancel()
             await asyncio.gather(self._task, return_exceptions=True)
@@ -178,9 +182,15 @@ class MissionExecutor:
             await self._finish(landing=self.land)
             self._enter(State.COMPLETED, self.settle_note)
         except asyncio.CancelledError:
-            await self._safe(landing=self.land)
-            self._enter(self._abort_state, "aborted by the operator" if self._abort_state == State.ABORTED
-                        else "the ground station shut down; the vehicles were told to hold")
+            if self._handed_to is None:
+                await self._safe(landing=self.land)
+                why = ("aborted by the operator" if self._abort_state == State.ABORTED
+                       else "the ground station shut down; the vehicles were told to hold")
+            else:
+                self._hand_over()
+                await self._stop_streams()
+                why = f"aborted by the operator: {self._handed_to}"
+            self._enter(self._abort_state, why)
         except Exception as exc:  # any failure ends in hold with its reason, never in a running stream
             if not isinstance(exc, MissionError):  # not one of the reasons to stop flying: where it came from
                 log.error("unexpected error", exc_info=exc)

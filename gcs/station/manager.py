@@ -23,16 +23,19 @@ import threading
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from pathlib import Path
 
-from gcs.core import px4
+from gcs.core import clock, px4
 from gcs.core.plots import plot_mission
 from gcs.core.scenario import Scenario, parse_scenario
+from gcs.core.vehicle_types import load_vehicle_types
 from gcs.link.station import GroundStation
 from gcs.logs.tlog import TlogRecorder
 from gcs.mission.executor import MissionExecutor
 from gcs.mission.planners import PlannerFactory, PlannerProcess
 from gcs.mission.settings import MissionSettings
 from gcs.mission.snapshot import TERMINAL, MissionSnapshot, State
-from gcs.mission.watch import MissionError
+from gcs.mission.watch import MissionError, lost
+from gcs.station import fleet_commands
+from gcs.station.fleet_commands import flying
 from gcs.station.live import LiveMission
 from gcs.station.oplog import MissionLog, mission_context
 from gcs.station.request_worker import start_request_worker, validate_and_store
@@ -274,6 +277,40 @@ class MissionManager:
             raise MissionConflictError(str(exc)) from None
         log.info("vehicle %d asked to join the formation by the operator", sysid,
                  extra={"mission": mission_id, "sysid": sysid})
+
+    async def command_fleet(self, action: str, sysid: int | None = None) -> dict:
+        """``action`` ("land" or "return") for every armed vehicle heard (or vehicle ``sysid`` alone), all at once
+        (gcs.station.fleet_commands): a live mission flying any of them ends first, its streams stopped for the
+        command. VehicleNotFoundError for a vehicle never heard, MissionConflictError for one vehicle flying in a
+        live mission (it leaves the formation first: release)."""
+        vehicles = self.station.vehicles
+        if sysid is not None and sysid not in vehicles:
+            raise VehicleNotFoundError(sysid)
+        chosen = vehicles if sysid is None else {sysid: vehicles[sysid]}
+        now = clock.now()
+        gone = {s: f"lost: {why}" for s, v in chosen.items()
+                if (why := lost(v.state, now, self.settings.lost_timeout)) is not None}
+        targets, skipped = flying(chosen, gone)
+        live = {mid: ex for mid, ex in self.live.items() if set(ex.sysids) & set(targets)}
+        if sysid is not None and live:
+            mid = next(iter(live))
+            raise MissionConflictError(f"vehicle {sysid} flies in mission {mid}: release it from the formation "
+                                       f"first (POST /missions/{mid}/vehicles/{sysid}/release), or {action} the "
+                                       "whole fleet")
+        for ex in live.values():
+            await ex.abort(handed_to=f"the fleet told to {action}")
+        await asyncio.gather(*[r for m, r in self._records.items() if m in live])
+        if action == "land":
+            outcome = await fleet_commands.land(targets)
+        else:
+            # the largest pair of any type known, with a scenario's default margin: the fleet's types are not known
+            margin = Scenario.model_fields["separation_margin"].default
+            outcome = await fleet_commands.go_home(targets, 2.0 * max(t.reach for t in load_vehicle_types().values())
+                                                   + margin)
+        outcome.skipped += skipped
+        log.warning("%s: %d acknowledged, %d failed, %d skipped, in %.3f s", action, len(outcome.acknowledged),
+                    len(outcome.failed), len(outcome.skipped), outcome.seconds)
+        return outcome.as_dict()
 
     async def shutdown(self) -> None:
         """Stopping the ground station: live missions end as interrupted, their vehicles told to hold."""

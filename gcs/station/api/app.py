@@ -294,6 +294,56 @@ async def join_vehicle(mission_id: str, newcomer: Newcomer, manager: Manager):
     return await _accepted(manager, mission_id)
 
 
+class FleetAnswer(BaseModel):
+    acknowledged: list[int]
+    failed: list[dict[str, Any]]
+    skipped: list[dict[str, Any]]
+    seconds: float
+    return_altitudes_m: dict[str, float]
+
+
+FLEET_DOC = ("Sent to every vehicle at once, each retried until it acknowledges: `acknowledged` and `failed` (with "
+             "why) list the sysids, `skipped` those it was not for (on the ground, lost), `seconds` from the call to "
+             "the last answer. A live mission flying any of them ends first (aborted), its setpoints stopped.")
+
+
+@router.post("/fleet/land", response_model=FleetAnswer, summary="Land every vehicle where it is",
+             description=FLEET_DOC)
+async def land_fleet(manager: Manager):
+    return await manager.command_fleet("land")
+
+
+@router.post("/fleet/return", response_model=FleetAnswer, summary="Return every vehicle to its launch point",
+             description=FLEET_DOC + " Each vehicle flies PX4's RTL at its own return altitude "
+                                     "(`return_altitudes_m`, set as RTL_RETURN_ALT), staggered so that none climbs or "
+                                     "descends through the height another crosses it at.")
+async def return_fleet(manager: Manager):
+    return await manager.command_fleet("return")
+
+
+@router.post("/vehicles/{sysid}/land", response_model=FleetAnswer, summary="Land one vehicle where it is",
+             responses={404: {"description": "the station never heard it"},
+                        409: {"description": "it flies in a live mission: release it first"}})
+async def land_vehicle(sysid: Annotated[int, InPath(ge=1, le=255)], manager: Manager):
+    return await _command_one(manager, "land", sysid)
+
+
+@router.post("/vehicles/{sysid}/return", response_model=FleetAnswer, summary="Return one vehicle to its launch point",
+             responses={404: {"description": "the station never heard it"},
+                        409: {"description": "it flies in a live mission: release it first"}})
+async def return_vehicle(sysid: Annotated[int, InPath(ge=1, le=255)], manager: Manager):
+    return await _command_one(manager, "return", sysid)
+
+
+async def _command_one(manager, action: str, sysid: int) -> dict:
+    try:
+        return await manager.command_fleet(action, sysid)
+    except VehicleNotFoundError:
+        raise HTTPException(404, f"vehicle {sysid} has never been heard by the station") from None
+    except MissionConflictError as exc:
+        raise HTTPException(409, str(exc)) from None
+
+
 @router.get("/missions/{mission_id}/scene", responses={404: {"description": "no such mission"}})
 async def get_scene(mission_id: str, manager: Manager) -> dict[str, Any]:
     """The mission's map, obstacles, target and formation in the world frame (what the console draws)."""
