@@ -446,6 +446,12 @@ def test_pause_resume_and_abort_ask_for_confirmation_then_act(browser, tmp_path)
         c.page.wait_for_function("[...document.querySelectorAll('#fleet-table tbody [data-field=mode]')].every("
                                  "(el) => el.textContent === 'Hold')", timeout=5_000)
         c.shot("07-aborted.png")
+        # then every vehicle down at once, confirmed: the answer names how many acknowledged
+        c.page.click("#fleet-land")
+        assert "lands where it is" in c.page.locator("#confirm-dialog").inner_text()
+        c.page.click("#confirm-ok")
+        c.page.wait_for_function("document.querySelector('#fleet-outcome').textContent.startsWith('land: 4 "
+                                 "acknowledged')", timeout=10_000)
         assert c.errors == []
     finally:
         if c is not None:

@@ -286,6 +286,21 @@ function formationChanges(p) {
   return [...left, ...joins];
 }
 
+// a fleet command's answer: who acknowledged, who did not and why
+async function commandFleet(path) {
+  const out = $("fleet-outcome");
+  out.textContent = "";
+  try {
+    const a = await authorised(() => post(`/${path}`));
+    const failed = a.failed.map((f) => `${f.sysid} (${f.why})`).join(", ");
+    out.textContent = `${path.slice(6)}: ${a.acknowledged.length} acknowledged in ${a.seconds.toFixed(2)} s` +
+      (failed ? `; failed: ${failed}` : "") + (a.skipped.length ? `; ${a.skipped.length} skipped (on the ground or lost)` : "");
+  } catch (e) {
+    out.textContent = `${path.slice(6)} refused: ${e instanceof ApiError ? e.detail : e.message}`;
+  }
+  refreshMissions();
+}
+
 async function act(verb) {
   const id = state.selected;
   notice("");
@@ -300,6 +315,8 @@ async function act(verb) {
 
 // what each confirmed action asks: its question, what it does, the answers to go ahead and to keep things as they are
 const CONFIRM = {
+  "fleet/return": ["Return every vehicle", "Every armed vehicle flies home at its own altitude and lands; a mission flying ends first.", "Return all", "Cancel"],
+  "fleet/land": ["Land every vehicle", "Every armed vehicle lands where it is; a mission flying ends first.", "Land all", "Cancel"],
   abort: ["Abort mission", "Every vehicle of the mission still answering is told to hold (or to land, for a landing mission).", "Abort mission", "Keep flying"],
   pause: ["Pause mission", "Every vehicle brakes and holds its place in the formation until you resume.", "Pause", "Keep flying"],
   resume: ["Resume mission", "The formation flies on to its target from where it holds.", "Resume", "Stay paused"],
@@ -307,16 +324,17 @@ const CONFIRM = {
 
 function confirmThen(verb) {
   const [question, what, ok, cancel] = CONFIRM[verb];
+  const fleet = verb.startsWith("fleet/");
   const dlg = $("confirm-dialog");
-  $("confirm-h").textContent = `${question} ${state.selected}?`;
+  $("confirm-h").textContent = fleet ? `${question}?` : `${question} ${state.selected}?`;
   $("confirm-text").textContent = what;
   $("confirm-ok").textContent = ok;
-  $("confirm-ok").className = verb === "abort" ? "danger" : "";
+  $("confirm-ok").className = verb === "abort" || fleet ? "danger" : "";
   $("confirm-cancel").textContent = cancel;
   dlg.returnValue = "";
   dlg.addEventListener("close", function once() {
     dlg.removeEventListener("close", once);
-    if (dlg.returnValue === "confirm") act(verb);
+    if (dlg.returnValue === "confirm") (fleet ? commandFleet : act)(verb);
   });
   dlg.showModal();
 }
@@ -518,6 +536,8 @@ async function main() {
   $("abort").addEventListener("click", () => confirmThen("abort"));
   $("pause").addEventListener("click", () => confirmThen("pause"));
   $("resume").addEventListener("click", () => confirmThen("resume"));
+  $("fleet-return").addEventListener("click", () => confirmThen("fleet/return"));
+  $("fleet-land").addEventListener("click", () => confirmThen("fleet/land"));
   $("map").addEventListener("click", clickMap);
   $("signout").addEventListener("click", () => { token.clear(); location.reload(); });
   $("dl-tlog").addEventListener("click", (ev) => { ev.preventDefault(); download(`/missions/${state.selected}/files/flight.tlog`, `${state.selected}-flight.tlog`).catch((e) => notice(e.message)); });
