@@ -170,6 +170,12 @@ def signing_key(secret: str) -> bytes:
     return hashlib.sha256(secret.encode()).digest()
 
 
+def key_id(key: bytes) -> str:
+    """A key's name that may be shown: the first 8 hex digits of its SHA-256, which tell keys apart but give no
+    part of the key away."""
+    return hashlib.sha256(key).hexdigest()[:8]
+
+
 def signing_timestamp(unix_time: float) -> int:
     """The signing timestamp (10 us units since :data:`SIGNING_EPOCH`) a link starts from at ``unix_time``."""
     return int((unix_time - SIGNING_EPOCH) * 1e5)

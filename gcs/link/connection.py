@@ -23,8 +23,10 @@ whoever sent last as sysid 2 would get vehicle 2's setpoints and commands (a tak
 A link with a signing key (MAVLink 2 signing, :func:`gcs.core.px4.enable_signing`) signs what
 it sends, its timestamps never behind the wall clock, and drops what arrives unsigned or
 badly signed (undecodable frames included: their signatures are checked too), counting per
-sysid which (``signing_rejects``) so that the station can say why a vehicle is not heard. A
-link without a key notes the sysids that sign (``signed_by``): they ignore its commands.
+sysid which (``signing_rejects``) and why the last was dropped (``last_rejection``), so that
+the station can say why a vehicle is not heard, and how many signed messages it took
+(``signing_accepted``). A link without a key notes the sysids that sign (``signed_by``): they
+ignore its commands.
 
 A link counts the bytes it receives and sends (``received``, ``sent``: :class:`gcs.link.traffic.ByteRate`,
 each datagram or read as it arrives, each message as many times as it is handed to the transport). Its
@@ -37,6 +39,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import logging
 import math
 import os
@@ -122,6 +125,21 @@ def _signed(frame: bytes) -> bool:
     return frame[0] == mavlink.PROTOCOL_MARKER_V2 and bool(frame[2] & mavlink.MAVLINK_IFLAG_SIGNED)
 
 
+def _rejection(frame: bytes, parser: mavlink.MAVLink) -> str:
+    """Why ``parser``, which has a key, dropped ``frame``, in plain words. pymavlink says only "Invalid
+    signature": a signature that matches the key means its timestamp was refused, either not newer than the
+    last of its stream (a replay) or, for a new stream, more than a minute behind the link's clock."""
+    if not _signed(frame):
+        return "unsigned"
+    signing = parser.signing
+    if hashlib.sha256(signing.secret_key + frame[:-6]).digest()[:6] != frame[-6:]:
+        return "bad signature"
+    header = _frame_header(frame)
+    if (frame[-13], header.srcSystem, header.srcComponent) in signing.stream_timestamps:
+        return "replayed timestamp"
+    return "timestamp over a minute old"
+
+
 def _frame_header(frame: bytes) -> mavlink.MAVLink_header:
     """The header of a MAVLink 1 or 2 frame, read from its bytes."""
     if frame[0] == mavlink.PROTOCOL_MARKER_V1:
@@ -161,9 +179,12 @@ class Link:
         self.on_message = on_message
         self.taps = taps
         self.key = key
+        self.key_id = None if key is None else px4.key_id(key)
         self.corrupt = 0
         self.unknown = 0  # frames of messages this dialect lacks (their checksums unchecked)
         self.signing_rejects: dict[int, Counter[str]] = {}  # sysid -> messages dropped: unsigned, bad_signature
+        self.last_rejection: dict[int, tuple[str, float]] = {}  # sysid -> why its last was dropped, wall time
+        self.signing_accepted: Counter[int] = Counter()  # sysid -> signed messages its key verified
         self.signed_by: set[int] = set()  # sysids whose messages are signed, heard without a key
         self.connected = True
         self._encoder = _Encoder()
@@ -240,19 +261,22 @@ class Link:
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
                 if self.key is not None and msg.reason == "Invalid signature":
-                    self._signing_rejected(bytes(msg.data), now)
+                    self._signing_rejected(bytes(msg.data), parser, wall)
                 else:
                     self.corrupt += 1
                 continue
+            signed = _signed(msg.get_msgbuf())
             if isinstance(msg, mavlink.MAVLink_unknown):  # no checksum to check: it never says where a vehicle is
                 self.unknown += 1
                 msg._header = _frame_header(msg.get_msgbuf())  # pymavlink leaves it all 0: "from sysid 0"
-                if self.key is not None and (not _signed(msg.get_msgbuf()) or not parser.check_signature(
+                if self.key is not None and (not signed or not parser.check_signature(
                         bytearray(msg.get_msgbuf()), msg.get_srcSystem(), msg.get_srcComponent())):
-                    self._signing_rejected(msg.get_msgbuf(), now)  # pymavlink checks no signature on these
+                    self._signing_rejected(msg.get_msgbuf(), parser, wall)  # pymavlink checks none on these
                     continue
-            elif self.key is None and _signed(msg.get_msgbuf()):
+            elif self.key is None and signed:
                 self.signed_by.add(msg.get_srcSystem())
+            if signed and self.key is not None:
+                self.signing_accepted[msg.get_srcSystem()] += 1
             if self._spoofed(msg.get_srcSystem(), peer, msg, now):
                 continue
             for tap in self.taps:
@@ -260,12 +284,13 @@ class Link:
             msg._timestamp = wall  # pymavlink's receive-time attribute, as a .tlog reader sets it
             self.on_message(self, msg, now, peer)
 
-    def _signing_rejected(self, frame: bytes, now: float) -> None:
-        """Count (and log, the first time per sysid and kind) a frame dropped as unsigned or badly signed."""
+    def _signing_rejected(self, frame: bytes, parser: mavlink.MAVLink, wall: float) -> None:
+        """Count, note why (and log, the first time per sysid and kind) a frame dropped as unsigned or badly signed."""
         sysid = _frame_header(frame).srcSystem
         kind = "bad_signature" if _signed(frame) else "unsigned"
         counts = self.signing_rejects.setdefault(sysid, Counter())
         counts[kind] += 1
+        self.last_rejection[sysid] = _rejection(frame, parser), wall
         quality = self._quality.get(sysid)
         if quality is not None:
             setattr(quality, kind, getattr(quality, kind) + 1)
@@ -274,6 +299,14 @@ class Link:
                         "n unsigned" if kind == "unsigned" else " badly signed", sysid,
                         "the link has a signing key" if kind == "unsigned" else "its signature does not match the "
                         "link's key (or replays an old timestamp)")
+
+    def signing(self, sysid: int) -> dict:
+        """What the operator sees of this link's signing for ``sysid``: whether the link signs, its key's id
+        (:func:`gcs.core.px4.key_id`, never the key), the signed messages taken and those dropped, the last drop."""
+        last, rejects = self.last_rejection.get(sysid), self.signing_rejects.get(sysid, Counter())
+        return {"signed": self.key is not None, "key_id": self.key_id,
+                "accepted": self.signing_accepted[sysid], "rejected": rejects.total(),
+                "last_rejection": None if last is None else {"reason": last[0], "at": round(last[1], 3)}}
 
     def _targets(self, sysid: int | None) -> list:
         """The peers a message for ``sysid`` goes to (None: every vehicle pinned on this link)."""
