@@ -247,6 +247,20 @@ class GroundStation:
                                    f"of {sysids}")
             await asyncio.sleep(0.1)
 
+    def signing(self, sysid: int) -> dict | None:
+        """Vehicle ``sysid``'s signing as :meth:`gcs.link.connection.Link.signing` shows it, on the link it is heard
+        on, else on the first that dropped messages as ``sysid``; None where neither is."""
+        vehicle = self.vehicles.get(sysid)
+        link = vehicle.link if vehicle is not None else next(
+            (link for link in self.links if sysid in link.signing_rejects), None)
+        return None if link is None else link.signing(sysid)
+
+    def rejected_unheard(self) -> list[int]:
+        """The sysids a vehicle may have (1-254) that a link dropped messages of for their signing and the station
+        never heard: a vehicle with another key, or none, is seen nowhere else."""
+        rejected = {sysid for link in self.links for sysid in link.signing_rejects if 0 < sysid < GCS_SYSID}
+        return sorted(rejected - self.vehicles.keys())
+
     def signing_problem(self, sysid: int, heard: bool) -> str | None:
         """Why vehicle ``sysid`` and the station cannot talk, where MAVLink 2 signing is why (None where it is not).
 

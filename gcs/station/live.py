@@ -5,9 +5,9 @@
 - :class:`LiveMission`: one mission as its snapshots told it: the latest snapshot, and the growing series the
   console plots (flown trails thinned to TRAIL_PERIOD with the formation and tracking errors, J1-J4 and the
   planning-cycle time per cycle), gathered once for every console.
-- :func:`vehicle_views`: every heard vehicle in the world frame (ENU, m) with its heading, tracking error, link
-  figures, clearances (:func:`clearances`) and whether it is lost (:func:`gcs.mission.watch.lost`), for the live
-  map and the fleet table.
+- :func:`vehicle_views`: every vehicle of :func:`fleet` in the world frame (ENU, m) with its heading, tracking
+  error, link figures, signing, clearances (:func:`clearances`) and whether it is lost
+  (:func:`gcs.mission.watch.lost`), for the live map and the fleet table.
 - :class:`LiveFeed`: per WebSocket connection, each live mission's current picture (leader, the planned segment
   of the latest cycle) and only what is new since its last frame of the growing series, so a frame stays small
   at 10+ Hz. All plain JSON-ready dicts.
@@ -26,6 +26,7 @@ from gcs.core.frames import VehicleFrame, yaw_ned_to_enu
 from gcs.core.metrics import FORMATION_TOLERANCE, json_safe, pairwise_distance_error
 from gcs.core.scenario import GeodeticOrigin, Scenario
 from gcs.core.vehicle_types import load_vehicle_types
+from gcs.link.state import VehicleState
 from gcs.mission.snapshot import MissionSnapshot, State
 from gcs.mission.watch import lost
 
@@ -79,9 +80,18 @@ def _world(state, origin: GeodeticOrigin, frame, now: float) -> tuple[list | Non
     return _r(frame.to_world(state.position_ned)), yaw
 
 
-def vehicle_summary(state, now: float, lost_timeout: float) -> dict[str, Any]:
-    """What the API shows of a vehicle: its state's summary, and whether it is connected (not lost)."""
-    return {"sysid": state.sysid, "connected": lost(state, now, lost_timeout) is None} | state.summary(now)
+def fleet(station) -> list[tuple[VehicleState, dict]]:
+    """Every vehicle the station knows of, by sysid, with its signing (:meth:`GroundStation.signing`): each one
+    heard, and each one only a link's signing dropped messages of, as a state of nothing heard."""
+    heard = [(v.state, station.signing(sysid)) for sysid, v in station.vehicles.items()]
+    return sorted(heard + [(VehicleState(sysid), station.signing(sysid)) for sysid in station.rejected_unheard()],
+                  key=lambda pair: pair[0].sysid)
+
+
+def vehicle_summary(state, signing: dict, now: float, lost_timeout: float) -> dict[str, Any]:
+    """What the API shows of a vehicle: its state's summary, whether it is connected (not lost), its signing."""
+    return {"sysid": state.sysid, "connected": lost(state, now, lost_timeout) is None} | state.summary(now) | {
+        "signing": signing}
 
 
 class LiveMission:
@@ -173,8 +183,8 @@ def vehicle_views(station, views: dict[str, LiveMission], lost_timeout: float,
         for k, v in enumerate(s.scenario.formation.vehicles):
             owner[v.sysid] = (mid, s, k, None if s.frames is None else s.frames[k], v.type)
     out, scenarios = [], []
-    for sysid, vehicle in sorted(station.vehicles.items()):
-        st = vehicle.state
+    for st, signing in fleet(station):
+        sysid = st.sysid
         mid, s, k, frame, vtype = owner.get(sysid, (None, None, None, None, None))
         vtype = vtype or airframe_type(st.params.get("SYS_AUTOSTART", (None,))[0])
         scenarios.append(s.scenario if s is not None else scenario)
@@ -197,7 +207,7 @@ def vehicle_views(station, views: dict[str, LiveMission], lost_timeout: float,
             "packet_loss": None if seen == 0 else round(q.dropped / seen, 4),
             "received": q.received, "corrupt": q.corrupt,
             "link_bytes_s": {"received": q.received_bytes_s, "sent": q.sent_bytes_s, "capacity": q.capacity},
-            "link_warning": q.link_warning,
+            "link_warning": q.link_warning, "signing": signing,
         })
     points = np.array([v["pos"] if v["pos"] is not None else [np.nan] * 3 for v in out]).reshape(-1, 3)
     for v, obstacle, vehicle in zip(out, *clearances(points, scenarios), strict=True):

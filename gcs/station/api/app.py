@@ -34,7 +34,7 @@ from gcs.station.api.auth import require_token, websocket_allowed
 from gcs.station.api.browser import BrowserGuard
 from gcs.station.api.documents import JSON_TYPES, YAML_TYPES, DocumentError
 from gcs.station.api.errors import LogErrors
-from gcs.station.live import LiveFeed, LiveMission, vehicle_summary, vehicle_views
+from gcs.station.live import LiveFeed, LiveMission, fleet, vehicle_summary, vehicle_views
 from gcs.station.manager import MissionConflictError, MissionManager, MissionNotFoundError, VehicleNotFoundError
 from gcs.station.request_worker import document_scene
 
@@ -378,15 +378,15 @@ async def get_file(mission_id: str, name: Literal["flight.tlog", "result.json", 
 @router.get("/vehicles")
 async def list_vehicles(manager: Manager) -> list[dict[str, Any]]:
     now, timeout = clock.now(), manager.settings.lost_timeout
-    return [vehicle_summary(v.state, now, timeout) for _, v in sorted(manager.station.vehicles.items())]
+    return [vehicle_summary(state, signing, now, timeout) for state, signing in fleet(manager.station)]
 
 
 @router.get("/vehicles/{sysid}", responses={404: {"description": "no such vehicle"}})
 async def get_vehicle(sysid: int, manager: Manager) -> dict[str, Any]:
-    v = manager.station.vehicles.get(sysid)
-    if v is None:
+    known = {state.sysid: (state, signing) for state, signing in fleet(manager.station)}
+    if sysid not in known:
         raise HTTPException(404, f"no vehicle with sysid {sysid} has been heard")
-    return vehicle_summary(v.state, clock.now(), manager.settings.lost_timeout)
+    return vehicle_summary(*known[sysid], clock.now(), manager.settings.lost_timeout)
 
 
 @router.get("/health", response_model=Health)
