@@ -1,7 +1,7 @@
 // The operator console: live view, fleet table, mission control and plots over the ground station's API.
 import { ApiError, Unauthorized, download, get, post, telemetry, token } from "./api.js";
 import { drawMap, drawSide, fit } from "./draw.js";
-import { FleetTable } from "./fleet.js";
+import { FleetTable, signingDetail } from "./fleet.js";
 import { locate } from "./locate.js";
 import { linePlot } from "./plots.js";
 
@@ -429,7 +429,7 @@ function renderVehicleDetail() {
   const v = state.views.find((x) => x.sysid === state.vehicle);
   const text = v ? `Vehicle ${v.sysid}${v.type ? ` (${v.type})` : ""}${v.mission ? ` in mission ${v.mission}` : ""}: `
     + `battery ${v.battery_v === null ? "-" : v.battery_v.toFixed(2)} V, ${v.received} messages received, `
-    + `${v.corrupt} corrupt; last message: ${state.texts[v.sysid] || "-"}`
+    + `${v.corrupt} corrupt; signing: ${signingDetail(v)}; last message: ${state.texts[v.sysid] || "-"}`
     : "Select a vehicle (its row, or its glyph on the map) to highlight it on the map and the side view.";
   if ($("vehicle-detail").textContent !== text) $("vehicle-detail").textContent = text;
 }

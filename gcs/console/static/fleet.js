@@ -12,7 +12,24 @@ function stateText(v) {
   return flags.join(", ");
 }
 
-// key, header, the value sorted by (numbers sort numerically, null last), the cell's text
+// the link's MAVLink 2 signing in a few words: "rejecting" while nothing of the vehicle has passed the key
+function signingText(v) {
+  const s = v.signing;
+  if (!s || !s.signed) return "unsigned";
+  if (s.rejected && !s.accepted) return `rejecting: ${s.last_rejection.reason} (${s.rejected})`;
+  return `signed ${s.key_id}${s.rejected ? `, ${s.rejected} rejected` : ""}`;
+}
+
+// the signing's figures, for the cell's title and the selected vehicle's detail
+export function signingDetail(v) {
+  const s = v.signing;
+  if (!s || !s.signed) return "link not signed";
+  const last = s.last_rejection;
+  return `key ${s.key_id}: ${s.accepted} signed messages accepted, ${s.rejected} rejected`
+    + (last ? `, the last as ${last.reason} at ${new Date(last.at * 1000).toLocaleTimeString()}` : "");
+}
+
+// key, header, the value sorted by (numbers sort numerically, null last), the cell's text (and title, if any)
 export const COLUMNS = [
   { key: "sysid", label: "Sysid", value: (v) => v.sysid, text: (v) => String(v.sysid) },
   { key: "type", label: "Type", value: (v) => v.type, text: (v) => v.type || "-" },
@@ -24,9 +41,10 @@ export const COLUMNS = [
   { key: "error", label: "Error (m)", value: (v) => v.tracking_error_m, text: (v) => fmt(v.tracking_error_m, 2) },
   { key: "obstacle", label: "Obstacle (m)", value: (v) => v.clearance_m, text: (v) => fmt(v.clearance_m, 2) },
   { key: "vehicle", label: "Nearest vehicle (m)", value: (v) => v.nearest_vehicle_m, text: (v) => fmt(v.nearest_vehicle_m, 2) },
+  { key: "signing", label: "Signing", value: signingText, text: signingText, title: signingDetail },
   { key: "pos", label: "Position (m)", value: null, text: (v) => (v.pos ? v.pos.map((x) => x.toFixed(1)).join(", ") : "-") },
 ];
-const FILTERED = ["sysid", "type", "state", "mode"];  // what the filter text matches
+const FILTERED = ["sysid", "type", "state", "mode", "signing"];  // what the filter text matches
 
 function compare(a, b) {
   if (a === b) return 0;
@@ -113,6 +131,8 @@ export class FleetTable {
       for (const col of COLUMNS) {
         const text = col.text(v);
         if (r.text[col.key] !== text) { r.text[col.key] = text; r.cells[col.key].textContent = text; }
+        const title = col.title && col.title(v);
+        if (title && r.cells[col.key].title !== title) r.cells[col.key].title = title;
       }
       if (r.lost !== v.lost) { r.lost = v.lost; r.tr.classList.toggle("lost", v.lost); }
     }
