@@ -12,7 +12,9 @@ parsed on its own with a parser per peer; what cannot be decoded is counted, nev
 frame of a message the dialect lacks (PX4 sends several) is counted and handed on with the
 sysid, component and sequence number of its header (pymavlink reports it from sysid 0), but
 its checksum cannot be checked, so it never tells where a vehicle is.
-Every message in either direction goes to the taps (the .tlog recorder) as its wire bytes.
+Every message in either direction goes to the taps (the .tlog recorder) as its wire bytes, and
+what a datagram or read brings that passes those checks goes to the relays (:mod:`gcs.link.forward`) as its
+frames' bytes, together.
 Several vehicles share a link, told apart by sysid.
 
 A vehicle's address is pinned when the station first hears it (:meth:`Link.pin`): what it is
@@ -56,6 +58,7 @@ from gcs.core.px4 import GCS_COMPID, GCS_SYSID
 from gcs.link.traffic import ByteRate
 
 Tap = Callable[[bytes, float], None]  # wire bytes, wall time (s)
+Relay = Callable[[bytes, int], None]  # frames' wire bytes, how many frames
 RECONNECT = 1.0  # s between attempts to (re)open a stream link
 # bytes a stream link may hold unsent before it drops new messages: at 57600 baud about 0.5 s of a radio's time
 SEND_BACKLOG = 3000
@@ -178,6 +181,7 @@ class Link:
         self.received, self.sent = ByteRate(), ByteRate()
         self.on_message = on_message
         self.taps = taps
+        self.relays: list[Relay] = []
         self.key = key
         self.key_id = None if key is None else px4.key_id(key)
         self.corrupt = 0
@@ -258,6 +262,7 @@ class Link:
             self.corrupt += 1
             return
         now, wall = clock.now(), clock.wall()
+        accepted = []
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
                 if self.key is not None and msg.reason == "Invalid signature":
@@ -281,8 +286,13 @@ class Link:
                 continue
             for tap in self.taps:
                 tap(msg.get_msgbuf(), wall)
+            accepted.append(msg.get_msgbuf())
             msg._timestamp = wall  # pymavlink's receive-time attribute, as a .tlog reader sets it
             self.on_message(self, msg, now, peer)
+        if self.relays and accepted:
+            data = b"".join(accepted)
+            for relay in self.relays:
+                relay(data, len(accepted))
 
     def _signing_rejected(self, frame: bytes, parser: mavlink.MAVLink, wall: float) -> None:
         """Count, note why (and log, the first time per sysid and kind) a frame dropped as unsigned or badly signed."""
@@ -321,11 +331,17 @@ class Link:
             signing = self._mav.signing
             signing.timestamp = max(signing.timestamp, px4.signing_timestamp(time.time()))
         self._mav.send(msg)
-        buf = self._encoder.buf
+        self.send_frame(sysid, self._encoder.buf)
+
+    def send_frame(self, sysid: int | None, buf: bytes) -> bool:
+        """Send ``buf``, whole MAVLink frames as they are, to vehicle ``sysid`` (None: to every vehicle heard on this
+        link); whether any copy went."""
         wall = clock.wall()
         for tap in self.taps:
             tap(buf, wall)
-        self.sent.add(len(buf) * self._transmit(buf, sysid), clock.now())
+        copies = self._transmit(buf, sysid)
+        self.sent.add(len(buf) * copies, clock.now())
+        return copies > 0
 
     @property
     def mav(self):

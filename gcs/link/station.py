@@ -12,6 +12,9 @@ With each heartbeat the station looks at every link's traffic (:mod:`gcs.link.tr
 second each way go into its vehicles' LinkQuality, and where the link has a capacity, it warns (a log
 line when the condition starts, ``link_warning`` on each vehicle while it holds) that the link cannot
 carry its vehicles' setpoint streams, or that it sends more than it carries.
+
+Each forward (:mod:`gcs.link.forward`) hears what every link accepts, and what it may send a vehicle goes over
+that vehicle's link.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from gcs.core.px4 import GCS_SYSID, ParamError, read_params
 from gcs.core.setpoints import AS_PLANNED, SETPOINT_RATE, FormationErrors, Shaping, Source
 from gcs.link.commands import CommandError, CommandTracker
 from gcs.link.connection import Link, Tap, make_link
+from gcs.link.forward import Forward
 from gcs.link.state import LinkQuality, VehicleState
 from gcs.link.streamer import SetpointStreamer
 from gcs.link.traffic import setpoint_need
@@ -127,12 +131,16 @@ class GroundStation:
 
     def __init__(self, urls: list[str], command_timeout: float = 0.5, command_retries: int = 4,
                  keys: dict[str, bytes] | None = None, pins: dict[str, dict[int, tuple]] | None = None,
-                 setpoint_rate: float = SETPOINT_RATE):
+                 setpoint_rate: float = SETPOINT_RATE, forwards: dict[str, bool] | None = None):
         """``keys``: the MAVLink 2 signing key of each link (by URL) that has one; ``pins``: the address of each
         vehicle (by sysid) that a link (by URL) knows beforehand, pinned before anyone is heard; ``setpoint_rate``:
-        the missions' (Hz), what each link's capacity is held against."""
+        the missions' (Hz), what each link's capacity is held against; ``forwards``: the other ground stations
+        every vehicle's MAVLink goes to (by URL), each with whether it may send the vehicles commands."""
         self.taps: list[Tap] = []
         self.links = [make_link(u, self._on_message, self.taps, (keys or {}).get(u)) for u in urls]
+        self.forwards = [Forward(url, allow, self._route) for url, allow in (forwards or {}).items()]
+        for link in self.links:
+            link.relays.extend(forward.relay for forward in self.forwards)
         self._configured: dict[int, LinkQuality] = {}  # sysid -> its counts, for the vehicle once heard
         for link in self.links:
             for sysid, peer in (pins or {}).get(link.url, {}).items():
@@ -146,6 +154,8 @@ class GroundStation:
     async def start(self) -> GroundStation:
         for link in self.links:
             await link.open()
+        for forward in self.forwards:
+            await forward.open()
         self._tasks.append(asyncio.create_task(self._heartbeat()))
         return self
 
@@ -155,6 +165,8 @@ class GroundStation:
         await asyncio.gather(*self._tasks, return_exceptions=True)
         for link in self.links:
             link.close()
+        for forward in self.forwards:
+            forward.close()
 
     def _on_message(self, link: Link, msg, now: float, peer) -> None:
         sysid = msg.get_srcSystem()
@@ -175,6 +187,11 @@ class GroundStation:
         vehicle.state.quality.corrupt, vehicle.state.quality.unknown = link.corrupt, link.unknown
         if msg.get_type() == "COMMAND_ACK" and msg.target_system in (0, 255):
             vehicle.commands.on_ack(msg, now)
+
+    def _route(self, sysid: int, frame: bytes) -> bool:
+        """Send a forward's ``frame`` to vehicle ``sysid`` over its link; whether it is heard and the frame went."""
+        vehicle = self.vehicles.get(sysid)
+        return vehicle is not None and vehicle.link.send_frame(sysid, frame)
 
     def _pin(self, link: Link, sysid: int, peer, quality: LinkQuality) -> None:
         link.pin(sysid, peer, quality)

@@ -1,5 +1,6 @@
-"""The station's configuration file (configs/gcs.yaml): its API, its MAVLink links and their signing, its database
-and runs folder, and how its missions are flown (:class:`gcs.mission.settings.MissionSettings`).
+"""The station's configuration file (configs/gcs.yaml): its API, its MAVLink links and their signing, the other
+ground stations it forwards them to, its database and runs folder, and how its missions are flown
+(:class:`gcs.mission.settings.MissionSettings`).
 
 Every field is checked when the file is read, so a wrong value stops `gcs serve` with the field's name before
 anything binds or flies.
@@ -17,6 +18,7 @@ from gcs.core import px4
 from gcs.core.configfile import load_model
 from gcs.core.px4 import GCS_SYSID
 from gcs.link.connection import LinkError, host_port, parse_url
+from gcs.link.forward import parse_forward
 from gcs.mission.settings import MissionSettings
 
 
@@ -98,21 +100,52 @@ class LinkConfig(Signing):
         return {sysid: host_port(self.url, address) for sysid, address in self.vehicles.items()}
 
 
+class ForwardConfig(BaseModel):
+    """Another ground station (``url``: udpout:HOST:PORT) that hears every vehicle; ``allow_commands``: what it sends
+    a vehicle goes there (else it is dropped, read-only)."""
+
+    model_config = ConfigDict(extra="forbid")
+    url: str
+    allow_commands: bool = False
+
+    @field_validator("url")
+    @classmethod
+    def _address(cls, url: str) -> str:
+        try:
+            parse_forward(url)
+        except LinkError as exc:
+            raise ValueError(str(exc)) from None
+        return url
+
+
 class ServeConfig(Signing):
     """gcs.yaml: ``signing_key`` or ``signing_key_file`` here signs every link that has none of its own."""
 
     links: list[LinkConfig] = []
+    forward: list[ForwardConfig] = []
     api: ApiSettings = ApiSettings()
     database: Path = Path("runs/gcs.sqlite")
     runs: Path = Path("runs")
     mission: MissionSettings = MissionSettings()
 
-    @field_validator("links", mode="before")
+    @field_validator("links", "forward", mode="before")
     @classmethod
-    def _urls(cls, links):
-        """A link is its URL, or a mapping with its URL and its key."""
-        return [{"url": link} if isinstance(link, str) else link for link in links] if isinstance(links, list) \
-            else links
+    def _urls(cls, entries):
+        """A link or a forward is its URL, or a mapping with its URL and more."""
+        return [{"url": e} if isinstance(e, str) else e for e in entries] if isinstance(entries, list) else entries
+
+    @field_validator("forward")
+    @classmethod
+    def _once(cls, forwards: list[ForwardConfig]) -> list[ForwardConfig]:
+        urls = [f.url for f in forwards]
+        for k, url in enumerate(urls):
+            if url in urls[:k]:
+                raise ValueError(f"forward.{k}.url: {url!r} is forward.{urls.index(url)} already")
+        return forwards
+
+    def forwards(self) -> dict[str, bool]:
+        """Each forward's URL, and whether it may send the vehicles commands."""
+        return {f.url: f.allow_commands for f in self.forward}
 
     @property
     def urls(self) -> list[str]:

@@ -49,7 +49,7 @@ class Server:
         oplog.configure(log_level or settings().log_level)
         m = config.mission
         self.station = GroundStation(config.urls, m.command_timeout, m.command_retries, config.keys(),
-                                     config.pins(), m.setpoint_rate)
+                                     config.pins(), m.setpoint_rate, config.forwards())
         self.manager = MissionManager(self.station, Store(config.database), m, config.runs)
         self.app = create_app(self.manager, self.token, config.api.hosts(), config.api.max_websockets)
         self.uvicorn = uvicorn.Server(uvicorn.Config(self.app, host=config.api.host, port=config.api.port,
@@ -107,7 +107,8 @@ def serve(config_path: Path, host: str | None = None, log_level: LogLevel | None
     base = f"http://{server.config.api.host}:{server.config.api.port}"
     print(f"gcs serve: console at {base}/, API at {base}/api/v1 (docs at {base}/api/v1/docs), "
           f"links {', '.join(server.config.urls) or 'none'}"
-          + (f", MAVLink 2 signing on {len(server.config.keys())}" if server.config.keys() else ""), flush=True)
+          + (f", MAVLink 2 signing on {len(server.config.keys())}" if server.config.keys() else "")
+          + (f", forwarding to {', '.join(server.config.forwards())}" if server.config.forward else ""), flush=True)
     with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C: uvicorn has stopped and the missions are recorded
         asyncio.run(server.run())
     return 0

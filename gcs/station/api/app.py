@@ -1,4 +1,4 @@
-"""FastAPI application: missions, vehicles, health, and the /telemetry WebSocket.
+"""FastAPI application: missions, vehicles, forwards, health, and the /telemetry WebSocket.
 
 Mission documents are the planner's scenario schema, as JSON or YAML; invalid ones answer
 422 with each field path. Requests that contradict what runs (starting twice, vehicles
@@ -392,6 +392,14 @@ async def get_vehicle(sysid: int, manager: Manager) -> dict[str, Any]:
 @router.get("/health", response_model=Health)
 async def health(manager: Manager):
     return Health(status="ok", vehicles=len(manager.station.vehicles), live_missions=len(manager.busy_vehicles()))
+
+
+@router.get("/forwards")
+async def list_forwards(manager: Manager) -> list[dict[str, Any]]:
+    """Each other ground station the vehicles' MAVLink is forwarded to: what went there, what came back and was
+    routed to a vehicle, and what was dropped, by message type."""
+    now = clock.now()
+    return [forward.summary(now) for forward in manager.station.forwards]
 
 
 def _console_missions(manager: MissionManager) -> dict[str, LiveMission]:
