@@ -22,7 +22,7 @@ from .test_links_at_scale import fleet_of
 
 VEHICLES = 3
 KEY = "5c2e" * 16  # 64 hex digits: the key itself
-QGC_SYSID, QGC_COMPID = 255, ma.MAV_COMP_ID_MISSIONPLANNER  # what QGroundControl sends as
+QGC_SYSID, QGC_COMPID = 254, ma.MAV_COMP_ID_MISSIONPLANNER  # QGroundControl, given a system ID of its own
 HEARD_TIMEOUT = 30.0  # s for every vehicle's heartbeat to come through the station (a loaded machine)
 ANSWER_WAIT = 2.0  # s a vehicle has to answer a command (it answers within a 10 ms chunk)
 
@@ -64,15 +64,17 @@ class Rig:
                 heard.setdefault(msg.get_srcSystem(), []).append(msg)
         return heard
 
-    def arm(self, sysid: int) -> list:
-        """Send vehicle ``sysid`` an arm command as QGroundControl does; the COMMAND_ACKs of it heard back."""
-        self.listener.mav.command_long_send(sysid, ma.MAV_COMP_ID_AUTOPILOT1, ma.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                            1, 0, 0, 0, 0, 0, 0)
+    def arm(self, sysid: int, source: int = QGC_SYSID) -> list:
+        """Send vehicle ``sysid`` an arm command as QGroundControl does, as system ID ``source``; the COMMAND_ACKs
+        of it heard back."""
+        mav = ma.MAVLink(None, srcSystem=source, srcComponent=QGC_COMPID)
+        self.listener.write(mav.command_long_encode(sysid, ma.MAV_COMP_ID_AUTOPILOT1, ma.MAV_CMD_COMPONENT_ARM_DISARM,
+                                                    0, 1, 0, 0, 0, 0, 0, 0).pack(mav))
         acks, deadline = [], time.monotonic() + ANSWER_WAIT
         while time.monotonic() < deadline:
             msg = self.listener.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.1)
             if (msg is not None and msg.command == ma.MAV_CMD_COMPONENT_ARM_DISARM
-                    and msg.target_system == QGC_SYSID):
+                    and msg.target_system == source):
                 acks.append((msg.get_srcSystem(), msg.result))
         return acks
 
@@ -121,14 +123,15 @@ def test_a_forward_hears_every_vehicle_and_drops_what_it_sends_them(rig, caplog)
                                   "allow_commands": True}], indirect=True)
 def test_a_forward_that_allows_commands_routes_them_to_the_vehicle_they_name(rig):
     rig.heartbeats()
-    assert rig.arm(2) == [(2, ma.MAV_RESULT_ACCEPTED)]
     assert rig.arm(9) == []  # no vehicle 9 is heard
+    assert rig.arm(2, source=px4.GCS_SYSID) == [] and rig.armed(2) is False  # as the station itself: not routed
+    assert rig.arm(2) == [(2, ma.MAV_RESULT_ACCEPTED)]
     deadline = time.monotonic() + ANSWER_WAIT
     while not rig.armed(2):
         assert time.monotonic() < deadline, "vehicle 2 did not arm"
         time.sleep(0.1)
     assert rig.armed(1) is False and rig.armed(3) is False
-    assert rig.forward()["from_station"] == {"messages": 2, "routed": 1, "dropped": {"COMMAND_LONG": 1},
+    assert rig.forward()["from_station"] == {"messages": 3, "routed": 1, "dropped": {"COMMAND_LONG": 2},
                                              "undecodable": 0}
 
 

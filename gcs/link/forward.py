@@ -9,7 +9,9 @@ streams on the same event loop never wait for it.
 What the other station sends back is parsed first, from its address only (the socket is connected to it): an
 undecodable frame is dropped and counted. A forward is read-only unless it allows commands: then a message that
 names a heard vehicle (its ``target_system``) goes to that vehicle over its link as it came, and only then; on a
-signed link the other station signs it with the link's key, or the vehicle ignores it. Everything else is
+signed link the other station signs it with the link's key, or the vehicle ignores it. It must come from a system
+ID other than the station's own (255, QGroundControl's default too): a vehicle answers a system ID, and the
+station would take the answers to the other's commands for answers to its own. Everything else is
 dropped and counted by message type, each type logged when its drops begin; the other station's HEARTBEAT and
 time-sync traffic, which act on no vehicle, are let go uncounted.
 """
@@ -24,6 +26,7 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock
+from gcs.core.px4 import GCS_SYSID
 from gcs.link.connection import LinkError, host_port, split_options
 from gcs.link.traffic import ByteRate
 
@@ -73,7 +76,8 @@ class Forward(asyncio.DatagramProtocol):
         self._transport = transport
 
     def error_received(self, exc: OSError) -> None:
-        """Nothing listens there yet (ICMP port unreachable): the next datagram tries again."""
+        """The socket's error for an earlier datagram (nothing listens there yet: ICMP port unreachable); the next
+        datagram tries again."""
 
     def relay(self, data: bytes, messages: int) -> None:
         """Send ``data``, ``messages`` whole frames a link accepted, unless the socket's buffer is full."""
@@ -104,6 +108,9 @@ class Forward(asyncio.DatagramProtocol):
             target = getattr(msg, "target_system", 0)
             if not self.allow_commands:
                 self._drop(msg, "the forward is read-only (allow_commands: false)")
+            elif msg.get_srcSystem() == GCS_SYSID:
+                self._drop(msg, f"it comes as system ID {GCS_SYSID}, the station's own (give the other ground "
+                           "station another: the vehicles' answers to it would be taken for answers to the station)")
             elif target == 0 or self.route is None or not self.route(target, msg.get_msgbuf()):
                 self._drop(msg, "it names no vehicle heard (target_system)")
             else:
