@@ -10,6 +10,12 @@ links:
   - udpin:127.0.0.1:14541
   - udpin:127.0.0.1:14542
   - udpin:127.0.0.1:14543
+# QGroundControl alongside: every vehicle's MAVLink from every link, as it arrived (signed frames stay signed), to
+# udpout:HOST:PORT (QGC listens on UDP 14550). Read-only: what QGC sends is dropped and counted (GET /api/v1/forwards)
+# unless allow_commands: true, then it goes to the vehicle it names (give QGC a system ID other than 255, the station's)
+# forward:
+#   - udpout:127.0.0.1:14550
+#   - {url: udpout:192.168.1.20:14550, allow_commands: true}
 api: {host: 127.0.0.1, port: 8600}  # any other host needs GCS_API_TOKEN (16+ characters); more fields: docs/api.md
 database: runs/gcs.sqlite
 runs: runs  # one folder per mission: flight.tlog and result.json

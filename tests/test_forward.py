@@ -6,15 +6,15 @@ from __future__ import annotations
 
 import logging
 import time
+from pathlib import Path
 
 import httpx
 import pytest
-from pydantic import ValidationError
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as ma
 
 from gcs.core import px4
-from gcs.station.config import ServeConfig
+from gcs.station.config import ServeConfig, load_config
 from gcs.station.serve import Server
 from sim_bridge.run import Runner
 
@@ -24,6 +24,7 @@ VEHICLES = 3
 KEY = "5c2e" * 16  # 64 hex digits: the key itself
 QGC_SYSID, QGC_COMPID = 254, ma.MAV_COMP_ID_MISSIONPLANNER  # QGroundControl, given a system ID of its own
 HEARD_TIMEOUT = 30.0  # s for every vehicle's heartbeat to come through the station (a loaded machine)
+EXAMPLE = Path(__file__).resolve().parents[1] / "configs" / "gcs.yaml"  # this checkout's
 ANSWER_WAIT = 2.0  # s a vehicle has to answer a command (it answers within a 10 ms chunk)
 
 
@@ -145,18 +146,21 @@ def test_forwarded_frames_stay_signed(rig):
         assert all(m.get_signed() and m.get_msgbuf()[2] & ma.MAVLINK_IFLAG_SIGNED for m in msgs)
 
 
-def test_forward_entries_are_checked_naming_the_field():
-    assert ServeConfig(forward=["udpout:127.0.0.1:14550", {"url": "udpout:10.0.0.2:14550",
-                                                           "allow_commands": True}]).forwards() == {
-        "udpout:127.0.0.1:14550": False, "udpout:10.0.0.2:14550": True}
+def test_forward_entries_in_gcs_yaml_are_checked_naming_the_field(tmp_path):
+    example = EXAMPLE.read_text()
+    (tmp_path / "gcs.yaml").write_text(example.replace("# forward:", "forward:").replace("#   - ", "  - "))
+    assert load_config(tmp_path / "gcs.yaml").forwards() == {"udpout:127.0.0.1:14550": False,
+                                                              "udpout:192.168.1.20:14550": True}
+    assert load_config(EXAMPLE).forwards() == {}  # commented out: none
     url = "udpout:127.0.0.1:14550"
-    bad = [(["udpin:127.0.0.1:14550"], "forward.0.url\n  Value error, forward 'udpin:127.0.0.1:14550': expected "
-             "udpout:HOST:PORT"),
-           ([{"url": url, "allow": True}], "forward.0.allow\n  Extra inputs are not permitted"),
-           ([{"url": url, "allow_commands": "sometimes"}], "forward.0.allow_commands\n  Input should be a valid "
-            "boolean"),
-           ([url, url], f"forward.1.url: {url!r} is forward.0 already")]
-    for forward, error in bad:
-        with pytest.raises(ValidationError) as refused:
-            ServeConfig(forward=forward)
-        assert error in str(refused.value), str(refused.value)
+    bad = {"[udpin:127.0.0.1:14550]": "forward.0.url: Value error, forward 'udpin:127.0.0.1:14550': expected "
+           "udpout:HOST:PORT (the other ground station's address)",
+           f"[{{url: '{url}', allow: true}}]": "forward.0.allow: Extra inputs are not permitted",
+           f"[{{url: '{url}', allow_commands: sometimes}}]": "forward.0.allow_commands: Input should be a valid "
+           "boolean",
+           f"['{url}', '{url}']": f"forward: Value error, forward.1.url: {url!r} is forward.0 already"}
+    for entry, error in bad.items():
+        (tmp_path / "gcs.yaml").write_text(f"forward: {entry}\n")
+        with pytest.raises(ValueError) as refused:
+            load_config(tmp_path / "gcs.yaml")
+        assert str(refused.value).startswith(f"{tmp_path / 'gcs.yaml'}: {error}"), str(refused.value)
