@@ -36,7 +36,8 @@ class Rig:
                  key: str | None = None):
         self.listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{forward_port}", source_system=QGC_SYSID,
                                                    source_component=QGC_COMPID)
-        if key is not None:
+        if key is not None:  # MAVLink 2 first: mavutil's switch to it at the first frame would drop the signing
+            self.listener.auto_mavlink_version(bytes([ma.PROTOCOL_MARKER_V2]))
             self.listener.setup_signing(px4.signing_key(key), sign_outgoing=False)  # unsigned frames: BAD_DATA
         config = ServeConfig(api={"host": "127.0.0.1", "port": api_port},
                              links=[f"udpin:127.0.0.1:{link_port + i}" for i in range(VEHICLES)],
@@ -144,6 +145,13 @@ def test_forwarded_frames_stay_signed(rig):
     assert sorted(heard) == [1, 2, 3]
     for msgs in heard.values():
         assert all(m.get_signed() and m.get_msgbuf()[2] & ma.MAVLINK_IFLAG_SIGNED for m in msgs)
+    rig.runner.stop()  # the vehicles fall silent: what was forwarded is all there is to read
+    while rig.listener.recv_match(blocking=True, timeout=0.5) is not None:
+        pass
+    mav, sent = rig.listener.mav, rig.forward()["forwarded"]
+    assert mav.total_receive_errors == 0  # every frame carried a signature the fleet's key checks
+    assert (sent["messages"], sent["bytes"], sent["shed"]) == (mav.total_packets_received, mav.total_bytes_received,
+                                                               0)
 
 
 def test_forward_entries_in_gcs_yaml_are_checked_naming_the_field(tmp_path):
