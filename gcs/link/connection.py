@@ -152,6 +152,18 @@ def _frame_header(frame: bytes) -> mavlink.MAVLink_header:
     return mavlink.MAVLink_header(int.from_bytes(frame[7:10], "little"), incompat, compat, length, seq, sysid, compid)
 
 
+def decode(parser: mavlink.MAVLink, data: bytes, datagram: bool) -> list | None:
+    """The messages ``parser`` finds in ``data``, BAD_DATA among them; None where pymavlink raised on a malformed
+    frame (it does on some even when robust). A ``datagram`` is whole: what a bad one left half-parsed is dropped
+    first, so that it cannot swallow this one."""
+    if datagram:
+        parser.buf, parser.buf_index, parser.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+    try:
+        return parser.parse_buffer(data) or []
+    except Exception:  # pymavlink's own errors and the struct and index errors of its decoders
+        return None
+
+
 class _Encoder:
     """pymavlink's MAVLink object writes to a file: this one hands the bytes back."""
 
@@ -254,11 +266,8 @@ class Link:
             parser.robust_parsing = True
             if self.key is not None:
                 px4.enable_signing(parser, self.key)
-        if peer is not None:  # a datagram is whole: what a bad one left half-parsed must not swallow the next
-            parser.buf, parser.buf_index, parser.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
-        try:
-            messages = parser.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some malformed frames even when robust
+        messages = decode(parser, data, datagram=peer is not None)  # a stream has no peer
+        if messages is None:
             self.corrupt += 1
             return
         now, wall = clock.now(), clock.wall()

@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock
 from gcs.core.px4 import GCS_SYSID
-from gcs.link.connection import LinkError, host_port, split_options
+from gcs.link.connection import LinkError, decode, host_port, split_options
 from gcs.link.traffic import ByteRate
 
 BACKLOG = 1 << 16  # bytes the socket's user-space buffer may hold before forwarded datagrams are shed
@@ -89,14 +89,11 @@ class Forward(asyncio.DatagramProtocol):
         self.sent.add(len(data), clock.now())
 
     def datagram_received(self, data: bytes, addr) -> None:
-        parser = self._parser
-        parser.buf, parser.buf_index, parser.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
-        try:
-            messages = parser.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some malformed frames even when robust
+        messages = decode(self._parser, data, datagram=True)
+        if messages is None:
             self.undecodable += 1
             return
-        if parser.buf_len():  # a frame cut short: the rest of a datagram never comes
+        if self._parser.buf_len():  # a frame cut short: the rest of a datagram never comes
             self.undecodable += 1
         for msg in messages:
             if msg.get_type() == "BAD_DATA" or isinstance(msg, mavlink.MAVLink_unknown):
