@@ -117,7 +117,7 @@ def test_a_forward_hears_every_vehicle_and_drops_what_it_sends_them(rig, caplog)
     assert sent["messages"] > sum(map(len, heard.values())) and sent["bytes"] > 0 and sent["shed"] == 0
     drops = [r.getMessage() for r in caplog.records if "dropped" in r.getMessage()]
     assert drops == ["forward udpout:127.0.0.1:15110: dropped COMMAND_LONG from the other ground station: the "
-                     "forward is read-only (allow_commands: false); counting more in GET /forwards"]
+                     "forward is read-only (allow_commands: false); counting more in GET /api/v1/forwards"]
 
 
 @pytest.mark.realtime

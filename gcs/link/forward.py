@@ -48,7 +48,7 @@ def parse_forward(url: str) -> tuple[str, int]:
 class Forward(asyncio.DatagramProtocol):
     """One other ground station; :meth:`relay` sends it vehicles' frames, ``route`` takes what it may send them."""
 
-    def __init__(self, url: str, allow_commands: bool = False, route: Route | None = None):
+    def __init__(self, url: str, allow_commands: bool, route: Route):
         self.url, self.address = url, parse_forward(url)
         self.allow_commands = allow_commands
         self.route = route
@@ -102,13 +102,12 @@ class Forward(asyncio.DatagramProtocol):
             self.received += 1
             if msg.get_msgId() in QUIET:
                 continue
-            target = getattr(msg, "target_system", 0)
             if not self.allow_commands:
                 self._drop(msg, "the forward is read-only (allow_commands: false)")
             elif msg.get_srcSystem() == GCS_SYSID:
                 self._drop(msg, f"it comes as system ID {GCS_SYSID}, the station's own (give the other ground "
                            "station another: the vehicles' answers to it would be taken for answers to the station)")
-            elif target == 0 or self.route is None or not self.route(target, msg.get_msgbuf()):
+            elif not self.route(getattr(msg, "target_system", 0), msg.get_msgbuf()):  # 0: every system
                 self._drop(msg, "it names no vehicle heard (target_system)")
             else:
                 self.routed += 1
@@ -117,8 +116,8 @@ class Forward(asyncio.DatagramProtocol):
         kind = msg.get_type()
         self.dropped[kind] += 1
         if self.dropped[kind] == 1:
-            log.warning("forward %s: dropped %s from the other ground station: %s; counting more in GET /forwards",
-                        self.url, kind, why)
+            log.warning("forward %s: dropped %s from the other ground station: %s; counting more in "
+                        "GET /api/v1/forwards", self.url, kind, why)
 
     def summary(self, now: float) -> dict:
         """What the API shows: what went each way, and what was dropped."""
