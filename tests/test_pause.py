@@ -67,7 +67,7 @@ def test_a_paused_mission_stops_holds_and_completes_when_resumed(tmp_path):
                                  for v, f in zip(ex.vehicles, ex.frames, strict=True)])
                 resumed = [await api.post(f"{url}/resume"), await api.post(f"{url}/resume")]
                 await flight
-                await asyncio.sleep(0.5)  # its end stored
+                await asyncio.sleep(3.0)  # its record written and its end stored
                 row = (await api.get(url)).json()
             return ex, early, before, answers, np.array(trace), state_paused, held, resumed, row
 
@@ -75,8 +75,8 @@ def test_a_paused_mission_stops_holds_and_completes_when_resumed(tmp_path):
     assert early.status_code == 409 and "only a live mission can pause" in early.json()["detail"]
     paused, again, resume_early, unknown = answers
     assert paused.status_code == 202, paused.text
-    assert again.status_code == 409 and "pausing" in again.json()["detail"]  # the first pause is under way
-    assert resume_early.status_code == 409 and "only a paused mission resumes" in resume_early.json()["detail"]
+    assert again.status_code == 409 and "pausing already" in again.json()["detail"]  # the first is under way
+    assert resume_early.status_code == 409 and "pausing already" in resume_early.json()["detail"]
     assert unknown.status_code == 404
     assert before.min() > 3.0  # it was flying
     # every vehicle below 0.3 m/s within 3 s, and it stays so while paused

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import copy
+import itertools
 import logging
 import math
 import time
@@ -94,8 +95,7 @@ class MissionExecutor:
         self.least = min(settings.min_vehicles or len(self.sysids), len(self.sysids))
         self._released: dict[int, str] = {}  # vehicles to leave at the next cycle (indices): why
         self.newcomers: list[Newcomer] = []  # every vehicle asked to join, in order (joining.Newcomer)
-        self._pausing = False  # asked to pause: the formation brakes at the next cycle's start
-        self._resumed: asyncio.Event | None = None  # set to resume, while paused
+        self._pausing: bool | None = None  # asked since the last cycle: to pause (True) or to resume (False)
         self._leaving: set[asyncio.Task] = set()  # each told to hold and its stream stopped
         self.types = scenario.formation.vehicle_types()  # read once: the files may change while it flies
         self.preflight = Preflight(scenario, station, settings, self.types)
@@ -301,10 +301,13 @@ class MissionExecutor:
         arrived_at = None
         cycles = int(np.ceil(s.time_limit / (HORIZON * DT)))
         try:
-            first = True  # the first cycle, or the first after a pause: it starts whenever it is ready
-            for k in range(cycles):
-                if self._pausing:
-                    boundary, first = await self._pause_at(boundary), True
+            first = True  # the first cycle: it starts whenever it is ready
+            flown = 0  # cycles flown unpaused: the time limit's
+            for k in itertools.count():
+                if flown >= cycles:
+                    raise MissionError(f"the formation did not arrive within the time limit of {s.time_limit:g} s")
+                self._pause_or_resume()
+                flown += self.state != State.PAUSED
                 # a segment that would arrive after it is due starts later instead: the streams carry the last one
                 # on at its velocity meanwhile, and the planner's leader does the same, so nothing jumps
                 skip = 0.0
@@ -319,7 +322,7 @@ class MissionExecutor:
                 asked = clock.now()
                 # the search must be done by the boundary (the first segment starts whenever it is ready)
                 budget = None if first else max(0.0, min(self.settings.plan_lead, boundary - asked) - AFTER_SEARCH)
-                plan = await self.planner.plan(history, skip, budget)
+                plan = await self.planner.plan(history, skip, budget, 0.0 if self.state == State.PAUSED else np.inf)
                 leader, targets, velocity, acceleration, costs, params = plan[:6]
                 waits.append(clock.now() - asked)
                 self.progress.short_searches += plan.cut_short
@@ -368,8 +371,6 @@ class MissionExecutor:
                         break
                 lead = max(self.settings.plan_lead, expected_wait(waits))
                 await clock.sleep_until(boundary - lead)
-            else:
-                raise MissionError(f"the formation did not arrive within the time limit of {s.time_limit:g} s")
             await clock.sleep_until(boundary)  # fly the last segment out
         finally:
             sampler.cancel()
@@ -498,52 +499,38 @@ class MissionExecutor:
 
     # ------------------------------------------------------------------ pausing
     def pause(self) -> None:
-        """Every vehicle to hold its place in the formation: from the next cycle's start (within 0.1 s) the formation
-        brakes as one at the planner's acceleration limit and holds where it stops. A MissionError if it is not
-        flying."""
-        if self.state != State.FLYING or self._pausing:
-            raise MissionError(f"the mission is {'pausing' if self._pausing else self.state.value}: only a flying "
-                               "mission pauses")
+        """Every vehicle to hold its place in the formation: from the next cycle (within 0.1 s) the leader brakes
+        along its path at the acceleration limit, with the stop margins its flight keeps, and stays; the formation
+        and its separation are planned as ever. A MissionError if it is not flying."""
+        if self._pausing is not None:
+            raise MissionError(f"the mission is {'pausing' if self._pausing else 'resuming'} already")
+        if self.state != State.FLYING:
+            raise MissionError(f"the mission is {self.state.value}: only a flying mission pauses")
         self._pausing = True
 
     def resume(self) -> None:
         """The paused mission flies on from where the formation holds. A MissionError if it is not paused."""
-        if self.state != State.PAUSED or self._resumed is None or self._resumed.is_set():
+        if self._pausing is not None:
+            raise MissionError(f"the mission is {'pausing' if self._pausing else 'resuming'} already")
+        if self.state != State.PAUSED:
             raise MissionError(f"the mission is {self.state.value}: only a paused mission resumes")
-        self._resumed.set()
+        self._pausing = False
 
-    async def _pause_at(self, boundary: float) -> float:
-        """Brake from ``boundary`` (where the last segment ends) to a stop, hold there until resumed, and tell the
-        planner to plan from the standstill; the next cycle's start. Every vehicle slows down over the same time
-        (the fastest's at the acceleration limit), so that the formation keeps its shape as it stops."""
-        point = self.track.sample(boundary)
-        if point is None:
-            raise MissionError("the streams went quiet before the formation could brake")
-        here, moving = point[0].copy(), point[1].copy()
-        fastest = float(np.nanmax(np.linalg.norm(moving, axis=1), initial=0.0))
-        duration = max(fastest / self.scenario.planner.max_acceleration, HORIZON * DT)
-        t = DT * np.arange(round(duration / DT))[:, None, None]
-        self.track.append(boundary, here + moving * t - moving * t ** 2 / (2 * duration), moving * (1 - t / duration),
-                          np.broadcast_to(-moving / duration, (len(t), *moving.shape)))
-        stop = here + moving * duration / 2
-        running = next((n for n in self.newcomers if n.phase == "running up"), None)
-        if running is not None:
-            await self._give_up(running, "the mission paused while it ran up")
-        self._pausing, self._resumed = False, asyncio.Event()
-        self._enter(State.PAUSED)
-        log.warning("mission paused: the formation brakes from %.1f m/s over %.1f s and holds", fastest, duration)
-        await clock.sleep_until(boundary + duration)
-        self.track.hold(stop)
-        while not self._resumed.is_set():
-            self.watch.vehicles_ok()
-            await asyncio.sleep(POLL)
-        self._resumed = None
-        held = stop[self.present]
-        await self.planner.restart(np.mean(held - self.flying.offsets, axis=0), held)
-        self._closing_up = True  # the first plan blended in from the points held
-        self._enter(State.FLYING)
-        log.warning("mission resumed")
-        return clock.now()
+    def _pause_or_resume(self) -> None:
+        """At a cycle's start: what the operator asked since the last."""
+        asked, self._pausing = self._pausing, None
+        if asked is True:
+            running = next((n for n in self.newcomers if n.phase == "running up"), None)
+            if running is not None:  # its slot would stop under it: told to hold, it stays out
+                task = asyncio.get_running_loop().create_task(self._give_up(running, "the mission paused while it "
+                                                                                      "ran up"))
+                self._leaving.add(task)
+                task.add_done_callback(self._leaving.discard)
+            self._enter(State.PAUSED)
+            log.warning("mission paused: the formation brakes along its path and holds")
+        elif asked is False:
+            self._enter(State.FLYING)
+            log.warning("mission resumed")
 
     # ------------------------------------------------------------------ joining
     def join(self, sysid: int, type_name: str, offset: list[float] | None = None) -> None:
@@ -627,6 +614,8 @@ class MissionExecutor:
         """At the end of a cycle (the next segment starts at ``boundary``, the leader at ``leader`` flying at
         ``velocity``): a newcomer in its slot joins the planner's formation; else the first one waiting starts its
         run-up if the formation is near enough, or gives up once the formation has passed it."""
+        if self.state == State.PAUSED:  # a newcomer waits for the formation to fly on
+            return
         running = next((n for n in self.newcomers if n.phase == "running up"), None)
         if running is not None:
             if boundary >= running.run_up.end:

@@ -50,21 +50,19 @@ class Planner(Protocol):
     async def start(self) -> tuple[int, int]:
         """Build and warm up; (predictor stride in ms, history length)."""
 
-    async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None) -> Plan:
+    async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None,
+                   max_speed: float = np.inf) -> Plan:
         """The next cycle from the vehicles' histories (N, L, 12).
 
         ``skip`` s: the segment starts that long after the previous one ended, the leader
         carried on at its end velocity meanwhile (a planner that cannot keep up). ``budget`` s:
-        the search stops with the best plans found by then (None: the full search)."""
+        the search stops with the best plans found by then (None: the full search). ``max_speed`` m/s: the leader
+        flies its path no faster (0: it brakes along it at the acceleration limit and stays, a pause)."""
 
     async def reform(self, scenario: Scenario, keep: list[int | None], moved: np.ndarray) -> None:
         """Plan the next cycles for ``scenario``'s formation: the vehicles ``keep`` (indices into the last one's;
         None: one that joins), each moved on to its new slot by ``moved`` (M, 3; a newcomer's row: its new slot's
         point)."""
-
-    async def restart(self, leader: np.ndarray, targets: np.ndarray) -> None:
-        """Plan the next cycle from a standstill: the leader at ``leader`` (3,), the vehicles' points at ``targets``
-        (M, 3), none moving (after a pause)."""
 
     def close(self) -> None:
         """Stop now, even mid-build or mid-cycle."""
@@ -112,15 +110,7 @@ class PlanningSession:
         if self.memory is not None:
             self.memory = self.memory.kept(keep, moved)
 
-    def restart(self, leader: np.ndarray, targets: np.ndarray) -> None:
-        """From a standstill (see :meth:`Planner.restart`): the leader's path starts at rest, the archive and the
-        column's places stay."""
-        self.leader, self.moved = np.asarray(leader, dtype=np.float64), np.zeros(3)
-        if self.memory is not None:
-            self.memory = replace(self.memory, velocity=None, targets=np.asarray(targets, dtype=np.float64),
-                                  target_velocity=np.zeros_like(targets), envelope=None)
-
-    def plan(self, history: np.ndarray, skip: float, budget: float | None = None) -> Plan:
+    def plan(self, history: np.ndarray, skip: float, budget: float | None = None, max_speed: float = np.inf) -> Plan:
         started, cpu = time.perf_counter(), time.thread_time()
         deadline = None if budget is None else started + budget
         if skip > 0 and self.memory is not None and self.memory.velocity is not None:
@@ -128,7 +118,7 @@ class PlanningSession:
             # at the map's edge keeps a velocity it does not move with)
             self.leader = self.leader + self.moved * skip
             self.memory = replace(self.memory, targets=self.memory.targets + self.memory.target_velocity * skip)
-        cycle = plan_cycle(self.problem, self.leader, history, self.rng, self.memory, deadline)
+        cycle = plan_cycle(self.problem, self.leader, history, self.rng, self.memory, deadline, max_speed)
         self.memory, self.leader = cycle.memory, cycle.leader[-1]
         self.moved = (cycle.leader[-1] - cycle.leader[-2]) / DT
         return Plan(cycle.leader, cycle.targets, cycle.velocity, cycle.acceleration, cycle.costs,
@@ -152,17 +142,15 @@ class InlinePlanner:
         self.session = PlanningSession(self.scenario, self.leader)
         return self.session.shape
 
-    async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None) -> Plan:
-        plan = self.session.plan(history, skip)
+    async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None,
+                   max_speed: float = np.inf) -> Plan:
+        plan = self.session.plan(history, skip, None, max_speed)
         if self.charge is not None:
             await asyncio.sleep(self.charge(plan.seconds))
         return plan
 
     async def reform(self, scenario: Scenario, keep: list[int | None], moved: np.ndarray) -> None:
         self.session.reform(scenario, keep, moved)
-
-    async def restart(self, leader: np.ndarray, targets: np.ndarray) -> None:
-        self.session.restart(leader, targets)
 
     def close(self) -> None:
         self.session = None
@@ -179,16 +167,12 @@ def _start(scenario_doc: dict, leader: list[float]) -> tuple[int, int]:
     return _session.shape
 
 
-def _plan(history: np.ndarray, skip: float, budget: float | None) -> Plan:
-    return _session.plan(history, skip, budget)
+def _plan(history: np.ndarray, skip: float, budget: float | None, max_speed: float) -> Plan:
+    return _session.plan(history, skip, budget, max_speed)
 
 
 def _reform(scenario_doc: dict, keep: list[int | None], moved: np.ndarray) -> None:
     _session.reform(parse_scenario(scenario_doc), keep, moved)
-
-
-def _restart(leader: np.ndarray, targets: np.ndarray) -> None:
-    _session.restart(leader, targets)
 
 
 class PlannerDiedError(RuntimeError):
@@ -234,14 +218,12 @@ class PlannerProcess:
     async def start(self) -> tuple[int, int]:
         return await self._call(_start, self.scenario_doc, self.leader)
 
-    async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None) -> Plan:
-        return await self._call(_plan, history, skip, budget)
+    async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None,
+                   max_speed: float = np.inf) -> Plan:
+        return await self._call(_plan, history, skip, budget, max_speed)
 
     async def reform(self, scenario: Scenario, keep: list[int | None], moved: np.ndarray) -> None:
         await self._call(_reform, scenario.model_dump(mode="json"), keep, moved)
-
-    async def restart(self, leader: np.ndarray, targets: np.ndarray) -> None:
-        await self._call(_restart, leader, targets)
 
     def close(self) -> None:
         """Stop the worker now, even mid-build or mid-cycle: a mission that ends leaves no planner behind."""

@@ -112,7 +112,7 @@ class Problem:
                             max_acceleration=s.planner.max_acceleration, stop_margin=column.stop_margin,
                             guide=self.guide, inset=self.inset_of(s),
                             envelope=self.envelope if memory.envelope is None else memory.envelope,
-                            lookahead=column.carrot, max_speed=column.max_speed)
+                            lookahead=column.carrot, max_speed=min(column.max_speed, memory.max_speed))
 
     @cached_property
     def drag(self) -> np.ndarray:
@@ -209,6 +209,7 @@ class Memory:
     target_velocity: np.ndarray | None = None  # (N, 3)
     wind: WindEstimate | None = None  # the vehicles' states of the last cycles, for the wind they meet
     envelope: Envelope | None = None  # this cycle's, with the headroom that wind leaves (the problem's: calm)
+    max_speed: float = np.inf  # m/s: this cycle's leader flies no faster (0: it brakes along its path and stays)
 
     def kept(self, keep: list[int | None], moved: np.ndarray) -> Memory:
         """This memory for the vehicles ``keep`` (indices, in their new order; None: one that joins) only, each
@@ -392,14 +393,16 @@ def predict(problem: Problem, history: np.ndarray, targets: np.ndarray, velocity
 
 
 def plan_cycle(problem: Problem, leader_start, history: np.ndarray, rng: np.random.Generator,
-               memory: Memory | None = None, deadline: float | None = None) -> Cycle:
+               memory: Memory | None = None, deadline: float | None = None, max_speed: float = np.inf) -> Cycle:
     """Plan one cycle from the leader's current point and the vehicles' state histories (N, L, 12).
 
     ``memory`` comes from the previous cycle (None at the start): the leader continues its
     flight, the archive seeds the swarm. ``deadline`` (:func:`time.perf_counter`'s clock)
-    cuts the swarm's search short where the machine cannot run all of it in a cycle.
+    cuts the swarm's search short where the machine cannot run all of it in a cycle. ``max_speed`` (m/s) caps the
+    leader's speed this cycle: 0 brakes it along its path at the acceleration limit, with the stop margins its
+    flight already keeps, and holds it there (a paused mission).
     """
-    memory = memory or Memory()
+    memory = replace(memory or Memory(), max_speed=max_speed)
     s = problem.scenario.planner
     leader_start = np.asarray(leader_start, dtype=np.float64)
     now = history[:, -1]
