@@ -243,11 +243,11 @@ def test_gcs_demo_px4_flies_the_paper_map_on_four_px4_vehicles(tmp_path):
 def test_px4_pauses_resumes_and_returns_home_with_the_fleet(px4_fleet, station):
     """Two PX4 vehicles fly SHORT: paused 2 s into the flight, beside the cylinder, every one has braked within 5 s
     and holds; resumed, the mission completes; then the fleet's return brings each to land within 2 m of where it
-    took off (PX4's RTL ends its way home within its acceptance radius; measured 0.8-1.4 m, where sim_bridge lands
-    on the point: tests/test_fleet_commands.py), both acknowledging within 0.5 s. Braked: from 5 s on within 2 m of where it was then, and below 1 m/s.
-    sim_bridge's vehicles are below 0.3 m/s within 3 s (tests/test_pause.py); PX4 follows the leader's braking about
-    1.5 s behind (measured 2.4 m/s at 3 s, 0.8 m/s at 4 s, from 7 m/s), and SIH's hover wanders 0.2-0.9 m about its
-    setpoint in a swing of about 8 s, up to 0.7 m/s."""
+    took off, both acknowledging within 0.5 s. PX4's RTL ends its way home within its acceptance radius (measured
+    0.8-1.4 m; sim_bridge lands on the point: tests/test_fleet_commands.py). Braked: from 5 s on within 2 m of
+    where it was then, and below 1 m/s. sim_bridge's vehicles are below 0.3 m/s within 3 s (tests/test_pause.py);
+    PX4 follows the leader's braking about 1.5 s behind (measured 2.4 m/s at 3 s, 0.8 m/s at 4 s, from 7 m/s), and
+    SIH's hover wanders 0.2-0.9 m about its setpoint in a swing of about 8 s, up to 0.7 m/s."""
     fleet = px4_fleet(parse_scenario(SHORT))
     gcs = station(fleet.ports)
     until(lambda: ready(gcs.vehicles(), 2), READY_TIMEOUT, "the two PX4 vehicles were not ready")
