@@ -216,8 +216,9 @@ async def abort_mission(mission_id: str, manager: Manager):
 
 @router.post("/missions/{mission_id}/pause", response_model=MissionView, status_code=202, responses=MISSION_ERRORS)
 async def pause_mission(mission_id: str, manager: Manager):
-    """Every vehicle holds its place in the formation: from the next planning cycle (within 0.1 s) the formation
-    brakes as one at the planner's acceleration limit and holds where it stops; the state becomes `paused`."""
+    """Every vehicle holds its place in the formation: from the next planning cycle (within 0.1 s) the leader brakes
+    along its path at the planner's acceleration limit and stays, the formation planned around it; the state becomes
+    `paused`."""
     await _act(manager.pause, mission_id)
     return await _accepted(manager, mission_id)
 
