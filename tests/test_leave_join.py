@@ -83,6 +83,7 @@ def _closed_up(ex, n: int) -> None:
     assert speed <= np.sqrt(3) * 10.0 + CLOSING_SPEED
 
 
+@pytest.mark.slow
 def test_a_vehicle_lost_in_flight_leaves_and_the_others_close_up(tmp_path, caplog):
     with caplog.at_level(logging.WARNING, logger="gcs.mission.executor"):
         ex, row, _, _ = _fly(tmp_path, MissionSettings(min_vehicles=8), hung=(KILLED,))
@@ -114,6 +115,7 @@ def test_below_min_vehicles_the_mission_fails_naming_the_vehicles_lost(tmp_path)
     assert ex.reason.endswith("14 vehicles left, fewer than the 15 the mission flies with (min_vehicles)")
 
 
+@pytest.mark.slow
 def test_a_vehicle_released_over_the_api_holds_and_the_others_close_up(tmp_path):
     async def release(rig, mission, ex):
         api = httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(rig.manager, None)),
