@@ -9,7 +9,9 @@ vehicle, `gcs serve`'s station and API in this process, the planner in its own p
 - the outcome (reached, collision, the nearest pair beyond its separation minimum), speed, tracking and stability;
 - the planning cycle p50 / p95 (wall clock, ms) and the setpoint gap p99 at the worst vehicle (kernel arrival stamps);
 - the CPU per vehicle per second of the run (upload to result, wall clock), ms: the station (this process: the event
-  loop, links, API), the planner (its process) and the simulator (PX4's instances, for PX4 rows, with the planner).
+  loop, links, API), the planner (its process) and the simulator (PX4's instances, for PX4 rows, with the planner);
+- for sim rows, the fleet landed at the end with POST /fleet/land: ms from the call to the last vehicle's
+  acknowledgement (every vehicle told at once).
 
 ``--virtual`` adds `gcs plan --path mavlink` (the whole station over in-memory MAVLink on virtual time) for each
 size, as wall seconds per second of flight per vehicle, and its ratio to the 4-vehicle paper mission's. ``--px4``
@@ -43,6 +45,7 @@ COLUMNS = (  # key, header, format
     ("cycle_p50_ms", "cyc p50", "{:.0f}"), ("cycle_p95_ms", "cyc p95", "{:.0f}"),
     ("setpoint_gap_p99_ms", "gap p99", "{:.1f}"), ("station_cpu_ms", "stn ms/v/s", "{:.1f}"),
     ("planner_cpu_ms", "plan ms/v/s", "{:.1f}"), ("sim_cpu_ms", "sim ms/v/s", "{:.1f}"),
+    ("land_ack_ms", "land ack ms", "{:.0f}"),
 )
 
 
@@ -88,7 +91,7 @@ def row_of(n: int, result: dict, wall_s: float, station_s: float, planner_s: flo
 def live_sim(n: int, folder: Path, base_port: int, api_port: int) -> dict:
     own0, children0 = cpu()
     started = time.monotonic()
-    mission, stats = fly(folder / f"live{n}", base_port, api_port, fleet=fleet_file(folder, n))
+    mission, stats = fly(folder / f"live{n}", base_port, api_port, fleet=fleet_file(folder, n), land_after=True)
     own1, children1 = cpu()
     result = mission.get("result") or {}
     wall = time.monotonic() - started
@@ -96,7 +99,11 @@ def live_sim(n: int, folder: Path, base_port: int, api_port: int) -> dict:
     gaps = [s["gap_p99_ms"] for s in stats.get("setpoint_streams", {}).values() if s["setpoints"] > 1]
     # the planner's process and the simulator are this process's children, both finished by now
     row = row_of(n, result, wall, own1 - own0, children1 - children0 - sim_s, sim_s, gaps)
-    return row | {"state": mission["state"], "reason": mission["reason"]}
+    landed = stats.get("fleet_land") or {}
+    # the fleet landed at the end (POST /fleet/land): from the call to the last vehicle's acknowledgement
+    acked = len(landed.get("acknowledged", [])) == n
+    return row | {"state": mission["state"], "reason": mission["reason"],
+                  "land_ack_ms": 1e3 * landed["seconds"] if acked else None, "land_acknowledged": acked}
 
 
 def live_px4(n: int, folder: Path, api_port: int) -> dict:
@@ -148,7 +155,7 @@ def show(title: str, rows: list[dict]) -> None:
     print("  ".join(f"{h:>10}" for _, h, _ in COLUMNS))
     for r in rows:
         print("  ".join(f"{'-' if r.get(k) is None else f.format(r[k]):>10}" for k, _, f in COLUMNS))
-    for key in ("cycle_p50_ms", "station_cpu_ms", "planner_cpu_ms", "sim_cpu_ms"):
+    for key in ("cycle_p50_ms", "station_cpu_ms", "planner_cpu_ms", "sim_cpu_ms", "land_ack_ms"):
         b = growth(rows, key)
         if b is not None:
             print(f"  {key}: grows as vehicles^{b:.2f}" + (" per vehicle" if key.endswith("cpu_ms") else ""))

@@ -81,9 +81,10 @@ def run_demo(out: Path, base_port: int = 24540, api_port: int = 8601, speed: flo
 
 
 def fly(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 1.0, fleet: Path = FLEET,
-        settings: MissionSettings | None = None) -> tuple[dict, dict]:
+        settings: MissionSettings | None = None, land_after: bool = False) -> tuple[dict, dict]:
     """Fly a fleet file's scenario as the demo does (the paper mission by default), one UDP port per vehicle: (the
-    mission as the API shows it, the simulator's statistics: its CPU time and every vehicle's setpoint stream)."""
+    mission as the API shows it, the simulator's statistics: its CPU time and every vehicle's setpoint stream);
+    ``land_after``: then land the fleet with POST /fleet/land, its answer in the statistics as ``fleet_land``."""
     out = out.resolve()
     stats = out / "sim_stats.json"
     stats.unlink(missing_ok=True)
@@ -94,10 +95,12 @@ def fly(out: Path, base_port: int = 24540, api_port: int = 8601, speed: float = 
     try:
         sim.wait_serving()
         mission = fly_through_the_api(server, scenario, [sim.process], "sim-bridge", vehicles)
+        landed = httpx.post(f"{server.url}/fleet/land", timeout=30).json() if land_after else None
     finally:
         stop(sim.process)  # the fleet stops and writes its statistics
         server.stop_thread()
-    return mission, json.loads(stats.read_text()) if stats.exists() else {}
+    return mission, (json.loads(stats.read_text()) if stats.exists() else {}) | ({"fleet_land": landed}
+                                                                                  if land_after else {})
 
 
 def fleet_scenario(fleet: Path) -> Path:
