@@ -160,9 +160,9 @@ def test_each_cycle_but_the_first_searches_until_its_segment_boundary_less_the_h
     planner reports every budgeted cycle cut short): on time, a cycle starts plan_lead before its boundary."""
     budgets, plan = [], InlinePlanner.plan
 
-    async def recorded(self, history, skip=0.0, budget=None):
+    async def recorded(self, history, skip=0.0, budget=None, max_speed=np.inf):
         budgets.append(budget)
-        return (await plan(self, history, skip, budget))._replace(cut_short=budget is not None)
+        return (await plan(self, history, skip, budget, max_speed))._replace(cut_short=budget is not None)
 
     monkeypatch.setattr(InlinePlanner, "plan", recorded)
     ex, _, _, _ = _fly(tmp_path)

@@ -109,8 +109,10 @@ class ExcitationPlanner:
                                keep_off, entry=BOX_MARGIN[2])  # a take-off lower than planned (PX4's height is off)
         return STRIDE, 1
 
-    async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None) -> Plan:
-        """The next 100 ms (after ``skip`` s the streams carried the last on); past its end, the end point."""
+    async def plan(self, history: np.ndarray, skip: float = 0.0, budget: float | None = None,
+                   max_speed: float = np.inf) -> Plan:
+        """The next 100 ms (after ``skip`` s the streams carried the last on); past its end, the end point. The
+        excitation is flown whatever ``max_speed``: a calibration flies from `gcs calibrate`, which has no pause."""
         e = self.excitation
         self.cursor += round(skip / DT)
         index = np.minimum(np.arange(self.cursor, self.cursor + HORIZON), len(e.position) - 1)

@@ -24,7 +24,7 @@ from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.routing import Match
+from starlette.routing import Match, Mount
 
 from gcs.core import clock
 from gcs.core.scenario import Scenario, ScenarioError
@@ -273,7 +273,8 @@ class Newcomer(BaseModel):
 
 @router.post("/missions/{mission_id}/vehicles", response_model=MissionView, status_code=202,
              summary="Take a vehicle into a flying mission",
-             responses={404: {"description": "no such mission, or the station never heard the vehicle"},
+             responses={400: {"description": "a body that cannot be read as JSON"},
+                        404: {"description": "no such mission, or the station never heard the vehicle"},
                         409: {"description": "the mission is not flying, the vehicle is in it already, it fails a "
                                              "preflight check, or it stands in the formation's way"},
                         422: {"model": Problems, "description": "a bad body, a type the mission does not fly, or an "
@@ -458,6 +459,16 @@ async def _stream(ws: WebSocket) -> None:
         return
 
 
+class _Console(Mount):
+    """The console's files at /, after the API and never under /api/: an API path that a route takes with another
+    method answers 405, not the files' 404."""
+
+    def matches(self, scope):
+        if scope["type"] == "http" and scope["path"].startswith("/api/"):
+            return Match.NONE, {}
+        return super().matches(scope)
+
+
 def _allowed_methods(app: FastAPI, scope) -> list[str]:
     """Every method some route takes at this path (Starlette's 405 names the first route's, or the console's)."""
     scope = {**scope, "method": ""}
@@ -503,7 +514,7 @@ def create_app(manager: MissionManager, token: str | None, allowed_hosts: list[s
     app.include_router(router)
     app.add_api_websocket_route("/api/v1/telemetry", telemetry)
     if STATIC.is_dir():  # the operator web console: static files, public; every call it makes needs the token
-        app.mount("/", StaticFiles(directory=STATIC, html=True), name="console")  # after the API: it matches last
+        app.router.routes.append(_Console("/", app=StaticFiles(directory=STATIC, html=True), name="console"))
     app.add_middleware(BrowserGuard, allowed_hosts=allowed_hosts)
     app.add_middleware(LogErrors)  # the outermost of ours: it sees every exception of the others
     app.openapi = lambda: _openapi(app)
