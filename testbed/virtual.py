@@ -19,6 +19,8 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+import httpx
+
 from gcs.core import clock, px4
 from gcs.core.scenario import Scenario
 from gcs.link.station import GroundStation
@@ -27,6 +29,7 @@ from gcs.mission.flight_paths import run_mission
 from gcs.mission.planners import InlinePlanner, PlannerFactory
 from gcs.mission.settings import MissionSettings
 from gcs.mission.snapshot import TERMINAL, State
+from gcs.station.api.app import create_app
 from gcs.station.manager import MissionManager
 from gcs.station.store import Store
 from sim_bridge.fleet import FleetConfig, SimFleet
@@ -86,6 +89,11 @@ class VirtualRig:
         await asyncio.gather(self.simulation, return_exceptions=True)
         await self.station.stop()
         self.fleet.close()
+
+    def api(self) -> httpx.AsyncClient:
+        """A client of the station's REST API in this process (ASGI, no token): ``async with rig.api() as api``."""
+        return httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(self.manager, None)),
+                                 base_url="http://127.0.0.1")
 
     async def introduced(self, timeout: float = READY_TIMEOUT) -> None:
         await self.station.until_ready([v.sysid for v in self.config.vehicles], timeout)

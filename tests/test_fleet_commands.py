@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 
-import httpx
 import numpy as np
 import pytest
 
@@ -18,7 +17,6 @@ from gcs.core import clock
 from gcs.core.scenario import parse_scenario
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.mission.snapshot import State
-from gcs.station.api.app import create_app
 from gcs.station.fleet_commands import return_levels
 from testbed.virtual import VirtualRig
 
@@ -48,8 +46,7 @@ def test_fleet_return_lands_every_vehicle_at_its_launch_point_and_none_near_anot
             await rig.introduced()
             launch = _positions(rig)
             mission = await rig.manager.upload(DOCUMENT)
-            api = httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(rig.manager, None)),
-                                    base_url="http://127.0.0.1")
+            api = rig.api()
             async with api:
                 one_on_ground = await api.post("/api/v1/vehicles/3/land")  # nothing flies yet
                 await rig.manager.start(mission)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import asyncio
 import logging
 
-import httpx
 import numpy as np
 import pytest
 
@@ -21,7 +20,6 @@ from gcs.core.scenario import parse_scenario
 from gcs.mission.joining import beside_the_way, way_blocked
 from gcs.mission.reform import JOINING_SPEED, RUN_UP_ACCEL, Blend, run_up
 from gcs.mission.snapshot import State
-from gcs.station.api.app import create_app
 from testbed.virtual import VirtualRig
 
 CYCLE = 0.04  # s of planner compute charged per cycle, as tests/test_leave_join.py charges
@@ -59,8 +57,7 @@ def test_a_vehicle_heard_mid_flight_joins_a_free_slot(tmp_path, caplog, given):
         async with VirtualRig(OPEN15, tmp_path, charge=lambda _: CYCLE, fleet=_fleet(), plots=False) as rig:
             await rig.introduced()
             mission = await rig.manager.upload(document)
-            api = httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(rig.manager, None)),
-                                    base_url="http://127.0.0.1")
+            api = rig.api()
             url = f"/api/v1/missions/{mission}/vehicles"
             async with api:
                 early = await api.post(url, json={"sysid": NEWCOMER, "type": "quad_b"} | slot)

@@ -12,7 +12,6 @@ import asyncio
 import json
 import logging
 
-import httpx
 import numpy as np
 import pytest
 
@@ -23,7 +22,6 @@ from gcs.core.scenario import parse_scenario
 from gcs.mission.reform import CLOSING_SPEED
 from gcs.mission.settings import MissionSettings
 from gcs.mission.snapshot import State
-from gcs.station.api.app import create_app
 from gcs.station.live import LiveFeed, vehicle_views
 from testbed.virtual import VirtualRig
 
@@ -118,8 +116,7 @@ def test_below_min_vehicles_the_mission_fails_naming_the_vehicles_lost(tmp_path)
 @pytest.mark.slow
 def test_a_vehicle_released_over_the_api_holds_and_the_others_close_up(tmp_path):
     async def release(rig, mission, ex):
-        api = httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(rig.manager, None)),
-                                base_url="http://127.0.0.1")
+        api = rig.api()
         async with api:
             while ex.state != State.FLYING:
                 await asyncio.sleep(0.05)

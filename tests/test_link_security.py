@@ -13,7 +13,6 @@ import logging
 import math
 from collections import Counter
 
-import httpx
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -22,7 +21,6 @@ from gcs.core import clock, px4, wire
 from gcs.core.metrics import json_safe
 from gcs.link.station import GroundStation
 from gcs.mission.snapshot import State
-from gcs.station.api.app import create_app
 from gcs.station.config import load_config
 from gcs.station.manager import MissionConflictError
 from testbed.virtual import VirtualRig
@@ -86,8 +84,7 @@ def _fly_attacked(tmp_path, forge, own_address: bool = False, **options):
             probe = asyncio.get_running_loop().create_task(_during_flight(rig, attack))
             ex = await rig.fly()
             await probe
-            api = httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(rig.manager, None)),
-                                    base_url="http://127.0.0.1")
+            api = rig.api()
             async with api:
                 vehicles = (await api.get("/api/v1/vehicles")).json()
             return ex, attacker, vehicles, rig

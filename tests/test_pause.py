@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 
-import httpx
 import numpy as np
 import pytest
 
@@ -18,7 +17,6 @@ from gcs.core import clock
 from gcs.core.scenario import load_scenario, parse_scenario
 from gcs.core.settings import PAPER_SCENARIO
 from gcs.mission.snapshot import State
-from gcs.station.api.app import create_app
 from testbed.virtual import VirtualRig
 
 CYCLE = 0.04  # s of planner compute charged per cycle, as tests/test_leave_join.py charges
@@ -37,8 +35,7 @@ def test_a_paused_mission_stops_holds_and_completes_when_resumed(tmp_path):
         async with VirtualRig(scenario, tmp_path, charge=lambda _: CYCLE, plots=False) as rig:
             await rig.introduced()
             mission = await rig.manager.upload(document)
-            api = httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(rig.manager, None)),
-                                    base_url="http://127.0.0.1")
+            api = rig.api()
             url = f"/api/v1/missions/{mission}"
             async with api:
                 early = await api.post(f"{url}/pause")  # queued: nothing to pause

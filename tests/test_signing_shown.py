@@ -10,13 +10,11 @@ import json
 import socket
 import time
 
-import httpx
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4
 from gcs.link.station import GroundStation
-from gcs.station.api.app import create_app
 from gcs.station.live import vehicle_views
 from testbed.virtual import VirtualRig
 from tests.test_executor_mavlink import SMALL
@@ -83,8 +81,7 @@ def test_the_api_shows_each_vehicles_signing(tmp_path, fleet_key, station_key, r
     async def main():
         async with VirtualRig(SMALL, tmp_path, fleet={"signing_key": fleet_key}, signing_key=station_key) as rig:
             await asyncio.sleep(3.0)  # the vehicles' heartbeats and telemetry have come (or been dropped)
-            api = httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(rig.manager, None)),
-                                    base_url="http://127.0.0.1")
+            api = rig.api()
             async with api:
                 return (await api.get("/api/v1/vehicles")).json(), (await api.get("/api/v1/vehicles/2")).json()
     vehicles, two = clock.run_virtual(main)

@@ -502,19 +502,20 @@ class MissionExecutor:
         """Every vehicle to hold its place in the formation: from the next cycle (within 0.1 s) the leader brakes
         along its path at the acceleration limit, with the stop margins its flight keeps, and stays; the formation
         and its separation are planned as ever. A MissionError if it is not flying."""
-        if self._pausing is not None:
-            raise MissionError(f"the mission is {'pausing' if self._pausing else 'resuming'} already")
-        if self.state != State.FLYING:
-            raise MissionError(f"the mission is {self.state.value}: only a flying mission pauses")
-        self._pausing = True
+        self._ask(pause=True)
 
     def resume(self) -> None:
         """The paused mission flies on from where the formation holds. A MissionError if it is not paused."""
+        self._ask(pause=False)
+
+    def _ask(self, pause: bool) -> None:
+        """Pause (or resume) at the next cycle, if the mission flies (or is paused) and nothing is asked yet."""
         if self._pausing is not None:
             raise MissionError(f"the mission is {'pausing' if self._pausing else 'resuming'} already")
-        if self.state != State.PAUSED:
-            raise MissionError(f"the mission is {self.state.value}: only a paused mission resumes")
-        self._pausing = False
+        if self.state != (State.FLYING if pause else State.PAUSED):
+            raise MissionError(f"the mission is {self.state.value}: only a "
+                               f"{'flying mission pauses' if pause else 'paused mission resumes'}")
+        self._pausing = pause
 
     def _pause_or_resume(self) -> None:
         """At a cycle's start: what the operator asked since the last."""

@@ -224,59 +224,42 @@ class MissionManager:
 
     async def release(self, mission_id: str, sysid: int) -> None:
         """Take vehicle ``sysid`` out of the flying mission's formation (MissionExecutor.release): it holds, the others
-        close up. MissionNotFoundError for no such mission, VehicleNotFoundError for a vehicle not in a live one,
-        MissionConflictError why it cannot leave now."""
-        row = await self.get(mission_id)
-        ex = self.live.get(mission_id)
-        if ex is None:
-            raise MissionConflictError(f"mission {mission_id} is {row['state']}: vehicles leave only while it flies")
-        try:
-            ex.release(sysid)
-        except LookupError:
-            raise VehicleNotFoundError(sysid) from None
-        except MissionError as exc:
-            raise MissionConflictError(str(exc)) from None
-        log.info("vehicle %d released from the formation by the operator", sysid,
-                 extra={"mission": mission_id, "sysid": sysid})
+        close up. VehicleNotFoundError for a vehicle not in the live mission."""
+        await self._act(mission_id, "vehicles leave only while it flies", lambda ex: ex.release(sysid),
+                        f"vehicle {sysid} released from the formation by the operator", sysid)
 
     async def pause(self, mission_id: str) -> None:
         """Every vehicle of the flying mission holds its place in the formation (MissionExecutor.pause)."""
-        await self._act(mission_id, "pause", lambda ex: ex.pause())
+        await self._act(mission_id, "only a live mission can pause", lambda ex: ex.pause(),
+                        "mission asked to pause by the operator")
 
     async def resume(self, mission_id: str) -> None:
         """The paused mission flies on (MissionExecutor.resume)."""
-        await self._act(mission_id, "resume", lambda ex: ex.resume())
-
-    async def _act(self, mission_id: str, verb: str, action) -> None:
-        """``action(executor)`` on the live mission; MissionNotFoundError for no such mission, MissionConflictError
-        why it cannot ``verb`` now."""
-        row = await self.get(mission_id)
-        ex = self.live.get(mission_id)
-        if ex is None:
-            raise MissionConflictError(f"mission {mission_id} is {row['state']}: only a live mission can {verb}")
-        try:
-            action(ex)
-        except MissionError as exc:
-            raise MissionConflictError(str(exc)) from None
-        log.info("mission asked to %s by the operator", verb, extra={"mission": mission_id})
+        await self._act(mission_id, "only a live mission can resume", lambda ex: ex.resume(),
+                        "mission asked to resume by the operator")
 
     async def join(self, mission_id: str, sysid: int, type_name: str, offset: list[float] | None) -> None:
         """Take vehicle ``sysid`` into the flying mission's formation (MissionExecutor.join): it takes off, waits for
-        the formation and runs up into a free slot. MissionNotFoundError for no such mission, VehicleNotFoundError
-        for a vehicle the station never heard, MissionConflictError why it cannot join now, NewcomerError (a ValueError)
-        for a type or offset the formation cannot take."""
+        the formation and runs up into a free slot. VehicleNotFoundError for a vehicle the station never heard,
+        NewcomerError (a ValueError) for a type or offset the formation cannot take."""
+        await self._act(mission_id, "vehicles join only while it flies", lambda ex: ex.join(sysid, type_name, offset),
+                        f"vehicle {sysid} asked to join the formation by the operator", sysid)
+
+    async def _act(self, mission_id: str, not_live: str, action, done: str, sysid: int | None = None) -> None:
+        """``action(executor)`` on the live mission, then ``done`` logged: MissionNotFoundError for no such mission,
+        MissionConflictError (``not_live``, or the executor's MissionError) why it cannot act now, and
+        VehicleNotFoundError for the executor's LookupError."""
         row = await self.get(mission_id)
         ex = self.live.get(mission_id)
         if ex is None:
-            raise MissionConflictError(f"mission {mission_id} is {row['state']}: vehicles join only while it flies")
+            raise MissionConflictError(f"mission {mission_id} is {row['state']}: {not_live}")
         try:
-            ex.join(sysid, type_name, offset)
+            action(ex)
         except LookupError:
             raise VehicleNotFoundError(sysid) from None
         except MissionError as exc:
             raise MissionConflictError(str(exc)) from None
-        log.info("vehicle %d asked to join the formation by the operator", sysid,
-                 extra={"mission": mission_id, "sysid": sysid})
+        log.info(done, extra={"mission": mission_id} | ({} if sysid is None else {"sysid": sysid}))
 
     async def command_fleet(self, action: str, sysid: int | None = None) -> dict:
         """``action`` ("land" or "return") for every armed vehicle heard (or vehicle ``sysid`` alone), all at once

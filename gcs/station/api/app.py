@@ -230,11 +230,15 @@ async def resume_mission(mission_id: str, manager: Manager):
     return await _accepted(manager, mission_id)
 
 
-async def _act(action, mission_id: str) -> None:
+async def _act(action, mission_id: str, *args, missing: str = "") -> None:
+    """``action(mission_id, *args)`` of the manager, its refusals answered: 404 for no such mission (or ``missing``,
+    a vehicle), 409 why it cannot act now."""
     try:
-        await action(mission_id)
+        await action(mission_id, *args)
     except MissionNotFoundError:
         raise HTTPException(404, f"no mission {mission_id}") from None
+    except VehicleNotFoundError:
+        raise HTTPException(404, missing) from None
     except MissionConflictError as exc:
         raise HTTPException(409, str(exc)) from None
 
@@ -248,14 +252,7 @@ async def release_vehicle(mission_id: str, sysid: Annotated[int, InPath(ge=1, le
     """The vehicle leaves the formation at the next planning cycle (within 0.1 s): it is told to hold where it is and
     its setpoints stop; the others close up, a shape's slots made again for them. The departure shows in the
     mission's progress (`departed`)."""
-    try:
-        await manager.release(mission_id, sysid)
-    except MissionNotFoundError:
-        raise HTTPException(404, f"no mission {mission_id}") from None
-    except VehicleNotFoundError:
-        raise HTTPException(404, f"vehicle {sysid} is not in mission {mission_id}") from None
-    except MissionConflictError as exc:
-        raise HTTPException(409, str(exc)) from None
+    await _act(manager.release, mission_id, sysid, missing=f"vehicle {sysid} is not in mission {mission_id}")
     return await _accepted(manager, mission_id)
 
 
@@ -284,13 +281,8 @@ async def join_vehicle(mission_id: str, newcomer: Newcomer, manager: Manager):
     up into a free slot (a shape is made again with one more); it must stand ahead of the formation and to one side
     of its way. Each step shows in the mission's progress (`joins`)."""
     try:
-        await manager.join(mission_id, newcomer.sysid, newcomer.type, newcomer.offset)
-    except MissionNotFoundError:
-        raise HTTPException(404, f"no mission {mission_id}") from None
-    except VehicleNotFoundError:
-        raise HTTPException(404, f"vehicle {newcomer.sysid} has never been heard by the station") from None
-    except MissionConflictError as exc:
-        raise HTTPException(409, str(exc)) from None
+        await _act(manager.join, mission_id, newcomer.sysid, newcomer.type, newcomer.offset,
+                   missing=f"vehicle {newcomer.sysid} has never been heard by the station")
     except NewcomerError as exc:
         raise _unprocessable([(f"body.{exc.field}", str(exc))]) from None
     return await _accepted(manager, mission_id)
