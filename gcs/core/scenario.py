@@ -14,18 +14,15 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from gcs.core.configfile import DocumentError, read_document
+from gcs.core.fields import Finite, Positive, Strict, Vec2, Vec3
 from gcs.core.formation import Formation
 from gcs.core.methods import LEARNED, METHOD_NAMES, PREDICTORS, model_file, predictor_of
 from gcs.core.settings import settings
 from gcs.core.vehicle_types import VehicleType, load_vehicle_types
 
-Finite = Annotated[float, Field(allow_inf_nan=False, ge=-1e5, le=1e5)]
-Positive = Annotated[float, Field(allow_inf_nan=False, gt=0, le=1e5)]
-Vec2 = Annotated[list[Finite], Field(min_length=2, max_length=2)]
-Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 MAX_CELLS = 20_000_000  # grid cells: each field is 4 bytes a cell, and a map has four of them
 MAX_OBSTACLES = 2_000
 
@@ -34,11 +31,7 @@ class ScenarioError(DocumentError):
     """An invalid scenario: ``errors`` lists (field path, message) pairs."""
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class GeodeticOrigin(_Strict):
+class GeodeticOrigin(Strict):
     """Where the world frame's origin (the virtual leader's start) is on the Earth (WGS-84)."""
 
     latitude: Annotated[float, Field(ge=-90, le=90, allow_inf_nan=False)] = 47.397742  # PX4 SITL's default home
@@ -46,7 +39,7 @@ class GeodeticOrigin(_Strict):
     altitude: Annotated[float, Field(ge=-500, le=9000, allow_inf_nan=False)] = 488.0  # m AMSL
 
 
-class _Corners(_Strict):
+class _Corners(Strict):
     """An axis-aligned volume between corners ``min`` and ``max`` (world ENU, m)."""
 
     min: Vec3
@@ -74,7 +67,7 @@ class MapBounds(_Corners):
         return all(lo <= x <= hi for lo, x, hi in zip(self.min, p, self.max, strict=True))
 
 
-class Cylinder(_Strict):
+class Cylinder(Strict):
     """A vertical cylinder standing from ``bottom`` to ``top`` (m)."""
 
     kind: Literal["cylinder"] = "cylinder"
@@ -113,7 +106,7 @@ class Box(_Corners):
 Obstacle = Annotated[Cylinder | Box, Field(discriminator="kind")]
 
 
-class ApfSettings(_Strict):
+class ApfSettings(Strict):
     """Improved APF constants (paper section 3.2); the step size and k_rep are MOPSO's to choose."""
 
     k_att: Positive = 1.0
@@ -126,7 +119,7 @@ class ApfSettings(_Strict):
     escape_gain: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 0.5  # mu
 
 
-class MopsoSettings(_Strict):
+class MopsoSettings(Strict):
     particles: Annotated[int, Field(ge=2, le=500)] = 16
     iterations: Annotated[int, Field(ge=1, le=200)] = 2
     archive: Annotated[int, Field(ge=2, le=500)] = 30
@@ -136,7 +129,7 @@ class MopsoSettings(_Strict):
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
 
 
-class Range(_Strict):
+class Range(Strict):
     low: Positive
     high: Positive
 
@@ -147,7 +140,7 @@ class Range(_Strict):
         return self
 
 
-class PlannerSettings(_Strict):
+class PlannerSettings(Strict):
     method: Literal[METHOD_NAMES] = "proposed"
     predictor: Literal[PREDICTORS] = "cnn_lstm_stream"
     step_range: Range = Range(low=0.001, high=0.01)  # Delta_r, m per 1 ms (paper section 3.5)
@@ -166,12 +159,12 @@ class PlannerSettings(_Strict):
     scoring_vehicles: Annotated[int, Field(ge=2, le=255)] = 8
 
 
-class Scenario(_Strict):
+class Scenario(Strict):
     name: Annotated[str, Field(min_length=1, max_length=100)]
     description: Annotated[str, Field(max_length=2000)] = ""
     origin: GeodeticOrigin = GeodeticOrigin()
     map: MapBounds
-    obstacles: Annotated[list[Obstacle], Field(max_length=MAX_OBSTACLES)] = []
+    obstacles: Annotated[list[Obstacle], Field(max_length=MAX_OBSTACLES, default_factory=list)]
     safety_distance: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 2.0  # d_0, m
     # m beyond the larger vehicle's size that two vehicles keep apart (gcs.planning.separation); a fleet flying on
     # GPS outdoors wants more (the MRS group flies with 3 m)
