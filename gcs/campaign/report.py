@@ -158,7 +158,12 @@ def why_not(row: dict) -> str:
         found.append("hit an obstacle")
     if row.get("vehicle_contact"):
         found.append(f"two vehicles touched ({row['min_vehicle_distance_m']:.2f} m apart)")
-    if row.get("under_safety_distance") and row["min_obstacle_clearance_m"] > 0.0:
+    fence = row.get("min_geofence_margin_m", np.inf)  # the nearer of the two is what came inside the distance
+    if row.get("left_geofence"):
+        found.append(f"left the geofence ({-fence:.2f} m beyond it)")
+    elif row.get("under_safety_distance") and fence < row["min_obstacle_clearance_m"]:
+        found.append(f"{fence:.2f} m inside the geofence, inside the safety distance")
+    elif row.get("under_safety_distance") and row["min_obstacle_clearance_m"] > 0.0:
         found.append(f"{row['min_obstacle_clearance_m']:.2f} m from an obstacle, inside the safety distance")
     if not row.get("reached_target") and not row.get("collision"):
         found.append(f"did not reach its target ({row['status']}" + (f": {row['reason']}" if row["reason"] else "")

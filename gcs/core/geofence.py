@@ -150,6 +150,25 @@ class FenceGeometry:
         self.circles = [(np.asarray(z.center, dtype=np.float64), z.radius) for z in fence.exclusions
                         if isinstance(z, FenceCircle)]
 
+    def parts(self, points) -> list[tuple[str, str, np.ndarray]]:
+        """Each part of the fence with how far points (..., 3) keep inside it (negative: on its wrong side):
+        (field path, what it is, margins), for the errors that name the part a point violates."""
+        p = np.asarray(points, dtype=np.float64)
+        out = [] if self.inclusion is None else [("geofence.inclusion", "the inclusion polygon",
+                                                  _signed_inside(self.inclusion, p[..., :2]))]
+        polygons, circles = iter(self.polygons), iter(self.circles)
+        for k, z in enumerate(self.fence.exclusions):
+            if isinstance(z, FencePolygon):
+                out.append((f"geofence.exclusions.{k}", "an exclusion polygon", -_signed_inside(next(polygons),
+                                                                                            p[..., :2])))
+            else:
+                center, radius = next(circles)
+                out.append((f"geofence.exclusions.{k}", "an exclusion circle",
+                            np.linalg.norm(p[..., :2] - center, axis=-1) - radius))
+        if self.fence.max_altitude is not None:
+            out.append(("geofence.max_altitude", "the ceiling", self.ceiling(p)))
+        return out
+
     def horizontal(self, points) -> np.ndarray:
         """Distance (m) from points (..., >=2) to the fence's walls, positive inside where a vehicle may fly and
         negative outside (the inclusion polygon and every exclusion; no ceiling)."""

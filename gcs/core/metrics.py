@@ -90,15 +90,21 @@ def table6(mission: Mission, scenario: Scenario | None, leader_arrived: bool,
         row["min_vehicle_distance_m"] = float(apart.min())
     if scenario is not None:
         final = np.asarray(scenario.target) + offsets
-        gaps = scenario.clearance(sampled)
+        gaps = scenario.obstacle_clearance(sampled)
         least_gap = float(np.fmin.reduce(gaps, axis=None))  # NaN: a vehicle no longer there
+        fenced = {}
+        if scenario.fence is not None:  # how far inside its walls and ceiling the fleet kept
+            least_margin = float(np.fmin.reduce(scenario.fence.margin(sampled), axis=None))
+            fenced = {"left_geofence": least_margin < 0.0, "min_geofence_margin_m": least_margin}
         settled = np.fmax.reduce(np.linalg.norm(positions[-1] - final, axis=1)) <= scenario.planner.arrival_tolerance
         reach = np.array([t.reach for t in types or scenario.formation.vehicle_types()])
         contact = bool((apart < reach[i] + reach[j]).any())
         collision = bool((gaps <= 0).any()) or contact
-        row = {"reached_target": bool(leader_arrived and settled and not collision), "collision": collision,
-               "vehicle_contact": contact, "under_safety_distance": bool(least_gap < scenario.safety_distance),
-               "min_obstacle_clearance_m": least_gap} | row
+        under = min(least_gap, fenced.get("min_geofence_margin_m", np.inf)) < scenario.safety_distance
+        row = {"reached_target": bool(leader_arrived and settled and not collision
+                                      and not fenced.get("left_geofence", False)),
+               "collision": collision, "vehicle_contact": contact, "under_safety_distance": bool(under),
+               "min_obstacle_clearance_m": least_gap} | fenced | row
         if len(apart):  # the separation minimum: the larger of two vehicles' sizes (twice the reach) and the margin
             minimum = 2.0 * np.maximum(reach[i], reach[j]) + scenario.separation_margin
             row["min_separation_excess_m"] = float((apart - minimum).min())

@@ -69,6 +69,17 @@ def plot_formation_flight(flight, path: str | Path, title: str = "") -> None:
     plt.close(fig)
 
 
+def fence_rings(scenario) -> list[np.ndarray]:
+    """The geofence's walls from above as closed rings (K, 2): the inclusion polygon and every exclusion."""
+    if scenario is None or scenario.fence is None:
+        return []
+    fence = scenario.fence
+    polygons = ([] if fence.inclusion is None else [fence.inclusion]) + fence.polygons
+    a = np.linspace(0, 2 * np.pi, 60)
+    circles = [c + r * np.column_stack([np.cos(a), np.sin(a)]) for c, r in fence.circles]
+    return [np.vstack([p, p[:1]]) for p in polygons] + circles
+
+
 def plot_mission(scenario, mission, path: str | Path) -> None:
     """Paper Figures 8-9 style: 3-D paths among the obstacles, x/y/z against time, J1-J4 and cycle time per cycle."""
     from gcs.core.scenario import Box
@@ -90,6 +101,8 @@ def plot_mission(scenario, mission, path: str | Path) -> None:
                 ax3.plot(x, y, np.full_like(x, z), color="0.5", lw=0.6)
             for k in range(0, 40, 5):
                 ax3.plot([x[k]] * 2, [y[k]] * 2, [ob.bottom, min(ob.top, scenario.map.max[2])], color="0.7", lw=0.4)
+    for ring in fence_rings(scenario):
+        ax3.plot(ring[:, 0], ring[:, 1], np.zeros(len(ring)), color="tab:red", ls="--", lw=0.8)
     ax3.plot(*mission.leader.T, "k--", lw=1, label="virtual leader")
     vehicles = scenario.formation.vehicles
     for k, style in enumerate(vehicle_styles([v.sysid for v in vehicles], [v.type for v in vehicles])):
@@ -159,6 +172,8 @@ def plot_paths(t, positions, targets, sysids, path: str | Path, scenario=None, t
         else:
             a = np.linspace(0, 2 * np.pi, 40)
             top.plot(ob.center[0] + ob.radius * np.cos(a), ob.center[1] + ob.radius * np.sin(a), color="0.5", lw=0.8)
+    for ring in fence_rings(scenario):
+        top.plot(ring[:, 0], ring[:, 1], color="tab:red", ls="--", lw=0.8)
     for k, sysid in enumerate(sysids):
         line, = top.plot(positions[:, k, 0], positions[:, k, 1], lw=1.3, label=f"sysid {sysid}")
         side.plot(t, positions[:, k, 2], lw=1.3, color=line.get_color())

@@ -10,6 +10,7 @@ every obstacle, known vehicle types, memory limits). Every problem comes back as
 from __future__ import annotations
 
 import math
+from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -19,6 +20,7 @@ from pydantic import Field, ValidationError, model_validator
 from gcs.core.configfile import DocumentError, read_document
 from gcs.core.fields import Finite, Positive, Strict, Vec2, Vec3
 from gcs.core.formation import Formation
+from gcs.core.geofence import FenceGeometry, Geofence
 from gcs.core.methods import LEARNED, METHOD_NAMES, PREDICTORS, model_file, predictor_of
 from gcs.core.settings import settings
 from gcs.core.vehicle_types import VehicleType, load_vehicle_types
@@ -172,6 +174,7 @@ class Scenario(Strict):
     formation: Formation
     target: Vec3
     planner: PlannerSettings = PlannerSettings()
+    geofence: Geofence | None = None
 
     @model_validator(mode="before")
     @classmethod
@@ -195,7 +198,19 @@ class Scenario(Strict):
         """Nominal start of every vehicle: leader start plus its offset (N, 3)."""
         return np.asarray(self.formation.leader_start) + self.formation.offsets
 
+    @cached_property
+    def fence(self) -> FenceGeometry | None:
+        """The geofence in local metres, measured (None without one)."""
+        return None if self.geofence is None else FenceGeometry(self.geofence.local(self.origin))
+
     def clearance(self, points) -> np.ndarray:
+        """Distance from points (..., 3) to what the fleet keeps its safety distance from: the nearest obstacle
+        surface or the geofence's walls and ceiling, exact (0 inside an obstacle or outside the fence; inf without
+        either)."""
+        out = self.obstacle_clearance(points)
+        return out if self.fence is None else np.minimum(out, self.fence.distance(points))
+
+    def obstacle_clearance(self, points) -> np.ndarray:
         """Distance from points (..., 3) to the nearest obstacle surface, exact (0 inside; inf without obstacles)."""
         points = np.asarray(points, dtype=np.float64)
         out = np.full(points.shape[:-1], np.inf)
@@ -224,6 +239,8 @@ def semantic_errors(s: Scenario, known_types: dict[str, VehicleType]) -> list[tu
                 where = "inside" if gap == 0 else f"{gap:.2f} m from"
                 errors.append((loc, f"{_fmt(p)} is {where} obstacles.{k}, within the safety distance "
                                f"{s.safety_distance} m"))
+    if s.fence is not None:
+        errors += _outside_fence(s, points, known_types)
     unknown = {}  # where a type was given -> its name: each vehicle's field, or the shape's types once a name
     for k, v in enumerate(s.formation.vehicles):
         if v.type not in known_types:
@@ -234,6 +251,37 @@ def semantic_errors(s: Scenario, known_types: dict[str, VehicleType]) -> list[tu
     if not unknown:
         errors += too_close(s, known_types)
     errors += _missing_models(s)
+    return errors
+
+
+def _outside_fence(s: Scenario, points: list[tuple[str, list[float]]],
+                   known_types: dict[str, VehicleType]) -> list[tuple[str, str]]:
+    """A fence that does not hold the start and the target with the safety distance, or that a vehicle cannot
+    store. The starts are on the ground, below any floor, which only the target is judged by; the formation is
+    judged at the target, every slot."""
+    fence = s.geofence
+    at_target = [(f"the target's slot {k} (sysid {v.sysid})", p) for k, (v, p) in enumerate(zip(
+        s.formation.vehicles, (np.asarray(s.target) + s.formation.offsets).tolist(), strict=True))]
+    judged = [(loc, p) for loc, p in points if loc != "target"] + at_target
+    errors = []
+    for where, what, margins in s.fence.parts(np.array([p for _, p in judged])):
+        for (loc, p), margin in zip(judged, margins.tolist(), strict=True):
+            if margin >= s.safety_distance:
+                continue
+            side = (f"{margin:.2f} m inside" if margin >= 0.005 else "on" if margin > -0.005
+                    else f"{-margin:.2f} m on the wrong side of")
+            errors.append((where, f"{loc.replace('formation.', '')} at {_fmt(p)} is {side} {what}, within the "
+                           f"safety distance {s.safety_distance:g} m: the fence must hold it"))
+            break  # the first point each part fails says what is wrong
+    floor = fence.min_altitude + s.safety_distance
+    if s.target[2] < floor:
+        errors.append(("geofence.min_altitude", f"the target's height {s.target[2]:g} m is below the floor "
+                       f"{fence.min_altitude:g} m and the safety distance {s.safety_distance:g} m"))
+    short = sorted((known_types[name].fence_points, name) for name in {v.type for v in s.formation.vehicles}
+                   if name in known_types and known_types[name].fence_points < fence.points())
+    if short:
+        errors.append(("geofence", f"{fence.points()} fence items (one per polygon vertex, one per circle) exceed "
+                       f"what {', '.join(f'vehicle type {name} stores ({limit})' for limit, name in short)}"))
     return errors
 
 

@@ -14,6 +14,7 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from gcs.core.configfile import load_model
+from gcs.core.geofence import PX4_FENCE_POINTS
 from gcs.core.settings import settings
 
 GRAVITY = 9.8  # m/s^2, the paper's value
@@ -153,6 +154,8 @@ class VehicleType(_Strict):
     attitude: AttitudeLoop
     position_observer: RbfObserver
     attitude_observer: RbfObserver
+    fence_points: Annotated[int, Field(ge=0, le=10_000)] = Field(
+        PX4_FENCE_POINTS, description="fence items (polygon vertices and circles) the autopilot stores")
     px4: Px4Setpoints | None = Field(None, description="set for a type PX4's own controllers fly: setpoints are "
                                      "shaped for them and PX4's limits are checked before a flight")
 

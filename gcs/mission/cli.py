@@ -16,6 +16,7 @@ TABLE6 = (  # metric, label, format: the paper's Table 6 rows, then ours
     ("vehicle_contact", "two vehicles touched", "{}"),
     ("under_safety_distance", "under safety distance", "{}"),
     ("min_obstacle_clearance_m", "min clearance (m)", "{:.2f}"),
+    ("min_geofence_margin_m", "min inside geofence (m)", "{:.2f}"),
     ("min_vehicle_distance_m", "min vehicle distance (m)", "{:.2f}"),
     ("min_separation_excess_m", "beyond separation (m)", "{:+.2f}"),
     ("total_distance_m", "total distance (m)", "{:.2f}"),

@@ -54,6 +54,7 @@ class Watch:
 
     def __init__(self, scenario: Scenario, settings: MissionSettings, vehicles: list[Vehicle], started_wall: float):
         self.scenario, self.settings, self.vehicles, self.started_wall = scenario, settings, vehicles, started_wall
+        self.above_floor: set[int] = set()  # the sysids that have climbed above the geofence's floor
 
     def vehicles_ok(self) -> None:
         """Lost vehicles and failsafes fail the mission.
@@ -94,17 +95,39 @@ class Watch:
         ages = np.array([v.state.position_age(now) for v in self.vehicles])
         fresh = ages <= FRESH
         evidence = "by a position report {:.2f} s old, consistent with its track"
-        clearance = np.where(fresh, self.scenario.clearance(here), np.inf)
+        clearance = np.where(fresh, self.scenario.obstacle_clearance(here), np.inf)
         worst = int(np.argmin(clearance))
         if clearance[worst] <= self.settings.obstacle_margin:
             self.breach(worst, f"breached an obstacle (clearance {clearance[worst]:.2f} m, "
                                f"{evidence.format(ages[worst])})")
+        if self.scenario.fence is not None:
+            self.fence_ok(here, fresh, ages, evidence)
         if planned is not None:
             off = np.where(fresh, np.linalg.norm(here - planned, axis=1), 0.0)
             worst = int(np.argmax(off))
             if off[worst] > self.settings.formation_limit:
                 self.breach(worst, f"left the formation: {off[worst]:.1f} m from its planned point (limit "
                                    f"{self.settings.formation_limit} m, {evidence.format(ages[worst])})")
+
+    def fence_ok(self, here: np.ndarray, fresh: np.ndarray, ages: np.ndarray, evidence: str) -> None:
+        """A vehicle beyond the geofence's walls or ceiling, or below its floor once it has been above, fails the
+        mission, named by the part it crossed."""
+        fence = self.scenario.fence
+        floor = fence.fence.min_altitude
+        self.above_floor |= {v.sysid for v, ok, z in zip(self.vehicles, fresh, here[:, 2], strict=True)
+                             if ok and z > floor}
+        for where, what, margins in fence.parts(here):
+            margins = np.where(fresh, margins, np.inf)
+            worst = int(np.argmin(margins))
+            if margins[worst] < 0.0:
+                self.breach(worst, f"left the geofence: {-margins[worst]:.2f} m beyond {what} ({where}, "
+                                   f"{evidence.format(ages[worst])})")
+        below = [k for k, v in enumerate(self.vehicles) if v.sysid in self.above_floor and fresh[k]
+                 and here[k, 2] < floor]
+        if below:
+            k = below[0]
+            self.breach(k, f"left the geofence: {floor - here[k, 2]:.2f} m below its floor (geofence.min_altitude, "
+                           f"{evidence.format(ages[k])})")
 
     def breach(self, index: int, what: str) -> None:
         """Fail for vehicle ``index``'s breach, named by what its one heartbeat said, if it agrees (a failsafe's

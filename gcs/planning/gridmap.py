@@ -51,7 +51,8 @@ class GridMap:
 
 
 def build_map(scenario: Scenario) -> GridMap:
-    """Rasterise the obstacles (a cell is occupied when its centre is inside) and precompute the fields."""
+    """Rasterise the obstacles and the region outside the geofence (a cell is occupied when its centre is in
+    them) and precompute the fields."""
     m = scenario.map
     origin = np.asarray(m.min, dtype=np.float64)
     axes = [origin[k] + m.resolution * np.arange(n) for k, n in enumerate(m.shape)]
@@ -65,6 +66,10 @@ def build_map(scenario: Scenario) -> GridMap:
         elif isinstance(ob, Box):
             masks = [(a >= lo) & (a <= hi) for a, lo, hi in zip(axes, ob.min, ob.max, strict=True)]
             occupied |= masks[0][:, None, None] & masks[1][None, :, None] & masks[2][None, None, :]
+    if scenario.fence is not None:  # outside the fence is as solid as an obstacle: the planner never goes there
+        walls = scenario.fence.horizontal(np.stack(np.meshgrid(axes[0], axes[1], indexing="ij"), axis=-1)) < 0.0
+        above = scenario.fence.ceiling(np.stack([np.zeros_like(axes[2])] * 2 + [axes[2]], axis=-1)) < 0.0
+        occupied |= walls[:, :, None] | above[None, None, :]
     if occupied.any():
         distance, index = ndimage.distance_transform_edt(~occupied, sampling=m.resolution, return_distances=True,
                                                          return_indices=True)

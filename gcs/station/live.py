@@ -58,10 +58,18 @@ def scene(scenario: Scenario, lift: float = 0.0) -> dict[str, Any]:
         "name": scenario.name, "description": scenario.description,
         "map": {"min": list(scenario.map.min), "max": list(scenario.map.max)},
         "obstacles": obstacles, "safety_distance": scenario.safety_distance,
+        "geofence": None if scenario.fence is None else _fence(scenario.fence.fence),
         "target": list(scenario.target), "leader_start": list(f.leader_start), "lift": round(lift, 3),
         "vehicles": [{"sysid": v.sysid, "type": v.type, "offset": list(v.offset)} for v in f.vehicles],
         "formation_tolerance_m": FORMATION_TOLERANCE, "cycle_budget_ms": BUDGET_S * 1e3,
     }
+
+
+def _fence(fence) -> dict[str, Any]:
+    """The geofence in local metres, as the live positions are."""
+    return {"inclusion": fence.inclusion, "action": fence.action,
+            "exclusions": [z.model_dump() for z in fence.exclusions],
+            "min_altitude": fence.min_altitude, "max_altitude": fence.max_altitude}
 
 
 # ---------------------------------------------------------------------------------------------- the vehicles
@@ -141,7 +149,7 @@ def clearances(points: np.ndarray, scenarios: list[Scenario | None]) -> tuple[li
     nearest: list[float | None] = [None] * len(points)
     for scenario in {id(s): s for s in scenarios if s is not None and s.obstacles}.values():
         ks = [k for k in known if scenarios[k] is scenario]
-        for k, gap in zip(ks, scenario.clearance(points[ks]).tolist(), strict=True):
+        for k, gap in zip(ks, scenario.obstacle_clearance(points[ks]).tolist(), strict=True):
             obstacle[k] = round(gap, 2)
     if len(known) > 1:
         p = points[known]

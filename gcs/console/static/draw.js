@@ -2,7 +2,7 @@
 // labels are drawn one path (or one style) per colour, so that 64 vehicles cost a few strokes, not 64 each.
 export const COLORS = { quad_a: "#58a6ff", quad_b: "#ffa657", other: "#d2a8ff", leader: "#f2cc60",
   segment: "#7ee787", lost: "#f85149", obstacle: "#3a4654", obstacleEdge: "#8b98a5", grid: "#1c242d",
-  text: "#e6edf3", muted: "#a8b6c4", target: "#7ee787", selected: "#ffffff", trail: 0.55 };
+  text: "#e6edf3", muted: "#a8b6c4", target: "#7ee787", selected: "#ffffff", trail: 0.55, fence: "#f85149" };
 const MANY = 16;  // vehicles above which a map label is the sysid alone (the colour tells the type)
 
 export const typeColor = (t) => COLORS[t] || COLORS.other;
@@ -66,6 +66,7 @@ function background(canvas, scene, b, T) {
     g.fillText(`${y}`, T.x(b.min[0]) + 2, T.y(y) - 2);
   }
   if (scene) {
+    fence(g, T, scene.geofence, T.s);
     for (const ob of scene.obstacles) {
       g.fillStyle = COLORS.obstacle;
       g.strokeStyle = COLORS.obstacleEdge;
@@ -87,6 +88,24 @@ function background(canvas, scene, b, T) {
   }
   cache.set(canvas, { key, img });
   return img;
+}
+
+// the geofence, dashed: the inclusion polygon's walls and every exclusion, hatched faintly
+function fence(g, T, gf, s) {
+  if (!gf) return;
+  const dpr = window.devicePixelRatio || 1;
+  const ring = (pts) => { g.moveTo(T.x(pts[0][0]), T.y(pts[0][1])); for (const p of pts.slice(1)) g.lineTo(T.x(p[0]), T.y(p[1])); g.closePath(); };
+  g.save();
+  g.strokeStyle = COLORS.fence;
+  g.lineWidth = 1.5 * dpr;
+  g.setLineDash([6 * dpr, 4 * dpr]);
+  if (gf.inclusion) { g.beginPath(); ring(gf.inclusion); g.stroke(); }
+  for (const z of gf.exclusions) {
+    g.beginPath();
+    if (z.polygon) ring(z.polygon); else g.arc(T.x(z.center[0]), T.y(z.center[1]), z.radius * s, 0, 2 * Math.PI);
+    g.globalAlpha = 0.18; g.fillStyle = COLORS.fence; g.fill(); g.globalAlpha = 1; g.stroke();
+  }
+  g.restore();
 }
 
 export function niceStep(raw) {
@@ -206,6 +225,7 @@ function inset(g, args, pts, x0, y0, size) {
   for (let y = Math.ceil(b.min[1] / step) * step; y <= b.max[1]; y += step) {
     g.beginPath(); g.moveTo(x0, T.y(y)); g.lineTo(x0 + size, T.y(y)); g.stroke();
   }
+  fence(g, T, args.scene.geofence, s);
   for (const ob of args.scene.obstacles) {
     g.fillStyle = COLORS.obstacle;
     g.beginPath();
@@ -316,6 +336,11 @@ export function drawSide(canvas, { scene, vehicles, trails, leader, leaderTrail,
       g.globalAlpha = 0.55;
       g.fillRect(X(a), Z(Math.min(hi, z1)), X(b) - X(a), Z(Math.max(lo, z0)) - Z(Math.min(hi, z1)));
       g.globalAlpha = 1;
+    }
+    if (scene.geofence && scene.geofence.max_altitude != null && scene.geofence.max_altitude <= z1) {
+      g.save(); g.strokeStyle = COLORS.fence; g.setLineDash([6 * dpr, 4 * dpr]);
+      g.beginPath(); g.moveTo(m, Z(scene.geofence.max_altitude)); g.lineTo(w - m, Z(scene.geofence.max_altitude)); g.stroke();
+      g.restore();
     }
     g.strokeStyle = COLORS.target;
     g.beginPath(); g.arc(X(along(scene.target)), Z(scene.target[2] + (scene.lift || 0)), 5 * dpr, 0, 2 * Math.PI); g.stroke();
