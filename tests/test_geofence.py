@@ -160,3 +160,45 @@ def test_the_api_refuses_a_fence_that_cuts_the_start_off_with_422_naming_the_fie
         doc["geofence"]["inclusion"][0] = [-15.0, -30.0]
         doc["geofence"]["inclusion"][-1] = [-15.0, 60.0]
         assert api.post("/missions", json=doc).status_code == 201
+
+
+def _north_notch() -> dict:
+    """A fence the packaged scenario never flew: six vehicles in a wedge, the notch cut from the north this time,
+    the fence given in latitude and longitude, a circle beside the way out."""
+    origin = GeodeticOrigin()
+    local = Geofence(inclusion=[[-20, -50], [150, -50], [150, 30], [85, 30], [85, -12], [50, -12], [50, 30],
+                                [-20, 30]], exclusions=[{"center": [110, -30], "radius": 5}], max_altitude=30)
+    items = local.items(origin)
+    degrees = [[i.lat_e7 / 1e7, i.lon_e7 / 1e7] for i in items]
+    return {
+        "name": "north-notch", "map": {"min": [-25, -55, 0], "max": [155, 35, 35], "resolution": 1.0},
+        "geofence": {"frame": "geodetic", "inclusion": degrees[:8], "max_altitude": 30, "action": "land",
+                     "exclusions": [{"center": degrees[8], "radius": 5}]},
+        "formation": {"leader_start": [0, 0, 0], "shape": {"kind": "wedge", "spacing": 3.0,
+                                                             "types": {"quad_a": 3, "quad_b": 3}}},
+        "target": [135, 0, 15],
+    }
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["fenced", "north-notch"])
+def test_a_fleet_flies_round_a_fence_its_straight_line_leaves_and_keeps_the_safety_distance_inside(tmp_path, name):
+    """The bar: over MAVLink on sim-bridge vehicles, every vehicle stays inside the fence by at least the safety
+    distance over the whole flight (sampled every 10 ms, gcs.core.metrics), and the target is reached."""
+    from gcs.core import clock
+    from testbed.virtual import VirtualRig
+
+    doc = load_scenario(find_scenario("fenced")).model_dump(mode="json") if name == "fenced" else _north_notch()
+    scenario = parse_scenario(doc)
+    line = np.linspace(0, 1, 2000)[:, None] * (np.asarray(scenario.target) - scenario.formation.leader_start)
+    assert (scenario.fence.margin(line + scenario.formation.leader_start) < 0).any()  # the straight line leaves it
+
+    async def main():
+        async with VirtualRig(scenario, tmp_path, plots=False) as rig:
+            return await rig.fly()
+
+    ex = clock.run_virtual(main)
+    result = ex.result
+    assert result["reached_target"] and not result["collision"], result
+    assert not result["left_geofence"]
+    assert result["min_geofence_margin_m"] >= scenario.safety_distance, result["min_geofence_margin_m"]
