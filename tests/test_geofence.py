@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
 
 import numpy as np
@@ -202,3 +203,63 @@ def test_a_fleet_flies_round_a_fence_its_straight_line_leaves_and_keeps_the_safe
     assert result["reached_target"] and not result["collision"], result
     assert not result["left_geofence"]
     assert result["min_geofence_margin_m"] >= scenario.safety_distance, result["min_geofence_margin_m"]
+
+
+def _watched(scenario, sysids):
+    """A Watch over vehicles whose state is fed real MAVLink messages (heartbeats in OFFBOARD, positions)."""
+    from types import SimpleNamespace
+
+    from gcs.core import clock, px4
+    from gcs.link.state import VehicleState
+    from gcs.mission.settings import MissionSettings
+    from gcs.mission.watch import Watch
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
+    vehicles = [SimpleNamespace(sysid=s, state=VehicleState(sysid=s)) for s in sysids]
+
+    def report(here: np.ndarray, ms: int) -> None:
+        now = clock.now()
+        main, sub = px4.OFFBOARD_MODE
+        for v, (x, y, z) in zip(vehicles, here, strict=True):
+            for msg in (mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                                          mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+                                                          | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                          px4.encode_mode((main, sub)), mavlink.MAV_STATE_ACTIVE, 3),
+                        mavlink.MAVLink_local_position_ned_message(ms, y, x, -z, 0, 0, 0)):
+                msg.pack(mav)
+                msg._timestamp = clock.wall()
+                v.state.update(msg, now)
+    return Watch(scenario, MissionSettings(), vehicles, clock.wall()), report
+
+
+@pytest.mark.parametrize(("moved", "words"), [
+    ([62.0, 20.0, 5.0], "vehicle 2 left the geofence: 2.00 m beyond the inclusion polygon (geofence.inclusion"),
+    ([45.0, 11.0, 5.0], "vehicle 2 left the geofence: 2.00 m beyond an exclusion circle (geofence.exclusions.0"),
+    ([20.0, 20.0, 13.5], "vehicle 2 left the geofence: 1.50 m beyond the ceiling (geofence.max_altitude"),
+    ([20.0, 20.0, 0.5], "vehicle 2 left the geofence: 1.50 m below its floor (geofence.min_altitude"),
+])
+def test_the_station_fails_the_mission_naming_the_part_of_the_fence_a_vehicle_crossed(moved, words):
+    """Vehicle 2 goes from well inside to beyond one part; the other stays inside. The watch judges the positions
+    it is given where the vehicle's last report is fresh (gcs.mission.watch.FRESH)."""
+    from gcs.core import clock
+    from gcs.mission.watch import MissionError
+
+    s = parse_scenario(_fenced_small({"inclusion": [[0, 0], [60, 0], [60, 40], [0, 40]], "min_altitude": 2,
+                                      "max_altitude": 12, "exclusions": [{"center": [45, 10], "radius": 3}]}))
+
+    async def main():
+        watch, report = _watched(s, [1, 2])
+        inside = np.array([[10.0, 20.0, 5.0], [20.0, 20.0, 5.0]])
+        report(inside, 1000)
+        watch.flight_ok(inside, None)  # both well inside: nothing to say
+        await asyncio.sleep(0.1)
+        here = np.array([inside[0], moved])
+        report(here, 1100)
+        try:
+            watch.flight_ok(here, None)
+        except MissionError as error:
+            return str(error)
+        return None
+
+    said = clock.run_virtual(main)
+    assert said is not None and said.startswith(words), said
