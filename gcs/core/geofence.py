@@ -131,6 +131,45 @@ class Geofence(Strict):
                 out.append(FenceItem(mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, float(z.radius), *located(z.center)))
         return out
 
+    @classmethod
+    def from_items(cls, items: list[FenceItem], origin, max_altitude: float | None = None,
+                   action: str = "hold") -> Geofence:
+        """The local fence (metres about ``origin``) that a MAVLink fence mission describes: the inverse of
+        :meth:`items`, for a vehicle to enforce what it was given. The mission holds no ceiling and no action:
+        they come as arguments (a vehicle's are its ``GF_*`` parameters). ValueError for a mission no Geofence
+        holds: a polygon whose items disagree with its vertex count, a second inclusion polygon, an inclusion
+        circle or a return point."""
+        def east_north(item: FenceItem) -> list[float]:
+            lat, lon = np.array([item.lat_e7 / 1e7]), np.array([item.lon_e7 / 1e7])
+            enu = geodetic_to_enu(lat, lon, np.full(1, origin.altitude), origin.latitude, origin.longitude,
+                                  origin.altitude)
+            return np.round(enu[0, :2], 3).tolist()
+
+        polygons = (mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                    mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
+        inclusion, zones, k = None, [], 0
+        while k < len(items):
+            item = items[k]
+            if item.command in polygons:
+                n = int(item.param1)
+                group = items[k:k + n]
+                if n < 3 or len(group) < n or any((g.command, g.param1) != (item.command, item.param1) for g in group):
+                    raise ValueError(f"items {k}..{k + n - 1}: no polygon of {item.param1:g} vertices")
+                vertices = [east_north(g) for g in group]
+                if item.command == polygons[1]:
+                    zones.append(FencePolygon(polygon=vertices))
+                elif inclusion is not None:
+                    raise ValueError(f"item {k}: a second inclusion polygon")
+                else:
+                    inclusion = vertices
+                k += n
+            elif item.command == mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION:
+                zones.append(FenceCircle(center=east_north(item), radius=item.param1))
+                k += 1
+            else:
+                raise ValueError(f"item {k}: command {item.command} has no place in a geofence of this kind")
+        return cls(inclusion=inclusion, exclusions=zones, max_altitude=max_altitude, action=action)
+
     def parameters(self, home_height: float) -> dict[str, float]:
         """The ``GF_*`` parameters that make a PX4 vehicle whose home is ``home_height`` m above the origin enforce
         this fence: its action, and the ceiling as PX4 measures it (above home; 0 is none)."""
