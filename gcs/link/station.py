@@ -22,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -65,6 +66,30 @@ class Vehicle:
         self.state = VehicleState(sysid)
         self.commands = CommandTracker()
         self.command_timeout, self.command_retries = command_timeout, command_retries
+        self.transfers = asyncio.Lock()  # one mission-protocol transfer at a time: PX4 serves one, refusing others
+        self._awaited: list[tuple[Callable[[object], bool], asyncio.Future]] = []  # what ask() waits for
+
+    def on_message(self, msg) -> None:
+        """A message from this vehicle: the answer of each :meth:`ask` that takes it."""
+        for accept, answer in self._awaited:
+            if not answer.done() and accept(msg):
+                answer.set_result(msg)
+
+    async def ask(self, msg, accept: Callable[[object], bool], timeout: float | None = None,
+                  retries: int | None = None):
+        """Send ``msg`` and return the first message from this vehicle that ``accept`` takes, sending it again on
+        silence, timed and tried as commands are; None when every try went unanswered."""
+        answer = asyncio.get_running_loop().create_future()
+        waiting = (accept, answer)
+        self._awaited.append(waiting)
+        try:
+            for _ in range(retries or self.command_retries):
+                self.send(msg)
+                with contextlib.suppress(TimeoutError):
+                    return await asyncio.wait_for(asyncio.shield(answer), timeout or self.command_timeout)
+            return None
+        finally:
+            self._awaited.remove(waiting)
 
     def send(self, msg) -> None:
         self.link.send(self.sysid, msg)
@@ -97,12 +122,13 @@ class Vehicle:
     async def request_message(self, message_id: int) -> None:
         await self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, message_id)
 
-    async def set_param(self, name: str, value: float) -> None:
-        """Set a REAL32 parameter by PARAM_SET, retried as commands are until PX4's PARAM_VALUE reports the value."""
+    async def set_param(self, name: str, value: float, is_int: bool = False) -> None:
+        """Set a parameter by PARAM_SET, retried as commands are until PX4's PARAM_VALUE reports the value;
+        ``is_int``: one of PX4's INT32 parameters, which PARAM_SET carries byte-wise."""
         for _ in range(self.command_retries):
             asked = clock.now()
             self.send(self.link.mav.param_set_encode(self.sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, name.encode(),
-                                                     float(value), mavlink.MAV_PARAM_TYPE_REAL32))
+                                                     px4.encode_param(value, is_int), px4.param_type(is_int)))
             while clock.now() < asked + self.command_timeout:
                 got = self.state.params.get(name)
                 if got is not None and got[1] >= asked and abs(got[0] - value) <= 1e-3 * max(1.0, abs(value)):
@@ -184,6 +210,7 @@ class GroundStation:
             log.info("vehicle %d found on %s", sysid, link.url)
             asyncio.get_running_loop().create_task(self._introduce(vehicle))
         vehicle.state.update(msg, now)
+        vehicle.on_message(msg)
         vehicle.state.quality.corrupt, vehicle.state.quality.unknown = link.corrupt, link.unknown
         if msg.get_type() == "COMMAND_ACK" and msg.target_system in (0, 255):
             vehicle.commands.on_ack(msg, now)
