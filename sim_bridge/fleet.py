@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.core import frames
 from gcs.core import px4 as protocol
 from gcs.core.configfile import load_model
+from gcs.core.geofence import FenceGeometry, FenceItem, Geofence
 from gcs.core.scenario import GeodeticOrigin, Scenario, load_scenario
 from gcs.core.vehicle_types import GRAVITY, load_vehicle_types
 from gcs.vehicle.controller import ControllerState
@@ -31,6 +32,7 @@ from gcs.vehicle.simulation import Fleet
 from sim_bridge import px4, telemetry
 from sim_bridge.endpoint import Endpoint, MemoryTransport, SharedSocket, UdpTransport
 from sim_bridge.faults import FaultConfig, LinkFaults
+from sim_bridge.missions import MissionServer
 from sim_bridge.response import GAINS, Px4Response
 
 ma = mavlink
@@ -46,6 +48,8 @@ Response = Literal["sliding_mode", "px4"]
 # the fleet, every vehicle sending to base_port (a MAVLink router's one port)
 Ports = Literal["per_vehicle", "shared"]
 MESSAGE_IDS = {build.__name__.upper(): mid for mid, (build, _) in telemetry.STREAMS.items()}  # name -> msg id
+MISSION_PROTOCOL = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+                              "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL"})
 
 
 class FleetConfigError(ValueError):
@@ -171,10 +175,12 @@ class SimFleet:
             if first is not None and first + len(vehicles) - 1 > 65535:
                 raise FleetConfigError(f"{field}: {first} + {len(vehicles)} vehicles passes port 65535")
         self.shared = (SharedSocket(config.host, config.listen_port or 0) if shared and memory is None else None)
-        self.autopilots, self.endpoints, self.schedules = [], [], []
+        self.autopilots, self.endpoints, self.schedules, self.missions = [], [], [], []
         for k, v in enumerate(vehicles):
             ap = px4.Autopilot(v.sysid, config.prearm_delay, home_alt=self.homes[k].alt / 1e3,
-                               params={"SYS_AUTOSTART": types[k].autostart or 0} | dict(config.params))
+                               params={"SYS_AUTOSTART": types[k].autostart or 0} | dict(config.params),
+                               fence_origin=self.spawn[k].copy())
+            self.missions.append(MissionServer(lambda items, ap=ap: self._store_fence(ap, items)))
             faults = LinkFaults(v.faults or config.faults, seed=config.seed * 1000 + v.sysid)
             ap.params |= {"SIM_LOSS_PCT": faults.loss * 100, "SIM_LAT_MS": faults.latency * 1e3,
                           "SIM_JITTER_MS": faults.jitter * 1e3}
@@ -370,6 +376,8 @@ class SimFleet:
             if ep.faults.hung(now):
                 continue
             self._say(i)
+            for msg in self.missions[i].update(ep.mav, now):
+                ep.send(msg, now)
             view = self._view(i)
             for mid in self.schedules[i].due(now_us):
                 ep.send(telemetry.STREAMS[mid][0](ep.mav, view), now)
@@ -406,6 +414,10 @@ class SimFleet:
         elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             if self._for_me(i, msg):
                 self._param(i, msg, now)
+        elif kind in MISSION_PROTOCOL:
+            if self._for_me(i, msg):
+                for answer in self.missions[i].handle(ep.mav, msg, now):
+                    ep.send(answer, now)
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             ep.send(ep.mav.timesync_encode(self.time_ms * 1_000_000, msg.ts1), now)
         self._say(i)
@@ -464,6 +476,18 @@ class SimFleet:
             ep.send(ack, now)
         if reply is not None:
             ep.send(reply, now)
+
+    def _store_fence(self, ap: px4.Autopilot, items: list[FenceItem]) -> int:
+        """An uploaded fence into the autopilot's geometry, about the fleet's origin; one it cannot enforce (what a
+        :class:`Geofence` cannot hold) refused with MAV_MISSION_ERROR."""
+        if not items:
+            ap.fence = None
+            return ma.MAV_MISSION_ACCEPTED
+        try:
+            ap.fence = FenceGeometry(Geofence.from_items(items, self.origin))
+        except ValueError:
+            return ma.MAV_MISSION_ERROR
+        return ma.MAV_MISSION_ACCEPTED
 
     def _param(self, i: int, msg, now: float) -> None:
         ap, ep = self.autopilots[i], self.endpoints[i]

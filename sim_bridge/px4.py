@@ -11,7 +11,8 @@ mode changes always allowed while disarmed, OFFBOARD refused while armed without
 setpoint stream; arming refused before the pre-arm checks pass and in OFFBOARD without a
 stream, unless forced; disarming in the air only when forced; auto-disarm after landing
 (COM_DISARM_LAND) and when idle on the ground after arming (COM_DISARM_PRFLT); offboard loss
-(COM_OF_LOSS_T -> COM_OBL_RC_ACT) and ground-station link loss (COM_DL_LOSS_T -> NAV_DLL_ACT).
+(COM_OF_LOSS_T -> COM_OBL_RC_ACT) and ground-station link loss (COM_DL_LOSS_T -> NAV_DLL_ACT); a geofence
+breach (the uploaded fence's walls, GF_MAX_VER_DIST above home) -> GF_ACTION.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.core.geofence import FenceGeometry
 from gcs.core.px4 import (
     FORCE_MAGIC,
     HOLD,
@@ -83,6 +85,12 @@ PARAMETERS: dict[str, tuple[float, bool]] = {
     "MPC_THR_MAX": (1.0, False),
     "RTL_MIN_DIST": (10.0, False),  # m from home within which the return lands where it is, without climbing
     "RTL_RETURN_ALT": (30.0, False),  # m above home the return climbs to first
+    # the geofence (an uploaded fence mission and the ceiling): 0 none, 1 warning, 2 hold, 3 return, 4 terminate,
+    # 5 land; GF_PREDICT 1 would act on a predicted breach, which PX4's default (0) and this simulator do not
+    "GF_ACTION": (2, True),
+    "GF_MAX_VER_DIST": (0.0, False),  # m above home (0: no ceiling)
+    "GF_PREDICT": (0, True),
+    "COM_FAIL_ACT_T": (5.0, False),  # s a geofence failsafe holds before its action (return, land)
     "SIM_LOSS_PCT": (0.0, False),  # % of datagrams lost each way
     "SIM_LAT_MS": (0.0, False),  # ms added latency each way
     "SIM_JITTER_MS": (0.0, False),  # ms uniform jitter on top of the latency
@@ -90,8 +98,12 @@ PARAMETERS: dict[str, tuple[float, bool]] = {
     "SIM_HANG_S": (0.0, False),  # setting it makes the vehicle stop responding for this many seconds
 }
 PARAM_NAMES = list(PARAMETERS)
-FAILSAFE_ACTIONS = {"offboard": {3: RETURN, 4: LAND, 5: HOLD}, "datalink": {1: HOLD, 2: RETURN, 3: LAND}}
-DISARM_ACTIONS = {"offboard": (6, 7), "datalink": (5, 6)}
+FAILSAFE_ACTIONS = {"offboard": {3: RETURN, 4: LAND, 5: HOLD}, "datalink": {1: HOLD, 2: RETURN, 3: LAND},
+                    "geofence": {2: HOLD, 3: RETURN, 5: LAND}}
+DISARM_ACTIONS = {"offboard": (6, 7), "datalink": (5, 6), "geofence": (4,)}
+GF_NONE, GF_WARN = 0, 1  # GF_ACTION values that change no mode
+# PX4's texts for a breach (not events: no tab), then "Failsafe activated"
+OUTSIDE, ABOVE = "Geofence: approaching or outside geofence", "Geofence: exceeding maximum altitude above Home"
 
 
 @dataclass
@@ -135,6 +147,8 @@ class Autopilot:
     last_gcs_heartbeat: float | None = None
     datalink_lost: bool = False
     hold_setpoints: bool = False  # fly an offboard position as received (PX4) instead of moving it along its velocity
+    fence: FenceGeometry | None = None  # the uploaded fence's walls, in local ENU metres about ``fence_origin``
+    fence_origin: np.ndarray = field(default_factory=lambda: np.zeros(3))  # this vehicle's local origin there, ENU
 
     def __post_init__(self):
         self.params = {name: float(d) for name, (d, _) in PARAMETERS.items()} | self.params
@@ -149,6 +163,8 @@ class Autopilot:
         self._contact_since: float | None = None  # when the airframe last touched the ground
         self._entered = 0.0  # when the current mode's reference started
         self._later: list[tuple[float, int, str]] = []  # texts due at a time: (due, severity, text with its end)
+        self._outside = False  # outside the fence or above the ceiling at the last update
+        self._fence_action: tuple[float, tuple[int, int]] | None = None  # a geofence failsafe's mode after its hold
 
     # ---------------------------------------------------------------- state seen from outside
     @property
@@ -296,6 +312,7 @@ class Autopilot:
         self._datalink(now)
         if self.armed:
             self._failsafes(now)
+            self._geofence(now, pos)
         if math.isnan(self._yaw):
             self._yaw = yaw
         if not self.armed:
@@ -349,6 +366,48 @@ class Autopilot:
         """The offboard-loss failsafe (SITL says "Failsafe activated" and the action's texts, no cause)."""
         if self.failsafe_mode is None and self.mode == OFFBOARD_MODE and not self.stream_alive(now):
             self._failsafe("offboard", int(self.params["COM_OBL_RC_ACT"]))
+
+    def breach(self, pos: np.ndarray) -> str | None:
+        """PX4's text for where local NED ``pos`` breaches the fence (its walls, then the ceiling above home), or
+        None inside."""
+        if self.fence is not None:
+            enu = self.fence_origin + np.array([pos[1], pos[0], -pos[2]])
+            if float(self.fence.horizontal(enu)) < 0:
+                return OUTSIDE
+        ceiling = self.params["GF_MAX_VER_DIST"]
+        return ABOVE if 0 < ceiling < -pos[2] else None
+
+    def _geofence(self, now: float, pos: np.ndarray) -> None:
+        """PX4's geofence in the air: on crossing out, its text and GF_ACTION, as SITL does it: hold at once, or
+        hold for COM_FAIL_ACT_T s and then return or land (a mode command meanwhile ends the failsafe); none
+        again until the vehicle is back inside. No prediction (GF_PREDICT 0)."""
+        if self._fence_action is not None:
+            due, mode = self._fence_action
+            if self.failsafe_mode != HOLD:
+                self._fence_action = None
+            elif now >= due:
+                self._fence_action = None
+                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe activated")
+                self.failsafe_mode = mode
+                self._enter(mode)
+        text = None if self.landed else self.breach(pos)
+        crossed, self._outside = text is not None and not self._outside, text is not None
+        action = int(self.params["GF_ACTION"])
+        if not crossed or action == GF_NONE:
+            return
+        self.say(mavlink.MAV_SEVERITY_CRITICAL, text, event=False)
+        mode = FAILSAFE_ACTIONS["geofence"].get(action)
+        if action == GF_WARN or (mode is None and action not in DISARM_ACTIONS["geofence"]):
+            return
+        hold = self.params["COM_FAIL_ACT_T"]
+        if mode in (RETURN, LAND) and hold > 0:
+            self.say(mavlink.MAV_SEVERITY_CRITICAL, f"Failsafe activated: entering Hold for {hold:g} seconds")
+            self._fence_action = (now + hold, mode)
+            if self.mode != HOLD:
+                self._enter(HOLD)
+            self.failsafe_mode = HOLD
+            return
+        self._failsafe("geofence", action)
 
     def _failsafe(self, kind: str, action: int) -> None:
         if action in DISARM_ACTIONS[kind]:
