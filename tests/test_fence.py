@@ -244,3 +244,38 @@ def test_the_ceiling_holds_a_vehicle_that_climbs_through_it():
     said = [text for _, text in out["texts"]]
     assert said[said.index(ABOVE) + 1] == "Failsafe activated"
 
+
+
+def test_answers_out_of_order_or_of_another_mission_type_end_the_transfer_with_a_reason():
+    """sim_bridge's mission manager made to answer wrongly, as a faulty or forged vehicle might."""
+    async def body(v: Vehicle, fleet: SimFleet):
+        items, server, out = FENCE.items(ORIGIN), fleet.missions[0], {}
+        await upload_fence(v, items)
+        right = server._send_item
+
+        def other_type(mav, partner, seq, floats):
+            msg = right(mav, partner, seq, floats)
+            msg.mission_type = mavlink.MAV_MISSION_TYPE_MISSION
+            return msg
+
+        server._send_item = other_type
+        with pytest.raises(FenceError) as wrong_type:
+            await download_fence(v)
+        out["type"] = str(wrong_type.value)
+        server._send_item, server.state = right, 0
+        real_count = server._count_of
+
+        def past_the_end(mav, count, mission_type, partner, now):
+            real_count(mav, count, mission_type, partner, now)
+            return [mav.mission_request_int_encode(*partner, count, mission_type)]
+
+        server._count_of = past_the_end
+        with pytest.raises(FenceError) as past:
+            await upload_fence(v, items)
+        out["past"] = str(past.value)
+        return out
+
+    out = fly(body)
+    assert out["type"] == ("vehicle 1: fence download of 8 items, after MISSION_REQUEST_INT 0: answered "
+                           "MISSION_ITEM_INT 0 for mission type MAV_MISSION_TYPE_MISSION, not the fence's")
+    assert out["past"] == "vehicle 1: fence upload of 8 items, after MISSION_COUNT 8: asked for item 8 of 8"
