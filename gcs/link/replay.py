@@ -40,6 +40,9 @@ from gcs.link.state import VehicleState
 from gcs.logs.tlog import POSITION_TARGET_LOCAL_NED, Damage, Tlog, flight_window, median_setpoint_period, read_tlog
 
 STEP = 0.01  # s: the executor samples its record every predictor step (cnn_lstm_stream: 10 ms)
+# s a setpoint stands for once sent: PX4's offboard-loss timeout (COM_OF_LOSS_T, 1 s by default); an older one is
+# a stream that has stopped, not a plan
+SETPOINT_LIFE = 1.0
 
 
 # ---------------------------------------------------------------------------------------------- setpoints
@@ -71,7 +74,8 @@ class Replay:
     sysids: list[int]
     time: np.ndarray  # (T,) s from the flight's start
     positions: np.ndarray  # (T, N, 3) world ENU
-    targets: np.ndarray | None  # (T, N, 3), None without setpoints in the log
+    targets: np.ndarray | None  # (T, N, 3), None unless every sample has every vehicle's setpoint
+    setpoints: np.ndarray  # (T, N, 3) each vehicle's setpoint where it had a live one (SETPOINT_LIFE), else NaN
     start_wall: float  # s since the epoch (log clock) of the first sample
     window: str  # how the flight was found: offboard / armed / whole log
     metrics: dict
@@ -107,12 +111,21 @@ def _setpoint_from(msg, frame, t: float, period: float) -> _Setpoint | None:
     return _Setpoint(t + period / 2, pos, vel, acc)
 
 
+def vehicle_sysids(records: list) -> list[int]:
+    """Who is a vehicle in a log: the senders of a component-1 HEARTBEAT that is not a ground station's."""
+    return sorted({m.get_srcSystem() for _, m in records if m.get_type() == "HEARTBEAT"
+                   and m.type != mavlink.MAV_TYPE_GCS and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+                   and m.get_srcSystem() != px4.GCS_SYSID})
+
+
 def replay(log: Tlog | str | Path, scenario: Scenario | None = None, step: float = STEP,
-           setpoint_period: float | None = None) -> Replay:
+           setpoint_period: float | None = None, whole_log: bool = False) -> Replay:
     """Read a flight back (see the module's docstring); ``scenario`` gives origin, formation and obstacles.
 
     ``setpoint_period``: the ground station's setpoint period (each setpoint is the plan half of it ahead);
     default: the median gap between a vehicle's setpoints in the log (give it for a log with setpoints decimated).
+    ``whole_log``: sampled from the first moment every vehicle's position is known to the log's end (take-off and
+    landing too: what a replay to watch shows), not over the flight alone.
     """
     tlog = log if isinstance(log, Tlog) else read_tlog(log)
     warnings = [f"{tlog.damage}; the metrics are of the part before it"] if tlog.damage else []
@@ -120,21 +133,18 @@ def replay(log: Tlog | str | Path, scenario: Scenario | None = None, step: float
         warnings.append(f"{tlog.unknown} frames of message ids outside MAVLink's common set were skipped")
     records = tlog.records
     wanted = [v.sysid for v in scenario.formation.vehicles] if scenario is not None else None
-    # who is a vehicle: a component-1 HEARTBEAT that is not a ground station's
-    seen = sorted({m.get_srcSystem() for _, m in records if m.get_type() == "HEARTBEAT"
-                   and m.type != mavlink.MAV_TYPE_GCS and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
-                   and m.get_srcSystem() != px4.GCS_SYSID})
+    seen = vehicle_sysids(records)
     sysids = wanted if wanted is not None else seen
     missing = [s for s in sysids if s not in seen]
     if missing:
         raise ValueError(f"vehicles {missing} of the scenario send no heartbeat in the log (it has {seen})")
     if not sysids:
         raise ValueError("no vehicle in the log: no HEARTBEAT from a vehicle's autopilot component")
-    window, start, end = flight_window(records, sysids)
+    window, start, end = ("whole log", records[0][0], records[-1][0]) if whole_log else flight_window(records, sysids)
     period = median_setpoint_period(records, sysids) if setpoint_period is None else setpoint_period
     vehicles = {s: _Vehicle(VehicleState(s)) for s in sysids}
     origin = scenario.origin if scenario is not None else None
-    times, positions, targets = [], [], []
+    times, positions, aims = [], [], []
     have_targets = False
     k = 0
     grid = start
@@ -144,7 +154,7 @@ def replay(log: Tlog | str | Path, scenario: Scenario | None = None, step: float
             if row is not None:
                 times.append(grid)
                 positions.append(row[0])
-                targets.append(row[1])
+                aims.append(row[1])
             k += 1
             grid = start + k * step
         if grid > end:
@@ -171,12 +181,16 @@ def replay(log: Tlog | str | Path, scenario: Scenario | None = None, step: float
                          + (f" ({tlog.damage})" if tlog.damage else ""))
     t = np.array(times)
     pos = np.array(positions)
-    tgt = np.array(targets) if have_targets and all(r is not None for r in targets) else None
+    setpoints = np.array(aims)
+    tgt = setpoints if have_targets and not np.isnan(setpoints).any() else None
     metrics = metrics_of(scenario, t, pos, tgt, step)
-    return Replay(sysids, t - t[0], pos, tgt, float(t[0]), window, metrics, tlog.damage, len(records), warnings)
+    return Replay(sysids, t - t[0], pos, tgt, setpoints, float(t[0]), window, metrics, tlog.damage, len(records),
+                  warnings)
 
 
 def _sample(vehicles: dict[int, _Vehicle], now: float):
+    """(positions, setpoints) of every vehicle at ``now``, a setpoint NaN where there is none or it has lapsed; None
+    while a vehicle's position is not known."""
     rows, aims = [], []
     for v in vehicles.values():
         if v.frame is None:
@@ -185,9 +199,8 @@ def _sample(vehicles: dict[int, _Vehicle], now: float):
         if state is None:
             return None
         rows.append(state[:3])
-        aims.append(None if v.setpoint is None else v.setpoint.at_time(now))
-    if any(a is None for a in aims):
-        return np.array(rows), None
+        live = v.setpoint is not None and now - v.setpoint.at <= SETPOINT_LIFE
+        aims.append(v.setpoint.at_time(now) if live else np.full(3, np.nan))
     return np.array(rows), np.array(aims)
 
 

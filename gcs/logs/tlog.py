@@ -70,23 +70,35 @@ class Tlog:
     offsets: list = field(default_factory=list)  # byte offset of each record in ``records``
 
 
-def _read_bytes(path: Path) -> tuple[bytes, str | None]:
-    """The log's bytes, and what is wrong with its compression if anything."""
-    raw = path.read_bytes()
+class TlogTooLargeError(ValueError):
+    """A compressed log that unpacks to more than its reader takes."""
+
+
+def _unpack(raw: bytes, limit: int | None) -> tuple[bytes, str | None]:
+    """The log's bytes (gunzipped if gzip, at most ``limit`` of them), and what is wrong with its compression if
+    anything."""
     if raw[:2] != b"\x1f\x8b":
         return raw, None
     # gzip: what decompresses is the log, up to the cut when the .gz itself is truncated or damaged
     d = zlib.decompressobj(16 + zlib.MAX_WBITS)
     try:
-        data = d.decompress(raw)
+        data = d.decompress(raw, limit or 0)
     except zlib.error as exc:
         return b"", f"the .gz does not decompress ({exc})"
+    if limit is not None and len(data) >= limit and not d.eof:
+        raise TlogTooLargeError(f"the .gz holds more than {limit} bytes of log")
     return data, None if d.eof else "the .gz ends before its compressed stream does (truncated)"
 
 
 def read_tlog(path: str | Path) -> Tlog:
     """Every frame of a .tlog up to its first damage."""
-    data, packing = _read_bytes(Path(path))
+    return parse_tlog(Path(path).read_bytes())
+
+
+def parse_tlog(raw: bytes, limit: int | None = None) -> Tlog:
+    """Every frame of a .tlog's bytes (or a .tlog.gz's, unpacked to at most ``limit`` bytes: else TlogTooLargeError) up
+    to its first damage."""
+    data, packing = _unpack(raw, limit)
     codec = mavlink.MAVLink(None)
     records, offsets, unknown, offset, n = [], [], 0, 0, len(data)
     first = last = None

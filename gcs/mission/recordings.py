@@ -315,7 +315,7 @@ def replay_recording(folder: Path, step: float = STEP) -> tuple[Replay, Scenario
                       rec.info["tlog"]["setpoint_period_s"]), rec.scenario
     positions, targets = rec.positions.astype(np.float64), rec.targets.astype(np.float64)
     metrics = metrics_of(rec.scenario, rec.time, positions, targets, 1.0 / SAMPLE_RATE)
-    return Replay([v.sysid for v in rec.scenario.formation.vehicles], rec.time, positions, targets, 0.0,
+    return Replay([v.sysid for v in rec.scenario.formation.vehicles], rec.time, positions, targets, targets, 0.0,
                   "recorded trajectory", metrics, None, 0, []), rec.scenario
 
 
