@@ -37,6 +37,7 @@ from gcs.station.api.errors import LogErrors
 from gcs.station.live import LiveFeed, LiveMission, fleet, vehicle_summary, vehicle_views
 from gcs.station.manager import MissionConflictError, MissionManager, MissionNotFoundError, VehicleNotFoundError
 from gcs.station.request_worker import document_scene
+from gcs.station.timeline import MAX_UPLOAD, TimelineError, mission_timeline, upload_timeline
 
 TELEMETRY_PERIOD = 0.2  # s between WebSocket frames unless the client asks for another ?rate=
 MAX_TELEMETRY_RATE = 30.0  # Hz
@@ -118,16 +119,16 @@ router = APIRouter(prefix="/api/v1", dependencies=[Depends(require_token)], resp
 MISSION_ERRORS = {404: {"description": "no such mission"}, 409: {"description": "conflicts with what runs"}}
 
 
-async def _body(request: Request) -> bytes:
-    """The request body, read no further than MAX_DOCUMENT bytes."""
+async def _body(request: Request, limit: int = MAX_DOCUMENT, what: str = "document") -> bytes:
+    """The request body, read no further than ``limit`` bytes."""
     length = request.headers.get("content-length", "0")
-    if length.isdigit() and int(length) > MAX_DOCUMENT:  # uvicorn refuses a malformed length itself
-        raise HTTPException(413, f"document larger than {MAX_DOCUMENT} bytes")
+    if length.isdigit() and int(length) > limit:  # uvicorn refuses a malformed length itself
+        raise HTTPException(413, f"{what} larger than {limit} bytes")
     body = bytearray()
     async for chunk in request.stream():
         body += chunk
-        if len(body) > MAX_DOCUMENT:
-            raise HTTPException(413, f"document larger than {MAX_DOCUMENT} bytes")
+        if len(body) > limit:
+            raise HTTPException(413, f"{what} larger than {limit} bytes")
     return bytes(body)
 
 
@@ -346,13 +347,8 @@ async def get_scene(mission_id: str, manager: Manager) -> dict[str, Any]:
     return await _json(await manager.work(document_scene, row["document"], 0.0 if view is None else view.snapshot.lift))
 
 
-@router.get("/missions/{mission_id}/files/{name}", response_class=FileResponse,
-            responses={200: {"content": {t: {} for t in RECORDED_FILES.values()},
-                             "description": "the recorded file"},
-                       404: {"description": "no such mission, or nothing recorded yet"}})
-async def get_file(mission_id: str, name: Literal["flight.tlog", "result.json", "mission.log"], manager: Manager):
-    """A mission's recording: the MAVLink telemetry log (flight.tlog), its result (result.json) or its operational
-    log (mission.log)."""
+async def _recorded(manager: MissionManager, mission_id: str, name: str) -> tuple[dict, Path]:
+    """The mission and its recorded file ``name``, or 404 saying why there is none (yet)."""
     row = await _mission(manager, mission_id)
     folder = manager.runs / mission_id
     path = folder / name
@@ -366,7 +362,61 @@ async def get_file(mission_id: str, name: Literal["flight.tlog", "result.json", 
     if not path.is_file():
         raise HTTPException(404, f"mission {mission_id} has no {name}: it ended {row['state']} "
                             f"({row['reason'] or 'no reason recorded'}) without writing it")
+    return row, path
+
+
+@router.get("/missions/{mission_id}/files/{name}", response_class=FileResponse,
+            responses={200: {"content": {t: {} for t in RECORDED_FILES.values()},
+                             "description": "the recorded file"},
+                       404: {"description": "no such mission, or nothing recorded yet"}})
+async def get_file(mission_id: str, name: Literal["flight.tlog", "result.json", "mission.log"], manager: Manager):
+    """A mission's recording: the MAVLink telemetry log (flight.tlog), its result (result.json) or its operational
+    log (mission.log)."""
+    _, path = await _recorded(manager, mission_id, name)
     return FileResponse(path, media_type=RECORDED_FILES[name], filename=f"{mission_id}-{name}")
+
+
+REPLAY_DOC = ("Every `step_s` (0.1 s, coarser for a log whose samples would pass 200000 vehicle samples): `t` (s "
+              "from the first sample with every vehicle's position), `positions` and `planned` (the setpoint streamed "
+              "to it; null where none was live) per vehicle, ENU m, `speed_mps`, `formation_error_m` (worst pair "
+              "against the planned positions); per vehicle its `states` (mode, armed, MAV_STATE, lost) from each "
+              "change on; `events` (takeoff, landing, reshape, failsafe, loss, regained, arming, mode, mission) with "
+              "their time `t`; the log's Table 6 `metrics`.")
+
+
+@router.get("/missions/{mission_id}/replay", summary="A recorded mission as a timeline to scrub",
+            description=REPLAY_DOC + " The events of a mission recorded here come from its mission.log as well.",
+            responses={404: {"description": "no such mission, or nothing recorded yet"},
+                       422: {"description": "its flight.tlog holds no vehicle positions"}})
+async def get_replay(mission_id: str, manager: Manager):
+    row, path = await _recorded(manager, mission_id, "flight.tlog")
+    return await _timeline(manager.work(mission_timeline, str(path.parent), row["document"],
+                                        manager.settings.lost_timeout))
+
+
+@router.post("/replays", summary="A .tlog from elsewhere as a timeline to scrub",
+             description=REPLAY_DOC + " The positions are in the first vehicle's local frame; the events come from "
+                                      "the log alone. Nothing is stored.",
+             openapi_extra={"requestBody": {"required": True, "content": {"application/octet-stream": {}}}},
+             responses={400: {"description": "an empty body"},
+                        413: {"description": f"larger than {MAX_UPLOAD >> 20} MiB"},
+                        415: {"description": "not application/octet-stream"},
+                        422: {"description": "not a .tlog, or one that holds no vehicle positions"}})
+async def post_replay(request: Request, manager: Manager):
+    if (request.headers.get("content-type") or "").split(";")[0].strip() != "application/octet-stream":
+        raise HTTPException(415, "send the .tlog (or .tlog.gz) as application/octet-stream")
+    body = await _body(request, MAX_UPLOAD, "log")
+    if not body:
+        raise HTTPException(400, "the body is empty: send the .tlog's bytes")
+    return await _timeline(manager.work(upload_timeline, body, manager.settings.lost_timeout))
+
+
+async def _timeline(work) -> Response:
+    """A timeline built in the request worker; one the recording cannot give is a 422 saying why."""
+    try:
+        return await _json(await work)
+    except TimelineError as exc:
+        raise HTTPException(422, str(exc)) from None
 
 
 @router.get("/vehicles")
