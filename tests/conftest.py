@@ -4,6 +4,7 @@ import pytest
 from gcs.core.formation import load_formation
 from gcs.core.settings import PAPER_SCENARIO
 from gcs.core.vehicle_types import load_vehicle_types
+from tests.console_rig import browser  # noqa: F401  (the browser tests' fixture)
 from tests.px4 import px4_fleet  # noqa: F401  (the PX4 SITL tier's fixture)
 
 
