@@ -61,8 +61,8 @@ def world_positions(tlog: Path, origin: tuple[float, float, float] | None = None
                     ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """Each vehicle's LOCAL_POSITION_NED as pymavlink's own log reader gives it, (log times, ENU m), moved from its
     local frame by its HOME_POSITION (geodetic, and in the local frame): the home's offset from ``origin`` (lat, lon
-    deg, alt m; default: the first vehicle's local origin) on a flat earth, which over the 100 m a formation spans
-    is within a micrometre of the ellipsoid's, less the home's local position."""
+    deg, alt m; default: the local origin of the vehicle whose home the log gives first) on a flat earth, which over
+    the 100 m a formation spans is within a micrometre of the ellipsoid's, less the home's local position."""
     log = mavutil.mavlink_connection(str(tlog), notimestamps=False)
     local: dict[int, list] = {}
     homes: dict[int, tuple] = {}
@@ -73,7 +73,7 @@ def world_positions(tlog: Path, origin: tuple[float, float, float] | None = None
         else:
             local.setdefault(m.get_srcSystem(), []).append((m._timestamp, m.y, m.x, -m.z))
     if origin is None:
-        lat, lon, alt, at = homes[min(homes)]
+        lat, lon, alt, at = next(iter(homes.values()))  # the first home in the log
         origin = (lat - np.degrees(at[1] / EARTH), lon - np.degrees(at[0] / EARTH / np.cos(np.radians(lat))),
                   alt - at[2])
     lat0, lon0, alt0 = origin

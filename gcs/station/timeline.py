@@ -3,10 +3,11 @@ the formation error and the mission's events, on one clock.
 
 The positions are :func:`gcs.link.replay.replay`'s over the whole log (the station's own telemetry decoding, each
 position extrapolated from its last LOCAL_POSITION_NED to the sample's time), in the world frame (ENU, m) of the
-mission's origin, or of the first vehicle's local origin for a log with no mission; sampled every ``1 / RATE`` s,
-coarser for a log so long that its samples would pass MAX_POINTS. The planned position is the setpoint the ground
-station streamed to the vehicle, where one was live; the formation error is the worst pair's distance error against
-the planned positions (:func:`gcs.core.metrics.pairwise_distance_error`, as the live view plots it).
+mission's origin, or, for a log with no mission, of the local origin of the first vehicle whose home the log gives;
+sampled every ``1 / RATE`` s, coarser for a log so long that its samples would pass MAX_POINTS. The planned position
+is the setpoint the ground station streamed to the vehicle, where one was live; the formation error is the worst
+pair's distance error against the planned positions (:func:`gcs.core.metrics.pairwise_distance_error`, as the live
+view plots it).
 
 The events come from the .tlog alone: a mode change, arming and disarming (take-off and landing are the change to
 PX4's Takeoff and Land modes), a STATUSTEXT that names a failsafe, and a heartbeat that stops for ``lost_timeout``
@@ -90,8 +91,8 @@ def timeline(log: Tlog, scenario: Scenario | None, oplog: str | None, lost_timeo
     return {
         "name": scenario.name if scenario is not None else None,
         "sysids": r.sysids,
-        "frame": "ENU m from the mission's origin" if scenario is not None else "ENU m from the first vehicle's "
-                                                                                 "local origin",
+        "frame": "ENU m from the mission's origin" if scenario is not None else "ENU m from the local origin of the "
+                                                                                 "first vehicle whose home is known",
         "start_wall_s": start,
         "step_s": round(step, 3),
         "duration_s": round(float(r.time[-1]), 2),

@@ -395,8 +395,8 @@ async def get_replay(mission_id: str, manager: Manager):
 
 
 @router.post("/replays", summary="A .tlog from elsewhere as a timeline to scrub",
-             description=REPLAY_DOC + " The positions are in the first vehicle's local frame; the events come from "
-                                      "the log alone. Nothing is stored.",
+             description=REPLAY_DOC + " The positions are in the local frame of the first vehicle whose home the "
+                                      "log gives; the events come from the log alone. Nothing is stored.",
              openapi_extra={"requestBody": {"required": True, "content": {"application/octet-stream": {}}}},
              responses={400: {"description": "an empty body"},
                         413: {"description": f"larger than {MAX_UPLOAD >> 20} MiB"},
