@@ -4,6 +4,7 @@ import { drawMap, drawSide, fit } from "./draw.js";
 import { FleetTable, signingDetail } from "./fleet.js";
 import { locate } from "./locate.js";
 import { linePlot } from "./plots.js";
+import { ReplayView } from "./replay.js";
 
 const RATE = 15;            // Hz asked of the telemetry WebSocket (the console's bar: 10 updates a second)
 const PLOT_PERIOD = 250;    // ms between plot redraws (plots change per planning cycle, 10 a second)
@@ -256,7 +257,7 @@ function renderDetail() {
   $("pause").disabled = st !== "flying";
   $("resume").disabled = st !== "paused";
   const done = TERMINAL.has(m.state) && m.recording;
-  $("dl-tlog").hidden = $("dl-json").hidden = !done;
+  $("dl-tlog").hidden = $("dl-json").hidden = $("replay-open").hidden = !done;
   const table = $("result");
   table.hidden = !m.result;
   if (m.result && table.dataset.id !== m.id) {
@@ -488,6 +489,38 @@ function drawPlots() {
     series: [{ label: "planning cycle", color: "#7ee787", x: k, y: L.cycleMs }] });
 }
 
+// ------------------------------------------------------------------------------------------------ replay
+const replay = new ReplayView(async (id) => {
+  try { return await authorised(() => get(`/missions/${id}/scene`)); } catch (e) { return null; }
+});
+
+function replayError(text) {
+  $("rp-error").hidden = !text;
+  $("rp-error").textContent = text || "";
+}
+
+async function replayMission(id) {
+  replayError("");
+  const name = state.missions.find((r) => r.id === id)?.name || id;
+  try {
+    replay.open(await authorised(() => get(`/missions/${id}/replay`)), `mission ${name} (${id})`, id);
+  } catch (e) {
+    replayError(`cannot replay mission ${id}: ${e instanceof ApiError ? e.detail : e.message}`);
+  }
+}
+
+async function replayFile() {
+  const f = $("tlog-file").files[0];
+  if (!f) return;
+  replayError("");
+  try {
+    replay.open(await authorised(() => post("/replays", f, "application/octet-stream")), f.name, null);
+  } catch (e) {
+    replayError(`cannot replay ${f.name}: ${e instanceof ApiError ? e.detail : e.message}`);
+  }
+  $("tlog-file").value = "";
+}
+
 let lastPlot = 0;
 let lastTable = -Infinity;
 function frame(t) {
@@ -512,6 +545,7 @@ function frame(t) {
     lastPlot = t;
     drawPlots();
   }
+  replay.frame(t);
   requestAnimationFrame(frame);
 }
 
@@ -524,7 +558,8 @@ setInterval(() => {
 
 // ------------------------------------------------------------------------------------------------ start
 async function main() {
-  for (const [id, aspect] of [["map", 0.55], ["side", 0.2], ["plot-costs", 0.45], ["plot-formation", 0.45], ["plot-cycle", 0.45]]) {
+  for (const [id, aspect] of [["map", 0.55], ["side", 0.2], ["plot-costs", 0.45], ["plot-formation", 0.45], ["plot-cycle", 0.45],
+    ["rp-map", 0.55], ["rp-formation", 0.25]]) {
     $(id).dataset.aspect = String(aspect);
   }
   $("upload").addEventListener("submit", upload);
@@ -539,6 +574,8 @@ async function main() {
   $("fleet-return").addEventListener("click", () => confirmThen("fleet/return"));
   $("fleet-land").addEventListener("click", () => confirmThen("fleet/land"));
   $("map").addEventListener("click", clickMap);
+  $("replay-open").addEventListener("click", () => replayMission(state.selected));
+  $("tlog-file").addEventListener("change", replayFile);
   $("signout").addEventListener("click", () => { token.clear(); location.reload(); });
   $("dl-tlog").addEventListener("click", (ev) => { ev.preventDefault(); download(`/missions/${state.selected}/files/flight.tlog`, `${state.selected}-flight.tlog`).catch((e) => notice(e.message)); });
   $("dl-json").addEventListener("click", (ev) => { ev.preventDefault(); download(`/missions/${state.selected}/files/result.json`, `${state.selected}-result.json`).catch((e) => notice(e.message)); });

@@ -22,13 +22,14 @@ export function fit(canvas) {
 
 function bounds(scene, points) {
   if (scene) return { min: scene.map.min, max: scene.map.max };
+  if (!points.length) return { min: [-20, -20, 0], max: [20, 20, 20] };
   const xs = points.map((p) => p[0]);
   const ys = points.map((p) => p[1]);
   const zs = points.map((p) => p[2]);
-  if (!xs.length) return { min: [-20, -20, 0], max: [20, 20, 20] };
+  const lo = (a) => a.reduce((m, v) => Math.min(m, v), Infinity);  // not Math.min(...a): a long path overflows the stack
+  const hi = (a) => a.reduce((m, v) => Math.max(m, v), -Infinity);
   const pad = 10;
-  return { min: [Math.min(...xs) - pad, Math.min(...ys) - pad, Math.min(0, ...zs)],
-    max: [Math.max(...xs) + pad, Math.max(...ys) + pad, Math.max(10, ...zs) + 5] };
+  return { min: [lo(xs) - pad, lo(ys) - pad, Math.min(0, lo(zs))], max: [hi(xs) + pad, hi(ys) + pad, Math.max(10, hi(zs)) + 5] };
 }
 
 // world (x, y) -> canvas pixels, aspect kept, north up; a canvas no wider than its margins (mid-layout, a CI run
@@ -182,13 +183,14 @@ function ring(g, x, y, r, dpr) {
 }
 
 // the scene (may be null), the vehicles [{sysid, type, pos, yaw, lost}], trails {sysid: [[x,y,z]...]},
-// leader [x,y,z], leader trail, segment {leader: [...], vehicles: [[...]...]}, the selected sysid (or null).
+// leader [x,y,z], leader trail, segment {leader: [...], vehicles: [[...]...]}, the selected sysid (or null); a replay's
+// planned paths [[[x,y,z]...]...] (dashed) and its extent, the points the map must hold without a scene.
 // Returns where each vehicle was drawn, in canvas pixels [{sysid, x, y}], the map's first and the close-up's after.
 export function drawMap(canvas, args) {
   const { scene, vehicles } = args;
   const g = canvas.getContext("2d");
   const pts = vehicles.filter((v) => v.pos).map((v) => v.pos);
-  const b = bounds(scene, pts);
+  const b = bounds(scene, args.extent || pts);
   const dpr = window.devicePixelRatio || 1;
   const T = transform(b, canvas.width, canvas.height, 16 * dpr, !!scene);  // a mission's map on the left
   g.clearRect(0, 0, canvas.width, canvas.height);
@@ -241,10 +243,19 @@ function inset(g, args, pts, x0, y0, size) {
   return drawn;
 }
 
-function overlay(g, T, { vehicles, trails, leader, leaderTrail, segment, selected }, scale, labels) {
+function overlay(g, T, { vehicles, trails, leader, leaderTrail, segment, planned, selected }, scale, labels) {
   const dpr = window.devicePixelRatio || 1;
   const px = (p) => T.x(p[0]);
   const py = (p) => T.y(p[1]);
+  if (planned) {
+    g.strokeStyle = COLORS.segment;
+    g.lineWidth = 1 * dpr;
+    g.setLineDash([3 * dpr, 3 * dpr]);
+    g.beginPath();
+    for (const p of planned) addPolyline(g, p, px, py);
+    g.stroke();
+    g.setLineDash([]);
+  }
   g.lineWidth = 1.5 * dpr;
   g.globalAlpha = COLORS.trail;
   trailLines(g, vehicles, trails, px, py);

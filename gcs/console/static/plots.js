@@ -1,7 +1,8 @@
-// Small line plots on a canvas: series [{label, color, x: [], y: []}], optional horizontal limit line.
+// Small line plots on a canvas: series [{label, color, x: [], y: []}], optional horizontal limit line and a vertical
+// cursor line at x = cursor.
 import { niceStep } from "./draw.js";
 
-export function linePlot(canvas, { series, yLabel, xLabel, limit, logY = false }) {
+export function linePlot(canvas, { series, yLabel, xLabel, limit, logY = false, cursor = null, empty = "no data yet" }) {
   const g = canvas.getContext("2d");
   const dpr = window.devicePixelRatio || 1;
   const w = canvas.width;
@@ -21,7 +22,7 @@ export function linePlot(canvas, { series, yLabel, xLabel, limit, logY = false }
   g.font = `${Math.round(11 * dpr)}px system-ui`;
   g.fillStyle = "#a8b6c4";
   if (!Number.isFinite(x0)) {
-    g.fillText("no data yet", L, h / 2);
+    g.fillText(empty, L, h / 2);
     return;
   }
   if (x1 === x0) x1 = x0 + 1;
@@ -62,6 +63,10 @@ export function linePlot(canvas, { series, yLabel, xLabel, limit, logY = false }
     g.fillStyle = s.color;
     g.fillText(s.label, lx, 12 * dpr);
     lx += g.measureText(s.label).width + 12 * dpr;
+  }
+  if (cursor !== null) {
+    g.strokeStyle = "#ffffff";
+    g.beginPath(); g.moveTo(X(cursor), T); g.lineTo(X(cursor), h - B); g.stroke();
   }
   g.lineWidth = 1;
 }
