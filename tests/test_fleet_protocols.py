@@ -105,7 +105,8 @@ def test_the_check_names_what_breaks_a_protocol():
             pass
 
     assert sorted(mismatches(fleet.Vehicle, Half())) == sorted([
-        "Half has no land", "Half has no set_mode", "Half has no takeoff",
+        "Half has no held_fence", "Half has no land", "Half has no load_fence", "Half has no set_mode",
+        "Half has no takeoff",
         "Half.read_param is not async", "Half.read_param requires retries, which the loop never gives",
         "Half.stream takes no acceleration", "Half.stream takes no formation", "Half.stream takes no shaping",
         "Half.stream takes no yaw_enu"])

@@ -10,13 +10,17 @@ import pytest
 from pydantic import ValidationError
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.core.geofence import FenceGeometry, Geofence
+from gcs.core.geofence import GF_ACTIONS, FenceGeometry, Geofence
 from gcs.core.scenario import GeodeticOrigin, ScenarioError, load_scenario, parse_scenario
 from gcs.core.settings import find_scenario
+from gcs.link.fence import differences
 from gcs.planning.gridmap import build_map
 from tests.test_planning_pieces import _small
 
 SQUARE = [[0, 0], [100, 0], [100, 100], [0, 100]]
+# s of planner compute charged per cycle of the flights: about this machine's p50 with the CNN-LSTM predictor, fixed
+# so that the flight is the same however busy the machine is
+CYCLE = 0.06
 
 
 def test_the_margin_is_the_distance_to_the_nearest_wall_or_ceiling_and_negative_outside():
@@ -195,10 +199,17 @@ def test_a_fleet_flies_round_a_fence_its_straight_line_leaves_and_keeps_the_safe
     assert (scenario.fence.margin(line + scenario.formation.leader_start) < 0).any()  # the straight line leaves it
 
     async def main():
-        async with VirtualRig(scenario, tmp_path, plots=False) as rig:
-            return await rig.fly()
+        async with VirtualRig(scenario, tmp_path, charge=lambda _: CYCLE, plots=False) as rig:
+            ex = await rig.fly()
+            held = [await v.held_fence() for v in ex.vehicles]
+            params = [{n: await v.read_param(n) for n in ("GF_ACTION", "GF_MAX_VER_DIST")} for v in ex.vehicles]
+            return ex, held, params
 
-    ex = clock.run_virtual(main)
+    ex, held, params = clock.run_virtual(main)
+    items = scenario.geofence.items(scenario.origin)
+    assert all(differences(items, h) == [] for h in held)  # every vehicle enforces the very fence planned in
+    action = GF_ACTIONS[scenario.geofence.action]
+    assert all(p["GF_ACTION"] == action and p["GF_MAX_VER_DIST"] > 0 for p in params), params
     result = ex.result
     assert result["reached_target"] and not result["collision"], result
     assert not result["left_geofence"]
@@ -263,3 +274,17 @@ def test_the_station_fails_the_mission_naming_the_part_of_the_fence_a_vehicle_cr
 
     said = clock.run_virtual(main)
     assert said is not None and said.startswith(words), said
+
+
+def test_a_formation_that_would_cross_the_fence_does_not_fit_there_even_on_a_map_without_obstacles():
+    from gcs.planning.reshaping import fits
+
+    s = parse_scenario({"name": "bare", "map": {"min": [0, 0, 0], "max": [60, 40, 20]},
+                        "geofence": {"inclusion": [[0, 0], [60, 0], [60, 30], [0, 30]]},
+                        "formation": {"leader_start": [10, 15, 5], "vehicles": [
+                            {"sysid": 1, "type": "quad_a", "offset": [0, 5, 0]},
+                            {"sysid": 2, "type": "quad_b", "offset": [0, -5, 0]}]},
+                        "target": [50, 15, 5]})
+    offsets = s.formation.offsets
+    # the leader 26 m north: vehicle 1 at 31 m, beyond the north wall; at 15 m both are 10 m inside
+    assert fits(s, np.array([[30, 15, 5], [30, 26, 5]]), offsets).tolist() == [True, False]

@@ -28,8 +28,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame
+from gcs.core.geofence import FenceItem
 from gcs.core.px4 import GCS_SYSID, ParamError, read_params
 from gcs.core.setpoints import AS_PLANNED, SETPOINT_RATE, FormationErrors, Shaping, Source
+from gcs.link import fence
 from gcs.link.commands import CommandError, CommandTracker
 from gcs.link.connection import Link, Tap, make_link
 from gcs.link.forward import Forward
@@ -136,6 +138,14 @@ class Vehicle:
                 await asyncio.sleep(0.01)
         raise ParamError(f"vehicle {self.sysid} did not confirm parameter {name} = {value:g} "
                          f"({self.command_retries} tries of {self.command_timeout:g} s)")
+
+    async def load_fence(self, items: list[FenceItem], params: dict[str, float]) -> None:
+        """Give the vehicle a geofence to enforce itself, confirmed by reading it back (raises FenceError)."""
+        await fence.load_fence(self, items, params)
+
+    async def held_fence(self) -> list[FenceItem]:
+        """The fence the vehicle holds now (raises FenceError)."""
+        return await fence.download_fence(self)
 
     async def read_param(self, name: str) -> float:
         """A parameter's value by PARAM_REQUEST_READ, retried as commands are (PX4 ignores unknown names)."""

@@ -56,8 +56,8 @@ def plan_command(args) -> int:
         return 1
     m = mission.metrics
     for key, label, fmt in TABLE6:
-        if key in m:
-            print(f"{label:<24} {fmt.format(m[key])}")
+        if key in m:  # None: nothing to measure it by (no obstacle's clearance on a map without any)
+            print(f"{label:<24} {'none' if m[key] is None else fmt.format(m[key])}")
     print_cycles(m)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

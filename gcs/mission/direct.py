@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import clock, px4
 from gcs.core.frames import VehicleFrame
+from gcs.core.geofence import FenceItem
 from gcs.core.px4 import ParamError
 from gcs.core.setpoints import Shaping
 from gcs.core.vehicle_types import VehicleType
@@ -91,6 +92,7 @@ class DirectVehicle:
         self.state = DirectState(fleet, index, vehicle_type.autostart)
         self.stream_source: DirectStream | None = None
         self.hold_at = fleet.spawn[index].copy()
+        self.fence: list[FenceItem] = []  # what the station gave it (:meth:`load_fence`)
         self.climb: tuple[float, float] | None = None  # (target height, vertical speed) of a takeoff or landing
 
     def stream(self, frame: VehicleFrame, source, rate: float, yaw_enu: float, acceleration: bool,
@@ -104,6 +106,13 @@ class DirectVehicle:
         if name not in self.state.params:
             raise ParamError(f"vehicle {self.sysid} has no parameter {name}: it is flown offline, by the physics")
         return self.state.params[name][0]
+
+    async def load_fence(self, items: list[FenceItem], params: dict[str, float]) -> None:
+        """Kept, not enforced: the physics has no autopilot, so the station's watch alone guards the fence."""
+        self.fence = list(items)
+
+    async def held_fence(self) -> list[FenceItem]:
+        return list(self.fence)
 
     async def arm(self) -> None:
         self.state.armed = True

@@ -211,6 +211,9 @@ class MissionExecutor:
         if problems:
             raise MissionError("; ".join(problems))
         self.frames = [v.state.frame(self.scenario.origin) for v in self.vehicles]
+        if self.scenario.geofence is not None:
+            self.progress.phase = "loading the geofence"
+        await self._fences(self.vehicles, self.frames)
         for v, t in zip(self.vehicles, self.types, strict=True):  # no position report faster than the type flies
             v.state.speed_limit = math.sqrt(3) * t.position.max_velocity  # its limit is per axis
         self.progress.phase = PREPARING
@@ -246,6 +249,27 @@ class MissionExecutor:
         await self._wait(lambda: all(v.state.mode == px4.OFFBOARD_MODE for v in self.vehicles), 5.0,
                          "a vehicle did not enter OFFBOARD")
         await self._assemble(np.column_stack([starts[:, :2], heights]))
+
+    async def _fences(self, vehicles: list[Vehicle], frames: list) -> None:
+        """Every vehicle given the mission's geofence and its ``GF_*`` parameters, read back equal, before it arms;
+        any that differs or fails refuses the mission, naming the vehicle. Without a geofence a vehicle's own fence
+        is left as it is, and said: its autopilot enforces it whatever this mission plans."""
+        fence = self.scenario.geofence
+        if fence is None:
+            held = await asyncio.gather(*(v.held_fence() for v in vehicles), return_exceptions=True)
+            for v, items in zip(vehicles, held, strict=True):
+                if isinstance(items, list) and items:
+                    log.warning("vehicle %d holds a fence of %d items that this mission does not know: its autopilot "
+                                "enforces it", v.sysid, len(items), extra={"sysid": v.sysid})
+            return
+        items = fence.items(self.scenario.origin)
+        loaded = await asyncio.gather(*(v.load_fence(items, fence.parameters(float(f.origin_enu[2])))
+                                        for v, f in zip(vehicles, frames, strict=True)), return_exceptions=True)
+        failed = [str(r) for r in loaded if isinstance(r, Exception)]
+        if failed:
+            raise MissionError("the geofence was not loaded: " + "; ".join(failed))
+        log.info("geofence of %d items loaded on %d vehicles, read back equal (%s on a breach)", len(items),
+                 len(vehicles), fence.action)
 
     async def _assemble(self, points: np.ndarray) -> None:
         """Hold every vehicle at its formation start point until it is there. PX4's take-off drifts sideways and its
@@ -581,6 +605,11 @@ class MissionExecutor:
         way = velocity if np.linalg.norm(velocity) > 1.0 else toward
         way = way / max(float(np.linalg.norm(way)), 1e-9)
         point = vehicle.state.world_state(vehicle.state.frame(self.scenario.origin), now)[:3]
+        fence = self.scenario.fence
+        if fence is not None and (inside := float(fence.horizontal(point))) < self.scenario.safety_distance:
+            return (f"it stands {inside:.1f} m inside the geofence's walls, nearer than the safety distance "
+                    f"{self.scenario.safety_distance:g} m" if inside >= 0 else
+                    f"it stands {-inside:.1f} m outside the geofence")
         size = sizes([*self._flying_types(), vtype])
         widest = float(minimum(size, self.scenario.separation_margin, np.arange(len(size) - 1),
                                np.full(len(size) - 1, len(size) - 1)).max(initial=0.0))
@@ -594,6 +623,8 @@ class MissionExecutor:
         cannot is told to hold and stays out, the others flying on."""
         height = float(np.nanmean(self._states(clock.now())[self.present, 2]))
         try:
+            vehicle = newcomer.vehicle
+            await self._fences([vehicle], [vehicle.state.frame(self.scenario.origin)])
             await newcomer.take_off(self.scenario.origin, height, self._amsl(height), self.settings.setpoint_rate,
                                     self.settings.acceleration_feed_forward,
                                     Shaping.of(newcomer.vtype, self.station_loop), self.errors, self.track,

@@ -15,6 +15,7 @@ from typing import Protocol
 import numpy as np
 
 from gcs.core.frames import VehicleFrame
+from gcs.core.geofence import FenceItem
 from gcs.core.scenario import GeodeticOrigin
 from gcs.core.setpoints import FormationErrors, Shaping, Source
 
@@ -69,6 +70,10 @@ class Vehicle(Protocol):
                shaping: Shaping, formation: FormationErrors | None) -> Stream: ...
 
     async def read_param(self, name: str) -> float: ...
+
+    async def load_fence(self, items: list[FenceItem], params: dict[str, float]) -> None: ...
+
+    async def held_fence(self) -> list[FenceItem]: ...
 
     async def arm(self) -> None: ...
 

@@ -116,7 +116,7 @@ def start_shape(start: np.ndarray, direction: np.ndarray, offsets: np.ndarray) -
 
 def fits(scenario: Scenario, points: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """Whether the nominal formation keeps the safety distance plus the buffer at points (..., 3)."""
-    if not scenario.obstacles:
+    if not scenario.obstacles and scenario.fence is None:
         return np.ones(points.shape[:-1], dtype=bool)
     return scenario.clearance(points[..., None, :] + offsets).min(axis=-1) >= scenario.safety_distance + BUFFER
 
