@@ -18,6 +18,36 @@ def _address(address: tuple) -> str:
     return ":".join(map(str, address))
 
 
+def charge(text: str) -> tuple[int | None, float]:
+    """``--battery``'s value: ``PCT`` for every vehicle, or ``SYSID=PCT`` for one."""
+    sysid, _, pct = text.rpartition("=")
+    try:
+        out = (int(sysid) if sysid else None, float(pct))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected PCT or SYSID=PCT, e.g. 3=25") from None
+    if not 0 < out[1] <= 100:
+        raise argparse.ArgumentTypeError(f"{text!r}: the charge must be above 0 and at most 100 %")
+    return out
+
+
+def with_charges(config, charges: list[tuple[int | None, float]]):
+    """The fleet file's config with ``--battery``'s charges: one without a sysid for the whole fleet, the others
+    for their vehicles (a sysid the fleet lacks is an error)."""
+    from sim_bridge.fleet import FleetConfigError
+
+    vehicles = {v.sysid: v for v in config.vehicles}
+    update: dict = {}
+    for sysid, pct in charges:
+        if sysid is None:
+            update["battery"] = pct
+        elif sysid not in vehicles:
+            raise FleetConfigError(f"--battery {sysid}={pct:g}: the fleet has no vehicle {sysid} "
+                                   f"(its sysids: {', '.join(map(str, vehicles))})")
+        else:
+            vehicles[sysid] = vehicles[sysid].model_copy(update={"battery": pct})
+    return config.model_copy(update=update | {"vehicles": list(vehicles.values())})
+
+
 def run_fleet(args: argparse.Namespace) -> int:
     """Serve the fleet until SIGINT/SIGTERM (or --duration); print where each vehicle talks."""
     import signal
@@ -28,6 +58,7 @@ def run_fleet(args: argparse.Namespace) -> int:
 
     try:
         config, scenario = load_fleet(args.fleet)
+        config = with_charges(config, args.battery)
         compile_kernels()
         fleet = SimFleet(config, scenario, base_port=args.base_port)
     except (FleetConfigError, VehicleConfigError) as exc:
@@ -45,10 +76,10 @@ def run_fleet(args: argparse.Namespace) -> int:
     else:
         print("sim-bridge: ports per_vehicle: each vehicle on its own socket; a udpin link per vehicle, one for all "
               "where they send to one port, or a udpout link to each vehicle's socket")
-    print(f"{'sysid':>5} {'type':<8} {'listens on':<21} {'sends to':<21} {'home (lat, lon, alt)'}")
-    for v, ep, home in zip(config.vehicles, fleet.endpoints, fleet.homes, strict=True):
+    print(f"{'sysid':>5} {'type':<8} {'listens on':<21} {'sends to':<21} {'home (lat, lon, alt)':<35} battery")
+    for v, ep, home, share in zip(config.vehicles, fleet.endpoints, fleet.homes, fleet.battery, strict=True):
         print(f"{v.sysid:>5} {v.type:<8} {_address(ep.transport.address):<21} {_address(ep.transport.remote):<21} "
-              f"{home.lat / 1e7:.7f}, {home.lon / 1e7:.7f}, {home.alt / 1e3:.2f}")
+              f"{f'{home.lat / 1e7:.7f}, {home.lon / 1e7:.7f}, {home.alt / 1e3:.2f}':<35} {share * 100:.0f} %")
     print(f"sim-bridge: serving {fleet.size} vehicles (Ctrl-C stops)", flush=True)  # gcs.core.processes.SERVING
     try:
         stats = runner.run(args.duration)
@@ -84,6 +115,9 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--base-port", type=int, default=None,
                      help="vehicle i sends to this port + i, or all to it with shared ports (default: the file's "
                      "base_port, 14540)")
+    run.add_argument("--battery", type=charge, action="append", default=[], metavar="[SYSID=]PCT",
+                     help="start with this charge (%%): every vehicle, or with SYSID= one of them (repeatable; "
+                     "default: the fleet file's battery, 100)")
     run.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     run.add_argument("--stats", type=Path, default=None,
                      help="on stop, write the link counters and each vehicle's setpoint-stream gaps here (JSON)")

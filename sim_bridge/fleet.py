@@ -42,6 +42,7 @@ GROUND_CONTACT = 0.05  # m above the ground (and of reference above it) that cou
 LANDED_SPEED = 0.5  # m/s: faster than this at ground height is a touch-down still in progress
 IDLE_THROTTLE = 0.1  # armed on the ground the motors idle (PX4's MPC_THR_MIN is 0.12)
 BATTERY_HOVER_MINUTES = 20.0  # minutes of hover a full battery holds: the remaining share falls with throttle
+Charge = Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)]  # % of a full battery
 # how a vehicle follows its reference: the paper's sliding-mode tracker, or PX4's position controller (response.py)
 Response = Literal["sliding_mode", "px4"]
 # per_vehicle: each vehicle its own socket, sending to base_port + i (PX4 SITL's instances); shared: one socket for
@@ -68,6 +69,7 @@ class FleetVehicle(_Strict):
     gcs_port: Port | None = None  # default: base_port + index
     faults: FaultConfig | None = None  # replaces the fleet's faults for this vehicle
     response: Response | None = None  # replaces the fleet's response for this vehicle
+    battery: Charge | None = None  # % charge it starts with; default: the fleet's
 
 
 class FleetConfig(_Strict):
@@ -92,6 +94,7 @@ class FleetConfig(_Strict):
     params: dict[str, float] = {}  # PX4 parameter defaults for every vehicle (e.g. COM_OBL_RC_ACT)
     # default: px4 for a type PX4 flies (its vehicle type has a px4 section), else the sliding-mode tracker
     response: Response | None = None
+    battery: Charge = 100.0  # % charge every vehicle starts with (a vehicle's own battery replaces it)
     estimator_errors: bool = False  # PX4 SITL's estimator offsets and noise in what the vehicles report (docs/px4.md)
     vehicles: Annotated[list[FleetVehicle], Field(max_length=255)] | None = None
 
@@ -199,7 +202,7 @@ class SimFleet:
         self.time_ms = 0
         self.on_ground = np.ones(n, dtype=bool)
         self.throttle = np.zeros((n, 4))
-        self.battery = np.ones(n)
+        self.battery = np.array([(config.battery if v.battery is None else v.battery) / 100.0 for v in vehicles])
         self.colliding = np.zeros(n, dtype=bool)
         self._text_ids = itertools.count(1)
         self.collisions = [0] * n

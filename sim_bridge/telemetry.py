@@ -33,6 +33,10 @@ SENSORS = (ma.MAV_SYS_STATUS_SENSOR_3D_GYRO | ma.MAV_SYS_STATUS_SENSOR_3D_ACCEL 
            | ma.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | ma.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
            | ma.MAV_SYS_STATUS_AHRS | ma.MAV_SYS_STATUS_SENSOR_BATTERY)
 BATTERY_CELLS, CELL_FULL, CELL_EMPTY = 4, 4.2, 3.5  # V: a 4S pack, linear between full and empty
+# PX4's BAT_LOW_THR, BAT_CRIT_THR and BAT_EMERGEN_THR defaults: the share at and below which BATTERY_STATUS reports
+# the charge state
+CHARGE_STATES = ((0.05, ma.MAV_BATTERY_CHARGE_STATE_EMERGENCY), (0.07, ma.MAV_BATTERY_CHARGE_STATE_CRITICAL),
+                 (0.15, ma.MAV_BATTERY_CHARGE_STATE_LOW))
 PWM_DISARMED, PWM_MIN, PWM_MAX = 900, 1000, 2000  # PX4's PWM_MAIN_DISARM / MIN / MAX defaults
 
 
@@ -128,14 +132,29 @@ def heartbeat(mav, v: View):
                                 v.ap.system_status(v.snap.time_ms / 1e3))
 
 
-def sys_status(mav, v: View):
-    health = SENSORS | (ma.MAV_SYS_STATUS_PREARM_CHECK if v.ap.prearm_ok(v.snap.time_ms / 1e3) else 0)
-    present = SENSORS | ma.MAV_SYS_STATUS_PREARM_CHECK
+def _battery(v: View) -> tuple[float, float, float]:
+    """(remaining share 0-1, pack voltage V, current A) of the vehicle's battery."""
     share = float(v.snap.battery[v.i])
     volts = BATTERY_CELLS * (CELL_EMPTY + (CELL_FULL - CELL_EMPTY) * share)
     current = 1.0 + 40.0 * float(v.snap.throttle[v.i].mean())  # A: avionics plus motors (about 20 A at hover)
+    return share, volts, current
+
+
+def sys_status(mav, v: View):
+    health = SENSORS | (ma.MAV_SYS_STATUS_PREARM_CHECK if v.ap.prearm_ok(v.snap.time_ms / 1e3) else 0)
+    present = SENSORS | ma.MAV_SYS_STATUS_PREARM_CHECK
+    share, volts, current = _battery(v)
     return mav.sys_status_encode(present, present, health, 0, round(volts * 1000), round(current * 100),
                                  round(share * 100), 0, 0, 0, 0, 0, 0)
+
+
+def battery_status(mav, v: View):
+    """PX4's battery message: the same charge as SYS_STATUS, per-cell voltages and the charge state."""
+    share, volts, current = _battery(v)
+    state = next((s for at, s in CHARGE_STATES if share <= at), ma.MAV_BATTERY_CHARGE_STATE_OK)
+    cells = [round(volts / BATTERY_CELLS * 1000)] * BATTERY_CELLS + [0xFFFF] * (10 - BATTERY_CELLS)
+    return mav.battery_status_encode(0, ma.MAV_BATTERY_FUNCTION_ALL, ma.MAV_BATTERY_TYPE_LIPO, 0x7FFF, cells,
+                                     round(current * 100), -1, -1, round(share * 100), 0, state)
 
 
 def attitude(mav, v: View):
@@ -205,6 +224,7 @@ Builder = Callable[[object, View], object]
 STREAMS: dict[int, tuple[Builder, float]] = {
     ma.MAVLINK_MSG_ID_HEARTBEAT: (heartbeat, 1.0),
     ma.MAVLINK_MSG_ID_SYS_STATUS: (sys_status, 5.0),
+    ma.MAVLINK_MSG_ID_BATTERY_STATUS: (battery_status, 0.5),
     ma.MAVLINK_MSG_ID_ATTITUDE: (attitude, 100.0),
     ma.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: (attitude_quaternion, 50.0),
     ma.MAVLINK_MSG_ID_LOCAL_POSITION_NED: (local_position_ned, 30.0),

@@ -14,6 +14,7 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from gcs.core.configfile import load_model
+from gcs.core.energy import Energy
 from gcs.core.geofence import PX4_FENCE_POINTS
 from gcs.core.settings import settings
 
@@ -140,6 +141,21 @@ class Px4Setpoints(_Strict):
                                                         "ahead, for a link with latency (a telemetry radio)")
 
 
+class BatteryUse(_Strict):
+    """The type's default battery use (gcs.core.energy), for a vehicle without logs of its own to learn it from.
+
+    In % of a full battery, the unit PX4 reports the charge in. The defaults are sim_bridge's drain model: a full
+    battery holds 20 minutes of hover (sim_bridge.fleet.BATTERY_HOVER_MINUTES), 100 / 1200 = 0.083 % a second
+    at hover throttle; in forward flight the throttle stays near hover's (the types' drag is small), so a metre
+    flown on at the 8 m/s a formation of these types flies costs 0.083 / 8 = 0.0104 %.
+    """
+
+    per_metre_pct: Positive = Field(0.0104, description="% of a full battery per metre flown horizontally at "
+                                    "mission speed")
+    per_second_pct: Positive = Field(0.0833, description="% per second aloft without flying on (hover, climb, "
+                                     "descent)")
+
+
 class VehicleType(_Strict):
     """One vehicle type: everything the model and controller need, nothing else."""
 
@@ -158,6 +174,13 @@ class VehicleType(_Strict):
         PX4_FENCE_POINTS, description="fence items (polygon vertices and circles) the autopilot stores")
     px4: Px4Setpoints | None = Field(None, description="set for a type PX4's own controllers fly: setpoints are "
                                      "shaped for them and PX4's limits are checked before a flight")
+    battery: BatteryUse = Field(BatteryUse(), description="battery use of a vehicle of this type whose logs have "
+                                "not taught its own")
+
+    @property
+    def energy(self) -> Energy:
+        """The type's default battery use."""
+        return Energy(self.battery.per_metre_pct, self.battery.per_second_pct, f"the {self.name} default")
 
     @property
     def drag(self) -> list[float]:
