@@ -250,8 +250,9 @@ class GroundStation:
             if "SYS_AUTOSTART" not in state.params:  # the airframe, to check the vehicle is of the type a mission says
                 await read_params(vehicle, ["SYS_AUTOSTART"])  # a lossy link: asked again later
                 if "SYS_AUTOSTART" in state.params and state.autopilot == mavlink.MAV_AUTOPILOT_PX4:
-                    # what its position controller flies, checked before a mission
-                    await read_params(vehicle, px4.LIMIT_PARAMS)
+                    # what its position controller flies, and the height its return climbs to (RTL_RETURN_ALT), both
+                    # checked before a mission
+                    await read_params(vehicle, (*px4.LIMIT_PARAMS, "RTL_RETURN_ALT"))
             if state.local_origin is None:  # PX4 sends its EKF origin only when asked, or when it sets one
                 with contextlib.suppress(CommandError):
                     await vehicle.request_message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)

@@ -39,6 +39,7 @@ class DirectState:
     system_status = mavlink.MAV_STATE_STANDBY
     changed_after = 0.0  # it never changes mode or status of its own accord
     speed_limit = float("inf")  # what the physics says is believed, at any speed
+    battery_remaining = None  # the vehicle model keeps no battery: its missions go unchecked for charge
 
     def __init__(self, fleet: DirectFleet, index: int, autostart: int | None):
         self._fleet, self._index = fleet, index

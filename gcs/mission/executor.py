@@ -29,10 +29,12 @@ from collections.abc import Callable
 import numpy as np
 
 from gcs.core import clock, px4
+from gcs.core.energy import Energy
 from gcs.core.formation import FormationVehicle
 from gcs.core.metrics import Mission, json_safe, present_mean, table6
 from gcs.core.scenario import Scenario
 from gcs.core.setpoints import FormationErrors, Shaping
+from gcs.mission import battery
 from gcs.mission.fleet import Station, Vehicle
 from gcs.mission.joining import WAY_CLEARANCE, Newcomer, NewcomerError, beside_the_way, way_blocked
 from gcs.mission.planners import PlannerFactory, PlannerProcess, expected_wait
@@ -76,13 +78,13 @@ class MissionExecutor:
     ``on_snapshot`` every :class:`~gcs.mission.snapshot.MissionSnapshot` (also kept as ``snapshot``).
 
     ``station``: a :class:`~gcs.mission.fleet.Station` (over MAVLink, or the vehicle model offline); ``planner``
-    builds the mission's planner.
+    builds the mission's planner; ``energy``: each vehicle's battery use learned from its logs, by sysid.
     """
 
     def __init__(self, scenario: Scenario, station: Station, settings: MissionSettings,
                  on_state: Callable[[State, str | None], None], land: bool = False,
                  planner: PlannerFactory = PlannerProcess, station_loop: bool = True,
-                 on_snapshot: Callable[[MissionSnapshot], None] | None = None):
+                 on_snapshot: Callable[[MissionSnapshot], None] | None = None, energy: dict[int, Energy] | None = None):
         self.scenario, self.station, self.settings, self.land = scenario, station, settings, land
         self.station_loop = station_loop  # False: the setpoints carry no loop of the station's own (gcs.link.streamer)
         self.on_state, self.on_snapshot, self.make_planner = on_state, on_snapshot, planner
@@ -98,7 +100,7 @@ class MissionExecutor:
         self._pausing: bool | None = None  # asked since the last cycle: to pause (True) or to resume (False)
         self._leaving: set[asyncio.Task] = set()  # each told to hold and its stream stopped
         self.types = scenario.formation.vehicle_types()  # read once: the files may change while it flies
-        self.preflight = Preflight(scenario, station, settings, self.types)
+        self.preflight = Preflight(scenario, station, settings, self.types, energy)
         self.snapshot = MissionSnapshot.first(scenario)
         self.lift, self.frames = 0.0, None
         self.state = State.QUEUED
@@ -457,9 +459,9 @@ class MissionExecutor:
 
     # ------------------------------------------------------------------ leaving
     async def _departures(self, leader: np.ndarray) -> None:
-        """Vehicles lost in flight, and those released, leave the formation and the others close up from the next
-        segment on (the leader at ``leader`` when it starts); with fewer than ``least`` left the mission fails,
-        naming the vehicles lost."""
+        """Vehicles lost in flight, those released and those down to the charge that takes them home with the
+        reserve leave the formation and the others close up from the next segment on (the leader at ``leader`` when
+        it starts); with fewer than ``least`` left the mission fails, naming the vehicles lost."""
         now = clock.now()
         leaving, self._released = self._released, {}
         gone = set()  # lost: no longer told anything
@@ -468,6 +470,8 @@ class MissionExecutor:
             if why is not None:
                 leaving[k] = f"lost: {why}"
                 gone.add(k)
+        home = self._short_of_charge(now, set(leaving))
+        leaving |= home
         if not leaving:
             return
         keep = [k for k in self.present if k not in leaving]
@@ -482,7 +486,7 @@ class MissionExecutor:
             log.warning("vehicle %d left the formation: %s", sysid, why, extra={"sysid": sysid})
             self.progress.departed = (*self.progress.departed,
                                       {"sysid": sysid, "at_s": round(now - self._flight_start, 3), "why": why})
-            task = asyncio.get_running_loop().create_task(self._leave(k, k not in gone))
+            task = asyncio.get_running_loop().create_task(self._leave(k, k not in gone, k in home))
             self._leaving.add(task)
             task.add_done_callback(self._leaving.discard)
         running = next((n for n in self.newcomers if n.phase == "running up"), None)
@@ -491,13 +495,31 @@ class MissionExecutor:
             self.flying = self.flying.model_copy(update={"shape": running.formation.shape})
         await self._close_up(keep, leader)
 
-    async def _leave(self, k: int, answers: bool) -> None:
+    def _short_of_charge(self, now: float, leaving: set[int]) -> dict[int, str]:
+        """The vehicles flying (and not in ``leaving``) whose charge is down to their way home and the reserve
+        (gcs.mission.battery.going_home): why each goes home."""
+        home = {}
+        for k in self.present:
+            v = self.station.vehicles[self.sysids[k]]
+            charge = v.state.battery_remaining
+            here = v.state.world_state(self.frames[k], now)
+            if k in leaving or charge is None or here is None:
+                continue
+            vtype = self.types[k]
+            why = battery.going_home(charge, self.preflight.energy_of(v.sysid, vtype), vtype, v.state.params,
+                                     self.settings, here[:3], self.frames[k].origin_enu)
+            if why is not None:
+                home[k] = why
+        return home
+
+    async def _leave(self, k: int, answers: bool, home: bool = False) -> None:
         """Vehicle ``k`` out of the formation: told to hold where it is if it ``answers`` (a lost one is left to its
-        own failsafe), then its stream stopped."""
+        own failsafe), or to return to its launch point and land (PX4's RTL) if it goes ``home``, then its stream
+        stopped."""
         stream = self.streamers[k]
         stream.hand_over()
         if answers:
-            await self.station.vehicles[self.sysids[k]].set_mode(px4.HOLD)
+            await self.station.vehicles[self.sysids[k]].set_mode(px4.RETURN if home else px4.HOLD)
         await stream.stop()
 
     async def _close_up(self, keep: list[int], leader: np.ndarray) -> None:

@@ -34,6 +34,7 @@ class VehicleView(Protocol):
     changed_after: float  # wall time of the last heartbeat before its latest change of mode or status
     statustexts: Iterable  # (wall time, severity, text), oldest first
     params: dict  # name -> (value, when it arrived)
+    battery_remaining: int | None  # % charge (None: not reported)
     speed_limit: float  # m/s: a position report implying more is not believed (the mission sets its type's)
 
     @property

@@ -1,6 +1,7 @@
 """Whether a fleet can fly a mission now, vehicle by vehicle: heard and trusted, up, a PX4 quadrotor of its
 type's airframe whose limits allow the plan, flying the gains its type's response model was learned with,
-armable, disarmed, and standing at its formation start.
+armable, disarmed, standing at its formation start, and charged to fly the mission home with its reserve
+(gcs.mission.battery).
 
 Every problem of every vehicle is found in one look, so that an operator mends them all before the next try.
 """
@@ -9,16 +10,19 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Mapping
 
 import numpy as np
 from pymavlink.dialects.v20.common import MAV_AUTOPILOT_PX4, MAV_STATE_BOOT, MAV_STATE_UNINIT, MAV_TYPE_QUADROTOR
 
 from gcs.core import clock, px4
+from gcs.core.energy import Energy
 from gcs.core.formation import Formation, FormationVehicle, assign_slots
 from gcs.core.methods import model_file, predictor_of
 from gcs.core.scenario import Scenario, too_close
 from gcs.core.settings import settings
 from gcs.core.vehicle_types import VehicleType
+from gcs.mission import battery
 from gcs.mission.fleet import Station, VehicleView
 from gcs.mission.settings import MissionSettings
 from gcs.mission.watch import lost
@@ -30,8 +34,11 @@ GAIN_TOLERANCE = 1e-3  # relative: PX4 keeps its gains as float32 (0.95 reads 0.
 class Preflight:
     """The checks of one mission's vehicles against its scenario and settings."""
 
-    def __init__(self, scenario: Scenario, station: Station, settings: MissionSettings, types: list[VehicleType]):
+    def __init__(self, scenario: Scenario, station: Station, settings: MissionSettings, types: list[VehicleType],
+                 energy: Mapping[int, Energy] | None = None):
+        """``energy``: the battery use learned from each vehicle's logs, by sysid (one without: its type's)."""
         self.scenario, self.station, self.settings, self.types = scenario, station, settings, types
+        self.energy = dict(energy or {})
         self.sysids = [v.sysid for v in scenario.formation.vehicles]
         self.learned_gains = learned_gains(scenario, types)
 
@@ -41,7 +48,7 @@ class Preflight:
         for sysid, vtype in zip(self.sysids, self.types, strict=True):
             v = self.station.vehicles.get(sysid)  # one not heard is the checks' to report
             if v is not None:
-                await px4.read_params(v, self.learned_gains.get(vtype.name, {}))
+                await px4.read_params(v, [*self.learned_gains.get(vtype.name, {}), "RTL_RETURN_ALT"])
 
     def assigned(self) -> Scenario:
         """The scenario with a shape's slots given to the vehicles by the least total distance from where they stand
@@ -78,6 +85,10 @@ class Preflight:
     def vehicle(self, sysid: int, vtype: VehicleType) -> list[str]:
         """Vehicle ``sysid``'s problems flying a ``vtype`` from where it stands (one joining in flight)."""
         return self._vehicle(sysid, None, vtype, clock.now())
+
+    def energy_of(self, sysid: int, vtype: VehicleType) -> Energy:
+        """Vehicle ``sysid``'s battery use: learned from its logs, else its type's default."""
+        return self.energy.get(sysid) or vtype.energy
 
     def too_close(self, formation: Formation, vehicle: FormationVehicle, types: dict[str, VehicleType]) -> list[str]:
         """Where ``vehicle`` at its offset would be nearer one of ``formation``'s (of ``types``, by name) than their
@@ -126,7 +137,21 @@ class Preflight:
         if gap > self.settings.start_tolerance:
             problems.append(f"vehicle {sysid} is {gap:.1f} m from its formation start "
                             f"({start[0]:.1f}, {start[1]:.1f}), more than {self.settings.start_tolerance} m")
-        return problems
+        short = self._short_of_charge(sysid, st, vtype, pos[:3] if start is None else start, frame.origin_enu)
+        return problems + ([short] if short else [])
+
+    def _short_of_charge(self, sysid: int, st: VehicleView, vtype: VehicleType, start: np.ndarray,
+                         home: np.ndarray) -> str | None:
+        """Why the vehicle's charge cannot fly the mission from ``start`` and home with the reserve (a vehicle that
+        reports no charge goes unchecked)."""
+        if st.battery_remaining is None:
+            return None
+        energy = self.energy_of(sysid, vtype)
+        s = self.scenario
+        end = np.asarray(s.target) + (start - np.asarray(s.formation.leader_start))
+        height = max(float(start[2]), float(home[2]) + self.settings.takeoff_altitude)
+        need = battery.mission_need(energy, vtype, st.params, self.settings, start, height, end, home)
+        return battery.refusal(sysid, st.battery_remaining, *need, energy, self.settings)
 
     def _beyond_limits(self, sysid: int, st: VehicleView, vtype: VehicleType) -> list[str]:
         """Where this mission's plan for a type PX4 flies goes past the limits the vehicle reported (MPC_*)."""

@@ -27,5 +27,9 @@ class MissionSettings(BaseModel):
     settle_time: Positive = 5.0  # s after the leader arrives for every vehicle to reach its final point
     plan_lead: Annotated[float, Field(gt=0, lt=0.1)] = 0.08  # s before a segment ends that the next is planned
     stale_after: Positive = 0.5  # s a late plan may leave the streams on the last planned point
+    # % of a full battery each vehicle must still have on landing (PX4's BAT_LOW_THR is 15 %, BAT_CRIT_THR 7 %):
+    # preflight refuses a mission that would leave less, and in flight a vehicle down to it leaves for home
+    battery_reserve_pct: Annotated[float, Field(ge=0, lt=100)] = 15.0
+    battery_detour: Annotated[float, Field(ge=1, le=5)] = 1.3  # the way to the target, for its battery: straight x this
     command_timeout: Positive = 0.5  # s per try (MAVSDK's for PX4)
     command_retries: Annotated[int, Field(ge=1, le=20)] = 4

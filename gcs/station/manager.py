@@ -11,12 +11,15 @@ a process below the streams' priority, in one step, so that neither the document
 for it comes back to hold this process's GIL (concurrent uploads would stall the setpoint streams); every
 other call to the store runs on one thread of its own, in the order made, so that a read sees
 every write made before it. A mission's end is stored with its result, after the
-.tlog and result.json are written: what reads completed has its record.
+.tlog and result.json are written: what reads completed has its record. Then each vehicle's battery use is learned
+from the .tlog (gcs.logs.battery) and stored, and a mission's preflight and flight judge its vehicles' charge by the
+median of their latest flights (their type's default for a vehicle without).
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import functools
 import logging
 import threading
@@ -24,10 +27,13 @@ from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from pathlib import Path
 
 from gcs.core import clock, px4
+from gcs.core.energy import Energy
 from gcs.core.plots import plot_mission
 from gcs.core.scenario import Scenario, parse_scenario
 from gcs.core.vehicle_types import load_vehicle_types
 from gcs.link.station import GroundStation
+from gcs.logs.battery import battery_use
+from gcs.logs.flight import LogError
 from gcs.logs.tlog import TlogRecorder
 from gcs.mission.executor import MissionExecutor
 from gcs.mission.planners import PlannerFactory, PlannerProcess
@@ -140,9 +146,12 @@ class MissionManager:
         if taken:
             raise MissionConflictError(f"vehicles of this mission fly mission {', '.join(taken)}")
         view = LiveMission(MissionSnapshot.first(scenario))
+        learned = await self.stored(self.store.battery_use, [v.sysid for v in scenario.formation.vehicles])
+        energy = {sysid: Energy(per_metre, per_second, f"learned from its {n} logged flight{'s' * (n > 1)}")
+                  for sysid, (per_metre, per_second, n) in learned.items()}
         ex = MissionExecutor(scenario, self.station, self.settings, functools.partial(self._transition, mission_id),
                              land=row["options"].get("land", False), planner=self.planner,
-                             station_loop=self.station_loop, on_snapshot=view.add)
+                             station_loop=self.station_loop, on_snapshot=view.add, energy=energy)
         problems = ex.check()
         if problems:
             raise MissionConflictError("; ".join(problems))
@@ -188,6 +197,20 @@ class MissionManager:
         await self.stored(self.store.finish, mission_id, ex.state.value, ex.reason, ex.result, str(recorder.path))
         self._log_transition(mission_id, ex.state.value, ex.reason)
         mission_log.close()
+        await self._learn_battery_use(mission_id, recorder.path)
+
+    async def _learn_battery_use(self, mission_id: str, path: Path) -> None:
+        """Each vehicle's battery use in the mission's log, kept for its next preflight (gcs.logs.battery)."""
+        try:
+            fits = await asyncio.to_thread(battery_use, path)
+        except LogError as exc:
+            log.warning("mission %s: no battery use learned from its log: %s", mission_id, exc,
+                        extra={"mission": mission_id})
+            return
+        if fits:
+            await self.stored(self.store.add_battery_use, mission_id,
+                              [{k: v for k, v in dataclasses.asdict(f).items() if k != "residual"}
+                               for f in fits.values()])
 
     def _plot_later(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder) -> None:
         if ex.mission is None or not self.plots:

@@ -1,4 +1,5 @@
-"""Missions, their state transitions, results and recordings in SQLite (SQLAlchemy 2).
+"""Missions, their state transitions, results and recordings in SQLite (SQLAlchemy 2), and each vehicle's battery
+use learned from the missions it flew.
 
 A mission row is written when it is uploaded and on every transition, so a ground station
 that stops at any moment leaves a truthful record: at start-up, every mission that was in
@@ -20,12 +21,13 @@ import logging
 import uuid
 from pathlib import Path
 
-from sqlalchemy import JSON, DateTime, ForeignKey, String, Text, create_engine, event, func, select, text
+from sqlalchemy import JSON, DateTime, Float, ForeignKey, String, Text, create_engine, event, func, select, text
 from sqlalchemy.exc import DatabaseError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
 
 LIVE_STATES = ("preflight", "flying", "paused")
 SUMMARY = ("id", "name", "state", "created_at", "reason", "recording", "options")  # what a list shows of each
+BATTERY_FLIGHTS = 10  # a vehicle's latest flights its battery use is the median of: an older pack is another pack
 log = logging.getLogger(__name__)
 
 
@@ -62,6 +64,21 @@ class TransitionRow(Base):
     state: Mapped[str] = mapped_column(String(20))
     at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=_now)
     reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+
+
+class BatteryRow(Base):
+    """One vehicle's battery use in one mission's log (gcs.logs.battery.BatteryFit)."""
+
+    __tablename__ = "battery_use"
+    id: Mapped[int] = mapped_column(primary_key=True, autoincrement=True)
+    sysid: Mapped[int] = mapped_column(index=True)
+    mission_id: Mapped[str] = mapped_column(ForeignKey("missions.id"))
+    at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=_now)
+    per_metre: Mapped[float] = mapped_column(Float)  # %/m
+    per_second: Mapped[float] = mapped_column(Float)  # %/s
+    metres: Mapped[float] = mapped_column(Float)
+    seconds: Mapped[float] = mapped_column(Float)
+    fall: Mapped[float] = mapped_column(Float)  # %
 
 
 def _refused(path: Path, why: str) -> StoreError:
@@ -142,6 +159,23 @@ class Store:
                              .limit(limit).offset(offset)).all()
         return total, [dict(zip(SUMMARY, r, strict=True)) | {"created_at": r.created_at.isoformat()} for r in rows]
 
+    def add_battery_use(self, mission_id: str, fits: list[dict]) -> None:
+        """What a mission's log taught of its vehicles' battery use: dicts of BatteryRow's fields."""
+        with Session(self.engine) as s:
+            s.add_all(BatteryRow(mission_id=mission_id, **f) for f in fits)
+            s.commit()
+
+    def battery_use(self, sysids: list[int]) -> dict[int, tuple[float, float, int]]:
+        """Per sysid with logged flights: the median %/m and %/s of its latest BATTERY_FLIGHTS, and how many."""
+        out = {}
+        with Session(self.engine) as s:
+            for sysid in sysids:
+                rows = s.execute(select(BatteryRow.per_metre, BatteryRow.per_second).where(BatteryRow.sysid == sysid)
+                                 .order_by(BatteryRow.id.desc()).limit(BATTERY_FLIGHTS)).all()
+                if rows:
+                    out[sysid] = (_median([r[0] for r in rows]), _median([r[1] for r in rows]), len(rows))
+        return out
+
     @staticmethod
     def _dict(r: MissionRow) -> dict:
         return {"id": r.id, "name": r.name, "state": r.state, "created_at": r.created_at.isoformat(),
@@ -149,6 +183,12 @@ class Store:
                 "options": r.options,
                 "transitions": [{"state": t.state, "at": t.at.isoformat(), "reason": t.reason}
                                 for t in r.transitions]}
+
+
+def _median(values: list[float]) -> float:
+    values = sorted(values)
+    mid = len(values) // 2
+    return values[mid] if len(values) % 2 else 0.5 * (values[mid - 1] + values[mid])
 
 
 def _wal(connection, _record) -> None:

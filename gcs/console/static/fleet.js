@@ -29,13 +29,22 @@ export function signingDetail(v) {
     + (last ? `, the last as ${last.reason} at ${new Date(last.at * 1000).toLocaleTimeString()}` : "");
 }
 
-// key, header, the value sorted by (numbers sort numerically, null last), the cell's text (and title, if any)
+// PX4's BAT_LOW_THR and BAT_CRIT_THR defaults (%): a charge at or below them is shown low, or critical
+export const BATTERY_LOW = 15, BATTERY_CRITICAL = 7;
+
+export function batteryTone(v) {
+  if (v.battery_pct === null || v.battery_pct === undefined) return "";
+  return v.battery_pct <= BATTERY_CRITICAL ? "critical" : v.battery_pct <= BATTERY_LOW ? "low" : "";
+}
+
+// key, header, the value sorted by (numbers sort numerically, null last), the cell's text (and title and tone, if
+// any: the tone is the cell's data-tone, which the style sheet colours)
 export const COLUMNS = [
   { key: "sysid", label: "Sysid", value: (v) => v.sysid, text: (v) => String(v.sysid) },
   { key: "type", label: "Type", value: (v) => v.type, text: (v) => v.type || "-" },
   { key: "state", label: "State", value: stateText, text: stateText },
   { key: "mode", label: "Mode", value: (v) => v.mode, text: (v) => v.mode },
-  { key: "battery", label: "Battery (%)", value: (v) => v.battery_pct, text: (v) => (v.battery_pct === null ? "-" : String(v.battery_pct)) },
+  { key: "battery", label: "Battery (%)", value: (v) => v.battery_pct, text: (v) => (v.battery_pct === null ? "-" : String(v.battery_pct)), tone: batteryTone },
   { key: "loss", label: "Loss (%)", value: (v) => (v.packet_loss === null ? null : 100 * v.packet_loss), text: (v) => (v.packet_loss === null ? "-" : fmt(100 * v.packet_loss)) },
   { key: "heard", label: "Heard (s ago)", value: (v) => v.heartbeat_age_s, text: (v) => (v.heartbeat_age_s === null ? "never" : fmt(v.heartbeat_age_s)) },
   { key: "error", label: "Error (m)", value: (v) => v.tracking_error_m, text: (v) => fmt(v.tracking_error_m, 2) },
@@ -133,6 +142,8 @@ export class FleetTable {
         if (r.text[col.key] !== text) { r.text[col.key] = text; r.cells[col.key].textContent = text; }
         const title = col.title && col.title(v);
         if (title && r.cells[col.key].title !== title) r.cells[col.key].title = title;
+        const tone = col.tone ? col.tone(v) : "";
+        if ((r.cells[col.key].dataset.tone || "") !== tone) r.cells[col.key].dataset.tone = tone;
       }
       if (r.lost !== v.lost) { r.lost = v.lost; r.tr.classList.toggle("lost", v.lost); }
     }
