@@ -25,3 +25,4 @@ mission:  # gcs/mission/settings.py explains every field
   lost_timeout: 3.0  # s without a heartbeat; on lossy links raise it (at 10 % loss, 3 s misfires 0.1 % a second)
   # min_vehicles: 12  # fly on with this many after others are lost or released, the rest closing up (unset: all)
   formation_limit: 5.0
+  battery_reserve_pct: 15.0  # % left on landing; a vehicle down to its way home plus this leaves for home
