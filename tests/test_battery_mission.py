@@ -107,3 +107,32 @@ def test_a_vehicle_at_its_reserve_returns_home_and_the_others_fly_on(tmp_path):
     assert ex.result["min_separation_excess_m"] >= 0.0
     final = np.asarray(OPEN4.target) + ex.flying.offsets
     assert np.linalg.norm(ex.mission.state[-1, ex.present, :3] - final, axis=1).max() <= OPEN4.planner.arrival_tolerance
+
+
+@pytest.mark.slow
+def test_a_vehicle_at_its_reserve_still_goes_home_when_the_mission_cannot_fly_on_without_it(tmp_path):
+    """Every vehicle is needed (no min_vehicles): vehicle 3 at its reserve ends the mission, the others hold where
+    they are, and vehicle 3 returns home and lands instead of holding with them."""
+    async def main():
+        async with VirtualRig(OPEN4, tmp_path, charge=lambda _: CYCLE, fleet=_fleet(16.8), plots=False) as rig:
+            store = rig.manager.store
+            earlier = store.add("earlier", {}, {})
+            store.add_battery_use(earlier, [{"sysid": LOW, "per_metre": 0.002, "per_second": 0.017, "metres": 900.0,
+                                             "seconds": 60.0, "fall": 3.0}])
+            await rig.introduced()
+            mission = await rig.manager.upload(DOCUMENT)
+            await rig.manager.start(mission)
+            ex = rig.manager.live[mission]
+            await ex.start()
+            low = rig.station.vehicles[LOW].state
+            async with asyncio.timeout(120.0):  # s: it lands and disarms at home
+                while low.armed:
+                    await asyncio.sleep(0.5)
+            i = rig.fleet.sysids.index(LOW)
+            others = {s: rig.station.vehicles[s].state for s in rig.fleet.sysids if s != LOW}
+            return ex, rig.fleet.physics.state[i, :3].copy(), rig.fleet.spawn[i].copy(), others
+
+    ex, landed, launch, others = clock.run_virtual(main)
+    assert ex.state == State.FAILED and re.search(r"vehicle 3 battery: 1[45] % left", ex.reason), ex.reason
+    assert np.linalg.norm(landed[:2] - launch[:2]) < 0.5 and abs(landed[2] - launch[2]) < 0.05  # as in RTL above
+    assert all(s.armed and s.mode_name == "Hold" for s in others.values()), {k: s.mode_name for k, s in others.items()}

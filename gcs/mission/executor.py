@@ -99,6 +99,7 @@ class MissionExecutor:
         self.newcomers: list[Newcomer] = []  # every vehicle asked to join, in order (joining.Newcomer)
         self._pausing: bool | None = None  # asked since the last cycle: to pause (True) or to resume (False)
         self._leaving: set[asyncio.Task] = set()  # each told to hold and its stream stopped
+        self._homeward: set[int] = set()  # sysids short of charge when the mission failed: they return at its end
         self.types = scenario.formation.vehicle_types()  # read once: the files may change while it flies
         self.preflight = Preflight(scenario, station, settings, self.types, energy)
         self.snapshot = MissionSnapshot.first(scenario)
@@ -476,6 +477,7 @@ class MissionExecutor:
             return
         keep = [k for k in self.present if k not in leaving]
         if len(keep) < self.least:
+            self._homeward = {self.sysids[k] for k in home}  # the mission ends, and those still go home
             for k, why in leaving.items():
                 log.warning("vehicle %d %s", self.sysids[k], why, extra={"sysid": self.sysids[k]})
             raise MissionError("; ".join(f"vehicle {self.sysids[k]} {why}" for k, why in leaving.items())
@@ -757,11 +759,15 @@ class MissionExecutor:
                              "the formation did not land and disarm")
 
     async def _safe(self, landing: bool) -> None:
-        """Every vehicle that answers to hold (or land); a lost one is left to its own failsafe."""
+        """Every vehicle that answers to hold (or land), one short of charge home; a lost one is left to its own
+        failsafe."""
         now = clock.now()
         connected = [v for v in self.vehicles if lost(v.state, now, self.settings.lost_timeout) is None]
         if self.state == State.FLYING or any(v.state.armed for v in connected):
-            action = (lambda v: v.land()) if landing else (lambda v: v.set_mode(px4.HOLD))
+            stay = (lambda v: v.land()) if landing else (lambda v: v.set_mode(px4.HOLD))
+
+            def action(v):
+                return v.set_mode(px4.RETURN) if v.sysid in self._homeward else stay(v)
             self._hand_over()
             await asyncio.gather(*(action(v) for v in connected), return_exceptions=True)
         self.track.stop()
