@@ -72,3 +72,21 @@ def test_bad_fleet_files_name_the_field(tmp_path, doc, field):
     # what the fleet itself checks (the types, the ports its vehicles take) names the field, not the file
     assert str(path) in str(exc.value) or field.startswith(("vehicles.0.type", "base_port"))
     assert field in str(exc.value)
+
+
+def test_battery_charges_from_the_command_line_set_the_fleet_or_one_vehicle_and_refuse_what_is_not_one():
+    import argparse
+
+    from sim_bridge.cli import charge, with_charges
+    from sim_bridge.fleet import FleetConfig, FleetConfigError
+
+    config = FleetConfig.model_validate({"name": "x", "vehicles": [
+        {"sysid": 1, "type": "quad_a", "spawn": [0, 0, 0]}, {"sysid": 2, "type": "quad_b", "spawn": [3, 0, 0]}]})
+    both = with_charges(config, [charge("60"), charge("2=25")])
+    assert both.battery == 60.0 and [v.battery for v in both.vehicles] == [None, 25.0]
+    with pytest.raises(FleetConfigError, match="the fleet has no vehicle 7 \\(its sysids: 1, 2\\)"):
+        with_charges(config, [charge("7=20")])
+    for bad, words in (("0", "above 0 and at most 100"), ("101", "above 0 and at most 100"),
+                       ("a=3", "expected PCT or SYSID=PCT")):
+        with pytest.raises(argparse.ArgumentTypeError, match=words):
+            charge(bad)
