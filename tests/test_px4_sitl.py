@@ -262,3 +262,28 @@ def test_px4_fleet_returns_home_after_a_mission(px4_fleet, station):
         miss = float(np.linalg.norm(np.array(v["position_ned"][:2]) - launch[v["sysid"]]))
         print(f"vehicle {v['sysid']} landed {miss:.2f} m from its launch point")
         assert miss <= 2.0
+
+
+def test_px4_fleet_flies_a_fenced_mission_with_the_fence_loaded_on_every_vehicle(px4_fleet, station, tmp_path):
+    """SHORT inside a geofence (a square, a circle excluded beside the way, a 20 m ceiling, land on a breach): the
+    station loads the fence on both PX4 vehicles before they arm and reads it back equal; the flight keeps the
+    safety distance inside it, and PX4, enforcing the same fence, never takes over (its GF_ACTION leaves OFFBOARD,
+    which would have failed the mission)."""
+    doc = SHORT | {"geofence": {"inclusion": [[-8, -8], [38, -8], [38, 38], [-8, 38]], "max_altitude": 20,
+                                "exclusions": [{"center": [22.0, 8.0], "radius": 2.0}], "action": "land"}}
+    fleet = px4_fleet(parse_scenario(doc))
+    gcs = station(fleet.ports)
+    until(lambda: ready(gcs.vehicles(), 2), READY_TIMEOUT, "the two PX4 vehicles were not ready")
+    mission = gcs.http.post("/missions", json=doc).json()["id"]
+    assert gcs.http.post(f"/missions/{mission}/start").status_code == 202
+    m = until(lambda: (m := gcs.http.get(f"/missions/{mission}").json())["state"] not in ("queued", "preflight",
+                                                                                         "flying") and m,
+              120, "the mission did not end")
+    assert m["state"] == "completed", m["reason"]
+    result = m["result"]
+    print("fenced on PX4:", {k: result[k] for k in ("min_geofence_margin_m", "tracking_error_m", "reached_target")})
+    assert result["reached_target"] and not result["left_geofence"]
+    assert result["min_geofence_margin_m"] >= parse_scenario(doc).safety_distance
+    log = (tmp_path / "runs" / mission / "mission.log").read_text()
+    items = len(parse_scenario(doc).geofence.items(parse_scenario(doc).origin))
+    assert f"geofence of {items} items loaded on 2 vehicles, read back equal (land on a breach)" in log, log[-2000:]
