@@ -189,7 +189,7 @@ def test_the_endpoints_answer_a_timeline_or_a_4xx_saying_why(tmp_path):
             r = api.post("/replays", content=tlog.read_bytes(), headers={"content-type": "text/plain"})
             assert r.status_code == 415 and "application/octet-stream" in r.json()["detail"]
             r = api.post("/replays", content=b"", headers=octet)
-            assert r.status_code == 400 and "empty" in r.json()["detail"]
+            assert r.status_code == 422 and "empty" in r.json()["detail"]
             r = api.post("/replays", content=b"PK\x03\x04 not a log at all" * 100, headers=octet)
             assert r.status_code == 422 and r.json()["detail"].startswith("not a .tlog")
             r = api.post("/replays", content=bytes(MAX_UPLOAD + 1), headers=octet)

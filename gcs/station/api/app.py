@@ -394,20 +394,19 @@ async def get_replay(mission_id: str, manager: Manager):
                                         manager.settings.lost_timeout))
 
 
-@router.post("/replays", summary="A .tlog from elsewhere as a timeline to scrub",
+@router.post("/replays", summary="A .tlog from elsewhere as a timeline to scrub", operation_id="replay_upload",
              description=REPLAY_DOC + " The positions are in the local frame of the first vehicle whose home the "
                                       "log gives; the events come from the log alone. Nothing is stored.",
              openapi_extra={"requestBody": {"required": True, "content": {"application/octet-stream": {}}}},
-             responses={400: {"description": "an empty body"},
-                        413: {"description": f"larger than {MAX_UPLOAD >> 20} MiB"},
+             responses={413: {"description": f"larger than {MAX_UPLOAD >> 20} MiB"},
                         415: {"description": "not application/octet-stream"},
-                        422: {"description": "not a .tlog, or one that holds no vehicle positions"}})
+                        422: {"description": "an empty body, not a .tlog, or one that holds no vehicle positions"}})
 async def post_replay(request: Request, manager: Manager):
     if (request.headers.get("content-type") or "").split(";")[0].strip() != "application/octet-stream":
         raise HTTPException(415, "send the .tlog (or .tlog.gz) as application/octet-stream")
     body = await _body(request, MAX_UPLOAD, "log")
     if not body:
-        raise HTTPException(400, "the body is empty: send the .tlog's bytes")
+        raise HTTPException(422, "the body is empty: send the .tlog's bytes")
     return await _timeline(manager.work(upload_timeline, body, manager.settings.lost_timeout))
 
 
