@@ -577,6 +577,43 @@ def test_token_is_asked_once_and_kept_for_the_tab(browser, tmp_path):
         server.stop_thread()
 
 
+def test_an_uploaded_fenced_scenario_draws_its_geofence_dashed_red_on_the_map(browser, tmp_path):
+    """fenced.yaml uploaded from the page: selected, the map draws the notched inclusion polygon, the excluded
+    circle and square in the fence's red, and the browser logs no error."""
+    from gcs.core.settings import find_scenario
+    from gcs.station.config import ServeConfig
+    from gcs.station.serve import Server
+
+    port = free_port_block(1)
+    server = Server(ServeConfig(api={"host": "127.0.0.1", "port": port}, database=tmp_path / "gcs.sqlite",
+                                runs=tmp_path / "runs"), token=None).start_thread()
+    c = Console(browser, console_url(port))
+    try:
+        c.upload(path=find_scenario("fenced"))
+        c.uploaded_id()  # and selected, as an upload is
+        c.page.wait_for_function("document.getElementById('scene-name').textContent.includes('fenced')",
+                                 timeout=10_000)
+        c.page.wait_for_timeout(500)  # the next frame drawn with the scene
+        red = c.page.evaluate("""() => {
+            const cv = document.getElementById('map'), g = cv.getContext('2d');
+            const px = g.getImageData(0, 0, cv.width, cv.height).data;
+            let n = 0;
+            for (let i = 0; i < px.length; i += 4) {
+              const [r, g2, b] = [px[i], px[i + 1], px[i + 2]];
+              if (Math.abs(r - 0xf8) < 12 && Math.abs(g2 - 0x51) < 24 && Math.abs(b - 0x49) < 24) n++;
+            }
+            return n / (cv.width * cv.height);
+        }""")
+        c.shot("13-geofence.png")
+        # the dashes of ~600 m of wall and the filled exclusions: more than 0.2 % of the map's pixels, where a map
+        # without a fence draws none in that red (lost vehicles are drawn in it, and none flies here)
+        assert red > 0.002, red
+        assert not c.errors, c.errors
+    finally:
+        c.close()
+        server.stop_thread()
+
+
 def test_console_files_ship_with_the_package():
     """A non-editable install has them: setuptools' package data names every file type the console has."""
     import tomllib
