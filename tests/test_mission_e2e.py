@@ -33,8 +33,8 @@ VEHICLES = 4
 class Rig:
     """sim-bridge fleet + gcs serve, as child processes, with an HTTP client on the API."""
 
-    def __init__(self, tmp: Path):
-        self.tmp, self.base = tmp, free_port_block(VEHICLES)
+    def __init__(self, tmp: Path, token: str = ""):
+        self.tmp, self.base, self.token = tmp, free_port_block(VEHICLES), token  # token: "" opens the API
         self.api_port = free_port_block(1)
         vehicles = [{"sysid": v["sysid"], "type": v["type"], "spawn": (np.asarray(v["offset"][:2] + [0.0])).tolist()}
                     for v in yaml.safe_load(PAPER_SCENARIO.read_text())["formation"]["vehicles"]]
@@ -52,13 +52,14 @@ class Rig:
         self.start_gcs()
 
     def start_gcs(self) -> None:
-        env = os.environ | {"GCS_API_TOKEN": ""}
+        env = os.environ | {"GCS_API_TOKEN": self.token}
         with open(self.tmp / "gcs.err", "ab") as err:
             self.gcs = subprocess.Popen([str(BIN / "gcs"), "serve", "--config", str(self.tmp / "gcs.yaml")],
                                         stdout=subprocess.DEVNULL, stderr=err, env=env)
         if getattr(self, "http", None) is not None:
             self.http.close()
-        self.http = httpx.Client(base_url=f"http://127.0.0.1:{self.api_port}/api/v1", timeout=20)
+        self.http = httpx.Client(base_url=f"http://127.0.0.1:{self.api_port}/api/v1", timeout=20,
+                                 headers={"Authorization": f"Bearer {self.token}"} if self.token else None)
         self.until(lambda: self._answers(), 60, "the API did not start")
 
     def _answers(self) -> bool:
@@ -91,8 +92,8 @@ class Rig:
 def rig(tmp_path):
     rigs = []
 
-    def make() -> Rig:
-        rigs.append(Rig(tmp_path))
+    def make(token: str = "") -> Rig:
+        rigs.append(Rig(tmp_path, token))
         return rigs[-1]
     yield make
     for r in rigs:
