@@ -10,6 +10,12 @@ streams and the planner's leader carrying the last segment on at its velocity ti
 -> completed, or failed / aborted with every vehicle left in hold (or landing). Every
 failure has a reason.
 
+A mission interrupted by the station's stop is taken up again (``resuming``) from where its vehicles are: landed at
+their starts, its preflight as ever; in the air, no arming or take-off: the streams send each vehicle's position
+until PX4 has setpoints, OFFBOARD is taken back from its failsafe's hold, the leader starts from the formation's
+centre now with the slots assigned from there, and the first plan is blended in from where the vehicles hold, as
+after a departure (gcs.mission.reform).
+
 Every schedule reads the running loop's clock (:mod:`gcs.core.clock`), and the vehicles and
 the planner are handed in: the same state machine flies real vehicles over MAVLink on the
 wall clock with the planner in a process of its own, simulated PX4 vehicles over in-memory
@@ -71,6 +77,10 @@ AFTER_SEARCH = 0.015
 # what preflight does before it arms: the obstacle map and the guide to the target, the predictor's networks
 # loaded, and untimed cycles that let TorchScript specialise them to a cycle's batches
 PREPARING = f"preparing the planner (map, guide, predictor, {WARM_UP_CYCLES} untimed cycles)"
+RESUMED = "resumed after the station restarted"  # the reason of a resumed mission's preflight
+# s of setpoints every vehicle is sent before OFFBOARD is taken back in the air: PX4 switches only with a live
+# stream, proven by setpoints within COM_OF_LOSS_T of the switch
+STREAM_FIRST = 0.5
 
 
 class MissionExecutor:
@@ -84,7 +94,11 @@ class MissionExecutor:
     def __init__(self, scenario: Scenario, station: Station, settings: MissionSettings,
                  on_state: Callable[[State, str | None], None], land: bool = False,
                  planner: PlannerFactory = PlannerProcess, station_loop: bool = True,
-                 on_snapshot: Callable[[MissionSnapshot], None] | None = None, energy: dict[int, Energy] | None = None):
+                 on_snapshot: Callable[[MissionSnapshot], None] | None = None, energy: dict[int, Energy] | None = None,
+                 resuming: bool = False):
+        """``resuming``: the mission was interrupted by the station's stop and is taken up from where its vehicles
+        are (the module's docstring)."""
+        self.resuming = resuming
         self.scenario, self.station, self.settings, self.land = scenario, station, settings, land
         self.station_loop = station_loop  # False: the setpoints carry no loop of the station's own (gcs.link.streamer)
         self.on_state, self.on_snapshot, self.make_planner = on_state, on_snapshot, planner
@@ -173,13 +187,16 @@ class MissionExecutor:
 
     def check(self) -> list[str]:
         """Why these vehicles cannot fly this mission now (empty: they can)."""
-        return self.preflight.problems()
+        return self.preflight.resume_problems() if self.resuming else self.preflight.problems()
 
     async def _run(self) -> None:
         self.watch = Watch(self.scenario, self.settings, self.vehicles, clock.wall())
         try:
-            self._enter(State.PREFLIGHT)
-            await self._preflight()
+            self._enter(State.PREFLIGHT, RESUMED if self.resuming else None)
+            if self.resuming and self.preflight.in_the_air():
+                await self._take_back()
+            else:
+                await self._preflight()
             self._enter(State.FLYING)
             await self._fly()
             await self._finish(landing=self.land)
@@ -219,26 +236,10 @@ class MissionExecutor:
         await self._fences(self.vehicles, self.frames)
         for v, t in zip(self.vehicles, self.types, strict=True):  # no position report faster than the type flies
             v.state.speed_limit = math.sqrt(3) * t.position.max_velocity  # its limit is per axis
-        self.progress.phase = PREPARING
-        preparing = time.perf_counter()
+        self.lift = self._lift()
+        await self._prepare_planner()
+        self._stream_positions()
         starts = self.scenario.starts()
-        homes = np.array([f.origin_enu for f in self.frames])
-        self.lift = float(max(0.0, np.max(homes[:, 2] + self.settings.takeoff_altitude - starts[:, 2])))
-        self.leader_start = np.asarray(self.scenario.formation.leader_start, dtype=np.float64) + [0, 0, self.lift]
-        self.planner = self.make_planner(self.scenario, self.leader_start)
-        self.stride, self.history_length = await self.planner.start()
-        self.progress.planner_ready_s = time.perf_counter() - preparing
-        log.info("planner ready in %.1f s: obstacle map, guide and predictor built, %d untimed cycles run",
-                 self.progress.planner_ready_s, WARM_UP_CYCLES)
-        now_states = self._states(clock.now())
-        self.track.hold(now_states[:, :3])
-        headings, self.errors = now_states[:, 8], FormationErrors()
-        self.sources = [self.track.source(i) for i in range(len(self.sysids))]
-        self.streamers = [v.stream(f, self.sources[i], self.settings.setpoint_rate, yaw,
-                                   self.settings.acceleration_feed_forward, Shaping.of(t, self.station_loop),
-                                   self.errors).start()
-                          for i, (v, f, yaw, t) in enumerate(zip(self.vehicles, self.frames, headings, self.types,
-                                                                 strict=True))]
         self.progress.phase = "arming"
         await asyncio.gather(*(v.arm() for v in self.vehicles))
         self.progress.phase = "taking off"
@@ -252,6 +253,71 @@ class MissionExecutor:
         await self._wait(lambda: all(v.state.mode == px4.OFFBOARD_MODE for v in self.vehicles), 5.0,
                          "a vehicle did not enter OFFBOARD")
         await self._assemble(np.column_stack([starts[:, :2], heights]))
+
+    def _lift(self) -> float:
+        """m the plan is raised by: every vehicle at least ``takeoff_altitude`` above its home."""
+        homes = np.array([f.origin_enu for f in self.frames])
+        return float(max(0.0, np.max(homes[:, 2] + self.settings.takeoff_altitude - self.scenario.starts()[:, 2])))
+
+    async def _prepare_planner(self) -> None:
+        """The planner built for the leader's start, raised by the lift, and warmed up."""
+        self.progress.phase = PREPARING
+        preparing = time.perf_counter()
+        self.leader_start = np.asarray(self.scenario.formation.leader_start, dtype=np.float64) + [0, 0, self.lift]
+        self.planner = self.make_planner(self.scenario, self.leader_start)
+        self.stride, self.history_length = await self.planner.start()
+        self.progress.planner_ready_s = time.perf_counter() - preparing
+        log.info("planner ready in %.1f s: obstacle map, guide and predictor built, %d untimed cycles run",
+                 self.progress.planner_ready_s, WARM_UP_CYCLES)
+
+    def _stream_positions(self) -> None:
+        """Every vehicle's stream started, sending where it is now."""
+        now_states = self._states(clock.now())
+        self.track.hold(now_states[:, :3])
+        headings, self.errors = now_states[:, 8], FormationErrors()
+        self.sources = [self.track.source(i) for i in range(len(self.sysids))]
+        self.streamers = [v.stream(f, self.sources[i], self.settings.setpoint_rate, yaw,
+                                   self.settings.acceleration_feed_forward, Shaping.of(t, self.station_loop),
+                                   self.errors).start()
+                          for i, (v, f, yaw, t) in enumerate(zip(self.vehicles, self.frames, headings, self.types,
+                                                                 strict=True))]
+
+    async def _take_back(self) -> None:
+        """The resumed mission's preflight with its vehicles in the air: checked where they fly, the leader started
+        from the formation's centre now (its slots assigned from there as preflight assigns them), each vehicle
+        streamed its position for STREAM_FIRST s and taken back into OFFBOARD from its failsafe's hold; the first
+        plan is blended in from there (``_closing_up``)."""
+        await self.preflight.read_gains()
+        problems = self.check()
+        if problems:
+            raise MissionError("; ".join(problems))
+        self.frames = [v.state.frame(self.scenario.origin) for v in self.vehicles]
+        for v, t in zip(self.vehicles, self.types, strict=True):
+            v.state.speed_limit = math.sqrt(3) * t.position.max_velocity
+        self.lift = self._lift()
+        here = self._states(clock.now())[:, :3]
+        formation = self.scenario.formation
+        centre = here.mean(axis=0) - formation.offsets.mean(axis=0) - [0.0, 0.0, self.lift]
+        self.preflight.scenario = self.scenario.model_copy(update={"formation": formation.model_copy(update={
+            "leader_start": centre.tolist()})})
+        self.scenario = self.preflight.assign_slots()
+        self.flying = self.scenario.formation
+        log.warning("resuming in the air: the leader starts from the formation's centre (%.1f, %.1f, %.1f)",
+                    *(centre + [0.0, 0.0, self.lift]))
+        if self.scenario.geofence is not None:
+            self.progress.phase = "loading the geofence"
+        await self._fences(self.vehicles, self.frames)
+        await self._prepare_planner()
+        self._stream_positions()
+        self.progress.phase = "taking back OFFBOARD"
+        least = math.ceil(STREAM_FIRST * self.settings.setpoint_rate)
+        await self._wait(lambda: all(s.sent >= least for s in self.streamers), 5.0,
+                         "the setpoint streams did not start", watching=False)
+        await asyncio.gather(*(v.set_mode(px4.OFFBOARD_MODE) for v in self.vehicles))
+        # unwatched till then: each vehicle reports its failsafe's hold until the switch
+        await self._wait(lambda: all(v.state.mode == px4.OFFBOARD_MODE for v in self.vehicles), 5.0,
+                         "a vehicle did not enter OFFBOARD", watching=False)
+        self._closing_up = True
 
     async def _fences(self, vehicles: list[Vehicle], frames: list) -> None:
         """Every vehicle given the mission's geofence and its ``GF_*`` parameters, read back equal, before it arms;
@@ -301,11 +367,14 @@ class MissionExecutor:
     def _amsl(self, height_world: float) -> float:
         return self.scenario.origin.altitude + height_world
 
-    async def _wait(self, ready: Callable[[], bool], timeout: float, failure: str | None) -> bool:
-        """Wait for ``ready``; past ``timeout`` the mission fails with ``failure``, or without one, False."""
+    async def _wait(self, ready: Callable[[], bool], timeout: float, failure: str | None,
+                    watching: bool = True) -> bool:
+        """Wait for ``ready``, the vehicles watched (``watching``); past ``timeout`` the mission fails with
+        ``failure``, or without one, False."""
         deadline = clock.now() + timeout
         while not ready():
-            self.watch.vehicles_ok()
+            if watching:
+                self.watch.vehicles_ok()
             if clock.now() > deadline:
                 if failure is None:
                     return False

@@ -1,7 +1,8 @@
 """Whether a fleet can fly a mission now, vehicle by vehicle: heard and trusted, up, a PX4 quadrotor of its
 type's airframe whose limits allow the plan, flying the gains its type's response model was learned with,
 armable, disarmed, standing at its formation start, and charged to fly the mission home with its reserve
-(gcs.mission.battery).
+(gcs.mission.battery). A mission resumed after the station restarted takes its vehicles as they are: all in the air
+(armed, above their homes), or all landed at their formation starts, where the first flight's checks apply.
 
 Every problem of every vehicle is found in one look, so that an operator mends them all before the next try.
 """
@@ -29,6 +30,15 @@ from gcs.mission.watch import lost
 from gcs.prediction.response import ResponseModel, ResponseModelError
 
 GAIN_TOLERANCE = 1e-3  # relative: PX4 keeps its gains as float32 (0.95 reads 0.949999988)
+# m above its home: a vehicle this high is in the air (PX4's landed detector and the station's position agree well
+# inside it; a vehicle on the ground reads a few centimetres)
+ALOFT = 1.0
+
+
+def aloft(v: VehicleView, frame, now: float) -> bool:
+    """Whether the vehicle is in the air: armed and ALOFT above its home."""
+    state = None if frame is None else v.world_state(frame, now)
+    return bool(v.armed and state is not None and state[2] - frame.origin_enu[2] > ALOFT)
 
 
 class Preflight:
@@ -82,6 +92,32 @@ class Preflight:
         """Why these vehicles cannot fly this mission now (empty: they can)."""
         return [p for found in self.results().values() for p in found]
 
+    def in_the_air(self) -> list[int]:
+        """The sysids of the mission's vehicles that are in the air now (:func:`aloft`)."""
+        now = clock.now()
+        return [sysid for sysid in self.sysids if (v := self.station.vehicles.get(sysid)) is not None
+                and aloft(v.state, v.state.frame(self.scenario.origin), now)]
+
+    def resume_problems(self) -> list[str]:
+        """Why the vehicles cannot take this mission up again where they are: every one must be heard and in the air
+        (flown on from there), or every one landed at its formation start (the mission flown again from it)."""
+        up = self.in_the_air()
+        if not up:
+            return self.problems()
+        now = clock.now()
+        found = []
+        for sysid, vtype in zip(self.sysids, self.types, strict=True):
+            problems = self._vehicle(sysid, None, vtype, now, aloft=True)
+            v = self.station.vehicles.get(sysid)
+            if not problems and sysid not in up:
+                st = v.state
+                where = "armed on the ground" if st.armed else "disarmed, on the ground"
+                problems = [f"vehicle {sysid} is {where} while vehicles {', '.join(map(str, up))} are in the air: "
+                            "the mission resumes with all of them in the air or all landed at their starts (return "
+                            "the fleet, or fly it back to its starts)"]
+            found += problems
+        return found
+
     def vehicle(self, sysid: int, vtype: VehicleType) -> list[str]:
         """Vehicle ``sysid``'s problems flying a ``vtype`` from where it stands (one joining in flight)."""
         return self._vehicle(sysid, None, vtype, clock.now())
@@ -99,7 +135,9 @@ class Preflight:
         return [f"offset {vehicle.offset}: {why}" for where, why in too_close(joined, types)
                 if where == last]
 
-    def _vehicle(self, sysid: int, start: np.ndarray | None, vtype: VehicleType, now: float) -> list[str]:
+    def _vehicle(self, sysid: int, start: np.ndarray | None, vtype: VehicleType, now: float,
+                 aloft: bool = False) -> list[str]:
+        """``aloft``: one in the air, taken on from where it flies (neither armable nor disarmed, at no start)."""
         v = self.station.vehicles.get(sysid)
         why = "never heard" if v is None else lost(v.state, now, self.settings.lost_timeout)
         signing = self.station.signing_problem(sysid, why is None)
@@ -125,9 +163,9 @@ class Preflight:
         if vtype.px4 is not None:
             problems += self._beyond_limits(sysid, st, vtype)
         problems += self._stale_response(sysid, st, vtype)
-        if not st.prearm_ok:
+        if not st.prearm_ok and not aloft:
             problems.append(f"vehicle {sysid} is not armable (pre-arm checks failing)")
-        if st.armed:
+        if st.armed and not aloft:
             problems.append(f"vehicle {sysid} is already armed")
         frame = st.frame(self.scenario.origin)
         pos = None if frame is None else st.world_state(frame, now)
