@@ -14,6 +14,11 @@ every write made before it. A mission's end is stored with its result, after the
 .tlog and result.json are written: what reads completed has its record. Then each vehicle's battery use is learned
 from the .tlog (gcs.logs.battery) and stored, and a mission's preflight and flight judge its vehicles' charge by the
 median of their latest flights (their type's default for a vehicle without).
+
+A mission the station's stop interrupted (found so at start: gcs.station.store) shows where each of its vehicles is,
+and resumes as a new run of the same mission (same id, MissionExecutor's ``resuming``): its transitions go on from
+``interrupted``, and its recording goes to ``runs/<id>/resumed-<n>/``, the interrupted run's .tlog left as the crash
+left it.
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ import threading
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from pathlib import Path
 
+import numpy as np
+
 from gcs.core import clock, px4
 from gcs.core.energy import Energy
 from gcs.core.plots import plot_mission
@@ -37,6 +44,7 @@ from gcs.logs.flight import LogError
 from gcs.logs.tlog import TlogRecorder
 from gcs.mission.executor import MissionExecutor
 from gcs.mission.planners import PlannerFactory, PlannerProcess
+from gcs.mission.preflight import aloft
 from gcs.mission.settings import MissionSettings
 from gcs.mission.snapshot import TERMINAL, MissionSnapshot, State
 from gcs.mission.watch import MissionError, lost
@@ -127,7 +135,28 @@ class MissionManager:
             raise MissionNotFoundError(mission_id)
         view = self.views.get(mission_id)
         row["progress"] = view.snapshot.progress.as_dict() if view is not None else None
+        if row["state"] == State.INTERRUPTED and mission_id not in self.live:
+            row["vehicles"] = self.whereabouts(await self.scenario(row["document"]))
         return row
+
+    def whereabouts(self, scenario: Scenario) -> list[dict]:
+        """Where each of the mission's vehicles is, as last heard: heard or lost, armed, in the air, PX4's mode and
+        landed state, world ENU position (m, the scenario's frame) and height over its home."""
+        now, out = clock.now(), []
+        for sysid in (v.sysid for v in scenario.formation.vehicles):
+            v = self.station.vehicles.get(sysid)
+            if v is None:
+                out.append({"sysid": sysid, "heard": False, "lost": "never heard"})
+                continue
+            st = v.state
+            frame = st.frame(scenario.origin)
+            pos = None if frame is None else st.world_state(frame, now)
+            out.append({"sysid": sysid, "heard": True, "lost": lost(st, now, self.settings.lost_timeout),
+                        "armed": st.armed, "in_air": aloft(st, frame, now), "mode": st.mode_name,
+                        "landed": px4.LANDED_NAMES.get(st.landed_state, "?"),
+                        "pos": None if pos is None else np.round(pos[:3], 2).tolist(),
+                        "height_m": None if pos is None else round(float(pos[2] - frame.origin_enu[2]), 2)})
+        return out
 
     async def summaries(self, limit: int, offset: int) -> tuple[int, list[dict]]:
         return await self.stored(self.store.summaries, limit, offset)
@@ -137,10 +166,16 @@ class MissionManager:
                 for v in view.snapshot.scenario.formation.vehicles}
 
     async def start(self, mission_id: str) -> None:
+        await self._launch(mission_id, State.QUEUED)
+
+    async def _launch(self, mission_id: str, state: State) -> None:
+        """A run of the mission: the first (``state`` queued), or one resumed after the station restarted
+        (``interrupted``)."""
         row = await self.get(mission_id)
-        self._startable(mission_id, row)
+        self._startable(mission_id, row, state)
         scenario = await self.scenario(row["document"])
-        self._startable(mission_id, row)  # again: another start may have come while it was validated
+        row = await self.get(mission_id)
+        self._startable(mission_id, row, state)  # again: another start may have come while it was validated
         busy = self.busy_vehicles()
         taken = sorted({busy[v.sysid] for v in scenario.formation.vehicles if v.sysid in busy})
         if taken:
@@ -151,11 +186,12 @@ class MissionManager:
                   for sysid, (per_metre, per_second, n) in learned.items()}
         ex = MissionExecutor(scenario, self.station, self.settings, functools.partial(self._transition, mission_id),
                              land=row["options"].get("land", False), planner=self.planner,
-                             station_loop=self.station_loop, on_snapshot=view.add, energy=energy)
+                             station_loop=self.station_loop, on_snapshot=view.add, energy=energy,
+                             resuming=state == State.INTERRUPTED)
         problems = ex.check()
         if problems:
             raise MissionConflictError("; ".join(problems))
-        recorder = TlogRecorder(self.runs / mission_id)
+        recorder = TlogRecorder(self._run_folder(mission_id, ex.resuming))
         self.station.taps.append(recorder.write)
         self.live[mission_id], self.views[mission_id] = ex, view
         mission_log = MissionLog(recorder.folder / "mission.log", mission_id, ex.sysids)
@@ -165,6 +201,16 @@ class MissionManager:
         self._asking.add(asking)
         asking.add_done_callback(self._asking.discard)
 
+    def _run_folder(self, mission_id: str, resumed: bool) -> Path:
+        """``runs/<id>/``, or for a resumed run the next ``runs/<id>/resumed-<n>/``: no run writes over another's."""
+        folder = self.runs / mission_id
+        if not resumed:
+            return folder
+        n = 1
+        while (folder / f"resumed-{n}").exists():
+            n += 1
+        return folder / f"resumed-{n}"
+
     @staticmethod
     async def _airframes_into_the_log(ex: MissionExecutor) -> None:
         """Ask every vehicle for its airframe, PX4's limits and its position-controller gains again, now that its .tlog
@@ -173,10 +219,11 @@ class MissionManager:
         for v in ex.vehicles:
             await px4.read_params(v, ("SYS_AUTOSTART", *px4.LIMIT_PARAMS, *px4.GAIN_PARAMS))
 
-    def _startable(self, mission_id: str, row: dict) -> None:
-        if row["state"] != State.QUEUED or mission_id in self.live:
-            state = self.live[mission_id].state.value if mission_id in self.live else row["state"]
-            raise MissionConflictError(f"mission {mission_id} is {state}: only a queued mission can start")
+    def _startable(self, mission_id: str, row: dict, state: State = State.QUEUED) -> None:
+        if row["state"] != state or mission_id in self.live:
+            now = self.live[mission_id].state.value if mission_id in self.live else row["state"]
+            raise MissionConflictError(f"mission {mission_id} is {now}: only a {state.value} mission can "
+                                       f"{'start' if state == State.QUEUED else 'resume'}")
 
     def _transition(self, mission_id: str, state: State, reason: str | None) -> None:
         """The executor's transitions, stored in order; its end waits for its result (``_record``)."""
@@ -257,7 +304,13 @@ class MissionManager:
                         "mission asked to pause by the operator")
 
     async def resume(self, mission_id: str) -> None:
-        """The paused mission flies on (MissionExecutor.resume)."""
+        """The paused mission flies on (MissionExecutor.resume); an interrupted one is taken up again from where its
+        vehicles are (``_launch``): MissionConflictError why they cannot."""
+        row = await self.get(mission_id)
+        if row["state"] == State.INTERRUPTED and mission_id not in self.live:
+            await self._launch(mission_id, State.INTERRUPTED)
+            log.warning("mission resumed after the station restarted", extra={"mission": mission_id})
+            return
         await self._act(mission_id, "only a live mission can resume", lambda ex: ex.resume(),
                         "mission asked to resume by the operator")
 

@@ -83,6 +83,9 @@ class MissionView(MissionSummary):
     result: dict[str, Any] | None
     transitions: list[Transition]
     progress: dict[str, Any] | None = None
+    # an interrupted mission's vehicles as last heard: sysid, heard, lost (why), armed, in_air, mode, landed, pos
+    # (world ENU m), height_m (over its home)
+    vehicles: list[dict[str, Any]] | None = None
 
 
 class MissionPage(BaseModel):
@@ -226,7 +229,11 @@ async def pause_mission(mission_id: str, manager: Manager):
 
 @router.post("/missions/{mission_id}/resume", response_model=MissionView, status_code=202, responses=MISSION_ERRORS)
 async def resume_mission(mission_id: str, manager: Manager):
-    """The paused mission flies on from where the formation holds; the state becomes `flying`."""
+    """The paused mission flies on from where the formation holds; the state becomes `flying`. An `interrupted`
+    mission (the station stopped while it flew) is flown again from where its vehicles are: all in the air (OFFBOARD
+    taken back, no take-off, the plan from the formation's centre) or all landed at their starts; its state goes
+    `preflight` ("resumed after the station restarted"), `flying`, and on to its end. 409 with why it cannot: a
+    vehicle not heard, on the ground while others fly, disarmed away from its start, or failing a check."""
     await _act(manager.resume, mission_id)
     return await _accepted(manager, mission_id)
 
