@@ -184,7 +184,9 @@ async function refreshMissions() {
   }));
   if (!state.selected && state.missions.length) select(state.missions[0].id, true);
   const row = state.missions.find((r) => r.id === state.selected);
-  if (row && state.detail?.id === row.id && (state.detail.state !== row.state || state.detail.recording !== row.recording)) {
+  // an interrupted mission's detail says where its vehicles are now: read again at every refresh
+  if (row && state.detail?.id === row.id && (state.detail.state !== row.state || state.detail.recording !== row.recording
+    || row.state === "interrupted")) {
     await loadDetail(row.id);
   }
   renderDetail();
@@ -255,7 +257,14 @@ function renderDetail() {
   $("start").disabled = st !== "queued";
   $("abort").disabled = TERMINAL.has(st);
   $("pause").disabled = st !== "flying";
-  $("resume").disabled = st !== "paused";
+  $("resume").disabled = st !== "paused" && st !== "interrupted";
+  $("d-return").hidden = st !== "interrupted";
+  $("d-vehicles").hidden = !(st === "interrupted" && m.vehicles);
+  $("d-vehicles").replaceChildren(...(st === "interrupted" && m.vehicles || []).map((v) => {
+    const li = document.createElement("li");
+    li.textContent = whereabouts(v);
+    return li;
+  }));
   const done = TERMINAL.has(m.state) && m.recording;
   $("dl-tlog").hidden = $("dl-json").hidden = $("replay-open").hidden = !done;
   const table = $("result");
@@ -285,6 +294,14 @@ function formationChanges(p) {
       : j.phase === "failed" ? `vehicle ${j.sysid} could not join: ${j.why}`
         : `vehicle ${j.sysid} joining: ${j.phase}`);
   return [...left, ...joins];
+}
+
+// where a vehicle of an interrupted mission is, as last heard
+function whereabouts(v) {
+  if (!v.heard) return `vehicle ${v.sysid}: never heard since the station started`;
+  const where = v.pos ? ` at (${v.pos.map((x) => x.toFixed(1)).join(", ")}) m, ${v.height_m.toFixed(1)} m over its home` : ", no position yet";
+  const lost = v.lost ? ` — lost: ${v.lost}` : "";
+  return `vehicle ${v.sysid}: ${v.in_air ? "in the air" : v.armed ? "armed on the ground" : "landed"}, ${v.mode}${where}${lost}`;
 }
 
 // a fleet command's answer: who acknowledged, who did not and why
@@ -321,10 +338,12 @@ const CONFIRM = {
   abort: ["Abort mission", "Every vehicle of the mission still answering is told to hold (or to land, for a landing mission).", "Abort mission", "Keep flying"],
   pause: ["Pause mission", "Every vehicle brakes and holds its place in the formation until you resume.", "Pause", "Keep flying"],
   resume: ["Resume mission", "The formation flies on to its target from where it holds.", "Resume", "Stay paused"],
+  "resume-interrupted": ["Resume interrupted mission", "The station takes the vehicles back into OFFBOARD where they are (or takes off again if all landed at their starts) and flies the mission on to its target from there.", "Resume", "Leave them"],
 };
 
-function confirmThen(verb) {
-  const [question, what, ok, cancel] = CONFIRM[verb];
+// ``key``: which question of CONFIRM asks for ``verb`` (by default its own)
+function confirmThen(verb, key = verb) {
+  const [question, what, ok, cancel] = CONFIRM[key];
   const fleet = verb.startsWith("fleet/");
   const dlg = $("confirm-dialog");
   $("confirm-h").textContent = fleet ? `${question}?` : `${question} ${state.selected}?`;
@@ -570,7 +589,8 @@ async function main() {
   $("start").addEventListener("click", () => act("start"));
   $("abort").addEventListener("click", () => confirmThen("abort"));
   $("pause").addEventListener("click", () => confirmThen("pause"));
-  $("resume").addEventListener("click", () => confirmThen("resume"));
+  $("resume").addEventListener("click", () => confirmThen("resume", state.detail?.state === "interrupted" ? "resume-interrupted" : "resume"));
+  $("d-return").addEventListener("click", () => confirmThen("fleet/return"));
   $("fleet-return").addEventListener("click", () => confirmThen("fleet/return"));
   $("fleet-land").addEventListener("click", () => confirmThen("fleet/land"));
   $("map").addEventListener("click", clickMap);
