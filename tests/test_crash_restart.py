@@ -11,11 +11,16 @@ from __future__ import annotations
 import asyncio
 import sqlite3
 
+import httpx
+import numpy as np
 import pytest
 
-from gcs.core import clock
+from gcs.core import clock, px4
 from gcs.core.scenario import Scenario, load_scenario, parse_scenario
 from gcs.core.settings import PAPER_SCENARIO
+from gcs.mission.snapshot import State
+from gcs.station.api.app import create_app
+from gcs.station.manager import MissionManager
 from gcs.station.store import Store
 from testbed.virtual import VirtualRig
 
@@ -117,3 +122,74 @@ def test_resume_refuses_what_it_cannot_take_up_and_names_why(tmp_path):
     assert "vehicle 2 is disarmed, on the ground while vehicles 1 are in the air" in detail, detail
     assert a["queued"].status_code == 409 and "only a live mission can resume" in a["queued"].json()["detail"]
     assert a["state"] == "interrupted"  # nothing refused changed it
+
+
+HOLD = 5  # COM_OBL_RC_ACT: hold on offboard loss
+CUT_AT = 10.0  # s into the flight: under way
+
+
+@pytest.mark.slow
+def test_a_mission_resumed_in_the_air_takes_offboard_back_and_flies_on_to_its_target(tmp_path):
+    """The station's death as its vehicles see it (the streams stop, no command follows) 10 s into the flight; a
+    second station on a copy of the database taken then finds the mission interrupted, its vehicles holding where
+    their failsafe left them, and resumes it: no take-off, the first setpoints where each holds, the target
+    reached with the formation kept."""
+    document, scenario = _paper()
+
+    async def main():
+        async with VirtualRig(scenario, tmp_path, fleet={"params": {"COM_OBL_RC_ACT": HOLD}}, plots=False,
+                              charge=lambda _: 0.04) as rig:
+            await rig.introduced()
+            mission = await rig.manager.upload(document)
+            await rig.manager.start(mission)
+            first = rig.manager.live[mission]
+            while first.state != State.FLYING:
+                await asyncio.sleep(0.05)
+            await asyncio.sleep(CUT_AT)
+            with sqlite3.connect(tmp_path / "gcs.sqlite") as db, sqlite3.connect(tmp_path / "restarted.sqlite") as to:
+                db.backup(to)  # the database as the station left it, flying
+            cut = clock.now()
+            await first.abort(handed_to="the station's death")  # its streams stop; nothing is sent to the vehicles
+            while not all(v.state.mode == px4.HOLD for v in first.vehicles):
+                await asyncio.sleep(0.05)
+            held_after = clock.now() - cut
+            await asyncio.sleep(3.0)
+            again = MissionManager(rig.station, Store(tmp_path / "restarted.sqlite"), rig.settings,
+                                   tmp_path / "runs-again", planner=rig.planner, plots=False, inline=True)
+            try:
+                api = httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(again, None)),
+                                        base_url="http://127.0.0.1")
+                async with api:
+                    found = (await api.get(f"/api/v1/missions/{mission}")).json()
+                    resumed = await api.post(f"/api/v1/missions/{mission}/resume")
+                    ex = again.live[mission]
+                    held = np.array([v.state.world_state(f, clock.now())[:3]
+                                     for v, f in zip(ex.vehicles, first.frames, strict=True)])
+                    await ex.start()
+                    while again.store.get(mission)["state"] != "completed":
+                        await asyncio.sleep(0.1)
+                    row = (await api.get(f"/api/v1/missions/{mission}")).json()
+            finally:
+                await again.shutdown()
+            return found, resumed, held_after, held, ex, row
+
+    found, resumed, held_after, held, ex, row = clock.run_virtual(main)
+    assert found["state"] == "interrupted" and found["reason"] == STOPPED
+    assert [v["mode"] for v in found["vehicles"]] == ["Hold"] * 4
+    assert all(v["in_air"] and v["lost"] is None and v["height_m"] > 3.0 for v in found["vehicles"])
+    # COM_OF_LOSS_T (1 s) after the last setpoint, seen in the next heartbeat (the fleet's 1 Hz, and 0.05 s of poll)
+    assert 1.0 <= held_after <= 2.1, held_after
+    assert resumed.status_code == 202, resumed.text
+    assert ex.state == State.COMPLETED, ex.reason
+    assert ex.result["reached_target"] and not ex.result["collision"]
+    assert ex.result["min_separation_excess_m"] >= 0.0
+    assert ex.result["formation_stability"] >= 0.95  # the paper's band, from a formation that held as it braked
+    # no jump at the take-back: the first recorded setpoints within 0.3 m of where each vehicle held
+    assert np.linalg.norm(ex.mission.targets[0] - held, axis=1).max() < 0.3
+    states = [(t["state"], t["reason"]) for t in row["transitions"]]
+    assert states[-4:] == [("interrupted", STOPPED), ("preflight", RESUMED), ("flying", None), ("completed", None)]
+    assert row["recording"].endswith(f"{row['id']}/resumed-1/flight.tlog")
+    print(f"Hold {held_after:.2f} s after the streams stopped; first setpoints at most "
+          f"{np.linalg.norm(ex.mission.targets[0] - held, axis=1).max():.3f} m from where each held; stability "
+          f"{ex.result['formation_stability']:.3f}, least separation excess "
+          f"{ex.result['min_separation_excess_m']:.2f} m")
