@@ -26,7 +26,7 @@ import yaml
 from gcs.core.processes import stop
 from gcs.core.scenario import load_scenario
 from gcs.core.settings import PAPER_SCENARIO
-from tests.conftest import free_port_block
+from tests.conftest import free_port_block, until
 from tests.console_rig import VIEWPORT, Console, needs_chromium
 
 BIN = Path(sys.executable).parent
@@ -45,9 +45,11 @@ pytestmark = [pytest.mark.browser, pytest.mark.realtime, pytest.mark.subprocess,
 class Rig:
     """A `sim-bridge run` fleet and a `gcs serve` on ports of their own, with an HTTP client on the API.
 
-    ``vehicles``: the fleet's vehicles (default: the paper's four at their formation starts)."""
+    ``vehicles``: the fleet's vehicles (default: the paper's four at their formation starts); ``params``: PX4
+    parameter defaults of every vehicle."""
 
-    def __init__(self, tmp: Path, vehicles: list[dict] | None = None, mission: dict | None = None):
+    def __init__(self, tmp: Path, vehicles: list[dict] | None = None, mission: dict | None = None,
+                 params: dict | None = None):
         port = free_port_block(1)  # every vehicle on one port, as to one MAVSDK instance
         self.api_port = free_port_block(1)
         if vehicles is None:
@@ -55,7 +57,7 @@ class Rig:
                         for v in yaml.safe_load(PAPER_SCENARIO.read_text())["formation"]["vehicles"]]
         self.n = len(vehicles)
         fleet = {"name": "console", "scenario": str(PAPER_SCENARIO), "prearm_delay": 1.0, "seed": 7,
-                 "vehicles": [v | {"gcs_port": port} for v in vehicles]}
+                 "vehicles": [v | {"gcs_port": port} for v in vehicles], "params": params or {}}
         (tmp / "fleet.yaml").write_text(yaml.safe_dump(fleet))
         (tmp / "gcs.yaml").write_text(yaml.safe_dump({
             "links": [f"udpin:127.0.0.1:{port}"], "api": {"host": "127.0.0.1", "port": self.api_port},
@@ -63,12 +65,22 @@ class Rig:
         # each in a session of its own, so that closing also ends what they started (the planner's process)
         self.sim = subprocess.Popen([str(BIN / "sim-bridge"), "run", str(tmp / "fleet.yaml")], env=CHILD_ENV,
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-        with open(tmp / "gcs.err", "wb") as err:
-            self.gcs = subprocess.Popen([str(BIN / "gcs"), "serve", "--config", str(tmp / "gcs.yaml")],
-                                        stdout=subprocess.DEVNULL, stderr=err, env=CHILD_ENV | {"GCS_API_TOKEN": ""},
-                                        start_new_session=True)
+        self.tmp = tmp
+        self.serve()
         self.http = httpx.Client(base_url=f"http://127.0.0.1:{self.api_port}/api/v1", timeout=20)
         self.url = f"http://127.0.0.1:{self.api_port}/"
+
+    def serve(self) -> None:
+        with open(self.tmp / "gcs.err", "ab") as err:
+            self.gcs = subprocess.Popen([str(BIN / "gcs"), "serve", "--config", str(self.tmp / "gcs.yaml")],
+                                        stdout=subprocess.DEVNULL, stderr=err, env=CHILD_ENV | {"GCS_API_TOKEN": ""},
+                                        start_new_session=True)
+
+    def crash_and_restart(self) -> None:
+        """`gcs serve` SIGKILLed, with its planner's process, and started again on the same config and database."""
+        os.killpg(self.gcs.pid, signal.SIGKILL)
+        self.gcs.wait()
+        self.serve()
 
     def ready(self, timeout: float = 90.0) -> None:
         """Every vehicle heard, pre-arm passed and home known (the first start compiles the kernels)."""
@@ -313,6 +325,45 @@ def test_paper_mission_uploaded_started_and_flown_to_completion(browser, rig, tm
 
 def result_path(rig, mission: str) -> str:
     return rig.http.get(f"/missions/{mission}").json()["recording"]
+
+
+def test_an_interrupted_mission_shows_where_its_vehicles_are_and_resumes_when_confirmed(browser, tmp_path):
+    """`gcs serve` killed in flight and started again: the console lists each vehicle in the air in Hold, offers
+    Return all and Resume, each behind the confirm dialog, and a confirmed resume flies the mission again."""
+    r = Rig(tmp_path, mission=LENIENT, params={"COM_OBL_RC_ACT": 5})  # hold on offboard loss
+    c = None
+    try:
+        r.ready()
+        mission = r.http.post("/missions", content=PAPER_SCENARIO.read_bytes(),
+                              headers={"content-type": "application/yaml"}).json()["id"]
+        assert r.http.post(f"/missions/{mission}/start").status_code == 202
+        until(lambda: r.http.get(f"/missions/{mission}").json()["state"] == "flying", 90, "not flying")
+        time.sleep(5.0)
+        r.crash_and_restart()
+        r.ready()
+        c = Console(browser, console_url(r))
+        assert c.wait_state({"interrupted"}, 15) == "interrupted"
+        c.page.wait_for_function("[...document.querySelectorAll('#d-vehicles li')].filter((li) => "
+                                 "li.textContent.includes('in the air, Hold')).length === 4", timeout=15_000)
+        assert c.page.is_visible("#d-return") and not c.page.is_disabled("#resume")
+        assert c.page.is_disabled("#abort") and c.page.is_disabled("#pause")
+        c.shot("09-interrupted.png")
+        dialog = c.page.locator("#confirm-dialog")
+        c.page.click("#d-return")
+        assert "flies home" in dialog.inner_text()
+        c.page.click("#confirm-cancel")
+        c.page.click("#resume")
+        assert "Resume interrupted mission" in dialog.inner_text() and "OFFBOARD" in dialog.inner_text()
+        c.page.click("#confirm-ok")
+        assert c.wait_state({"flying"}, 60) == "flying"
+        m = r.http.get(f"/missions/{mission}").json()
+        assert [t["state"] for t in m["transitions"]][-3:] == ["interrupted", "preflight", "flying"]
+        assert all(v["mode"] == "Offboard" for v in r.http.get("/vehicles").json())
+        assert c.errors == []
+    finally:
+        if c is not None:
+            c.close()
+        r.close()
 
 
 def test_pause_resume_and_abort_ask_for_confirmation_then_act(browser, tmp_path):
