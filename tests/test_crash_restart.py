@@ -84,6 +84,8 @@ def test_resume_refuses_what_it_cannot_take_up_and_names_why(tmp_path):
     moved = [{"sysid": v.sysid, "type": v.type, "spawn": [float(spawns[k, 0]) + (12.0 if v.sysid == 2 else 0.0),
                                                           float(spawns[k, 1]), 0.0]}
              for k, v in enumerate(scenario.formation.vehicles)]
+    pair = document | {"formation": document["formation"] | {
+        "vehicles": [v for v in document["formation"]["vehicles"] if v["sysid"] in (3, 4)]}}
     stranger = document | {"formation": document["formation"] | {
         "vehicles": [*document["formation"]["vehicles"], {"sysid": 9, "type": "quad_a", "offset": [0.0, 4.0, 0.0]}]}}
 
@@ -97,6 +99,10 @@ def test_resume_refuses_what_it_cannot_take_up_and_names_why(tmp_path):
                 unknown = await _interrupted(rig, stranger)
                 answers["unknown"] = await api.post(f"/api/v1/missions/{unknown}/resume")
                 answers["detail"] = await api.get(f"/api/v1/missions/{unknown}")
+                landed = await _interrupted(rig, pair)  # vehicles 3 and 4, landed at their starts
+                answers["landed"] = await api.post(f"/api/v1/missions/{landed}/resume")
+                await rig.manager.abort(landed)  # before it arms: the vehicles stay for what follows
+                answers["landed_row"] = (await api.get(f"/api/v1/missions/{landed}")).json()
                 v1 = rig.station.vehicles[1]
                 await v1.arm()
                 await v1.takeoff(scenario.origin.altitude + 5.0)
@@ -117,6 +123,9 @@ def test_resume_refuses_what_it_cannot_take_up_and_names_why(tmp_path):
     assert where[1]["heard"] and not where[1]["armed"] and not where[1]["in_air"] and where[1]["lost"] is None
     assert abs(where[1]["pos"][0] - spawns[0, 0]) < 0.5 and abs(where[1]["height_m"]) < 0.3
     assert where[2]["pos"][0] - spawns[1, 0] == pytest.approx(12.0, abs=0.5)
+    assert a["landed"].status_code == 202, a["landed"].text
+    assert [(t["state"], t["reason"]) for t in a["landed_row"]["transitions"]][-3:] == [
+        ("interrupted", STOPPED), ("preflight", RESUMED), ("aborted", "aborted by the operator")]
     assert a["mixed"].status_code == 409
     detail = a["mixed"].json()["detail"]
     assert "vehicle 2 is disarmed, on the ground while vehicles 1 are in the air" in detail, detail
