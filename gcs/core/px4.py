@@ -188,6 +188,16 @@ def enable_signing(mav: mavlink.MAVLink, key: bytes) -> None:
     mav.signing.sign_outgoing = True
     mav.signing.timestamp = signing_timestamp(time.time())
     mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_ALLOWED
+    timestamp_check = mav.check_signature
+
+    def check_signature(msgbuf: bytearray, sysid: int, compid: int) -> bool:
+        """The signature first, then pymavlink's check of the timestamp, which records it as the stream's before it
+        verifies anything: a forged frame with a late timestamp would lock the stream's real sender out, and forged
+        streams (link id, sysid, component) would fill its table."""
+        return (hashlib.sha256(key + msgbuf[:-6]).digest()[:6] == msgbuf[-6:]
+                and timestamp_check(msgbuf, sysid, compid))
+
+    mav.check_signature = check_signature
 
 
 # ---------------------------------------------------------------------------------------------- STATUSTEXT
