@@ -7,8 +7,16 @@ first, ``tcp:HOST:PORT`` connects, ``serial:DEVICE:BAUD`` (or MAVSDK's
 raw, 8N1, and ``memory:NAME`` attaches to the in-process hub of that name
 (:mod:`gcs.core.wire`), which behaves like ``udpin``. A stream link (TCP, serial) that drops
 or cannot open is retried every ``RECONNECT`` seconds, and it sheds what it cannot send: a
-radio slower than the stream must not queue seconds of stale setpoints. Every datagram is
-parsed on its own with a parser per peer; what cannot be decoded is counted, never raised. A
+radio slower than the stream must not queue seconds of stale setpoints.
+
+Every datagram is parsed on its own, by the link's one parser (its buffer emptied first), so that a flood from
+any number of source addresses holds no state per address. What cannot be decoded is counted by kind in
+``bad`` (:data:`BAD_KINDS`), never raised: ``noise``, bytes outside any frame (no start marker where one must
+be); ``truncated``, a datagram that ends inside the frame it starts; ``bad_crc``, a whole frame whose checksum
+fails (damaged in flight, or a message id sent with another dialect's CRC_EXTRA); ``malformed``, a frame
+pymavlink cannot unpack (a bad length for its id, unknown incompatibility flags); ``replayed``, a frame of a
+vehicle's that the link took already (:class:`ReplayWindow`). A frame damaged so that its checksum still
+passes is a well-formed message, judged by what it says (:mod:`gcs.link.state`'s checks). A
 frame of a message the dialect lacks (PX4 sends several) is counted and handed on with the
 sysid, component and sequence number of its header (pymavlink reports it from sysid 0), but
 its checksum cannot be checked, so it never tells where a vehicle is.
@@ -16,6 +24,12 @@ Every message in either direction goes to the taps (the .tlog recorder) as its w
 what a datagram or read brings that passes those checks goes to the relays (:mod:`gcs.link.forward`) as its
 frames' bytes, together.
 Several vehicles share a link, told apart by sysid.
+
+A replay without signing is caught within :data:`REPLAY_WINDOW` frames of the vehicle's component: a vehicle
+numbers its frames 0-255 in turn, so a frame with the sequence number, message id and checksum of one of its
+last 128 is a copy, never a new one (a datagram the network duplicated counts too). An older copy cannot be
+told from a frame after lost ones by its number; what it says is checked as any message is. With signing every
+replay is refused: its timestamp is not newer than its stream's (``bad_signature``, and ``replayed``).
 
 A vehicle's address is pinned when the station first hears it (:meth:`Link.pin`): what it is
 sent goes there only, and a message with its sysid from any other address is dropped before
@@ -63,6 +77,8 @@ RECONNECT = 1.0  # s between attempts to (re)open a stream link
 # bytes a stream link may hold unsent before it drops new messages: at 57600 baud about 0.5 s of a radio's time
 SEND_BACKLOG = 3000
 SPOOF_LOG_PERIOD = 5.0  # s between spoofing warnings for one vehicle: an attacker at 50 Hz must not flood the log
+BAD_KINDS = ("noise", "truncated", "bad_crc", "malformed", "replayed")
+REPLAY_WINDOW = 128  # frames of a vehicle's component remembered: half the sequence numbers' 256
 log = logging.getLogger(__name__)
 
 
@@ -152,16 +168,48 @@ def _frame_header(frame: bytes) -> mavlink.MAVLink_header:
     return mavlink.MAVLink_header(int.from_bytes(frame[7:10], "little"), incompat, compat, length, seq, sysid, compid)
 
 
+def bad_kind(msg: mavlink.MAVLink_bad_data) -> str:
+    """Which of :data:`BAD_KINDS` pymavlink's BAD_DATA is (a bad signature is the signing's to count)."""
+    if msg.reason == "Bad prefix":
+        return "noise"
+    if msg.reason.startswith("invalid MAVLink CRC"):
+        return "bad_crc"
+    return "malformed"
+
+
+def empty(parser: mavlink.MAVLink) -> None:
+    """Drop what ``parser`` holds of a frame not yet whole."""
+    parser.buf, parser.buf_index, parser.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+
+
 def decode(parser: mavlink.MAVLink, data: bytes, datagram: bool) -> list | None:
     """The messages ``parser`` finds in ``data``, BAD_DATA among them; None where pymavlink raised on a malformed
     frame (it does on some even when robust). A ``datagram`` is whole: what a bad one left half-parsed is dropped
     first, so that it cannot swallow this one."""
     if datagram:
-        parser.buf, parser.buf_index, parser.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+        empty(parser)
     try:
         return parser.parse_buffer(data) or []
     except Exception:  # pymavlink's own errors and the struct and index errors of its decoders
         return None
+
+
+class ReplayWindow:
+    """The last REPLAY_WINDOW frames of each component of one vehicle, as (sequence number, message id, checksum)."""
+
+    def __init__(self):
+        self._seen: dict[int, dict[tuple, None]] = {}  # component -> its frames, oldest first
+
+    def seen(self, msg) -> bool:
+        """Whether ``msg`` is a copy of a frame remembered."""
+        frames = self._seen.get(msg.get_srcComponent())
+        return frames is not None and (msg.get_seq(), msg.get_msgId(), msg.get_crc()) in frames
+
+    def add(self, msg) -> None:
+        frames = self._seen.setdefault(msg.get_srcComponent(), {})
+        frames[msg.get_seq(), msg.get_msgId(), msg.get_crc()] = None
+        if len(frames) > REPLAY_WINDOW:
+            del frames[next(iter(frames))]
 
 
 class _Encoder:
@@ -196,7 +244,7 @@ class Link:
         self.relays: list[Relay] = []
         self.key = key
         self.key_id = None if key is None else px4.key_id(key)
-        self.corrupt = 0
+        self.bad: Counter[str] = Counter(dict.fromkeys(BAD_KINDS, 0))  # what could not be taken, by kind
         self.unknown = 0  # frames of messages this dialect lacks (their checksums unchecked)
         self.signing_rejects: dict[int, Counter[str]] = {}  # sysid -> messages dropped: unsigned, bad_signature
         self.last_rejection: dict[int, tuple[str, float]] = {}  # sysid -> why its last was dropped, wall time
@@ -207,11 +255,20 @@ class Link:
         self._mav = mavlink.MAVLink(self._encoder, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
         if key is not None:
             px4.enable_signing(self._mav, key)
-        self._parsers: dict = {}
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        if key is not None:
+            px4.enable_signing(self._parser, key)
         self._peers: dict[int, object] = {}  # sysid -> the peer it was pinned to
+        self._replays: dict[int, ReplayWindow] = {}  # sysid pinned here -> the frames taken from it
         self._elsewhere: dict[int, str] = {}  # sysid -> the other link it was pinned on
         self._quality: dict[int, object] = {}  # sysid -> the LinkQuality its rejected messages are counted in
         self._spoof_logged: dict[int, float] = {}  # sysid -> when its last spoofing warning was logged
+
+    @property
+    def corrupt(self) -> int:
+        """Datagrams and frames that could not be decoded: every bad kind but replays."""
+        return self.bad.total() - self.bad["replayed"]
 
     @staticmethod
     def parse(url: str, rest: str) -> tuple:
@@ -235,6 +292,7 @@ class Link:
         """From now on ``sysid`` is only heard from, and only sent to, ``peer``; ``quality`` (a
         :class:`~gcs.link.state.LinkQuality`) counts what arrives as ``sysid`` from elsewhere."""
         self._peers[sysid], self._quality[sysid] = peer, quality
+        self._replays[sysid] = ReplayWindow()
 
     def pin_elsewhere(self, sysid: int, url: str, quality) -> None:
         """``sysid`` is pinned on link ``url``: whatever comes as ``sysid`` here is spoofed."""
@@ -260,24 +318,25 @@ class Link:
 
     def _feed(self, data: bytes, peer) -> None:
         self.received.add(len(data), clock.now())
-        parser = self._parsers.get(peer)
-        if parser is None:
-            parser = self._parsers[peer] = mavlink.MAVLink(None)
-            parser.robust_parsing = True
-            if self.key is not None:
-                px4.enable_signing(parser, self.key)
-        messages = decode(parser, data, datagram=peer is not None)  # a stream has no peer
+        parser, datagram = self._parser, peer is not None  # a stream has no peer
+        messages = decode(parser, data, datagram)
         if messages is None:
-            self.corrupt += 1
+            self.bad["malformed"] += 1
             return
+        if datagram and parser.buf_len():
+            self.bad["truncated"] += 1
         now, wall = clock.now(), clock.wall()
-        accepted = []
+        accepted, noise = [], False
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
                 if self.key is not None and msg.reason == "Invalid signature":
                     self._signing_rejected(bytes(msg.data), parser, wall)
+                    continue
+                kind = bad_kind(msg)
+                if kind == "noise" and datagram:  # pymavlink reports noise in runs between frames: once a datagram
+                    noise = True
                 else:
-                    self.corrupt += 1
+                    self.bad[kind] += 1
                 continue
             signed = _signed(msg.get_msgbuf())
             if isinstance(msg, mavlink.MAVLink_unknown):  # no checksum to check: it never says where a vehicle is
@@ -291,13 +350,20 @@ class Link:
                 self.signed_by.add(msg.get_srcSystem())
             if signed and self.key is not None:
                 self.signing_accepted[msg.get_srcSystem()] += 1
+            replays = self._replays.get(msg.get_srcSystem())
+            if replays is not None and replays.seen(msg):
+                self.bad["replayed"] += 1
+                continue
             if self._spoofed(msg.get_srcSystem(), peer, msg, now):
                 continue
+            if replays is not None:
+                replays.add(msg)
             for tap in self.taps:
                 tap(msg.get_msgbuf(), wall)
             accepted.append(msg.get_msgbuf())
             msg._timestamp = wall  # pymavlink's receive-time attribute, as a .tlog reader sets it
             self.on_message(self, msg, now, peer)
+        self.bad["noise"] += noise
         if self.relays and accepted:
             data = b"".join(accepted)
             for relay in self.relays:
@@ -309,7 +375,9 @@ class Link:
         kind = "bad_signature" if _signed(frame) else "unsigned"
         counts = self.signing_rejects.setdefault(sysid, Counter())
         counts[kind] += 1
-        self.last_rejection[sysid] = _rejection(frame, parser), wall
+        reason = self.last_rejection[sysid] = _rejection(frame, parser), wall
+        if reason[0] == "replayed timestamp":
+            self.bad["replayed"] += 1
         quality = self._quality.get(sysid)
         if quality is not None:
             setattr(quality, kind, getattr(quality, kind) + 1)
@@ -456,7 +524,7 @@ class _StreamLink(Link):
                         self._feed(data, None)
                 self.connected = False
                 self._close_stream()
-                self._parsers.pop(None, None)  # a half-received frame from before the break is not to be continued
+                empty(self._parser)  # a half-received frame from before the break is not to be continued
                 log.warning("link %s: closed; reconnecting", self.url)
             await asyncio.sleep(RECONNECT)
 

@@ -41,7 +41,8 @@ REBOOT_BACK_MS = 10_000  # time_boot_ms this far back is a reboot (it restarts a
 class LinkQuality:
     received: int = 0
     dropped: int = 0  # sequence gaps
-    corrupt: int = 0  # bytes pymavlink could not decode on the vehicle's link (shared by every vehicle on it)
+    corrupt: int = 0  # datagrams and frames not decodable on the vehicle's link (shared by every vehicle on it)
+    bad: dict = field(default_factory=dict)  # the link's undecodable and replayed input by kind (connection.BAD_KINDS)
     unknown: int = 0  # frames of messages pymavlink's dialect lacks on that link (PX4 sends ids 8, 380, 410, ...)
     spoofed: int = 0  # messages with this sysid from an address other than the one it was pinned to, dropped
     spoofed_from: str | None = None  # the last such address
@@ -271,7 +272,7 @@ class VehicleState:
             "statustexts": [{"time": t, "severity": s, "text": x} for t, s, x in list(self.statustexts)[-10:]],
             "link_events": [{"time": t, "text": x} for t, x in list(self.link_events)[-10:]],
             "link": {"received": self.quality.received, "dropped": self.quality.dropped,
-                     "corrupt": self.quality.corrupt, "unknown": self.quality.unknown,
+                     "corrupt": self.quality.corrupt, "unknown": self.quality.unknown, "bad": dict(self.quality.bad),
                      "unsigned": self.quality.unsigned, "bad_signature": self.quality.bad_signature,
                      "received_bytes_s": self.quality.received_bytes_s, "sent_bytes_s": self.quality.sent_bytes_s,
                      "capacity_bytes_s": self.quality.capacity, "warning": self.quality.link_warning},

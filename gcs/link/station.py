@@ -222,6 +222,7 @@ class GroundStation:
         vehicle.state.update(msg, now)
         vehicle.on_message(msg)
         vehicle.state.quality.corrupt, vehicle.state.quality.unknown = link.corrupt, link.unknown
+        vehicle.state.quality.bad = link.bad
         if msg.get_type() == "COMMAND_ACK" and msg.target_system in (0, 255):
             vehicle.commands.on_ack(msg, now)
 
@@ -289,6 +290,7 @@ class GroundStation:
             for vehicle in vehicles:
                 q = vehicle.state.quality
                 q.received_bytes_s, q.sent_bytes_s, q.capacity = round(received, 1), round(sent, 1), link.capacity
+                q.corrupt, q.bad = link.corrupt, link.bad  # a flood goes on being counted while the vehicle is silent
                 q.link_warning = "; ".join(found.values()) or None
 
     async def until_ready(self, sysids: list[int], timeout: float) -> None:

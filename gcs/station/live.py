@@ -213,7 +213,7 @@ def vehicle_views(station, views: dict[str, LiveMission], lost_timeout: float,
             "battery_pct": st.battery_remaining, "battery_v": st.battery_voltage,
             "tracking_error_m": error,
             "packet_loss": None if seen == 0 else round(q.dropped / seen, 4),
-            "received": q.received, "corrupt": q.corrupt,
+            "received": q.received, "corrupt": q.corrupt, "bad_input": dict(q.bad), "spoofed": q.spoofed,
             "link_bytes_s": {"received": q.received_bytes_s, "sent": q.sent_bytes_s, "capacity": q.capacity},
             "link_warning": q.link_warning, "signing": signing,
         })

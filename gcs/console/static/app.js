@@ -444,12 +444,20 @@ function renderVehicles() {
   renderVehicleDetail();
 }
 
+// what the vehicle's link dropped, by kind: undecodable (noise, truncated, bad CRC, malformed) and replayed input,
+// and messages in the vehicle's name from another address
+function badInput(v) {
+  const kinds = Object.entries(v.bad_input || {}).filter(([, n]) => n).map(([k, n]) => `${n} ${k.replace("_", " ")}`);
+  if (v.spoofed) kinds.push(`${v.spoofed} spoofed`);
+  return kinds.join(", ") || "none";
+}
+
 // what the table has no column for, of the selected vehicle
 function renderVehicleDetail() {
   const v = state.views.find((x) => x.sysid === state.vehicle);
   const text = v ? `Vehicle ${v.sysid}${v.type ? ` (${v.type})` : ""}${v.mission ? ` in mission ${v.mission}` : ""}: `
     + `battery ${v.battery_v === null ? "-" : v.battery_v.toFixed(2)} V, ${v.received} messages received, `
-    + `${v.corrupt} corrupt; signing: ${signingDetail(v)}; last message: ${state.texts[v.sysid] || "-"}`
+    + `link input dropped: ${badInput(v)}; signing: ${signingDetail(v)}; last message: ${state.texts[v.sysid] || "-"}`
     : "Select a vehicle (its row, or its glyph on the map) to highlight it on the map and the side view.";
   if ($("vehicle-detail").textContent !== text) $("vehicle-detail").textContent = text;
 }
