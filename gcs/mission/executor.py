@@ -128,6 +128,7 @@ class MissionExecutor:
         self.record = Recorder()
         self.planner = None
         self._abort_state = State.ABORTED
+        self._silent_since: dict[int, float] = {}  # sysid -> the loop's time of its last position report
         self._handed_to: str | None = None  # aborted for the operator's command to every vehicle (abort)
         self.settle_note: str | None = None  # why a completed flight may not count as reached
         self._task: asyncio.Task | None = None
@@ -481,6 +482,7 @@ class MissionExecutor:
             states = self._states(now)
             samples.append((now, states))
             del samples[:-length * 4]
+            self._mark_silent(now)
             point = self.track.sample(now)
             if point is not None:
                 r = self.record
@@ -489,6 +491,30 @@ class MissionExecutor:
                 r.targets.append(np.vstack([point[0], np.full((len(self.sysids) - len(point[0]), 3), np.nan)]))
             k += 1
             await clock.sleep_until(start + k * step)
+
+    def _mark_silent(self, now: float) -> None:
+        """Which vehicles of the formation have sent no position for longer than FRESH (progress.silent), and each
+        silence that ended with the vehicle still in the formation (progress.recovered): a link that dropped and
+        came back within the lost timeout."""
+        silent = {}
+        for k in self.present:
+            sysid, state = self.sysids[k], self.station.vehicles[self.sysids[k]].state
+            if state.position_age(now) > FRESH:
+                silent[sysid] = self._silent_since.get(sysid, state.position_at)
+        present = {self.sysids[k] for k in self.present}
+        for sysid, since in self._silent_since.items():
+            if sysid not in silent and sysid in present:
+                silent_s = self.station.vehicles[sysid].state.position_at - since
+                log.warning("vehicle %d heard again after %.1f s silent", sysid, silent_s, extra={"sysid": sysid})
+                self.progress.recovered = (*self.progress.recovered, {
+                    "sysid": sysid, "at_s": round(now - self._flight_start, 3), "silent_s": round(silent_s, 3)})
+        if silent.keys() != self._silent_since.keys():
+            for sysid in silent.keys() - self._silent_since.keys():
+                log.warning("vehicle %d silent: no position for %.1f s", sysid, now - silent[sysid],
+                            extra={"sysid": sysid})
+            self.progress.silent = tuple({"sysid": s, "since_s": round(t - self._flight_start, 3)}
+                                         for s, t in sorted(silent.items()))
+        self._silent_since = silent
 
     def _states(self, now: float) -> np.ndarray:
         """(N, 12): every vehicle's latest world state, extrapolated to ``now``; NaN for one that left (or never

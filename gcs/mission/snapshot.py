@@ -49,6 +49,11 @@ class Progress:
     # every vehicle asked to join it, in order: {"sysid", "type", "asked_s", "phase" (taking off, waiting for the
     # formation, running up, joined or failed), "at_s" (joined), "why" (failed)}, replaced likewise at every change
     joins: tuple[dict, ...] = ()
+    # the formation's vehicles unheard for longer than watch.FRESH now (not judged until heard again, lost after
+    # lost_timeout): {"sysid", "since_s"}; and each silence that ended before the vehicle was lost, in order:
+    # {"sysid", "at_s" (heard again, s into the flight), "silent_s"}; both replaced at every change
+    silent: tuple[dict, ...] = ()
+    recovered: tuple[dict, ...] = ()
 
     def as_dict(self) -> dict:
         return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}

@@ -289,11 +289,14 @@ function renderDetail() {
 function formationChanges(p) {
   if (!p) return [];
   const left = (p.departed || []).map((d) => `vehicle ${d.sysid} left at ${d.at_s.toFixed(1)} s: ${d.why}`);
+  const silent = (p.silent || []).map((s) => `vehicle ${s.sysid} silent since ${s.since_s.toFixed(1)} s`);
+  const back = (p.recovered || []).map((r) =>
+    `vehicle ${r.sysid} heard again at ${r.at_s.toFixed(1)} s after ${r.silent_s.toFixed(1)} s silent`);
   const joins = (p.joins || []).map((j) =>
     j.phase === "joined" ? `vehicle ${j.sysid} joined at ${j.at_s.toFixed(1)} s`
       : j.phase === "failed" ? `vehicle ${j.sysid} could not join: ${j.why}`
         : `vehicle ${j.sysid} joining: ${j.phase}`);
-  return [...left, ...joins];
+  return [...silent, ...back, ...left, ...joins];
 }
 
 // where a vehicle of an interrupted mission is, as last heard
