@@ -120,7 +120,8 @@ class Fuzzer:
     def stop(self) -> None:
         self._stop.set()
         for t in self._threads:
-            t.join()
+            if t.is_alive():
+                t.join()
 
     def _hear(self) -> None:
         """Keep the latest frames the station forwards (a datagram holds one or more: the first is kept)."""
