@@ -59,6 +59,7 @@ import hashlib
 import logging
 import math
 import os
+import socket
 import termios
 import time
 from collections import Counter
@@ -79,6 +80,11 @@ SEND_BACKLOG = 3000
 SPOOF_LOG_PERIOD = 5.0  # s between spoofing warnings for one vehicle: an attacker at 50 Hz must not flood the log
 BAD_KINDS = ("noise", "truncated", "bad_crc", "malformed", "replayed")
 REPLAY_WINDOW = 128  # frames of a vehicle's component remembered: half the sequence numbers' 256
+# bytes a UDP link's socket may queue (the kernel's default is about 200 KiB; it caps this at net.core.rmem_max): about
+# a second of a 5000-datagram/s flood spread on four links, so that a stall of the event loop under a flood drops
+# none of a vehicle's heartbeats; no deeper, as the station would then read telemetry seconds old
+RECEIVE_BUFFER = 1 << 20
+MARKERS = (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1)
 log = logging.getLogger(__name__)
 
 
@@ -175,6 +181,13 @@ def bad_kind(msg: mavlink.MAVLink_bad_data) -> str:
     if msg.reason.startswith("invalid MAVLink CRC"):
         return "bad_crc"
     return "malformed"
+
+
+def first_frame(data: bytes) -> int:
+    """Where the first byte that may start a frame is in ``data`` (-1: none). pymavlink looks byte by byte in
+    Python; this is bytes.find's speed, so that a flood of noise costs little to count."""
+    found = [k for k in (data.find(m) for m in MARKERS) if k >= 0]
+    return min(found, default=-1)
 
 
 def empty(parser: mavlink.MAVLink) -> None:
@@ -319,14 +332,18 @@ class Link:
     def _feed(self, data: bytes, peer) -> None:
         self.received.add(len(data), clock.now())
         parser, datagram = self._parser, peer is not None  # a stream has no peer
-        messages = decode(parser, data, datagram)
+        start = first_frame(data) if datagram else 0
+        if start < 0:
+            self.bad["noise"] += 1
+            return
+        messages = decode(parser, data[start:] if start else data, datagram)
         if messages is None:
             self.bad["malformed"] += 1
             return
         if datagram and parser.buf_len():
             self.bad["truncated"] += 1
         now, wall = clock.now(), clock.wall()
-        accepted, noise = [], False
+        accepted, noise = [], start > 0
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
                 if self.key is not None and msg.reason == "Invalid signature":
@@ -439,6 +456,7 @@ class _DatagramLink(Link, asyncio.DatagramProtocol):
 
     def connection_made(self, transport) -> None:
         self._transport = transport
+        transport.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
 
     def datagram_received(self, data: bytes, addr) -> None:
         self._feed(data, addr)
