@@ -35,12 +35,20 @@ DEFAULT_SPEED_LIMIT = 30.0
 SPEED_MARGIN, LINK_JITTER, JUMP_SLACK = 2.0, 0.2, 1.0
 JUMP_CONFIRM = 5  # reports in a row, each consistent with the one before, that make a jump believed (0.1 s at 50 Hz)
 REBOOT_BACK_MS = 10_000  # time_boot_ms this far back is a reboot (it restarts at 0); less is a report out of order
+LOSS_WINDOW = 10  # s the recent loss is measured over, in whole seconds: at PX4's 100+ messages/s, 1000 or more
+# a sequence number less than this behind the last is a late message (reordered), not a gap of 128 or more lost
+SEQ_BEHIND = 128
+
+
+def _rounded(x: float | None) -> float | None:
+    return None if x is None else round(x, 4)
 
 
 @dataclass
 class LinkQuality:
     received: int = 0
-    dropped: int = 0  # sequence gaps
+    dropped: int = 0  # sequence gaps (less the messages that filled them late)
+    reordered: int = 0  # messages that arrived after a later one of their component (network jitter)
     corrupt: int = 0  # datagrams and frames not decodable on the vehicle's link (shared by every vehicle on it)
     bad: dict = field(default_factory=dict)  # the link's undecodable and replayed input by kind (connection.BAD_KINDS)
     unknown: int = 0  # frames of messages pymavlink's dialect lacks on that link (PX4 sends ids 8, 380, 410, ...)
@@ -54,6 +62,25 @@ class LinkQuality:
     sent_bytes_s: float = 0.0
     capacity: float | None = None
     link_warning: str | None = None
+    _recent: deque = field(default_factory=deque)  # [second, received, dropped] of the last LOSS_WINDOW s
+
+    def count(self, now: float, dropped: int) -> None:
+        """One message received, after ``dropped`` (-1: it filled a gap counted before), at ``now``."""
+        self.received += 1
+        self.dropped += dropped
+        second = math.floor(now)
+        if not self._recent or self._recent[-1][0] != second:
+            self._recent.append([second, 0, 0])
+            while self._recent[0][0] <= second - LOSS_WINDOW:
+                self._recent.popleft()
+        self._recent[-1][1] += 1
+        self._recent[-1][2] += dropped
+
+    def recent_loss(self, now: float) -> float | None:
+        """The share of the messages sent in the last LOSS_WINDOW s that never arrived (None: none arrived)."""
+        bins = [b for b in self._recent if b[0] > math.floor(now) - LOSS_WINDOW]
+        received, dropped = sum(b[1] for b in bins), sum(b[2] for b in bins)
+        return None if received == 0 else max(dropped, 0) / (received + max(dropped, 0))
 
 
 @dataclass
@@ -100,6 +127,10 @@ class VehicleState:
         """s since the position believed arrived (inf before the first)."""
         return math.inf if self.position_ned is None else now - self.position_at
 
+    def link_loss(self, now: float) -> float | None:
+        """The share of its messages lost on the way over the last LOSS_WINDOW s (None: none heard)."""
+        return self.quality.recent_loss(now)
+
     @property
     def mode_name(self) -> str:
         return px4.mode_name(self.mode)
@@ -110,12 +141,14 @@ class VehicleState:
         A STATUSTEXT keeps the wall time it arrived, the message's ``_timestamp`` (set by the
         station's link, or by a .tlog reader from the log)."""
         q = self.quality
-        q.received += 1
         key, seq = msg.get_srcComponent(), msg.get_seq()
         last = self._seq.get(key)
-        if last is not None:
-            q.dropped += (seq - last - 1) % 256
-        self._seq[key] = seq
+        if last is not None and 0 < (last - seq) % 256 < SEQ_BEHIND:  # late: counted dropped when a later one came
+            q.reordered += 1
+            q.count(now, -1)
+        else:
+            q.count(now, 0 if last is None else (seq - last - 1) % 256)
+            self._seq[key] = seq
         for joiner in self._texts.values():  # a text that filled its last chunk is complete after a wait
             for tag, text in joiner.flush(now):
                 self._keep_text(tag, text)
@@ -272,6 +305,7 @@ class VehicleState:
             "statustexts": [{"time": t, "severity": s, "text": x} for t, s, x in list(self.statustexts)[-10:]],
             "link_events": [{"time": t, "text": x} for t, x in list(self.link_events)[-10:]],
             "link": {"received": self.quality.received, "dropped": self.quality.dropped,
+                     "reordered": self.quality.reordered, "recent_loss": _rounded(self.link_loss(now)),
                      "corrupt": self.quality.corrupt, "unknown": self.quality.unknown, "bad": dict(self.quality.bad),
                      "unsigned": self.quality.unsigned, "bad_signature": self.quality.bad_signature,
                      "received_bytes_s": self.quality.received_bytes_s, "sent_bytes_s": self.quality.sent_bytes_s,

@@ -60,6 +60,9 @@ class DirectState:
     def position_age(self, now: float) -> float:
         return 0.0
 
+    def link_loss(self, now: float) -> None:
+        return None  # no link
+
     def frame(self, world_origin) -> VehicleFrame:
         """The local origin is the spawn point, as a PX4 vehicle's is where its estimator started."""
         return VehicleFrame(self._fleet.spawn[self._index].copy())

@@ -23,6 +23,7 @@ from gcs.core.methods import model_file, predictor_of
 from gcs.core.scenario import Scenario, too_close
 from gcs.core.settings import settings
 from gcs.core.vehicle_types import VehicleType
+from gcs.link.state import LOSS_WINDOW
 from gcs.mission import battery
 from gcs.mission.fleet import Station, VehicleView
 from gcs.mission.settings import MissionSettings
@@ -149,6 +150,11 @@ class Preflight:
             return [f"vehicle {sysid} is not ready: it reports {state} while disarmed, as PX4 does while its "
                     "pre-flight checks fail" if st.booted else f"vehicle {sysid} is still starting up ({state})"]
         problems = []  # what else it lacks (home, pre-arm, airframe) above is the start-up's doing
+        loss = st.link_loss(now)
+        if loss is not None and loss > self.settings.max_link_loss:
+            problems.append(f"vehicle {sysid}'s link loses {loss:.0%} of its messages (sequence gaps over the last "
+                            f"{LOSS_WINDOW} s), more than max_link_loss {self.settings.max_link_loss:.0%}: commands "
+                            "and the lost rule misfire on such a link; mend it (range, antenna, interference)")
         if st.autopilot != MAV_AUTOPILOT_PX4 or st.vehicle_type != MAV_TYPE_QUADROTOR:
             problems.append(f"vehicle {sysid} is not a PX4 quadrotor (autopilot {st.autopilot}, "
                             f"type {st.vehicle_type})")

@@ -19,6 +19,10 @@ class MissionSettings(BaseModel):
     takeoff_timeout: Positive = 30.0  # s for every vehicle to reach it
     assembly_timeout: Positive = 15.0  # s for the formation to gather at its start points after the take-off
     lost_timeout: Positive = 3.0  # s without a HEARTBEAT (MAVSDK's disconnect time): lost, the vehicle leaves
+    # share of a vehicle's messages lost on the way (sequence gaps, gcs.link.state.LOSS_WINDOW s) above which preflight
+    # refuses to start: at 20 % a command's four tries each fail (lost either way) with 36 %, all four with 1.7 %, and
+    # a 3 s lost_timeout misses three heartbeats in a row 0.8 % of the seconds
+    max_link_loss: Annotated[float, Field(ge=0, le=1)] = 0.2
     # the fewest vehicles a formation flies on with after others leave it in flight (lost, or released over the API),
     # the rest closing up; unset (or the fleet's size or more): every vehicle, a lost one fails the mission
     min_vehicles: Annotated[int, Field(ge=1, le=255)] | None = None
