@@ -3,7 +3,9 @@
 PX4 sends its API link to a fixed port (14540 + instance); the relay takes that port, hands
 what survives to the station on another (``port + shift``), and sends the station's answers
 back to PX4 from the port PX4 sent to, as a radio would. Each datagram is lost with
-probability ``loss``, drawn from a seeded generator, independently in each direction.
+probability ``loss``, drawn from a seeded generator, independently in each direction, and one
+that passes is held for a uniform draw in [0, ``jitter``] seconds first, so that datagrams
+closer together than the jitter may arrive out of order, as over a congested network.
 """
 
 from __future__ import annotations
@@ -26,10 +28,11 @@ class _Side(asyncio.DatagramProtocol):
 
 
 class LossyRelay:
-    """Relay UDP ``ports`` (where PX4 sends) to ``port + shift`` (where the station listens), losing ``loss``."""
+    """Relay UDP ``ports`` (where PX4 sends) to ``port + shift`` (where the station listens), losing ``loss`` and
+    delaying each datagram by up to ``jitter`` s."""
 
-    def __init__(self, ports: list[int], shift: int, loss: float, seed: int = 1):
-        self.ports, self.shift, self.loss = ports, shift, loss
+    def __init__(self, ports: list[int], shift: int, loss: float, seed: int = 1, jitter: float = 0.0):
+        self.ports, self.shift, self.loss, self.jitter = ports, shift, loss, jitter
         self.rng = random.Random(seed)
         self.passed = self.lost = 0
         self._vehicle_side: dict[int, _Side] = {}
@@ -59,6 +62,12 @@ class LossyRelay:
             self.lost += 1
             return
         self.passed += 1
+        if self.jitter:
+            self._loop.call_later(self.rng.uniform(0.0, self.jitter), self._pass, name, data, addr)
+        else:
+            self._pass(name, data, addr)
+
+    def _pass(self, name: str, data: bytes, addr) -> None:
         port = int(name[1:])
         if name[0] == "v":  # from PX4: on to the station
             self._px4_address[port] = addr
