@@ -23,6 +23,7 @@ mission:  # gcs/mission/settings.py explains every field
   setpoint_rate: 50  # Hz
   takeoff_altitude: 3.0
   lost_timeout: 3.0  # s without a heartbeat; on lossy links raise it (at 10 % loss, 3 s misfires 0.1 % a second)
+  max_link_loss: 0.2  # preflight refuses while a vehicle's link loses more of its messages (over the last 10 s)
   # min_vehicles: 12  # fly on with this many after others are lost or released, the rest closing up (unset: all)
   formation_limit: 5.0
   battery_reserve_pct: 15.0  # % left on landing; a vehicle down to its way home plus this leaves for home
