@@ -177,7 +177,8 @@ def print_table(r: dict) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--rate", type=float, default=5000.0, help="datagrams a second, all kinds (up to 10000)")
+    parser.add_argument("--rate", type=float, default=5000.0,
+                        help="datagrams a second, all kinds (up to 10000; 0: a control flight, nothing sent)")
     parser.add_argument("--minutes", type=float, default=0.0, help="fuzz at least this long (the vehicles hold after)")
     parser.add_argument("--short", action="store_true", help="a half-minute mission (paper.yaml, a nearer target)")
     parser.add_argument("--seed", type=int, default=5)
@@ -185,8 +186,8 @@ def main() -> None:
     parser.add_argument("--api-port", type=int, default=8640)
     parser.add_argument("--json", type=Path, default=Path("bench/results/fuzz_link.json"))
     args = parser.parse_args()
-    if not 0 < args.rate <= 10_000:
-        parser.error("--rate: 1 to 10000 datagrams a second")
+    if not 0 <= args.rate <= 10_000:
+        parser.error("--rate: 0 to 10000 datagrams a second")
     r = run(args.rate, args.minutes, args.short, args.seed, args.port, args.api_port)
     print_table(r)
     args.json.parent.mkdir(parents=True, exist_ok=True)
