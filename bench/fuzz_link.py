@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import socket
 import subprocess
 import sys
 import tempfile
@@ -40,6 +41,25 @@ BAR_MB = 50.0
 TERMINAL = {"completed", "failed", "aborted", "interrupted"}
 SHORT_TARGET = [45.0, 10.0, 15.0]  # clear of paper.yaml's cylinders on the way from (0, 0)
 RSS_PERIOD = 0.5  # s between samples of the station's resident memory
+
+
+def free_ports(n: int, first: int = 27000) -> int:
+    """The first of ``n`` consecutive ports from ``first`` on that no one holds, for UDP and TCP: a bench that shares
+    the machine must not talk to another's station."""
+    for base in range(first, 60000, n):
+        socks = []
+        try:
+            for port in range(base, base + n):
+                for kind in (socket.SOCK_DGRAM, socket.SOCK_STREAM):
+                    socks.append(socket.socket(socket.AF_INET, kind))
+                    socks[-1].bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for sock in socks:
+                sock.close()
+    raise SystemExit(f"no {n} free ports in a row")
 
 
 def rss_mb(pid: int) -> float:
@@ -182,13 +202,14 @@ def main() -> None:
     parser.add_argument("--minutes", type=float, default=0.0, help="fuzz at least this long (the vehicles hold after)")
     parser.add_argument("--short", action="store_true", help="a half-minute mission (paper.yaml, a nearer target)")
     parser.add_argument("--seed", type=int, default=5)
-    parser.add_argument("--port", type=int, default=26640, help="the first of the station's 4 ports (+4: forward)")
-    parser.add_argument("--api-port", type=int, default=8640)
+    parser.add_argument("--port", type=int, help="the first of the station's 4 ports, +4 the forward's (default: free)")
+    parser.add_argument("--api-port", type=int, help="the station's API port (default: free)")
     parser.add_argument("--json", type=Path, default=Path("bench/results/fuzz_link.json"))
     args = parser.parse_args()
     if not 0 <= args.rate <= 10_000:
         parser.error("--rate: 0 to 10000 datagrams a second")
-    r = run(args.rate, args.minutes, args.short, args.seed, args.port, args.api_port)
+    port = args.port or free_ports(VEHICLES + 1)
+    r = run(args.rate, args.minutes, args.short, args.seed, port, args.api_port or free_ports(1, port + VEHICLES + 1))
     print_table(r)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(r, indent=1))
