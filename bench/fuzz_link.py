@@ -163,7 +163,8 @@ def run(rate: float, minutes: float, short: bool, seed: int, port: int, api_port
             "counted": got, "kernel_dropped": dropped, "source_ports": fuzzer.source_ports,
             "malformed": got.get("malformed", 0),
             "rss_mb": {"start": round(rss_start, 1), "peak": round(max(samples, default=rss_start), 1),
-                       "end": round(samples[-1] if samples else rss_start, 1)},
+                       "end": round(samples[-1] if samples else rss_start, 1),
+                       "every_10_s": [round(x, 1) for x in samples[::round(10 / RSS_PERIOD)]]},
             "load_average": os.getloadavg()[0]}
 
 
@@ -192,6 +193,7 @@ def print_table(r: dict) -> None:
     print(f"gcs serve RSS: start {rss['start']:.1f} MB, peak {rss['peak']:.1f} MB, end {rss['end']:.1f} MB "
           f"(growth {rss['peak'] - rss['start']:.1f} MB); {r['seconds']:.0f} s at {r['rate']:g}/s, "
           f"load average {r['load_average']:.2f}")
+    print(f"gcs serve RSS every 10 s (MB): {' '.join(f'{x:.0f}' for x in rss['every_10_s'])}")
     print(f"{'meets' if meets_bar(r) else 'misses'} the bar (completed, RSS growth < {BAR_MB:g} MB)")
 
 
