@@ -10,7 +10,8 @@ holding at the target after it), testbed.hostile's fuzzer sends ``--rate`` datag
 in turn, to the four ports in turn, from a new source port every 100. The table gives each kind's datagrams
 sent and what the station counted under the kind's counter (GET /vehicles: each link's ``bad`` and each
 vehicle's ``spoofed_messages``), the datagrams the kernel dropped at the ports for want of buffer (/proc/net/udp:
-those never reached the station), the mission's result, and the resident memory of `gcs serve`
+those never reached the station), the mission's result, the largest gaps between the setpoints each vehicle got
+(sim-bridge's ``--stats``: what a PX4 offboard failsafe sees), and the resident memory of `gcs serve`
 (/proc/PID/status, every 0.5 s): when the fuzzing starts, its peak, at the end. ``--short`` flies paper.yaml to
 a target 46 m out with the point-mass planner (a mission of about half a minute; the test's).
 The bar: at 5,000 a second the mission completes and the resident memory grows by less than 50 MB.
@@ -106,8 +107,9 @@ def run(rate: float, minutes: float, short: bool, seed: int, port: int, api_port
         # cwd: `python -m` puts the working directory first on sys.path, before PYTHONPATH's tree
         gcs = subprocess.Popen([sys.executable, "-m", "gcs", "serve", "--config", str(tmp / "gcs.yaml")], env=env,
                                cwd=tmp, stdout=subprocess.DEVNULL, stderr=open(tmp / "gcs.err", "wb"))  # noqa: SIM115
-        sim = subprocess.Popen([*sim_bridge_command(), "run", str(PAPER_FLEET), "--base-port", str(port)],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        sim = subprocess.Popen([*sim_bridge_command(), "run", str(PAPER_FLEET), "--base-port", str(port),
+                                "--stats", str(tmp / "stats.json")], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
         url = f"http://127.0.0.1:{api_port}/api/v1"
         fuzzer = Fuzzer(ports, rate, seed, listen=forward)
         samples: list[float] = []
@@ -153,6 +155,8 @@ def run(rate: float, minutes: float, short: bool, seed: int, port: int, api_port
             dropped = kernel_drops(list(ports.values()))
             stop(sim)
             stop(gcs)
+        streams = [s for s in json.loads((tmp / "stats.json").read_text())["setpoint_streams"].values()
+                   if s["setpoints"] > 1]
     got = counted(vehicles)
     sent_by_counter = {counter: sum(fuzzer.sent[k] for k, c in KINDS.items() if c == counter)
                        for counter in dict.fromkeys(KINDS.values())}
@@ -165,6 +169,8 @@ def run(rate: float, minutes: float, short: bool, seed: int, port: int, api_port
             "rss_mb": {"start": round(rss_start, 1), "peak": round(max(samples, default=rss_start), 1),
                        "end": round(samples[-1] if samples else rss_start, 1),
                        "every_10_s": [round(x, 1) for x in samples[::round(10 / RSS_PERIOD)]]},
+            "setpoint_gap_max_ms": max((s["gap_max_ms"] for s in streams), default=None),
+            "setpoint_gap_p99_ms": max((s["gap_p99_ms"] for s in streams), default=None),
             "load_average": os.getloadavg()[0]}
 
 
@@ -193,6 +199,8 @@ def print_table(r: dict) -> None:
     print(f"gcs serve RSS: start {rss['start']:.1f} MB, peak {rss['peak']:.1f} MB, end {rss['end']:.1f} MB "
           f"(growth {rss['peak'] - rss['start']:.1f} MB); {r['seconds']:.0f} s at {r['rate']:g}/s, "
           f"load average {r['load_average']:.2f}")
+    print(f"setpoint gaps at the vehicles (sim-bridge --stats, worst vehicle): p99 {r['setpoint_gap_p99_ms']} ms, "
+          f"max {r['setpoint_gap_max_ms']} ms")
     print(f"gcs serve RSS every 10 s (MB): {' '.join(f'{x:.0f}' for x in rss['every_10_s'])}")
     print(f"{'meets' if meets_bar(r) else 'misses'} the bar (completed, RSS growth < {BAR_MB:g} MB)")
 

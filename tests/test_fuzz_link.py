@@ -31,7 +31,7 @@ def test_a_mission_completes_under_5000_bad_datagrams_a_second_and_memory_stays_
     # a loaded machine, up to a fifth; they are shared with the vehicles' traffic, so a kind's shortfall is at most
     # all of them). A replay that reaches the station after the vehicle's window moved on (a busy fuzzer, a full
     # port) is a stranger's message in the vehicle's name: spoofed; the two are counted together
-    sent, got = r["sent_by_counter"], r["counted"]
+    sent, got = dict(r["sent_by_counter"]), dict(r["counted"])
     sent["spoofed"] += sent.pop("replayed")
     got["spoofed"] += got.pop("replayed")
     for counter, n in sent.items():
