@@ -287,3 +287,39 @@ def test_px4_fleet_flies_a_fenced_mission_with_the_fence_loaded_on_every_vehicle
     log = (tmp_path / "runs" / mission / "mission.log").read_text()
     items = len(parse_scenario(doc).geofence.items(parse_scenario(doc).origin))
     assert f"geofence of {items} items loaded on 2 vehicles, read back equal (land on a breach)" in log, log[-2000:]
+
+
+def test_px4_pauses_beside_the_cylinder_holds_and_resumes_to_the_target(px4_fleet, station, tmp_path):
+    """Two PX4 vehicles fly SHORT, paused 2 s into the flight beside the cylinder: every one has braked within 5 s
+    and holds (from 5 s on within 2 m of where it was then, below 1 m/s), the formation's shape held while it does;
+    resumed, the mission completes. sim_bridge's vehicles are below 0.3 m/s within 3 s (tests/test_pause.py); PX4
+    follows the leader's braking about 1.5 s behind (2.4 m/s at 3 s, 0.8 m/s at 4 s, from 7 m/s), and SIH's hover
+    wanders 0.2-0.9 m about its setpoint in a swing of about 8 s, up to 0.7 m/s."""
+    fleet = px4_fleet(parse_scenario(SHORT))
+    gcs = station(fleet.ports)
+    until(lambda: ready(gcs.vehicles(), 2), READY_TIMEOUT, "the two PX4 vehicles were not ready")
+    mission = gcs.http.post("/missions", json=SHORT).json()["id"]
+    assert gcs.http.post(f"/missions/{mission}/start").status_code == 202
+    until(lambda: gcs.http.get(f"/missions/{mission}").json()["state"] == "flying", 60, "not flying")
+    time.sleep(2.0)
+    paused = time.time()
+    assert gcs.http.post(f"/missions/{mission}/pause").status_code == 202
+    trace = []  # (s since the pause, each vehicle's horizontal position and speed), from PX4's own reports
+    while (t := time.time()) < paused + 8.0:
+        vehicles = sorted(gcs.vehicles(), key=lambda v: v["sysid"])
+        trace.append((t - paused, [v["position_ned"][:2] for v in vehicles],
+                      [float(np.linalg.norm(v["velocity_ned"][:2])) for v in vehicles]))
+        time.sleep(0.2)
+    times = np.array([t for t, _, _ in trace])
+    where, speed = np.array([p for _, p, _ in trace]), np.array([v for _, _, v in trace])
+    print("fastest after the pause:", np.column_stack([times, speed.max(axis=1)])[::5].round(2).tolist())
+    m = gcs.http.get(f"/missions/{mission}").json()
+    log = tmp_path / "runs" / mission / "mission.log"
+    assert m["state"] == "paused", (m["state"], m["reason"], log.read_text()[-1500:])
+    held = times >= 5.0
+    assert speed[held].max() < 1.0  # SIH's hover wander: up to 0.7 m/s
+    assert np.linalg.norm(where[held] - where[held][0], axis=-1).max() <= 2.0  # it stays where it stopped
+    assert gcs.http.post(f"/missions/{mission}/resume").status_code == 202
+    m = until(lambda: (m := gcs.http.get(f"/missions/{mission}").json())["state"] not in ("flying", "paused") and m,
+              90, "the resumed mission did not end")
+    assert m["state"] == "completed" and m["result"]["reached_target"] and not m["result"]["collision"], m["reason"]

@@ -162,3 +162,29 @@ def test_formation_stability_counts_the_intended_shape_not_the_nominal():
     nominal = table6(Mission(t, state, np.full_like(targets, np.nan), leader, np.zeros((0, 4)), np.zeros((0, 2)),
                              np.zeros(0), {}), s, True)  # a log without setpoints: the nominal shape is the measure
     assert nominal["formation_stability"] == pytest.approx(1.0 - reshaped.mean())
+
+
+def test_a_paused_formation_brakes_its_reshaping_and_stands_in_the_shape_it_has():
+    """Half way into a column when the mission pauses: the share's pace brakes at the reshaping acceleration to
+    rest (2 m/s relative at most, 1.6 s to stop) and stays there, nominal or column neither, while the leader holds;
+    a nominal formation that reaches a narrow way while paused does not start a column."""
+    moved = 4.0
+    shape = Shape(0.0, np.zeros((2, 3)), 0.0, np.arange(4), 6.0, displacement=moved)
+    for _ in range(10):  # 1 s on the way into the column
+        out, pace = shares_over(shape, True, 100)
+        shape = replace(shape, share=float(out[-1]), pace=pace)
+    assert 0.0 < shape.share < 1.0 and shape.pace > 0.0
+    held = []
+    for _ in range(40):
+        out, pace = shares_over(shape, True, 100, hold=True)
+        held.append(out)
+        shape = replace(shape, share=float(out[-1]), pace=pace)
+    held = np.concatenate(held)
+    speed = np.diff(held) / DT * moved
+    assert speed.min() >= -1e-9  # it never turns back either
+    stopped = int(np.argmax(speed <= 1e-9)) * DT
+    assert stopped <= RESHAPE_SPEED / RESHAPE_ACCELERATION + 0.05  # braked within its stopping time
+    assert shape.pace == 0.0 and 0.0 < shape.share < 1.0
+    assert np.ptp(held[int(2.0 / DT):]) == 0.0  # at rest where it stopped
+    nominal = Shape(0.0, np.zeros((2, 3)), 0.0, np.arange(4), 6.0, displacement=moved)
+    assert shares_over(nominal, True, 100, hold=True)[0].max() == 0.0

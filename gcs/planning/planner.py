@@ -277,7 +277,8 @@ def plan_shape(problem: Problem, leader_start: np.ndarray, memory: Memory) -> tu
             and reshaping.fits_ahead(scenario, problem.guide, leader_start, offsets)
             and (shape.nominal or reshaping.fits_behind(scenario, shape, offsets)))
     narrow = not arriving and not fits
-    if shape.nominal and not narrow:
+    hold = memory.max_speed <= 0.0  # paused: the shape stays as it stands
+    if shape.nominal and (not narrow or hold):
         return shape, None
     if shape.nominal:  # forming a column: places by the offsets along the way the leader flies now
         heading = shape.trail[-1] - shape.trail[-2] if memory.velocity is None else memory.velocity
@@ -286,7 +287,7 @@ def plan_shape(problem: Problem, leader_start: np.ndarray, memory: Memory) -> tu
     if shape.nominal:  # and how far the vehicle that moves most moves, which sets the share's pace
         column = column_points(shape, leader_start[None, None], distances)[0, 0]
         shape.displacement = max(float(np.linalg.norm(column - (leader_start + offsets), axis=1).max()), 1e-6)
-    return shape, Reshaping(*reshaping.shares_over(shape, narrow, HORIZON), distances,
+    return shape, Reshaping(*reshaping.shares_over(shape, narrow, HORIZON, hold), distances,
                             scenario.planner.max_acceleration, problem.column_leader(shape))
 
 

@@ -144,13 +144,14 @@ def fits_behind(scenario: Scenario, shape: Shape, offsets: np.ndarray) -> bool:
     return bool(fits(scenario, shape.at(-np.arange(0.0, behind + 1e-9, CHECK_EVERY)), offsets).all())
 
 
-def shares_over(shape: Shape, narrow: bool, horizon: int) -> tuple[np.ndarray, float]:
+def shares_over(shape: Shape, narrow: bool, horizon: int, hold: bool = False) -> tuple[np.ndarray, float]:
     """The share at each step (H,) of the next horizon, towards the column where the way is narrow, else back, and
     its pace at the end: the fastest pace that still stops at the goal with the change allowed, in steps of ``DT``
-    (module docstring)."""
+    (module docstring). ``hold``: the formation is paused, and its shape brakes to a stop where it stands: no
+    vehicle moves across to another shape while the leader holds."""
     top = RESHAPE_SPEED / shape.displacement  # share per second
     change = RESHAPE_ACCELERATION / shape.displacement * DT  # of the pace per step
-    goal = 1.0 if narrow else 0.0
+    goal = shape.share if hold else 1.0 if narrow else 0.0
     share, pace = shape.share, shape.pace
     out = np.empty(horizon)
     for k in range(horizon):
