@@ -11,9 +11,11 @@ its first damage (a frame cut short, a byte that starts no frame, a bad checksum
 
 from __future__ import annotations
 
+import contextlib
 import json
 import struct
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,27 +26,70 @@ from gcs.core import px4
 
 MAX_BACKWARDS = 1.0  # s a timestamp may go back (two links' taps interleave by microseconds, never by seconds)
 MAX_GAP = 3600.0  # s: a larger jump forwards is a corrupt timestamp, not a pause in the log
+BUFFER = 1 << 13  # bytes of records written at once, as a buffered file would (what a hard kill may lose)
 POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 
 
 class TlogRecorder:
-    def __init__(self, folder: Path):
-        folder.mkdir(parents=True, exist_ok=True)
-        self.folder = folder
-        self.path = folder / "flight.tlog"
-        self._file = self.path.open("wb")
-        self.messages = 0
+    """A mission's .tlog and its result JSON in ``folder``, records buffered and written BUFFER bytes at a time.
+
+    A write that fails (a full disk, a read-only folder) stops the recording and never the flight: ``error`` says
+    why, ``on_error`` hears it once, and the file is cut back to its last whole record where the disk lets it, so
+    that what was written reads to its end (:func:`read_tlog`)."""
+
+    def __init__(self, folder: Path, on_error: Callable[[str], None] | None = None):
+        self.folder, self.path, self.on_error = folder, folder / "flight.tlog", on_error
+        self.messages, self.error = 0, None
+        self._buffer, self._written, self._file = bytearray(), 0, None
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            self._file = self.path.open("wb", buffering=0)
+        except OSError as exc:
+            self._failed(f"{self.path} cannot be written", exc)
 
     def write(self, buf: bytes, wall_time: float) -> None:
         if self._file is not None:
-            self._file.write(struct.pack(">Q", int(wall_time * 1e6)) + buf)
+            self._buffer += struct.pack(">Q", int(wall_time * 1e6)) + buf
             self.messages += 1
+            if len(self._buffer) >= BUFFER:
+                self._flush()
+
+    def _flush(self) -> None:
+        view = memoryview(self._buffer)
+        try:
+            while view:  # a raw write may take part of it
+                view = view[self._file.write(view):]
+        except OSError as exc:
+            view.release()
+            with contextlib.suppress(OSError):  # a read-only disk keeps the cut record: the reader stops before it
+                self._file.truncate(self._written)
+            self._close_file()
+            self._failed(f"recording stopped after {self._written} bytes of {self.path}", exc)
+            return
+        view.release()
+        self._written += len(self._buffer)
+        self._buffer.clear()
+
+    def _close_file(self) -> None:
+        with contextlib.suppress(OSError):
+            self._file.close()
+        self._file = None
+
+    def _failed(self, what: str, exc: OSError) -> None:
+        if self.error is None:
+            self.error = f"{what}: {exc.strerror or exc}"
+            if self.on_error is not None:
+                self.on_error(self.error)
 
     def close(self, result: dict | None) -> None:
         if self._file is not None:
-            self._file.close()
-            self._file = None
-        (self.folder / "result.json").write_text(json.dumps(result, indent=2))
+            self._flush()
+        if self._file is not None:
+            self._close_file()
+        try:
+            (self.folder / "result.json").write_text(json.dumps(result, indent=2))
+        except OSError as exc:
+            self._failed(f"{self.folder / 'result.json'} cannot be written", exc)
 
 
 @dataclass

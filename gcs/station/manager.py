@@ -97,6 +97,7 @@ class MissionManager:
         self.live: dict[str, MissionExecutor] = {}  # what it flies, to start and abort
         self.views: dict[str, LiveMission] = {}  # what it tells: each mission as its snapshots say
         self._records: dict[str, asyncio.Task] = {}  # finished missions' records being written
+        self._recorders: dict[str, TlogRecorder] = {}  # live missions' .tlogs, each with its error if it stopped
         self._closing: set[asyncio.Task] = set()  # finished missions whose plot is being drawn
         self._asking: set[asyncio.Task] = set()  # started missions' vehicles asked for their airframes
         self._db = _Inline() if inline else ThreadPoolExecutor(1, thread_name_prefix="gcs-store")
@@ -137,6 +138,9 @@ class MissionManager:
         row["progress"] = view.snapshot.progress.as_dict() if view is not None else None
         if row["state"] == State.INTERRUPTED and mission_id not in self.live:
             row["vehicles"] = self.whereabouts(await self.scenario(row["document"]))
+        recorder = self._recorders.get(mission_id)
+        if recorder is not None and row["recording_error"] is None:
+            row["recording_error"] = recorder.error
         return row
 
     def whereabouts(self, scenario: Scenario) -> list[dict]:
@@ -191,9 +195,10 @@ class MissionManager:
         problems = ex.check()
         if problems:
             raise MissionConflictError("; ".join(problems))
-        recorder = TlogRecorder(self._run_folder(mission_id, ex.resuming))
+        recorder = TlogRecorder(self._run_folder(mission_id, ex.resuming),
+                                functools.partial(self._recording_stopped, mission_id))
         self.station.taps.append(recorder.write)
-        self.live[mission_id], self.views[mission_id] = ex, view
+        self.live[mission_id], self.views[mission_id], self._recorders[mission_id] = ex, view, recorder
         mission_log = MissionLog(recorder.folder / "mission.log", mission_id, ex.sysids)
         with mission_context(mission_id):  # the mission's tasks, and every task they start, log with its id
             ex.start().add_done_callback(lambda _: self._done(mission_id, ex, recorder, mission_log))
@@ -210,6 +215,10 @@ class MissionManager:
         while (folder / f"resumed-{n}").exists():
             n += 1
         return folder / f"resumed-{n}"
+
+    @staticmethod
+    def _recording_stopped(mission_id: str, why: str) -> None:
+        log.error("mission %s: %s; the mission flies on unrecorded", mission_id, why, extra={"mission": mission_id})
 
     @staticmethod
     async def _airframes_into_the_log(ex: MissionExecutor) -> None:
@@ -241,9 +250,12 @@ class MissionManager:
                       mission_log: MissionLog) -> None:
         result = None if ex.result is None else ex.result | {"state": ex.state.value, "reason": ex.reason}
         await asyncio.to_thread(recorder.close, result)
-        await self.stored(self.store.finish, mission_id, ex.state.value, ex.reason, ex.result, str(recorder.path))
+        error = "; ".join(e for e in (recorder.error, mission_log.error) if e) or None
+        await self.stored(self.store.finish, mission_id, ex.state.value, ex.reason, ex.result,
+                          str(recorder.path) if recorder.path.is_file() else None, error)
         self._log_transition(mission_id, ex.state.value, ex.reason)
         mission_log.close()
+        self._recorders.pop(mission_id, None)
         await self._learn_battery_use(mission_id, recorder.path)
 
     async def _learn_battery_use(self, mission_id: str, path: Path) -> None:

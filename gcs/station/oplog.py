@@ -87,8 +87,9 @@ class MissionLog(logging.FileHandler):
     no mission (a vehicle found or lost, a link's alert about it)."""
 
     def __init__(self, path: Path, mission_id: str, sysids: Iterable[int]):
-        super().__init__(path, encoding="utf-8")
+        super().__init__(path, encoding="utf-8", delay=True)  # opened at the first record: an error then is handled
         self.mission_id, self.sysids = mission_id, set(sysids)
+        self.error: str | None = None
         self.addFilter(_Context())
         self.setFormatter(_formatter())
         ROOT.addHandler(self)
@@ -97,9 +98,32 @@ class MissionLog(logging.FileHandler):
         return bool(super().filter(record)) and (record.mission == self.mission_id
                                                  or (record.mission == NONE and record.sysid in self.sysids))
 
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            super().emit(record)
+        except OSError:  # the file's opening (the write's errors come to handleError already)
+            self.handleError(record)
+
+    def handleError(self, record: logging.LogRecord) -> None:  # noqa: N802 (logging.Handler's name)
+        """A write that fails (a full disk, a read-only folder) ends this file, said once on stderr with ``error``;
+        the mission flies on and its records still go to stderr."""
+        exc = sys.exc_info()[1]
+        if not isinstance(exc, OSError):
+            super().handleError(record)
+            return
+        ROOT.removeHandler(self)
+        if self.stream is not None:
+            with contextlib.suppress(OSError):
+                self.stream.close()
+            self.stream = None
+        if self.error is None:
+            self.error = f"{self.baseFilename} cannot be written: {exc.strerror or exc}"
+            log.error("mission log stopped: %s", self.error, extra={"mission": self.mission_id})
+
     def close(self) -> None:
         ROOT.removeHandler(self)
-        super().close()
+        with contextlib.suppress(OSError):  # its last lines on a full disk: handleError has said so
+            super().close()
 
 
 async def watch_vehicles(station, lost_timeout: float) -> None:

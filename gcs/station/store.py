@@ -54,6 +54,7 @@ class MissionRow(Base):
     reason: Mapped[str | None] = mapped_column(Text, nullable=True)
     result: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     recording: Mapped[str | None] = mapped_column(Text, nullable=True)
+    recording_error: Mapped[str | None] = mapped_column(Text, nullable=True)  # why its recording stopped, if it did
     transitions: Mapped[list[TransitionRow]] = relationship(order_by="TransitionRow.id", lazy="selectin")
 
 
@@ -100,6 +101,7 @@ class Store:
             if problems != ["ok"]:
                 raise _refused(path, f"is damaged ({' '.join(problems[:3]).replace(chr(10), ' ')})")
             Base.metadata.create_all(self.engine)
+            _add_missing_columns(self.engine)
         except DatabaseError as exc:
             raise _refused(path, f"is not a usable SQLite database ({exc.orig})") from None
 
@@ -135,13 +137,13 @@ class Store:
             s.commit()
 
     def finish(self, mission_id: str, state: str, reason: str | None, result: dict | None,
-               recording: str | None) -> None:
-        """The mission's end: its last transition, result and recording in one transaction (never an end without
-        its result)."""
+               recording: str | None, recording_error: str | None = None) -> None:
+        """The mission's end: its last transition, result, recording and why that stopped (if it did) in one
+        transaction (never an end without its result)."""
         with Session(self.engine) as s:
             row = s.get(MissionRow, mission_id)
             row.result = json.loads(json.dumps(result)) if result is not None else None
-            row.recording = recording
+            row.recording, row.recording_error = recording, recording_error
             self._transition(s, row, state, reason)
             s.commit()
 
@@ -180,9 +182,20 @@ class Store:
     def _dict(r: MissionRow) -> dict:
         return {"id": r.id, "name": r.name, "state": r.state, "created_at": r.created_at.isoformat(),
                 "document": r.document, "reason": r.reason, "result": r.result, "recording": r.recording,
-                "options": r.options,
+                "recording_error": r.recording_error, "options": r.options,
                 "transitions": [{"state": t.state, "at": t.at.isoformat(), "reason": t.reason}
                                 for t in r.transitions]}
+
+
+def _add_missing_columns(engine) -> None:
+    """Columns of the model that a database made by an older station lacks (all nullable), added."""
+    with engine.begin() as c:
+        for table in Base.metadata.sorted_tables:
+            have = {row[1] for row in c.execute(text(f"PRAGMA table_info({table.name})"))}
+            for column in table.columns:
+                if column.name not in have:
+                    c.execute(text(f"ALTER TABLE {table.name} ADD COLUMN {column.name} "
+                                   f"{column.type.compile(engine.dialect)}"))
 
 
 def _median(values: list[float]) -> float:

@@ -80,6 +80,7 @@ class MissionSummary(BaseModel):
 
 class MissionView(MissionSummary):
     document: dict[str, Any]
+    recording_error: str | None = None
     result: dict[str, Any] | None
     transitions: list[Transition]
     progress: dict[str, Any] | None = None
@@ -368,7 +369,8 @@ async def _recorded(manager: MissionManager, mission_id: str, name: str) -> tupl
         raise HTTPException(404, f"mission {mission_id}'s {name} is a symbolic link: only files it wrote are served")
     if not path.is_file():
         raise HTTPException(404, f"mission {mission_id} has no {name}: it ended {row['state']} "
-                            f"({row['reason'] or 'no reason recorded'}) without writing it")
+                            f"({row['reason'] or 'no reason recorded'}) without writing it"
+                            + (f"; {row['recording_error']}" if row.get("recording_error") else ""))
     return row, path
 
 
