@@ -57,6 +57,8 @@ from gcs.station.store import Store
 
 log = logging.getLogger(__name__)
 _plotting = threading.Lock()
+FINISHED_KEPT = 4  # finished missions whose executor and live view stay after their record is stored (the console's
+# newest, a mission just ended): a station that flies mission after mission holds no more of them
 LOG_LEVELS = {"failed": logging.ERROR, "aborted": logging.WARNING, "interrupted": logging.WARNING}  # else info
 
 
@@ -255,8 +257,17 @@ class MissionManager:
                           str(recorder.path) if recorder.path.is_file() else None, error)
         self._log_transition(mission_id, ex.state.value, ex.reason)
         mission_log.close()
-        self._recorders.pop(mission_id, None)
+        self._forget(mission_id)
         await self._learn_battery_use(mission_id, recorder.path)
+
+    def _forget(self, mission_id: str) -> None:
+        """The finished mission's executor, recorder and view let go, but for the newest FINISHED_KEPT."""
+        self._recorders.pop(mission_id, None)
+        finished = [m for m, view in self.views.items() if view.snapshot.state in TERMINAL and m not in self._recorders]
+        for old in finished[:-FINISHED_KEPT]:
+            self.views.pop(old, None)
+            self.live.pop(old, None)
+            self._records.pop(old, None)
 
     async def _learn_battery_use(self, mission_id: str, path: Path) -> None:
         """Each vehicle's battery use in the mission's log, kept for its next preflight (gcs.logs.battery)."""
