@@ -1,6 +1,7 @@
 """A station that flies mission after mission holds a bounded number of them: a finished mission's executor (its
-record of every sample) and live view (in every telemetry frame) are let go once its record is stored, but for the
-newest FINISHED_KEPT. How its memory, gaps and files behave over half an hour is bench/soak.py's to say.
+record of every sample) is let go once its record is stored, and its live view (in every telemetry frame) once
+FINISHED_KEPT newer missions have finished. How its memory, gaps and files behave over half an hour is
+bench/soak.py's to say.
 
 The whole station (in-memory MAVLink hub, mission manager, SQLite store) against a ``sim_bridge`` fleet of 4 vehicles
 on virtual time (testbed.virtual.VirtualRig) flies laps: 50 m out and landed, 50 m back and landed.
@@ -53,5 +54,5 @@ def test_a_station_flying_lap_after_lap_keeps_only_the_newest_finished_missions(
 
     ids, held, states = clock.run_virtual(main)
     assert states == ["completed"] * LAPS
-    for k, (live, views) in enumerate(held):  # the newest FINISHED_KEPT, the others let go
-        assert live == views == set(ids[max(0, k + 1 - FINISHED_KEPT):k + 1]), k
+    for k, (live, views) in enumerate(held):  # no executor, the newest FINISHED_KEPT views
+        assert live == set() and views == set(ids[max(0, k + 1 - FINISHED_KEPT):k + 1]), k

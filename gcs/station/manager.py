@@ -57,8 +57,8 @@ from gcs.station.store import Store
 
 log = logging.getLogger(__name__)
 _plotting = threading.Lock()
-FINISHED_KEPT = 4  # finished missions whose executor and live view stay after their record is stored (the console's
-# newest, a mission just ended): a station that flies mission after mission holds no more of them
+FINISHED_KEPT = 4  # finished missions whose live view stays after their record is stored (the console shows the
+# newest): a station that flies mission after mission holds no more of them
 LOG_LEVELS = {"failed": logging.ERROR, "aborted": logging.WARNING, "interrupted": logging.WARNING}  # else info
 
 
@@ -247,6 +247,7 @@ class MissionManager:
         record = asyncio.get_running_loop().create_task(self._record(mission_id, ex, recorder, mission_log))
         self._records[mission_id] = record
         record.add_done_callback(lambda _: self._plot_later(mission_id, ex, recorder))
+        record.add_done_callback(lambda _: self._records.pop(mission_id, None))
 
     async def _record(self, mission_id: str, ex: MissionExecutor, recorder: TlogRecorder,
                       mission_log: MissionLog) -> None:
@@ -261,13 +262,14 @@ class MissionManager:
         await self._learn_battery_use(mission_id, recorder.path)
 
     def _forget(self, mission_id: str) -> None:
-        """The finished mission's executor, recorder and view let go, but for the newest FINISHED_KEPT."""
+        """The finished mission's executor (its record of every sample: megabytes a minute of flight) and recorder
+        let go (its plot, if drawn, holds the executor until drawn), and the views of finished missions but for the
+        newest FINISHED_KEPT."""
         self._recorders.pop(mission_id, None)
-        finished = [m for m, view in self.views.items() if view.snapshot.state in TERMINAL and m not in self._recorders]
+        self.live.pop(mission_id, None)
+        finished = [m for m, view in self.views.items() if view.snapshot.state in TERMINAL and m not in self.live]
         for old in finished[:-FINISHED_KEPT]:
-            self.views.pop(old, None)
-            self.live.pop(old, None)
-            self._records.pop(old, None)
+            del self.views[old]
 
     async def _learn_battery_use(self, mission_id: str, path: Path) -> None:
         """Each vehicle's battery use in the mission's log, kept for its next preflight (gcs.logs.battery)."""
