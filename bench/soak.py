@@ -10,9 +10,10 @@ the start and landed, again and again, each lap one mission uploaded and started
 (VmRSS) of `gcs serve`, of its children (the planner's and the request worker's processes) and of sim-bridge; the
 gaps between the setpoints the station sent each vehicle in that minute (their .tlog stamps, within each mission's
 offboard flight); the size of runs/, the database (with its WAL) and the station's stderr log. The summary: minutes
-flown, missions, the memory's growth from the end of the first lap (what the first flight loads, the predictor and
-the planner, is not growth) to the end, the trend of the per-minute gap p99 (ms per minute) and the bytes a minute
-each file grows by. The bar: resident memory growth under 10 % over 30 minutes; gaps that do not grow.
+flown, missions, the memory's growth from the end of the first lap, its plot drawn (what the first flight loads,
+the predictor, the planner and matplotlib, is not growth) to the end, the trend of the per-minute gap p99 (ms per
+minute) and the bytes a minute each file grows by. The bar: resident memory growth under 10 % over 30 minutes;
+gaps that do not grow.
 """
 
 from __future__ import annotations
@@ -193,7 +194,10 @@ def _laps(c: httpx.Client, tmp: Path, gcs: int, sim: int, minutes: float) -> dic
         missions.append({"id": mid, "state": mission["state"], "reason": mission["reason"]})
         with contextlib.suppress(OSError):
             gaps += send_gaps(tmp / "runs" / mid / "flight.tlog")
-        if baseline is None:  # the end of the first lap: what it loaded is in memory
+        if baseline is None:  # the end of the first lap, its plot drawn: what they loaded is in memory
+            deadline = time.monotonic() + 120
+            while not (tmp / "runs" / mid / "flight.png").exists() and time.monotonic() < deadline:
+                time.sleep(0.5)
             baseline = {"gcs": rss_kib(gcs), "children": sum(rss_kib(p) for p in children(gcs)), "sim": rss_kib(sim)}
         if time.monotonic() >= next_row:
             sample()
