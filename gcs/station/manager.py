@@ -12,8 +12,10 @@ for it comes back to hold this process's GIL (concurrent uploads would stall the
 other call to the store runs on one thread of its own, in the order made, so that a read sees
 every write made before it. A mission's end is stored with its result, after the
 .tlog and result.json are written: what reads completed has its record. Then each vehicle's battery use is learned
-from the .tlog (gcs.logs.battery) and stored, and a mission's preflight and flight judge its vehicles' charge by the
-median of their latest flights (their type's default for a vehicle without).
+from the .tlog (gcs.logs.battery, in the request worker: decoding a whole log holds the GIL throughout, and its
+messages, all in memory at once, would raise this process's high-water mark) and stored, and a mission's preflight
+and flight judge its vehicles' charge by the median of their latest flights (their type's default for a vehicle
+without).
 
 A mission the station's stop interrupted (found so at start: gcs.station.store) shows where each of its vehicles is,
 and resumes as a new run of the same mission (same id, MissionExecutor's ``resuming``): its transitions go on from
@@ -274,7 +276,7 @@ class MissionManager:
     async def _learn_battery_use(self, mission_id: str, path: Path) -> None:
         """Each vehicle's battery use in the mission's log, kept for its next preflight (gcs.logs.battery)."""
         try:
-            fits = await asyncio.to_thread(battery_use, path)
+            fits = await self.work(battery_use, path)  # the whole .tlog decoded: not in the streams' process
         except LogError as exc:
             log.warning("mission %s: no battery use learned from its log: %s", mission_id, exc,
                         extra={"mission": mission_id})
