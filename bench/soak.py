@@ -73,7 +73,8 @@ def size(path: Path) -> int:
 
 def lap(back: bool) -> dict:
     """The paper mission, or (``back``) the same map from its target to its start: each lap lands where the next one
-    starts, every vehicle on its own start point."""
+    starts, every vehicle on its own start point (a lap that fails ends with the fleet sent home, PX4's RTL: the
+    next lap is the one that starts there)."""
     doc = yaml.safe_load(PAPER_SCENARIO.read_text())
     start, target = doc["formation"]["leader_start"], doc["target"]
     if back:
@@ -172,12 +173,17 @@ def _laps(c: httpx.Client, tmp: Path, gcs: int, sim: int, minutes: float) -> dic
               flush=True)
         next_row += SAMPLE_PERIOD
 
+    back = False
     while flown < minutes * 60:
-        doc = lap(back=len(missions) % 2 == 1)
-        mid = c.post("/missions", params={"land": "true"}, json=doc).json()["id"]
-        deadline = time.monotonic() + 120
-        while (r := c.post(f"/missions/{mid}/start")).status_code == 409 and time.monotonic() < deadline:
-            time.sleep(1.0)  # the last lap's vehicles landing, disarming
+        deadline = time.monotonic() + 300
+        while True:  # the last lap's vehicles landing, disarming (or returning home)
+            mid = c.post("/missions", params={"land": "true"}, json=lap(back)).json()["id"]
+            r = c.post(f"/missions/{mid}/start")
+            if r.status_code != 409 or time.monotonic() > deadline:
+                break
+            if "from its formation start" in r.text and "armed" not in r.text:
+                back = not back  # home, after a failed lap, is where the other lap starts
+            time.sleep(2.0)
         if r.status_code != 202:
             raise SystemExit(f"start refused: {r.status_code} {r.text}")
         while (mission := c.get(f"/missions/{mid}").json())["state"] not in TERMINAL:
@@ -192,6 +198,9 @@ def _laps(c: httpx.Client, tmp: Path, gcs: int, sim: int, minutes: float) -> dic
             flown += (np.datetime64(mission["transitions"][-1]["at"][:26]) - np.datetime64(at["flying"][:26])
                       ) / np.timedelta64(1, "s")
         missions.append({"id": mid, "state": mission["state"], "reason": mission["reason"]})
+        back = not back
+        if mission["state"] != "completed":  # held where it stopped: home to fly on
+            c.post("/fleet/return")
         with contextlib.suppress(OSError):
             gaps += send_gaps(tmp / "runs" / mid / "flight.tlog")
         if baseline is None:  # the end of the first lap, its plot drawn: what they loaded is in memory
