@@ -8,8 +8,8 @@ A `sim-bridge run` fleet (the paper's four vehicles) and a `gcs serve`, child pr
 the start and landed, again and again, each lap one mission uploaded and started through the API, while a console
 (a telemetry WebSocket at its view and rate) and GET /missions every 2 s watch. Every minute: the resident memory
 (VmRSS) of `gcs serve`, of its children (the planner's and the request worker's processes) and of sim-bridge; the
-gaps between the setpoints the station sent each vehicle in that minute (their .tlog stamps, within each mission's
-offboard flight); the size of runs/, the database (with its WAL) and the station's stderr log. The summary: minutes
+gaps between the setpoints the station sent each vehicle in that minute (their .tlog stamps, from each mission's
+flying to its end); the size of runs/, the database (with its WAL) and the station's stderr log. The summary: minutes
 flown, missions, the memory's growth from the end of the first lap, its plot drawn (what the first flight loads,
 the predictor, the planner and matplotlib, is not growth) to the end, the trend of the per-minute gap p99 (ms per
 minute) and the bytes a minute each file grows by. The bar: resident memory growth under 10 % over 30 minutes;
@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import datetime as dt
 import json
 import os
 import sys
@@ -35,7 +36,7 @@ import websockets
 import yaml
 
 from gcs.core.settings import PAPER_FLEET, PAPER_SCENARIO
-from gcs.logs.tlog import POSITION_TARGET_LOCAL_NED, flight_window, read_tlog
+from gcs.logs.tlog import POSITION_TARGET_LOCAL_NED, read_tlog
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
@@ -84,15 +85,12 @@ def lap(back: bool) -> dict:
     return doc
 
 
-def send_gaps(tlog: Path) -> list[tuple[float, float]]:
-    """(wall time, ms since the previous to the same vehicle) of every setpoint the station sent in the offboard
-    flight."""
-    records = read_tlog(tlog).records
-    sysids = sorted({m.target_system for _, m in records if m.get_msgId() == POSITION_TARGET_LOCAL_NED})
-    _, start, end = flight_window(records, sysids)
+def send_gaps(tlog: Path, start: float, end: float) -> list[tuple[float, float]]:
+    """(wall time, ms since the previous to the same vehicle) of every setpoint the station sent from ``start`` to
+    ``end`` (wall seconds: the mission's flight, from its transitions)."""
     last: dict[int, float] = {}
     out = []
-    for t, m in records:
+    for t, m in read_tlog(tlog).records:
         if m.get_msgId() == POSITION_TARGET_LOCAL_NED and m.get_srcSystem() == GCS_SYSID and start <= t <= end:
             if m.target_system in last:
                 out.append((t, 1e3 * (t - last[m.target_system])))
@@ -193,16 +191,15 @@ def _laps(c: httpx.Client, tmp: Path, gcs: int, sim: int, minutes: float) -> dic
         while mission["recording"] is None and mission["state"] != "completed":
             time.sleep(0.5)
             mission = c.get(f"/missions/{mid}").json()
-        at = {t["state"]: t["at"] for t in mission["transitions"]}
-        if "flying" in at:
-            flown += (np.datetime64(mission["transitions"][-1]["at"][:26]) - np.datetime64(at["flying"][:26])
-                      ) / np.timedelta64(1, "s")
+        at = {t["state"]: dt.datetime.fromisoformat(t["at"]).timestamp() for t in mission["transitions"]}
         missions.append({"id": mid, "state": mission["state"], "reason": mission["reason"]})
         back = not back
         if mission["state"] != "completed":  # held where it stopped: home to fly on
             c.post("/fleet/return")
-        with contextlib.suppress(OSError):
-            gaps += send_gaps(tmp / "runs" / mid / "flight.tlog")
+        if "flying" in at:
+            flown += at[mission["state"]] - at["flying"]
+            with contextlib.suppress(OSError):
+                gaps += send_gaps(tmp / "runs" / mid / "flight.tlog", at["flying"], at[mission["state"]])
         if baseline is None:  # the end of the first lap, its plot drawn: what they loaded is in memory
             deadline = time.monotonic() + 120
             while not (tmp / "runs" / mid / "flight.png").exists() and time.monotonic() < deadline:
