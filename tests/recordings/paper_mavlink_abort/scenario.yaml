@@ -80,6 +80,7 @@ obstacles:
   bottom: 0.0
   top: 100.0
 safety_distance: 2.0
+separation_margin: 0.5
 formation:
   leader_start:
   - 0.0
@@ -143,3 +144,5 @@ planner:
   max_acceleration: 3.5
   time_limit: 120.0
   arrival_tolerance: 1.0
+  scoring_vehicles: 8
+geofence: null

@@ -145,3 +145,4 @@ planner:
   time_limit: 120.0
   arrival_tolerance: 1.0
   scoring_vehicles: 8
+geofence: null
