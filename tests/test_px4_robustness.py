@@ -112,6 +112,11 @@ class Px4Like:
 
     def send(self, msg) -> None:
         self.raw(msg.pack(self.mav))
+        self._counted()
+
+    def _counted(self) -> None:
+        """The next frame's sequence number, counted as MAVLink.send counts: one stream for all the frames."""
+        self.mav.seq = (self.mav.seq + 1) % 256
 
     def _read_socket(self) -> None:
         self.receive(self._sock.recv(65536), None)
@@ -125,7 +130,8 @@ class Px4Like:
             if k % 10 == 0:
                 self.heartbeat()
                 for mid in UNDECODABLE:
-                    self.raw(unknown_frame(mid, self.sysid, k % 256))
+                    self.raw(unknown_frame(mid, self.sysid, self.mav.seq))
+                    self._counted()
                 ready = self.status != mavlink.MAV_STATE_UNINIT
                 health = mavlink.MAV_SYS_STATUS_PREARM_CHECK if ready else 0
                 self.send(mavlink.MAVLink_sys_status_message(0, 0, health, 500, 12150, -1, 90, 0, 0, 0, 0, 0, 0))
