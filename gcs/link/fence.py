@@ -97,6 +97,16 @@ async def upload_fence(vehicle, items: list[FenceItem]) -> None:
             msg, asked = _item_message(vehicle, got.seq, items[got.seq]), f"item {got.seq}"
 
 
+def _answered(vehicle, msg, doing: str, silence: str) -> None:
+    """A download step's answer, checked: none after the retries, another mission type, or a refusal end it."""
+    if msg is None:
+        raise FenceError(f"vehicle {vehicle.sysid}: {doing}: {silence} ({vehicle.command_retries} tries of "
+                         f"{vehicle.command_timeout:g} s)")
+    _check_type(vehicle, msg, doing)
+    if msg.get_type() == "MISSION_ACK":
+        raise FenceError(f"vehicle {vehicle.sysid}: {doing}: refused: {_describe(msg)}")
+
+
 async def download_fence(vehicle) -> list[FenceItem]:
     """The fence ``vehicle`` holds, item by item; raises :class:`FenceError` where it does not answer each step
     with what was asked for."""
@@ -105,12 +115,7 @@ async def download_fence(vehicle) -> list[FenceItem]:
         counted = await vehicle.ask(mav.mission_request_list_encode(sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, FENCE),
                                     lambda m: _to_station(m) and m.get_type() in ("MISSION_COUNT", "MISSION_ACK"))
         doing = "fence download, after MISSION_REQUEST_LIST"
-        if counted is None:
-            raise FenceError(f"vehicle {sysid}: {doing}: no MISSION_COUNT ({vehicle.command_retries} tries of "
-                             f"{vehicle.command_timeout:g} s)")
-        _check_type(vehicle, counted, doing)
-        if counted.get_type() == "MISSION_ACK":
-            raise FenceError(f"vehicle {sysid}: {doing}: refused: {_describe(counted)}")
+        _answered(vehicle, counted, doing, "no MISSION_COUNT")
         items = []
         for seq in range(counted.count):
             doing = f"fence download of {counted.count} items, after MISSION_REQUEST_INT {seq}"
@@ -118,12 +123,7 @@ async def download_fence(vehicle) -> list[FenceItem]:
                 mav.mission_request_int_encode(sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, seq, FENCE),
                 lambda m, seq=seq: _to_station(m) and (m.get_type() == "MISSION_ACK" or (
                     m.get_type() == "MISSION_ITEM_INT" and m.seq == seq)))
-            if got is None:
-                raise FenceError(f"vehicle {sysid}: {doing}: no answer ({vehicle.command_retries} tries of "
-                                 f"{vehicle.command_timeout:g} s)")
-            _check_type(vehicle, got, doing)
-            if got.get_type() == "MISSION_ACK":
-                raise FenceError(f"vehicle {sysid}: {doing}: refused: {_describe(got)}")
+            _answered(vehicle, got, doing, "no answer")
             if got.command not in FENCE_COMMANDS or got.frame not in GLOBAL_FRAMES:
                 raise FenceError(f"vehicle {sysid}: {doing}: item {seq} is no fence item in a global frame "
                                  f"(command {COMMAND_NAMES.get(got.command, got.command)}, frame {got.frame})")
