@@ -68,6 +68,24 @@ def test_preflight_refuses_a_vehicle_whose_charge_cannot_fly_the_mission_home(tm
     assert need == pytest.approx(0.0104 * 460 + 0.0833 * expected_seconds, abs=0.05)
 
 
+async def _fly_until_the_low_one_lands(rig):
+    """Vehicle LOW's record says it uses a fifth of what the simulator drains; DOCUMENT flown until LOW has landed
+    and disarmed: (mission id, executor, LOW's state)."""
+    earlier = rig.manager.store.add("earlier", {}, {})
+    rig.manager.store.add_battery_use(earlier, [{"sysid": LOW, "per_metre": 0.002, "per_second": 0.017,
+                                                 "metres": 900.0, "seconds": 60.0, "fall": 3.0}])
+    await rig.introduced()
+    mission = await rig.manager.upload(DOCUMENT)
+    await rig.manager.start(mission)
+    ex = rig.manager.live[mission]
+    await ex.start()
+    low = rig.station.vehicles[LOW].state
+    async with asyncio.timeout(120.0):  # s: it lands and disarms at home
+        while low.armed:
+            await asyncio.sleep(0.5)
+    return mission, ex, low
+
+
 @pytest.mark.slow
 def test_a_vehicle_at_its_reserve_returns_home_and_the_others_fly_on(tmp_path):
     """Vehicle 3's logs say it uses a fifth of what the simulator drains (an older pack than its record): preflight
@@ -75,19 +93,7 @@ def test_a_vehicle_at_its_reserve_returns_home_and_the_others_fly_on(tmp_path):
     async def main():
         async with VirtualRig(OPEN4, tmp_path, charge=lambda _: CYCLE, fleet=_fleet(16.8), plots=False,
                               settings=MissionSettings(min_vehicles=3)) as rig:
-            store = rig.manager.store
-            earlier = store.add("earlier", {}, {})
-            store.add_battery_use(earlier, [{"sysid": LOW, "per_metre": 0.002, "per_second": 0.017, "metres": 900.0,
-                                             "seconds": 60.0, "fall": 3.0}])
-            await rig.introduced()
-            mission = await rig.manager.upload(DOCUMENT)
-            await rig.manager.start(mission)
-            ex = rig.manager.live[mission]
-            await ex.start()
-            low = rig.station.vehicles[LOW].state
-            async with asyncio.timeout(120.0):  # s: it lands and disarms at home
-                while low.armed:
-                    await asyncio.sleep(0.5)
+            mission, ex, low = await _fly_until_the_low_one_lands(rig)
             row = await rig.manager.get(mission)
             i = rig.fleet.sysids.index(LOW)
             return ex, row, rig.fleet.physics.state[i, :3].copy(), rig.fleet.spawn[i].copy(), low
@@ -115,19 +121,7 @@ def test_a_vehicle_at_its_reserve_still_goes_home_when_the_mission_cannot_fly_on
     they are, and vehicle 3 returns home and lands instead of holding with them."""
     async def main():
         async with VirtualRig(OPEN4, tmp_path, charge=lambda _: CYCLE, fleet=_fleet(16.8), plots=False) as rig:
-            store = rig.manager.store
-            earlier = store.add("earlier", {}, {})
-            store.add_battery_use(earlier, [{"sysid": LOW, "per_metre": 0.002, "per_second": 0.017, "metres": 900.0,
-                                             "seconds": 60.0, "fall": 3.0}])
-            await rig.introduced()
-            mission = await rig.manager.upload(DOCUMENT)
-            await rig.manager.start(mission)
-            ex = rig.manager.live[mission]
-            await ex.start()
-            low = rig.station.vehicles[LOW].state
-            async with asyncio.timeout(120.0):  # s: it lands and disarms at home
-                while low.armed:
-                    await asyncio.sleep(0.5)
+            _, ex, _ = await _fly_until_the_low_one_lands(rig)
             i = rig.fleet.sysids.index(LOW)
             others = {s: rig.station.vehicles[s].state for s in rig.fleet.sysids if s != LOW}
             return ex, rig.fleet.physics.state[i, :3].copy(), rig.fleet.spawn[i].copy(), others
